@@ -1,0 +1,183 @@
+//! The one error type of the core. Every variant names its culprit.
+
+use crate::pose::PoseFault;
+
+/// What went wrong, and where. Indices are 0-based: `sample` indexes the
+/// demonstration, `frame` the program's frames (`0` = the start frame `f_0`,
+/// `i >= 1` = object `i - 1` of the learning scene), `object` the objects of the
+/// scene passed to the call, `segment` the program's segments.
+#[derive(Clone, Copy, Debug, PartialEq)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+#[non_exhaustive]
+pub enum Error {
+    /// The demonstration has no samples.
+    EmptyDemonstration,
+    /// More samples than the program's capacity `N`.
+    TooManySamples {
+        /// The capacity that was exceeded.
+        capacity: usize,
+    },
+    /// More frames (start + objects) than the program's capacity `M`.
+    TooManyFrames {
+        /// The capacity that was exceeded.
+        capacity: usize,
+    },
+    /// More segments than the program's capacity `S`.
+    TooManySegments {
+        /// The capacity that was exceeded.
+        capacity: usize,
+    },
+    /// A caller-provided output buffer is too short.
+    OutputTooSmall {
+        /// How many entries are needed.
+        needed: usize,
+    },
+    /// A demonstration sample's time is not finite.
+    BadTime {
+        /// Sample index.
+        sample: usize,
+    },
+    /// A sample's time is not strictly greater than the previous one.
+    TimeNotIncreasing {
+        /// Sample index.
+        sample: usize,
+    },
+    /// A demonstration sample's pose is not finite or its quaternion is not unit.
+    BadSamplePose {
+        /// Sample index.
+        sample: usize,
+        /// What is wrong.
+        fault: PoseFault,
+    },
+    /// A tool-operation value (gripper) is not finite.
+    BadToolValue {
+        /// Sample index.
+        sample: usize,
+    },
+    /// An object's pose is not finite or its quaternion is not unit.
+    BadObjectPose {
+        /// Index in the scene passed to the call.
+        object: usize,
+        /// What is wrong.
+        fault: PoseFault,
+    },
+    /// The robot's start pose in the new scene is not finite or not unit.
+    BadStartPose {
+        /// What is wrong.
+        fault: PoseFault,
+    },
+    /// An object radius, `d_max` or `d_blend` is negative, not finite, or
+    /// `d_blend < d_max`.
+    BadThreshold {
+        /// Frame index.
+        frame: usize,
+    },
+    /// The rules give `d_max = 0` (all objects have radius 0): nothing could ever be
+    /// assigned to an object. Give objects a radius or set `d_max`.
+    ZeroThreshold {
+        /// Frame index.
+        frame: usize,
+    },
+    /// Two frames have the same origin, so `o_min = 0` or a transfer has no direction.
+    CoincidentFrames {
+        /// First frame index.
+        a: usize,
+        /// Second frame index.
+        b: usize,
+    },
+    /// A custom distance function returned a negative or non-finite value.
+    BadDistance {
+        /// Sample index.
+        sample: usize,
+        /// Frame index.
+        frame: usize,
+    },
+    /// The new scene has no object for a frame of the program.
+    MissingObject {
+        /// Frame index.
+        frame: usize,
+    },
+    /// An object of the new scene has a kind the program does not know.
+    UnknownObjectKind {
+        /// Index in the scene passed to the call.
+        object: usize,
+    },
+    /// The requested output rate is not finite and positive.
+    BadRate,
+    /// A sample index past the end of the program.
+    SampleOutOfRange {
+        /// The index asked for.
+        index: usize,
+    },
+    /// A program (e.g. decoded from bytes) breaks an invariant: a segment that does
+    /// not tile the samples, a frame index out of range, or a non-finite value.
+    CorruptProgram {
+        /// The segment (or sample, for sample-level faults) at fault.
+        at: usize,
+    },
+}
+
+impl core::fmt::Display for Error {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        match self {
+            Error::EmptyDemonstration => write!(f, "the demonstration has no samples"),
+            Error::TooManySamples { capacity } => {
+                write!(f, "more than {capacity} samples (the program's capacity)")
+            }
+            Error::TooManyFrames { capacity } => {
+                write!(f, "more than {capacity} frames (start + objects; the capacity)")
+            }
+            Error::TooManySegments { capacity } => {
+                write!(f, "more than {capacity} segments (the program's capacity)")
+            }
+            Error::OutputTooSmall { needed } => {
+                write!(f, "output buffer too small: {needed} entries needed")
+            }
+            Error::BadTime { sample } => write!(f, "sample {sample}: time is not finite"),
+            Error::TimeNotIncreasing { sample } => {
+                write!(f, "sample {sample}: time is not greater than the previous sample's")
+            }
+            Error::BadSamplePose { sample, fault } => {
+                write!(f, "sample {sample}: {}", fault_text(*fault))
+            }
+            Error::BadToolValue { sample } => {
+                write!(f, "sample {sample}: gripper value is not finite")
+            }
+            Error::BadObjectPose { object, fault } => {
+                write!(f, "object {object}: {}", fault_text(*fault))
+            }
+            Error::BadStartPose { fault } => write!(f, "start pose: {}", fault_text(*fault)),
+            Error::BadThreshold { frame } => write!(
+                f,
+                "frame {frame}: radius, d_max or d_blend is negative or not finite, or d_blend < d_max"
+            ),
+            Error::ZeroThreshold { frame } => write!(
+                f,
+                "frame {frame}: d_max is 0 (objects without radius); give objects a radius or set d_max"
+            ),
+            Error::CoincidentFrames { a, b } => {
+                write!(f, "frames {a} and {b} have the same origin")
+            }
+            Error::BadDistance { sample, frame } => write!(
+                f,
+                "distance of sample {sample} to frame {frame} is negative or not finite"
+            ),
+            Error::MissingObject { frame } => {
+                write!(f, "the scene has no object for frame {frame}")
+            }
+            Error::UnknownObjectKind { object } => {
+                write!(f, "object {object} has a kind the program does not use")
+            }
+            Error::BadRate => write!(f, "the output rate must be finite and positive"),
+            Error::SampleOutOfRange { index } => write!(f, "sample {index} is past the end"),
+            Error::CorruptProgram { at } => write!(f, "the program is inconsistent at {at}"),
+        }
+    }
+}
+
+fn fault_text(fault: PoseFault) -> &'static str {
+    match fault {
+        PoseFault::NonFinite => "pose has a NaN or infinite component",
+        PoseFault::NotUnit => "quaternion is zero or not of unit length",
+    }
+}

@@ -1,0 +1,89 @@
+//! Peak linear and angular speed and acceleration of a trajectory, by finite
+//! differences, as a streaming meter (O(1) memory) so the device can run it too.
+
+use nalgebra::{UnitQuaternion, Vector3};
+use serde::{Deserialize, Serialize};
+
+use crate::pose::{rotation_between, Pose};
+
+/// Peaks of a trajectory: m/s, rad/s, m/s², rad/s².
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+pub struct MotionStats {
+    /// Peak tool speed, m/s.
+    pub peak_speed: f32,
+    /// Peak angular speed, rad/s.
+    pub peak_angular_speed: f32,
+    /// Peak linear acceleration, m/s².
+    pub peak_acceleration: f32,
+    /// Peak angular acceleration, rad/s².
+    pub peak_angular_acceleration: f32,
+}
+
+impl MotionStats {
+    /// Element-wise ratio `self / reference` (0 where the reference is 0).
+    pub fn ratio_to(&self, reference: &MotionStats) -> MotionStats {
+        let r = |a: f32, b: f32| if b > 0.0 { a / b } else { 0.0 };
+        MotionStats {
+            peak_speed: r(self.peak_speed, reference.peak_speed),
+            peak_angular_speed: r(self.peak_angular_speed, reference.peak_angular_speed),
+            peak_acceleration: r(self.peak_acceleration, reference.peak_acceleration),
+            peak_angular_acceleration: r(
+                self.peak_angular_acceleration,
+                reference.peak_angular_acceleration,
+            ),
+        }
+    }
+}
+
+/// Feed it `(t, pose)` in time order; [`MotionMeter::stats`] gives the peaks so far.
+/// Velocities are taken between consecutive samples, accelerations between
+/// consecutive velocities. Samples that do not advance time, or whose pose is not
+/// valid, are skipped.
+#[derive(Clone, Copy, Debug, Default)]
+pub struct MotionMeter {
+    last: Option<(f32, Pose, UnitQuaternion<f32>)>,
+    last_velocity: Option<(f32, Vector3<f32>, Vector3<f32>)>,
+    stats: MotionStats,
+}
+
+impl MotionMeter {
+    /// A meter that has seen nothing.
+    pub fn new() -> Self {
+        Self::default()
+    }
+
+    /// Adds one sample.
+    pub fn push(&mut self, t: f32, pose: &Pose) {
+        let Ok(rotation) = pose.try_rotation() else {
+            return;
+        };
+        if let Some((t0, p0, q0)) = self.last {
+            let dt = t - t0;
+            if !(dt > 0.0) || !dt.is_finite() {
+                return;
+            }
+            let v = (pose.point() - p0.point()) / dt;
+            let w = rotation_between(&q0, &rotation) / dt;
+            let t_mid = t0 + 0.5 * dt;
+            let s = &mut self.stats;
+            s.peak_speed = s.peak_speed.max(v.norm());
+            s.peak_angular_speed = s.peak_angular_speed.max(w.norm());
+            if let Some((t_mid0, v0, w0)) = self.last_velocity {
+                let dtm = t_mid - t_mid0;
+                if dtm > 0.0 {
+                    s.peak_acceleration = s.peak_acceleration.max((v - v0).norm() / dtm);
+                    s.peak_angular_acceleration =
+                        s.peak_angular_acceleration.max((w - w0).norm() / dtm);
+                }
+            }
+            self.last_velocity = Some((t_mid, v, w));
+        }
+        self.last = Some((t, *pose, rotation));
+    }
+
+    /// The peaks so far.
+    pub fn stats(&self) -> MotionStats {
+        self.stats
+    }
+}

@@ -1,0 +1,164 @@
+//! Poses as plain data (`x,y,z` + unit quaternion `w,x,y,z`) and the small amount of
+//! rigid-body math the method needs, on nalgebra's `f32` types.
+
+use nalgebra::{Isometry3, Point3, Quaternion, Translation3, UnitQuaternion, Vector3};
+use serde::{Deserialize, Serialize};
+
+/// How far a quaternion's norm may be from 1 before it is refused (inputs are
+/// normalised internally, stored as given so that an unchanged scene reproduces the
+/// stored bits).
+pub const UNIT_TOLERANCE: f32 = 1e-3;
+
+/// A pose in some parent frame: `position` in metres, `orientation` a unit
+/// quaternion in scalar-first order `[w, x, y, z]`.
+///
+/// ```
+/// use teachonce_core::Pose;
+/// let tool2world = Pose { position: [0.3, 0.0, 0.45], orientation: [0.0, 1.0, 0.0, 0.0] };
+/// assert!(tool2world.try_isometry().is_ok());
+/// ```
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+pub struct Pose {
+    /// `x, y, z` in metres.
+    pub position: [f32; 3],
+    /// Unit quaternion, `w, x, y, z`.
+    pub orientation: [f32; 4],
+}
+
+/// Why a pose was refused.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+pub enum PoseFault {
+    /// A coordinate or quaternion component is NaN or infinite.
+    NonFinite,
+    /// The quaternion is (near) zero or its norm is not within [`UNIT_TOLERANCE`] of 1.
+    NotUnit,
+}
+
+impl Pose {
+    /// The identity pose at the origin.
+    pub const IDENTITY: Pose = Pose {
+        position: [0.0; 3],
+        orientation: [1.0, 0.0, 0.0, 0.0],
+    };
+
+    /// Checks the pose without converting it.
+    pub fn check(&self) -> Result<(), PoseFault> {
+        self.try_isometry().map(|_| ())
+    }
+
+    /// The pose as a rigid transform (child to parent), with the quaternion normalised.
+    pub fn try_isometry(&self) -> Result<Isometry3<f32>, PoseFault> {
+        let [x, y, z] = self.position;
+        let rotation = self.try_rotation()?;
+        if !(x.is_finite() && y.is_finite() && z.is_finite()) {
+            return Err(PoseFault::NonFinite);
+        }
+        Ok(Isometry3::from_parts(Translation3::new(x, y, z), rotation))
+    }
+
+    /// The orientation as a normalised unit quaternion.
+    pub fn try_rotation(&self) -> Result<UnitQuaternion<f32>, PoseFault> {
+        let [w, x, y, z] = self.orientation;
+        if !(w.is_finite() && x.is_finite() && y.is_finite() && z.is_finite()) {
+            return Err(PoseFault::NonFinite);
+        }
+        let q = Quaternion::new(w, x, y, z);
+        let norm = q.norm();
+        if !((norm - 1.0).abs() <= UNIT_TOLERANCE) {
+            return Err(PoseFault::NotUnit);
+        }
+        Ok(UnitQuaternion::new_normalize(q))
+    }
+
+    /// The position as a point.
+    pub fn point(&self) -> Point3<f32> {
+        let [x, y, z] = self.position;
+        Point3::new(x, y, z)
+    }
+
+    /// Builds a pose from nalgebra parts.
+    pub fn from_parts(position: &Point3<f32>, orientation: &UnitQuaternion<f32>) -> Pose {
+        Pose {
+            position: [position.x, position.y, position.z],
+            orientation: [orientation.w, orientation.i, orientation.j, orientation.k],
+        }
+    }
+
+    /// Builds a pose from a rigid transform.
+    pub fn from_isometry(iso: &Isometry3<f32>) -> Pose {
+        Pose::from_parts(&Point3::from(iso.translation.vector), &iso.rotation)
+    }
+
+    /// True when both poses hold the same bits (used for the exact identity of an
+    /// unchanged frame: `0.0` and `-0.0` count as different, which only costs a
+    /// recomputation, never a wrong result).
+    pub fn bits_eq(&self, other: &Pose) -> bool {
+        self.position
+            .iter()
+            .chain(self.orientation.iter())
+            .zip(other.position.iter().chain(other.orientation.iter()))
+            .all(|(a, b)| a.to_bits() == b.to_bits())
+    }
+}
+
+/// Spherical interpolation on the shorter arc; `t = 0` gives `a`, `t = 1` gives `b`.
+/// Never panics: nearly equal quaternions fall back to normalised linear interpolation.
+pub fn slerp_short(
+    a: &UnitQuaternion<f32>,
+    b: &UnitQuaternion<f32>,
+    t: f32,
+) -> UnitQuaternion<f32> {
+    // After the sign flip the two are at most 90 degrees apart in quaternion space, so
+    // `try_slerp` can only fail for (near) equal inputs, where nlerp is exact enough.
+    let b = if a.coords.dot(&b.coords) < 0.0 {
+        UnitQuaternion::new_unchecked(-b.into_inner())
+    } else {
+        *b
+    };
+    a.try_slerp(&b, t, 1e-6).unwrap_or_else(|| a.nlerp(&b, t))
+}
+
+/// Linear interpolation of points; `t = 0` gives `a` exactly.
+pub fn lerp_point(a: &Point3<f32>, b: &Point3<f32>, t: f32) -> Point3<f32> {
+    a + (b - a) * t
+}
+
+/// Interpolates two poses (positions linearly, orientations by [`slerp_short`]).
+/// `t == 0` and `t == 1` return the end poses' bits exactly.
+pub fn interpolate(a: &Pose, b: &Pose, t: f32) -> Pose {
+    if t <= 0.0 || a.bits_eq(b) {
+        return *a;
+    }
+    if t >= 1.0 {
+        return *b;
+    }
+    match (a.try_rotation(), b.try_rotation()) {
+        (Ok(qa), Ok(qb)) => Pose::from_parts(
+            &lerp_point(&a.point(), &b.point(), t),
+            &slerp_short(&qa, &qb, t),
+        ),
+        // Stored and computed poses are checked before they get here; keep the
+        // nearer end rather than produce a NaN.
+        _ => {
+            if t < 0.5 {
+                *a
+            } else {
+                *b
+            }
+        }
+    }
+}
+
+/// The world-frame rotation vector (axis times angle, radians) that turns `a` into `b`.
+pub fn rotation_between(a: &UnitQuaternion<f32>, b: &UnitQuaternion<f32>) -> Vector3<f32> {
+    let delta = b * a.inverse();
+    // Shorter way round: q and -q are the same rotation.
+    let delta = if delta.w < 0.0 {
+        UnitQuaternion::new_unchecked(-delta.into_inner())
+    } else {
+        delta
+    };
+    delta.scaled_axis()
+}

@@ -1,0 +1,584 @@
+//! Reproduction (paper III-C): maps of the program's frames into a new scene, per
+//! segment the rigid object map, the stretched transfer map or the two-frame map,
+//! blending near the hulls, and resampling, as a batch or a stream.
+
+use heapless::Vec;
+use nalgebra::{Isometry3, Translation3, Vector3};
+use serde::{Deserialize, Serialize};
+
+use crate::pose::{interpolate, Pose};
+use crate::program::{Program, SceneObject, SegmentKind, StoredSample, NO_FRAME};
+use crate::transfer::{transfer_frame, TransferFrame, MIN_STRETCH_LENGTH};
+use crate::Error;
+
+/// How transfer samples are mapped into the new scene.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+pub enum TransferModel {
+    /// The paper's: rigid with the transfer frame `V`, stretched along its x axis.
+    Stretch,
+    /// Beyond the paper: each transfer sample is mapped rigidly by both neighbouring
+    /// frames and the two results are interpolated with a minimum-jerk weight of the
+    /// sample's time fraction through the transfer, so the result is continuous in
+    /// position, velocity and acceleration at both ends.
+    TwoFrame,
+}
+
+/// The blend between a transfer result and the nearest frame's rigid result for
+/// transfer samples in that frame's band `d_max < dist < d_blend`.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+pub enum BlendShape {
+    /// No blending.
+    Off,
+    /// The paper's `b = 1 / (1 + exp(-16 (d_norm - 0.5)))` (3.4e-4 at `d_norm = 0`).
+    PaperSigmoid,
+    /// The same sigmoid rescaled to be exactly 0 at `d_norm = 0` and 1 at `d_norm = 1`.
+    NormalisedSigmoid,
+}
+
+impl BlendShape {
+    /// Weight of the transfer result at `d_norm` (the frame's rigid result gets `1 - b`).
+    pub fn weight(self, d_norm: f32) -> f32 {
+        let sigmoid = |d: f32| 1.0 / (1.0 + libm::expf(-16.0 * (d - 0.5)));
+        match self {
+            BlendShape::Off => 1.0,
+            BlendShape::PaperSigmoid => sigmoid(d_norm),
+            BlendShape::NormalisedSigmoid => {
+                let (lo, hi) = (sigmoid(0.0), sigmoid(1.0));
+                ((sigmoid(d_norm) - lo) / (hi - lo)).clamp(0.0, 1.0)
+            }
+        }
+    }
+}
+
+/// Reproduction settings. [`AdaptConfig::default`] is the measured default (see the
+/// README); [`AdaptConfig::PAPER`] is the paper exactly.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+pub struct AdaptConfig {
+    /// Transfer model.
+    pub transfer: TransferModel,
+    /// Blend near the hulls.
+    pub blend: BlendShape,
+}
+
+impl AdaptConfig {
+    /// The paper's method as published: stretched transfers, its sigmoid.
+    pub const PAPER: AdaptConfig = AdaptConfig {
+        transfer: TransferModel::Stretch,
+        blend: BlendShape::PaperSigmoid,
+    };
+}
+
+impl Default for AdaptConfig {
+    fn default() -> Self {
+        AdaptConfig {
+            transfer: TransferModel::TwoFrame,
+            blend: BlendShape::NormalisedSigmoid,
+        }
+    }
+}
+
+/// One output sample: time (s), `tool2world`, gripper (m), segment index.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+pub struct Setpoint {
+    /// Seconds.
+    pub t: f32,
+    /// `tool2world`.
+    pub pose: Pose,
+    /// Gripper opening, metres (copied from the demonstration).
+    pub gripper: f32,
+    /// Segment of the program the setpoint comes from.
+    pub segment: u16,
+}
+
+/// What an adaptation did, beside its result.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+pub struct AdaptReport {
+    /// Frames whose pose differs from the demonstration (bit-wise).
+    pub moved_frames: u16,
+    /// Stretched transfers whose hulls overlap in the new scene (`L' <= 0`): their
+    /// x extent is squashed to 0 at the cut point of the preceding frame.
+    pub squashed_transfers: u16,
+}
+
+/// A map of demonstrated poses into the new scene.
+#[derive(Clone, Copy, Debug, PartialEq)]
+enum PoseMap {
+    /// The frame did not move: the demonstrated bits are returned as they are.
+    Identity,
+    /// `F_new * F_demo^-1`.
+    Rigid(Isometry3<f32>),
+    /// `V' * diag(k, 1, 1) * V^-1` on positions, `V' * V^-1` on orientations.
+    Stretch {
+        demo2local: Isometry3<f32>,
+        scale: f32,
+        local2new: Isometry3<f32>,
+    },
+}
+
+impl PoseMap {
+    fn apply(&self, pose: &Pose) -> Result<Pose, Error> {
+        let rotation = || {
+            pose.try_rotation()
+                .map_err(|_| Error::CorruptProgram { at: 0 })
+        };
+        match self {
+            PoseMap::Identity => Ok(*pose),
+            PoseMap::Rigid(map) => Ok(Pose::from_parts(
+                &(map * pose.point()),
+                &(map.rotation * rotation()?),
+            )),
+            PoseMap::Stretch {
+                demo2local,
+                scale,
+                local2new,
+            } => {
+                let mut local = demo2local * pose.point();
+                local.x *= *scale;
+                Ok(Pose::from_parts(
+                    &(local2new * local),
+                    &(local2new.rotation * demo2local.rotation * rotation()?),
+                ))
+            }
+        }
+    }
+}
+
+/// How one segment is reproduced.
+#[derive(Clone, Copy, Debug, PartialEq)]
+enum SegmentMap {
+    /// With frame `.0`'s map.
+    Frame(u8),
+    /// With a stretched transfer map.
+    Stretch(PoseMap),
+    /// Between the maps of the two frames.
+    TwoFrame { from: u8, to: u8 },
+}
+
+/// A program adapted to a new scene: per frame and per segment a map, computed in
+/// O(m + segments) by [`adapt`]; every sample is then O(1).
+#[derive(Clone, Debug)]
+pub struct Adapted<'p, const N: usize, const M: usize, const S: usize> {
+    program: &'p Program<N, M, S>,
+    frame_maps: Vec<PoseMap, M>,
+    segment_maps: Vec<SegmentMap, S>,
+    config: AdaptConfig,
+    report: AdaptReport,
+}
+
+/// Adapts `program` to a new scene: `start` is the robot's current tool pose
+/// (`f_0`), `objects` the objects found. Frames are matched by kind and name: an
+/// object with the frame's name and kind first, else the first unused object of that
+/// kind. Objects of a kind the program does not use are refused
+/// ([`Error::UnknownObjectKind`]); extra objects of a known kind are ignored.
+pub fn adapt<'p, const N: usize, const M: usize, const S: usize>(
+    program: &'p Program<N, M, S>,
+    start: &Pose,
+    objects: &[SceneObject],
+    config: &AdaptConfig,
+) -> Result<Adapted<'p, N, M, S>, Error> {
+    let frames = program.frames();
+    if frames.is_empty() || program.samples().is_empty() {
+        return Err(Error::CorruptProgram { at: 0 });
+    }
+    start
+        .check()
+        .map_err(|fault| Error::BadStartPose { fault })?;
+    for (object, o) in objects.iter().enumerate() {
+        o.pose
+            .check()
+            .map_err(|fault| Error::BadObjectPose { object, fault })?;
+        if !frames.iter().skip(1).any(|f| f.kind == o.kind) {
+            return Err(Error::UnknownObjectKind { object });
+        }
+    }
+    let matched = match_objects(program, objects)?;
+
+    let mut frame_maps: Vec<PoseMap, M> = Vec::new();
+    let mut new_poses: Vec<Pose, M> = Vec::new();
+    let mut report = AdaptReport::default();
+    for (i, frame) in frames.iter().enumerate() {
+        let new_pose = if i == 0 {
+            *start
+        } else {
+            let object = matched.get(i).copied().flatten();
+            object
+                .and_then(|k| objects.get(k))
+                .map(|o| o.pose)
+                .ok_or(Error::MissingObject { frame: i })?
+        };
+        let map = if new_pose.bits_eq(&frame.pose) {
+            PoseMap::Identity
+        } else {
+            report.moved_frames = report.moved_frames.saturating_add(1);
+            let demo = frame
+                .pose
+                .try_isometry()
+                .map_err(|_| Error::CorruptProgram { at: i })?;
+            let new = new_pose
+                .try_isometry()
+                .map_err(|_| Error::CorruptProgram { at: i })?;
+            PoseMap::Rigid(new * demo.inverse())
+        };
+        let full = Error::TooManyFrames { capacity: M };
+        frame_maps.push(map).map_err(|_| full)?;
+        new_poses.push(new_pose).map_err(|_| full)?;
+    }
+
+    let up = Vector3::from(program.up());
+    let mut segment_maps: Vec<SegmentMap, S> = Vec::new();
+    for (k, seg) in program.segments().iter().enumerate() {
+        let bad = Error::CorruptProgram { at: k };
+        let map = match (seg.kind, config.transfer) {
+            (SegmentKind::Object { frame }, _) => {
+                if usize::from(frame) >= frame_maps.len() {
+                    return Err(bad);
+                }
+                SegmentMap::Frame(frame)
+            }
+            (SegmentKind::Transfer { from, to }, TransferModel::TwoFrame) => {
+                if usize::from(from.max(to)) >= frame_maps.len() {
+                    return Err(bad);
+                }
+                SegmentMap::TwoFrame { from, to }
+            }
+            (SegmentKind::Transfer { from, to }, TransferModel::Stretch) => {
+                let unmoved =
+                    |f: u8| matches!(frame_maps.get(usize::from(f)), Some(PoseMap::Identity));
+                if unmoved(from) && unmoved(to) {
+                    SegmentMap::Stretch(PoseMap::Identity)
+                } else {
+                    let (f_from, f_to) = (usize::from(from), usize::from(to));
+                    let demo_p = frames.get(f_from).ok_or(bad)?;
+                    let demo_s = frames.get(f_to).ok_or(bad)?;
+                    let demo =
+                        frame_between(&demo_p.pose, &demo_s.pose, demo_p.d_max, demo_s.d_max, &up)
+                            .ok_or(Error::CoincidentFrames { a: f_from, b: f_to })?;
+                    let new_p = new_poses.get(f_from).ok_or(bad)?;
+                    let new_s = new_poses.get(f_to).ok_or(bad)?;
+                    let new = frame_between(new_p, new_s, demo_p.d_max, demo_s.d_max, &up)
+                        .ok_or(Error::CoincidentFrames { a: f_from, b: f_to })?;
+                    if new.length <= 0.0 {
+                        report.squashed_transfers = report.squashed_transfers.saturating_add(1);
+                    }
+                    let scale = if demo.length < MIN_STRETCH_LENGTH {
+                        1.0
+                    } else {
+                        new.length.max(0.0) / demo.length
+                    };
+                    SegmentMap::Stretch(PoseMap::Stretch {
+                        demo2local: isometry(&demo).inverse(),
+                        scale,
+                        local2new: isometry(&new),
+                    })
+                }
+            }
+        };
+        segment_maps
+            .push(map)
+            .map_err(|_| Error::TooManySegments { capacity: S })?;
+    }
+    Ok(Adapted {
+        program,
+        frame_maps,
+        segment_maps,
+        config: *config,
+        report,
+    })
+}
+
+fn frame_between(
+    p: &Pose,
+    s: &Pose,
+    d_p: f32,
+    d_s: f32,
+    up: &Vector3<f32>,
+) -> Option<TransferFrame> {
+    let p_rotation = p.try_rotation().ok()?;
+    transfer_frame(&p.point(), d_p, &s.point(), d_s, up, &p_rotation)
+}
+
+fn isometry(v: &TransferFrame) -> Isometry3<f32> {
+    Isometry3::from_parts(Translation3::from(v.origin.coords), v.rotation)
+}
+
+/// For each frame `i >= 1`, the index of its object in `objects`: same name and kind
+/// first, then the first unused object of the same kind. Entry 0 (`f_0`) is `None`.
+fn match_objects<const N: usize, const M: usize, const S: usize>(
+    program: &Program<N, M, S>,
+    objects: &[SceneObject],
+) -> Result<Vec<Option<usize>, M>, Error> {
+    let frames = program.frames();
+    let mut matched: Vec<Option<usize>, M> = Vec::new();
+    for _ in frames {
+        matched
+            .push(None)
+            .map_err(|_| Error::TooManyFrames { capacity: M })?;
+    }
+    let by_name = |f: &crate::program::Frame, o: &SceneObject| f.kind == o.kind && f.name == o.name;
+    let by_kind = |f: &crate::program::Frame, o: &SceneObject| f.kind == o.kind;
+    for rule in [&by_name as &dyn Fn(&_, &_) -> bool, &by_kind] {
+        for i in 1..frames.len() {
+            let (Some(frame), Some(None)) = (frames.get(i), matched.get(i)) else {
+                continue;
+            };
+            let found = objects
+                .iter()
+                .enumerate()
+                .position(|(k, o)| rule(frame, o) && !matched.contains(&Some(k)));
+            if let (Some(k), Some(slot)) = (found, matched.get_mut(i)) {
+                *slot = Some(k);
+            }
+        }
+    }
+    Ok(matched)
+}
+
+/// Minimum-jerk weight `10 s^3 - 15 s^4 + 6 s^5`: 0 and 1 at the ends with zero
+/// first and second derivative there.
+fn min_jerk(s: f32) -> f32 {
+    let s = s.clamp(0.0, 1.0);
+    s * s * s * (10.0 + s * (-15.0 + 6.0 * s))
+}
+
+/// A position in the program's time line for streaming: remembers the last sample
+/// interval so that calls with non-decreasing `t` cost O(1) each.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct Cursor {
+    index: usize,
+}
+
+/// How far a cursor walks sample by sample before it bisects instead.
+const CURSOR_WALK: usize = 8;
+
+impl<const N: usize, const M: usize, const S: usize> Adapted<'_, N, M, S> {
+    /// What the adaptation did.
+    pub fn report(&self) -> AdaptReport {
+        self.report
+    }
+
+    /// The settings used.
+    pub fn config(&self) -> AdaptConfig {
+        self.config
+    }
+
+    /// Number of reproduced samples (= demonstrated samples).
+    pub fn len(&self) -> usize {
+        self.program.samples().len()
+    }
+
+    /// Always false for an adapted program (learning refuses empty demonstrations).
+    pub fn is_empty(&self) -> bool {
+        self.program.samples().is_empty()
+    }
+
+    /// Reproduced sample `j`, at the demonstrated time. O(1).
+    pub fn sample(&self, j: usize) -> Result<Setpoint, Error> {
+        let stored = self
+            .program
+            .samples()
+            .get(j)
+            .ok_or(Error::SampleOutOfRange { index: j })?;
+        let pose = self.map_sample(stored)?;
+        Ok(Setpoint {
+            t: stored.sample.t,
+            pose,
+            gripper: stored.sample.gripper,
+            segment: stored.segment,
+        })
+    }
+
+    fn frame_map(&self, frame: u8) -> Result<&PoseMap, Error> {
+        self.frame_maps
+            .get(usize::from(frame))
+            .ok_or(Error::CorruptProgram {
+                at: usize::from(frame),
+            })
+    }
+
+    fn map_sample(&self, stored: &StoredSample) -> Result<Pose, Error> {
+        let demo = &stored.sample.pose;
+        let corrupt = Error::CorruptProgram {
+            at: usize::from(stored.segment),
+        };
+        let map = self
+            .segment_maps
+            .get(usize::from(stored.segment))
+            .ok_or(corrupt)?;
+        let transfer = match map {
+            SegmentMap::Frame(frame) => return self.frame_map(*frame)?.apply(demo),
+            SegmentMap::Stretch(map) => map.apply(demo)?,
+            SegmentMap::TwoFrame { from, to } => {
+                let a = self.frame_map(*from)?.apply(demo)?;
+                let b = self.frame_map(*to)?.apply(demo)?;
+                interpolate(&a, &b, min_jerk(stored.progress))
+            }
+        };
+        if stored.blend_frame == NO_FRAME || self.config.blend == BlendShape::Off {
+            return Ok(transfer);
+        }
+        let rigid = self.frame_map(stored.blend_frame)?.apply(demo)?;
+        // `interpolate` returns `rigid` itself when both agree, which keeps an
+        // unchanged scene exact.
+        Ok(interpolate(
+            &rigid,
+            &transfer,
+            self.config.blend.weight(stored.blend_d_norm),
+        ))
+    }
+
+    /// Writes every reproduced sample into `out` (one per demonstrated sample) and
+    /// returns how many. O(n).
+    pub fn reproduce_into(&self, out: &mut [Setpoint]) -> Result<usize, Error> {
+        let n = self.len();
+        if out.len() < n {
+            return Err(Error::OutputTooSmall { needed: n });
+        }
+        for (j, slot) in out.iter_mut().enumerate().take(n) {
+            *slot = self.sample(j)?;
+        }
+        Ok(n)
+    }
+
+    /// The setpoint at time `t` (seconds, the demonstration's clock), interpolated
+    /// between the two reproduced samples around it: positions linearly, orientations
+    /// by slerp, the gripper linearly. Before the first sample it is the first, after
+    /// the last the last. O(1) for non-decreasing `t` that advances at most a few
+    /// samples per call (a control loop at or above the demonstration's rate),
+    /// O(log n) otherwise.
+    pub fn setpoint_at(&self, cursor: &mut Cursor, t: f32) -> Result<Setpoint, Error> {
+        let samples = self.program.samples();
+        let last = samples
+            .len()
+            .checked_sub(1)
+            .ok_or(Error::CorruptProgram { at: 0 })?;
+        let time = |j: usize| samples.get(j).map_or(f32::INFINITY, |s| s.sample.t);
+        if !(t > time(0)) {
+            cursor.index = 0;
+            return self.sample(0);
+        }
+        if t >= time(last) {
+            cursor.index = last;
+            return self.sample(last);
+        }
+        // Invariant wanted: time(index) <= t < time(index + 1).
+        let mut index = cursor.index.min(last);
+        if time(index) > t {
+            index = 0;
+        }
+        let mut steps = 0;
+        while time(index.saturating_add(1)) <= t && steps < CURSOR_WALK {
+            index = index.saturating_add(1);
+            steps += 1;
+        }
+        if time(index.saturating_add(1)) <= t {
+            // Bisect in (index, last]: time(lo) <= t < time(hi).
+            let (mut lo, mut hi) = (index, last);
+            while hi.saturating_sub(lo) > 1 {
+                let mid = lo + (hi - lo) / 2;
+                if time(mid) <= t {
+                    lo = mid;
+                } else {
+                    hi = mid;
+                }
+            }
+            index = lo;
+        }
+        cursor.index = index;
+        let a = self.sample(index)?;
+        let b = self.sample(index.saturating_add(1))?;
+        let alpha = (t - a.t) / (b.t - a.t);
+        if !(alpha > 0.0) {
+            return Ok(a);
+        }
+        Ok(Setpoint {
+            t,
+            pose: interpolate(&a.pose, &b.pose, alpha),
+            gripper: a.gripper + (b.gripper - a.gripper) * alpha,
+            segment: a.segment,
+        })
+    }
+
+    /// Number of setpoints [`Adapted::resample_into`] writes at `rate_hz`: the grid
+    /// `t_0 + k / rate` up to the last sample, plus the last sample itself when it
+    /// is not on the grid.
+    pub fn resample_len(&self, rate_hz: f32) -> Result<usize, Error> {
+        resample_grid(self.program.duration(), rate_hz).map(|(ticks, extra)| ticks + extra)
+    }
+
+    /// Resamples the reproduction at `rate_hz` into `out`; returns the count. The
+    /// same code as the stream ([`Adapted::setpoint_at`]), so both agree exactly.
+    pub fn resample_into(&self, rate_hz: f32, out: &mut [Setpoint]) -> Result<usize, Error> {
+        let needed = self.resample_len(rate_hz)?;
+        if out.len() < needed {
+            return Err(Error::OutputTooSmall { needed });
+        }
+        let t0 = self.program.samples().first().map_or(0.0, |s| s.sample.t);
+        let mut cursor = Cursor::default();
+        for (k, slot) in out.iter_mut().enumerate().take(needed) {
+            *slot = self.setpoint_at(
+                &mut cursor,
+                grid_time(t0, self.program.duration(), rate_hz, k),
+            )?;
+        }
+        Ok(needed)
+    }
+}
+
+/// `(ticks on the grid, 1 if the end is off the grid else 0)`.
+fn resample_grid(duration: f32, rate_hz: f32) -> Result<(usize, usize), Error> {
+    if !(rate_hz.is_finite() && rate_hz > 0.0) {
+        return Err(Error::BadRate);
+    }
+    let span = duration * rate_hz;
+    if !(span.is_finite() && span < 1e8) {
+        return Err(Error::BadRate);
+    }
+    let whole = libm::floorf(span);
+    // An end within a thousandth of a tick of the grid counts as on it.
+    let extra = usize::from(span - whole > 1e-3);
+    Ok((whole as usize + 1, extra))
+}
+
+/// Time of grid point `k` (the end itself past the grid).
+pub fn grid_time(t0: f32, duration: f32, rate_hz: f32, k: usize) -> f32 {
+    (t0 + k as f32 / rate_hz).min(t0 + duration)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn blend_shapes_hit_their_ends() {
+        assert_eq!(BlendShape::NormalisedSigmoid.weight(0.0), 0.0);
+        assert_eq!(BlendShape::NormalisedSigmoid.weight(1.0), 1.0);
+        let paper0 = BlendShape::PaperSigmoid.weight(0.0);
+        assert!((paper0 - 3.35e-4).abs() < 1e-5, "{paper0}");
+        assert_eq!(BlendShape::Off.weight(0.3), 1.0);
+    }
+
+    #[test]
+    fn min_jerk_is_monotone_with_exact_ends() {
+        assert_eq!(min_jerk(0.0), 0.0);
+        assert_eq!(min_jerk(1.0), 1.0);
+        let mut last = 0.0;
+        for k in 1..=100 {
+            let w = min_jerk(k as f32 / 100.0);
+            assert!(w >= last);
+            last = w;
+        }
+    }
+
+    #[test]
+    fn grid_counts_the_end() {
+        assert_eq!(resample_grid(1.0, 10.0), Ok((11, 0)));
+        assert_eq!(resample_grid(1.05, 10.0), Ok((11, 1)));
+        assert_eq!(resample_grid(1.0, 0.0), Err(Error::BadRate));
+        assert_eq!(resample_grid(1.0, f32::NAN), Err(Error::BadRate));
+    }
+}
