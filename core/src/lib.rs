@@ -47,7 +47,7 @@ pub use program::{
     BYTES_PER_SEGMENT, NO_FRAME, PROGRAM_OVERHEAD,
 };
 pub use reproduce::{
-    adapt, grid_time, AdaptConfig, AdaptReport, Adapted, BlendShape, Cursor, Setpoint,
-    TransferModel,
+    adapt, grid_time, AdaptConfig, AdaptReport, Adapted, BlendShape, Cursor, Mapping, Setpoint,
+    TransferModel, TransferWindow,
 };
 pub use transfer::{transfer_frame, TransferFrame, MIN_STRETCH_LENGTH};

@@ -104,20 +104,32 @@ impl Pose {
 }
 
 /// Spherical interpolation on the shorter arc; `t = 0` gives `a`, `t = 1` gives `b`.
-/// Never panics: nearly equal quaternions fall back to normalised linear interpolation.
+/// Never panics. The angle is taken as `2 atan2(|b - a|, |b + a|)`, which stays
+/// accurate for nearby quaternions (an `acos` of the dot product, as nalgebra's
+/// `slerp` uses, loses up to ~4e-4 rad in `f32` there); nearly equal inputs fall
+/// back to normalised linear interpolation.
 pub fn slerp_short(
     a: &UnitQuaternion<f32>,
     b: &UnitQuaternion<f32>,
     t: f32,
 ) -> UnitQuaternion<f32> {
-    // After the sign flip the two are at most 90 degrees apart in quaternion space, so
-    // `try_slerp` can only fail for (near) equal inputs, where nlerp is exact enough.
-    let b = if a.coords.dot(&b.coords) < 0.0 {
-        UnitQuaternion::new_unchecked(-b.into_inner())
+    let qa = a.coords;
+    // q and -q are the same rotation: take the one on a's side.
+    let qb = if qa.dot(&b.coords) < 0.0 {
+        -b.coords
     } else {
-        *b
+        b.coords
     };
-    a.try_slerp(&b, t, 1e-6).unwrap_or_else(|| a.nlerp(&b, t))
+    // Angle between the two as unit 4-vectors, in [0, pi/2] after the flip.
+    let angle = 2.0 * libm::atan2f((qb - qa).norm(), (qb + qa).norm());
+    let mixed = if angle < 1e-4 {
+        qa + (qb - qa) * t
+    } else {
+        let s = libm::sinf(angle);
+        qa * (libm::sinf((1.0 - t) * angle) / s) + qb * (libm::sinf(t * angle) / s)
+    };
+    // |qa + qb| >= sqrt(2) after the flip, so `mixed` is far from zero.
+    UnitQuaternion::new_normalize(Quaternion::from(mixed))
 }
 
 /// Linear interpolation of points; `t = 0` gives `a` exactly.

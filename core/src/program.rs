@@ -4,6 +4,7 @@
 use heapless::Vec;
 use serde::{Deserialize, Serialize};
 
+use crate::motion::{MotionMeter, MotionStats};
 use crate::pose::Pose;
 use crate::Error;
 
@@ -56,6 +57,11 @@ pub struct LearnConfig {
     pub d_blend: Option<f32>,
     /// The world's up direction (negative gravity), need not be unit.
     pub up: [f32; 3],
+    /// Core of each frame, as a fraction of its `d_max`: samples nearer than
+    /// `core_fraction * d_max` stay rigid with the frame under every transfer model;
+    /// the two-frame model may spread a transfer's correction over the rest of the
+    /// neighbouring object segments (see [`Segment::reach_first`]).
+    pub core_fraction: f32,
 }
 
 impl Default for LearnConfig {
@@ -64,6 +70,7 @@ impl Default for LearnConfig {
             d_max: None,
             d_blend: None,
             up: [0.0, 0.0, 1.0],
+            core_fraction: 0.5,
         }
     }
 }
@@ -114,6 +121,14 @@ pub struct Segment {
     pub first: u32,
     /// Last sample index (inclusive).
     pub last: u32,
+    /// For transfers: the earliest sample a widened transfer window may start at.
+    /// The samples `reach_first..first` lie in the preceding object segment but
+    /// outside its frame's core (and before that segment's midpoint when another
+    /// transfer precedes it). Equals `first` for object segments.
+    pub reach_first: u32,
+    /// For transfers: the latest sample a widened window may end at, likewise in
+    /// the following object segment. Equals `last` for object segments.
+    pub reach_last: u32,
 }
 
 /// A demonstrated sample as the program stores it: the sample itself plus what
@@ -130,14 +145,11 @@ pub struct StoredSample {
     pub blend_frame: u8,
     /// Position in that band, `(dist - d_max) / (d_blend - d_max)` in `(0, 1)`.
     pub blend_d_norm: f32,
-    /// For transfer samples: time fraction from the last sample of the preceding
-    /// segment (0) to the first of the following one (1).
-    pub progress: f32,
 }
 
 /// Bytes of RAM per stored sample.
 pub const BYTES_PER_SAMPLE: usize = core::mem::size_of::<StoredSample>();
-const _: () = assert!(BYTES_PER_SAMPLE == 48);
+const _: () = assert!(BYTES_PER_SAMPLE == 44);
 
 /// A replaceable distance function `dist(f_i, t_j) >= 0` (the paper names spatial,
 /// temporal and other ones).
@@ -188,6 +200,7 @@ pub struct Program<const N: usize, const M: usize, const S: usize> {
     segments: Vec<Segment, S>,
     has_gripper: bool,
     up: [f32; 3],
+    demo_motion: MotionStats,
 }
 
 /// Bytes of RAM per frame slot.
@@ -195,9 +208,9 @@ pub const BYTES_PER_FRAME: usize = core::mem::size_of::<Frame>();
 /// Bytes of RAM per segment slot.
 pub const BYTES_PER_SEGMENT: usize = core::mem::size_of::<Segment>();
 /// Fixed bytes of a program beyond its slots (lengths, flags, `up`).
-pub const PROGRAM_OVERHEAD: usize = 48;
+pub const PROGRAM_OVERHEAD: usize = 64;
 const _: () = assert!(BYTES_PER_FRAME == 72);
-const _: () = assert!(BYTES_PER_SEGMENT == 12);
+const _: () = assert!(BYTES_PER_SEGMENT == 20);
 const _: () = assert!(
     core::mem::size_of::<Program<2000, 8, 32>>()
         <= 2000 * BYTES_PER_SAMPLE
@@ -225,6 +238,12 @@ impl<const N: usize, const M: usize, const S: usize> Program<N, M, S> {
             segments: Vec::new(),
             has_gripper: false,
             up: [0.0, 0.0, 1.0],
+            demo_motion: MotionStats {
+                peak_speed: 0.0,
+                peak_angular_speed: 0.0,
+                peak_acceleration: 0.0,
+                peak_angular_acceleration: 0.0,
+            },
         }
     }
 
@@ -258,6 +277,11 @@ impl<const N: usize, const M: usize, const S: usize> Program<N, M, S> {
         self.up
     }
 
+    /// Peak speeds and accelerations of the demonstration (at its own samples).
+    pub fn demo_motion(&self) -> MotionStats {
+        self.demo_motion
+    }
+
     /// Duration from the first to the last sample, seconds (0 when empty).
     pub fn duration(&self) -> f32 {
         match (self.samples.first(), self.samples.last()) {
@@ -289,11 +313,25 @@ impl<const N: usize, const M: usize, const S: usize> Program<N, M, S> {
             let kind_ok = match seg.kind {
                 SegmentKind::Object { frame } => frame_ok(frame),
                 SegmentKind::Transfer { from, to } => {
-                    // A transfer needs a segment on each side to take its progress from.
-                    frame_ok(from) && frame_ok(to) && from != to && seg.first > 0
+                    // A transfer needs a segment on each side (its window starts and ends there).
+                    frame_ok(from)
+                        && frame_ok(to)
+                        && from != to
+                        && seg.first > 0
+                        && k.saturating_add(1) < self.segments.len()
                 }
             };
-            if !kind_ok || seg.first != next_first || seg.last < seg.first {
+            let reach_ok = match seg.kind {
+                SegmentKind::Object { .. } => {
+                    seg.reach_first == seg.first && seg.reach_last == seg.last
+                }
+                SegmentKind::Transfer { .. } => {
+                    seg.reach_first <= seg.first
+                        && seg.reach_last >= seg.last
+                        && usize::try_from(seg.reach_last).is_ok_and(|r| r < self.samples.len())
+                }
+            };
+            if !kind_ok || !reach_ok || seg.first != next_first || seg.last < seg.first {
                 return Err(Error::CorruptProgram { at: k });
             }
             next_first = seg.last.saturating_add(1);
@@ -314,8 +352,7 @@ impl<const N: usize, const M: usize, const S: usize> Program<N, M, S> {
             let sample_ok = s.t.is_finite()
                 && s.t > previous_t
                 && s.gripper.is_finite()
-                && s.pose.check().is_ok()
-                && (0.0..=1.0).contains(&stored.progress);
+                && s.pose.check().is_ok();
             if !(sample_ok && segment_ok && blend_ok) {
                 return Err(Error::CorruptProgram { at: j });
             }
@@ -371,14 +408,22 @@ fn fill<D: Distance, const N: usize, const M: usize, const S: usize>(
     if demo.len() > N {
         return Err(Error::TooManySamples { capacity: N });
     }
-    if !config.up.iter().all(|c| c.is_finite()) || config.up.iter().all(|c| *c == 0.0) {
+    let up_ok = config.up.iter().all(|c| c.is_finite()) && config.up.iter().any(|c| *c != 0.0);
+    if !up_ok || !(0.0..=1.0).contains(&config.core_fraction) {
         return Err(Error::BadThreshold { frame: 0 });
     }
     program.up = config.up;
     build_frames(demo, objects, config, &mut program.frames)?;
     assign(demo, distance, program)?;
     segment(program)?;
-    derive_blend_and_progress(distance, program)
+    derive_blend(distance, program)?;
+    derive_reach(config.core_fraction, program)?;
+    let mut meter = MotionMeter::new();
+    for s in demo {
+        meter.push(s.t, &s.pose);
+    }
+    program.demo_motion = meter.stats();
+    Ok(())
 }
 
 fn check_demo(demo: &[DemoSample]) -> Result<(), Error> {
@@ -534,7 +579,6 @@ fn assign<D: Distance, const N: usize, const M: usize, const S: usize>(
                 segment: assigned,
                 blend_frame: NO_FRAME,
                 blend_d_norm: 0.0,
-                progress: 0.0,
             })
             .map_err(|_| Error::TooManySamples { capacity: N })?;
     }
@@ -596,7 +640,10 @@ fn push_run<const N: usize, const M: usize, const S: usize>(
         capacity: S.min(usize::from(u16::MAX)),
     };
     match program.segments.last_mut() {
-        Some(seg) if seg.kind == kind => seg.last = last_u32,
+        Some(seg) if seg.kind == kind => {
+            seg.last = last_u32;
+            seg.reach_last = last_u32;
+        }
         _ => {
             program
                 .segments
@@ -604,6 +651,8 @@ fn push_run<const N: usize, const M: usize, const S: usize>(
                     kind,
                     first: first_u32,
                     last: last_u32,
+                    reach_first: first_u32,
+                    reach_last: last_u32,
                 })
                 .map_err(|_| too_many)?;
         }
@@ -616,9 +665,9 @@ fn push_run<const N: usize, const M: usize, const S: usize>(
     Ok(())
 }
 
-/// Pass 3, per transfer sample: its blend band (measured in the demonstration, to
-/// the nearest frame) and its progress through the transfer.
-fn derive_blend_and_progress<D: Distance, const N: usize, const M: usize, const S: usize>(
+/// Pass 3, per transfer sample: its blend band, measured in the demonstration, to
+/// the nearest frame.
+fn derive_blend<D: Distance, const N: usize, const M: usize, const S: usize>(
     distance: &D,
     program: &mut Program<N, M, S>,
 ) -> Result<(), Error> {
@@ -626,25 +675,9 @@ fn derive_blend_and_progress<D: Distance, const N: usize, const M: usize, const 
         if !matches!(seg.kind, SegmentKind::Transfer { .. }) {
             continue;
         }
-        let (first, last) = (seg.first as usize, seg.last as usize);
-        let bad = Error::CorruptProgram { at: first };
-        // A transfer always has a neighbouring segment on both sides.
-        let t_before = program
-            .samples
-            .get(first.checked_sub(1).ok_or(bad)?)
-            .ok_or(bad)?
-            .sample
-            .t;
-        let t_after = program
-            .samples
-            .get(last.saturating_add(1))
-            .ok_or(bad)?
-            .sample
-            .t;
-        let span = t_after - t_before;
-        for j in first..=last {
-            let stored = program.samples.get(j).ok_or(bad)?;
-            let sample = stored.sample;
+        for j in seg.first as usize..=seg.last as usize {
+            let bad = Error::CorruptProgram { at: j };
+            let sample = program.samples.get(j).ok_or(bad)?.sample;
             let (frame, d) = nearest(&program.frames, distance, j, &sample)?;
             let f = program.frames.get(frame).ok_or(bad)?;
             let band = f.d_blend - f.d_max;
@@ -655,12 +688,70 @@ fn derive_blend_and_progress<D: Distance, const N: usize, const M: usize, const 
             } else {
                 (NO_FRAME, 0.0)
             };
-            let progress = ((sample.t - t_before) / span).clamp(0.0, 1.0);
             let stored = program.samples.get_mut(j).ok_or(bad)?;
             stored.blend_frame = blend_frame;
             stored.blend_d_norm = blend_d_norm;
-            stored.progress = progress;
         }
+    }
+    Ok(())
+}
+
+/// Pass 4, per transfer: how far a widened window may reach into the neighbouring
+/// object segments: up to the frame's core (`core_fraction * d_max`, spatial
+/// distance to the origin) and, when the neighbour is shared with another
+/// transfer, up to its midpoint.
+fn derive_reach<const N: usize, const M: usize, const S: usize>(
+    core_fraction: f32,
+    program: &mut Program<N, M, S>,
+) -> Result<(), Error> {
+    let count = program.segments.len();
+    for k in 0..count {
+        let bad = Error::CorruptProgram { at: k };
+        let seg = *program.segments.get(k).ok_or(bad)?;
+        let SegmentKind::Transfer { from, to } = seg.kind else {
+            continue;
+        };
+        let before = *program
+            .segments
+            .get(k.checked_sub(1).ok_or(bad)?)
+            .ok_or(bad)?;
+        let after = *program.segments.get(k.saturating_add(1)).ok_or(bad)?;
+        let shared_before = k >= 2;
+        let shared_after = k.saturating_add(2) < count;
+        let mid = |s: &Segment| s.first + (s.last - s.first) / 2;
+        // Never past the neighbour's midpoint if another transfer uses its other half.
+        let floor = if shared_before {
+            mid(&before).saturating_add(1)
+        } else {
+            before.first
+        };
+        let ceiling = if shared_after {
+            mid(&after)
+        } else {
+            after.last
+        };
+        let outside = |frame: u8, j: u32| -> bool {
+            match (
+                program.frames.get(usize::from(frame)),
+                program.samples.get(j as usize),
+            ) {
+                (Some(f), Some(s)) => {
+                    (s.sample.pose.point() - f.pose.point()).norm() >= core_fraction * f.d_max
+                }
+                _ => false,
+            }
+        };
+        let mut reach_first = seg.first;
+        while reach_first > floor && outside(from, reach_first - 1) {
+            reach_first -= 1;
+        }
+        let mut reach_last = seg.last;
+        while reach_last < ceiling && outside(to, reach_last + 1) {
+            reach_last += 1;
+        }
+        let seg = program.segments.get_mut(k).ok_or(bad)?;
+        seg.reach_first = reach_first;
+        seg.reach_last = reach_last;
     }
     Ok(())
 }

@@ -3,7 +3,7 @@
 //! blending near the hulls, and resampling, as a batch or a stream.
 
 use heapless::Vec;
-use nalgebra::{Isometry3, Translation3, Vector3};
+use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
 use serde::{Deserialize, Serialize};
 
 use crate::pose::{interpolate, Pose};
@@ -52,15 +52,35 @@ impl BlendShape {
     }
 }
 
+/// Over which stretch of time the two-frame model moves from the preceding frame's
+/// map to the following frame's map.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+pub enum TransferWindow {
+    /// The transfer segment only.
+    Tight,
+    /// As wide as needed for the correction (the difference between the two maps)
+    /// to add at most `(speed_ratio - 1)` times the demonstration's peak linear and
+    /// angular speed, within the segment's reach ([`crate::Segment::reach_first`]).
+    SpeedBounded {
+        /// Target ratio of adapted to demonstrated peak speed, `> 1`.
+        speed_ratio: f32,
+    },
+    /// Always the whole reach.
+    Widest,
+}
+
 /// Reproduction settings. [`AdaptConfig::default`] is the measured default (see the
 /// README); [`AdaptConfig::PAPER`] is the paper exactly.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 #[cfg_attr(feature = "defmt", derive(defmt::Format))]
 pub struct AdaptConfig {
     /// Transfer model.
     pub transfer: TransferModel,
     /// Blend near the hulls.
     pub blend: BlendShape,
+    /// Window of the two-frame model (ignored by [`TransferModel::Stretch`]).
+    pub window: TransferWindow,
 }
 
 impl AdaptConfig {
@@ -68,6 +88,7 @@ impl AdaptConfig {
     pub const PAPER: AdaptConfig = AdaptConfig {
         transfer: TransferModel::Stretch,
         blend: BlendShape::PaperSigmoid,
+        window: TransferWindow::Tight,
     };
 }
 
@@ -75,7 +96,8 @@ impl Default for AdaptConfig {
     fn default() -> Self {
         AdaptConfig {
             transfer: TransferModel::TwoFrame,
-            blend: BlendShape::NormalisedSigmoid,
+            blend: BlendShape::Off,
+            window: TransferWindow::SpeedBounded { speed_ratio: 2.0 },
         }
     }
 }
@@ -94,6 +116,18 @@ pub struct Setpoint {
     pub segment: u16,
 }
 
+/// How a reproduced sample was mapped (for plots and reports).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+pub enum Mapping {
+    /// Rigidly with one frame.
+    Object,
+    /// By a transfer map alone (stretched transfer frame).
+    Transfer,
+    /// By two maps at once: the two-frame model's window, or a blend band.
+    Blend,
+}
+
 /// What an adaptation did, beside its result.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
 #[cfg_attr(feature = "defmt", derive(defmt::Format))]
@@ -103,6 +137,9 @@ pub struct AdaptReport {
     /// Stretched transfers whose hulls overlap in the new scene (`L' <= 0`): their
     /// x extent is squashed to 0 at the cut point of the preceding frame.
     pub squashed_transfers: u16,
+    /// Two-frame transfers whose [`TransferWindow::SpeedBounded`] window could not
+    /// be made as wide as the speed bound asks (the reach ran out).
+    pub limited_windows: u16,
 }
 
 /// A map of demonstrated poses into the new scene.
@@ -121,6 +158,18 @@ enum PoseMap {
 }
 
 impl PoseMap {
+    fn rotation(&self) -> UnitQuaternion<f32> {
+        match self {
+            PoseMap::Identity => UnitQuaternion::identity(),
+            PoseMap::Rigid(map) => map.rotation,
+            PoseMap::Stretch {
+                demo2local,
+                local2new,
+                ..
+            } => local2new.rotation * demo2local.rotation,
+        }
+    }
+
     fn apply(&self, pose: &Pose) -> Result<Pose, Error> {
         let rotation = || {
             pose.try_rotation()
@@ -148,15 +197,38 @@ impl PoseMap {
     }
 }
 
+/// Where the two-frame model goes from frame `from`'s map (weight 0, at and before
+/// sample `a`) to frame `to`'s (weight 1, at and after sample `b`).
+#[derive(Clone, Copy, Debug, PartialEq)]
+struct Window {
+    from: u8,
+    to: u8,
+    a: u32,
+    b: u32,
+    t_a: f32,
+    t_b: f32,
+}
+
+impl Window {
+    fn weight(&self, t: f32) -> f32 {
+        window_weight((t - self.t_a) / (self.t_b - self.t_a))
+    }
+}
+
 /// How one segment is reproduced.
 #[derive(Clone, Copy, Debug, PartialEq)]
 enum SegmentMap {
-    /// With frame `.0`'s map.
-    Frame(u8),
+    /// With frame `frame`'s map, except where a neighbouring transfer's window
+    /// reaches in.
+    Frame {
+        frame: u8,
+        before: Option<Window>,
+        after: Option<Window>,
+    },
     /// With a stretched transfer map.
     Stretch(PoseMap),
     /// Between the maps of the two frames.
-    TwoFrame { from: u8, to: u8 },
+    TwoFrame(Window),
 }
 
 /// A program adapted to a new scene: per frame and per segment a map, computed in
@@ -230,6 +302,31 @@ pub fn adapt<'p, const N: usize, const M: usize, const S: usize>(
     }
 
     let up = Vector3::from(program.up());
+    let mut windows: Vec<Option<Window>, S> = Vec::new();
+    for (k, seg) in program.segments().iter().enumerate() {
+        let window = match (seg.kind, config.transfer) {
+            (SegmentKind::Transfer { from, to }, TransferModel::TwoFrame) => {
+                let maps = (
+                    frame_maps.get(usize::from(from)),
+                    frame_maps.get(usize::from(to)),
+                );
+                let (Some(map_from), Some(map_to)) = maps else {
+                    return Err(Error::CorruptProgram { at: k });
+                };
+                let (window, limited) =
+                    choose_window(program, seg, from, to, map_from, map_to, &config.window)
+                        .ok_or(Error::CorruptProgram { at: k })?;
+                if limited {
+                    report.limited_windows = report.limited_windows.saturating_add(1);
+                }
+                Some(window)
+            }
+            _ => None,
+        };
+        windows
+            .push(window)
+            .map_err(|_| Error::TooManySegments { capacity: S })?;
+    }
     let mut segment_maps: Vec<SegmentMap, S> = Vec::new();
     for (k, seg) in program.segments().iter().enumerate() {
         let bad = Error::CorruptProgram { at: k };
@@ -238,13 +335,15 @@ pub fn adapt<'p, const N: usize, const M: usize, const S: usize>(
                 if usize::from(frame) >= frame_maps.len() {
                     return Err(bad);
                 }
-                SegmentMap::Frame(frame)
-            }
-            (SegmentKind::Transfer { from, to }, TransferModel::TwoFrame) => {
-                if usize::from(from.max(to)) >= frame_maps.len() {
-                    return Err(bad);
+                let window = |i: Option<usize>| i.and_then(|i| windows.get(i).copied().flatten());
+                SegmentMap::Frame {
+                    frame,
+                    before: window(k.checked_sub(1)).filter(|w| w.b > seg.first),
+                    after: window(k.checked_add(1)).filter(|w| w.a < seg.last),
                 }
-                SegmentMap::TwoFrame { from, to }
+            }
+            (SegmentKind::Transfer { .. }, TransferModel::TwoFrame) => {
+                SegmentMap::TwoFrame(windows.get(k).copied().flatten().ok_or(bad)?)
             }
             (SegmentKind::Transfer { from, to }, TransferModel::Stretch) => {
                 let unmoved =
@@ -289,6 +388,155 @@ pub fn adapt<'p, const N: usize, const M: usize, const S: usize>(
         config: *config,
         report,
     })
+}
+
+/// The two-frame window of transfer `seg` and whether the speed bound had to be
+/// given up for lack of reach. `None` only for a corrupt program.
+fn choose_window<const N: usize, const M: usize, const S: usize>(
+    program: &Program<N, M, S>,
+    seg: &crate::program::Segment,
+    from: u8,
+    to: u8,
+    map_from: &PoseMap,
+    map_to: &PoseMap,
+    window: &TransferWindow,
+) -> Option<(Window, bool)> {
+    let samples = program.samples();
+    let time = |j: u32| samples.get(j as usize).map(|s| s.sample.t);
+    let (a_tight, b_tight) = (seg.first.checked_sub(1)?, seg.last.checked_add(1)?);
+    let a_min = seg.reach_first.saturating_sub(1);
+    let b_max = seg
+        .reach_last
+        .saturating_add(1)
+        .min(u32::try_from(samples.len()).ok()?.checked_sub(1)?);
+    let make = |a: u32, b: u32| -> Option<Window> {
+        Some(Window {
+            from,
+            to,
+            a,
+            b,
+            t_a: time(a)?,
+            t_b: time(b)?,
+        })
+    };
+    let (span_min, span_max) = (time(b_tight)? - time(a_tight)?, time(b_max)? - time(a_min)?);
+    let need = match window {
+        TransferWindow::Tight => return Some((make(a_tight, b_tight)?, false)),
+        TransferWindow::Widest => return Some((make(a_min, b_max)?, false)),
+        TransferWindow::SpeedBounded { speed_ratio } => {
+            let motion = program.demo_motion();
+            // The demonstration's own motion in the window adds to the correction's;
+            // keep a margin so the sum stays under the ratio in practice.
+            let budget = WINDOW_BUDGET_SHARE * (speed_ratio - 1.0);
+            // The largest gap between the two maps at the ends of the transfer.
+            let mut gap: f32 = 0.0;
+            for j in [a_tight, b_tight] {
+                let pose = &samples.get(j as usize)?.sample.pose;
+                let (p, q) = (map_from.apply(pose).ok()?, map_to.apply(pose).ok()?);
+                gap = gap.max((p.point() - q.point()).norm());
+            }
+            let turn = map_from.rotation().angle_to(&map_to.rotation());
+            let t_linear = gap / (budget * motion.peak_speed);
+            let t_angular = turn / (budget * motion.peak_angular_speed);
+            // A zero budget or a motionless demonstration gives an infinite need: widest.
+            let need = WINDOW_PEAK_RATE * t_linear.max(t_angular);
+            if need.is_nan() {
+                span_max
+            } else {
+                need
+            }
+        }
+    };
+    if need <= span_min {
+        return Some((make(a_tight, b_tight)?, false));
+    }
+    if need >= span_max {
+        return Some((make(a_min, b_max)?, need > span_max));
+    }
+    // Grow both sides by the same time; what one side lacks goes to the other.
+    let half = 0.5 * (need - span_min);
+    let (lo, hi) = (time(a_min)?, time(b_max)?);
+    let mut t_a = time(a_tight)? - half;
+    let mut t_b = time(b_tight)? + half;
+    if t_a < lo {
+        t_b += lo - t_a;
+        t_a = lo;
+    }
+    if t_b > hi {
+        t_a = (t_a - (t_b - hi)).max(lo);
+        t_b = hi;
+    }
+    // Last sample at or before t_a, first at or after t_b.
+    let a = last_at_or_before(samples, a_min, a_tight, t_a);
+    let b = first_at_or_after(samples, b_tight, b_max, t_b);
+    Some((make(a, b)?, false))
+}
+
+fn last_at_or_before(samples: &[StoredSample], lo: u32, hi: u32, t: f32) -> u32 {
+    let time = |j: u32| {
+        samples
+            .get(j as usize)
+            .map_or(f32::INFINITY, |s| s.sample.t)
+    };
+    let (mut lo, mut hi) = (lo, hi);
+    // Invariant: time(lo) <= t (or lo is the floor); answer in [lo, hi].
+    while lo < hi {
+        let mid = lo + (hi - lo).div_ceil(2);
+        if time(mid) <= t {
+            lo = mid;
+        } else {
+            hi = mid - 1;
+        }
+    }
+    lo
+}
+
+fn first_at_or_after(samples: &[StoredSample], lo: u32, hi: u32, t: f32) -> u32 {
+    let time = |j: u32| {
+        samples
+            .get(j as usize)
+            .map_or(f32::NEG_INFINITY, |s| s.sample.t)
+    };
+    let (mut lo, mut hi) = (lo, hi);
+    while lo < hi {
+        let mid = lo + (hi - lo) / 2;
+        if time(mid) >= t {
+            hi = mid;
+        } else {
+            lo = mid + 1;
+        }
+    }
+    hi
+}
+
+/// Share of the speed budget `(speed_ratio - 1) * peak` a window's correction may use.
+const WINDOW_BUDGET_SHARE: f32 = 0.75;
+/// Fraction of the window given to each smooth ramp of the weight's rate.
+const WINDOW_RAMP: f32 = 0.25;
+/// Peak of `d weight / d s`: the rate is a plateau of this height with C1 ramps.
+const WINDOW_PEAK_RATE: f32 = 1.0 / (1.0 - WINDOW_RAMP);
+
+/// Weight of the following frame's map at fraction `s` of the window: 0 and 1 at
+/// the ends with zero rate and zero rate change there, constant rate
+/// [`WINDOW_PEAK_RATE`] in the middle (lower peak speed than a minimum-jerk
+/// profile's 1.875 for the same window).
+fn window_weight(s: f32) -> f32 {
+    if !(s > 0.0) {
+        return 0.0;
+    }
+    if s >= 1.0 {
+        return 1.0;
+    }
+    // Integral of the ramp 3x^2 - 2x^3.
+    let ramp = |x: f32| x * x * x * (1.0 - 0.5 * x);
+    let (r, c) = (WINDOW_RAMP, WINDOW_PEAK_RATE);
+    if s < r {
+        c * r * ramp(s / r)
+    } else if s > 1.0 - r {
+        1.0 - c * r * ramp((1.0 - s) / r)
+    } else {
+        c * (0.5 * r + (s - r))
+    }
 }
 
 fn frame_between(
@@ -338,13 +586,6 @@ fn match_objects<const N: usize, const M: usize, const S: usize>(
     Ok(matched)
 }
 
-/// Minimum-jerk weight `10 s^3 - 15 s^4 + 6 s^5`: 0 and 1 at the ends with zero
-/// first and second derivative there.
-fn min_jerk(s: f32) -> f32 {
-    let s = s.clamp(0.0, 1.0);
-    s * s * s * (10.0 + s * (-15.0 + 6.0 * s))
-}
-
 /// A position in the program's time line for streaming: remembers the last sample
 /// interval so that calls with non-decreasing `t` cost O(1) each.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
@@ -383,13 +624,50 @@ impl<const N: usize, const M: usize, const S: usize> Adapted<'_, N, M, S> {
             .samples()
             .get(j)
             .ok_or(Error::SampleOutOfRange { index: j })?;
-        let pose = self.map_sample(stored)?;
+        let pose = self.map_sample(j, stored)?;
         Ok(Setpoint {
             t: stored.sample.t,
             pose,
             gripper: stored.sample.gripper,
             segment: stored.segment,
         })
+    }
+
+    /// How sample `j` is mapped. O(1).
+    pub fn mapping(&self, j: usize) -> Result<Mapping, Error> {
+        let stored = self
+            .program
+            .samples()
+            .get(j)
+            .ok_or(Error::SampleOutOfRange { index: j })?;
+        let corrupt = Error::CorruptProgram {
+            at: usize::from(stored.segment),
+        };
+        let j = u32::try_from(j).map_err(|_| corrupt)?;
+        Ok(
+            match self
+                .segment_maps
+                .get(usize::from(stored.segment))
+                .ok_or(corrupt)?
+            {
+                SegmentMap::Frame { before, after, .. } => {
+                    let inside = before.is_some_and(|w| j < w.b) || after.is_some_and(|w| j > w.a);
+                    if inside {
+                        Mapping::Blend
+                    } else {
+                        Mapping::Object
+                    }
+                }
+                SegmentMap::TwoFrame(_) => Mapping::Blend,
+                SegmentMap::Stretch(_) => {
+                    if stored.blend_frame != NO_FRAME && self.config.blend != BlendShape::Off {
+                        Mapping::Blend
+                    } else {
+                        Mapping::Transfer
+                    }
+                }
+            },
+        )
     }
 
     fn frame_map(&self, frame: u8) -> Result<&PoseMap, Error> {
@@ -400,7 +678,14 @@ impl<const N: usize, const M: usize, const S: usize> Adapted<'_, N, M, S> {
             })
     }
 
-    fn map_sample(&self, stored: &StoredSample) -> Result<Pose, Error> {
+    fn between(&self, window: &Window, stored: &StoredSample) -> Result<Pose, Error> {
+        let demo = &stored.sample.pose;
+        let a = self.frame_map(window.from)?.apply(demo)?;
+        let b = self.frame_map(window.to)?.apply(demo)?;
+        Ok(interpolate(&a, &b, window.weight(stored.sample.t)))
+    }
+
+    fn map_sample(&self, j: usize, stored: &StoredSample) -> Result<Pose, Error> {
         let demo = &stored.sample.pose;
         let corrupt = Error::CorruptProgram {
             at: usize::from(stored.segment),
@@ -410,13 +695,20 @@ impl<const N: usize, const M: usize, const S: usize> Adapted<'_, N, M, S> {
             .get(usize::from(stored.segment))
             .ok_or(corrupt)?;
         let transfer = match map {
-            SegmentMap::Frame(frame) => return self.frame_map(*frame)?.apply(demo),
-            SegmentMap::Stretch(map) => map.apply(demo)?,
-            SegmentMap::TwoFrame { from, to } => {
-                let a = self.frame_map(*from)?.apply(demo)?;
-                let b = self.frame_map(*to)?.apply(demo)?;
-                interpolate(&a, &b, min_jerk(stored.progress))
+            SegmentMap::Frame {
+                frame,
+                before,
+                after,
+            } => {
+                let j = u32::try_from(j).map_err(|_| corrupt)?;
+                return match (before, after) {
+                    (Some(w), _) if j < w.b => self.between(w, stored),
+                    (_, Some(w)) if j > w.a => self.between(w, stored),
+                    _ => self.frame_map(*frame)?.apply(demo),
+                };
             }
+            SegmentMap::Stretch(map) => map.apply(demo)?,
+            SegmentMap::TwoFrame(window) => self.between(window, stored)?,
         };
         if stored.blend_frame == NO_FRAME || self.config.blend == BlendShape::Off {
             return Ok(transfer);
@@ -563,15 +855,23 @@ mod tests {
     }
 
     #[test]
-    fn min_jerk_is_monotone_with_exact_ends() {
-        assert_eq!(min_jerk(0.0), 0.0);
-        assert_eq!(min_jerk(1.0), 1.0);
+    fn window_weight_is_monotone_continuous_with_exact_ends() {
+        assert_eq!(window_weight(0.0), 0.0);
+        assert_eq!(window_weight(1.0), 1.0);
+        assert_eq!(window_weight(f32::NAN), 0.0);
         let mut last = 0.0;
-        for k in 1..=100 {
-            let w = min_jerk(k as f32 / 100.0);
-            assert!(w >= last);
+        for k in 1..=1000 {
+            let s = k as f32 / 1000.0;
+            let w = window_weight(s);
+            assert!(w >= last, "not monotone at {s}");
+            // Never steeper than the plateau rate.
+            assert!(
+                w - last <= WINDOW_PEAK_RATE / 1000.0 + 1e-5,
+                "too steep at {s}"
+            );
             last = w;
         }
+        assert!((window_weight(0.5) - 0.5).abs() < 1e-6);
     }
 
     #[test]

@@ -1,0 +1,270 @@
+//! Between the host's f64 files and the core's f32 types: conversions, the program
+//! file (container around postcard), and one-line explanations of core errors that
+//! name the file, the line or field, and the fix.
+
+use std::path::Path;
+
+use teachonce_core::{
+    DemoSample, Error, Frame, Name, Pose, Program, SceneObject, SegmentKind, BYTES_PER_SAMPLE,
+};
+
+use crate::container;
+use crate::demo_csv::Demo;
+use crate::scene::{ObjectF64, PoseF64, SceneFile};
+
+/// Samples a host program holds (at 100 Hz: 163 s of demonstration).
+pub const MAX_SAMPLES: usize = 16_384;
+/// Frames a host program holds (the start and 15 objects).
+pub const MAX_FRAMES: usize = 16;
+/// Segments a host program holds.
+pub const MAX_SEGMENTS: usize = 128;
+/// The program type of the host tool.
+pub type HostProgram = Program<MAX_SAMPLES, MAX_FRAMES, MAX_SEGMENTS>;
+
+/// A one-line, user-facing error: what, where (file, line or field) and the fix.
+#[derive(Debug, thiserror::Error)]
+#[error("{0}")]
+pub struct CliError(pub String);
+
+impl CliError {
+    /// Wraps any displayable error (the file modules already say file, line and fix).
+    pub fn from_display(e: impl std::fmt::Display) -> Self {
+        CliError(e.to_string())
+    }
+}
+
+/// Result of a command.
+pub type CliResult<T> = Result<T, CliError>;
+
+/// f64 pose of a file to the core's f32 pose.
+pub fn pose_f32(p: &PoseF64) -> Pose {
+    Pose {
+        position: p.position.map(|v| v as f32),
+        orientation: p.orientation_wxyz.map(|v| v as f32),
+    }
+}
+
+/// The core's pose back to the file form.
+pub fn pose_f64(p: &Pose) -> PoseF64 {
+    PoseF64 {
+        position: p.position.map(f64::from),
+        orientation_wxyz: p.orientation.map(f64::from),
+    }
+}
+
+/// Demonstration rows as core samples (a missing gripper is 0).
+pub fn demo_samples(demo: &Demo) -> Vec<DemoSample> {
+    demo.rows
+        .iter()
+        .map(|r| DemoSample {
+            t: r.t as f32,
+            pose: Pose {
+                position: r.position.map(|v| v as f32),
+                orientation: r.orientation_wxyz.map(|v| v as f32),
+            },
+            gripper: r.gripper.unwrap_or(0.0) as f32,
+        })
+        .collect()
+}
+
+fn name(file: &Path, field: &str, text: &str) -> CliResult<Name> {
+    Name::try_from(text).map_err(|_| {
+        CliError(format!(
+            "{}: {field}: `{text}` is longer than 15 bytes; fix: use a shorter name",
+            file.display()
+        ))
+    })
+}
+
+/// Scene objects as core objects.
+pub fn scene_objects(file: &Path, scene: &SceneFile) -> CliResult<Vec<SceneObject>> {
+    scene
+        .objects
+        .iter()
+        .enumerate()
+        .map(|(i, o): (usize, &ObjectF64)| {
+            Ok(SceneObject {
+                name: name(file, &format!("objects[{i}].name"), &o.name)?,
+                kind: name(file, &format!("objects[{i}].kind"), &o.kind)?,
+                pose: pose_f32(&o.pose),
+                radius: o.radius as f32,
+                d_max: o.d_max.map(|v| v as f32),
+                d_blend: o.d_blend.map(|v| v as f32),
+            })
+        })
+        .collect()
+}
+
+/// A boxed empty host program (about 0.8 MB: kept off the stack).
+pub fn empty_program() -> Box<HostProgram> {
+    Box::new(HostProgram::new())
+}
+
+/// Serialises a program into the file container.
+pub fn program_bytes(program: &HostProgram) -> CliResult<Vec<u8>> {
+    let payload = postcard::to_stdvec(program)
+        .map_err(|e| CliError(format!("cannot encode the program: {e}")))?;
+    Ok(container::encode(&payload))
+}
+
+/// Reads, checks (container, postcard, invariants) and returns a program file.
+pub fn load_program(path: &Path) -> CliResult<Box<HostProgram>> {
+    let payload = container::read_program_bytes(path).map_err(CliError::from_display)?;
+    let program: HostProgram = postcard::from_bytes(&payload).map_err(|e| {
+        CliError(format!(
+            "{}: the program does not decode ({e}); fix: re-run `teachonce learn` with this version of teachonce",
+            path.display()
+        ))
+    })?;
+    let program = Box::new(program);
+    program.validate().map_err(|e| {
+        CliError(format!(
+            "{}: the program is inconsistent ({e}); fix: re-run `teachonce learn`",
+            path.display()
+        ))
+    })?;
+    Ok(program)
+}
+
+/// A short human name of frame `i` of a program.
+pub fn frame_label(frames: &[Frame], i: usize) -> String {
+    match frames.get(i) {
+        Some(f) if i == 0 => format!("f_0 (start, {})", f.name),
+        Some(f) => format!("f_{i} ({} `{}`)", f.kind, f.name),
+        None => format!("f_{i}"),
+    }
+}
+
+/// The kind of a segment in words.
+pub fn segment_label(frames: &[Frame], kind: &SegmentKind) -> String {
+    match kind {
+        SegmentKind::Object { frame } => {
+            format!("object {}", frame_label(frames, usize::from(*frame)))
+        }
+        SegmentKind::Transfer { from, to } => format!(
+            "transfer {} -> {}",
+            frame_label(frames, usize::from(*from)),
+            frame_label(frames, usize::from(*to))
+        ),
+    }
+}
+
+/// Explains a core error raised while learning from `demo_path` + `scene_path`.
+pub fn explain_learn(
+    err: Error,
+    demo_path: &Path,
+    demo: &Demo,
+    scene_path: &Path,
+    scene: &SceneFile,
+) -> CliError {
+    let d = demo_path.display();
+    let s = scene_path.display();
+    let line = |j: usize| demo.rows.get(j).map_or(0, |r| r.line);
+    let object = |frame: usize| {
+        frame
+            .checked_sub(1)
+            .and_then(|k| scene.objects.get(k))
+            .map_or_else(
+                || "the start (first sample)".to_string(),
+                |o| format!("objects[{}] `{}`", frame - 1, o.name),
+            )
+    };
+    CliError(match err {
+        Error::TooManySamples { capacity } => format!(
+            "{d}: {} samples exceed the program capacity of {capacity}; fix: downsample the recording (e.g. keep every second row)",
+            demo.rows.len()
+        ),
+        Error::TooManyFrames { capacity } => format!(
+            "{s}: {} objects exceed the capacity of {} objects; fix: remove objects the task does not use",
+            scene.objects.len(),
+            capacity.saturating_sub(1)
+        ),
+        Error::TooManySegments { capacity } => format!(
+            "{d}: the demonstration splits into more than {capacity} segments; fix: smooth the recording or set a larger --d-max"
+        ),
+        Error::TimeNotIncreasing { sample } => format!(
+            "{d}:{}: time is not after the previous sample's once stored as 32-bit float; fix: samples must be at least ~1 us apart",
+            line(sample)
+        ),
+        Error::BadTime { sample } | Error::BadToolValue { sample } => {
+            format!("{d}:{}: value is not finite; fix: repair the row", line(sample))
+        }
+        Error::BadSamplePose { sample, .. } => format!(
+            "{d}:{}: pose is not finite or the quaternion is not unit once stored as 32-bit float; fix: normalise the quaternion",
+            line(sample)
+        ),
+        Error::BadObjectPose { object: k, .. } => format!(
+            "{s}: objects[{k}].orientation_wxyz: not a unit quaternion once stored as 32-bit float; fix: normalise it"
+        ),
+        Error::CoincidentFrames { a, b } => format!(
+            "{s}: {} and {} are at the same position; fix: give every object its own position (the start is the demonstration's first sample)",
+            object(a),
+            object(b)
+        ),
+        Error::BadThreshold { frame } => format!(
+            "{s}: {}: radius, d_max or d_blend is negative, or d_blend < d_max; fix: check the values (metres)",
+            object(frame)
+        ),
+        Error::ZeroThreshold { frame } => format!(
+            "{s}: {}: d_max comes out as 0 (all radii are 0); fix: give objects a `radius` or pass --d-max",
+            object(frame)
+        ),
+        Error::BadDistance { sample, frame } => format!(
+            "{d}:{}: the distance to {} is not finite; fix: check the row",
+            line(sample),
+            object(frame)
+        ),
+        other => format!("{d}: cannot learn: {other}"),
+    })
+}
+
+/// Explains a core error raised while adapting `program` to the scene in `scene_path`.
+pub fn explain_adapt(
+    err: Error,
+    program: &HostProgram,
+    scene_path: &Path,
+    scene: &SceneFile,
+) -> CliError {
+    let s = scene_path.display();
+    let frames = program.frames();
+    CliError(match err {
+        Error::MissingObject { frame } => {
+            let f = frames.get(frame);
+            format!(
+                "{s}: objects: no object of kind `{}` for {}; fix: add an object with \"kind\": \"{}\" (and \"name\": \"{}\" to match by name)",
+                f.map_or("?", |f| f.kind.as_str()),
+                frame_label(frames, frame),
+                f.map_or("?", |f| f.kind.as_str()),
+                f.map_or("?", |f| f.name.as_str()),
+            )
+        }
+        Error::UnknownObjectKind { object } => {
+            let mut kinds: Vec<&str> = frames.iter().skip(1).map(|f| f.kind.as_str()).collect();
+            kinds.sort_unstable();
+            kinds.dedup();
+            format!(
+                "{s}: objects[{object}].kind: `{}` is not a kind this program uses ({}); fix: remove the object or correct its kind",
+                scene.objects.get(object).map_or("?", |o| o.kind.as_str()),
+                kinds.join(", ")
+            )
+        }
+        Error::BadObjectPose { object, .. } => format!(
+            "{s}: objects[{object}].orientation_wxyz: not a unit quaternion once stored as 32-bit float; fix: normalise it"
+        ),
+        Error::BadStartPose { .. } => format!(
+            "{s}: start.orientation_wxyz: not a unit quaternion once stored as 32-bit float; fix: normalise it"
+        ),
+        Error::CoincidentFrames { a, b } => format!(
+            "{s}: {} and {} are at the same position, so the transfer between them has no direction; fix: move one of them",
+            frame_label(frames, a),
+            frame_label(frames, b)
+        ),
+        Error::BadRate => "--rate: must be a positive number of Hz; fix: e.g. --rate 1000".to_string(),
+        other => format!("{s}: cannot adapt: {other}"),
+    })
+}
+
+/// Bytes of RAM the stored samples of `program` take in the core.
+pub fn sample_bytes(program: &HostProgram) -> usize {
+    program.samples().len() * BYTES_PER_SAMPLE
+}

@@ -1,0 +1,368 @@
+//! Program file container around the postcard-encoded program.
+//!
+//! ```text
+//! offset  size  field
+//!      0     8  magic b"TEACHONC"
+//!      8     2  format version, u16 LE (= FORMAT_VERSION)
+//!     10     2  flags, u16 LE (= 0; none defined yet)
+//!     12     4  payload length N, u32 LE
+//!     16     N  payload (postcard bytes)
+//!   16+N     4  CRC-32/IEEE, u32 LE, over bytes 0 .. 16+N
+//! ```
+//!
+//! The magic tells a program from a stray file, the version lets a future
+//! layout be refused clearly, the length catches truncation and appended
+//! bytes, and the CRC catches corruption, so postcard never sees damaged
+//! bytes (it would either fail with an obscure message or, worse, decode
+//! garbage into a valid-looking program).
+
+use std::io;
+use std::path::Path;
+
+use crate::atomic::write_atomic;
+
+/// First 8 bytes of every program file.
+pub const MAGIC: [u8; 8] = *b"TEACHONC";
+/// The only layout this build reads and writes.
+pub const FORMAT_VERSION: u16 = 1;
+/// Magic, version, flags and length.
+pub const HEADER_LEN: usize = 16;
+/// The trailing CRC.
+pub const CRC_LEN: usize = 4;
+
+/// Why bytes are not a valid program container. Display is one line,
+/// `what is wrong; fix: what to do` (the file name is added by
+/// [`ProgramFileError`]).
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+pub enum ContainerError {
+    #[error("file is {len} bytes, shorter than the {} bytes of header and checksum; fix: the file is truncated, re-run `teachonce learn` or copy the file again", HEADER_LEN + CRC_LEN)]
+    TooShort { len: usize },
+    #[error("not a teachonce program (bad magic); fix: pass a file written by `teachonce learn`")]
+    BadMagic,
+    #[error("program format version {found} is not supported (this teachonce reads version {supported}); fix: use the teachonce release that wrote the file, or re-run `teachonce learn` with this one")]
+    UnsupportedVersion { found: u16, supported: u16 },
+    #[error("file is truncated: the header announces {expected} bytes but the file has {found}; fix: re-run learn or copy the file again")]
+    Truncated { expected: u64, found: u64 },
+    #[error("checksum mismatch (stored {stored:#010x}, computed {computed:#010x}): the file is corrupted; fix: re-run learn or copy the file again")]
+    CrcMismatch { stored: u32, computed: u32 },
+    #[error("{extra} unexpected byte{} after the checksum (the file was appended to or concatenated); fix: re-run learn or copy the file again", if *.extra == 1 { "" } else { "s" })]
+    TrailingBytes { extra: u64 },
+    #[error("unknown flags {flags:#06x} (this teachonce knows none); fix: use the teachonce release that wrote the file, or re-run `teachonce learn` with this one")]
+    UnsupportedFlags { flags: u16 },
+}
+
+/// Wraps `payload` in the container.
+///
+/// A payload over `u32::MAX` bytes cannot be described by the length field;
+/// it is written with a saturated length, which [`decode`] then refuses, so
+/// such a file is never mistaken for a valid one. (Programs are a few KiB.)
+pub fn encode(payload: &[u8]) -> Vec<u8> {
+    let len = u32::try_from(payload.len()).unwrap_or(u32::MAX);
+    let mut out = Vec::with_capacity(HEADER_LEN + payload.len() + CRC_LEN);
+    out.extend_from_slice(&MAGIC);
+    out.extend_from_slice(&FORMAT_VERSION.to_le_bytes());
+    out.extend_from_slice(&0u16.to_le_bytes());
+    out.extend_from_slice(&len.to_le_bytes());
+    out.extend_from_slice(payload);
+    let crc = crc32fast::hash(&out);
+    out.extend_from_slice(&crc.to_le_bytes());
+    out
+}
+
+/// Checks the container and returns the payload.
+///
+/// Checks run in an order that gives the most useful message: magic (is it
+/// ours at all), version (a newer file says so instead of "corrupt"),
+/// length, CRC, and flags last so a flipped flag bit reads as corruption.
+pub fn decode(bytes: &[u8]) -> Result<&[u8], ContainerError> {
+    let prefix = bytes.get(..MAGIC.len()).unwrap_or(bytes);
+    if prefix != &MAGIC[..prefix.len()] {
+        return Err(ContainerError::BadMagic);
+    }
+    let (Some(header), Some(_)) = (bytes.get(..HEADER_LEN), bytes.get(..HEADER_LEN + CRC_LEN))
+    else {
+        return Err(ContainerError::TooShort { len: bytes.len() });
+    };
+    let u16_at = |i: usize| u16::from_le_bytes([header[i], header[i + 1]]);
+    let version = u16_at(8);
+    let flags = u16_at(10);
+    let payload_len = u32::from_le_bytes([header[12], header[13], header[14], header[15]]);
+
+    if version != FORMAT_VERSION {
+        return Err(ContainerError::UnsupportedVersion {
+            found: version,
+            supported: FORMAT_VERSION,
+        });
+    }
+
+    // u64 so the sum cannot overflow on any target.
+    let expected = (HEADER_LEN + CRC_LEN) as u64 + u64::from(payload_len);
+    let found = bytes.len() as u64;
+    if found < expected {
+        return Err(ContainerError::Truncated { expected, found });
+    }
+    if found > expected {
+        return Err(ContainerError::TrailingBytes {
+            extra: found - expected,
+        });
+    }
+
+    // Lengths now agree, so the split is in range.
+    let (body, crc_bytes) = bytes.split_at(bytes.len() - CRC_LEN);
+    let mut stored = [0u8; CRC_LEN];
+    stored.copy_from_slice(crc_bytes);
+    let stored = u32::from_le_bytes(stored);
+    let computed = crc32fast::hash(body);
+    if stored != computed {
+        return Err(ContainerError::CrcMismatch { stored, computed });
+    }
+
+    if flags != 0 {
+        return Err(ContainerError::UnsupportedFlags { flags });
+    }
+    Ok(body.get(HEADER_LEN..).unwrap_or_default())
+}
+
+/// A program file that cannot be used. Display is one line naming the file.
+#[derive(Debug, thiserror::Error)]
+pub enum ProgramFileError {
+    #[error("{file}: cannot read: {cause}; fix: check the path and the permissions")]
+    Unreadable { file: String, cause: io::Error },
+    #[error("{file}: {error}")]
+    Invalid { file: String, error: ContainerError },
+}
+
+/// Reads a program file and returns its payload.
+pub fn read_program_bytes(path: &Path) -> Result<Vec<u8>, ProgramFileError> {
+    let file = || path.display().to_string();
+    let bytes = std::fs::read(path).map_err(|cause| ProgramFileError::Unreadable {
+        file: file(),
+        cause,
+    })?;
+    decode(&bytes)
+        .map(<[u8]>::to_vec)
+        .map_err(|error| ProgramFileError::Invalid {
+            file: file(),
+            error,
+        })
+}
+
+/// Writes `payload` as a program file, atomically.
+pub fn write_program_bytes(path: &Path, payload: &[u8]) -> io::Result<()> {
+    write_atomic(path, &encode(payload))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const PAYLOAD: &[u8] = b"\x01\x02postcard bytes\x00\xff";
+
+    #[test]
+    fn layout_is_as_documented() {
+        let b = encode(PAYLOAD);
+        assert_eq!(b.len(), 16 + PAYLOAD.len() + 4);
+        assert_eq!(&b[..8], b"TEACHONC");
+        assert_eq!(&b[8..10], &[1, 0]);
+        assert_eq!(&b[10..12], &[0, 0]);
+        assert_eq!(&b[12..16], &(PAYLOAD.len() as u32).to_le_bytes());
+        assert_eq!(&b[16..16 + PAYLOAD.len()], PAYLOAD);
+        let crc = crc32fast::hash(&b[..b.len() - 4]);
+        assert_eq!(&b[b.len() - 4..], &crc.to_le_bytes());
+        // CRC-32/IEEE check value, to pin the algorithm.
+        assert_eq!(crc32fast::hash(b"123456789"), 0xcbf4_3926);
+    }
+
+    #[test]
+    fn round_trip_including_empty_payload() {
+        assert_eq!(decode(&encode(PAYLOAD)).unwrap(), PAYLOAD);
+        assert_eq!(decode(&encode(b"")).unwrap(), b"");
+        let big: Vec<u8> = (0..100_000u32).map(|i| (i * 7) as u8).collect();
+        assert_eq!(decode(&encode(&big)).unwrap(), &big[..]);
+    }
+
+    #[test]
+    fn every_truncation_is_refused() {
+        let b = encode(PAYLOAD);
+        for n in 0..b.len() {
+            let e = decode(&b[..n]).unwrap_err();
+            match n {
+                0..=19 => assert_eq!(e, ContainerError::TooShort { len: n }, "len {n}"),
+                _ => assert_eq!(
+                    e,
+                    ContainerError::Truncated {
+                        expected: b.len() as u64,
+                        found: n as u64
+                    },
+                    "len {n}"
+                ),
+            }
+        }
+    }
+
+    #[test]
+    fn every_bit_flip_is_refused() {
+        let b = encode(PAYLOAD);
+        for byte in 0..b.len() {
+            for bit in 0..8 {
+                let mut c = b.clone();
+                c[byte] ^= 1 << bit;
+                let e = decode(&c).unwrap_err();
+                let ok = match byte {
+                    0..=7 => e == ContainerError::BadMagic,
+                    8..=9 => matches!(e, ContainerError::UnsupportedVersion { .. }),
+                    12..=15 => matches!(
+                        e,
+                        ContainerError::Truncated { .. } | ContainerError::TrailingBytes { .. }
+                    ),
+                    // Flags, payload and the CRC itself.
+                    _ => matches!(e, ContainerError::CrcMismatch { .. }),
+                };
+                assert!(ok, "byte {byte} bit {bit}: {e:?}");
+            }
+        }
+    }
+
+    #[test]
+    fn trailing_bytes_are_refused() {
+        let mut b = encode(PAYLOAD);
+        b.push(0);
+        assert_eq!(decode(&b), Err(ContainerError::TrailingBytes { extra: 1 }));
+        let twice = [encode(PAYLOAD), encode(PAYLOAD)].concat();
+        let e = decode(&twice).unwrap_err();
+        assert_eq!(
+            e,
+            ContainerError::TrailingBytes {
+                extra: encode(PAYLOAD).len() as u64
+            }
+        );
+        assert!(e.to_string().contains("concatenated"), "{e}");
+    }
+
+    #[test]
+    fn foreign_files_are_refused_as_bad_magic() {
+        let foreign: [&[u8]; 6] = [
+            b"\x89PNG\r\n\x1a\n\0\0\0\rIHDR\0\0\0\0\0\0\0\0",
+            b"t,x,y,z,qw,qx,qy,qz\n0,0,0,0,1,0,0,0\n",
+            b"{\"objects\": []}",
+            b"\x7fELF",
+            b"TEACH", // a prefix of the magic is just short...
+            b"teachonc________________",
+        ];
+        for f in &foreign[..4] {
+            assert_eq!(decode(f), Err(ContainerError::BadMagic));
+        }
+        assert_eq!(decode(foreign[4]), Err(ContainerError::TooShort { len: 5 }));
+        assert_eq!(decode(foreign[5]), Err(ContainerError::BadMagic));
+        assert_eq!(decode(b""), Err(ContainerError::TooShort { len: 0 }));
+    }
+
+    #[test]
+    fn future_version_and_unknown_flags_with_valid_crc() {
+        let reseal = |mut b: Vec<u8>| {
+            let n = b.len() - 4;
+            let crc = crc32fast::hash(&b[..n]);
+            b[n..].copy_from_slice(&crc.to_le_bytes());
+            b
+        };
+        let mut b = encode(PAYLOAD);
+        b[8] = 2;
+        let e = decode(&reseal(b)).unwrap_err();
+        assert_eq!(
+            e,
+            ContainerError::UnsupportedVersion {
+                found: 2,
+                supported: 1
+            }
+        );
+        assert!(e
+            .to_string()
+            .contains("version 2 is not supported (this teachonce reads version 1)"));
+
+        let mut b = encode(PAYLOAD);
+        b[10] = 0x01;
+        b[11] = 0x80;
+        let e = decode(&reseal(b)).unwrap_err();
+        assert_eq!(e, ContainerError::UnsupportedFlags { flags: 0x8001 });
+        assert!(e.to_string().starts_with("unknown flags 0x8001"), "{e}");
+    }
+
+    #[test]
+    fn messages_are_one_line_with_a_fix() {
+        let all = [
+            ContainerError::TooShort { len: 3 },
+            ContainerError::BadMagic,
+            ContainerError::UnsupportedVersion {
+                found: 9,
+                supported: 1,
+            },
+            ContainerError::Truncated {
+                expected: 40,
+                found: 30,
+            },
+            ContainerError::CrcMismatch {
+                stored: 0xdead_beef,
+                computed: 0x0000_0001,
+            },
+            ContainerError::TrailingBytes { extra: 2 },
+            ContainerError::UnsupportedFlags { flags: 1 },
+        ];
+        for e in all {
+            let m = e.to_string();
+            assert!(!m.contains('\n') && m.contains("; fix: "), "{m}");
+        }
+        assert_eq!(
+            ContainerError::BadMagic.to_string(),
+            "not a teachonce program (bad magic); fix: pass a file written by `teachonce learn`"
+        );
+        assert_eq!(
+            ContainerError::CrcMismatch {
+                stored: 0xdead_beef,
+                computed: 1
+            }
+            .to_string(),
+            "checksum mismatch (stored 0xdeadbeef, computed 0x00000001): the file is corrupted; fix: re-run learn or copy the file again"
+        );
+        assert!(ContainerError::Truncated {
+            expected: 40,
+            found: 30
+        }
+        .to_string()
+        .contains(
+            "announces 40 bytes but the file has 30; fix: re-run learn or copy the file again"
+        ));
+    }
+
+    #[test]
+    fn program_file_read_write_and_errors_name_the_file() {
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("prog.bin");
+        write_program_bytes(&p, PAYLOAD).unwrap();
+        assert_eq!(read_program_bytes(&p).unwrap(), PAYLOAD);
+
+        std::fs::write(&p, b"t,x,y,z\n").unwrap();
+        let e = read_program_bytes(&p).unwrap_err();
+        assert!(matches!(
+            e,
+            ProgramFileError::Invalid {
+                error: ContainerError::BadMagic,
+                ..
+            }
+        ));
+        assert_eq!(
+            e.to_string(),
+            format!(
+                "{}: not a teachonce program (bad magic); fix: pass a file written by `teachonce learn`",
+                p.display()
+            )
+        );
+
+        let e = read_program_bytes(&dir.path().join("missing.bin")).unwrap_err();
+        assert!(matches!(e, ProgramFileError::Unreadable { .. }));
+        let m = e.to_string();
+        assert!(
+            m.contains("missing.bin: cannot read:") && m.contains("; fix: "),
+            "{m}"
+        );
+    }
+}

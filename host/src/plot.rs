@@ -1,0 +1,200 @@
+//! `teachonce plot`: demonstration and reproductions in a top and a side view,
+//! segments coloured object / transfer / blend as in the paper's Fig. 1, frames
+//! and hulls drawn.
+
+use std::path::{Path, PathBuf};
+
+use nalgebra::{Point3, Vector3};
+use teachonce_core::{
+    transfer_frame, AdaptConfig, BlendShape, Frame, Mapping, Pose, SegmentKind, TransferModel,
+    NO_FRAME,
+};
+
+use crate::atomic::write_atomic;
+use crate::bridge::{load_program, CliError, CliResult, HostProgram};
+use crate::commands::{adapt_to, read_new_scene, setpoints};
+use crate::svg::{FrameGlyph, LineStyle, Plot, SegmentClass, Series};
+
+fn rotation_columns(pose: &Pose) -> [[f64; 3]; 3] {
+    let r = pose
+        .try_rotation()
+        .map(|q| q.to_rotation_matrix())
+        .unwrap_or_default();
+    let m = r.matrix();
+    [0, 1, 2].map(|c| [0, 1, 2].map(|row| f64::from(m[(row, c)])))
+}
+
+/// A demonstrated frame with its hull, or (`moved`) a frame of a new scene, labelled
+/// `f_i'` and without hull so that the picture stays readable.
+fn frame_glyph(f: &Frame, index: usize, style: LineStyle, moved: bool) -> FrameGlyph {
+    FrameGlyph {
+        label: if moved {
+            format!("f{index}'")
+        } else {
+            format!("f{index} {}", f.name)
+        },
+        origin: f.pose.position.map(f64::from),
+        rotation: rotation_columns(&f.pose),
+        radius: (!moved && f.d_max > 0.0).then_some(f64::from(f.d_max)),
+        style,
+    }
+}
+
+/// The demonstration's transfer frames, drawn as in Fig. 1.
+fn transfer_glyphs(program: &HostProgram) -> Vec<FrameGlyph> {
+    let frames = program.frames();
+    let up = Vector3::from(program.up());
+    program
+        .segments()
+        .iter()
+        .enumerate()
+        .filter_map(|(k, s)| {
+            let SegmentKind::Transfer { from, to } = s.kind else {
+                return None;
+            };
+            let (p, q) = (frames.get(usize::from(from))?, frames.get(usize::from(to))?);
+            let v = transfer_frame(
+                &p.pose.point(),
+                p.d_max,
+                &q.pose.point(),
+                q.d_max,
+                &up,
+                &p.pose.try_rotation().ok()?,
+            )?;
+            let pose = Pose::from_parts(&Point3::from(v.origin.coords), &v.rotation);
+            Some(FrameGlyph {
+                label: format!("V{k}"),
+                origin: pose.position.map(f64::from),
+                rotation: rotation_columns(&pose),
+                radius: None,
+                style: LineStyle::Demonstration,
+            })
+        })
+        .collect()
+}
+
+fn class_of(mapping: Mapping) -> SegmentClass {
+    match mapping {
+        Mapping::Object => SegmentClass::Object,
+        Mapping::Transfer => SegmentClass::Transfer,
+        Mapping::Blend => SegmentClass::Blend,
+    }
+}
+
+/// The class of each sample of the demonstration as `config` would treat it
+/// (blend bands only where the config blends).
+fn demo_classes(program: &HostProgram, config: &AdaptConfig) -> Vec<SegmentClass> {
+    program
+        .samples()
+        .iter()
+        .map(|s| {
+            match program
+                .segments()
+                .get(usize::from(s.segment))
+                .map(|g| g.kind)
+            {
+                Some(SegmentKind::Transfer { .. })
+                    if s.blend_frame != NO_FRAME
+                        && config.blend != BlendShape::Off
+                        && config.transfer == TransferModel::Stretch =>
+                {
+                    SegmentClass::Blend
+                }
+                Some(SegmentKind::Transfer { .. }) => SegmentClass::Transfer,
+                _ => SegmentClass::Object,
+            }
+        })
+        .collect()
+}
+
+/// Builds the plot of `program` and its reproductions in `scenes`.
+pub fn build_plot(
+    program_path: &Path,
+    program: &HostProgram,
+    scenes: &[PathBuf],
+    config: &AdaptConfig,
+) -> CliResult<Plot> {
+    let mut series = vec![Series {
+        label: "demonstration".to_string(),
+        points: program
+            .samples()
+            .iter()
+            .map(|s| s.sample.pose.position.map(f64::from))
+            .collect(),
+        classes: demo_classes(program, config),
+        style: LineStyle::Demonstration,
+    }];
+    let mut frames: Vec<FrameGlyph> = program
+        .frames()
+        .iter()
+        .enumerate()
+        .map(|(i, f)| frame_glyph(f, i, LineStyle::Demonstration, false))
+        .collect();
+    frames.extend(transfer_glyphs(program));
+    for (index, path) in scenes.iter().enumerate() {
+        let scene = read_new_scene(path, program)?;
+        let adapted = adapt_to(program, &scene, config)?;
+        let points = setpoints(&adapted, None)
+            .map_err(|e| CliError(format!("{}: cannot adapt: {e}", path.display())))?
+            .iter()
+            .map(|s| s.pose.position.map(f64::from))
+            .collect();
+        let label = path.file_stem().map_or_else(
+            || path.display().to_string(),
+            |s| s.to_string_lossy().into_owned(),
+        );
+        let classes = (0..adapted.len())
+            .map(|j| adapted.mapping(j).map_or(SegmentClass::Object, class_of))
+            .collect();
+        series.push(Series {
+            label,
+            points,
+            classes,
+            style: LineStyle::Reproduction(index),
+        });
+        // The new frames: f_0 is the new start, objects as matched by kind and name.
+        for (i, f) in program.frames().iter().enumerate() {
+            let pose = if i == 0 {
+                Some(scene.start)
+            } else {
+                scene
+                    .objects
+                    .iter()
+                    .find(|o| o.kind == f.kind && o.name == f.name)
+                    .or_else(|| scene.objects.iter().find(|o| o.kind == f.kind))
+                    .map(|o| o.pose)
+            };
+            if let Some(pose) = pose {
+                if !pose.bits_eq(&f.pose) {
+                    let moved = Frame { pose, ..f.clone() };
+                    frames.push(frame_glyph(&moved, i, LineStyle::Reproduction(index), true));
+                }
+            }
+        }
+    }
+    Ok(Plot {
+        title: format!("{}: demonstration (solid) and reproductions (dashed); green = mapped by two frames or blended", program_path.display()),
+        series,
+        frames,
+    })
+}
+
+/// `teachonce plot`.
+pub fn plot_command(
+    program_path: &Path,
+    scenes: &[PathBuf],
+    out: &Path,
+    config: &AdaptConfig,
+) -> CliResult<()> {
+    let program = load_program(program_path)?;
+    let plot = build_plot(program_path, &program, scenes, config)?;
+    let svg = crate::svg::render(&plot);
+    write_atomic(out, svg.as_bytes()).map_err(|e| {
+        CliError(format!(
+            "{}: cannot write: {e}; fix: check the directory",
+            out.display()
+        ))
+    })?;
+    println!("wrote {}: top and side view, {} trajectories; red = object segments, blue = transfer, green = blend band", out.display(), plot.series.len());
+    Ok(())
+}

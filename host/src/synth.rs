@@ -1,0 +1,914 @@
+//! Deterministic synthetic pick-and-place demonstration.
+//!
+//! [`PickPlace`] produces a realistic kinesthetic-teaching recording of a
+//! person guiding a robot arm (with a parallel gripper) through one
+//! pick-and-place: approach a cube on the table, grasp it, lift it, carry it
+//! along a curled path to a pad, put it down, release it and return to the
+//! start pose. It is used by `teachonce demo` (the quickstart) and by tests.
+//!
+//! Conventions: world = robot base frame, z up, metres, seconds, unit
+//! quaternions scalar first `(w, x, y, z)`. The tool z axis points out of the
+//! gripper, i.e. straight down while grasping from above.
+//!
+//! Every leg between two via points follows a minimum-jerk time profile
+//! `10s^3 - 15s^4 + 6s^5`; orientation is slerped with the same profile, the
+//! gripper channel ramps with it during the grasp/release dwells. Human-like
+//! variation is derived from [`PickPlace::seed`] only (via-point jitter of
+//! ±5 mm, leg-duration jitter of ±10 %, sub-millimetre smooth tremor), so
+//! the same seed always gives bit-identical output.
+
+use crate::demo_csv::{Demo, DemoRow, QuaternionOrder};
+use crate::scene::{ObjectF64, PoseF64, SceneFile};
+
+/// Gripper opening (finger distance, metres) while open.
+pub const GRIPPER_OPEN: f64 = 0.08;
+/// Gripper opening (metres) while holding the cube.
+pub const GRIPPER_CLOSED: f64 = 0.05;
+/// Height of the pre-grasp / pre-place / lift poses above grasp and place.
+pub const HOVER_HEIGHT: f64 = 0.12;
+/// Tool centre point height above the cube centre when grasping.
+pub const GRASP_ABOVE_CUBE: f64 = 0.005;
+/// Tool centre point height above the pad origin when releasing the cube
+/// (pad top at +0.005, cube centre then at +0.03, plus grasp offset and
+/// 5 mm clearance).
+pub const PLACE_ABOVE_PAD: f64 = 0.04;
+/// Nominal lateral bulge of the curled transfer out of the straight line.
+pub const CURL_BULGE: f64 = 0.08;
+
+const CUBE_POSITION: [f64; 3] = [0.50, -0.20, 0.025];
+const CUBE_YAW_DEG: f64 = 20.0;
+const PAD_POSITION: [f64; 3] = [0.45, 0.25, 0.005];
+const PAD_YAW_DEG: f64 = -30.0;
+const START_POSITION: [f64; 3] = [0.30, 0.0, 0.45];
+
+/// Generator of the synthetic two-object pick-and-place demonstration.
+#[derive(Debug, Clone, PartialEq)]
+pub struct PickPlace {
+    /// Seed of all human-like variation (jitter, durations, tremor).
+    pub seed: u64,
+    /// Sample rate of the recording in Hz (must be finite and > 0).
+    pub rate_hz: f64,
+    /// Scale of the human-like variation: 1.0 = nominal, 0.0 = an ideal,
+    /// jitter- and tremor-free demonstration.
+    pub variation: f64,
+}
+
+impl Default for PickPlace {
+    fn default() -> Self {
+        Self {
+            seed: 1,
+            rate_hz: 100.0,
+            variation: 1.0,
+        }
+    }
+}
+
+impl PickPlace {
+    /// The scene of the demonstration: start pose (tool pointing down) and the
+    /// objects `cube` and `pad`. Independent of the seed.
+    pub fn scene(&self) -> SceneFile {
+        SceneFile {
+            start: Some(tool_pose(START_POSITION, 0.0)),
+            objects: vec![
+                object(
+                    "cube",
+                    "cube",
+                    0.025,
+                    CUBE_POSITION,
+                    CUBE_YAW_DEG.to_radians(),
+                ),
+                object("pad", "pad", 0.05, PAD_POSITION, PAD_YAW_DEG.to_radians()),
+            ],
+        }
+    }
+
+    /// Nominal grasp point (tool centre point while closing the gripper).
+    pub fn grasp_point(&self) -> [f64; 3] {
+        add(CUBE_POSITION, [0.0, 0.0, GRASP_ABOVE_CUBE])
+    }
+
+    /// Nominal place point (tool centre point while opening the gripper).
+    pub fn place_point(&self) -> [f64; 3] {
+        add(PAD_POSITION, [0.0, 0.0, PLACE_ABOVE_PAD])
+    }
+
+    /// Named new situations for the quickstart:
+    /// `moved`, `cube-turned`, `swapped-sides`, `robot-moved`.
+    pub fn new_scenes(&self) -> Vec<(String, SceneFile)> {
+        let cube_yaw = CUBE_YAW_DEG.to_radians();
+        let pad_yaw = PAD_YAW_DEG.to_radians();
+        let base = |cube_p: [f64; 3], cube_y: f64, pad_p: [f64; 3], pad_y: f64| SceneFile {
+            start: Some(tool_pose(START_POSITION, 0.0)),
+            objects: vec![
+                object("cube", "cube", 0.025, cube_p, cube_y),
+                object("pad", "pad", 0.05, pad_p, pad_y),
+            ],
+        };
+
+        let moved = base(
+            add(CUBE_POSITION, [0.04, -0.03, 0.0]),
+            cube_yaw,
+            add(PAD_POSITION, [-0.03, 0.04, 0.0]),
+            pad_yaw,
+        );
+        // Only the cube's yaw about its own vertical axis changes (+1 rad).
+        let mut cube_turned = self.scene();
+        cube_turned.objects[0].pose.orientation_wxyz =
+            quat_mul(yaw_quat(1.0), cube_turned.objects[0].pose.orientation_wxyz);
+        let swapped = base(
+            [0.45, 0.22, 0.025],
+            (-40.0f64).to_radians(),
+            [0.52, -0.18, 0.005],
+            60.0f64.to_radians(),
+        );
+        let mut robot_moved = self.scene();
+        robot_moved.start = Some(tool_pose([0.25, 0.12, 0.40], 0.5));
+
+        vec![
+            ("moved".to_string(), moved),
+            ("cube-turned".to_string(), cube_turned),
+            ("swapped-sides".to_string(), swapped),
+            ("robot-moved".to_string(), robot_moved),
+        ]
+    }
+
+    /// The recorded demonstration, sampled at `rate_hz` from t = 0.
+    ///
+    /// # Panics
+    /// If `rate_hz` is not finite and positive.
+    pub fn demonstration(&self) -> Demo {
+        assert!(
+            self.rate_hz.is_finite() && self.rate_hz > 0.0,
+            "PickPlace::rate_hz must be finite and > 0, got {}",
+            self.rate_hz
+        );
+        let plan = self.plan();
+        let total: f64 = plan.legs.iter().map(|l| l.dur).sum();
+        let n = (total * self.rate_hz).floor() as usize + 1;
+        let mut rows = Vec::with_capacity(n);
+        let mut prev_q: Option<[f64; 4]> = None;
+        for k in 0..n {
+            let t = k as f64 / self.rate_hz;
+            let (p, mut q, g) = plan.eval(t);
+            if let Some(pq) = prev_q {
+                if dot4(pq, q) < 0.0 {
+                    q = neg4(q);
+                }
+            }
+            prev_q = Some(q);
+            rows.push(DemoRow {
+                line: k + 2,
+                t,
+                position: p,
+                orientation_wxyz: q,
+                gripper: Some(g),
+            });
+        }
+        Demo {
+            rows,
+            has_gripper: true,
+            quaternion_columns: QuaternionOrder::Wxyz,
+        }
+    }
+
+    fn plan(&self) -> Plan {
+        let mut rng = SplitMix64::new(self.seed ^ 0x7EAC_05EE_u64);
+        let v = self.variation;
+        let mut jit = |amp: f64| -> [f64; 3] {
+            [
+                v * amp * rng.sym(),
+                v * amp * rng.sym(),
+                v * amp * rng.sym(),
+            ]
+        };
+        let pos_j = 0.005;
+        // Via-point jitter (positions ±5 mm per axis).
+        let j_pre = jit(pos_j);
+        let j_grasp = jit(pos_j);
+        let j_lift = jit(pos_j);
+        let j_above_pad = jit(pos_j);
+        let j_place = jit(pos_j);
+        let j_lift2 = jit(pos_j);
+        let j_home = jit(pos_j);
+        // Orientation jitter: (yaw, tilt x, tilt y) in radians.
+        let o_pre = jit(0.02);
+        let o_grasp = jit(0.02);
+        let o_lift = jit(0.02);
+        let o_above_pad = jit(0.02);
+        let o_place = jit(0.02);
+        let o_lift2 = jit(0.02);
+        let o_home = jit(0.02);
+        let mut rng2 = SplitMix64::new(self.seed.wrapping_mul(0x9E37_79B9_7F4A_7C15) ^ 0xC0FFEE);
+        let curl_amp = CURL_BULGE * (1.0 + 0.1 * v * rng2.sym());
+        let mut djit = |nominal: f64| nominal * (1.0 + 0.1 * v * rng2.sym());
+
+        let cube_yaw = CUBE_YAW_DEG.to_radians();
+        let pad_yaw = PAD_YAW_DEG.to_radians();
+        let grasp = self.grasp_point();
+        let place = self.place_point();
+        let up = [0.0, 0.0, HOVER_HEIGHT];
+
+        let via = |p: [f64; 3], yaw: f64, o: [f64; 3], g: f64| Via {
+            p,
+            q: tilted_tool_quat(yaw + o[0], o[1], o[2]),
+            g,
+        };
+        let start = Via {
+            p: START_POSITION,
+            q: tilted_tool_quat(0.0, 0.0, 0.0),
+            g: GRIPPER_OPEN,
+        };
+        let pre = via(add(add(grasp, up), j_pre), cube_yaw, o_pre, GRIPPER_OPEN);
+        let at_cube = via(add(grasp, j_grasp), cube_yaw, o_grasp, GRIPPER_OPEN);
+        let at_cube_closed = Via {
+            g: GRIPPER_CLOSED,
+            ..at_cube
+        };
+        let lift = via(
+            add(add(at_cube.p, up), j_lift),
+            cube_yaw,
+            o_lift,
+            GRIPPER_CLOSED,
+        );
+        let above_pad = via(
+            add(add(place, up), j_above_pad),
+            pad_yaw,
+            o_above_pad,
+            GRIPPER_CLOSED,
+        );
+        let at_pad = via(add(place, j_place), pad_yaw, o_place, GRIPPER_CLOSED);
+        let at_pad_open = Via {
+            g: GRIPPER_OPEN,
+            ..at_pad
+        };
+        let lift2 = via(
+            add(add(at_pad.p, up), j_lift2),
+            pad_yaw,
+            o_lift2,
+            GRIPPER_OPEN,
+        );
+        let home = via(add(START_POSITION, j_home), 0.0, o_home, GRIPPER_OPEN);
+
+        // Lateral bulge of the transfer: horizontal, perpendicular to the
+        // straight line, pointing away from the robot base.
+        let d = sub(above_pad.p, lift.p);
+        let mut lat = [d[1], -d[0], 0.0];
+        let ln = norm(lat);
+        if ln > 1e-9 {
+            lat = scale(lat, 1.0 / ln);
+        }
+        let mid = scale(add(lift.p, above_pad.p), 0.5);
+        if lat[0] * mid[0] + lat[1] * mid[1] < 0.0 {
+            lat = scale(lat, -1.0);
+        }
+        let mut bulge = scale(lat, curl_amp);
+        bulge[2] = 0.03; // and a slight arc over the table
+
+        let mv = |a: Via, b: Via, dur: f64| Leg {
+            a,
+            b,
+            dur,
+            bulge: [0.0; 3],
+        };
+        let legs = vec![
+            mv(start, start, djit(0.6)),            // settle before moving
+            mv(start, pre, djit(2.2)),              // approach above the cube
+            mv(pre, pre, djit(0.2)),                // hesitate
+            mv(pre, at_cube, djit(1.0)),            // descend
+            mv(at_cube, at_cube_closed, djit(0.4)), // close gripper
+            mv(at_cube_closed, lift, djit(0.9)),    // lift
+            Leg {
+                a: lift,
+                b: above_pad,
+                dur: djit(2.6),
+                bulge,
+            }, // curled transfer
+            mv(above_pad, above_pad, djit(0.2)),    // hesitate
+            mv(above_pad, at_pad, djit(1.1)),       // descend
+            mv(at_pad, at_pad_open, djit(0.4)),     // open gripper
+            mv(at_pad_open, lift2, djit(0.9)),      // lift
+            mv(lift2, home, djit(2.2)),             // return
+            mv(home, home, djit(0.6)),              // settle
+        ];
+
+        // Tremor: per axis a slow sway and a physiological tremor component.
+        let mut rng3 = SplitMix64::new(self.seed.rotate_left(17) ^ 0x7AE3_B1E5);
+        let mut comp = |amp: f64, f0: f64, df: f64| Sine {
+            amp: amp * v,
+            omega: 2.0 * std::f64::consts::PI * (f0 + df * rng3.sym()),
+            phase: std::f64::consts::PI * rng3.sym(),
+        };
+        let mut tremor_p = Vec::new();
+        let mut tremor_r = Vec::new();
+        for _ in 0..3 {
+            tremor_p.push([comp(0.0004, 0.6, 0.15), comp(0.00012, 8.5, 1.0)]);
+        }
+        for _ in 0..3 {
+            tremor_r.push([comp(0.0015, 0.5, 0.1), comp(0.0004, 8.0, 1.0)]);
+        }
+        Plan {
+            legs,
+            tremor_p,
+            tremor_r,
+        }
+    }
+}
+
+/// One via point: position, orientation and gripper opening.
+#[derive(Debug, Clone, Copy)]
+struct Via {
+    p: [f64; 3],
+    q: [f64; 4],
+    g: f64,
+}
+
+/// Minimum-jerk leg from `a` to `b` (holds and gripper dwells are legs with
+/// equal poses), with an optional `sin(pi*sigma)` shaped path bulge.
+#[derive(Debug, Clone, Copy)]
+struct Leg {
+    a: Via,
+    b: Via,
+    dur: f64,
+    bulge: [f64; 3],
+}
+
+#[derive(Debug, Clone, Copy)]
+struct Sine {
+    amp: f64,
+    omega: f64,
+    phase: f64,
+}
+
+impl Sine {
+    fn at(&self, t: f64) -> f64 {
+        self.amp * (self.omega * t + self.phase).sin()
+    }
+}
+
+struct Plan {
+    legs: Vec<Leg>,
+    tremor_p: Vec<[Sine; 2]>,
+    tremor_r: Vec<[Sine; 2]>,
+}
+
+impl Plan {
+    fn eval(&self, t: f64) -> ([f64; 3], [f64; 4], f64) {
+        let mut t0 = 0.0;
+        let mut leg = self.legs[self.legs.len() - 1];
+        let mut s = 1.0;
+        for l in &self.legs {
+            if t < t0 + l.dur {
+                leg = *l;
+                s = ((t - t0) / l.dur).clamp(0.0, 1.0);
+                break;
+            }
+            t0 += l.dur;
+        }
+        let sig = min_jerk(s);
+        let mut p = add(
+            lerp3(leg.a.p, leg.b.p, sig),
+            scale(leg.bulge, (std::f64::consts::PI * sig).sin()),
+        );
+        let q_nom = slerp(leg.a.q, leg.b.q, sig);
+        let g = leg.a.g + (leg.b.g - leg.a.g) * sig;
+        for (i, c) in self.tremor_p.iter().enumerate() {
+            p[i] += c[0].at(t) + c[1].at(t);
+        }
+        let mut w = [0.0; 3];
+        for (i, c) in self.tremor_r.iter().enumerate() {
+            w[i] = c[0].at(t) + c[1].at(t);
+        }
+        let q = normalize4(quat_mul(q_nom, quat_exp(w)));
+        (p, q, g)
+    }
+}
+
+/// Minimum-jerk time profile `10s^3 - 15s^4 + 6s^5` on `[0, 1]`.
+fn min_jerk(s: f64) -> f64 {
+    let s = s.clamp(0.0, 1.0);
+    s * s * s * (10.0 + s * (-15.0 + 6.0 * s))
+}
+
+/// Small deterministic PRNG (SplitMix64).
+struct SplitMix64(u64);
+
+impl SplitMix64 {
+    fn new(seed: u64) -> Self {
+        Self(seed)
+    }
+    fn next_u64(&mut self) -> u64 {
+        self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
+        let mut z = self.0;
+        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+        z ^ (z >> 31)
+    }
+    /// Uniform in `[0, 1)`.
+    fn unit(&mut self) -> f64 {
+        (self.next_u64() >> 11) as f64 * (1.0 / (1u64 << 53) as f64)
+    }
+    /// Uniform in `[-1, 1)`.
+    fn sym(&mut self) -> f64 {
+        2.0 * self.unit() - 1.0
+    }
+}
+
+fn object(name: &str, kind: &str, radius: f64, p: [f64; 3], yaw: f64) -> ObjectF64 {
+    ObjectF64 {
+        name: name.to_string(),
+        kind: kind.to_string(),
+        pose: PoseF64 {
+            position: p,
+            orientation_wxyz: yaw_quat(yaw),
+        },
+        radius,
+        d_max: None,
+        d_blend: None,
+    }
+}
+
+/// Tool pose pointing straight down with the given yaw about world z.
+fn tool_pose(p: [f64; 3], yaw: f64) -> PoseF64 {
+    PoseF64 {
+        position: p,
+        orientation_wxyz: tilted_tool_quat(yaw, 0.0, 0.0),
+    }
+}
+
+/// Rotation about world z by `yaw`.
+fn yaw_quat(yaw: f64) -> [f64; 4] {
+    let h = 0.5 * yaw;
+    [h.cos(), 0.0, 0.0, h.sin()]
+}
+
+/// Tool pointing down (180 deg about x), tilted slightly about world x and
+/// y by `tx`, `ty`, then yawed about world z.
+fn tilted_tool_quat(yaw: f64, tx: f64, ty: f64) -> [f64; 4] {
+    let down = [0.0, 1.0, 0.0, 0.0];
+    normalize4(quat_mul(
+        yaw_quat(yaw),
+        quat_mul(quat_exp([tx, ty, 0.0]), down),
+    ))
+}
+
+fn quat_mul(a: [f64; 4], b: [f64; 4]) -> [f64; 4] {
+    [
+        a[0] * b[0] - a[1] * b[1] - a[2] * b[2] - a[3] * b[3],
+        a[0] * b[1] + a[1] * b[0] + a[2] * b[3] - a[3] * b[2],
+        a[0] * b[2] - a[1] * b[3] + a[2] * b[0] + a[3] * b[1],
+        a[0] * b[3] + a[1] * b[2] - a[2] * b[1] + a[3] * b[0],
+    ]
+}
+
+/// Quaternion of the rotation vector `w` (axis * angle).
+fn quat_exp(w: [f64; 3]) -> [f64; 4] {
+    let a = norm(w);
+    if a < 1e-12 {
+        return normalize4([1.0, 0.5 * w[0], 0.5 * w[1], 0.5 * w[2]]);
+    }
+    let s = (0.5 * a).sin() / a;
+    [(0.5 * a).cos(), w[0] * s, w[1] * s, w[2] * s]
+}
+
+fn slerp(a: [f64; 4], b: [f64; 4], t: f64) -> [f64; 4] {
+    let mut b = b;
+    let mut d = dot4(a, b);
+    if d < 0.0 {
+        b = neg4(b);
+        d = -d;
+    }
+    if d > 0.9995 {
+        let r = [
+            a[0] + t * (b[0] - a[0]),
+            a[1] + t * (b[1] - a[1]),
+            a[2] + t * (b[2] - a[2]),
+            a[3] + t * (b[3] - a[3]),
+        ];
+        return normalize4(r);
+    }
+    let th = d.min(1.0).acos();
+    let st = th.sin();
+    let wa = ((1.0 - t) * th).sin() / st;
+    let wb = (t * th).sin() / st;
+    normalize4([
+        wa * a[0] + wb * b[0],
+        wa * a[1] + wb * b[1],
+        wa * a[2] + wb * b[2],
+        wa * a[3] + wb * b[3],
+    ])
+}
+
+fn dot4(a: [f64; 4], b: [f64; 4]) -> f64 {
+    a[0] * b[0] + a[1] * b[1] + a[2] * b[2] + a[3] * b[3]
+}
+
+fn neg4(a: [f64; 4]) -> [f64; 4] {
+    [-a[0], -a[1], -a[2], -a[3]]
+}
+
+fn normalize4(a: [f64; 4]) -> [f64; 4] {
+    let n = dot4(a, a).sqrt();
+    [a[0] / n, a[1] / n, a[2] / n, a[3] / n]
+}
+
+fn add(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
+    [a[0] + b[0], a[1] + b[1], a[2] + b[2]]
+}
+
+fn sub(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
+    [a[0] - b[0], a[1] - b[1], a[2] - b[2]]
+}
+
+fn scale(a: [f64; 3], k: f64) -> [f64; 3] {
+    [a[0] * k, a[1] * k, a[2] * k]
+}
+
+fn norm(a: [f64; 3]) -> f64 {
+    (a[0] * a[0] + a[1] * a[1] + a[2] * a[2]).sqrt()
+}
+
+fn lerp3(a: [f64; 3], b: [f64; 3], t: f64) -> [f64; 3] {
+    [
+        a[0] + t * (b[0] - a[0]),
+        a[1] + t * (b[1] - a[1]),
+        a[2] + t * (b[2] - a[2]),
+    ]
+}
+
+/// Formats a demonstration as CSV (`t,x,y,z,qw,qx,qy,qz[,gripper]`) that
+/// [`crate::demo_csv::parse_demo`] reads back to identical rows: numbers are
+/// written in Rust's shortest round-trip form.
+pub fn format_demo_csv(demo: &Demo) -> String {
+    let mut s = String::with_capacity(demo.rows.len() * 120 + 40);
+    s.push_str("t,x,y,z,qw,qx,qy,qz");
+    if demo.has_gripper {
+        s.push_str(",gripper");
+    }
+    s.push('\n');
+    for r in &demo.rows {
+        let p = r.position;
+        let q = r.orientation_wxyz;
+        s.push_str(&format!(
+            "{:?},{:?},{:?},{:?},{:?},{:?},{:?},{:?}",
+            r.t, p[0], p[1], p[2], q[0], q[1], q[2], q[3]
+        ));
+        if demo.has_gripper {
+            s.push(',');
+            if let Some(g) = r.gripper {
+                s.push_str(&format!("{g:?}"));
+            }
+        }
+        s.push('\n');
+    }
+    s
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn dist(a: [f64; 3], b: [f64; 3]) -> f64 {
+        norm(sub(a, b))
+    }
+
+    /// Rotation angle between two unit quaternions (numerically robust).
+    fn angle(a: [f64; 4], b: [f64; 4]) -> f64 {
+        let ai = [a[0], -a[1], -a[2], -a[3]];
+        let r = quat_mul(ai, b);
+        2.0 * (r[1] * r[1] + r[2] * r[2] + r[3] * r[3])
+            .sqrt()
+            .atan2(r[0].abs())
+    }
+
+    fn peak_speeds(d: &Demo) -> (f64, f64) {
+        let mut v = 0.0f64;
+        let mut w = 0.0f64;
+        for p in d.rows.windows(2) {
+            let dt = p[1].t - p[0].t;
+            v = v.max(dist(p[1].position, p[0].position) / dt);
+            w = w.max(angle(p[0].orientation_wxyz, p[1].orientation_wxyz) / dt);
+        }
+        (v, w)
+    }
+
+    fn closest(d: &Demo, x: [f64; 3]) -> usize {
+        let mut best = 0;
+        let mut bd = f64::INFINITY;
+        for (i, r) in d.rows.iter().enumerate() {
+            let e = dist(r.position, x);
+            if e < bd {
+                bd = e;
+                best = i;
+            }
+        }
+        best
+    }
+
+    fn seeds() -> Vec<PickPlace> {
+        [1u64, 2, 3, 42, 12345, u64::MAX]
+            .iter()
+            .map(|&seed| PickPlace {
+                seed,
+                ..PickPlace::default()
+            })
+            .collect()
+    }
+
+    fn bits(d: &Demo) -> Vec<u64> {
+        let mut out = Vec::new();
+        for r in &d.rows {
+            out.push(r.line as u64);
+            out.push(r.t.to_bits());
+            out.extend(r.position.iter().map(|x| x.to_bits()));
+            out.extend(r.orientation_wxyz.iter().map(|x| x.to_bits()));
+            out.push(r.gripper.unwrap().to_bits());
+        }
+        out
+    }
+
+    #[test]
+    fn deterministic_for_a_seed() {
+        for g in seeds() {
+            assert_eq!(bits(&g.demonstration()), bits(&g.demonstration()));
+        }
+    }
+
+    #[test]
+    fn different_seeds_differ() {
+        let a = PickPlace::default().demonstration();
+        let b = PickPlace {
+            seed: 2,
+            ..PickPlace::default()
+        }
+        .demonstration();
+        assert_ne!(bits(&a), bits(&b));
+        let n = a.rows.len().min(b.rows.len());
+        let max_dp = (0..n)
+            .map(|i| dist(a.rows[i].position, b.rows[i].position))
+            .fold(0.0, f64::max);
+        assert!(max_dp > 1e-3, "seeds 1 and 2 nearly identical: {max_dp}");
+    }
+
+    #[test]
+    fn quaternions_unit_and_sign_continuous() {
+        for g in seeds() {
+            let d = g.demonstration();
+            for r in &d.rows {
+                let n = dot4(r.orientation_wxyz, r.orientation_wxyz).sqrt();
+                assert!((n - 1.0).abs() < 1e-9, "line {} norm {n}", r.line);
+            }
+            for p in d.rows.windows(2) {
+                assert!(dot4(p[0].orientation_wxyz, p[1].orientation_wxyz) >= 0.0);
+            }
+        }
+    }
+
+    #[test]
+    fn times_strictly_increasing_at_rate() {
+        for rate in [50.0, 100.0, 250.0] {
+            let g = PickPlace {
+                rate_hz: rate,
+                ..PickPlace::default()
+            };
+            let d = g.demonstration();
+            assert_eq!(d.rows[0].t, 0.0);
+            assert!(d.has_gripper);
+            for (i, r) in d.rows.iter().enumerate() {
+                assert_eq!(r.line, i + 2);
+                assert!(r.gripper.is_some());
+            }
+            for p in d.rows.windows(2) {
+                let dt = p[1].t - p[0].t;
+                assert!(dt > 0.0);
+                assert!((dt - 1.0 / rate).abs() < 1e-9);
+            }
+            let dur = d.rows.last().unwrap().t;
+            assert!((10.0..=20.0).contains(&dur), "duration {dur}");
+            let n = d.rows.len() as f64;
+            assert!(n >= 10.0 * rate && n <= 20.0 * rate + 1.0, "{n} samples");
+        }
+    }
+
+    #[test]
+    fn starts_at_scene_start_pose() {
+        let g = PickPlace::default();
+        let s = g.scene().start.unwrap();
+        let d = g.demonstration();
+        assert!(dist(d.rows[0].position, s.position) < 0.002);
+        assert!(angle(d.rows[0].orientation_wxyz, s.orientation_wxyz) < 0.01);
+        let last = d.rows.last().unwrap();
+        assert!(dist(last.position, s.position) < 0.012);
+    }
+
+    #[test]
+    fn gripper_closes_at_cube_and_opens_at_pad() {
+        for g in seeds() {
+            let d = g.demonstration();
+            let rate = g.rate_hz;
+            let win = (0.8 * rate) as usize;
+            let gr = |i: usize| d.rows[i].gripper.unwrap();
+            let ic = closest(&d, g.grasp_point());
+            let ip = closest(&d, g.place_point());
+            assert!(ic < ip);
+            // Open before reaching the cube, closed after leaving it.
+            assert!((gr(ic - win) - GRIPPER_OPEN).abs() < 1e-9);
+            assert!((gr(ic + win) - GRIPPER_CLOSED).abs() < 1e-9);
+            // Closed arriving at the pad, open after leaving it.
+            assert!((gr(ip - win) - GRIPPER_CLOSED).abs() < 1e-9);
+            assert!((gr(ip + win) - GRIPPER_OPEN).abs() < 1e-9);
+            let gc = gr(ic);
+            let gp = gr(ip);
+            assert!((GRIPPER_CLOSED - 1e-9..=GRIPPER_OPEN + 1e-9).contains(&gc));
+            assert!((GRIPPER_CLOSED - 1e-9..=GRIPPER_OPEN + 1e-9).contains(&gp));
+            // Every sample where the gripper is changing is near an object.
+            for (i, p) in d.rows.windows(2).enumerate() {
+                let dg = p[1].gripper.unwrap() - p[0].gripper.unwrap();
+                if dg < 0.0 {
+                    assert!(dist(p[0].position, g.grasp_point()) < 0.012, "i={i}");
+                } else if dg > 0.0 {
+                    assert!(dist(p[0].position, g.place_point()) < 0.012, "i={i}");
+                }
+            }
+            // Monotone ramp: exactly one close and one open transition.
+            let min = d
+                .rows
+                .iter()
+                .map(|r| r.gripper.unwrap())
+                .fold(1.0, f64::min);
+            assert!((min - GRIPPER_CLOSED).abs() < 1e-9);
+        }
+    }
+
+    #[test]
+    fn passes_grasp_and_place_points() {
+        for g in seeds() {
+            let d = g.demonstration();
+            let ic = closest(&d, g.grasp_point());
+            let ip = closest(&d, g.place_point());
+            assert!(dist(d.rows[ic].position, g.grasp_point()) < 0.02);
+            assert!(dist(d.rows[ip].position, g.place_point()) < 0.02);
+            // Pre-grasp 0.12 m above the cube is visited too.
+            let pre = add(g.grasp_point(), [0.0, 0.0, HOVER_HEIGHT]);
+            let before = Demo {
+                rows: d.rows[..ic].to_vec(),
+                ..d.clone()
+            };
+            let ipre = closest(&before, pre);
+            assert!(dist(d.rows[ipre].position, pre) < 0.02);
+            assert!(ic - ipre > (0.5 * g.rate_hz) as usize);
+            // Tool points down and its yaw matches the cube when grasping.
+            let q = d.rows[ic].orientation_wxyz;
+            let want = tilted_tool_quat(CUBE_YAW_DEG.to_radians(), 0.0, 0.0);
+            assert!(angle(q, want) < 0.08, "{}", angle(q, want));
+            let q = d.rows[ip].orientation_wxyz;
+            let want = tilted_tool_quat(PAD_YAW_DEG.to_radians(), 0.0, 0.0);
+            assert!(angle(q, want) < 0.08, "{}", angle(q, want));
+        }
+    }
+
+    #[test]
+    fn transfer_is_curled() {
+        let g = PickPlace::default();
+        let d = g.demonstration();
+        let ic = closest(&d, g.grasp_point());
+        let ip = closest(&d, g.place_point());
+        let a = add(g.grasp_point(), [0.0, 0.0, HOVER_HEIGHT]);
+        let b = add(g.place_point(), [0.0, 0.0, HOVER_HEIGHT]);
+        let ab = sub(b, a);
+        let l = norm(ab);
+        let u = scale(ab, 1.0 / l);
+        let max_lat = d.rows[ic..ip]
+            .iter()
+            .map(|r| {
+                let ap = sub(r.position, a);
+                let along = ap[0] * u[0] + ap[1] * u[1] + ap[2] * u[2];
+                let perp = sub(ap, scale(u, along));
+                (perp[0] * perp[0] + perp[1] * perp[1]).sqrt()
+            })
+            .fold(0.0, f64::max);
+        assert!((0.06..0.10).contains(&max_lat), "lateral bulge {max_lat}");
+    }
+
+    #[test]
+    fn speeds_are_human_like() {
+        for g in seeds() {
+            let (v, w) = peak_speeds(&g.demonstration());
+            assert!((0.2..1.0).contains(&v), "peak speed {v}");
+            assert!(w < 2.0, "peak angular speed {w}");
+        }
+    }
+
+    #[test]
+    fn no_variation_is_ideal_and_seed_independent() {
+        let a = PickPlace {
+            variation: 0.0,
+            ..PickPlace::default()
+        };
+        let d = a.demonstration();
+        let ic = closest(&d, a.grasp_point());
+        assert!(dist(d.rows[ic].position, a.grasp_point()) < 1e-12);
+        // Durations are nominal, so the sample count is seed independent.
+        let b = PickPlace {
+            seed: 99,
+            ..a.clone()
+        };
+        let e = b.demonstration();
+        assert_eq!(d.rows.len(), e.rows.len());
+        for (r, s) in d.rows.iter().zip(&e.rows) {
+            // Compare values (not bits): only the sign of zeros may differ.
+            assert_eq!(r.position, s.position);
+            assert_eq!(r.orientation_wxyz, s.orientation_wxyz);
+            assert_eq!(r.gripper, s.gripper);
+        }
+    }
+
+    #[test]
+    fn new_scenes_are_as_named() {
+        let g = PickPlace::default();
+        let base = g.scene();
+        let scenes = g.new_scenes();
+        let names: Vec<&str> = scenes.iter().map(|(n, _)| n.as_str()).collect();
+        assert_eq!(
+            names,
+            ["moved", "cube-turned", "swapped-sides", "robot-moved"]
+        );
+        for (name, s) in &scenes {
+            assert_eq!(s.objects.len(), 2, "{name}");
+            assert_eq!(s.objects[0].name, "cube");
+            assert_eq!(s.objects[1].name, "pad");
+            for o in &s.objects {
+                let q = o.pose.orientation_wxyz;
+                assert!((dot4(q, q).sqrt() - 1.0).abs() < 1e-12);
+                // Rotations about vertical only.
+                assert!(q[1].abs() < 1e-12 && q[2].abs() < 1e-12);
+            }
+            assert!(s.start.is_some());
+        }
+        let turned = &scenes[1].1;
+        assert_eq!(
+            turned.objects[0].pose.position,
+            base.objects[0].pose.position
+        );
+        assert_eq!(
+            turned.objects[1].pose.orientation_wxyz,
+            base.objects[1].pose.orientation_wxyz
+        );
+        assert_eq!(
+            turned.objects[1].pose.position,
+            base.objects[1].pose.position
+        );
+        let q0 = base.objects[0].pose.orientation_wxyz;
+        let q1 = turned.objects[0].pose.orientation_wxyz;
+        assert!((angle(q0, q1) - 1.0).abs() < 1e-12);
+        let yaw = |q: [f64; 4]| 2.0 * q[3].atan2(q[0]);
+        assert!((yaw(q1) - yaw(q0) - 1.0).abs() < 1e-12);
+        let bs = base.start.as_ref().unwrap();
+        let ts = turned.start.as_ref().unwrap();
+        assert_eq!(bs.position, ts.position);
+        let moved = &scenes[3].1;
+        assert_ne!(moved.start.as_ref().unwrap().position, bs.position);
+        assert_eq!(
+            moved.objects[0].pose.position,
+            base.objects[0].pose.position
+        );
+        let m = &scenes[0].1;
+        for i in 0..2 {
+            let dd = dist(m.objects[i].pose.position, base.objects[i].pose.position);
+            assert!((0.02..0.08).contains(&dd));
+        }
+    }
+
+    #[test]
+    fn csv_round_trips_through_the_reader() {
+        let d = PickPlace::default().demonstration();
+        let text = format_demo_csv(&d);
+        let back = crate::demo_csv::parse_demo("synth.csv", &text).unwrap();
+        assert_eq!(back, d);
+    }
+
+    #[test]
+    fn scenes_round_trip_through_the_reader() {
+        let g = PickPlace::default();
+        let mut all = vec![("demo".to_string(), g.scene())];
+        all.extend(g.new_scenes());
+        for (name, s) in all {
+            let text = crate::scene::format_scene(&s);
+            let back = crate::scene::parse_scene(&name, &text).unwrap();
+            // serde_json (without `float_roundtrip`) may be 1 ulp off.
+            let close = |a: &PoseF64, b: &PoseF64| {
+                dist(a.position, b.position) < 1e-12
+                    && (0..4).all(|k| (a.orientation_wxyz[k] - b.orientation_wxyz[k]).abs() < 1e-12)
+            };
+            assert!(close(
+                back.start.as_ref().unwrap(),
+                s.start.as_ref().unwrap()
+            ));
+            assert_eq!(back.objects.len(), s.objects.len());
+            for (o, p) in back.objects.iter().zip(&s.objects) {
+                assert_eq!((&o.name, &o.kind, o.radius), (&p.name, &p.kind, p.radius));
+                assert_eq!((o.d_max, o.d_blend), (p.d_max, p.d_blend));
+                assert!(close(&o.pose, &p.pose), "{name}");
+            }
+        }
+    }
+}
