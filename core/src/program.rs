@@ -57,11 +57,12 @@ pub struct LearnConfig {
     pub d_blend: Option<f32>,
     /// The world's up direction (negative gravity), need not be unit.
     pub up: [f32; 3],
-    /// Core of each frame, as a fraction of its `d_max`: samples nearer than
-    /// `core_fraction * d_max` stay rigid with the frame under every transfer model;
-    /// the two-frame model may spread a transfer's correction over the rest of the
-    /// neighbouring object segments (see [`Segment::reach_first`]).
-    pub core_fraction: f32,
+    /// Core of each object, as a multiple of its bounding-sphere radius: samples
+    /// nearer than `core_scale * radius` to an object's origin stay rigid with it
+    /// under every transfer model (that is where it is touched); the two-frame
+    /// model may spread a transfer's correction over the rest of the neighbouring
+    /// object segments (see [`Segment::reach_first`]). `f_0` (radius 0) has no core.
+    pub core_scale: f32,
 }
 
 impl Default for LearnConfig {
@@ -70,7 +71,7 @@ impl Default for LearnConfig {
             d_max: None,
             d_blend: None,
             up: [0.0, 0.0, 1.0],
-            core_fraction: 0.5,
+            core_scale: 1.0,
         }
     }
 }
@@ -123,7 +124,7 @@ pub struct Segment {
     pub last: u32,
     /// For transfers: the earliest sample a widened transfer window may start at.
     /// The samples `reach_first..first` lie in the preceding object segment but
-    /// outside its frame's core (and before that segment's midpoint when another
+    /// outside its frame's core (and after that segment's midpoint when another
     /// transfer precedes it). Equals `first` for object segments.
     pub reach_first: u32,
     /// For transfers: the latest sample a widened window may end at, likewise in
@@ -409,7 +410,7 @@ fn fill<D: Distance, const N: usize, const M: usize, const S: usize>(
         return Err(Error::TooManySamples { capacity: N });
     }
     let up_ok = config.up.iter().all(|c| c.is_finite()) && config.up.iter().any(|c| *c != 0.0);
-    if !up_ok || !(0.0..=1.0).contains(&config.core_fraction) {
+    if !up_ok || !(config.core_scale.is_finite() && config.core_scale >= 0.0) {
         return Err(Error::BadThreshold { frame: 0 });
     }
     program.up = config.up;
@@ -417,7 +418,7 @@ fn fill<D: Distance, const N: usize, const M: usize, const S: usize>(
     assign(demo, distance, program)?;
     segment(program)?;
     derive_blend(distance, program)?;
-    derive_reach(config.core_fraction, program)?;
+    derive_reach(config.core_scale, program)?;
     let mut meter = MotionMeter::new();
     for s in demo {
         meter.push(s.t, &s.pose);
@@ -697,11 +698,10 @@ fn derive_blend<D: Distance, const N: usize, const M: usize, const S: usize>(
 }
 
 /// Pass 4, per transfer: how far a widened window may reach into the neighbouring
-/// object segments: up to the frame's core (`core_fraction * d_max`, spatial
-/// distance to the origin) and, when the neighbour is shared with another
-/// transfer, up to its midpoint.
+/// object segments: up to the frame's core (`core_scale * radius` from its origin)
+/// and, when the neighbour is shared with another transfer, up to its midpoint.
 fn derive_reach<const N: usize, const M: usize, const S: usize>(
-    core_fraction: f32,
+    core_scale: f32,
     program: &mut Program<N, M, S>,
 ) -> Result<(), Error> {
     let count = program.segments.len();
@@ -736,7 +736,7 @@ fn derive_reach<const N: usize, const M: usize, const S: usize>(
                 program.samples.get(j as usize),
             ) {
                 (Some(f), Some(s)) => {
-                    (s.sample.pose.point() - f.pose.point()).norm() >= core_fraction * f.d_max
+                    (s.sample.pose.point() - f.pose.point()).norm() >= core_scale * f.radius
                 }
                 _ => false,
             }

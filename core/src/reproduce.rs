@@ -6,7 +6,7 @@ use heapless::Vec;
 use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
 use serde::{Deserialize, Serialize};
 
-use crate::pose::{interpolate, Pose};
+use crate::pose::{interpolate, lerp_point, slerp_short, Pose};
 use crate::program::{Program, SceneObject, SegmentKind, StoredSample, NO_FRAME};
 use crate::transfer::{transfer_frame, TransferFrame, MIN_STRETCH_LENGTH};
 use crate::Error;
@@ -97,7 +97,7 @@ impl Default for AdaptConfig {
         AdaptConfig {
             transfer: TransferModel::TwoFrame,
             blend: BlendShape::Off,
-            window: TransferWindow::SpeedBounded { speed_ratio: 2.0 },
+            window: TransferWindow::Widest,
         }
     }
 }
@@ -678,11 +678,54 @@ impl<const N: usize, const M: usize, const S: usize> Adapted<'_, N, M, S> {
             })
     }
 
+    /// The two-frame map inside a window. Orientations go from one map to the other
+    /// with the window's time weight, which bounds the added angular speed;
+    /// positions with the sample's spatial progress between the two frame origins,
+    /// `d_from / (d_from + d_to)` (measured in the demonstration and rescaled to run
+    /// from 0 at the window's start to 1 at its end), so that where the path is
+    /// near one frame it moves with that frame. A window over which that progress
+    /// does not grow falls back to the time weight.
     fn between(&self, window: &Window, stored: &StoredSample) -> Result<Pose, Error> {
         let demo = &stored.sample.pose;
         let a = self.frame_map(window.from)?.apply(demo)?;
         let b = self.frame_map(window.to)?.apply(demo)?;
-        Ok(interpolate(&a, &b, window.weight(stored.sample.t)))
+        if a.bits_eq(&b) {
+            return Ok(a);
+        }
+        let w_time = window.weight(stored.sample.t);
+        let w_space = self
+            .spatial_progress(window, demo)
+            .map_or(w_time, window_weight);
+        let (Ok(qa), Ok(qb)) = (a.try_rotation(), b.try_rotation()) else {
+            return Err(Error::CorruptProgram {
+                at: usize::from(stored.segment),
+            });
+        };
+        Ok(Pose::from_parts(
+            &lerp_point(&a.point(), &b.point(), w_space),
+            &slerp_short(&qa, &qb, w_time),
+        ))
+    }
+
+    /// The spatial progress of `pose` through `window`, `None` when the window's ends
+    /// do not progress (less than 1e-3 apart).
+    fn spatial_progress(&self, window: &Window, pose: &Pose) -> Option<f32> {
+        let frames = self.program.frames();
+        let (from, to) = (
+            frames.get(usize::from(window.from))?,
+            frames.get(usize::from(window.to))?,
+        );
+        let progress = |p: &Pose| {
+            let d_from = (p.point() - from.pose.point()).norm();
+            let d_to = (p.point() - to.pose.point()).norm();
+            // d_from + d_to >= |O_from - O_to| > 0 for the distinct frames of a program.
+            d_from / (d_from + d_to)
+        };
+        let samples = self.program.samples();
+        let start = progress(&samples.get(window.a as usize)?.sample.pose);
+        let end = progress(&samples.get(window.b as usize)?.sample.pose);
+        let span = end - start;
+        (span > 1e-3).then(|| ((progress(pose) - start) / span).clamp(0.0, 1.0))
     }
 
     fn map_sample(&self, j: usize, stored: &StoredSample) -> Result<Pose, Error> {

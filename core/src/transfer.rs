@@ -44,11 +44,20 @@ pub fn transfer_frame(
     from_orientation: &UnitQuaternion<f32>,
 ) -> Option<TransferFrame> {
     let line = to - from;
-    let distance = line.norm();
-    if !(distance > 0.0) || !distance.is_finite() {
+    // Scale before normalising: |line|^2 underflows f32 below ~1e-19 m (a subnormal
+    // norm is too coarse to give a unit x, and the frame's quaternion came out
+    // non-unit) and overflows above ~1e19 m (reported as coincident frames).
+    let scale = line.amax();
+    if !(scale > 0.0) || !scale.is_finite() {
         return None;
     }
-    let x = line / distance;
+    let scaled = line / scale;
+    let scaled_norm = scaled.norm();
+    let distance = scale * scaled_norm;
+    if !distance.is_finite() {
+        return None;
+    }
+    let x = scaled / scaled_norm;
     let z = [
         *up,
         from_orientation * Vector3::x(),
@@ -59,13 +68,23 @@ pub fn transfer_frame(
         let reference = reference.try_normalize(0.0)?;
         let z = reference - x * x.dot(&reference);
         let norm = z.norm();
-        (norm > VERTICAL_SINE).then(|| z / norm)
+        // A second Gram-Schmidt pass: near the vertical threshold the first leaves
+        // z off orthogonal by up to ~1e-4.
+        (norm > VERTICAL_SINE).then(|| {
+            let z = z / norm;
+            let z = z - x * x.dot(&z);
+            z / z.norm()
+        })
     })
     .next()?;
     let y = z.cross(&x);
-    let rotation = UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix_unchecked(
-        Matrix3::from_columns(&[x, y, z]),
-    ));
+    // Normalised again so that the frame stays unit whatever rounding left in the matrix.
+    let rotation = UnitQuaternion::new_normalize(
+        UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix_unchecked(
+            Matrix3::from_columns(&[x, y, z]),
+        ))
+        .into_inner(),
+    );
     Some(TransferFrame {
         origin: from + x * d_from,
         rotation,

@@ -24,8 +24,8 @@ pub struct LearnOptions {
     pub d_max: Option<f64>,
     /// Overrides the `d_blend` rule (metres).
     pub d_blend: Option<f64>,
-    /// Overrides the core fraction (of `d_max`) that stays rigid with each frame.
-    pub core_fraction: Option<f64>,
+    /// Overrides the core (multiple of each object's radius) that stays rigid with it.
+    pub core_scale: Option<f64>,
 }
 
 /// What `learn` produced.
@@ -71,9 +71,9 @@ pub fn learn_parsed(
     let config = LearnConfig {
         d_max: options.d_max.map(|v| v as f32),
         d_blend: options.d_blend.map(|v| v as f32),
-        core_fraction: options
-            .core_fraction
-            .map_or(LearnConfig::default().core_fraction, |v| v as f32),
+        core_scale: options
+            .core_scale
+            .map_or(LearnConfig::default().core_scale, |v| v as f32),
         ..LearnConfig::default()
     };
     let mut program = empty_program();

@@ -124,9 +124,9 @@ struct Thresholds {
     /// Override the blend radius rule d_blend = min(1.5 d_max, o_min), metres.
     #[arg(long)]
     d_blend: Option<f64>,
-    /// Fraction of d_max around each frame that always stays rigid with it [default: 0.5].
+    /// Core around each object that always stays rigid with it, in multiples of its radius [default: 1].
     #[arg(long)]
-    core_fraction: Option<f64>,
+    core_scale: Option<f64>,
 }
 
 impl Thresholds {
@@ -134,7 +134,7 @@ impl Thresholds {
         LearnOptions {
             d_max: self.d_max,
             d_blend: self.d_blend,
-            core_fraction: self.core_fraction,
+            core_scale: self.core_scale,
         }
     }
 }
@@ -148,8 +148,8 @@ struct Model {
     #[arg(long, value_enum)]
     blend: Option<BlendArg>,
     /// Two-frame window: `tight` (the transfer only), `widest` (up to the objects'
-    /// cores), or a ratio R > 1: as wide as needed to keep the added speed within
-    /// (R - 1) x the demonstrated peaks [default: 2].
+    /// cores) [default], or a ratio R > 1: only as wide as needed to keep the added
+    /// speed within (R - 1) x the demonstrated peaks.
     #[arg(long, value_parser = parse_window)]
     window: Option<TransferWindow>,
     /// The paper exactly: --transfer stretch --blend paper.
