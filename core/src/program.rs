@@ -410,7 +410,7 @@ fn fill<D: Distance, const N: usize, const M: usize, const S: usize>(
         return Err(Error::TooManySamples { capacity: N });
     }
     let up_ok = config.up.iter().all(|c| c.is_finite()) && config.up.iter().any(|c| *c != 0.0);
-    if !up_ok || !(config.core_scale.is_finite() && config.core_scale >= 0.0) {
+    if !(up_ok && config.core_scale.is_finite() && config.core_scale >= 0.0) {
         return Err(Error::BadThreshold { frame: 0 });
     }
     program.up = config.up;
