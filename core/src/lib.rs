@@ -48,6 +48,6 @@ pub use program::{
 };
 pub use reproduce::{
     adapt, grid_time, AdaptConfig, AdaptReport, Adapted, BlendShape, Cursor, Mapping, Setpoint,
-    TransferModel, TransferWindow,
+    TransferModel, TransferWindow, ADAPTATION_OVERHEAD, BYTES_PER_FRAME_MAP, BYTES_PER_SEGMENT_MAP,
 };
 pub use transfer::{transfer_frame, TransferFrame, MIN_STRETCH_LENGTH};

@@ -586,6 +586,19 @@ fn match_objects<const N: usize, const M: usize, const S: usize>(
     Ok(matched)
 }
 
+/// Bytes of RAM per frame slot of an [`Adapted`] (its map into the new scene).
+pub const BYTES_PER_FRAME_MAP: usize = core::mem::size_of::<PoseMap>();
+/// Bytes of RAM per segment slot of an [`Adapted`].
+pub const BYTES_PER_SEGMENT_MAP: usize = core::mem::size_of::<SegmentMap>();
+/// Fixed bytes of an [`Adapted`] beyond its slots (program reference, settings,
+/// report, lengths).
+pub const ADAPTATION_OVERHEAD: usize = 64;
+const _: () = assert!(BYTES_PER_FRAME_MAP <= 64 && BYTES_PER_SEGMENT_MAP <= 64);
+const _: () = assert!(
+    core::mem::size_of::<Adapted<'static, 2000, 8, 32>>()
+        <= 8 * BYTES_PER_FRAME_MAP + 32 * BYTES_PER_SEGMENT_MAP + ADAPTATION_OVERHEAD
+);
+
 /// A position in the program's time line for streaming: remembers the last sample
 /// interval so that calls with non-decreasing `t` cost O(1) each.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
