@@ -231,15 +231,26 @@ enum SegmentMap {
     TwoFrame(Window),
 }
 
-/// A program adapted to a new scene: per frame and per segment a map, computed in
-/// O(m + segments) by [`adapt`]; every sample is then O(1).
+/// The maps of a program into a new scene, per frame and per segment: the owned part
+/// of an adaptation, for a controller that keeps it beside its program (every method
+/// takes the program it was made for; another program is refused with
+/// [`Error::CorruptProgram`]).
 #[derive(Clone, Debug)]
-pub struct Adapted<'p, const N: usize, const M: usize, const S: usize> {
-    program: &'p Program<N, M, S>,
+pub struct Adaptation<const M: usize, const S: usize> {
     frame_maps: Vec<PoseMap, M>,
     segment_maps: Vec<SegmentMap, S>,
     config: AdaptConfig,
     report: AdaptReport,
+    /// Sample count of the program it was made for.
+    samples: usize,
+}
+
+/// A program adapted to a new scene, made by [`adapt`]: the program and its
+/// [`Adaptation`]; every sample is O(1).
+#[derive(Clone, Debug)]
+pub struct Adapted<'p, const N: usize, const M: usize, const S: usize> {
+    program: &'p Program<N, M, S>,
+    adaptation: Adaptation<M, S>,
 }
 
 /// Adapts `program` to a new scene: `start` is the robot's current tool pose
@@ -383,10 +394,13 @@ pub fn adapt<'p, const N: usize, const M: usize, const S: usize>(
     }
     Ok(Adapted {
         program,
-        frame_maps,
-        segment_maps,
-        config: *config,
-        report,
+        adaptation: Adaptation {
+            frame_maps,
+            segment_maps,
+            config: *config,
+            report,
+            samples: program.samples().len(),
+        },
     })
 }
 
@@ -609,15 +623,15 @@ pub struct Cursor {
 /// How far a cursor walks sample by sample before it bisects instead.
 const CURSOR_WALK: usize = 8;
 
-impl<const N: usize, const M: usize, const S: usize> Adapted<'_, N, M, S> {
+impl<'p, const N: usize, const M: usize, const S: usize> Adapted<'p, N, M, S> {
     /// What the adaptation did.
     pub fn report(&self) -> AdaptReport {
-        self.report
+        self.adaptation.report
     }
 
     /// The settings used.
     pub fn config(&self) -> AdaptConfig {
-        self.config
+        self.adaptation.config
     }
 
     /// Number of reproduced samples (= demonstrated samples).
@@ -630,14 +644,82 @@ impl<const N: usize, const M: usize, const S: usize> Adapted<'_, N, M, S> {
         self.program.samples().is_empty()
     }
 
-    /// Reproduced sample `j`, at the demonstrated time. O(1).
+    /// The program.
+    pub fn program(&self) -> &'p Program<N, M, S> {
+        self.program
+    }
+
+    /// The owned maps, to keep beside the program (e.g. in a controller's state).
+    pub fn into_adaptation(self) -> Adaptation<M, S> {
+        self.adaptation
+    }
+
+    /// See [`Adaptation::sample`].
     pub fn sample(&self, j: usize) -> Result<Setpoint, Error> {
-        let stored = self
-            .program
+        self.adaptation.sample(self.program, j)
+    }
+
+    /// See [`Adaptation::mapping`].
+    pub fn mapping(&self, j: usize) -> Result<Mapping, Error> {
+        self.adaptation.mapping(self.program, j)
+    }
+
+    /// See [`Adaptation::reproduce_into`].
+    pub fn reproduce_into(&self, out: &mut [Setpoint]) -> Result<usize, Error> {
+        self.adaptation.reproduce_into(self.program, out)
+    }
+
+    /// See [`Adaptation::setpoint_at`].
+    pub fn setpoint_at(&self, cursor: &mut Cursor, t: f32) -> Result<Setpoint, Error> {
+        self.adaptation.setpoint_at(self.program, cursor, t)
+    }
+
+    /// See [`Adaptation::resample_len`].
+    pub fn resample_len(&self, rate_hz: f32) -> Result<usize, Error> {
+        self.adaptation.resample_len(self.program, rate_hz)
+    }
+
+    /// See [`Adaptation::resample_into`].
+    pub fn resample_into(&self, rate_hz: f32, out: &mut [Setpoint]) -> Result<usize, Error> {
+        self.adaptation.resample_into(self.program, rate_hz, out)
+    }
+}
+
+impl<const M: usize, const S: usize> Adaptation<M, S> {
+    /// Refuses a program other than the one this adaptation was made for (by shape).
+    fn check<const N: usize>(&self, program: &Program<N, M, S>) -> Result<(), Error> {
+        let same = program.samples().len() == self.samples
+            && program.segments().len() == self.segment_maps.len()
+            && program.frames().len() == self.frame_maps.len();
+        if same {
+            Ok(())
+        } else {
+            Err(Error::CorruptProgram { at: 0 })
+        }
+    }
+
+    /// What the adaptation did.
+    pub fn report(&self) -> AdaptReport {
+        self.report
+    }
+
+    /// The settings used.
+    pub fn config(&self) -> AdaptConfig {
+        self.config
+    }
+
+    /// Reproduced sample `j`, at the demonstrated time. O(1).
+    pub fn sample<const N: usize>(
+        &self,
+        program: &Program<N, M, S>,
+        j: usize,
+    ) -> Result<Setpoint, Error> {
+        self.check(program)?;
+        let stored = program
             .samples()
             .get(j)
             .ok_or(Error::SampleOutOfRange { index: j })?;
-        let pose = self.map_sample(j, stored)?;
+        let pose = self.map_sample(program, j, stored)?;
         Ok(Setpoint {
             t: stored.sample.t,
             pose,
@@ -647,9 +729,13 @@ impl<const N: usize, const M: usize, const S: usize> Adapted<'_, N, M, S> {
     }
 
     /// How sample `j` is mapped. O(1).
-    pub fn mapping(&self, j: usize) -> Result<Mapping, Error> {
-        let stored = self
-            .program
+    pub fn mapping<const N: usize>(
+        &self,
+        program: &Program<N, M, S>,
+        j: usize,
+    ) -> Result<Mapping, Error> {
+        self.check(program)?;
+        let stored = program
             .samples()
             .get(j)
             .ok_or(Error::SampleOutOfRange { index: j })?;
@@ -698,7 +784,12 @@ impl<const N: usize, const M: usize, const S: usize> Adapted<'_, N, M, S> {
     /// from 0 at the window's start to 1 at its end), so that where the path is
     /// near one frame it moves with that frame. A window over which that progress
     /// does not grow falls back to the time weight.
-    fn between(&self, window: &Window, stored: &StoredSample) -> Result<Pose, Error> {
+    fn between<const N: usize>(
+        &self,
+        program: &Program<N, M, S>,
+        window: &Window,
+        stored: &StoredSample,
+    ) -> Result<Pose, Error> {
         let demo = &stored.sample.pose;
         let a = self.frame_map(window.from)?.apply(demo)?;
         let b = self.frame_map(window.to)?.apply(demo)?;
@@ -706,9 +797,7 @@ impl<const N: usize, const M: usize, const S: usize> Adapted<'_, N, M, S> {
             return Ok(a);
         }
         let w_time = window.weight(stored.sample.t);
-        let w_space = self
-            .spatial_progress(window, demo)
-            .map_or(w_time, window_weight);
+        let w_space = Self::spatial_progress(program, window, demo).map_or(w_time, window_weight);
         let (Ok(qa), Ok(qb)) = (a.try_rotation(), b.try_rotation()) else {
             return Err(Error::CorruptProgram {
                 at: usize::from(stored.segment),
@@ -722,8 +811,12 @@ impl<const N: usize, const M: usize, const S: usize> Adapted<'_, N, M, S> {
 
     /// The spatial progress of `pose` through `window`, `None` when the window's ends
     /// do not progress (less than 1e-3 apart).
-    fn spatial_progress(&self, window: &Window, pose: &Pose) -> Option<f32> {
-        let frames = self.program.frames();
+    fn spatial_progress<const N: usize>(
+        program: &Program<N, M, S>,
+        window: &Window,
+        pose: &Pose,
+    ) -> Option<f32> {
+        let frames = program.frames();
         let (from, to) = (
             frames.get(usize::from(window.from))?,
             frames.get(usize::from(window.to))?,
@@ -734,14 +827,19 @@ impl<const N: usize, const M: usize, const S: usize> Adapted<'_, N, M, S> {
             // d_from + d_to >= |O_from - O_to| > 0 for the distinct frames of a program.
             d_from / (d_from + d_to)
         };
-        let samples = self.program.samples();
+        let samples = program.samples();
         let start = progress(&samples.get(window.a as usize)?.sample.pose);
         let end = progress(&samples.get(window.b as usize)?.sample.pose);
         let span = end - start;
         (span > 1e-3).then(|| ((progress(pose) - start) / span).clamp(0.0, 1.0))
     }
 
-    fn map_sample(&self, j: usize, stored: &StoredSample) -> Result<Pose, Error> {
+    fn map_sample<const N: usize>(
+        &self,
+        program: &Program<N, M, S>,
+        j: usize,
+        stored: &StoredSample,
+    ) -> Result<Pose, Error> {
         let demo = &stored.sample.pose;
         let corrupt = Error::CorruptProgram {
             at: usize::from(stored.segment),
@@ -758,13 +856,13 @@ impl<const N: usize, const M: usize, const S: usize> Adapted<'_, N, M, S> {
             } => {
                 let j = u32::try_from(j).map_err(|_| corrupt)?;
                 return match (before, after) {
-                    (Some(w), _) if j < w.b => self.between(w, stored),
-                    (_, Some(w)) if j > w.a => self.between(w, stored),
+                    (Some(w), _) if j < w.b => self.between(program, w, stored),
+                    (_, Some(w)) if j > w.a => self.between(program, w, stored),
                     _ => self.frame_map(*frame)?.apply(demo),
                 };
             }
             SegmentMap::Stretch(map) => map.apply(demo)?,
-            SegmentMap::TwoFrame(window) => self.between(window, stored)?,
+            SegmentMap::TwoFrame(window) => self.between(program, window, stored)?,
         };
         if stored.blend_frame == NO_FRAME || self.config.blend == BlendShape::Off {
             return Ok(transfer);
@@ -781,13 +879,17 @@ impl<const N: usize, const M: usize, const S: usize> Adapted<'_, N, M, S> {
 
     /// Writes every reproduced sample into `out` (one per demonstrated sample) and
     /// returns how many. O(n).
-    pub fn reproduce_into(&self, out: &mut [Setpoint]) -> Result<usize, Error> {
-        let n = self.len();
+    pub fn reproduce_into<const N: usize>(
+        &self,
+        program: &Program<N, M, S>,
+        out: &mut [Setpoint],
+    ) -> Result<usize, Error> {
+        let n = program.samples().len();
         if out.len() < n {
             return Err(Error::OutputTooSmall { needed: n });
         }
         for (j, slot) in out.iter_mut().enumerate().take(n) {
-            *slot = self.sample(j)?;
+            *slot = self.sample(program, j)?;
         }
         Ok(n)
     }
@@ -798,8 +900,13 @@ impl<const N: usize, const M: usize, const S: usize> Adapted<'_, N, M, S> {
     /// the last the last. O(1) for non-decreasing `t` that advances at most a few
     /// samples per call (a control loop at or above the demonstration's rate),
     /// O(log n) otherwise.
-    pub fn setpoint_at(&self, cursor: &mut Cursor, t: f32) -> Result<Setpoint, Error> {
-        let samples = self.program.samples();
+    pub fn setpoint_at<const N: usize>(
+        &self,
+        program: &Program<N, M, S>,
+        cursor: &mut Cursor,
+        t: f32,
+    ) -> Result<Setpoint, Error> {
+        let samples = program.samples();
         let last = samples
             .len()
             .checked_sub(1)
@@ -807,11 +914,11 @@ impl<const N: usize, const M: usize, const S: usize> Adapted<'_, N, M, S> {
         let time = |j: usize| samples.get(j).map_or(f32::INFINITY, |s| s.sample.t);
         if !(t > time(0)) {
             cursor.index = 0;
-            return self.sample(0);
+            return self.sample(program, 0);
         }
         if t >= time(last) {
             cursor.index = last;
-            return self.sample(last);
+            return self.sample(program, last);
         }
         // Invariant wanted: time(index) <= t < time(index + 1).
         let mut index = cursor.index.min(last);
@@ -837,8 +944,8 @@ impl<const N: usize, const M: usize, const S: usize> Adapted<'_, N, M, S> {
             index = lo;
         }
         cursor.index = index;
-        let a = self.sample(index)?;
-        let b = self.sample(index.saturating_add(1))?;
+        let a = self.sample(program, index)?;
+        let b = self.sample(program, index.saturating_add(1))?;
         let alpha = (t - a.t) / (b.t - a.t);
         if !(alpha > 0.0) {
             return Ok(a);
@@ -854,24 +961,40 @@ impl<const N: usize, const M: usize, const S: usize> Adapted<'_, N, M, S> {
     /// Number of setpoints [`Adapted::resample_into`] writes at `rate_hz`: the grid
     /// `t_0 + k / rate` up to the last sample, plus the last sample itself when it
     /// is not on the grid.
-    pub fn resample_len(&self, rate_hz: f32) -> Result<usize, Error> {
-        resample_grid(self.program.duration(), rate_hz).map(|(ticks, extra)| ticks + extra)
+    pub fn resample_len<const N: usize>(
+        &self,
+        program: &Program<N, M, S>,
+        rate_hz: f32,
+    ) -> Result<usize, Error> {
+        resample_grid(program.duration(), rate_hz).map(|(ticks, extra)| ticks + extra)
     }
 
     /// Resamples the reproduction at `rate_hz` into `out`; returns the count. The
-    /// same code as the stream ([`Adapted::setpoint_at`]), so both agree exactly.
-    pub fn resample_into(&self, rate_hz: f32, out: &mut [Setpoint]) -> Result<usize, Error> {
-        let needed = self.resample_len(rate_hz)?;
+    /// same code as the stream ([`Adapted::setpoint_at`]) at [`grid_time`]s, so both
+    /// agree exactly; the final setpoint is at the last sample's own time.
+    pub fn resample_into<const N: usize>(
+        &self,
+        program: &Program<N, M, S>,
+        rate_hz: f32,
+        out: &mut [Setpoint],
+    ) -> Result<usize, Error> {
+        let needed = self.resample_len(program, rate_hz)?;
         if out.len() < needed {
             return Err(Error::OutputTooSmall { needed });
         }
-        let t0 = self.program.samples().first().map_or(0.0, |s| s.sample.t);
+        let samples = program.samples();
+        let t0 = samples.first().map_or(0.0, |s| s.sample.t);
+        let t_end = samples.last().map_or(t0, |s| s.sample.t);
         let mut cursor = Cursor::default();
         for (k, slot) in out.iter_mut().enumerate().take(needed) {
-            *slot = self.setpoint_at(
-                &mut cursor,
-                grid_time(t0, self.program.duration(), rate_hz, k),
-            )?;
+            // The final setpoint is the last sample itself: `t0 + duration` need not
+            // round back to its time (it fell one ulp short in ~8% of random demos).
+            let t = if k.saturating_add(1) == needed {
+                t_end
+            } else {
+                grid_time(t0, program.duration(), rate_hz, k)
+            };
+            *slot = self.setpoint_at(program, &mut cursor, t)?;
         }
         Ok(needed)
     }
@@ -892,7 +1015,8 @@ fn resample_grid(duration: f32, rate_hz: f32) -> Result<(usize, usize), Error> {
     Ok((whole as usize + 1, extra))
 }
 
-/// Time of grid point `k` (the end itself past the grid).
+/// Time of grid point `k` (`t0 + duration` past the grid; [`Adapted::resample_into`]
+/// ends on the last sample's own time instead, which that sum may miss by an ulp).
 pub fn grid_time(t0: f32, duration: f32, rate_hz: f32, k: usize) -> f32 {
     (t0 + k as f32 / rate_hz).min(t0 + duration)
 }
