@@ -248,6 +248,16 @@ impl<const N: usize, const M: usize, const S: usize> Program<N, M, S> {
         }
     }
 
+    /// Empties the program in place (no stack temporary of the program's size).
+    pub fn clear(&mut self) {
+        self.frames.clear();
+        self.samples.clear();
+        self.segments.clear();
+        self.has_gripper = false;
+        self.up = [0.0, 0.0, 1.0];
+        self.demo_motion = MotionStats::default();
+    }
+
     /// The frames; `frames()[0]` is `f_0`, the start.
     pub fn frames(&self) -> &[Frame] {
         &self.frames
@@ -390,10 +400,12 @@ pub fn learn_with<D: Distance, const N: usize, const M: usize, const S: usize>(
     distance: &D,
     program: &mut Program<N, M, S>,
 ) -> Result<(), Error> {
-    *program = Program::new();
+    // Cleared in place: a `Program::new()` temporary would need the program's whole
+    // size on the stack.
+    program.clear();
     let result = fill(demo, objects, config, distance, program);
     if result.is_err() {
-        *program = Program::new();
+        program.clear();
     }
     result
 }

@@ -10,7 +10,7 @@ use teachonce_core::{
 
 use crate::container;
 use crate::demo_csv::Demo;
-use crate::scene::{ObjectF64, PoseF64, SceneFile};
+use crate::scene::{field_location, ObjectF64, PoseF64, SceneField, SceneFile};
 
 /// Samples a host program holds (at 100 Hz: 163 s of demonstration).
 pub const MAX_SAMPLES: usize = 16_384;
@@ -149,6 +149,14 @@ pub fn segment_label(frames: &[Frame], kind: &SegmentKind) -> String {
     }
 }
 
+/// `FILE:LINE:COLUMN` of `field` in the scene file, or `FILE` when it cannot be located.
+fn scene_at(scene_path: &Path, field: SceneField) -> String {
+    match field_location(scene_path, field) {
+        Some((line, column)) => format!("{}:{line}:{column}", scene_path.display()),
+        None => scene_path.display().to_string(),
+    }
+}
+
 /// Explains a core error raised while learning from `demo_path` + `scene_path`.
 pub fn explain_learn(
     err: Error,
@@ -171,11 +179,14 @@ pub fn explain_learn(
     };
     CliError(match err {
         Error::TooManySamples { capacity } => format!(
-            "{d}: {} samples exceed the program capacity of {capacity}; fix: downsample the recording (e.g. keep every second row)",
-            demo.rows.len()
+            "{d}:{}: {} samples exceed the program capacity of {capacity} (this line holds sample {}); fix: downsample the recording (e.g. keep every second row)",
+            line(capacity),
+            demo.rows.len(),
+            capacity + 1
         ),
         Error::TooManyFrames { capacity } => format!(
-            "{s}: {} objects exceed the capacity of {} objects; fix: remove objects the task does not use",
+            "{}: {} objects exceed the capacity of {} objects; fix: remove objects the task does not use",
+            scene_at(scene_path, SceneField::Object(capacity.saturating_sub(1), "name")),
             scene.objects.len(),
             capacity.saturating_sub(1)
         ),
@@ -194,10 +205,15 @@ pub fn explain_learn(
             line(sample)
         ),
         Error::BadObjectPose { object: k, .. } => format!(
-            "{s}: objects[{k}].orientation_wxyz: not a unit quaternion once stored as 32-bit float; fix: normalise it"
+            "{}: objects[{k}].orientation_wxyz: not a unit quaternion once stored as 32-bit float; fix: normalise it",
+            scene_at(scene_path, SceneField::Object(k, "orientation_wxyz"))
         ),
         Error::CoincidentFrames { a, b } => format!(
-            "{s}: {} and {} are at the same position; fix: give every object its own position (the start is the demonstration's first sample)",
+            "{}: {} and {} are at the same position; fix: give every object its own position (the start is the demonstration's first sample)",
+            match a.max(b).checked_sub(1) {
+                Some(k) => scene_at(scene_path, SceneField::Object(k, "position")),
+                None => s.to_string(),
+            },
             object(a),
             object(b)
         ),
@@ -231,7 +247,8 @@ pub fn explain_adapt(
         Error::MissingObject { frame } => {
             let f = frames.get(frame);
             format!(
-                "{s}: objects: no object of kind `{}` for {}; fix: add an object with \"kind\": \"{}\" (and \"name\": \"{}\" to match by name)",
+                "{}: objects: no object of kind `{}` for {}; fix: add an object with \"kind\": \"{}\" (and \"name\": \"{}\" to match by name)",
+                scene_at(scene_path, SceneField::Objects),
                 f.map_or("?", |f| f.kind.as_str()),
                 frame_label(frames, frame),
                 f.map_or("?", |f| f.kind.as_str()),
@@ -243,16 +260,19 @@ pub fn explain_adapt(
             kinds.sort_unstable();
             kinds.dedup();
             format!(
-                "{s}: objects[{object}].kind: `{}` is not a kind this program uses ({}); fix: remove the object or correct its kind",
+                "{}: objects[{object}].kind: `{}` is not a kind this program uses ({}); fix: remove the object or correct its kind",
+                scene_at(scene_path, SceneField::Object(object, "kind")),
                 scene.objects.get(object).map_or("?", |o| o.kind.as_str()),
                 kinds.join(", ")
             )
         }
         Error::BadObjectPose { object, .. } => format!(
-            "{s}: objects[{object}].orientation_wxyz: not a unit quaternion once stored as 32-bit float; fix: normalise it"
+            "{}: objects[{object}].orientation_wxyz: not a unit quaternion once stored as 32-bit float; fix: normalise it",
+            scene_at(scene_path, SceneField::Object(object, "orientation_wxyz"))
         ),
         Error::BadStartPose { .. } => format!(
-            "{s}: start.orientation_wxyz: not a unit quaternion once stored as 32-bit float; fix: normalise it"
+            "{}: start.orientation_wxyz: not a unit quaternion once stored as 32-bit float; fix: normalise it",
+            scene_at(scene_path, SceneField::Start("orientation_wxyz"))
         ),
         Error::CoincidentFrames { a, b } => format!(
             "{s}: {} and {} are at the same position, so the transfer between them has no direction; fix: move one of them",

@@ -244,11 +244,17 @@ fn out_rows(program: &HostProgram, setpoints: &[Setpoint]) -> Vec<OutRow> {
         .collect()
 }
 
-fn write_error(path: &Path, e: &std::io::Error) -> CliError {
-    CliError(format!(
-        "{}: cannot write: {e}; fix: check that the directory exists and is writable",
-        path.display()
-    ))
+/// `write_atomic` errors already name the file, the failed step and the fix.
+pub(crate) fn write_error(path: &Path, e: &std::io::Error) -> CliError {
+    let text = e.to_string();
+    if text.contains("fix:") {
+        CliError(text)
+    } else {
+        CliError(format!(
+            "{}: cannot write: {text}; fix: check that the directory exists and is writable",
+            path.display()
+        ))
+    }
 }
 
 /// `teachonce adapt`.

@@ -54,7 +54,7 @@ enum Command {
         #[arg(short, long)]
         output: PathBuf,
         /// Resample to this rate (Hz); without it, one row per demonstrated sample.
-        #[arg(long)]
+        #[arg(long, allow_negative_numbers = true)]
         rate: Option<f64>,
         #[command(flatten)]
         model: Model,

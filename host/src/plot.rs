@@ -189,12 +189,7 @@ pub fn plot_command(
     let program = load_program(program_path)?;
     let plot = build_plot(program_path, &program, scenes, config)?;
     let svg = crate::svg::render(&plot);
-    write_atomic(out, svg.as_bytes()).map_err(|e| {
-        CliError(format!(
-            "{}: cannot write: {e}; fix: check the directory",
-            out.display()
-        ))
-    })?;
+    write_atomic(out, svg.as_bytes()).map_err(|e| crate::commands::write_error(out, &e))?;
     println!("wrote {}: top and side view, {} trajectories; red = object segments, blue = transfer, green = blend band", out.display(), plot.series.len());
     Ok(())
 }

@@ -13,12 +13,7 @@ use crate::scene::format_scene;
 use crate::synth::{format_demo_csv, PickPlace};
 
 fn write(path: &Path, text: &str) -> CliResult<()> {
-    write_atomic(path, text.as_bytes()).map_err(|e| {
-        CliError(format!(
-            "{}: cannot write: {e}; fix: choose a writable --out directory",
-            path.display()
-        ))
-    })
+    write_atomic(path, text.as_bytes()).map_err(|e| crate::commands::write_error(path, &e))
 }
 
 /// `teachonce demo --out DIR`.

@@ -483,6 +483,31 @@ fn skip_value(b: &[u8], i: &mut usize) -> Option<()> {
     }
 }
 
+/// A value in a scene file, located for messages about a scene that parsed
+/// but does not fit a program.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum SceneField {
+    /// The `objects` array.
+    Objects,
+    /// `objects[i].KEY`.
+    Object(usize, &'static str),
+    /// `start.KEY`.
+    Start(&'static str),
+}
+
+/// Line and column of `field` in the scene file `file` (read again; scenes are
+/// small). `None` if the file cannot be read or has no such value.
+pub fn field_location(file: &Path, field: SceneField) -> Option<(usize, usize)> {
+    let text = read_text(file).ok()?;
+    let text = strip_bom(&text);
+    let path = match field {
+        SceneField::Objects => vec![Seg::Key("objects")],
+        SceneField::Object(i, key) => vec![Seg::Key("objects"), Seg::Index(i), Seg::Key(key)],
+        SceneField::Start(key) => vec![Seg::Key("start"), Seg::Key(key)],
+    };
+    locate(text, &path).map(|off| line_column(text, off))
+}
+
 /// 1-based line and column (in characters) of byte offset `off`.
 fn line_column(text: &str, off: usize) -> (usize, usize) {
     let before = text.get(..off).unwrap_or(text);
