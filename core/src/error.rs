@@ -102,6 +102,9 @@ pub enum Error {
         /// Index in the scene passed to the call.
         object: usize,
     },
+    /// A setting of the call is out of range: `up` is zero or not finite, or
+    /// `core_scale` is negative or not finite.
+    BadConfig,
     /// The requested output rate is not finite and positive.
     BadRate,
     /// A sample index past the end of the program.
@@ -169,6 +172,10 @@ impl core::fmt::Display for Error {
                 write!(f, "object {object} has a kind the program does not use")
             }
             Error::BadRate => write!(f, "the output rate must be finite and positive"),
+            Error::BadConfig => write!(
+                f,
+                "bad setting: `up` must be finite and non-zero, `core_scale` finite and >= 0"
+            ),
             Error::SampleOutOfRange { index } => write!(f, "sample {index} is past the end"),
             Error::CorruptProgram { at } => write!(f, "the program is inconsistent at {at}"),
         }
@@ -179,5 +186,6 @@ fn fault_text(fault: PoseFault) -> &'static str {
     match fault {
         PoseFault::NonFinite => "pose has a NaN or infinite component",
         PoseFault::NotUnit => "quaternion is zero or not of unit length",
+        PoseFault::OutOfRange => "a coordinate is beyond 10 km (MAX_COORDINATE)",
     }
 }

@@ -40,7 +40,9 @@ mod transfer;
 
 pub use error::Error;
 pub use motion::{MotionMeter, MotionStats};
-pub use pose::{interpolate, rotation_between, slerp_short, Pose, PoseFault, UNIT_TOLERANCE};
+pub use pose::{
+    interpolate, rotation_between, slerp_short, Pose, PoseFault, MAX_COORDINATE, UNIT_TOLERANCE,
+};
 pub use program::{
     learn, learn_with, DemoSample, Distance, Euclidean, Frame, LearnConfig, Name, Program,
     SceneObject, Segment, SegmentKind, StoredSample, BYTES_PER_FRAME, BYTES_PER_SAMPLE,

@@ -26,12 +26,19 @@ pub struct Pose {
     pub orientation: [f32; 4],
 }
 
+/// Largest coordinate magnitude accepted, metres. Far beyond any arm's reach, and
+/// small enough that no product or difference of two coordinates overflows `f32`.
+pub const MAX_COORDINATE: f32 = 1e4;
+
 /// Why a pose was refused.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 #[cfg_attr(feature = "defmt", derive(defmt::Format))]
+#[non_exhaustive]
 pub enum PoseFault {
     /// A coordinate or quaternion component is NaN or infinite.
     NonFinite,
+    /// A coordinate's magnitude exceeds [`MAX_COORDINATE`].
+    OutOfRange,
     /// The quaternion is (near) zero or its norm is not within [`UNIT_TOLERANCE`] of 1.
     NotUnit,
 }
@@ -54,6 +61,9 @@ impl Pose {
         let rotation = self.try_rotation()?;
         if !(x.is_finite() && y.is_finite() && z.is_finite()) {
             return Err(PoseFault::NonFinite);
+        }
+        if !self.position.iter().all(|c| c.abs() <= MAX_COORDINATE) {
+            return Err(PoseFault::OutOfRange);
         }
         Ok(Isometry3::from_parts(Translation3::new(x, y, z), rotation))
     }

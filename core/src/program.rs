@@ -423,7 +423,7 @@ fn fill<D: Distance, const N: usize, const M: usize, const S: usize>(
     }
     let up_ok = config.up.iter().all(|c| c.is_finite()) && config.up.iter().any(|c| *c != 0.0);
     if !(up_ok && config.core_scale.is_finite() && config.core_scale >= 0.0) {
-        return Err(Error::BadThreshold { frame: 0 });
+        return Err(Error::BadConfig);
     }
     program.up = config.up;
     build_frames(demo, objects, config, &mut program.frames)?;
@@ -473,7 +473,14 @@ fn build_frames<const M: usize>(
 ) -> Result<(), Error> {
     let first = demo.first().ok_or(Error::EmptyDemonstration)?;
     let start = Name::try_from("start").map_err(|_| Error::BadThreshold { frame: 0 })?;
-    let too_many = Error::TooManyFrames { capacity: M };
+    // Frame indices are stored as `u8` with `NO_FRAME` (255) meaning "none", so at
+    // most 255 frames whatever `M` is (frame 255 was silently never assigned, and
+    // frames past it failed with a capacity of `M`).
+    let capacity = M.min(usize::from(NO_FRAME));
+    let too_many = Error::TooManyFrames { capacity };
+    if objects.len() >= capacity {
+        return Err(too_many);
+    }
     frames
         .push(Frame {
             name: start.clone(),

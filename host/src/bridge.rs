@@ -5,7 +5,8 @@
 use std::path::Path;
 
 use teachonce_core::{
-    DemoSample, Error, Frame, Name, Pose, Program, SceneObject, SegmentKind, BYTES_PER_SAMPLE,
+    DemoSample, Error, Frame, Name, Pose, PoseFault, Program, SceneObject, SegmentKind,
+    BYTES_PER_SAMPLE,
 };
 
 use crate::container;
@@ -157,6 +158,23 @@ fn scene_at(scene_path: &Path, field: SceneField) -> String {
     }
 }
 
+/// The scene field, the problem and the fix for a pose the core refused.
+fn pose_fault(fault: PoseFault) -> (&'static str, &'static str, &'static str) {
+    match fault {
+        PoseFault::NotUnit => (
+            "orientation_wxyz",
+            "not a unit quaternion once stored as 32-bit float",
+            "normalise the quaternion (w, x, y, z)",
+        ),
+        PoseFault::OutOfRange => (
+            "position",
+            "a coordinate is more than 10 km from the robot base",
+            "give positions in metres in the robot base frame",
+        ),
+        _ => ("position", "a value is not finite", "repair the value"),
+    }
+}
+
 /// Explains a core error raised while learning from `demo_path` + `scene_path`.
 pub fn explain_learn(
     err: Error,
@@ -200,14 +218,14 @@ pub fn explain_learn(
         Error::BadTime { sample } | Error::BadToolValue { sample } => {
             format!("{d}:{}: value is not finite; fix: repair the row", line(sample))
         }
-        Error::BadSamplePose { sample, .. } => format!(
-            "{d}:{}: pose is not finite or the quaternion is not unit once stored as 32-bit float; fix: normalise the quaternion",
-            line(sample)
-        ),
-        Error::BadObjectPose { object: k, .. } => format!(
-            "{}: objects[{k}].orientation_wxyz: not a unit quaternion once stored as 32-bit float; fix: normalise it",
-            scene_at(scene_path, SceneField::Object(k, "orientation_wxyz"))
-        ),
+        Error::BadSamplePose { sample, fault } => {
+            let (_, what, fix) = pose_fault(fault);
+            format!("{d}:{}: {what}; fix: {fix}", line(sample))
+        }
+        Error::BadObjectPose { object: k, fault } => {
+            let (field, what, fix) = pose_fault(fault);
+            format!("{}: objects[{k}].{field}: {what}; fix: {fix}", scene_at(scene_path, SceneField::Object(k, field)))
+        }
         Error::CoincidentFrames { a, b } => format!(
             "{}: {} and {} are at the same position; fix: give every object its own position (the start is the demonstration's first sample)",
             match a.max(b).checked_sub(1) {
@@ -266,14 +284,14 @@ pub fn explain_adapt(
                 kinds.join(", ")
             )
         }
-        Error::BadObjectPose { object, .. } => format!(
-            "{}: objects[{object}].orientation_wxyz: not a unit quaternion once stored as 32-bit float; fix: normalise it",
-            scene_at(scene_path, SceneField::Object(object, "orientation_wxyz"))
-        ),
-        Error::BadStartPose { .. } => format!(
-            "{}: start.orientation_wxyz: not a unit quaternion once stored as 32-bit float; fix: normalise it",
-            scene_at(scene_path, SceneField::Start("orientation_wxyz"))
-        ),
+        Error::BadObjectPose { object, fault } => {
+            let (field, what, fix) = pose_fault(fault);
+            format!("{}: objects[{object}].{field}: {what}; fix: {fix}", scene_at(scene_path, SceneField::Object(object, field)))
+        }
+        Error::BadStartPose { fault } => {
+            let (field, what, fix) = pose_fault(fault);
+            format!("{}: start.{field}: {what}; fix: {fix}", scene_at(scene_path, SceneField::Start(field)))
+        }
         Error::CoincidentFrames { a, b } => format!(
             "{s}: {} and {} are at the same position, so the transfer between them has no direction; fix: move one of them",
             frame_label(frames, a),
