@@ -2,6 +2,13 @@
 //! directory of demonstrations `NAME.csv` with scenes `NAME.scene.json`: for every
 //! ordered pair (A, B), learn from A, adapt to B's start (its first sample) and
 //! objects, and compare with B by MSD and R^2 (`metrics`).
+//!
+//! The series tag of a file is the part of its stem before the first `_`
+//! (`S1_d01` -> `S1`, RAIL's `u01_d01` -> `u01`). When a task has several series
+//! with more than one file each, the pairs are also averaged per (output, input)
+//! group like the paper's Tables I-IV: output = A, the demonstration learned from
+//! and reproduced; input = B, whose frames are used and whose human trajectory the
+//! reproduction is compared with.
 
 use std::path::{Path, PathBuf};
 
@@ -16,6 +23,7 @@ use crate::scene::read_scene;
 
 /// One demonstration of a task, learned.
 struct Case {
+    series: String,
     demo: Demo,
     objects: Vec<teachonce_core::SceneObject>,
     program: Box<HostProgram>,
@@ -42,6 +50,164 @@ pub struct TaskResult {
     pub share_r2_ge_07: f64,
     /// Every self-mapping gave exactly MSD 0 and R^2 1.
     pub self_mappings_exact: bool,
+    /// Means per (output, input) series group; `None` unless the task has at least
+    /// two series with more than one file each.
+    pub series_matrix: Option<SeriesMatrix>,
+}
+
+/// Means over the pairs of each (output, input) series group, like the paper's
+/// Tables I-IV. Indexed `[output][input]`: output = the demonstration learned from
+/// and reproduced (A), input = the demonstration whose frames were used and which
+/// the reproduction is compared with (B). Diagonal groups hold pairs A != B of the
+/// same series only; self-mappings are checked separately.
+#[derive(Clone, Debug, PartialEq, serde::Serialize)]
+pub struct SeriesMatrix {
+    /// Series tags in natural order (`S2` before `S10`).
+    pub series: Vec<String>,
+    /// Files per series.
+    pub files: Vec<usize>,
+    /// Pairs compared per group (failed ones included).
+    pub pairs: Vec<Vec<usize>>,
+    /// Pairs per group where adaptation failed.
+    pub failed: Vec<Vec<usize>>,
+    /// Mean MSD per group over the pairs that did not fail, metres.
+    pub mean_msd: Vec<Vec<Option<f64>>>,
+    /// Mean R^2 per group over the pairs that did not fail.
+    pub mean_r2: Vec<Vec<Option<f64>>>,
+}
+
+/// Largest number of series printed as a matrix (RAIL's 10 users fit).
+pub const MAX_PRINTED_SERIES: usize = 12;
+
+/// The series tag of a demonstration file: its stem up to the first `_`.
+pub fn series_tag(path: &Path) -> String {
+    let stem = path
+        .file_stem()
+        .map_or_else(String::new, |s| s.to_string_lossy().into_owned());
+    match stem.split_once('_') {
+        Some((tag, _)) => tag.to_string(),
+        None => stem,
+    }
+}
+
+/// Sort key putting `S2` before `S10` and `u01` before `u10`.
+fn natural_key(tag: &str) -> (String, u64, String) {
+    let digits_at = tag.find(|c: char| c.is_ascii_digit()).unwrap_or(tag.len());
+    let (prefix, rest) = tag.split_at(digits_at);
+    let end = rest
+        .find(|c: char| !c.is_ascii_digit())
+        .unwrap_or(rest.len());
+    let number = rest[..end].parse().unwrap_or(0);
+    (prefix.to_string(), number, rest[end..].to_string())
+}
+
+/// Groups the ordered pairs `(a, b, result)` (a = output, learned from; b = input,
+/// adapted to and compared with; indices into `tags`) by series. `None` unless
+/// there are at least two series and every series has more than one file.
+pub fn series_matrix(
+    tags: &[String],
+    pairs: &[(usize, usize, Option<Similarity>)],
+) -> Option<SeriesMatrix> {
+    let mut series: Vec<String> = tags.to_vec();
+    series.sort_by_key(|t| natural_key(t));
+    series.dedup();
+    let files: Vec<usize> = series
+        .iter()
+        .map(|s| tags.iter().filter(|t| *t == s).count())
+        .collect();
+    if series.len() < 2 || files.iter().any(|&n| n < 2) {
+        return None;
+    }
+    let group: Vec<usize> = tags
+        .iter()
+        .map(|t| series.iter().position(|s| s == t).unwrap_or(0))
+        .collect();
+    let g = series.len();
+    let mut count = vec![vec![0usize; g]; g];
+    let mut failed = vec![vec![0usize; g]; g];
+    let mut msd = vec![vec![0.0f64; g]; g];
+    let mut r2 = vec![vec![0.0f64; g]; g];
+    for &(a, b, result) in pairs {
+        let (Some(&ra), Some(&cb)) = (group.get(a), group.get(b)) else {
+            continue;
+        };
+        if a == b {
+            continue;
+        }
+        count[ra][cb] += 1;
+        match result {
+            Some(s) => {
+                msd[ra][cb] += s.msd;
+                r2[ra][cb] += s.r2;
+            }
+            None => failed[ra][cb] += 1,
+        }
+    }
+    let mean = |sum: &[Vec<f64>]| -> Vec<Vec<Option<f64>>> {
+        (0..g)
+            .map(|i| {
+                (0..g)
+                    .map(|k| {
+                        let ok = count[i][k] - failed[i][k];
+                        (ok > 0).then(|| sum[i][k] / ok as f64)
+                    })
+                    .collect()
+            })
+            .collect()
+    };
+    Some(SeriesMatrix {
+        mean_msd: mean(&msd),
+        mean_r2: mean(&r2),
+        series,
+        files,
+        pairs: count,
+        failed,
+    })
+}
+
+impl SeriesMatrix {
+    /// The two tables (MSD, R^2) as text lines, with the axes explained.
+    pub fn lines(&self, task: &str, model: &str) -> Vec<String> {
+        let mut out = Vec::new();
+        let width = self
+            .series
+            .iter()
+            .map(String::len)
+            .max()
+            .unwrap_or(0)
+            .max(13);
+        for (what, cells, digits) in [
+            ("mean MSD (m)", &self.mean_msd, 5usize),
+            ("mean R2", &self.mean_r2, 3usize),
+        ] {
+            out.push(format!("series table, task {task}, model {model}: {what}"));
+            let mut header = format!("  {:<width$}", "output\\input");
+            for s in &self.series {
+                header.push_str(&format!(" {s:>9}"));
+            }
+            out.push(header);
+            for (i, s) in self.series.iter().enumerate() {
+                let mut row = format!("  {s:<width$}");
+                for cell in &cells[i] {
+                    match cell {
+                        Some(v) => row.push_str(&format!(" {v:>9.digits$}")),
+                        None => row.push_str(&format!(" {:>9}", "-")),
+                    }
+                }
+                out.push(row);
+            }
+        }
+        let failed: usize = self.failed.iter().flatten().sum();
+        out.push(format!(
+            "  rows: output = the demonstration learned from and reproduced; columns: input = the demonstration whose start and objects it was adapted to and which it is compared with (the paper's Tables I-IV); diagonal: pairs of different demonstrations of one series{}",
+            if failed > 0 {
+                format!("; {failed} failed pairs left out of the means")
+            } else {
+                String::new()
+            }
+        ));
+        out
+    }
 }
 
 fn load_task(dir: &Path, learn: &LearnOptions) -> CliResult<Vec<Case>> {
@@ -64,6 +230,7 @@ fn load_task(dir: &Path, learn: &LearnOptions) -> CliResult<Vec<Case>> {
         let objects = scene_objects(&scene_path, &scene)?;
         let learned = learn_parsed(&demo, &demo_path, &scene, &scene_path, learn)?;
         cases.push(Case {
+            series: series_tag(&demo_path),
             demo,
             objects,
             program: learned.program,
@@ -107,6 +274,7 @@ pub fn eval_task(
         |s| s.to_string_lossy().into_owned(),
     );
     let n = cases.len();
+    let tags: Vec<String> = cases.iter().map(|c| c.series.clone()).collect();
     let mut results = Vec::new();
     for (label, config) in models {
         progress.set_message(format!("{task} {label}"));
@@ -117,7 +285,7 @@ pub fn eval_task(
         let threads = std::thread::available_parallelism()
             .map_or(1, |p| p.get())
             .min(n);
-        let rows: Vec<Vec<Option<Similarity>>> = std::thread::scope(|scope| {
+        let rows: Vec<Vec<(usize, Option<Similarity>)>> = std::thread::scope(|scope| {
             let handles: Vec<_> = (0..threads)
                 .map(|t| {
                     let cases = &cases;
@@ -127,7 +295,7 @@ pub fn eval_task(
                             .map(|i| {
                                 let row: Vec<_> = (0..n)
                                     .filter(|&k| k != i)
-                                    .map(|k| compare(&cases[i], &cases[k], config))
+                                    .map(|k| (k, compare(&cases[i], &cases[k], config)))
                                     .collect();
                                 progress.inc(row.len() as u64);
                                 (i, row)
@@ -144,8 +312,12 @@ pub fn eval_task(
             }
             rows
         });
-        let all: Vec<Option<Similarity>> = rows.into_iter().flatten().collect();
-        let ok: Vec<Similarity> = all.iter().flatten().copied().collect();
+        let all: Vec<(usize, usize, Option<Similarity>)> = rows
+            .into_iter()
+            .enumerate()
+            .flat_map(|(i, row)| row.into_iter().map(move |(k, s)| (i, k, s)))
+            .collect();
+        let ok: Vec<Similarity> = all.iter().filter_map(|p| p.2).collect();
         let mut msds: Vec<f64> = ok.iter().map(|s| s.msd).collect();
         msds.sort_by(f64::total_cmp);
         let count = ok.len().max(1) as f64;
@@ -159,6 +331,7 @@ pub fn eval_task(
             mean_r2: ok.iter().map(|s| s.r2).sum::<f64>() / count,
             share_r2_ge_07: ok.iter().filter(|s| s.r2 >= 0.7).count() as f64 / count,
             self_mappings_exact: self_exact,
+            series_matrix: series_matrix(&tags, &all),
         });
     }
     Ok(results)
@@ -221,5 +394,91 @@ pub fn eval_command(
         );
     }
     println!("MSD is the paper's mean distance in metres (Sec. IV-A); R2 its correlation over 3-D positions.");
+    for r in &results {
+        if let Some(m) = r.series_matrix.as_ref() {
+            if m.series.len() <= MAX_PRINTED_SERIES {
+                println!();
+                for line in m.lines(&r.task, &r.model) {
+                    println!("{line}");
+                }
+            }
+        }
+    }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn sim(msd: f64, r2: f64) -> Option<Similarity> {
+        Some(Similarity { msd, r2 })
+    }
+
+    #[test]
+    fn series_tag_is_the_stem_before_the_first_underscore() {
+        assert_eq!(series_tag(Path::new("x/T1/S1_d01.csv")), "S1");
+        assert_eq!(series_tag(Path::new("u01_d01.csv")), "u01");
+        assert_eq!(series_tag(Path::new("a_b_c.csv")), "a");
+        assert_eq!(series_tag(Path::new("demo.csv")), "demo");
+    }
+
+    #[test]
+    fn groups_two_series_of_two_files() {
+        // Files 0, 1 are S1; 2, 3 are S2 (given out of order to check sorting).
+        let tags: Vec<String> = ["S2", "S1", "S2", "S1"].map(String::from).to_vec();
+        // (a = output learned from, b = input compared with).
+        let pairs = vec![
+            (1, 3, sim(0.1, 0.9)), // S1 -> S1
+            (3, 1, sim(0.3, 0.7)), // S1 -> S1
+            (0, 2, sim(0.2, 1.0)), // S2 -> S2
+            (2, 0, None),          // S2 -> S2, failed
+            (1, 0, sim(1.0, 0.5)), // output S1, input S2
+            (1, 2, sim(2.0, 0.3)),
+            (3, 0, sim(3.0, 0.2)),
+            (3, 2, sim(6.0, 0.2)),
+            (0, 1, sim(5.0, 0.0)), // output S2, input S1
+            (0, 3, sim(7.0, 0.0)),
+            (2, 1, sim(5.0, -0.4)),
+            (2, 3, sim(7.0, 0.4)),
+            (1, 1, sim(0.0, 1.0)), // a self-mapping: never in a group
+        ];
+        let m = series_matrix(&tags, &pairs).unwrap();
+        assert_eq!(m.series, ["S1", "S2"]);
+        assert_eq!(m.files, [2, 2]);
+        assert_eq!(m.pairs, [[2, 4], [4, 2]].map(|r| r.to_vec()).to_vec());
+        assert_eq!(m.failed, [[0, 0], [0, 1]].map(|r| r.to_vec()).to_vec());
+        let close = |a: Option<f64>, b: f64| (a.unwrap() - b).abs() < 1e-12;
+        assert!(close(m.mean_msd[0][0], 0.2));
+        assert!(close(m.mean_msd[0][1], 3.0));
+        assert!(close(m.mean_msd[1][0], 6.0));
+        assert!(close(m.mean_msd[1][1], 0.2));
+        assert!(close(m.mean_r2[0][0], 0.8));
+        assert!(close(m.mean_r2[0][1], 0.3));
+        assert!(close(m.mean_r2[1][0], 0.0));
+        assert!(close(m.mean_r2[1][1], 1.0));
+        let text = m.lines("T1", "stretch").join("\n");
+        assert!(text.contains("output\\input"), "{text}");
+        assert!(text.contains("1 failed pairs"), "{text}");
+        assert!(text.contains("   3.00000"), "{text}");
+        // Lines never start with the task name (the per-task rows do).
+        assert!(m.lines("T1", "x").iter().all(|l| !l.starts_with("T1")));
+    }
+
+    #[test]
+    fn no_matrix_for_one_series_or_single_files() {
+        let one: Vec<String> = ["S1", "S1"].map(String::from).to_vec();
+        assert_eq!(series_matrix(&one, &[(0, 1, sim(1.0, 1.0))]), None);
+        let singles: Vec<String> = ["a", "b", "c"].map(String::from).to_vec();
+        assert_eq!(series_matrix(&singles, &[(0, 1, sim(1.0, 1.0))]), None);
+        let uneven: Vec<String> = ["S1", "S1", "S2"].map(String::from).to_vec();
+        assert_eq!(series_matrix(&uneven, &[]), None);
+    }
+
+    #[test]
+    fn natural_order() {
+        let mut tags = vec!["S10", "S2", "u10", "u01", "S1", "T3"];
+        tags.sort_by_key(|t| natural_key(t));
+        assert_eq!(tags, ["S1", "S2", "S10", "T3", "u01", "u10"]);
+    }
 }

@@ -11,5 +11,6 @@ pub mod metrics;
 pub mod plot;
 pub mod quickstart;
 pub mod scene;
+pub mod series;
 pub mod svg;
 pub mod synth;

@@ -114,6 +114,19 @@ enum Command {
         #[command(flatten)]
         thresholds: Thresholds,
     },
+    /// Generate the paper's experiment series (synthetic, not human data) for `eval`.
+    #[command(long_about = teachonce::series::HELP)]
+    Synth {
+        /// Series: S1..S7, T3..T5, or a list such as S1,S3,T4.
+        #[arg(long, value_name = "LIST")]
+        series: String,
+        /// Directory to write into (task subdirectories T1..T5 are created).
+        #[arg(short, long, value_name = "DIR")]
+        output: PathBuf,
+        /// Seed of all variation; the same seed gives the same files.
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+    },
 }
 
 #[derive(clap::Args, Debug)]
@@ -259,6 +272,11 @@ fn run(cli: Cli) -> CliResult<()> {
             model,
         } => teachonce::plot::plot_command(&program, &scene, &output, &model.config()),
         Command::Demo { out, model } => teachonce::quickstart::demo_command(&out, &model.config()),
+        Command::Synth {
+            series,
+            output,
+            seed,
+        } => teachonce::series::synth_command(&series, &output, seed),
         Command::Eval {
             dirs,
             transfer,
@@ -295,8 +313,29 @@ fn run(cli: Cli) -> CliResult<()> {
     }
 }
 
+/// Stack of the thread the commands run on. A program holds up to 16384 samples
+/// (about 0.8 MB) and decoding one builds it on the stack, several times over in a
+/// debug build: more than the 1 to 8 MB main threads get (measured: release > 4 MB,
+/// debug > 16 MB). The memory is only reserved; pages are used as touched.
+const STACK_BYTES: usize = 64 << 20;
+
 fn main() -> ExitCode {
-    match run(Cli::parse()) {
+    let cli = Cli::parse();
+    let worker = std::thread::Builder::new()
+        .name("teachonce".into())
+        .stack_size(STACK_BYTES)
+        .spawn(move || run(cli));
+    let result = match worker {
+        Ok(handle) => match handle.join() {
+            Ok(result) => result,
+            // The panic message is already printed; exit as a panic on the main thread would.
+            Err(panic) => std::panic::resume_unwind(panic),
+        },
+        Err(e) => Err(teachonce::bridge::CliError(format!(
+            "cannot start the worker thread: {e}; fix: free some memory and run again"
+        ))),
+    };
+    match result {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
             eprintln!("teachonce: error: {e}");

@@ -20,24 +20,43 @@ fn ratios(config: &AdaptConfig) -> MotionStats {
     let generator = PickPlace::default();
     let scene = generator.scene();
     let here = Path::new("generated");
-    let learned = learn_parsed(&generator.demonstration(), here, &scene, here, &LearnOptions::default())
-        .expect("the bundled demonstration learns");
+    let learned = learn_parsed(
+        &generator.demonstration(),
+        here,
+        &scene,
+        here,
+        &LearnOptions::default(),
+    )
+    .expect("the bundled demonstration learns");
     let (_, turned) = generator
         .new_scenes()
         .into_iter()
         .find(|(name, _)| name == "cube-turned")
         .expect("the generator has a cube-turned scene");
     // The scene is what the test claims: only the cube turned, by ~1 rad about vertical.
-    let turn = yaw_wxyz(turned.objects[0].pose.orientation_wxyz) - yaw_wxyz(scene.objects[0].pose.orientation_wxyz);
+    let turn = yaw_wxyz(turned.objects[0].pose.orientation_wxyz)
+        - yaw_wxyz(scene.objects[0].pose.orientation_wxyz);
     assert!((turn - 1.0).abs() < 1e-6, "cube turned by {turn} rad");
-    assert_eq!(turned.objects[0].pose.position, scene.objects[0].pose.position);
+    assert_eq!(
+        turned.objects[0].pose.position,
+        scene.objects[0].pose.position
+    );
     assert_eq!(turned.objects[1].pose, scene.objects[1].pose);
 
     let objects = scene_objects(here, &turned).expect("valid objects");
-    let start = pose_f32(turned.start.as_ref().or(scene.start.as_ref()).expect("a start pose"));
+    let start = pose_f32(
+        turned
+            .start
+            .as_ref()
+            .or(scene.start.as_ref())
+            .expect("a start pose"),
+    );
     let adapted = adapt(&learned.program, &start, &objects, config).expect("adapts");
     let (demo, result) = motion_of(&learned.program, &adapted).expect("samples");
-    assert!(demo.peak_speed > 0.1 && demo.peak_angular_speed > 0.1, "{demo:?}");
+    assert!(
+        demo.peak_speed > 0.1 && demo.peak_angular_speed > 0.1,
+        "{demo:?}"
+    );
     result.ratio_to(&demo)
 }
 
@@ -45,14 +64,26 @@ fn ratios(config: &AdaptConfig) -> MotionStats {
 fn default_settings_keep_peak_speeds_within_twice_the_demonstration() {
     let r = ratios(&AdaptConfig::default());
     assert!(r.peak_speed <= 2.0, "linear speed ratio {}", r.peak_speed);
-    assert!(r.peak_angular_speed <= 2.0, "angular speed ratio {}", r.peak_angular_speed);
+    assert!(
+        r.peak_angular_speed <= 2.0,
+        "angular speed ratio {}",
+        r.peak_angular_speed
+    );
     // The turn has to happen somewhere: the angular peak does grow.
-    assert!(r.peak_angular_speed > 1.05, "angular speed ratio {}", r.peak_angular_speed);
+    assert!(
+        r.peak_angular_speed > 1.05,
+        "angular speed ratio {}",
+        r.peak_angular_speed
+    );
 }
 
 #[test]
 fn paper_settings_spike_at_the_blend_band() {
     let r = ratios(&AdaptConfig::PAPER);
     assert!(r.peak_speed > 4.0, "linear speed ratio {}", r.peak_speed);
-    assert!(r.peak_angular_speed > 10.0, "angular speed ratio {}", r.peak_angular_speed);
+    assert!(
+        r.peak_angular_speed > 10.0,
+        "angular speed ratio {}",
+        r.peak_angular_speed
+    );
 }
