@@ -278,8 +278,8 @@ pub fn adapt_command(
         .map_err(|e| explain_adapt(e, &program, scene_path, &scene.file))?;
     let (demo_motion, result_motion) = motion_of(&program, &adapted)
         .map_err(|e| explain_adapt(e, &program, scene_path, &scene.file))?;
-    let text = crate::demo_csv::format_trajectory(&out_rows(&program, &rows));
-    write_atomic(out, text.as_bytes()).map_err(|e| write_error(out, &e))?;
+    crate::demo_csv::write_trajectory(out, &out_rows(&program, &rows))
+        .map_err(|e| write_error(out, &e))?;
     let report = adapted.report();
     println!(
         "wrote {}: {} rows{}; {} of {} frames moved{}",

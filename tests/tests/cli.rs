@@ -1,0 +1,1358 @@
+//! End-to-end tests of the `teachonce` binary: the quickstart, learn + adapt
+//! (exact reproduction of an unchanged scene, resampling), inspect, plot, eval,
+//! and every kind of bad input (one-line error naming the file, the line and the
+//! fix; no output file written or touched; no panic).
+//!
+//! The binary is `target/<profile>/teachonce` next to this test executable; it
+//! is built with `cargo build -p teachonce` (same profile) when missing or older
+//! than the host and core sources.
+
+use std::collections::BTreeSet;
+use std::ffi::{OsStr, OsString};
+use std::fs;
+use std::path::{Path, PathBuf};
+use std::process::{Command, ExitStatus};
+use std::sync::OnceLock;
+use std::time::SystemTime;
+
+use teachonce::bridge::MAX_SAMPLES;
+use teachonce::scene::{format_scene, SceneFile};
+use teachonce::synth::{format_demo_csv, PickPlace};
+
+// ---------------------------------------------------------------------------
+// Locating and running the binary.
+
+fn workspace_root() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .parent()
+        .expect("tests/ lies in the workspace")
+        .to_path_buf()
+}
+
+/// Newest modification time of the files under `path`.
+fn newest_mtime(path: &Path) -> Option<SystemTime> {
+    let meta = fs::metadata(path).ok()?;
+    if meta.is_file() {
+        return meta.modified().ok();
+    }
+    fs::read_dir(path)
+        .ok()?
+        .filter_map(Result::ok)
+        .filter_map(|e| newest_mtime(&e.path()))
+        .max()
+}
+
+/// The binary is up to date with the sources it is built from.
+fn is_fresh(bin: &Path) -> bool {
+    let Some(built) = fs::metadata(bin).and_then(|m| m.modified()).ok() else {
+        return false;
+    };
+    let root = workspace_root();
+    ["host/src", "host/Cargo.toml", "core/src", "core/Cargo.toml"]
+        .iter()
+        .filter_map(|p| newest_mtime(&root.join(p)))
+        .all(|source| source <= built)
+}
+
+fn teachonce_bin() -> &'static Path {
+    static BIN: OnceLock<PathBuf> = OnceLock::new();
+    BIN.get_or_init(|| {
+        let exe = std::env::current_exe().expect("path of the test executable");
+        // target/<profile>/deps/cli-HASH -> target/<profile>
+        let profile_dir = exe
+            .parent()
+            .and_then(Path::parent)
+            .expect("the test executable lies in target/<profile>/deps");
+        let bin = profile_dir.join(format!("teachonce{}", std::env::consts::EXE_SUFFIX));
+        if !is_fresh(&bin) {
+            let profile = match profile_dir.file_name().and_then(OsStr::to_str) {
+                Some("debug") => "dev".to_string(),
+                Some(name) => name.to_string(),
+                None => if cfg!(debug_assertions) {
+                    "dev"
+                } else {
+                    "release"
+                }
+                .to_string(),
+            };
+            let cargo = std::env::var_os("CARGO").unwrap_or_else(|| "cargo".into());
+            let mut cmd = Command::new(cargo);
+            cmd.args([
+                "build",
+                "-p",
+                "teachonce",
+                "--bin",
+                "teachonce",
+                "--profile",
+            ])
+            .arg(&profile)
+            .current_dir(workspace_root());
+            if let Some(target_dir) = profile_dir.parent() {
+                cmd.env("CARGO_TARGET_DIR", target_dir);
+            }
+            let status = cmd.status().expect("cannot run `cargo build -p teachonce`");
+            assert!(status.success(), "`cargo build -p teachonce` failed");
+        }
+        assert!(bin.is_file(), "{} was not built", bin.display());
+        bin
+    })
+}
+
+/// What one run of the binary did.
+#[derive(Debug)]
+struct Run {
+    status: ExitStatus,
+    stdout: String,
+    stderr: String,
+}
+
+impl Run {
+    fn assert_ok(&self, what: &str) -> &Self {
+        assert!(
+            self.status.success(),
+            "{what}: exit {:?}\nstdout:\n{}\nstderr:\n{}",
+            self.status,
+            self.stdout,
+            self.stderr
+        );
+        assert!(!self.stderr.contains("panicked"), "{what}: {}", self.stderr);
+        self
+    }
+}
+
+fn teachonce<I, S>(args: I) -> Run
+where
+    I: IntoIterator<Item = S>,
+    S: AsRef<OsStr>,
+{
+    let out = Command::new(teachonce_bin())
+        .args(args)
+        .env_remove("RUST_BACKTRACE")
+        .output()
+        .expect("cannot start teachonce");
+    Run {
+        status: out.status,
+        stdout: String::from_utf8(out.stdout).expect("stdout is UTF-8"),
+        stderr: String::from_utf8(out.stderr).expect("stderr is UTF-8"),
+    }
+}
+
+/// Builds an argument list from strings and paths.
+macro_rules! args {
+    ($($a:expr),* $(,)?) => {
+        Vec::<OsString>::from([$(OsString::from($a)),*])
+    };
+}
+
+// ---------------------------------------------------------------------------
+// Files.
+
+/// A temporary directory with the quickstart's files (from `teachonce demo`).
+struct Fixture {
+    _tmp: tempfile::TempDir,
+    root: PathBuf,
+    demo_dir: PathBuf,
+}
+
+impl Fixture {
+    fn new() -> Self {
+        let tmp = tempfile::tempdir().expect("temp dir");
+        let root = tmp.path().to_path_buf();
+        let demo_dir = root.join("demo");
+        teachonce(args!["demo", "--out", &demo_dir]).assert_ok("teachonce demo");
+        Fixture {
+            _tmp: tmp,
+            root,
+            demo_dir,
+        }
+    }
+    fn demo(&self) -> PathBuf {
+        self.demo_dir.join("demo.csv")
+    }
+    fn scene(&self) -> PathBuf {
+        self.demo_dir.join("scene.json")
+    }
+    fn program(&self) -> PathBuf {
+        self.demo_dir.join("pick-place.teach")
+    }
+    fn new_scene(&self, name: &str) -> PathBuf {
+        self.demo_dir.join(format!("scene-{name}.json"))
+    }
+    /// A fresh empty directory under the fixture.
+    fn dir(&self, name: &str) -> PathBuf {
+        let d = self.root.join(name);
+        fs::create_dir_all(&d).expect("create dir");
+        d
+    }
+}
+
+/// A CSV as header fields and rows of fields.
+fn read_csv(path: &Path) -> (Vec<String>, Vec<Vec<String>>) {
+    let text = fs::read_to_string(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+    let mut lines = text.lines();
+    let header = lines
+        .next()
+        .unwrap_or_else(|| panic!("{}: empty", path.display()))
+        .split(',')
+        .map(str::to_string)
+        .collect::<Vec<_>>();
+    let rows = lines
+        .map(|l| l.split(',').map(str::to_string).collect::<Vec<_>>())
+        .collect::<Vec<_>>();
+    for (i, r) in rows.iter().enumerate() {
+        assert_eq!(
+            r.len(),
+            header.len(),
+            "{}:{}: field count",
+            path.display(),
+            i + 2
+        );
+    }
+    (header, rows)
+}
+
+const TRAJECTORY_HEADER: &str = "t,x,y,z,qw,qx,qy,qz,gripper,segment";
+
+/// Checks an adapted trajectory: header, finite values, unit quaternions,
+/// increasing times and non-decreasing segments; returns its rows as f32.
+fn check_trajectory(path: &Path) -> Vec<Vec<f32>> {
+    let (header, rows) = read_csv(path);
+    assert_eq!(header.join(","), TRAJECTORY_HEADER, "{}", path.display());
+    let mut out: Vec<Vec<f32>> = Vec::with_capacity(rows.len());
+    for (i, r) in rows.iter().enumerate() {
+        let line = i + 2;
+        let v: Vec<f32> = r
+            .iter()
+            .map(|f| {
+                f.parse::<f32>()
+                    .unwrap_or_else(|e| panic!("{}:{line}: `{f}`: {e}", path.display()))
+            })
+            .collect();
+        assert!(
+            v.iter().all(|x| x.is_finite()),
+            "{}:{line}: {r:?}",
+            path.display()
+        );
+        let norm = v[4..8]
+            .iter()
+            .map(|&q| f64::from(q) * f64::from(q))
+            .sum::<f64>()
+            .sqrt();
+        assert!(
+            (norm - 1.0).abs() <= 1e-5,
+            "{}:{line}: quaternion norm {norm}",
+            path.display()
+        );
+        assert!(
+            r[9].parse::<u32>().is_ok(),
+            "{}:{line}: segment `{}`",
+            path.display(),
+            r[9]
+        );
+        if let Some(prev) = out.last() {
+            assert!(
+                v[0] > prev[0],
+                "{}:{line}: time not increasing",
+                path.display()
+            );
+            assert!(
+                v[9] >= prev[9],
+                "{}:{line}: segment went back",
+                path.display()
+            );
+        }
+        out.push(v);
+    }
+    out
+}
+
+fn data_rows(path: &Path) -> usize {
+    read_csv(path).1.len()
+}
+
+/// Paths claimed by `wrote PATH: ...` lines of stdout.
+fn claimed_files(stdout: &str) -> Vec<PathBuf> {
+    stdout
+        .lines()
+        .filter_map(|l| l.strip_prefix("wrote "))
+        .map(|l| PathBuf::from(l.split(": ").next().unwrap_or(l)))
+        .collect()
+}
+
+fn entries(dir: &Path) -> BTreeSet<String> {
+    fs::read_dir(dir)
+        .unwrap_or_else(|e| panic!("{}: {e}", dir.display()))
+        .map(|e| {
+            e.expect("dir entry")
+                .file_name()
+                .to_string_lossy()
+                .into_owned()
+        })
+        .collect()
+}
+
+fn check_svg(path: &Path) -> String {
+    let svg = fs::read_to_string(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+    let head = svg.trim_start();
+    assert!(
+        head.starts_with("<svg") || head.starts_with("<?xml"),
+        "{}: starts with {:?}",
+        path.display(),
+        &head[..head.len().min(40)]
+    );
+    assert!(
+        svg.trim_end().ends_with("</svg>"),
+        "{}: not closed",
+        path.display()
+    );
+    assert_eq!(svg.matches("<svg").count(), 1, "{}", path.display());
+    assert!(!svg.contains("NaN"), "{}: contains NaN", path.display());
+    assert!(!svg.contains("inf\""), "{}: contains inf", path.display());
+    svg
+}
+
+// ---------------------------------------------------------------------------
+// 1. The quickstart.
+
+#[test]
+fn demo_writes_consistent_files() {
+    let fx = Fixture::new();
+    let dir = &fx.demo_dir;
+    // Again, to see the stdout of a run into an existing directory.
+    let run = teachonce(args!["demo", "--out", dir]);
+    run.assert_ok("teachonce demo (again)");
+    for name in ["demo.csv", "scene.json", "pick-place.teach", "plot.svg"] {
+        assert!(dir.join(name).is_file(), "{name} missing");
+    }
+    for claimed in claimed_files(&run.stdout) {
+        assert!(claimed.is_file(), "stdout claims {}", claimed.display());
+    }
+    let demo_rows = data_rows(&fx.demo());
+    assert!(demo_rows > 100, "demo.csv has {demo_rows} rows");
+    let adapted: Vec<PathBuf> = entries(dir)
+        .into_iter()
+        .filter(|n| n.starts_with("adapted-") && n.ends_with(".csv"))
+        .map(|n| dir.join(n))
+        .collect();
+    assert!(adapted.len() >= 2, "adapted CSVs: {adapted:?}");
+    for path in &adapted {
+        let rows = check_trajectory(path);
+        assert_eq!(rows.len(), demo_rows, "{}", path.display());
+    }
+    // No temporary files are left behind.
+    assert!(
+        entries(dir).iter().all(|n| !n.ends_with(".tmp")),
+        "{:?}",
+        entries(dir)
+    );
+    check_svg(&dir.join("plot.svg"));
+}
+
+// ---------------------------------------------------------------------------
+// 2. + 3. learn and adapt.
+
+/// The first data row of a CSV, parsed as f64.
+fn first_row_f64(path: &Path) -> Vec<f64> {
+    read_csv(path).1[0]
+        .iter()
+        .map(|f| f.parse::<f64>().expect("number"))
+        .collect()
+}
+
+/// `scene` with `start` replaced (or removed).
+fn scene_with_start(scene: &Path, start: Option<&[f64]>, out: &Path) {
+    let mut json: serde_json::Value =
+        serde_json::from_str(&fs::read_to_string(scene).expect("scene")).expect("scene JSON");
+    let obj = json.as_object_mut().expect("scene object");
+    match start {
+        None => {
+            obj.remove("start");
+        }
+        Some(row) => {
+            obj.insert(
+                "start".into(),
+                serde_json::json!({"position": &row[1..4], "orientation_wxyz": &row[4..8]}),
+            );
+        }
+    }
+    fs::write(out, serde_json::to_string_pretty(&json).expect("JSON")).expect("write scene");
+}
+
+#[test]
+fn learn_and_adapt_to_the_own_scene_reproduces_the_demonstration_bit_for_bit() {
+    let fx = Fixture::new();
+    let work = fx.dir("work");
+    let program = work.join("p.teach");
+    let run = teachonce(args![
+        "learn",
+        fx.demo(),
+        "--scene",
+        fx.scene(),
+        "-o",
+        &program
+    ]);
+    run.assert_ok("learn");
+    assert_eq!(claimed_files(&run.stdout), vec![program.clone()]);
+    assert!(
+        run.stdout.contains("segment 0: samples 0..="),
+        "{}",
+        run.stdout
+    );
+
+    let (demo_header, demo_rows) = read_csv(&fx.demo());
+    assert_eq!(demo_header.join(","), "t,x,y,z,qw,qx,qy,qz,gripper");
+    let first = first_row_f64(&fx.demo());
+    let no_start = work.join("no-start.json");
+    let first_start = work.join("first-sample-start.json");
+    scene_with_start(&fx.scene(), None, &no_start);
+    scene_with_start(&fx.scene(), Some(&first), &first_start);
+
+    for scene in [&no_start, &first_start] {
+        let out = work.join("out.csv");
+        let run = teachonce(args!["adapt", &program, "--scene", scene, "-o", &out]);
+        run.assert_ok("adapt to the own scene");
+        assert!(
+            run.stdout.contains("0 of 3 frames moved"),
+            "{}: {}",
+            scene.display(),
+            run.stdout
+        );
+        assert!(run.stdout.contains("x1.00"), "{}", run.stdout);
+        check_trajectory(&out);
+        let (header, rows) = read_csv(&out);
+        assert_eq!(header.join(","), TRAJECTORY_HEADER);
+        assert_eq!(rows.len(), demo_rows.len(), "{}", scene.display());
+        for (i, (got, want)) in rows.iter().zip(&demo_rows).enumerate() {
+            for (c, name) in demo_header.iter().enumerate() {
+                let g: f32 = got[c].parse().expect("f32");
+                let w = want[c].parse::<f64>().expect("f64") as f32;
+                assert_eq!(
+                    g.to_bits(),
+                    w.to_bits(),
+                    "{}: line {}: column {name}: reproduced {} (`{}`), demonstrated {} (`{}`)",
+                    scene.display(),
+                    i + 2,
+                    g,
+                    got[c],
+                    w,
+                    want[c]
+                );
+            }
+        }
+        fs::remove_file(&out).expect("remove");
+    }
+}
+
+#[test]
+fn adapt_with_rate_resamples_on_the_clock_to_the_last_demonstrated_time() {
+    let fx = Fixture::new();
+    let out = fx.dir("work").join("out-1khz.csv");
+    let run = teachonce(args![
+        "adapt",
+        fx.program(),
+        "--scene",
+        fx.new_scene("moved"),
+        "-o",
+        &out,
+        "--rate",
+        "1000"
+    ]);
+    run.assert_ok("adapt --rate 1000");
+    assert!(run.stdout.contains("at 1000 Hz"), "{}", run.stdout);
+    let rows = check_trajectory(&out);
+    let (_, demo) = read_csv(&fx.demo());
+    let last_t: f64 = demo.last().expect("rows")[0].parse().expect("t");
+    for (k, r) in rows.iter().enumerate() {
+        let want = k as f64 / 1000.0;
+        assert!(
+            (f64::from(r[0]) - want).abs() <= 1e-6,
+            "row {k}: t = {} instead of {want}",
+            r[0]
+        );
+    }
+    let end = f64::from(rows.last().expect("rows")[0]);
+    assert!(
+        (end - last_t).abs() <= 1e-6,
+        "ends at {end}, demonstration at {last_t}"
+    );
+    assert_eq!(rows.len(), (last_t * 1000.0).round() as usize + 1);
+    // The gripper column carries the demonstrated values (0.08 open at the start).
+    assert_eq!(rows[0][8], 0.08);
+}
+
+// ---------------------------------------------------------------------------
+// 4. inspect.
+
+#[test]
+fn inspect_text_json_and_scene_ratios() {
+    let fx = Fixture::new();
+    let n = data_rows(&fx.demo());
+
+    let run = teachonce(args!["inspect", fx.program()]);
+    run.assert_ok("inspect");
+    assert!(
+        run.stdout.contains(&format!("{n} samples over")),
+        "{}",
+        run.stdout
+    );
+    for needle in [
+        "frames (d_max",
+        "segments:",
+        "bytes: file",
+        "f_1 (cube `cube`)",
+    ] {
+        assert!(
+            run.stdout.contains(needle),
+            "no `{needle}`:\n{}",
+            run.stdout
+        );
+    }
+
+    let run = teachonce(args!["inspect", "--json", fx.program()]);
+    run.assert_ok("inspect --json");
+    let v: serde_json::Value = serde_json::from_str(&run.stdout).expect("inspect --json is JSON");
+    assert_eq!(v["samples"].as_u64(), Some(n as u64));
+    assert_eq!(v["has_gripper"].as_bool(), Some(true));
+    let frames = v["frames"].as_array().expect("frames");
+    assert_eq!(frames.len(), 3);
+    for f in frames {
+        let d_max = f["d_max"].as_f64().expect("d_max");
+        assert!(d_max > 0.0, "{f}");
+        assert!(f["d_blend"].as_f64().expect("d_blend") >= d_max, "{f}");
+    }
+    let mut segments: Vec<(u64, u64)> = v["segments"]
+        .as_array()
+        .expect("segments")
+        .iter()
+        .map(|s| {
+            (
+                s["first_sample"].as_u64().expect("first"),
+                s["last_sample"].as_u64().expect("last"),
+            )
+        })
+        .collect();
+    assert!(!segments.is_empty());
+    segments.sort_unstable();
+    let mut next = 0;
+    for &(first, last) in &segments {
+        assert_eq!(first, next, "segments {segments:?} do not tile the samples");
+        assert!(last >= first, "{segments:?}");
+        next = last + 1;
+    }
+    assert_eq!(
+        next, n as u64,
+        "segments {segments:?} end before sample {n}"
+    );
+    let file_bytes = fs::metadata(fx.program()).expect("program").len();
+    assert_eq!(v["bytes"]["file"].as_u64(), Some(file_bytes));
+    assert_eq!(v["adaptations"].as_array().map(Vec::len), Some(0));
+
+    // With scenes: the ratios of the peaks to the demonstration's.
+    let moved = fx.new_scene("moved");
+    let run = teachonce(args!["inspect", fx.program(), "--scene", &moved]);
+    run.assert_ok("inspect --scene");
+    assert!(
+        run.stdout.contains("adapted to") && run.stdout.contains("frames moved"),
+        "{}",
+        run.stdout
+    );
+    let ratio_lines: Vec<&str> = run
+        .stdout
+        .lines()
+        .filter(|l| l.trim_start().starts_with("peak "))
+        .collect();
+    assert_eq!(ratio_lines.len(), 4, "{}", run.stdout);
+    for line in ratio_lines {
+        // `peak speed  0.486 m/s  (demonstration  0.378, x1.29)`
+        let numbers: Vec<f64> = line
+            .split(|c: char| c.is_whitespace() || c == '(' || c == ',' || c == ')')
+            .filter_map(|w| w.strip_prefix('x').unwrap_or(w).parse::<f64>().ok())
+            .collect();
+        assert_eq!(numbers.len(), 3, "{line}");
+        let (result, demo, ratio) = (numbers[0], numbers[1], numbers[2]);
+        assert!(result > 0.0 && demo > 0.0 && ratio > 0.0, "{line}");
+        assert!(
+            (ratio - result / demo).abs() <= 0.01 + 0.01 * ratio,
+            "{line}: ratio {ratio} vs {}",
+            result / demo
+        );
+    }
+    let run = teachonce(args!["inspect", "--json", fx.program(), "--scene", &moved]);
+    run.assert_ok("inspect --json --scene");
+    let v: serde_json::Value = serde_json::from_str(&run.stdout).expect("JSON");
+    let a = &v["adaptations"][0];
+    assert_eq!(a["moved_frames"].as_u64(), Some(3), "{a}");
+    assert!(
+        a["ratio"]["peak_speed"].as_f64().expect("ratio") > 0.0,
+        "{a}"
+    );
+}
+
+// ---------------------------------------------------------------------------
+// 6. plot, 7. eval.
+
+#[test]
+fn plot_with_two_scenes_names_both() {
+    let fx = Fixture::new();
+    let out = fx.dir("work").join("two.svg");
+    let run = teachonce(args![
+        "plot",
+        fx.program(),
+        "--scene",
+        fx.new_scene("moved"),
+        "--scene",
+        fx.new_scene("cube-turned"),
+        "-o",
+        &out
+    ]);
+    run.assert_ok("plot");
+    assert_eq!(claimed_files(&run.stdout), vec![out.clone()]);
+    assert!(run.stdout.contains("3 trajectories"), "{}", run.stdout);
+    let svg = check_svg(&out);
+    for name in ["scene-moved", "scene-cube-turned"] {
+        assert!(svg.contains(name), "the plot does not mention {name}");
+    }
+    assert!(!svg.contains("scene-swapped-sides"));
+}
+
+#[test]
+fn eval_on_generated_task_reports_exact_self_mappings() {
+    let tmp = tempfile::tempdir().expect("temp dir");
+    let task = tmp.path().join("pick");
+    fs::create_dir(&task).expect("dir");
+    for k in 0..4 {
+        let g = PickPlace {
+            seed: k,
+            ..Default::default()
+        };
+        fs::write(
+            task.join(format!("s{k}.csv")),
+            format_demo_csv(&g.demonstration()),
+        )
+        .expect("write demo");
+        fs::write(
+            task.join(format!("s{k}.scene.json")),
+            format_scene(&g.scene()),
+        )
+        .expect("write scene");
+    }
+    // A CSV without scene is ignored.
+    fs::write(task.join("notes.csv"), "not a demonstration\n").expect("write");
+
+    let run = teachonce(args!["eval", &task]);
+    run.assert_ok("eval");
+    let rows: Vec<Vec<&str>> = run
+        .stdout
+        .lines()
+        .map(|l| l.split_whitespace().collect::<Vec<_>>())
+        .filter(|w| w.first() == Some(&"pick"))
+        .collect();
+    assert_eq!(rows.len(), 2, "{}", run.stdout);
+    let models: BTreeSet<&str> = rows.iter().map(|w| w[1]).collect();
+    assert_eq!(models, BTreeSet::from(["stretch", "two-frame"]));
+    for w in &rows {
+        assert_eq!(w.len(), 9, "{w:?}");
+        assert_eq!(w[2], "12", "pairs: {w:?}");
+        assert_eq!(w[3], "0", "failed: {w:?}");
+        let msd: f64 = w[4].parse().expect("mean MSD");
+        assert!(msd.is_finite() && msd > 0.0 && msd < 0.1, "{w:?}");
+        assert_eq!(w[8], "exact", "self check: {w:?}");
+    }
+
+    let run = teachonce(args!["eval", "--json", "--transfer", "two-frame", &task]);
+    run.assert_ok("eval --json");
+    let v: serde_json::Value = serde_json::from_str(&run.stdout).expect("JSON");
+    let results = v.as_array().expect("array");
+    assert_eq!(results.len(), 1);
+    assert_eq!(results[0]["model"], "two-frame");
+    assert_eq!(results[0]["pairs"], 12);
+    assert_eq!(results[0]["failed"], 0);
+    assert_eq!(results[0]["self_mappings_exact"], true);
+}
+
+// ---------------------------------------------------------------------------
+// 5. Bad inputs.
+
+/// Where the message must point.
+#[derive(Clone, Copy, Debug)]
+enum At {
+    /// Only the culprit's name.
+    Name,
+    /// `NAME:LINE:`.
+    Line(usize),
+    /// `NAME:LINE:COLUMN:`.
+    LineColumn(usize),
+}
+
+/// Runs a failing command twice, once without and once with a pre-existing
+/// output file `out` (when there is one), and checks the failure each time.
+fn expect_failure(what: &str, args: &[OsString], out: Option<&Path>, culprit: &str, at: At) {
+    if let Some(out) = out {
+        let dir = out.parent().expect("output dir");
+        fs::create_dir_all(dir).expect("output dir");
+        let _ = fs::remove_file(out);
+        let before = entries(dir);
+        let run = teachonce(args);
+        check_failure(what, &run, culprit, at);
+        assert!(
+            !out.exists(),
+            "{what}: {} was written despite the error",
+            out.display()
+        );
+        assert_eq!(entries(dir), before, "{what}: files left in the output dir");
+
+        let precious = b"precious content, must survive\n".to_vec();
+        fs::write(out, &precious).expect("pre-existing output");
+        let run = teachonce(args);
+        check_failure(&format!("{what} (output exists)"), &run, culprit, at);
+        assert_eq!(
+            fs::read(out).expect("output still there"),
+            precious,
+            "{what}: the existing output file was changed"
+        );
+        let mut with_out = before.clone();
+        with_out.insert(
+            out.file_name()
+                .expect("name")
+                .to_string_lossy()
+                .into_owned(),
+        );
+        assert_eq!(
+            entries(dir),
+            with_out,
+            "{what}: files left in the output dir"
+        );
+        fs::remove_file(out).expect("remove");
+    } else {
+        let run = teachonce(args);
+        check_failure(what, &run, culprit, at);
+    }
+}
+
+fn check_failure(what: &str, run: &Run, culprit: &str, at: At) {
+    let ctx = || format!("{what}\nstdout:\n{}\nstderr:\n{}", run.stdout, run.stderr);
+    assert!(!run.stderr.contains("panicked"), "{}", ctx());
+    let code = run.status.code();
+    assert!(
+        matches!(code, Some(c) if c != 0),
+        "exit {code:?}: {}",
+        ctx()
+    );
+    assert_eq!(run.stderr.lines().count(), 1, "not one line: {}", ctx());
+    assert!(run.stderr.ends_with('\n'), "{}", ctx());
+    let line = run.stderr.trim_end();
+    assert!(line.starts_with("teachonce: error: "), "{}", ctx());
+    assert!(
+        line.contains(culprit),
+        "does not name `{culprit}`: {}",
+        ctx()
+    );
+    match at {
+        At::Name => {}
+        At::Line(n) => assert!(
+            line.contains(&format!("{culprit}:{n}:")),
+            "does not point at `{culprit}:{n}:`: {}",
+            ctx()
+        ),
+        At::LineColumn(n) => {
+            let prefix = format!("{culprit}:{n}:");
+            let rest = line
+                .split_once(&prefix)
+                .map(|(_, rest)| rest)
+                .unwrap_or_else(|| panic!("does not point at `{prefix}COLUMN:`: {}", ctx()));
+            let column = rest.split(':').next().unwrap_or("");
+            assert!(
+                column.parse::<usize>().is_ok_and(|c| c > 0),
+                "no column after `{prefix}`: {}",
+                ctx()
+            );
+        }
+    }
+    assert_eq!(line.matches("fix:").count(), 1, "one `fix:`: {}", ctx());
+    assert!(
+        line.split("fix:")
+            .nth(1)
+            .is_some_and(|f| f.trim().len() > 5),
+        "empty fix: {}",
+        ctx()
+    );
+    assert!(!run.stdout.contains("wrote"), "claims an output: {}", ctx());
+}
+
+/// 1-based number of the first line of `text` containing `needle`.
+fn line_of(text: &str, needle: &str) -> usize {
+    text.lines()
+        .position(|l| l.contains(needle))
+        .unwrap_or_else(|| panic!("`{needle}` not in the text"))
+        + 1
+}
+
+/// CSV `text` with the fields of line `line` (1-based) changed by `edit`.
+fn edit_line(text: &str, line: usize, edit: impl FnOnce(&mut Vec<String>)) -> String {
+    let mut lines: Vec<String> = text.lines().map(str::to_string).collect();
+    let mut fields: Vec<String> = lines[line - 1].split(',').map(str::to_string).collect();
+    edit(&mut fields);
+    lines[line - 1] = fields.join(",");
+    lines.join("\n") + "\n"
+}
+
+#[test]
+fn bad_demonstrations_are_refused_with_file_line_and_fix() {
+    let fx = Fixture::new();
+    let text = fs::read_to_string(fx.demo()).expect("demo");
+    let bad = fx.dir("bad");
+    let out = fx.dir("out").join("program.teach");
+    const L: usize = 101;
+
+    let drop_qz: String = text
+        .lines()
+        .map(|l| {
+            let mut f: Vec<&str> = l.split(',').collect();
+            f.remove(7);
+            f.join(",") + "\n"
+        })
+        .collect();
+    let swapped = {
+        let mut lines: Vec<&str> = text.lines().collect();
+        lines.swap(L - 2, L - 1);
+        lines.join("\n") + "\n"
+    };
+    let cases: Vec<(&str, String, usize)> = vec![
+        ("missing-qz.csv", drop_qz, 1),
+        (
+            "nan-value.csv",
+            edit_line(&text, L, |f| f[2] = "NaN".into()),
+            L,
+        ),
+        (
+            "zero-quaternion.csv",
+            edit_line(&text, L, |f| {
+                for q in &mut f[4..8] {
+                    *q = "0".into();
+                }
+            }),
+            L,
+        ),
+        (
+            "non-unit-quaternion.csv",
+            edit_line(&text, L, |f| {
+                f[4] = "0.5".into();
+                f[5] = "0.5".into();
+                f[6] = "0.5".into();
+                f[7] = "0.0".into();
+            }),
+            L,
+        ),
+        ("unsorted-times.csv", swapped, L),
+        (
+            "duplicate-times.csv",
+            edit_line(&text, L, |f| {
+                f[0] = text
+                    .lines()
+                    .nth(L - 2)
+                    .expect("line")
+                    .split(',')
+                    .next()
+                    .expect("t")
+                    .into()
+            }),
+            L,
+        ),
+    ];
+    for (name, content, line) in cases {
+        let path = bad.join(name);
+        fs::write(&path, content).expect("write");
+        expect_failure(
+            name,
+            &args!["learn", &path, "--scene", fx.scene(), "-o", &out],
+            Some(&out),
+            name,
+            At::Line(line),
+        );
+    }
+}
+
+/// `rows` samples of a slow straight motion with the identity orientation.
+fn long_demo(rows: usize) -> String {
+    let mut s = String::from("t,x,y,z,qw,qx,qy,qz\n");
+    for k in 0..rows {
+        let u = k as f64 / rows as f64;
+        s.push_str(&format!(
+            "{:?},{:?},0.0,{:?},1,0,0,0\n",
+            k as f64 * 0.01,
+            0.3 + 0.2 * u,
+            0.45 - 0.4 * u
+        ));
+    }
+    s
+}
+
+#[test]
+fn too_many_samples_are_refused_and_the_capacity_is_reachable() {
+    assert_eq!(MAX_SAMPLES, 16_384);
+    let fx = Fixture::new();
+    let bad = fx.dir("bad");
+    let out = fx.dir("out").join("program.teach");
+    let path = bad.join("too-long.csv");
+    fs::write(&path, long_demo(MAX_SAMPLES + 1)).expect("write");
+    expect_failure(
+        "too many samples",
+        &args!["learn", &path, "--scene", fx.scene(), "-o", &out],
+        Some(&out),
+        "too-long.csv",
+        At::Line(MAX_SAMPLES + 2),
+    );
+    let run = teachonce(args!["learn", &path, "--scene", fx.scene(), "-o", &out]);
+    assert!(
+        run.stderr.contains(&format!("{}", MAX_SAMPLES)),
+        "{}",
+        run.stderr
+    );
+
+    let path = bad.join("just-fits.csv");
+    fs::write(&path, long_demo(MAX_SAMPLES)).expect("write");
+    let run = teachonce(args!["learn", &path, "--scene", fx.scene(), "-o", &out]);
+    run.assert_ok("learn at capacity");
+    assert!(
+        run.stdout.contains(&format!("{MAX_SAMPLES} samples")),
+        "{}",
+        run.stdout
+    );
+}
+
+/// The quickstart scene with `edit` applied, as JSON text written by
+/// `format_scene` (one field per line, so a field's line is easy to find).
+fn edited_scene(scene: &SceneFile, edit: impl FnOnce(&mut SceneFile)) -> String {
+    let mut s = scene.clone();
+    edit(&mut s);
+    format_scene(&s)
+}
+
+#[test]
+fn bad_scenes_are_refused_with_file_line_and_fix() {
+    let fx = Fixture::new();
+    let bad = fx.dir("bad");
+    let out_csv = fx.dir("out").join("adapted.csv");
+    let out_teach = fx.dir("out2").join("program.teach");
+    let scene = PickPlace::default().scene();
+    // The generator writes the same scene as the quickstart's scene.json.
+    assert_eq!(
+        format_scene(&scene),
+        fs::read_to_string(fx.scene()).expect("scene")
+    );
+
+    // An object of a kind the program does not know.
+    let text = edited_scene(&scene, |s| s.objects[1].kind = "banana".into());
+    let path = bad.join("unknown-kind.json");
+    fs::write(&path, &text).expect("write");
+    expect_failure(
+        "unknown kind",
+        &args!["adapt", fx.program(), "--scene", &path, "-o", &out_csv],
+        Some(&out_csv),
+        "unknown-kind.json",
+        At::Line(line_of(&text, "\"banana\"")),
+    );
+    let run = teachonce(args![
+        "adapt",
+        fx.program(),
+        "--scene",
+        &path,
+        "-o",
+        &out_csv
+    ]);
+    assert!(run.stderr.contains("banana"), "{}", run.stderr);
+
+    // An object the program needs is missing.
+    let text = edited_scene(&scene, |s| {
+        s.objects.remove(1);
+    });
+    let path = bad.join("missing-object.json");
+    fs::write(&path, &text).expect("write");
+    expect_failure(
+        "missing object",
+        &args!["adapt", fx.program(), "--scene", &path, "-o", &out_csv],
+        Some(&out_csv),
+        "missing-object.json",
+        At::Line(line_of(&text, "\"objects\"")),
+    );
+    let run = teachonce(args![
+        "adapt",
+        fx.program(),
+        "--scene",
+        &path,
+        "-o",
+        &out_csv
+    ]);
+    assert!(run.stderr.contains("pad"), "{}", run.stderr);
+
+    // A bad quaternion, both when learning and when adapting.
+    let text = edited_scene(&scene, |s| {
+        s.objects[1].pose.orientation_wxyz = [0.5, 0.0, 0.0, 0.0];
+    });
+    let path = bad.join("bad-quaternion.json");
+    fs::write(&path, &text).expect("write");
+    let line = text
+        .lines()
+        .enumerate()
+        .filter(|(_, l)| l.contains("orientation_wxyz"))
+        .nth(2)
+        .map(|(i, _)| i + 1)
+        .expect("third orientation");
+    expect_failure(
+        "bad quaternion (adapt)",
+        &args!["adapt", fx.program(), "--scene", &path, "-o", &out_csv],
+        Some(&out_csv),
+        "bad-quaternion.json",
+        At::LineColumn(line),
+    );
+    expect_failure(
+        "bad quaternion (learn)",
+        &args!["learn", fx.demo(), "--scene", &path, "-o", &out_teach],
+        Some(&out_teach),
+        "bad-quaternion.json",
+        At::LineColumn(line),
+    );
+    let text = edited_scene(&scene, |s| {
+        s.objects[0].pose.orientation_wxyz = [0.0; 4];
+    });
+    let path = bad.join("zero-quaternion.json");
+    fs::write(&path, &text).expect("write");
+    expect_failure(
+        "zero quaternion in a scene",
+        &args!["adapt", fx.program(), "--scene", &path, "-o", &out_csv],
+        Some(&out_csv),
+        "zero-quaternion.json",
+        At::LineColumn(line_of(&text, "[0.0, 0.0, 0.0, 0.0]")),
+    );
+
+    // JSON syntax errors: a missing colon, a trailing comma, a cut-off file.
+    let good = format_scene(&scene);
+    let missing_colon = good.replacen("\"objects\":", "\"objects\"", 1);
+    let trailing_comma = good.replacen("\"radius\": 0.05", "\"radius\": 0.05,", 1);
+    let cut = good[..good.len() / 2].to_string();
+    for (name, text, line) in [
+        (
+            "missing-colon.json",
+            &missing_colon,
+            line_of(&missing_colon, "\"objects\""),
+        ),
+        (
+            "trailing-comma.json",
+            &trailing_comma,
+            line_of(&trailing_comma, "\"radius\": 0.05,") + 1,
+        ),
+        ("cut-off.json", &cut, cut.lines().count()),
+    ] {
+        let path = bad.join(name);
+        fs::write(&path, text).expect("write");
+        expect_failure(
+            name,
+            &args!["adapt", fx.program(), "--scene", &path, "-o", &out_csv],
+            Some(&out_csv),
+            name,
+            At::LineColumn(line),
+        );
+        expect_failure(
+            &format!("{name} (learn)"),
+            &args!["learn", fx.demo(), "--scene", &path, "-o", &out_teach],
+            Some(&out_teach),
+            name,
+            At::LineColumn(line),
+        );
+    }
+}
+
+#[test]
+fn missing_input_files_are_named() {
+    let fx = Fixture::new();
+    let out_csv = fx.dir("out").join("adapted.csv");
+    let out_teach = fx.dir("out2").join("program.teach");
+    let out_svg = fx.dir("out3").join("plot.svg");
+    let nowhere = fx.root.join("nowhere");
+    let no_csv = nowhere.join("no-such-demo.csv");
+    let no_scene = nowhere.join("no-such-scene.json");
+    let no_program = nowhere.join("no-such-program.teach");
+    let p = fx.program();
+    let cases: Vec<(&str, Vec<OsString>, Option<&Path>, &str)> = vec![
+        (
+            "learn: no demo",
+            args!["learn", &no_csv, "--scene", fx.scene(), "-o", &out_teach],
+            Some(&out_teach),
+            "no-such-demo.csv",
+        ),
+        (
+            "learn: no scene",
+            args!["learn", fx.demo(), "--scene", &no_scene, "-o", &out_teach],
+            Some(&out_teach),
+            "no-such-scene.json",
+        ),
+        (
+            "adapt: no program",
+            args!["adapt", &no_program, "--scene", fx.scene(), "-o", &out_csv],
+            Some(&out_csv),
+            "no-such-program.teach",
+        ),
+        (
+            "adapt: no scene",
+            args!["adapt", &p, "--scene", &no_scene, "-o", &out_csv],
+            Some(&out_csv),
+            "no-such-scene.json",
+        ),
+        (
+            "inspect: no program",
+            args!["inspect", &no_program],
+            None,
+            "no-such-program.teach",
+        ),
+        (
+            "inspect: no scene",
+            args!["inspect", &p, "--scene", &no_scene],
+            None,
+            "no-such-scene.json",
+        ),
+        (
+            "plot: no scene",
+            args![
+                "plot",
+                &p,
+                "--scene",
+                fx.new_scene("moved"),
+                "--scene",
+                &no_scene,
+                "-o",
+                &out_svg
+            ],
+            Some(&out_svg),
+            "no-such-scene.json",
+        ),
+        (
+            "eval: no directory",
+            args!["eval", nowhere.join("no-such-task")],
+            None,
+            "no-such-task",
+        ),
+        (
+            "adapt: output directory missing",
+            args![
+                "adapt",
+                &p,
+                "--scene",
+                fx.scene(),
+                "-o",
+                nowhere.join("adapted.csv")
+            ],
+            None,
+            "adapted.csv",
+        ),
+        (
+            "learn: output directory missing",
+            args![
+                "learn",
+                fx.demo(),
+                "--scene",
+                fx.scene(),
+                "-o",
+                nowhere.join("p.teach")
+            ],
+            None,
+            "p.teach",
+        ),
+        (
+            "plot: output directory missing",
+            args!["plot", &p, "-o", nowhere.join("p.svg")],
+            None,
+            "p.svg",
+        ),
+    ];
+    for (what, args, out, culprit) in cases {
+        expect_failure(what, &args, out, culprit, At::Name);
+    }
+    assert!(!nowhere.exists(), "a command created {}", nowhere.display());
+}
+
+#[test]
+fn bad_rates_are_refused_before_anything_is_read() {
+    let fx = Fixture::new();
+    let out = fx.dir("out").join("adapted.csv");
+    let p = fx.program();
+    let s = fx.new_scene("moved");
+    let cases: Vec<Vec<OsString>> = vec![
+        args!["adapt", &p, "--scene", &s, "-o", &out, "--rate", "0"],
+        args!["adapt", &p, "--scene", &s, "-o", &out, "--rate", "-5"],
+        args!["adapt", &p, "--scene", &s, "-o", &out, "--rate=-5"],
+        args!["adapt", &p, "--scene", &s, "-o", &out, "--rate", "NaN"],
+        args!["adapt", &p, "--scene", &s, "-o", &out, "--rate", "inf"],
+        args!["adapt", &p, "--scene", &s, "-o", &out, "--rate", "1e-300"],
+    ];
+    for args in cases {
+        let what = format!("{:?}", &args[args.len() - 2..]);
+        expect_failure(&what, &args, Some(&out), "--rate", At::Name);
+    }
+}
+
+/// A small program (53 samples) so that every 7th truncation can be tried.
+fn small_program(fx: &Fixture) -> (PathBuf, Vec<u8>) {
+    let dir = fx.dir("small");
+    let g = PickPlace {
+        rate_hz: 4.0,
+        ..Default::default()
+    };
+    let demo = dir.join("small.csv");
+    let scene = dir.join("small.scene.json");
+    fs::write(&demo, format_demo_csv(&g.demonstration())).expect("write");
+    fs::write(&scene, format_scene(&g.scene())).expect("write");
+    let program = dir.join("small.teach");
+    teachonce(args!["learn", &demo, "--scene", &scene, "-o", &program]).assert_ok("learn small");
+    let bytes = fs::read(&program).expect("program");
+    assert!(bytes.len() < 4000, "{} bytes", bytes.len());
+    // The small program works.
+    let out = dir.join("ok.csv");
+    teachonce(args![
+        "adapt",
+        &program,
+        "--scene",
+        fx.new_scene("moved"),
+        "-o",
+        &out
+    ])
+    .assert_ok("adapt small");
+    (program, bytes)
+}
+
+/// Runs `check(worker, item)` over `items` on a few threads.
+fn in_parallel<T: Sync>(items: &[T], check: impl Fn(usize, &T) + Sync) {
+    let workers = 4;
+    std::thread::scope(|scope| {
+        let handles: Vec<_> = (0..workers)
+            .map(|w| {
+                let check = &check;
+                scope.spawn(move || {
+                    for item in items.iter().skip(w).step_by(workers) {
+                        check(w, item);
+                    }
+                })
+            })
+            .collect();
+        for h in handles {
+            if let Err(e) = h.join() {
+                std::panic::resume_unwind(e);
+            }
+        }
+    });
+}
+
+#[test]
+fn truncated_programs_are_refused() {
+    let fx = Fixture::new();
+    let (_, bytes) = small_program(&fx);
+    let scene = fx.new_scene("moved");
+    let lengths: Vec<usize> = (0..bytes.len()).step_by(7).collect();
+    assert!(lengths.len() > 300);
+    in_parallel(&lengths, |w, &len| {
+        let dir = fx.dir(&format!("trunc-{w}"));
+        let name = format!("truncated-{len}.teach");
+        let path = dir.join(&name);
+        fs::write(&path, &bytes[..len]).expect("write");
+        let out = fx.root.join(format!("trunc-out-{w}")).join("adapted.csv");
+        expect_failure(
+            &name,
+            &args!["adapt", &path, "--scene", &scene, "-o", &out],
+            Some(&out),
+            &name,
+            At::Name,
+        );
+        fs::remove_file(&path).expect("remove");
+    });
+    // A zero-length file, through every command that reads programs.
+    let empty = fx.dir("empty").join("empty.teach");
+    fs::write(&empty, b"").expect("write");
+    let out = fx.dir("empty-out").join("out.csv");
+    let svg = fx.dir("empty-out-svg").join("out.svg");
+    expect_failure(
+        "empty program (adapt)",
+        &args!["adapt", &empty, "--scene", &scene, "-o", &out],
+        Some(&out),
+        "empty.teach",
+        At::Name,
+    );
+    expect_failure(
+        "empty program (inspect)",
+        &args!["inspect", &empty],
+        None,
+        "empty.teach",
+        At::Name,
+    );
+    expect_failure(
+        "empty program (plot)",
+        &args!["plot", &empty, "-o", &svg],
+        Some(&svg),
+        "empty.teach",
+        At::Name,
+    );
+}
+
+#[test]
+fn corrupted_and_foreign_programs_are_refused() {
+    let fx = Fixture::new();
+    let (_, bytes) = small_program(&fx);
+    let scene = fx.new_scene("moved");
+    let n = bytes.len();
+    // One flipped byte: every header and checksum byte, and every 5th byte between.
+    let mut positions: Vec<usize> = (0..20).chain(n - 4..n).collect();
+    positions.extend((20..n - 4).step_by(5));
+    in_parallel(&positions, |w, &pos| {
+        let mut b = bytes.clone();
+        b[pos] ^= if pos % 2 == 0 { 0xff } else { 0x01 };
+        let dir = fx.dir(&format!("flip-{w}"));
+        let name = format!("flipped-{pos}.teach");
+        let path = dir.join(&name);
+        fs::write(&path, &b).expect("write");
+        let out = fx.root.join(format!("flip-out-{w}")).join("adapted.csv");
+        expect_failure(
+            &name,
+            &args!["adapt", &path, "--scene", &scene, "-o", &out],
+            Some(&out),
+            &name,
+            At::Name,
+        );
+        fs::remove_file(&path).expect("remove");
+    });
+
+    // Foreign files given as a program.
+    let foreign = fx.dir("foreign");
+    let mut appended = bytes.clone();
+    appended.push(b'\n');
+    let cases: Vec<(&str, Vec<u8>)> = vec![
+        ("demo-as-program.csv", fs::read(fx.demo()).expect("demo")),
+        (
+            "scene-as-program.json",
+            fs::read(fx.scene()).expect("scene"),
+        ),
+        (
+            "plot-as-program.svg",
+            fs::read(fx.demo_dir.join("plot.svg")).expect("svg"),
+        ),
+        ("png-like.teach", b"\x89PNG\r\n\x1a\n\0\0\0\rIHDR".to_vec()),
+        ("magic-only.teach", b"TEACHONC".to_vec()),
+        ("appended.teach", appended),
+    ];
+    let out = fx.dir("foreign-out").join("adapted.csv");
+    for (name, content) in cases {
+        let path = foreign.join(name);
+        fs::write(&path, content).expect("write");
+        expect_failure(
+            name,
+            &args!["adapt", &path, "--scene", &scene, "-o", &out],
+            Some(&out),
+            name,
+            At::Name,
+        );
+        expect_failure(
+            &format!("{name} (inspect)"),
+            &args!["inspect", "--json", &path],
+            None,
+            name,
+            At::Name,
+        );
+    }
+}

@@ -1,0 +1,401 @@
+//! The real RAIL demonstrations (REACHING, PUSHING): learn from every file,
+//! adapt to the next file's scene and to its own, and the pairwise cross
+//! validation of `teachonce eval` against the measured accuracy.
+//!
+//! The data set lives beside the project (`../shared/data/rail` from the
+//! workspace root) for developers and CI, not in a user's clone; set
+//! `TEACHONCE_RAIL_DIR` to point elsewhere. Without it the tests say SKIPPED.
+
+use std::ffi::{OsStr, OsString};
+use std::fs;
+use std::path::{Path, PathBuf};
+use std::process::Command;
+use std::sync::OnceLock;
+use std::time::SystemTime;
+
+use teachonce::commands::{adapt_to, learn_files, read_new_scene, setpoints, LearnOptions};
+use teachonce_core::AdaptConfig;
+
+const TASKS: [&str; 2] = ["REACHING", "PUSHING"];
+
+fn workspace_root() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .parent()
+        .expect("tests/ lies in the workspace")
+        .to_path_buf()
+}
+
+/// The data set root, or `None` (with a visible message) when it is absent.
+fn rail_dir(test: &str) -> Option<PathBuf> {
+    let dir = match std::env::var_os("TEACHONCE_RAIL_DIR") {
+        Some(d) => PathBuf::from(d),
+        None => Path::new(env!("CARGO_MANIFEST_DIR")).join("../../shared/data/rail"),
+    };
+    if dir.is_dir() {
+        for task in TASKS {
+            assert!(
+                dir.join(task).is_dir(),
+                "{}: the RAIL data set is incomplete: no {task}/",
+                dir.display()
+            );
+        }
+        Some(dir)
+    } else {
+        eprintln!(
+            "SKIPPED: {test}: RAIL data set {} not found (set TEACHONCE_RAIL_DIR)",
+            dir.display()
+        );
+        None
+    }
+}
+
+/// `(NAME.csv, NAME.scene.json)` pairs of a task directory, sorted.
+fn pairs(task_dir: &Path) -> Vec<(PathBuf, PathBuf)> {
+    let mut csvs: Vec<PathBuf> = fs::read_dir(task_dir)
+        .unwrap_or_else(|e| panic!("{}: {e}", task_dir.display()))
+        .map(|e| e.expect("dir entry").path())
+        .filter(|p| p.extension().is_some_and(|x| x == "csv"))
+        .collect();
+    csvs.sort();
+    csvs.into_iter()
+        .map(|csv| {
+            let scene = csv.with_extension("scene.json");
+            assert!(scene.is_file(), "{} has no scene", csv.display());
+            (csv, scene)
+        })
+        .collect()
+}
+
+// ---------------------------------------------------------------------------
+// The binary (as in cli.rs: target/<profile>/teachonce, built when missing or stale).
+
+fn newest_mtime(path: &Path) -> Option<SystemTime> {
+    let meta = fs::metadata(path).ok()?;
+    if meta.is_file() {
+        return meta.modified().ok();
+    }
+    fs::read_dir(path)
+        .ok()?
+        .filter_map(Result::ok)
+        .filter_map(|e| newest_mtime(&e.path()))
+        .max()
+}
+
+fn is_fresh(bin: &Path) -> bool {
+    let Some(built) = fs::metadata(bin).and_then(|m| m.modified()).ok() else {
+        return false;
+    };
+    let root = workspace_root();
+    ["host/src", "host/Cargo.toml", "core/src", "core/Cargo.toml"]
+        .iter()
+        .filter_map(|p| newest_mtime(&root.join(p)))
+        .all(|source| source <= built)
+}
+
+/// `target/<profile>/teachonce`, built with cargo when missing or stale.
+fn locate_or_build(profile_dir: &Path) -> PathBuf {
+    let bin = profile_dir.join(format!("teachonce{}", std::env::consts::EXE_SUFFIX));
+    if !is_fresh(&bin) {
+        let profile = match profile_dir.file_name().and_then(OsStr::to_str) {
+            Some("debug") => "dev",
+            Some(name) => name,
+            None => panic!("{}: no profile directory", profile_dir.display()),
+        };
+        let cargo = std::env::var_os("CARGO").unwrap_or_else(|| "cargo".into());
+        let mut cmd = Command::new(cargo);
+        cmd.args([
+            "build",
+            "-p",
+            "teachonce",
+            "--bin",
+            "teachonce",
+            "--profile",
+        ])
+        .arg(profile)
+        .current_dir(workspace_root());
+        if let Some(target_dir) = profile_dir.parent() {
+            cmd.env("CARGO_TARGET_DIR", target_dir);
+        }
+        let status = cmd.status().expect("cannot run `cargo build -p teachonce`");
+        assert!(status.success(), "`cargo build -p teachonce` failed");
+    }
+    assert!(bin.is_file(), "{} was not built", bin.display());
+    bin
+}
+
+/// `target/<profile>` of this test executable (`target/<profile>/deps/rail-HASH`).
+fn profile_dir() -> PathBuf {
+    let exe = std::env::current_exe().expect("path of the test executable");
+    exe.parent()
+        .and_then(Path::parent)
+        .expect("the test executable lies in target/<profile>/deps")
+        .to_path_buf()
+}
+
+/// The binary of this test's profile.
+fn teachonce_bin() -> &'static Path {
+    static BIN: OnceLock<PathBuf> = OnceLock::new();
+    BIN.get_or_init(|| locate_or_build(&profile_dir()))
+}
+
+/// The optimised binary, whatever this test's profile: the full cross
+/// validation takes about a second with it and minutes unoptimised.
+fn teachonce_release_bin() -> &'static Path {
+    static BIN: OnceLock<PathBuf> = OnceLock::new();
+    BIN.get_or_init(|| {
+        let dir = profile_dir();
+        let target = dir.parent().expect("target dir");
+        locate_or_build(&target.join("release"))
+    })
+}
+
+/// Runs the binary, expecting success; returns stdout.
+fn teachonce(args: &[&OsStr]) -> String {
+    run_expecting_success(teachonce_bin(), args)
+}
+
+fn run_expecting_success(bin: &Path, args: &[&OsStr]) -> String {
+    let out = Command::new(bin)
+        .args(args)
+        .output()
+        .expect("cannot start teachonce");
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        out.status.success() && !stderr.contains("panicked"),
+        "teachonce {args:?}: {:?}\n{stderr}",
+        out.status
+    );
+    String::from_utf8(out.stdout).expect("stdout is UTF-8")
+}
+
+// ---------------------------------------------------------------------------
+
+/// Data rows of a CSV (after the header), fields parsed as f64.
+fn csv_rows(path: &Path) -> (String, Vec<Vec<f64>>) {
+    let text = fs::read_to_string(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+    let mut lines = text.lines();
+    let header = lines.next().expect("header").to_string();
+    let rows = lines
+        .map(|l| {
+            l.split(',')
+                .map(|f| {
+                    f.parse::<f64>()
+                        .unwrap_or_else(|e| panic!("{}: `{f}`: {e}", path.display()))
+                })
+                .collect()
+        })
+        .collect();
+    (header, rows)
+}
+
+/// Runs `f` on a thread with the stack the `teachonce` binary gives its commands:
+/// decoding and learning build a whole program (up to 0.8 MB) on the stack, several
+/// times over in a debug build, more than a test thread's 2 MB.
+fn with_big_stack(f: impl FnOnce() + Send + 'static) {
+    let handle = std::thread::Builder::new()
+        .stack_size(64 << 20)
+        .spawn(f)
+        .expect("spawn a thread");
+    if let Err(panic) = handle.join() {
+        std::panic::resume_unwind(panic);
+    }
+}
+
+#[test]
+fn every_rail_demonstration_learns_and_adapts_to_the_next_scene_and_its_own() {
+    with_big_stack(learn_and_adapt_all);
+}
+
+fn learn_and_adapt_all() {
+    let Some(root) = rail_dir("every_rail_demonstration_learns_and_adapts") else {
+        return;
+    };
+    let config = AdaptConfig::default();
+    let mut adaptations = 0;
+    let mut unchanged = 0;
+    for task in TASKS {
+        let files = pairs(&root.join(task));
+        assert_eq!(files.len(), 60, "{task}: demonstrations");
+        for (i, (csv, scene)) in files.iter().enumerate() {
+            let learned = learn_files(csv, scene, &LearnOptions::default())
+                .unwrap_or_else(|e| panic!("learn {}: {e}", csv.display()));
+            let program = &learned.program;
+            let n = program.samples().len();
+            assert!(n >= 2, "{}", csv.display());
+            assert!(!program.segments().is_empty(), "{}", csv.display());
+            assert_eq!(
+                program.frames().len(),
+                2,
+                "{}: start + target",
+                csv.display()
+            );
+            let next = &files[(i + 1) % files.len()].1;
+            for new_scene in [next, scene] {
+                let what = format!("{} -> {}", csv.display(), new_scene.display());
+                let s =
+                    read_new_scene(new_scene, program).unwrap_or_else(|e| panic!("{what}: {e}"));
+                let adapted =
+                    adapt_to(program, &s, &config).unwrap_or_else(|e| panic!("{what}: {e}"));
+                let points = setpoints(&adapted, None).unwrap_or_else(|e| panic!("{what}: {e}"));
+                assert_eq!(points.len(), n, "{what}");
+                for (j, (p, demo)) in points.iter().zip(program.samples()).enumerate() {
+                    assert_eq!(p.t.to_bits(), demo.sample.t.to_bits(), "{what}: sample {j}");
+                    let mut values = p.pose.position.iter().chain(&p.pose.orientation);
+                    assert!(values.all(|v| v.is_finite()), "{what}: sample {j}: {p:?}");
+                    let norm = p
+                        .pose
+                        .orientation
+                        .iter()
+                        .map(|&q| f64::from(q).powi(2))
+                        .sum::<f64>()
+                        .sqrt();
+                    assert!((norm - 1.0).abs() <= 1e-5, "{what}: sample {j}: {norm}");
+                    // Reaching and pushing stay within a metre or two of the base.
+                    assert!(
+                        p.pose.position.iter().all(|v| v.abs() < 2.0),
+                        "{what}: sample {j}: {p:?}"
+                    );
+                }
+                if new_scene == scene {
+                    // The scene's `start` is the first tool pose, unrounded (the CSV
+                    // has 6 digits): the reproduction stays within a millimetre.
+                    for (j, (p, demo)) in points.iter().zip(program.samples()).enumerate() {
+                        let d = p
+                            .pose
+                            .position
+                            .iter()
+                            .zip(&demo.sample.pose.position)
+                            .map(|(a, b)| f64::from(a - b).powi(2))
+                            .sum::<f64>()
+                            .sqrt();
+                        assert!(d < 1e-3, "{what}: sample {j} is {d} m off");
+                    }
+                }
+                // Segments come in time order.
+                assert!(
+                    points.windows(2).all(|w| w[0].segment <= w[1].segment),
+                    "{what}"
+                );
+                adaptations += 1;
+            }
+            // Started exactly at the first sample, the own scene gives back the
+            // demonstration bit for bit.
+            let mut own = read_new_scene(scene, program).expect("read again");
+            own.start = program.samples()[0].sample.pose;
+            let adapted = adapt_to(program, &own, &config).expect("adapt to own scene");
+            let points = setpoints(&adapted, None).expect("setpoints");
+            for (j, (p, demo)) in points.iter().zip(program.samples()).enumerate() {
+                assert!(
+                    p.pose.bits_eq(&demo.sample.pose)
+                        && p.t.to_bits() == demo.sample.t.to_bits()
+                        && p.gripper.to_bits() == demo.sample.gripper.to_bits(),
+                    "{}: sample {j}: {:?} instead of {:?}",
+                    csv.display(),
+                    p,
+                    demo.sample
+                );
+            }
+            unchanged += 1;
+        }
+    }
+    assert_eq!(adaptations, 240);
+    assert_eq!(unchanged, 120);
+}
+
+#[test]
+fn rail_learn_and_adapt_through_the_binary() {
+    let Some(root) = rail_dir("rail_learn_and_adapt_through_the_binary") else {
+        return;
+    };
+    let tmp = tempfile::tempdir().expect("temp dir");
+    let reaching = pairs(&root.join("REACHING"));
+    let pushing = pairs(&root.join("PUSHING"));
+    let last = pushing.len() - 1;
+    let cases = [
+        (&reaching[0], &reaching[1].1),
+        (&pushing[0], &pushing[0].1),
+        (&pushing[last], &pushing[0].1),
+    ];
+    for (k, ((csv, scene), new_scene)) in cases.into_iter().enumerate() {
+        let program = tmp.path().join(format!("p{k}.teach"));
+        let out = tmp.path().join(format!("out{k}.csv"));
+        let stdout = teachonce(&[
+            "learn".as_ref(),
+            csv.as_os_str(),
+            "--scene".as_ref(),
+            scene.as_os_str(),
+            "-o".as_ref(),
+            program.as_os_str(),
+        ]);
+        assert!(stdout.contains("2 frames"), "{stdout}");
+        let stdout = teachonce(&[
+            "adapt".as_ref(),
+            program.as_os_str(),
+            "--scene".as_ref(),
+            new_scene.as_os_str(),
+            "-o".as_ref(),
+            out.as_os_str(),
+        ]);
+        assert!(stdout.contains("peak speed"), "{stdout}");
+        let (demo_header, demo) = csv_rows(csv);
+        assert_eq!(demo_header, "t,x,y,z,qw,qx,qy,qz");
+        let (header, rows) = csv_rows(&out);
+        assert_eq!(header, "t,x,y,z,qw,qx,qy,qz,segment");
+        assert_eq!(rows.len(), demo.len(), "{}", out.display());
+        for (j, (r, d)) in rows.iter().zip(&demo).enumerate() {
+            assert!(
+                r.iter().all(|v| v.is_finite()),
+                "{}: row {j}",
+                out.display()
+            );
+            assert_eq!(r[0] as f32, d[0] as f32, "{}: row {j}: t", out.display());
+            let norm = r[4..8].iter().map(|q| q * q).sum::<f64>().sqrt();
+            assert!((norm - 1.0).abs() <= 1e-5, "{}: row {j}", out.display());
+        }
+    }
+}
+
+#[test]
+fn rail_cross_validation_matches_the_measured_accuracy() {
+    let Some(root) = rail_dir("rail_cross_validation_matches_the_measured_accuracy") else {
+        return;
+    };
+    let dirs: Vec<OsString> = TASKS
+        .iter()
+        .map(|t| root.join(t).into_os_string())
+        .collect();
+    let mut args: Vec<&OsStr> = vec!["eval".as_ref(), "--json".as_ref()];
+    args.extend(dirs.iter().map(OsString::as_os_str));
+    let stdout = run_expecting_success(teachonce_release_bin(), &args);
+    let results: serde_json::Value = serde_json::from_str(&stdout).expect("eval --json is JSON");
+    let results = results.as_array().expect("array of results");
+    assert_eq!(results.len(), 4, "{stdout}");
+    // Mean MSD bounds (metres): measured REACHING 0.067 / 0.066 and PUSHING
+    // 0.076 / 0.095 for two-frame / stretch.
+    let bound = |task: &str, model: &str| match (task, model) {
+        ("REACHING", "two-frame") => 0.08,
+        ("PUSHING", "two-frame") => 0.10,
+        ("REACHING", "stretch") => 0.08,
+        ("PUSHING", "stretch") => 0.11,
+        other => panic!("unexpected result {other:?}"),
+    };
+    for task in TASKS {
+        for model in ["two-frame", "stretch"] {
+            let r = results
+                .iter()
+                .find(|r| r["task"] == task && r["model"] == model)
+                .unwrap_or_else(|| panic!("no result for {task} {model}: {stdout}"));
+            assert_eq!(r["pairs"], 3540, "{r}");
+            assert_eq!(r["failed"], 0, "{r}");
+            assert_eq!(r["self_mappings_exact"], true, "{r}");
+            let msd = r["mean_msd"].as_f64().expect("mean_msd");
+            assert!(
+                msd.is_finite() && msd > 0.0 && msd < bound(task, model),
+                "{task} {model}: mean MSD {msd} m is not below {} m",
+                bound(task, model)
+            );
+            let r2 = r["mean_r2"].as_f64().expect("mean_r2");
+            assert!(r2 > 0.8 && r2 <= 1.0, "{task} {model}: mean R2 {r2}");
+        }
+    }
+}
