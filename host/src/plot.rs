@@ -190,6 +190,10 @@ pub fn plot_command(
     let plot = build_plot(program_path, &program, scenes, config)?;
     let svg = crate::svg::render(&plot);
     write_atomic(out, svg.as_bytes()).map_err(|e| crate::commands::write_error(out, &e))?;
-    println!("wrote {}: top and side view, {} trajectories; red = object segments, blue = transfer, green = blend band", out.display(), plot.series.len());
+    println!(
+        "wrote {}: top and side view, {} trajectories; red = rigid with an object, blue = transfer, green = mapped by two frames or blended",
+        out.display(),
+        plot.series.len()
+    );
     Ok(())
 }

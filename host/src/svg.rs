@@ -677,7 +677,7 @@ impl LegendEntry {
         match self {
             LegendEntry::Class(SegmentClass::Object) => "object segment",
             LegendEntry::Class(SegmentClass::Transfer) => "transfer segment",
-            LegendEntry::Class(SegmentClass::Blend) => "blend",
+            LegendEntry::Class(SegmentClass::Blend) => "two frames / blend",
             LegendEntry::Series(label, _) => label,
             LegendEntry::Start => "start",
             LegendEntry::Triad => "frame axes x, y, z",
@@ -1221,7 +1221,7 @@ mod tests {
         for t in [
             "object segment",
             "transfer segment",
-            "blend",
+            "two frames / blend",
             "reproduction 2",
             "demonstration",
             "start",
