@@ -38,6 +38,13 @@ mod program;
 mod reproduce;
 mod transfer;
 
+pub mod can;
+pub mod checksum;
+pub mod device;
+pub mod link;
+pub mod serial;
+pub mod wire;
+
 pub use error::Error;
 pub use motion::{MotionMeter, MotionStats};
 pub use pose::{

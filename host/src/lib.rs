@@ -6,6 +6,7 @@ pub mod bridge;
 pub mod commands;
 pub mod container;
 pub mod demo_csv;
+pub mod device;
 pub mod eval;
 pub mod metrics;
 pub mod plot;

@@ -94,6 +94,46 @@ enum Command {
         #[command(flatten)]
         model: Model,
     },
+    /// Upload a program into a slot of a device (or of teachonce-firmware-sim).
+    ///
+    /// The upload goes to the slot's inactive copy and becomes active only when the
+    /// device has verified it (length, CRC-32, signature, content).
+    Push {
+        /// Program file written by `teachonce learn` (with --trajectory: an adapted CSV).
+        program: PathBuf,
+        #[command(flatten)]
+        link: DeviceLink,
+        /// Program slot on the device.
+        #[arg(long, default_value_t = 0)]
+        slot: u8,
+        /// Sign with this pre-shared key (a file of 16 to 64 raw bytes).
+        #[arg(long)]
+        key: Option<PathBuf>,
+        /// PROGRAM is an adapted trajectory CSV for plain playback.
+        #[arg(long)]
+        trajectory: bool,
+    },
+    /// Start a slot's program on a device with a new scene and record the setpoints.
+    ///
+    /// Writes the setpoint telemetry as CSV with the columns of `adapt`.
+    Run {
+        #[command(flatten)]
+        link: DeviceLink,
+        /// Program slot on the device.
+        #[arg(long, default_value_t = 0)]
+        slot: u8,
+        /// New scene JSON (`start` = the robot's current tool pose; optional).
+        #[arg(long)]
+        scene: PathBuf,
+        /// Output CSV: `t,x,y,z,qw,qx,qy,qz[,gripper],segment`.
+        #[arg(short, long)]
+        output: PathBuf,
+        /// Telemetry rate (Hz); must divide the device's control rate.
+        #[arg(long, default_value_t = 100.0)]
+        telemetry_rate: f64,
+        #[command(flatten)]
+        model: Model,
+    },
     /// Pairwise cross validation over task directories (NAME.csv + NAME.scene.json).
     Eval {
         /// Task directories.
@@ -127,6 +167,49 @@ enum Command {
         #[arg(long, default_value_t = 1)]
         seed: u64,
     },
+}
+
+#[derive(clap::Args, Debug)]
+struct DeviceLink {
+    /// Serial port (a tty, or the pseudo-terminal teachonce-firmware-sim prints).
+    #[arg(long)]
+    port: Option<PathBuf>,
+    /// Baud rate of --port (unchanged if not given).
+    #[arg(long)]
+    baud: Option<u32>,
+    /// TCP address of the device, HOST:PORT.
+    #[arg(long)]
+    tcp: Option<String>,
+    /// CAN bus: `sim:HOST:PORT` (teachonce-firmware-sim's bus) or `socketcan:IFACE`.
+    #[arg(long)]
+    can: Option<String>,
+    /// CAN node id of the device (1..=127).
+    #[arg(long, default_value_t = 1)]
+    node: u8,
+    /// Use CAN FD frames (64 bytes).
+    #[arg(long)]
+    fd: bool,
+    /// Reply timeout per transmission, milliseconds.
+    #[arg(long, default_value_t = 1000)]
+    timeout_ms: u64,
+    /// Transmissions per request before giving up.
+    #[arg(long, default_value_t = 8)]
+    tries: u8,
+}
+
+impl DeviceLink {
+    fn options(&self) -> teachonce::device::LinkOptions {
+        teachonce::device::LinkOptions {
+            port: self.port.clone(),
+            baud: self.baud,
+            tcp: self.tcp.clone(),
+            can: self.can.clone(),
+            node: self.node,
+            fd: self.fd,
+            timeout_ms: self.timeout_ms,
+            tries: self.tries,
+        }
+    }
 }
 
 #[derive(clap::Args, Debug)]
@@ -271,6 +354,34 @@ fn run(cli: Cli) -> CliResult<()> {
             output,
             model,
         } => teachonce::plot::plot_command(&program, &scene, &output, &model.config()),
+        Command::Push {
+            program,
+            link,
+            slot,
+            key,
+            trajectory,
+        } => teachonce::device::push_command(
+            &program,
+            &link.options(),
+            slot,
+            key.as_deref(),
+            trajectory,
+        ),
+        Command::Run {
+            link,
+            slot,
+            scene,
+            output,
+            telemetry_rate,
+            model,
+        } => teachonce::device::run_command(
+            &link.options(),
+            slot,
+            &scene,
+            &output,
+            telemetry_rate,
+            model.config(),
+        ),
         Command::Demo { out, model } => teachonce::quickstart::demo_command(&out, &model.config()),
         Command::Synth {
             series,

@@ -1,0 +1,198 @@
+//! Device-side limits: a whole-trajectory check before motion (and before a scene
+//! update takes effect) and a per-tick monitor. Violations are reported, never clamped.
+//!
+//! Speeds and accelerations are finite differences, as `teachonce adapt` reports
+//! them: before motion between consecutive reproduced samples (velocity between
+//! samples, acceleration between consecutive velocities); at every tick the speed
+//! between consecutive setpoints (which, with the linear interpolation between
+//! samples, equals the speed between samples) and the acceleration between two
+//! velocities averaged over a window of about one demonstrated sample period
+//! (shorter windows would measure the corners of the piecewise-linear interpolation,
+//! not the motion).
+
+use heapless::Deque;
+
+use crate::reproduce::{Adaptation, Setpoint};
+use crate::wire::{LimitViolation, Limits};
+use crate::{Error, Program};
+
+/// Relative slack of the per-tick speed check over the pre-check (f32 rounding of
+/// the tick times).
+pub const TICK_SPEED_SLACK: f32 = 0.01;
+/// Relative slack of the per-tick acceleration check.
+pub const TICK_ACCELERATION_SLACK: f32 = 0.05;
+/// Longest acceleration window of the tick monitor, ticks.
+pub const MAX_WINDOW: usize = 64;
+
+fn norm(a: [f32; 3], b: [f32; 3]) -> f32 {
+    let d = [a[0] - b[0], a[1] - b[1], a[2] - b[2]];
+    libm::sqrtf(d[0] * d[0] + d[1] * d[1] + d[2] * d[2])
+}
+
+fn sub_scaled(a: [f32; 3], b: [f32; 3], k: f32) -> [f32; 3] {
+    [(a[0] - b[0]) * k, (a[1] - b[1]) * k, (a[2] - b[2]) * k]
+}
+
+/// Box and gripper of one setpoint.
+pub fn check_point(sp: &Setpoint, limits: &Limits) -> Result<(), LimitViolation> {
+    for (axis, ((&v, &lo), &hi)) in sp
+        .pose
+        .position
+        .iter()
+        .zip(limits.workspace_min.iter())
+        .zip(limits.workspace_max.iter())
+        .enumerate()
+    {
+        if !(v >= lo && v <= hi) {
+            return Err(LimitViolation::Workspace {
+                t: sp.t,
+                axis: axis as u8,
+                value: v,
+                min: lo,
+                max: hi,
+            });
+        }
+    }
+    let g = sp.gripper;
+    if !(g >= limits.gripper_min && g <= limits.gripper_max) {
+        return Err(LimitViolation::Gripper {
+            t: sp.t,
+            value: g,
+            min: limits.gripper_min,
+            max: limits.gripper_max,
+        });
+    }
+    Ok(())
+}
+
+/// Checks the reproduced samples at and after `from_t` (and the one before it, for
+/// the speed into it): box, gripper, speed, acceleration. O(n).
+pub fn check_trajectory<const N: usize, const M: usize, const S: usize>(
+    program: &Program<N, M, S>,
+    adaptation: &Adaptation<M, S>,
+    limits: &Limits,
+    from_t: f32,
+) -> Result<Result<(), LimitViolation>, Error> {
+    let samples = program.samples();
+    let first = samples
+        .iter()
+        .position(|s| s.sample.t >= from_t)
+        .unwrap_or(samples.len())
+        .saturating_sub(1);
+    let mut last: Option<Setpoint> = None;
+    let mut last_v: Option<(f32, [f32; 3])> = None;
+    for j in first..samples.len() {
+        let sp = adaptation.sample(program, j)?;
+        if let Err(v) = check_point(&sp, limits) {
+            return Ok(Err(v));
+        }
+        if let Some(prev) = last {
+            let dt = sp.t - prev.t;
+            if dt > 0.0 {
+                let v = sub_scaled(sp.pose.position, prev.pose.position, 1.0 / dt);
+                let speed = norm(v, [0.0; 3]);
+                if !(speed <= limits.max_speed) {
+                    return Ok(Err(LimitViolation::Speed {
+                        t: sp.t,
+                        value: speed,
+                        limit: limits.max_speed,
+                    }));
+                }
+                let mid = prev.t + 0.5 * dt;
+                if let Some((mid0, v0)) = last_v {
+                    let dtm = mid - mid0;
+                    if dtm > 0.0 {
+                        let a = norm(v, v0) / dtm;
+                        if !(a <= limits.max_acceleration) {
+                            return Ok(Err(LimitViolation::Acceleration {
+                                t: prev.t,
+                                value: a,
+                                limit: limits.max_acceleration,
+                            }));
+                        }
+                    }
+                }
+                last_v = Some((mid, v));
+            }
+        }
+        last = Some(sp);
+    }
+    Ok(Ok(()))
+}
+
+/// The per-tick monitor of a running motion.
+#[derive(Clone, Debug)]
+pub struct TickMonitor {
+    window: usize,
+    dt: f32,
+    history: Deque<[f32; 3], { 2 * MAX_WINDOW + 1 }>,
+}
+
+impl TickMonitor {
+    /// A monitor for ticks `dt` seconds apart with an acceleration window of
+    /// `window` ticks (clamped to `1..=MAX_WINDOW`).
+    pub fn new(dt: f32, window: usize) -> Self {
+        TickMonitor {
+            window: window.clamp(1, MAX_WINDOW),
+            dt,
+            history: Deque::new(),
+        }
+    }
+
+    /// The window (ticks) for a program sampled every `period` seconds at `rate_hz`.
+    pub fn window_for(period: f32, rate_hz: f32) -> usize {
+        let w = libm::roundf(period * rate_hz);
+        if w.is_finite() && w >= 1.0 {
+            (w as usize).min(MAX_WINDOW)
+        } else {
+            1
+        }
+    }
+
+    /// Forgets the history (a new motion).
+    pub fn reset(&mut self) {
+        self.history.clear();
+    }
+
+    /// Checks one tick's setpoint and remembers it.
+    pub fn check(&mut self, sp: &Setpoint, limits: &Limits) -> Result<(), LimitViolation> {
+        check_point(sp, limits)?;
+        let p = sp.pose.position;
+        if let Some(&prev) = self.history.back() {
+            let speed = norm(p, prev) / self.dt;
+            if !(speed <= limits.max_speed * (1.0 + TICK_SPEED_SLACK)) {
+                return Err(LimitViolation::Speed {
+                    t: sp.t,
+                    value: speed,
+                    limit: limits.max_speed,
+                });
+            }
+        }
+        if self.history.len() == 2 * self.window + 1 {
+            let _ = self.history.pop_front();
+        }
+        // Capacity is 2 MAX_WINDOW + 1 >= 2 window + 1 after the pop.
+        let _ = self.history.push_back(p);
+        if self.history.len() == 2 * self.window + 1 {
+            let span = self.window as f32 * self.dt;
+            let (Some(&a), Some(&b), Some(&c)) = (
+                self.history.front(),
+                self.history.iter().nth(self.window),
+                self.history.back(),
+            ) else {
+                return Ok(());
+            };
+            let v0 = sub_scaled(b, a, 1.0 / span);
+            let v1 = sub_scaled(c, b, 1.0 / span);
+            let acc = norm(v1, v0) / span;
+            if !(acc <= limits.max_acceleration * (1.0 + TICK_ACCELERATION_SLACK)) {
+                return Err(LimitViolation::Acceleration {
+                    t: sp.t,
+                    value: acc,
+                    limit: limits.max_acceleration,
+                });
+            }
+        }
+        Ok(())
+    }
+}

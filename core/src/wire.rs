@@ -1,0 +1,1011 @@
+//! The device link's messages (protocol version [`PROTOCOL_VERSION`]) and their
+//! *datagram* form: the postcard encoding of a message followed by its CRC-32/IEEE
+//! (u32 little endian). Serial links wrap datagrams in COBS ([`crate::serial`]), CAN
+//! links segment them into frames ([`crate::can`]); reliable delivery
+//! ([`crate::link`]) numbers the host's requests and matches the device's replies.
+//!
+//! Everything on the wire is plain data: `[f32; 3]` positions, `[f32; 4]` unit
+//! quaternions scalar first (the core's [`Pose`]), small integers, enums and short
+//! strings; no nalgebra type. The layout of these types *is* protocol version 1: a test
+//! pins the bytes of sample messages, so any change to them (or to [`Pose`],
+//! [`AdaptConfig`]) must bump [`PROTOCOL_VERSION`].
+//!
+//! Compatibility: [`Request::Hello`] is variant 0 of [`Request`] and [`Reply::Hello`]
+//! and [`Reply::Nak`] are variants 0 and 1 of [`Reply`], frozen for every version, so
+//! that any host and device can always tell each other their versions: a device
+//! refuses a host of another version with [`Refusal::VersionMismatch`] and every
+//! other request before a successful hello with [`Refusal::HelloFirst`].
+
+use heapless::Vec;
+use serde::{de::DeserializeOwned, Deserialize, Serialize};
+
+use crate::checksum::crc32;
+use crate::program::Name;
+use crate::{AdaptConfig, Pose};
+
+/// The protocol version this build speaks.
+pub const PROTOCOL_VERSION: u16 = 1;
+/// Largest program bytes carried by one [`Request::Chunk`].
+pub const MAX_CHUNK: usize = 256;
+/// Most objects in one [`SceneUpdate`] (a host program's 16 frames less the start).
+pub const MAX_OBJECTS: usize = 15;
+/// Largest datagram (message + CRC) either side sends or accepts.
+pub const MAX_DATAGRAM: usize = 1024;
+/// Bytes of an HMAC-SHA256 tag.
+pub const TAG_LEN: usize = 32;
+/// Bytes of the CRC after each datagram's message.
+pub const CRC_LEN: usize = 4;
+
+/// What a slot holds.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+pub enum ProgramKind {
+    /// A learnt program: adapted on the device to the scene it is given.
+    Program,
+    /// An already adapted trajectory for plain playback: a program without objects
+    /// (every sample stays with the start frame), played at its own poses.
+    Trajectory,
+}
+
+/// Opens an upload into `slot` (into its inactive copy; see [`crate::device`]).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+pub struct UploadHeader {
+    /// Program slot, `0..DeviceInfo::slots`.
+    pub slot: u8,
+    /// What the bytes are.
+    pub kind: ProgramKind,
+    /// Bytes that follow in chunks (the postcard encoding of the program).
+    pub len: u32,
+    /// CRC-32/IEEE of those bytes.
+    pub crc: u32,
+    /// Samples of the program (checked against the device's capacity up front).
+    pub samples: u32,
+    /// Frames (start + objects).
+    pub frames: u16,
+    /// Segments.
+    pub segments: u16,
+    /// HMAC-SHA256 tag ([`crate::device::program_tag`]); a keyed device requires it.
+    pub tag: Option<[u8; TAG_LEN]>,
+}
+
+/// An object of a scene update: matched to the program's frames like `adapt` does
+/// (name and kind first, then the first unused object of the kind).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+pub struct WireObject {
+    /// Object name.
+    pub name: Name,
+    /// Object kind.
+    pub kind: Name,
+    /// `object2world`.
+    pub pose: Pose,
+}
+
+/// The scene the device adapts to: the robot's current tool pose and the objects.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+pub struct SceneUpdate {
+    /// `tool2world` now (the new `f_0`).
+    pub tool: Pose,
+    /// The objects found.
+    pub objects: Vec<WireObject, MAX_OBJECTS>,
+}
+
+/// Device-side limits, enforced before a start, on every scene update and at every
+/// control tick. A violation stops the motion with a reason; nothing is clamped.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+pub struct Limits {
+    /// Lowest `x, y, z` of the tool position (metres, world frame).
+    pub workspace_min: [f32; 3],
+    /// Highest `x, y, z`.
+    pub workspace_max: [f32; 3],
+    /// Largest Cartesian tool speed, m/s.
+    pub max_speed: f32,
+    /// Largest Cartesian tool acceleration, m/s².
+    pub max_acceleration: f32,
+    /// Smallest gripper opening, metres.
+    pub gripper_min: f32,
+    /// Largest gripper opening, metres.
+    pub gripper_max: f32,
+}
+
+impl Limits {
+    /// Whether the limits make sense: finite, `min <= max`, positive speed and
+    /// acceleration.
+    pub fn is_valid(&self) -> bool {
+        let box_ok = self
+            .workspace_min
+            .iter()
+            .zip(self.workspace_max.iter())
+            .all(|(lo, hi)| lo.is_finite() && hi.is_finite() && lo <= hi);
+        box_ok
+            && self.max_speed.is_finite()
+            && self.max_speed > 0.0
+            && self.max_acceleration.is_finite()
+            && self.max_acceleration > 0.0
+            && self.gripper_min.is_finite()
+            && self.gripper_max.is_finite()
+            && self.gripper_min <= self.gripper_max
+    }
+}
+
+impl Default for Limits {
+    /// A 2 m box around the base, 1.5 m/s, 50 m/s², gripper 0..0.2 m.
+    fn default() -> Self {
+        Limits {
+            workspace_min: [-1.0, -1.0, -0.1],
+            workspace_max: [1.0, 1.0, 1.5],
+            max_speed: 1.5,
+            max_acceleration: 50.0,
+            gripper_min: 0.0,
+            gripper_max: 0.2,
+        }
+    }
+}
+
+/// Host to device. (A chunk is the largest variant by design: no allocation.)
+#[allow(clippy::large_enum_variant)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+pub enum Request {
+    /// The handshake (variant 0, frozen): the host's protocol version.
+    Hello {
+        /// [`PROTOCOL_VERSION`] of the host.
+        version: u16,
+    },
+    /// Ask for the [`Status`].
+    Status,
+    /// Ask what `slot` holds.
+    SlotInfo {
+        /// Slot index.
+        slot: u8,
+    },
+    /// Start an upload; chunks follow.
+    BeginUpload(UploadHeader),
+    /// Program bytes at `offset` (chunks come in order, without gaps).
+    Chunk {
+        /// Byte offset in the program.
+        offset: u32,
+        /// The bytes.
+        data: Vec<u8, MAX_CHUNK>,
+    },
+    /// Verify (length, CRC, signature, content) and make the upload the slot's
+    /// active program, atomically.
+    Commit,
+    /// Drop the upload in progress (the active program stays).
+    AbortUpload,
+    /// The scene to adapt to; while running, the motion is re-adapted.
+    Scene(SceneUpdate),
+    /// Adapt the program in `slot` to the last scene and execute it.
+    Start {
+        /// Slot to run.
+        slot: u8,
+        /// Send a [`Telemetry`] every this many control ticks (and the last one); 0: none.
+        telemetry_every: u16,
+        /// Transfer model and blend.
+        config: AdaptConfig,
+    },
+    /// Hold the current setpoint.
+    Pause,
+    /// Go on from where it was paused.
+    Resume,
+    /// Stop the motion (holds the last setpoint).
+    Stop,
+    /// Replace the device's limits.
+    SetLimits(Limits),
+    /// Ask for the device's limits.
+    GetLimits,
+}
+
+/// Capacities and settings of a device, in the hello reply.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+pub struct DeviceInfo {
+    /// Largest chunk accepted.
+    pub max_chunk: u16,
+    /// Program slots.
+    pub slots: u8,
+    /// Sample capacity `N` of the device's program.
+    pub max_samples: u32,
+    /// Frame capacity `M`.
+    pub max_frames: u16,
+    /// Segment capacity `S`.
+    pub max_segments: u16,
+    /// Largest program encoding accepted, bytes.
+    pub max_program_bytes: u32,
+    /// Control rate, Hz.
+    pub control_rate_hz: u32,
+    /// Whether the device holds a key and accepts signed programs only.
+    pub keyed: bool,
+}
+
+/// What a slot holds (from its committed header; nothing is decoded to answer).
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+pub struct ProgramInfo {
+    /// Kind.
+    pub kind: ProgramKind,
+    /// Commit sequence number of the slot (1 for the first upload).
+    pub sequence: u32,
+    /// Encoded bytes.
+    pub len: u32,
+    /// CRC-32/IEEE of the bytes.
+    pub crc: u32,
+    /// Samples.
+    pub samples: u32,
+    /// Frames.
+    pub frames: u16,
+    /// Segments.
+    pub segments: u16,
+    /// Seconds from the first to the last sample.
+    pub duration: f32,
+    /// Whether the demonstration had a gripper channel.
+    pub has_gripper: bool,
+    /// The demonstration's start pose (`f_0`).
+    pub start: Pose,
+    /// Whether the upload carried a signature the device verified.
+    pub signed: bool,
+}
+
+/// Execution state.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+pub enum RunState {
+    /// Nothing started since power-up.
+    Idle,
+    /// Executing.
+    Running,
+    /// Holding, resumable.
+    Paused,
+    /// The program ran to its end.
+    Done,
+    /// Stopped before the end (see [`Status::reason`]).
+    Stopped,
+}
+
+/// Where a limit was violated: `t` is the program time in seconds.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+#[non_exhaustive]
+pub enum LimitViolation {
+    /// The tool would leave the workspace box along `axis` (0 = x, 1 = y, 2 = z).
+    Workspace {
+        /// Program time, s.
+        t: f32,
+        /// Axis.
+        axis: u8,
+        /// The coordinate, m.
+        value: f32,
+        /// The box along that axis.
+        min: f32,
+        /// The box along that axis.
+        max: f32,
+    },
+    /// Tool speed above the limit.
+    Speed {
+        /// Program time, s.
+        t: f32,
+        /// m/s.
+        value: f32,
+        /// m/s.
+        limit: f32,
+    },
+    /// Tool acceleration above the limit.
+    Acceleration {
+        /// Program time, s.
+        t: f32,
+        /// m/s².
+        value: f32,
+        /// m/s².
+        limit: f32,
+    },
+    /// Gripper opening outside its range.
+    Gripper {
+        /// Program time, s.
+        t: f32,
+        /// m.
+        value: f32,
+        /// m.
+        min: f32,
+        /// m.
+        max: f32,
+    },
+}
+
+/// Why adaptation on the device failed (the core's [`crate::Error`], as plain data).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+#[non_exhaustive]
+pub enum AdaptFault {
+    /// The scene has no object for this frame of the program.
+    MissingObject {
+        /// Frame index.
+        frame: u16,
+    },
+    /// A scene object has a kind the program does not use.
+    UnknownObjectKind {
+        /// Object index in the scene update.
+        object: u16,
+    },
+    /// A scene object's pose is not finite or its quaternion not unit.
+    BadObjectPose {
+        /// Object index.
+        object: u16,
+    },
+    /// The tool pose is not finite or its quaternion not unit.
+    BadToolPose,
+    /// Two frames would coincide.
+    CoincidentFrames {
+        /// First frame.
+        a: u16,
+        /// Second frame.
+        b: u16,
+    },
+    /// Any other core error (its `Display` on the device log).
+    Other,
+}
+
+impl AdaptFault {
+    /// The plain-data form of a core error.
+    pub fn from_error(e: crate::Error) -> Self {
+        let small = |v: usize| u16::try_from(v).unwrap_or(u16::MAX);
+        match e {
+            crate::Error::MissingObject { frame } => AdaptFault::MissingObject {
+                frame: small(frame),
+            },
+            crate::Error::UnknownObjectKind { object } => AdaptFault::UnknownObjectKind {
+                object: small(object),
+            },
+            crate::Error::BadObjectPose { object, .. } => AdaptFault::BadObjectPose {
+                object: small(object),
+            },
+            crate::Error::BadStartPose { .. } => AdaptFault::BadToolPose,
+            crate::Error::CoincidentFrames { a, b } => AdaptFault::CoincidentFrames {
+                a: small(a),
+                b: small(b),
+            },
+            _ => AdaptFault::Other,
+        }
+    }
+}
+
+/// Why a program's bytes were refused at commit or at load.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+#[non_exhaustive]
+pub enum ProgramFault {
+    /// The bytes are not a postcard program of this device's capacities.
+    Decode,
+    /// The decoded program breaks an invariant at this segment or sample.
+    Invalid {
+        /// Culprit index.
+        at: u32,
+    },
+    /// The counts in the upload header differ from the decoded program's.
+    HeaderMismatch,
+    /// A trajectory upload that has objects.
+    NotATrajectory,
+}
+
+/// Which flash operation failed.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+pub enum FlashOp {
+    /// Erase.
+    Erase,
+    /// Write.
+    Write,
+    /// Read.
+    Read,
+    /// The header read back is not what was written.
+    Verify,
+}
+
+/// Why the device refused a request. Each variant carries its culprit.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+#[non_exhaustive]
+pub enum Refusal {
+    /// The host speaks another protocol version.
+    VersionMismatch {
+        /// The device's version.
+        device: u16,
+        /// The host's version.
+        host: u16,
+    },
+    /// A request other than hello before a successful hello.
+    HelloFirst,
+    /// No such slot.
+    BadSlot {
+        /// Asked for.
+        slot: u8,
+        /// Slots the device has.
+        slots: u8,
+    },
+    /// The program's bytes exceed what a slot (or the load buffer) holds.
+    TooLarge {
+        /// Bytes announced.
+        len: u32,
+        /// Bytes accepted.
+        max: u32,
+    },
+    /// More samples than the device's program capacity.
+    TooManySamples {
+        /// Samples announced.
+        samples: u32,
+        /// Capacity.
+        capacity: u32,
+    },
+    /// More frames than the device's capacity.
+    TooManyFrames {
+        /// Frames announced.
+        frames: u16,
+        /// Capacity.
+        capacity: u16,
+    },
+    /// More segments than the device's capacity.
+    TooManySegments {
+        /// Segments announced.
+        segments: u16,
+        /// Capacity.
+        capacity: u16,
+    },
+    /// The device has a key and the upload carries no signature.
+    SignatureRequired,
+    /// The signature does not match the bytes received (wrong key or altered bytes).
+    BadSignature,
+    /// A chunk or commit without an upload in progress.
+    NoUpload,
+    /// A chunk not at the next offset.
+    WrongOffset {
+        /// The offset expected.
+        expected: u32,
+        /// The offset received.
+        got: u32,
+    },
+    /// A chunk past the announced length.
+    PastEnd {
+        /// Announced length.
+        len: u32,
+    },
+    /// Commit before all bytes arrived.
+    Incomplete {
+        /// Bytes received.
+        received: u32,
+        /// Bytes announced.
+        len: u32,
+    },
+    /// The bytes in flash do not have the announced CRC.
+    CrcMismatch {
+        /// Announced.
+        expected: u32,
+        /// Computed over the flash contents.
+        computed: u32,
+    },
+    /// The program's bytes do not decode or validate.
+    BadProgram {
+        /// What is wrong.
+        fault: ProgramFault,
+    },
+    /// The flash failed.
+    Flash {
+        /// Operation.
+        op: FlashOp,
+        /// Byte address.
+        address: u32,
+    },
+    /// Nothing committed in this slot.
+    EmptySlot {
+        /// Slot.
+        slot: u8,
+    },
+    /// Not possible in this state (e.g. an upload while running).
+    Busy {
+        /// The state.
+        state: RunState,
+    },
+    /// Start of a program before any scene update.
+    NoScene,
+    /// The scene does not fit the program.
+    Adapt {
+        /// What is wrong.
+        fault: AdaptFault,
+    },
+    /// The motion would violate a limit (nothing moved).
+    Limit {
+        /// Which, where.
+        violation: LimitViolation,
+    },
+    /// Pause or stop while nothing runs, resume while not paused.
+    NotRunning {
+        /// The state.
+        state: RunState,
+    },
+    /// Limits that are not finite or not ordered.
+    BadLimits,
+    /// The request did not decode (its CRC was fine: another protocol?).
+    Undecodable,
+}
+
+/// Why a motion stopped.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+#[non_exhaustive]
+pub enum StopReason {
+    /// The host asked.
+    Host,
+    /// A limit was (or would have been) violated.
+    Limit(LimitViolation),
+    /// A scene update does not fit the program.
+    Adapt(AdaptFault),
+    /// The core failed while streaming.
+    Fault,
+}
+
+/// The device's state, in reply to [`Request::Status`] and in [`Event::Finished`].
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+pub struct Status {
+    /// Execution state.
+    pub state: RunState,
+    /// Slot being (or last) executed.
+    pub slot: Option<u8>,
+    /// Program segment of the last setpoint.
+    pub segment: u16,
+    /// Program time of the last setpoint, s.
+    pub t: f32,
+    /// Control ticks executed.
+    pub tick: u32,
+    /// Why it stopped, for [`RunState::Stopped`] (and a refused start).
+    pub reason: Option<StopReason>,
+    /// Telemetry messages that did not fit the transmit queue.
+    pub telemetry_dropped: u32,
+    /// Whether an upload is in progress.
+    pub uploading: bool,
+}
+
+/// Device to host: a reply to the request with the same sequence number.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+pub enum Reply {
+    /// Handshake accepted (variant 0, frozen).
+    Hello {
+        /// [`PROTOCOL_VERSION`] of the device.
+        version: u16,
+        /// Capacities.
+        info: DeviceInfo,
+    },
+    /// Refused (variant 1, frozen), with the reason.
+    Nak(Refusal),
+    /// Done.
+    Ack,
+    /// The status.
+    Status(Status),
+    /// What a slot holds (`None`: empty).
+    SlotInfo(Option<ProgramInfo>),
+    /// The upload is the slot's active program now.
+    Committed {
+        /// Slot.
+        slot: u8,
+        /// Its commit sequence number.
+        sequence: u32,
+        /// Bytes.
+        len: u32,
+    },
+    /// The limits.
+    Limits(Limits),
+}
+
+/// One executed setpoint.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+pub struct Telemetry {
+    /// Control tick (0 at start); gaps tell the host what was lost.
+    pub tick: u32,
+    /// Program time, s.
+    pub t: f32,
+    /// `tool2world` commanded.
+    pub pose: Pose,
+    /// Gripper opening commanded, m.
+    pub gripper: f32,
+    /// Program segment.
+    pub segment: u16,
+}
+
+/// Device to host, unsolicited (not acknowledged, not retransmitted).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+pub enum Event {
+    /// A setpoint sent to the arm.
+    Telemetry(Telemetry),
+    /// The motion ended (done or stopped).
+    Finished(Status),
+}
+
+/// A request with its sequence number.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+pub struct ToDevice {
+    /// Sequence number; a retransmission repeats it.
+    pub seq: u16,
+    /// The request.
+    pub request: Request,
+}
+
+/// Everything a device sends.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+pub enum FromDevice {
+    /// The reply to request `seq`.
+    Reply {
+        /// The request's sequence number.
+        seq: u16,
+        /// The reply.
+        reply: Reply,
+    },
+    /// An event.
+    Event(Event),
+}
+
+/// Why a datagram could not be made or read.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+#[non_exhaustive]
+pub enum WireError {
+    /// The output buffer is too small for the datagram (bytes available).
+    BufferTooSmall {
+        /// Bytes available.
+        available: usize,
+    },
+    /// Shorter than a CRC.
+    TooShort {
+        /// Bytes received.
+        len: usize,
+    },
+    /// The CRC does not match.
+    BadCrc {
+        /// Stored after the message.
+        stored: u32,
+        /// Computed over the message.
+        computed: u32,
+    },
+    /// The CRC matches but the bytes are not a message of this protocol version.
+    Undecodable,
+    /// The message decodes but bytes are left over.
+    TrailingBytes {
+        /// How many.
+        extra: usize,
+    },
+}
+
+impl core::fmt::Display for WireError {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        match self {
+            WireError::BufferTooSmall { available } => {
+                write!(f, "message does not fit {available} bytes")
+            }
+            WireError::TooShort { len } => write!(f, "datagram of {len} bytes is too short"),
+            WireError::BadCrc { stored, computed } => write!(
+                f,
+                "CRC mismatch (stored {stored:#010x}, computed {computed:#010x})"
+            ),
+            WireError::Undecodable => {
+                write!(f, "not a message of protocol version {PROTOCOL_VERSION}")
+            }
+            WireError::TrailingBytes { extra } => {
+                write!(f, "{extra} bytes after the message")
+            }
+        }
+    }
+}
+
+/// Writes the datagram of `message` (postcard + CRC-32 LE) into `out`; returns its length.
+pub fn encode_datagram<T: Serialize>(message: &T, out: &mut [u8]) -> Result<usize, WireError> {
+    let available = out.len();
+    let too_small = WireError::BufferTooSmall { available };
+    let body_room = available.checked_sub(CRC_LEN).ok_or(too_small)?;
+    let (body, _) = out.split_at_mut(body_room);
+    let len = postcard::to_slice(message, body)
+        .map_err(|_| too_small)?
+        .len();
+    let crc = crc32(out.get(..len).ok_or(too_small)?);
+    out.get_mut(len..len.saturating_add(CRC_LEN))
+        .ok_or(too_small)?
+        .copy_from_slice(&crc.to_le_bytes());
+    Ok(len.saturating_add(CRC_LEN))
+}
+
+/// Checks a datagram's CRC and decodes its message; refuses bytes left over.
+pub fn decode_datagram<T: DeserializeOwned>(datagram: &[u8]) -> Result<T, WireError> {
+    let body = check_datagram(datagram)?;
+    let (message, rest) =
+        postcard::take_from_bytes::<T>(body).map_err(|_| WireError::Undecodable)?;
+    if !rest.is_empty() {
+        return Err(WireError::TrailingBytes { extra: rest.len() });
+    }
+    Ok(message)
+}
+
+/// Checks a datagram's CRC and returns the message bytes.
+pub fn check_datagram(datagram: &[u8]) -> Result<&[u8], WireError> {
+    let len = datagram.len();
+    let body_len = len
+        .checked_sub(CRC_LEN)
+        .ok_or(WireError::TooShort { len })?;
+    let (body, tail) = datagram.split_at(body_len);
+    let mut stored = [0u8; CRC_LEN];
+    stored.copy_from_slice(tail);
+    let stored = u32::from_le_bytes(stored);
+    let computed = crc32(body);
+    if stored != computed {
+        return Err(WireError::BadCrc { stored, computed });
+    }
+    Ok(body)
+}
+
+impl core::fmt::Display for LimitViolation {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        match *self {
+            LimitViolation::Workspace {
+                t,
+                axis,
+                value,
+                min,
+                max,
+            } => {
+                let name = match axis {
+                    0 => "x",
+                    1 => "y",
+                    _ => "z",
+                };
+                write!(
+                    f,
+                    "at t = {t:.3} s the tool would leave the workspace: {name} = {value:.4} m outside [{min}, {max}]"
+                )
+            }
+            LimitViolation::Speed { t, value, limit } => write!(
+                f,
+                "at t = {t:.3} s the tool speed would be {value:.3} m/s, above the limit of {limit} m/s"
+            ),
+            LimitViolation::Acceleration { t, value, limit } => write!(
+                f,
+                "at t = {t:.3} s the tool acceleration would be {value:.2} m/s^2, above the limit of {limit} m/s^2"
+            ),
+            LimitViolation::Gripper { t, value, min, max } => write!(
+                f,
+                "at t = {t:.3} s the gripper opening would be {value:.4} m, outside [{min}, {max}]"
+            ),
+        }
+    }
+}
+
+impl core::fmt::Display for AdaptFault {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        match *self {
+            AdaptFault::MissingObject { frame } => {
+                write!(
+                    f,
+                    "the scene has no object for frame {frame} of the program"
+                )
+            }
+            AdaptFault::UnknownObjectKind { object } => write!(
+                f,
+                "scene object {object} has a kind the program does not use"
+            ),
+            AdaptFault::BadObjectPose { object } => write!(
+                f,
+                "scene object {object}: pose not finite or quaternion not unit"
+            ),
+            AdaptFault::BadToolPose => {
+                write!(f, "the tool pose is not finite or its quaternion not unit")
+            }
+            AdaptFault::CoincidentFrames { a, b } => {
+                write!(f, "frames {a} and {b} are at the same position")
+            }
+            AdaptFault::Other => write!(f, "the program cannot be adapted to the scene"),
+        }
+    }
+}
+
+impl core::fmt::Display for Refusal {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        match *self {
+            Refusal::VersionMismatch { device, host } => write!(
+                f,
+                "protocol version mismatch: the device speaks version {device}, the host version {host}"
+            ),
+            Refusal::HelloFirst => write!(f, "the device expects a hello first"),
+            Refusal::BadSlot { slot, slots } => write!(
+                f,
+                "slot {slot} does not exist (the device has slots 0..{})",
+                slots.saturating_sub(1)
+            ),
+            Refusal::TooLarge { len, max } => write!(
+                f,
+                "the program is {len} bytes; the device accepts at most {max}"
+            ),
+            Refusal::TooManySamples { samples, capacity } => write!(
+                f,
+                "the program has {samples} samples; the device holds at most {capacity}"
+            ),
+            Refusal::TooManyFrames { frames, capacity } => write!(
+                f,
+                "the program has {frames} frames; the device holds at most {capacity}"
+            ),
+            Refusal::TooManySegments { segments, capacity } => write!(
+                f,
+                "the program has {segments} segments; the device holds at most {capacity}"
+            ),
+            Refusal::SignatureRequired => write!(
+                f,
+                "the device holds a key and accepts signed programs only"
+            ),
+            Refusal::BadSignature => write!(
+                f,
+                "the program's signature does not match (wrong key?); the active program is unchanged"
+            ),
+            Refusal::NoUpload => write!(f, "no upload in progress"),
+            Refusal::WrongOffset { expected, got } => {
+                write!(f, "chunk at offset {got}, expected {expected}")
+            }
+            Refusal::PastEnd { len } => write!(f, "chunk past the announced {len} bytes"),
+            Refusal::Incomplete { received, len } => {
+                write!(f, "commit after {received} of {len} bytes")
+            }
+            Refusal::CrcMismatch { expected, computed } => write!(
+                f,
+                "the bytes in flash have CRC {computed:#010x}, not the announced {expected:#010x}"
+            ),
+            Refusal::BadProgram { fault } => match fault {
+                ProgramFault::Decode => write!(f, "the program bytes do not decode"),
+                ProgramFault::Invalid { at } => {
+                    write!(f, "the program is inconsistent at {at}")
+                }
+                ProgramFault::HeaderMismatch => write!(
+                    f,
+                    "the program's counts differ from those announced"
+                ),
+                ProgramFault::NotATrajectory => {
+                    write!(f, "a trajectory upload must have no objects")
+                }
+            },
+            Refusal::Flash { op, address } => {
+                let op = match op {
+                    FlashOp::Erase => "erase",
+                    FlashOp::Write => "write",
+                    FlashOp::Read => "read",
+                    FlashOp::Verify => "verify",
+                };
+                write!(f, "flash {op} failed at {address:#x}")
+            }
+            Refusal::EmptySlot { slot } => write!(f, "slot {slot} holds no program"),
+            Refusal::Busy { state } => write!(f, "not possible while {}", state_text(state)),
+            Refusal::NoScene => write!(f, "no scene was sent before the start"),
+            Refusal::Adapt { fault } => write!(f, "{fault}"),
+            Refusal::Limit { violation } => write!(f, "refused before motion: {violation}"),
+            Refusal::NotRunning { state } => {
+                write!(f, "not possible while {}", state_text(state))
+            }
+            Refusal::BadLimits => write!(
+                f,
+                "limits must be finite with min <= max and positive speed and acceleration"
+            ),
+            Refusal::Undecodable => write!(f, "the request does not decode"),
+        }
+    }
+}
+
+/// Lower-case words for a state ("running", "idle", ...).
+pub fn state_text(state: RunState) -> &'static str {
+    match state {
+        RunState::Idle => "idle",
+        RunState::Running => "running",
+        RunState::Paused => "paused",
+        RunState::Done => "done",
+        RunState::Stopped => "stopped",
+    }
+}
+
+impl core::fmt::Display for StopReason {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        match self {
+            StopReason::Host => write!(f, "stopped by the host"),
+            StopReason::Limit(v) => write!(f, "{v}"),
+            StopReason::Adapt(a) => write!(f, "{a}"),
+            StopReason::Fault => write!(f, "internal fault while streaming"),
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn datagram_round_trip_and_refusals() {
+        let msg = ToDevice {
+            seq: 7,
+            request: Request::Hello {
+                version: PROTOCOL_VERSION,
+            },
+        };
+        let mut buf = [0u8; 64];
+        let n = encode_datagram(&msg, &mut buf).unwrap();
+        assert_eq!(decode_datagram::<ToDevice>(&buf[..n]).unwrap(), msg);
+        let mut bad = buf;
+        bad[1] ^= 0x40;
+        assert!(matches!(
+            decode_datagram::<ToDevice>(&bad[..n]),
+            Err(WireError::BadCrc { .. })
+        ));
+        assert_eq!(
+            decode_datagram::<ToDevice>(&buf[..3]),
+            Err(WireError::TooShort { len: 3 })
+        );
+        let mut tiny = [0u8; 4];
+        assert!(matches!(
+            encode_datagram(&msg, &mut tiny),
+            Err(WireError::BufferTooSmall { .. })
+        ));
+    }
+
+    /// The bytes of protocol version 1: a change here breaks compatibility with
+    /// deployed devices and must bump `PROTOCOL_VERSION`.
+    #[test]
+    fn version_1_bytes_are_pinned() {
+        let mut buf = [0u8; 128];
+        let hello = ToDevice {
+            seq: 0x1234,
+            request: Request::Hello { version: 1 },
+        };
+        let n = postcard::to_slice(&hello, &mut buf).unwrap().len();
+        assert_eq!(&buf[..n], &[0xb4, 0x24, 0, 1]);
+        let nak = FromDevice::Reply {
+            seq: 5,
+            reply: Reply::Nak(Refusal::VersionMismatch { device: 1, host: 2 }),
+        };
+        let n = postcard::to_slice(&nak, &mut buf).unwrap().len();
+        assert_eq!(&buf[..n], &[0, 5, 1, 0, 1, 2]);
+        let tele = FromDevice::Event(Event::Telemetry(Telemetry {
+            tick: 3,
+            t: 1.0,
+            pose: Pose::IDENTITY,
+            gripper: 0.5,
+            segment: 2,
+        }));
+        let n = postcard::to_slice(&tele, &mut buf).unwrap().len();
+        assert_eq!(n, 1 + 1 + 1 + 4 + 28 + 4 + 1);
+        assert_eq!(&buf[..3], &[1, 0, 3]);
+        let start = Request::Start {
+            slot: 1,
+            telemetry_every: 10,
+            config: AdaptConfig::default(),
+        };
+        let n = postcard::to_slice(&start, &mut buf).unwrap().len();
+        assert_eq!(&buf[..n], &[8, 1, 10, 1, 0, 2]);
+    }
+
+    #[test]
+    fn refusals_read_as_sentences() {
+        extern crate std;
+        use std::string::ToString;
+        let r = Refusal::TooManySamples {
+            samples: 5000,
+            capacity: 4096,
+        };
+        assert_eq!(
+            r.to_string(),
+            "the program has 5000 samples; the device holds at most 4096"
+        );
+        let v = Refusal::Limit {
+            violation: LimitViolation::Speed {
+                t: 1.5,
+                value: 2.0,
+                limit: 1.0,
+            },
+        };
+        assert!(v.to_string().contains("above the limit of 1 m/s"));
+    }
+}

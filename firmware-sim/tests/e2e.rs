@@ -1,0 +1,284 @@
+//! End to end, two processes: `teachonce-firmware-sim` on a real pseudo-terminal (and
+//! on its simulated CAN bus), `teachonce push` a program learnt from `teachonce demo`'s
+//! files, `teachonce run` it with a new scene: the recorded setpoints equal
+//! `teachonce adapt --rate 100`. The sim runs in its deterministic fast mode.
+//!
+//! The `teachonce` binary is looked up next to the simulator's (both are built by
+//! `cargo test --workspace`).
+
+use std::io::{BufRead, BufReader};
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Output, Stdio};
+
+struct Sim {
+    child: Child,
+    first_line: String,
+}
+
+impl Sim {
+    fn start(args: &[&str]) -> Sim {
+        let mut child = Command::new(env!("CARGO_BIN_EXE_teachonce-firmware-sim"))
+            .args(args)
+            .stdout(Stdio::piped())
+            .stderr(Stdio::null())
+            .spawn()
+            .expect("start the simulator");
+        let mut line = String::new();
+        BufReader::new(child.stdout.take().unwrap())
+            .read_line(&mut line)
+            .unwrap();
+        Sim {
+            child,
+            first_line: line.trim().to_string(),
+        }
+    }
+}
+
+impl Drop for Sim {
+    fn drop(&mut self) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+}
+
+fn teachonce() -> PathBuf {
+    let sim = PathBuf::from(env!("CARGO_BIN_EXE_teachonce-firmware-sim"));
+    let bin = sim.parent().unwrap().join("teachonce");
+    assert!(
+        bin.exists(),
+        "{} is missing: build it with `cargo build -p teachonce` (cargo test --workspace does)",
+        bin.display()
+    );
+    bin
+}
+
+fn cli(args: &[&str]) -> Output {
+    Command::new(teachonce()).args(args).output().unwrap()
+}
+
+fn ok(args: &[&str]) -> String {
+    let out = cli(args);
+    assert!(
+        out.status.success(),
+        "teachonce {args:?}: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    String::from_utf8_lossy(&out.stdout).into_owned()
+}
+
+fn rows(path: &Path) -> Vec<Vec<f64>> {
+    let text = std::fs::read_to_string(path).unwrap();
+    let mut lines = text.lines();
+    assert_eq!(lines.next().unwrap(), "t,x,y,z,qw,qx,qy,qz,gripper,segment");
+    lines
+        .map(|l| l.split(',').map(|v| v.parse().unwrap()).collect())
+        .collect()
+}
+
+fn assert_same_setpoints(run: &Path, adapt: &Path) {
+    let (a, b) = (rows(run), rows(adapt));
+    assert_eq!(a.len(), b.len());
+    for (x, y) in a.iter().zip(&b) {
+        for (u, v) in x.iter().zip(y) {
+            // f32 precision.
+            assert!((u - v).abs() <= 1e-6 * v.abs().max(1.0), "{x:?} vs {y:?}");
+        }
+    }
+}
+
+fn demo(dir: &Path) -> (String, String) {
+    ok(&["demo", "--out", dir.to_str().unwrap()]);
+    (
+        dir.join("pick-place.teach").display().to_string(),
+        dir.join("scene-cube-turned.json").display().to_string(),
+    )
+}
+
+#[test]
+fn push_and_run_over_a_pty_equal_adapt() {
+    let dir = tempfile::tempdir().unwrap();
+    let (program, scene) = demo(dir.path());
+    let flash = dir.path().join("flash.img");
+    let sim = Sim::start(&["--pty", "--fast", "--flash", flash.to_str().unwrap()]);
+    let port = sim.first_line.clone();
+    assert!(port.starts_with("/dev/"), "{port}");
+    let out = ok(&["push", &program, "--port", &port, "--slot", "1"]);
+    assert!(
+        out.starts_with("pushed ") && out.contains(" bytes in ") && out.contains("0 retries"),
+        "{out}"
+    );
+    let run = dir.path().join("run.csv");
+    let out = ok(&[
+        "run",
+        "--port",
+        &port,
+        "--slot",
+        "1",
+        "--scene",
+        &scene,
+        "-o",
+        run.to_str().unwrap(),
+    ]);
+    assert!(out.contains("rows at 100 Hz"), "{out}");
+    let adapted = dir.path().join("adapt.csv");
+    ok(&[
+        "adapt",
+        &program,
+        "--scene",
+        &scene,
+        "-o",
+        adapted.to_str().unwrap(),
+        "--rate",
+        "100",
+    ]);
+    assert_same_setpoints(&run, &adapted);
+    drop(sim);
+    // The flash image keeps the program across a restart of the simulator.
+    let sim = Sim::start(&["--pty", "--fast", "--flash", flash.to_str().unwrap()]);
+    let again = dir.path().join("again.csv");
+    ok(&[
+        "run",
+        "--port",
+        &sim.first_line,
+        "--slot",
+        "1",
+        "--scene",
+        &scene,
+        "-o",
+        again.to_str().unwrap(),
+    ]);
+    assert_same_setpoints(&again, &adapted);
+    // An empty slot is refused in one line.
+    let out = cli(&[
+        "run",
+        "--port",
+        &sim.first_line,
+        "--slot",
+        "2",
+        "--scene",
+        &scene,
+        "-o",
+        again.to_str().unwrap(),
+    ]);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        !out.status.success()
+            && err.contains("slot 2 holds no program; fix:")
+            && err.lines().count() == 1,
+        "{err}"
+    );
+}
+
+#[test]
+fn push_and_run_over_the_simulated_can_bus_equal_adapt() {
+    let dir = tempfile::tempdir().unwrap();
+    let (program, scene) = demo(dir.path());
+    let flash = dir.path().join("flash.img");
+    let sim = Sim::start(&[
+        "--can",
+        "127.0.0.1:0",
+        "--node",
+        "5",
+        "--fast",
+        "--flash",
+        flash.to_str().unwrap(),
+    ]);
+    let bus = format!("sim:{}", sim.first_line);
+    let out = ok(&["push", &program, "--can", &bus, "--node", "5"]);
+    assert!(out.contains("node 5"), "{out}");
+    let run = dir.path().join("run.csv");
+    ok(&[
+        "run",
+        "--can",
+        &bus,
+        "--node",
+        "5",
+        "--scene",
+        &scene,
+        "-o",
+        run.to_str().unwrap(),
+    ]);
+    let adapted = dir.path().join("adapt.csv");
+    ok(&[
+        "adapt",
+        &program,
+        "--scene",
+        &scene,
+        "-o",
+        adapted.to_str().unwrap(),
+        "--rate",
+        "100",
+    ]);
+    assert_same_setpoints(&run, &adapted);
+    // Another node id on the same bus does not answer: a one-line timeout.
+    let out = cli(&[
+        "push",
+        &program,
+        "--can",
+        &bus,
+        "--node",
+        "6",
+        "--timeout-ms",
+        "100",
+        "--tries",
+        "2",
+    ]);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        !out.status.success()
+            && err.contains("no reply to hello after 2 tries")
+            && err.lines().count() == 1,
+        "{err}"
+    );
+}
+
+#[test]
+fn keyed_sim_over_tcp_refuses_unsigned_uploads() {
+    let dir = tempfile::tempdir().unwrap();
+    let (program, _) = demo(dir.path());
+    let key = dir.path().join("device.key");
+    std::fs::write(&key, [0x42u8; 32]).unwrap();
+    let flash = dir.path().join("flash.img");
+    let sim = Sim::start(&[
+        "--tcp",
+        "127.0.0.1:0",
+        "--fast",
+        "--key",
+        key.to_str().unwrap(),
+        "--flash",
+        flash.to_str().unwrap(),
+    ]);
+    let addr = sim.first_line.clone();
+    let out = cli(&["push", &program, "--tcp", &addr]);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success(), "{err}");
+    assert!(
+        err.contains("accepts signed programs only; fix: sign with the device's key: --key FILE")
+            && err.lines().count() == 1,
+        "{err}"
+    );
+    let out = ok(&[
+        "push",
+        &program,
+        "--tcp",
+        &addr,
+        "--key",
+        key.to_str().unwrap(),
+    ]);
+    assert!(out.contains(", signed"), "{out}");
+    let wrong = dir.path().join("wrong.key");
+    std::fs::write(&wrong, [0x43u8; 32]).unwrap();
+    let out = cli(&[
+        "push",
+        &program,
+        "--tcp",
+        &addr,
+        "--key",
+        wrong.to_str().unwrap(),
+    ]);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        !out.status.success() && err.contains("signature does not match"),
+        "{err}"
+    );
+}

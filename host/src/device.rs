@@ -1,0 +1,1186 @@
+//! `teachonce push` and `teachonce run`: the host side of the device link.
+//!
+//! The protocol, framing and reliable delivery are the core's (`teachonce_core::wire`,
+//! `serial`, `can`, `link`): the same code runs on the device. This module adds the
+//! transports (a serial tty in raw mode, TCP, CAN on the simulator's bus or on
+//! SocketCAN), a [`Session`] (hello, request/reply with retransmission, events), the
+//! upload and run procedures, and the two commands with one-line errors.
+
+use std::collections::{BTreeMap, VecDeque};
+use std::fs::{File, OpenOptions};
+use std::io::{self, Read, Write};
+use std::net::TcpStream;
+use std::os::fd::{AsFd, AsRawFd};
+use std::os::unix::fs::OpenOptionsExt;
+use std::path::{Path, PathBuf};
+use std::time::Duration;
+
+use embedded_can::Frame;
+use teachonce_core::can::{
+    decode_record, encode_record, reply_id, request_id, CanFrame, FrameFormat, Reassembler,
+    Segmenter, RECORD_LEN,
+};
+use teachonce_core::checksum::crc32;
+use teachonce_core::device::program_tag;
+use teachonce_core::link::{Instant, LinkError, Received, Requester};
+use teachonce_core::serial::{encode_frame, Feed, FrameAccumulator, MAX_FRAME};
+use teachonce_core::wire::{
+    state_text, DeviceInfo, Event, ProgramInfo, ProgramKind, Refusal, Reply, Request, RunState,
+    SceneUpdate, Status, Telemetry, UploadHeader, WireObject, MAX_CHUNK, MAX_DATAGRAM, MAX_OBJECTS,
+    PROTOCOL_VERSION,
+};
+use teachonce_core::{AdaptConfig, Pose};
+
+use crate::atomic::write_atomic;
+use crate::bridge::{pose_f32, scene_objects, CliError, CliResult, HostProgram};
+use crate::demo_csv::{format_trajectory, OutRow};
+
+/// A datagram link to a device, with its clock.
+pub trait Transport {
+    /// Sends one datagram.
+    fn send(&mut self, datagram: &[u8]) -> io::Result<()>;
+    /// The next datagram that arrives before `deadline`, `None` at the deadline.
+    fn recv(&mut self, deadline: Instant) -> io::Result<Option<Vec<u8>>>;
+    /// Now on the transport's clock.
+    fn now(&mut self) -> Instant;
+    /// Where the device is, for messages (`serial /dev/ttyUSB0`).
+    fn describe(&self) -> String;
+}
+
+impl<T: Transport + ?Sized> Transport for Box<T> {
+    fn send(&mut self, datagram: &[u8]) -> io::Result<()> {
+        (**self).send(datagram)
+    }
+    fn recv(&mut self, deadline: Instant) -> io::Result<Option<Vec<u8>>> {
+        (**self).recv(deadline)
+    }
+    fn now(&mut self) -> Instant {
+        (**self).now()
+    }
+    fn describe(&self) -> String {
+        (**self).describe()
+    }
+}
+
+/// Wall clock since `epoch` as an [`Instant`].
+fn wall(epoch: &std::time::Instant) -> Instant {
+    Instant::from_micros(epoch.elapsed().as_micros() as u64)
+}
+
+fn wait_readable(fd: impl AsFd, timeout: Duration) -> io::Result<bool> {
+    use nix::poll::{poll, PollFd, PollFlags, PollTimeout};
+    let ms = timeout.as_millis().min(u128::from(u16::MAX)) as u16;
+    let mut fds = [PollFd::new(fd.as_fd(), PollFlags::POLLIN)];
+    match poll(&mut fds, PollTimeout::from(ms)) {
+        Ok(n) => Ok(n > 0),
+        Err(nix::errno::Errno::EINTR) => Ok(false),
+        Err(e) => Err(io::Error::from(e)),
+    }
+}
+
+/// COBS frames on a byte stream: a serial tty or a TCP connection.
+pub struct StreamTransport<S: Read + Write + AsFd> {
+    stream: S,
+    acc: Box<FrameAccumulator<MAX_FRAME>>,
+    inbox: VecDeque<Vec<u8>>,
+    epoch: std::time::Instant,
+    what: String,
+}
+
+impl<S: Read + Write + AsFd> StreamTransport<S> {
+    /// Frames on `stream`, described as `what` in messages.
+    pub fn new(stream: S, what: String) -> Self {
+        StreamTransport {
+            stream,
+            acc: Box::new(FrameAccumulator::new()),
+            inbox: VecDeque::new(),
+            epoch: std::time::Instant::now(),
+            what,
+        }
+    }
+}
+
+impl<S: Read + Write + AsFd> Transport for StreamTransport<S> {
+    fn send(&mut self, datagram: &[u8]) -> io::Result<()> {
+        let mut frame = vec![0u8; datagram.len() + datagram.len() / 254 + 2];
+        let n = encode_frame(datagram, &mut frame)
+            .map_err(|e| io::Error::new(io::ErrorKind::InvalidInput, e.to_string()))?;
+        // A leading delimiter ends any garbage the device may hold.
+        self.stream.write_all(&[0])?;
+        self.stream.write_all(&frame[..n])?;
+        self.stream.flush()
+    }
+
+    fn recv(&mut self, deadline: Instant) -> io::Result<Option<Vec<u8>>> {
+        let mut buf = [0u8; 4096];
+        loop {
+            if let Some(d) = self.inbox.pop_front() {
+                return Ok(Some(d));
+            }
+            let now = wall(&self.epoch);
+            if now >= deadline {
+                return Ok(None);
+            }
+            if !wait_readable(&self.stream, deadline.since(now))? {
+                continue;
+            }
+            let n = match self.stream.read(&mut buf) {
+                Ok(0) => {
+                    return Err(io::Error::new(
+                        io::ErrorKind::UnexpectedEof,
+                        "the other end closed the connection",
+                    ))
+                }
+                Ok(n) => n,
+                Err(e)
+                    if e.kind() == io::ErrorKind::Interrupted
+                        || e.kind() == io::ErrorKind::WouldBlock =>
+                {
+                    continue
+                }
+                Err(e) => return Err(e),
+            };
+            let mut input = &buf[..n];
+            loop {
+                match self.acc.feed(input) {
+                    Feed::Consumed => break,
+                    Feed::Dropped { remaining, .. } => input = remaining,
+                    Feed::Datagram {
+                        datagram,
+                        remaining,
+                    } => {
+                        self.inbox.push_back(datagram.to_vec());
+                        input = remaining;
+                    }
+                }
+            }
+        }
+    }
+
+    fn now(&mut self) -> Instant {
+        wall(&self.epoch)
+    }
+
+    fn describe(&self) -> String {
+        self.what.clone()
+    }
+}
+
+/// Opens a serial device (a tty or a pseudo-terminal) in raw mode, 8N1, at `baud`
+/// (unchanged when `None`; a pseudo-terminal has no baud rate).
+pub fn open_serial(path: &Path, baud: Option<u32>) -> io::Result<File> {
+    use nix::sys::termios::{self, BaudRate, SetArg};
+    let file = OpenOptions::new()
+        .read(true)
+        .write(true)
+        .custom_flags(nix::libc::O_NOCTTY)
+        .open(path)?;
+    let mut t = termios::tcgetattr(&file).map_err(io::Error::from)?;
+    termios::cfmakeraw(&mut t);
+    if let Some(b) = baud {
+        let rate = match b {
+            9600 => BaudRate::B9600,
+            19200 => BaudRate::B19200,
+            38400 => BaudRate::B38400,
+            57600 => BaudRate::B57600,
+            115_200 => BaudRate::B115200,
+            230_400 => BaudRate::B230400,
+            460_800 => BaudRate::B460800,
+            921_600 => BaudRate::B921600,
+            _ => {
+                return Err(io::Error::new(
+                    io::ErrorKind::InvalidInput,
+                    format!("baud rate {b} is not supported (9600 ... 921600)"),
+                ))
+            }
+        };
+        termios::cfsetspeed(&mut t, rate).map_err(io::Error::from)?;
+    }
+    termios::tcsetattr(&file, SetArg::TCSANOW, &t).map_err(io::Error::from)?;
+    let _ = file.as_raw_fd();
+    Ok(file)
+}
+
+/// Frames on a CAN bus.
+pub trait CanBus {
+    /// Sends a frame.
+    fn send_frame(&mut self, frame: &CanFrame) -> io::Result<()>;
+    /// The next frame within `timeout`.
+    fn recv_frame(&mut self, timeout: Duration) -> io::Result<Option<CanFrame>>;
+}
+
+/// The simulator's CAN bus: frame records on a TCP connection.
+pub struct SimCanBus {
+    stream: TcpStream,
+    partial: Vec<u8>,
+}
+
+impl SimCanBus {
+    /// Connects to the simulator's bus at `addr`.
+    pub fn connect(addr: &str) -> io::Result<Self> {
+        let stream = TcpStream::connect(addr)?;
+        stream.set_nodelay(true)?;
+        Ok(SimCanBus {
+            stream,
+            partial: Vec::new(),
+        })
+    }
+}
+
+impl CanBus for SimCanBus {
+    fn send_frame(&mut self, frame: &CanFrame) -> io::Result<()> {
+        self.stream.write_all(&encode_record(frame))
+    }
+
+    fn recv_frame(&mut self, timeout: Duration) -> io::Result<Option<CanFrame>> {
+        loop {
+            if self.partial.len() >= RECORD_LEN {
+                let record: [u8; RECORD_LEN] = self.partial[..RECORD_LEN]
+                    .try_into()
+                    .unwrap_or([0; RECORD_LEN]);
+                self.partial.drain(..RECORD_LEN);
+                if let Some(f) = decode_record(&record) {
+                    return Ok(Some(f));
+                }
+                continue;
+            }
+            if !wait_readable(&self.stream, timeout)? {
+                return Ok(None);
+            }
+            let mut buf = [0u8; 4096];
+            match self.stream.read(&mut buf) {
+                Ok(0) => {
+                    return Err(io::Error::new(
+                        io::ErrorKind::UnexpectedEof,
+                        "the simulated bus closed the connection",
+                    ))
+                }
+                Ok(n) => self.partial.extend_from_slice(&buf[..n]),
+                Err(e) if e.kind() == io::ErrorKind::Interrupted => {}
+                Err(e) => return Err(e),
+            }
+        }
+    }
+}
+
+/// A SocketCAN interface (classic frames; Linux only).
+#[cfg(target_os = "linux")]
+pub struct SocketCanBus {
+    socket: socketcan::CanSocket,
+}
+
+#[cfg(target_os = "linux")]
+impl SocketCanBus {
+    /// Opens interface `iface` (e.g. `can0`).
+    pub fn open(iface: &str) -> io::Result<Self> {
+        use socketcan::Socket;
+        Ok(SocketCanBus {
+            socket: socketcan::CanSocket::open(iface)?,
+        })
+    }
+}
+
+#[cfg(target_os = "linux")]
+impl CanBus for SocketCanBus {
+    fn send_frame(&mut self, frame: &CanFrame) -> io::Result<()> {
+        use socketcan::Socket;
+        let f = <socketcan::CanFrame as embedded_can::Frame>::new(frame.id(), frame.data())
+            .ok_or_else(|| {
+                io::Error::new(
+                    io::ErrorKind::InvalidInput,
+                    "SocketCAN carries classic frames only here; drop --fd",
+                )
+            })?;
+        self.socket.write_frame(&f)
+    }
+
+    fn recv_frame(&mut self, timeout: Duration) -> io::Result<Option<CanFrame>> {
+        use socketcan::Socket;
+        match self.socket.read_frame_timeout(timeout) {
+            Ok(f) => Ok(CanFrame::new(f.id(), f.data())),
+            Err(e)
+                if e.kind() == io::ErrorKind::WouldBlock || e.kind() == io::ErrorKind::TimedOut =>
+            {
+                Ok(None)
+            }
+            Err(e) => Err(e),
+        }
+    }
+}
+
+/// Datagrams segmented on a CAN bus to node `node`.
+pub struct CanTransport<B: CanBus> {
+    bus: B,
+    segmenter: Box<Segmenter>,
+    rx: Box<Reassembler<MAX_DATAGRAM>>,
+    epoch: std::time::Instant,
+    what: String,
+}
+
+impl<B: CanBus> CanTransport<B> {
+    /// Talks to node `node` with `format` frames.
+    pub fn new(bus: B, node: u8, format: FrameFormat, what: String) -> Self {
+        CanTransport {
+            bus,
+            segmenter: Box::new(Segmenter::new(request_id(node), format)),
+            rx: Box::new(Reassembler::new(reply_id(node), Duration::from_millis(100))),
+            epoch: std::time::Instant::now(),
+            what,
+        }
+    }
+}
+
+impl<B: CanBus> Transport for CanTransport<B> {
+    fn send(&mut self, datagram: &[u8]) -> io::Result<()> {
+        self.segmenter
+            .load(datagram)
+            .map_err(|e| io::Error::new(io::ErrorKind::InvalidInput, format!("{e:?}")))?;
+        while let Some(f) = self.segmenter.next_frame::<CanFrame>() {
+            let f = f.map_err(|e| io::Error::new(io::ErrorKind::InvalidInput, format!("{e:?}")))?;
+            self.bus.send_frame(&f)?;
+        }
+        Ok(())
+    }
+
+    fn recv(&mut self, deadline: Instant) -> io::Result<Option<Vec<u8>>> {
+        loop {
+            let now = wall(&self.epoch);
+            if now >= deadline {
+                return Ok(None);
+            }
+            let Some(frame) = self.bus.recv_frame(deadline.since(now))? else {
+                continue;
+            };
+            let now = wall(&self.epoch);
+            if let Some(Ok(d)) = self.rx.push(now, &frame) {
+                return Ok(Some(d.to_vec()));
+            }
+        }
+    }
+
+    fn now(&mut self) -> Instant {
+        wall(&self.epoch)
+    }
+
+    fn describe(&self) -> String {
+        self.what.clone()
+    }
+}
+
+/// Why talking to a device failed. Display is one line: what, where, and the fix.
+#[derive(Debug)]
+pub enum DeviceError {
+    /// The transport failed.
+    Io {
+        /// Where (`serial /dev/ttyUSB0`).
+        place: String,
+        /// What was being done.
+        what: String,
+        /// The error.
+        error: io::Error,
+    },
+    /// No reply.
+    Timeout {
+        /// Where.
+        place: String,
+        /// The request.
+        what: String,
+        /// Transmissions.
+        tries: u8,
+        /// Per transmission.
+        timeout: Duration,
+    },
+    /// The device refused.
+    Refused {
+        /// Where.
+        place: String,
+        /// The request.
+        what: String,
+        /// Why.
+        refusal: Refusal,
+    },
+    /// The device answered something unexpected.
+    Protocol {
+        /// Where.
+        place: String,
+        /// What.
+        what: String,
+    },
+}
+
+impl std::fmt::Display for DeviceError {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            DeviceError::Io { place, what, error } => write!(
+                f,
+                "{place}: {what}: {error}; fix: check the port or address and that the device (or teachonce-firmware-sim) is running"
+            ),
+            DeviceError::Timeout {
+                place,
+                what,
+                tries,
+                timeout,
+            } => write!(
+                f,
+                "{place}: no reply to {what} after {tries} tries ({} ms each); fix: check the cable, the port and the baud rate, and that the device runs teachonce firmware (or raise --timeout-ms)",
+                timeout.as_millis()
+            ),
+            DeviceError::Refused {
+                place,
+                what,
+                refusal,
+            } => write!(f, "{place}: the device refused {what}: {refusal}; fix: {}", fix_for(refusal)),
+            DeviceError::Protocol { place, what } => write!(
+                f,
+                "{place}: {what}; fix: update the firmware or teachonce so that both speak protocol version {PROTOCOL_VERSION}"
+            ),
+        }
+    }
+}
+
+impl std::error::Error for DeviceError {}
+
+fn fix_for(r: &Refusal) -> &'static str {
+    match r {
+        Refusal::VersionMismatch { .. } => {
+            "use the teachonce release that matches the device's firmware, or update the firmware"
+        }
+        Refusal::BadSlot { .. } => "choose a slot the device has with --slot",
+        Refusal::TooLarge { .. } | Refusal::TooManySamples { .. } => {
+            "downsample the demonstration (e.g. keep every second row) and learn again"
+        }
+        Refusal::TooManyFrames { .. } => "remove objects the task does not use and learn again",
+        Refusal::TooManySegments { .. } => "smooth the recording or learn with a larger --d-max",
+        Refusal::SignatureRequired | Refusal::BadSignature => {
+            "sign with the device's key: --key FILE"
+        }
+        Refusal::EmptySlot { .. } => "push a program into that slot first (teachonce push)",
+        Refusal::Busy { .. } => "stop the motion first, or wait for it to end",
+        Refusal::Limit { .. } => {
+            "move the objects into the workspace, or raise the device's limits"
+        }
+        Refusal::Adapt { .. } => "check the scene file against the program (teachonce inspect)",
+        Refusal::CrcMismatch { .. } | Refusal::BadProgram { .. } => {
+            "push the program again; if it persists, learn it again"
+        }
+        Refusal::Flash { .. } => "the device's flash failed: retry, then service the device",
+        _ => "retry; if it persists, power-cycle the device",
+    }
+}
+
+/// Request names for messages.
+fn request_name(r: &Request) -> &'static str {
+    match r {
+        Request::Hello { .. } => "hello",
+        Request::Status => "status",
+        Request::SlotInfo { .. } => "slot-info",
+        Request::BeginUpload(_) => "the upload",
+        Request::Chunk { .. } => "a program chunk",
+        Request::Commit => "the commit",
+        Request::AbortUpload => "abort",
+        Request::Scene(_) => "the scene",
+        Request::Start { .. } => "the start",
+        Request::Pause => "pause",
+        Request::Resume => "resume",
+        Request::Stop => "stop",
+        Request::SetLimits(_) => "set-limits",
+        Request::GetLimits => "get-limits",
+    }
+}
+
+/// A conversation with one device.
+pub struct Session<T: Transport> {
+    /// The transport.
+    pub transport: T,
+    requester: Requester,
+    /// What the device said in its hello.
+    pub info: DeviceInfo,
+    events: VecDeque<Event>,
+    timeout: Duration,
+}
+
+impl<T: Transport> Session<T> {
+    /// Says hello; refuses a device of another protocol version.
+    pub fn connect(mut transport: T, timeout: Duration, tries: u8) -> Result<Self, DeviceError> {
+        let seed = std::time::SystemTime::now()
+            .duration_since(std::time::UNIX_EPOCH)
+            .map_or(1, |d| d.subsec_nanos() ^ d.as_secs() as u32);
+        let first = (seed ^ (seed >> 16) ^ std::process::id()) as u16;
+        let _ = transport.now();
+        let mut s = Session {
+            transport,
+            requester: Requester::new(first, timeout, tries),
+            info: DeviceInfo {
+                max_chunk: 0,
+                slots: 0,
+                max_samples: 0,
+                max_frames: 0,
+                max_segments: 0,
+                max_program_bytes: 0,
+                control_rate_hz: 0,
+                keyed: false,
+            },
+            events: VecDeque::new(),
+            timeout,
+        };
+        match s.call(Request::Hello {
+            version: PROTOCOL_VERSION,
+        })? {
+            Reply::Hello { version, info } if version == PROTOCOL_VERSION => s.info = info,
+            Reply::Hello { version, .. } => {
+                return Err(DeviceError::Protocol {
+                    place: s.transport.describe(),
+                    what: format!("the device speaks protocol version {version}, this teachonce {PROTOCOL_VERSION}"),
+                })
+            }
+            other => return Err(s.unexpected("hello", &other)),
+        }
+        Ok(s)
+    }
+
+    fn unexpected(&self, what: &str, reply: &Reply) -> DeviceError {
+        DeviceError::Protocol {
+            place: self.transport.describe(),
+            what: format!("unexpected reply to {what}: {reply:?}"),
+        }
+    }
+
+    /// Retransmissions so far.
+    pub fn retries(&self) -> u32 {
+        self.requester.retransmissions()
+    }
+
+    /// Sends `request` and waits for its reply (a refusal is an error).
+    pub fn call(&mut self, request: Request) -> Result<Reply, DeviceError> {
+        let timeout = self.timeout;
+        self.call_with_timeout(request, timeout)
+    }
+
+    /// [`Session::call`] with a timeout for this request.
+    pub fn call_with_timeout(
+        &mut self,
+        request: Request,
+        timeout: Duration,
+    ) -> Result<Reply, DeviceError> {
+        let what = request_name(&request).to_string();
+        let place = self.transport.describe();
+        let io_err = |error: io::Error, what: &str| DeviceError::Io {
+            place: place.clone(),
+            what: format!("sending {what}"),
+            error,
+        };
+        let now = self.transport.now();
+        let datagram = self
+            .requester
+            .send_with_timeout(now, request, timeout)
+            .map_err(|e| DeviceError::Protocol {
+                place: place.clone(),
+                what: format!("{what}: {e}"),
+            })?
+            .to_vec();
+        self.transport
+            .send(&datagram)
+            .map_err(|e| io_err(e, &what))?;
+        loop {
+            let deadline = self.requester.poll_at().unwrap_or(now);
+            match self
+                .transport
+                .recv(deadline)
+                .map_err(|e| io_err(e, &what))?
+            {
+                Some(d) => match self.requester.receive(&d) {
+                    Received::Reply(Reply::Nak(refusal)) => {
+                        return Err(DeviceError::Refused {
+                            place,
+                            what,
+                            refusal,
+                        })
+                    }
+                    Received::Reply(r) => return Ok(r),
+                    Received::Event(e) => self.events.push_back(e),
+                    Received::Stale { .. } | Received::Bad(_) => {}
+                },
+                None => {
+                    let now = self.transport.now();
+                    match self.requester.poll(now) {
+                        Ok(Some(again)) => {
+                            let again = again.to_vec();
+                            self.transport.send(&again).map_err(|e| io_err(e, &what))?;
+                        }
+                        Ok(None) => {}
+                        Err(LinkError::Timeout { tries, .. }) => {
+                            return Err(DeviceError::Timeout {
+                                place,
+                                what,
+                                tries,
+                                timeout,
+                            })
+                        }
+                        Err(e) => {
+                            return Err(DeviceError::Protocol {
+                                place,
+                                what: format!("{what}: {e}"),
+                            })
+                        }
+                    }
+                }
+            }
+        }
+    }
+
+    /// The next event before `deadline` (events that came with replies first).
+    pub fn next_event(&mut self, deadline: Instant) -> Result<Option<Event>, DeviceError> {
+        if let Some(e) = self.events.pop_front() {
+            return Ok(Some(e));
+        }
+        loop {
+            let place = self.transport.describe();
+            let got = self
+                .transport
+                .recv(deadline)
+                .map_err(|error| DeviceError::Io {
+                    place,
+                    what: "waiting for telemetry".into(),
+                    error,
+                })?;
+            match got {
+                None => return Ok(None),
+                Some(d) => {
+                    if let Received::Event(e) = self.requester.receive(&d) {
+                        return Ok(Some(e));
+                    }
+                }
+            }
+        }
+    }
+
+    /// What `slot` holds.
+    pub fn slot_info(&mut self, slot: u8) -> Result<Option<ProgramInfo>, DeviceError> {
+        match self.call(Request::SlotInfo { slot })? {
+            Reply::SlotInfo(info) => Ok(info),
+            other => Err(self.unexpected("slot-info", &other)),
+        }
+    }
+
+    /// The device's status.
+    pub fn status(&mut self) -> Result<Status, DeviceError> {
+        match self.call(Request::Status)? {
+            Reply::Status(s) => Ok(s),
+            other => Err(self.unexpected("status", &other)),
+        }
+    }
+}
+
+/// What to upload.
+#[derive(Clone, Debug)]
+pub struct UploadPlan {
+    /// Program or trajectory.
+    pub kind: ProgramKind,
+    /// The postcard encoding of the program.
+    pub payload: Vec<u8>,
+    /// Samples.
+    pub samples: u32,
+    /// Frames.
+    pub frames: u16,
+    /// Segments.
+    pub segments: u16,
+    /// HMAC-SHA256 tag, when signing.
+    pub tag: Option<[u8; 32]>,
+}
+
+impl UploadPlan {
+    /// The plan for `program` with its postcard bytes, signed with `key` if given.
+    pub fn new(
+        program: &HostProgram,
+        payload: Vec<u8>,
+        kind: ProgramKind,
+        key: Option<&[u8]>,
+    ) -> Option<Self> {
+        let tag = match key {
+            Some(k) => Some(program_tag(k, kind, &payload)?),
+            None => None,
+        };
+        Some(UploadPlan {
+            kind,
+            samples: program.samples().len() as u32,
+            frames: program.frames().len() as u16,
+            segments: program.segments().len() as u16,
+            payload,
+            tag,
+        })
+    }
+}
+
+/// What an upload did.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct UploadReport {
+    /// Program bytes.
+    pub bytes: usize,
+    /// Seconds on the transport's clock.
+    pub seconds: f64,
+    /// Retransmissions.
+    pub retries: u32,
+    /// The slot's commit sequence number.
+    pub sequence: u32,
+    /// CRC-32 of the bytes.
+    pub crc: u32,
+}
+
+/// Uploads `plan` into `slot` and commits it. The chunk size halves after a
+/// retransmission (down to 16 bytes) and grows back after 16 clean chunks.
+pub fn upload<T: Transport>(
+    session: &mut Session<T>,
+    slot: u8,
+    plan: &UploadPlan,
+    mut progress: impl FnMut(usize, usize),
+) -> Result<UploadReport, DeviceError> {
+    let start = session.transport.now();
+    let retries0 = session.retries();
+    let crc = crc32(&plan.payload);
+    let len = plan.payload.len();
+    let header = UploadHeader {
+        slot,
+        kind: plan.kind,
+        len: len as u32,
+        crc,
+        samples: plan.samples,
+        frames: plan.frames,
+        segments: plan.segments,
+        tag: plan.tag,
+    };
+    session.call(Request::BeginUpload(header))?;
+    let max = usize::from(session.info.max_chunk).clamp(16, MAX_CHUNK);
+    let min = 16.min(max);
+    let tries = session.requester.max_tries();
+    let mut chunk = max;
+    let mut clean = 0;
+    let mut offset = 0usize;
+    let result = loop {
+        if offset >= len {
+            break Ok(());
+        }
+        let n = chunk.min(len - offset);
+        let data = heapless::Vec::from_slice(&plan.payload[offset..offset + n]).unwrap_or_default();
+        let before = session.retries();
+        // Large chunks get a few tries, then go again smaller; the smallest all tries.
+        session
+            .requester
+            .set_max_tries(if chunk > min { tries.min(3) } else { tries });
+        let sent = session.call(Request::Chunk {
+            offset: offset as u32,
+            data,
+        });
+        match sent {
+            Ok(_) => {}
+            Err(DeviceError::Timeout { .. }) if chunk > min => {
+                chunk = (chunk / 2).max(min);
+                clean = 0;
+                continue;
+            }
+            // The device has these bytes already (its reply was lost and the retry
+            // was a new request): go on from where it is.
+            Err(DeviceError::Refused {
+                refusal: Refusal::WrongOffset { expected, .. },
+                ..
+            }) if (expected as usize) > offset && (expected as usize) <= len => {
+                offset = expected as usize;
+                progress(offset, len);
+                continue;
+            }
+            Err(e) => break Err(e),
+        }
+        if session.retries() > before {
+            chunk = (chunk / 2).max(min);
+            clean = 0;
+        } else {
+            clean += 1;
+            if clean >= 16 {
+                chunk = (chunk * 2).min(max);
+                clean = 0;
+            }
+        }
+        offset += n;
+        progress(offset, len);
+    };
+    session.requester.set_max_tries(tries);
+    result?;
+    let commit_timeout = session.timeout * 4;
+    let sequence = match session.call_with_timeout(Request::Commit, commit_timeout)? {
+        Reply::Committed { sequence, .. } => sequence,
+        other => return Err(session.unexpected("the commit", &other)),
+    };
+    let seconds = session.transport.now().since(start).as_secs_f64();
+    Ok(UploadReport {
+        bytes: len,
+        seconds,
+        retries: session.retries() - retries0,
+        sequence,
+        crc,
+    })
+}
+
+/// What a run did.
+#[derive(Clone, Debug)]
+pub struct RunReport {
+    /// Telemetry received, by tick.
+    pub rows: Vec<Telemetry>,
+    /// The final status.
+    pub status: Status,
+    /// Telemetry rows expected but not received.
+    pub missing: usize,
+}
+
+/// Sends the scene, starts `slot` and records the telemetry until the motion ends.
+pub fn execute<T: Transport>(
+    session: &mut Session<T>,
+    slot: u8,
+    scene: SceneUpdate,
+    telemetry_every: u16,
+    config: AdaptConfig,
+    max_seconds: f64,
+) -> Result<RunReport, DeviceError> {
+    session.call(Request::Scene(scene))?;
+    session.call(Request::Start {
+        slot,
+        telemetry_every,
+        config,
+    })?;
+    let mut rows: BTreeMap<u32, Telemetry> = BTreeMap::new();
+    let begun = session.transport.now();
+    let status = loop {
+        let now = session.transport.now();
+        if now.since(begun).as_secs_f64() > max_seconds {
+            return Err(DeviceError::Protocol {
+                place: session.transport.describe(),
+                what: format!("the motion did not end within {max_seconds:.0} s"),
+            });
+        }
+        match session.next_event(now.plus(Duration::from_millis(500)))? {
+            Some(Event::Telemetry(t)) => {
+                rows.insert(t.tick, t);
+            }
+            Some(Event::Finished(s)) => break s,
+            None => {
+                // The end-of-motion event may have been lost: ask.
+                let s = session.status()?;
+                if matches!(s.state, RunState::Done | RunState::Stopped) {
+                    break s;
+                }
+            }
+        }
+    };
+    // Telemetry sent just before the end may still be in flight.
+    let settle = session.transport.now().plus(Duration::from_millis(50));
+    while let Some(e) = session.next_event(settle)? {
+        if let Event::Telemetry(t) = e {
+            rows.insert(t.tick, t);
+        }
+    }
+    let every = u32::from(telemetry_every.max(1));
+    let ticks = status.tick;
+    let expected = if ticks == 0 {
+        0
+    } else {
+        let grid = (ticks - 1) / every + 1;
+        grid as usize + usize::from((ticks - 1) % every != 0)
+    };
+    let missing = expected.saturating_sub(rows.len());
+    Ok(RunReport {
+        rows: rows.into_values().collect(),
+        status,
+        missing,
+    })
+}
+
+/// How to reach the device.
+#[derive(Clone, Debug, Default)]
+pub struct LinkOptions {
+    /// Serial device path.
+    pub port: Option<PathBuf>,
+    /// Baud rate for `port`.
+    pub baud: Option<u32>,
+    /// TCP address.
+    pub tcp: Option<String>,
+    /// CAN bus: `sim:HOST:PORT` (the simulator's bus) or `socketcan:IFACE`.
+    pub can: Option<String>,
+    /// CAN node id.
+    pub node: u8,
+    /// CAN FD frames.
+    pub fd: bool,
+    /// Reply timeout per transmission, ms.
+    pub timeout_ms: u64,
+    /// Transmissions per request.
+    pub tries: u8,
+}
+
+/// Opens the link the options name.
+pub fn open_link(link: &LinkOptions) -> CliResult<Box<dyn Transport>> {
+    let chosen = [link.port.is_some(), link.tcp.is_some(), link.can.is_some()]
+        .iter()
+        .filter(|b| **b)
+        .count();
+    if chosen != 1 {
+        return Err(CliError(
+            "no device link, or more than one; fix: pass exactly one of --port PATH, --tcp HOST:PORT, --can sim:HOST:PORT|socketcan:IFACE".into(),
+        ));
+    }
+    if let Some(path) = &link.port {
+        let place = format!("serial {}", path.display());
+        let file = open_serial(path, link.baud).map_err(|e| {
+            CliError(format!(
+                "{place}: cannot open: {e}; fix: check the path (ls /dev/tty*) and the permissions"
+            ))
+        })?;
+        return Ok(Box::new(StreamTransport::new(file, place)));
+    }
+    if let Some(addr) = &link.tcp {
+        let place = format!("tcp {addr}");
+        let stream = TcpStream::connect(addr).map_err(|e| {
+            CliError(format!(
+                "{place}: cannot connect: {e}; fix: check the address and that the device listens"
+            ))
+        })?;
+        let _ = stream.set_nodelay(true);
+        return Ok(Box::new(StreamTransport::new(stream, place)));
+    }
+    let spec = link.can.clone().unwrap_or_default();
+    let format = if link.fd {
+        FrameFormat::Fd
+    } else {
+        FrameFormat::Classic
+    };
+    if !(1..=127).contains(&link.node) {
+        return Err(CliError(format!(
+            "--node {}: CAN node ids are 1..=127; fix: pass the device's node id",
+            link.node
+        )));
+    }
+    let place = format!("can {spec} node {}", link.node);
+    if let Some(addr) = spec.strip_prefix("sim:") {
+        let bus = SimCanBus::connect(addr).map_err(|e| {
+            CliError(format!("{place}: cannot connect to the simulated bus: {e}; fix: start teachonce-firmware-sim --can {addr}"))
+        })?;
+        return Ok(Box::new(CanTransport::new(bus, link.node, format, place)));
+    }
+    if let Some(iface) = spec.strip_prefix("socketcan:") {
+        #[cfg(target_os = "linux")]
+        {
+            let bus = SocketCanBus::open(iface).map_err(|e| {
+                CliError(format!("{place}: cannot open SocketCAN interface `{iface}`: {e}; fix: check `ip link show {iface}` (and that it is up)"))
+            })?;
+            return Ok(Box::new(CanTransport::new(bus, link.node, format, place)));
+        }
+        #[cfg(not(target_os = "linux"))]
+        {
+            let _ = iface;
+            return Err(CliError(format!("{place}: SocketCAN exists on Linux only; fix: use --can sim:HOST:PORT or a serial link")));
+        }
+    }
+    Err(CliError(format!(
+        "--can {spec}: not `sim:HOST:PORT` or `socketcan:IFACE`; fix: e.g. --can sim:127.0.0.1:7410 or --can socketcan:can0"
+    )))
+}
+
+fn connect(link: &LinkOptions) -> CliResult<Session<Box<dyn Transport>>> {
+    let transport = open_link(link)?;
+    Session::connect(
+        transport,
+        Duration::from_millis(link.timeout_ms.max(1)),
+        link.tries.max(1),
+    )
+    .map_err(CliError::from_display)
+}
+
+/// Reads a key file: its raw bytes, 16 to 64 of them.
+pub fn read_key(path: &Path) -> CliResult<Vec<u8>> {
+    let key = std::fs::read(path).map_err(|e| {
+        CliError(format!(
+            "{}: cannot read the key: {e}; fix: check the path and the permissions",
+            path.display()
+        ))
+    })?;
+    if !(16..=64).contains(&key.len()) {
+        return Err(CliError(format!(
+            "{}: the key is {} bytes; it must be 16 to 64 bytes; fix: e.g. `head -c 32 /dev/urandom > device.key`",
+            path.display(),
+            key.len()
+        )));
+    }
+    Ok(key)
+}
+
+/// `teachonce push`.
+pub fn push_command(
+    program_path: &Path,
+    link: &LinkOptions,
+    slot: u8,
+    key: Option<&Path>,
+    trajectory: bool,
+) -> CliResult<()> {
+    let key = key.map(read_key).transpose()?;
+    let (program, payload, kind) = if trajectory {
+        let (p, bytes) = trajectory_program(program_path)?;
+        (p, bytes, ProgramKind::Trajectory)
+    } else {
+        let program = crate::bridge::load_program(program_path)?;
+        let payload =
+            crate::container::read_program_bytes(program_path).map_err(CliError::from_display)?;
+        (program, payload, ProgramKind::Program)
+    };
+    let plan = UploadPlan::new(&program, payload, kind, key.as_deref())
+        .ok_or_else(|| CliError("the key must be 16 to 64 bytes".into()))?;
+    let mut session = connect(link)?;
+    let place = session.transport.describe();
+    if usize::from(slot) >= usize::from(session.info.slots) {
+        return Err(CliError(format!(
+            "{place}: --slot {slot}: the device has slots 0..{}; fix: choose one of them",
+            session.info.slots.saturating_sub(1)
+        )));
+    }
+    let bar = indicatif::ProgressBar::new(plan.payload.len() as u64);
+    bar.set_style(
+        indicatif::ProgressStyle::with_template(
+            "{bar:40} {bytes}/{total_bytes} {bytes_per_sec} eta {eta}",
+        )
+        .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
+    );
+    let report = upload(&mut session, slot, &plan, |done, _| {
+        bar.set_position(done as u64)
+    });
+    bar.finish_and_clear();
+    let report = report.map_err(CliError::from_display)?;
+    println!(
+        "pushed {} to slot {slot} on {place}: {} bytes in {:.2} s ({:.1} kB/s), {} retries; slot sequence {}, CRC {:#010x}{}",
+        program_path.display(),
+        report.bytes,
+        report.seconds,
+        report.bytes as f64 / report.seconds.max(1e-9) / 1000.0,
+        report.retries,
+        report.sequence,
+        report.crc,
+        if plan.tag.is_some() { ", signed" } else { "" }
+    );
+    Ok(())
+}
+
+/// A trajectory CSV (as `adapt` writes it) as a playback program: learnt without
+/// objects, so every sample stays with the start frame and plays back as it is.
+pub fn trajectory_program(path: &Path) -> CliResult<(Box<HostProgram>, Vec<u8>)> {
+    let demo = crate::demo_csv::read_demo(path).map_err(CliError::from_display)?;
+    let samples = crate::bridge::demo_samples(&demo);
+    let mut program = crate::bridge::empty_program();
+    teachonce_core::learn(
+        &samples,
+        &[],
+        &teachonce_core::LearnConfig::default(),
+        &mut program,
+    )
+    .map_err(|e| {
+        CliError(format!(
+            "{}: cannot use as a trajectory: {e}",
+            path.display()
+        ))
+    })?;
+    program.set_has_gripper(demo.has_gripper);
+    let bytes =
+        postcard::to_stdvec(&*program).map_err(|e| CliError(format!("cannot encode: {e}")))?;
+    Ok((program, bytes))
+}
+
+/// The scene file as a wire scene update; `start` of the program if the file has none.
+pub fn scene_update(path: &Path, program_start: Pose) -> CliResult<SceneUpdate> {
+    let file = crate::scene::read_scene(path).map_err(CliError::from_display)?;
+    let objects = scene_objects(path, &file)?;
+    if objects.len() > MAX_OBJECTS {
+        return Err(CliError(format!(
+            "{}: {} objects; a scene update carries at most {MAX_OBJECTS}; fix: remove objects the task does not use",
+            path.display(),
+            objects.len()
+        )));
+    }
+    let tool = file.start.as_ref().map_or(program_start, pose_f32);
+    let mut wire = heapless::Vec::new();
+    for o in objects {
+        let _ = wire.push(WireObject {
+            name: o.name,
+            kind: o.kind,
+            pose: o.pose,
+        });
+    }
+    Ok(SceneUpdate {
+        tool,
+        objects: wire,
+    })
+}
+
+/// `teachonce run`.
+pub fn run_command(
+    link: &LinkOptions,
+    slot: u8,
+    scene_path: &Path,
+    out: &Path,
+    telemetry_rate: f64,
+    config: AdaptConfig,
+) -> CliResult<()> {
+    let mut session = connect(link)?;
+    let place = session.transport.describe();
+    let info = session
+        .slot_info(slot)
+        .map_err(CliError::from_display)?
+        .ok_or_else(|| CliError(format!("{place}: slot {slot} holds no program; fix: teachonce push PROGRAM --slot {slot} first")))?;
+    let scene = scene_update(scene_path, info.start)?;
+    let rate = session.info.control_rate_hz;
+    let every = f64::from(rate) / telemetry_rate;
+    if !(telemetry_rate.is_finite() && telemetry_rate > 0.0)
+        || every.fract() != 0.0
+        || every < 1.0
+        || every > f64::from(u16::MAX)
+    {
+        return Err(CliError(format!(
+            "--telemetry-rate {telemetry_rate}: must divide the device's control rate of {rate} Hz; fix: e.g. --telemetry-rate 100"
+        )));
+    }
+    let max_seconds = f64::from(info.duration) * 2.0 + 30.0;
+    let report = execute(&mut session, slot, scene, every as u16, config, max_seconds)
+        .map_err(CliError::from_display)?;
+    let rows: Vec<OutRow> = report
+        .rows
+        .iter()
+        .map(|t| OutRow {
+            t: t.t,
+            position: t.pose.position,
+            orientation_wxyz: t.pose.orientation,
+            gripper: info.has_gripper.then_some(t.gripper),
+            segment: u32::from(t.segment),
+        })
+        .collect();
+    write_atomic(out, format_trajectory(&rows).as_bytes())
+        .map_err(|e| crate::commands::write_error(out, &e))?;
+    let s = &report.status;
+    let lost = if report.missing > 0 {
+        format!("; {} telemetry rows lost on the link", report.missing)
+    } else {
+        String::new()
+    };
+    match s.state {
+        RunState::Done => {
+            println!(
+                "ran slot {slot} on {place}: {} ticks ({:.3} s of program), wrote {}: {} rows at {telemetry_rate} Hz{lost}",
+                s.tick,
+                s.t,
+                out.display(),
+                rows.len()
+            );
+            Ok(())
+        }
+        state => Err(CliError(format!(
+            "{place}: the motion {} at t = {:.3} s: {}; wrote the {} rows executed to {}",
+            state_text(state),
+            s.t,
+            s.reason
+                .map_or("no reason given".to_string(), |r| r.to_string()),
+            rows.len(),
+            out.display()
+        ))),
+    }
+}

@@ -1,0 +1,769 @@
+//! `teachonce push` / `run` against the simulated device in-process, on a virtual
+//! clock (deterministic, seeded): equality with `adapt`, faults, power cuts,
+//! limits, signatures, version refusal, capacities, and the measured upload times.
+
+use std::path::Path;
+use std::time::Duration;
+
+use embedded_storage::nor_flash::NorFlash;
+use teachonce::bridge::{pose_f32, HostProgram};
+use teachonce::commands::{adapt_to, learn_parsed, setpoints, LearnOptions, NewScene};
+use teachonce::device::{execute, upload, DeviceError, Session, Transport, UploadPlan};
+use teachonce::synth::PickPlace;
+use teachonce_core::can::FrameFormat;
+use teachonce_core::checksum::crc32;
+use teachonce_core::device::program_tag;
+use teachonce_core::link::Instant;
+use teachonce_core::wire::{
+    encode_datagram, LimitViolation, Limits, ProgramKind, Refusal, Reply, Request, RunState,
+    SceneUpdate, StopReason, ToDevice, WireObject,
+};
+use teachonce_core::AdaptConfig;
+use teachonce_firmware_sim::bench::{Bench, BenchLink};
+use teachonce_firmware_sim::channel::Faults;
+use teachonce_firmware_sim::flash::MemFlash;
+use teachonce_firmware_sim::{sim_config, SIM_FLASH_SIZE};
+
+struct BenchTransport<F: NorFlash>(Bench<F>);
+
+impl<F: NorFlash> Transport for BenchTransport<F> {
+    fn send(&mut self, datagram: &[u8]) -> std::io::Result<()> {
+        self.0.send(datagram);
+        Ok(())
+    }
+    fn recv(&mut self, deadline: Instant) -> std::io::Result<Option<Vec<u8>>> {
+        Ok(self.0.recv(deadline))
+    }
+    fn now(&mut self) -> Instant {
+        self.0.now()
+    }
+    fn describe(&self) -> String {
+        "bench".into()
+    }
+}
+
+const SERIAL: BenchLink = BenchLink::Serial { baud: 115_200 };
+const CAN: BenchLink = BenchLink::Can {
+    bitrate: 1_000_000,
+    format: FrameFormat::Classic,
+    node: 3,
+};
+
+fn program_at(rate_hz: f64) -> (Box<HostProgram>, Vec<u8>) {
+    let g = PickPlace {
+        rate_hz,
+        ..PickPlace::default()
+    };
+    let p = Path::new("demo.csv");
+    let learned = learn_parsed(
+        &g.demonstration(),
+        p,
+        &g.scene(),
+        p,
+        &LearnOptions::default(),
+    )
+    .unwrap();
+    let payload = teachonce::container::decode(&learned.bytes)
+        .unwrap()
+        .to_vec();
+    (learned.program, payload)
+}
+
+fn plan(program: &HostProgram, payload: &[u8], key: Option<&[u8]>) -> UploadPlan {
+    UploadPlan::new(program, payload.to_vec(), ProgramKind::Program, key).unwrap()
+}
+
+fn session<F: NorFlash>(
+    flash: F,
+    limits: Limits,
+    key: Option<&[u8]>,
+    link: BenchLink,
+    faults: Faults,
+    seed: u64,
+) -> Session<BenchTransport<F>> {
+    let bench = Bench::new(
+        flash,
+        sim_config(limits, key, 1000),
+        link,
+        faults,
+        faults,
+        seed,
+    )
+    .unwrap();
+    Session::connect(BenchTransport(bench), Duration::from_millis(200), 16).unwrap()
+}
+
+fn new_scene(program: &HostProgram, which: usize) -> (NewScene, SceneUpdate) {
+    let (name, file) = PickPlace::default()
+        .new_scenes()
+        .into_iter()
+        .nth(which)
+        .unwrap();
+    let path = Path::new("scene.json").to_path_buf();
+    let objects = teachonce::bridge::scene_objects(&path, &file).unwrap();
+    let start = file
+        .start
+        .as_ref()
+        .map(pose_f32)
+        .unwrap_or(program.frames()[0].pose);
+    let update = SceneUpdate {
+        tool: start,
+        objects: objects
+            .iter()
+            .map(|o| WireObject {
+                name: o.name.clone(),
+                kind: o.kind.clone(),
+                pose: o.pose,
+            })
+            .collect(),
+    };
+    let _ = name;
+    (
+        NewScene {
+            path,
+            file,
+            start,
+            objects,
+        },
+        update,
+    )
+}
+
+/// Push, run with a new scene: the telemetry equals `adapt --rate 100` (bit for bit
+/// here; the issue asks for f32 precision).
+fn run_equals_adapt(link: BenchLink) {
+    let (program, payload) = program_at(100.0);
+    let mut s = session(
+        MemFlash::new(SIM_FLASH_SIZE),
+        Limits::default(),
+        None,
+        link,
+        Faults::NONE,
+        1,
+    );
+    let report = upload(&mut s, 1, &plan(&program, &payload, None), |_, _| {}).unwrap();
+    assert_eq!(report.retries, 0);
+    for which in 0..2 {
+        let (scene, update) = new_scene(&program, which);
+        let run = execute(&mut s, 1, update, 10, AdaptConfig::default(), 100.0).unwrap();
+        assert_eq!(run.status.state, RunState::Done);
+        assert_eq!(run.missing, 0);
+        let adapted = adapt_to(&program, &scene, &AdaptConfig::default()).unwrap();
+        let expected = setpoints(&adapted, Some(100.0)).unwrap();
+        assert_eq!(run.rows.len(), expected.len());
+        for (got, want) in run.rows.iter().zip(&expected) {
+            assert!(
+                (got.t - want.t).abs() <= 1e-6 * want.t.abs().max(1.0),
+                "{got:?} {want:?}"
+            );
+            for (a, b) in got.pose.position.iter().zip(want.pose.position.iter()) {
+                assert!((a - b).abs() <= 1e-6, "{got:?} {want:?}");
+            }
+            for (a, b) in got
+                .pose
+                .orientation
+                .iter()
+                .zip(want.pose.orientation.iter())
+            {
+                assert!((a - b).abs() <= 1e-6, "{got:?} {want:?}");
+            }
+            assert_eq!(got.gripper, want.gripper);
+            assert_eq!(got.segment, want.segment);
+        }
+    }
+}
+
+#[test]
+fn run_over_serial_equals_adapt() {
+    run_equals_adapt(SERIAL);
+}
+
+#[test]
+fn run_over_can_classic_equals_adapt() {
+    run_equals_adapt(CAN);
+}
+
+/// 2,000 samples at 115200 baud and on classic CAN at 1 Mbit/s, on the simulated
+/// bit rate (virtual time).
+#[test]
+fn upload_time_of_2000_samples() {
+    let duration = PickPlace::default().demonstration().rows.last().unwrap().t;
+    // The generator adds the end point when the grid misses it.
+    let (program, payload) = [1999.5, 1998.5]
+        .iter()
+        .map(|n| program_at(n / duration))
+        .find(|(p, _)| p.samples().len() == 2000)
+        .unwrap();
+    assert_eq!(program.samples().len(), 2000);
+    for (link, name, max_s) in [
+        (SERIAL, "115200 baud", 10.0),
+        (CAN, "CAN 1 Mbit/s classic", 3.0),
+        (
+            BenchLink::Can {
+                bitrate: 1_000_000,
+                format: FrameFormat::Fd,
+                node: 3,
+            },
+            "CAN FD 1 Mbit/s (no bit-rate switch)",
+            2.0,
+        ),
+    ] {
+        let mut s = session(
+            MemFlash::new(SIM_FLASH_SIZE),
+            Limits::default(),
+            None,
+            link,
+            Faults::NONE,
+            1,
+        );
+        let r = upload(&mut s, 0, &plan(&program, &payload, None), |_, _| {}).unwrap();
+        eprintln!(
+            "upload of 2000 samples ({} bytes) over {name}: {:.2} s",
+            r.bytes, r.seconds
+        );
+        assert!(
+            r.seconds > 0.5 && r.seconds < max_s,
+            "{name}: {}",
+            r.seconds
+        );
+    }
+}
+
+/// 100 seeded uploads with 5 % frames dropped, 1 % of bytes corrupted, 2 %
+/// duplicated, up to 2 ms extra delay, both directions: each completes or fails with a
+/// one-line error, and what is committed is always exactly one of the programs pushed.
+#[test]
+fn hundred_uploads_with_faults_never_commit_a_corrupted_program() {
+    let (a, pa) = program_at(20.0);
+    let (b, pb) = program_at(25.0);
+    let faults = Faults {
+        drop: 0.05,
+        corrupt: 0.01,
+        duplicate: 0.02,
+        delay_max: Duration::from_millis(2),
+    };
+    for link in [SERIAL, CAN] {
+        let mut s = session(
+            MemFlash::new(SIM_FLASH_SIZE),
+            Limits::default(),
+            None,
+            link,
+            faults,
+            42,
+        );
+        let (mut ok, mut failed) = (0, 0);
+        for k in 0..50 {
+            let (program, payload) = if k % 2 == 0 { (&a, &pa) } else { (&b, &pb) };
+            match upload(&mut s, 0, &plan(program, payload, None), |_, _| {}) {
+                Ok(r) => {
+                    ok += 1;
+                    assert_eq!(r.crc, crc32(payload));
+                    let c = s.transport.0.controller();
+                    let info = c.slot_info(0).unwrap().unwrap();
+                    assert_eq!(info.crc, crc32(payload));
+                    let (_, _, loaded) = c.loaded().unwrap();
+                    assert_eq!(loaded.samples(), program.samples());
+                    assert_eq!(loaded.segments(), program.segments());
+                }
+                Err(e) => {
+                    failed += 1;
+                    let m = e.to_string();
+                    if failed < 4 {
+                        eprintln!("upload {k} failed: {m}");
+                    }
+                    assert!(!m.contains('\n') && m.contains("fix:"), "{m}");
+                    let c = s.transport.0.controller();
+                    if let Some(info) = c.slot_info(0).unwrap() {
+                        assert!(info.crc == crc32(&pa) || info.crc == crc32(&pb));
+                    }
+                }
+            }
+        }
+        eprintln!(
+            "{link:?}: {ok} uploads completed, {failed} failed with a clear error, {} retries",
+            s.retries()
+        );
+        // Every upload completes or fails with a clear error (above); most complete.
+        let least = if link == SERIAL { 45 } else { 30 };
+        assert!(ok >= least, "{ok} of 50");
+    }
+}
+
+fn handle<F: NorFlash>(
+    c: &mut teachonce_core::device::Controller<F, Vec<u8>, 4096, 8, 64>,
+    r: Request,
+) -> Reply {
+    c.handle(Instant::ZERO, r)
+}
+
+fn upload_direct<F: NorFlash>(
+    c: &mut teachonce_core::device::Controller<F, Vec<u8>, 4096, 8, 64>,
+    slot: u8,
+    program: &HostProgram,
+    payload: &[u8],
+    tag: Option<[u8; 32]>,
+) -> Reply {
+    let header = teachonce_core::wire::UploadHeader {
+        slot,
+        kind: ProgramKind::Program,
+        len: payload.len() as u32,
+        crc: crc32(payload),
+        samples: program.samples().len() as u32,
+        frames: program.frames().len() as u16,
+        segments: program.segments().len() as u16,
+        tag,
+    };
+    let r = handle(c, Request::BeginUpload(header));
+    if r != Reply::Ack {
+        return r;
+    }
+    for (k, chunk) in payload.chunks(200).enumerate() {
+        let r = handle(
+            c,
+            Request::Chunk {
+                offset: (k * 200) as u32,
+                data: heapless::Vec::from_slice(chunk).unwrap(),
+            },
+        );
+        if r != Reply::Ack {
+            return r;
+        }
+    }
+    handle(c, Request::Commit)
+}
+
+fn controller(
+    flash: MemFlash,
+    key: Option<&[u8]>,
+) -> Box<teachonce_core::device::Controller<MemFlash, Vec<u8>, 4096, 8, 64>> {
+    let mut c = Box::new(
+        teachonce_core::device::Controller::new(
+            flash,
+            teachonce_firmware_sim::sim_buffer(),
+            sim_config(Limits::default(), key, 1000),
+        )
+        .unwrap(),
+    );
+    assert!(matches!(
+        handle(&mut c, Request::Hello { version: 1 }),
+        Reply::Hello { .. }
+    ));
+    c
+}
+
+/// A power cut at every flash write and erase of an upload and its commit leaves the
+/// old program or the new one active, valid and loadable, never neither.
+#[test]
+fn power_cut_at_every_write_keeps_old_or_new() {
+    let (a, pa) = program_at(20.0);
+    let (b, pb) = program_at(25.0);
+    let mut c = controller(MemFlash::new(SIM_FLASH_SIZE), None);
+    assert!(matches!(
+        upload_direct(&mut c, 2, &a, &pa, None),
+        Reply::Committed { .. }
+    ));
+    let base = c.flash().reboot();
+    // Count the operations of a complete upload of B.
+    let mut probe = controller(base.reboot(), None);
+    assert!(matches!(
+        upload_direct(&mut probe, 2, &b, &pb, None),
+        Reply::Committed { .. }
+    ));
+    let ops = probe.flash().operations;
+    assert!(ops > 10);
+    let (mut old, mut new) = (0, 0);
+    for cut in 0..=ops {
+        let mut flash = base.reboot();
+        flash.cut_at = Some(cut);
+        let mut c = controller(flash, None);
+        let _ = upload_direct(&mut c, 2, &b, &pb, None);
+        let mut after = controller(c.into_flash().reboot(), None);
+        let info = after.slot_info(2).unwrap().expect("a program stays active");
+        // Loadable: a start refusal for lack of a scene comes after the load.
+        assert_eq!(
+            handle(
+                &mut after,
+                Request::Start {
+                    slot: 2,
+                    telemetry_every: 0,
+                    config: AdaptConfig::default()
+                }
+            ),
+            Reply::Nak(Refusal::NoScene)
+        );
+        let (_, _, loaded) = after.loaded().unwrap();
+        if info.crc == crc32(&pa) {
+            assert_eq!(loaded.samples(), a.samples());
+            old += 1;
+        } else {
+            assert_eq!(info.crc, crc32(&pb));
+            assert_eq!(loaded.samples(), b.samples());
+            new += 1;
+        }
+    }
+    // A cut before the header write keeps the old program; one during it (torn: the
+    // header's data lies in the first half of its page) or after it gives the new one.
+    assert!((1..=2).contains(&new), "old {old} new {new}");
+    assert_eq!(old + new, ops + 1);
+}
+
+/// A keyed device refuses unsigned and wrongly signed uploads and keeps its program.
+#[test]
+fn keyed_device_accepts_only_valid_signatures() {
+    let key = [0x5au8; 32];
+    let (a, pa) = program_at(20.0);
+    let (b, pb) = program_at(25.0);
+    let mut c = controller(MemFlash::new(SIM_FLASH_SIZE), Some(&key));
+    let tag_a = program_tag(&key, ProgramKind::Program, &pa).unwrap();
+    assert!(matches!(
+        upload_direct(&mut c, 0, &a, &pa, Some(tag_a)),
+        Reply::Committed { .. }
+    ));
+    let before = c.slot_info(0).unwrap().unwrap();
+    assert!(before.signed);
+    assert_eq!(
+        upload_direct(&mut c, 0, &b, &pb, None),
+        Reply::Nak(Refusal::SignatureRequired)
+    );
+    let wrong = program_tag(&[0x5bu8; 32], ProgramKind::Program, &pb).unwrap();
+    assert_eq!(
+        upload_direct(&mut c, 0, &b, &pb, Some(wrong)),
+        Reply::Nak(Refusal::BadSignature)
+    );
+    // A tag of A's bytes does not sign B's.
+    assert_eq!(
+        upload_direct(&mut c, 0, &b, &pb, Some(tag_a)),
+        Reply::Nak(Refusal::BadSignature)
+    );
+    assert_eq!(c.slot_info(0).unwrap().unwrap(), before);
+    let mut rebooted = controller(c.into_flash().reboot(), Some(&key));
+    assert_eq!(rebooted.slot_info(0).unwrap().unwrap(), before);
+    // Through the host code: a refusal is one line with the reason.
+    let mut s = session(
+        MemFlash::new(SIM_FLASH_SIZE),
+        Limits::default(),
+        Some(&key),
+        SERIAL,
+        Faults::NONE,
+        3,
+    );
+    let e = upload(&mut s, 0, &plan(&b, &pb, None), |_, _| {}).unwrap_err();
+    assert!(matches!(
+        e,
+        DeviceError::Refused {
+            refusal: Refusal::SignatureRequired,
+            ..
+        }
+    ));
+    assert!(
+        e.to_string()
+            .contains("accepts signed programs only; fix: sign with the device's key: --key FILE"),
+        "{e}"
+    );
+    let ok = upload(&mut s, 0, &plan(&b, &pb, Some(&key)), |_, _| {});
+    assert!(ok.is_ok());
+}
+
+/// Limits: a scene that leaves the workspace or a program faster than the limit is
+/// refused before motion, with the reason in the status; nothing moves.
+#[test]
+fn limits_refuse_before_motion() {
+    let (program, payload) = program_at(100.0);
+    for (limits, expect) in [
+        (
+            Limits {
+                max_speed: 0.1,
+                ..Limits::default()
+            },
+            "speed",
+        ),
+        (
+            Limits {
+                workspace_min: [-1.0, -0.1, -0.1],
+                ..Limits::default()
+            },
+            "workspace",
+        ),
+        (
+            Limits {
+                gripper_max: 0.05,
+                ..Limits::default()
+            },
+            "gripper",
+        ),
+    ] {
+        let mut s = session(
+            MemFlash::new(SIM_FLASH_SIZE),
+            limits,
+            None,
+            SERIAL,
+            Faults::NONE,
+            5,
+        );
+        upload(&mut s, 0, &plan(&program, &payload, None), |_, _| {}).unwrap();
+        let (_, update) = new_scene(&program, 0);
+        let e = execute(&mut s, 0, update, 10, AdaptConfig::default(), 100.0).unwrap_err();
+        let DeviceError::Refused {
+            refusal: Refusal::Limit { violation },
+            ..
+        } = &e
+        else {
+            panic!("{e}");
+        };
+        let ok = match expect {
+            "speed" => matches!(violation, LimitViolation::Speed { .. }),
+            "workspace" => matches!(violation, LimitViolation::Workspace { axis: 1, .. }),
+            _ => matches!(violation, LimitViolation::Gripper { .. }),
+        };
+        assert!(ok, "{expect}: {violation:?}");
+        assert!(e.to_string().contains("refused before motion"), "{e}");
+        let status = s.status().unwrap();
+        assert_eq!(status.state, RunState::Stopped);
+        assert_eq!(status.reason, Some(StopReason::Limit(*violation)));
+        assert!(s.transport.0.setpoints.is_empty());
+    }
+}
+
+/// Hello with another version is refused clearly; nothing else goes before a hello.
+#[test]
+fn version_mismatch_and_hello_first() {
+    let mut c = Box::new(
+        teachonce_core::device::Controller::<_, _, 4096, 8, 64>::new(
+            MemFlash::new(SIM_FLASH_SIZE),
+            teachonce_firmware_sim::sim_buffer(),
+            sim_config(Limits::default(), None, 1000),
+        )
+        .unwrap(),
+    );
+    assert_eq!(
+        c.handle(Instant::ZERO, Request::Status),
+        Reply::Nak(Refusal::HelloFirst)
+    );
+    let r = c.handle(Instant::ZERO, Request::Hello { version: 2 });
+    assert_eq!(
+        r,
+        Reply::Nak(Refusal::VersionMismatch { device: 1, host: 2 })
+    );
+    let Reply::Nak(refusal) = r else {
+        unreachable!()
+    };
+    assert_eq!(
+        refusal.to_string(),
+        "protocol version mismatch: the device speaks version 1, the host version 2"
+    );
+    // As datagrams, duplicates get the cached reply and are not executed twice.
+    let mut buf = [0u8; 64];
+    let n = encode_datagram(
+        &ToDevice {
+            seq: 9,
+            request: Request::Hello { version: 1 },
+        },
+        &mut buf,
+    )
+    .unwrap();
+    let mut reply = [0u8; 256];
+    let r1 = c.on_datagram(Instant::ZERO, &buf[..n], &mut reply).unwrap();
+    let first = reply[..r1].to_vec();
+    let r2 = c.on_datagram(Instant::ZERO, &buf[..n], &mut reply).unwrap();
+    assert_eq!(first, reply[..r2].to_vec());
+}
+
+/// A program over the device's sample capacity is refused up front with the reason.
+#[test]
+fn oversize_program_is_refused_with_the_reason() {
+    let (program, payload) = program_at(400.0);
+    assert!(program.samples().len() > 4096);
+    let mut s = session(
+        MemFlash::new(SIM_FLASH_SIZE),
+        Limits::default(),
+        None,
+        SERIAL,
+        Faults::NONE,
+        7,
+    );
+    let e = upload(&mut s, 0, &plan(&program, &payload, None), |_, _| {}).unwrap_err();
+    let m = e.to_string();
+    assert!(
+        m.contains("the device holds at most 4096") && m.contains("fix: downsample"),
+        "{m}"
+    );
+}
+
+/// A scene update while running re-adapts: after it, the setpoints follow the new scene.
+#[test]
+fn scene_update_while_running_readapts() {
+    let (program, payload) = program_at(100.0);
+    let mut s = session(
+        MemFlash::new(SIM_FLASH_SIZE),
+        Limits::default(),
+        None,
+        SERIAL,
+        Faults::NONE,
+        9,
+    );
+    upload(&mut s, 0, &plan(&program, &payload, None), |_, _| {}).unwrap();
+    let (_, first) = new_scene(&program, 0);
+    let (scene2, second) = new_scene(&program, 0);
+    // The same scene with the objects 2 mm further along x.
+    let mut second = second;
+    for o in second.objects.iter_mut() {
+        o.pose.position[0] += 0.002;
+    }
+    let mut scene2 = scene2;
+    for o in scene2.objects.iter_mut() {
+        o.pose.position[0] += 0.002;
+    }
+    s.call(Request::Scene(first)).unwrap();
+    s.call(Request::Start {
+        slot: 0,
+        telemetry_every: 0,
+        config: AdaptConfig::default(),
+    })
+    .unwrap();
+    let t_update = s.transport.0.now().plus(Duration::from_millis(2));
+    s.transport.0.run_until(t_update);
+    s.call(Request::Scene(second)).unwrap();
+    let end = s.transport.0.now().plus(Duration::from_secs(20));
+    s.transport.0.run_until(end);
+    assert_eq!(s.status().unwrap().state, RunState::Done);
+    let adapted = adapt_to(&program, &scene2, &AdaptConfig::default()).unwrap();
+    let expected = setpoints(&adapted, Some(1000.0)).unwrap();
+    let got = &s.transport.0.setpoints;
+    assert_eq!(got.len(), expected.len());
+    // Well after the update, every setpoint is the new scene's.
+    for (g, w) in got.iter().zip(&expected).skip(100) {
+        for (a, b) in g.pose.position.iter().zip(w.pose.position.iter()) {
+            assert!((a - b).abs() <= 1e-6, "{g:?} {w:?}");
+        }
+    }
+}
+
+/// The core's CRC (framing, slots) is the host container's CRC-32/IEEE.
+#[test]
+fn one_crc_on_host_and_device() {
+    let (_, payload) = program_at(20.0);
+    assert_eq!(crc32(&payload), crc32fast_hash(&payload));
+    for n in [0usize, 1, 7, 100, 1000] {
+        let bytes: Vec<u8> = (0..n).map(|i| (i * 31 + 7) as u8).collect();
+        assert_eq!(crc32(&bytes), crc32fast_hash(&bytes));
+    }
+}
+
+fn crc32fast_hash(bytes: &[u8]) -> u32 {
+    // The container's CRC, through its public encoding: the last four bytes.
+    let c = teachonce::container::encode(bytes);
+    let body = &c[..c.len() - 4];
+    let stored = u32::from_le_bytes(c[c.len() - 4..].try_into().unwrap());
+    assert_eq!(crc32(body), stored);
+    crc32(bytes)
+}
+
+/// An adapted trajectory uploaded for plain playback plays back its own samples.
+#[test]
+fn trajectory_upload_plays_back() {
+    // Loading a host program decodes 0.8 MB on the stack: more than a test thread has.
+    std::thread::Builder::new()
+        .stack_size(64 << 20)
+        .spawn(trajectory_upload_plays_back_inner)
+        .unwrap()
+        .join()
+        .unwrap();
+}
+
+fn trajectory_upload_plays_back_inner() {
+    let dir = tempfile::tempdir().unwrap();
+    let g = PickPlace::default();
+    let demo = dir.path().join("demo.csv");
+    let scene = dir.path().join("scene.json");
+    std::fs::write(&demo, teachonce::synth::format_demo_csv(&g.demonstration())).unwrap();
+    std::fs::write(&scene, teachonce::scene::format_scene(&g.scene())).unwrap();
+    let program = dir.path().join("p.teach");
+    teachonce::commands::learn_command(&demo, &scene, &program, &LearnOptions::default()).unwrap();
+    let (name, new) = g.new_scenes().into_iter().next().unwrap();
+    let new_path = dir.path().join(format!("{name}.json"));
+    std::fs::write(&new_path, teachonce::scene::format_scene(&new)).unwrap();
+    let csv = dir.path().join("adapted.csv");
+    teachonce::commands::adapt_command(
+        &program,
+        &new_path,
+        &csv,
+        &teachonce::commands::AdaptOptions {
+            config: AdaptConfig::default(),
+            rate: None,
+        },
+    )
+    .unwrap();
+    let (traj, bytes) = teachonce::device::trajectory_program(&csv).unwrap();
+    let plan = UploadPlan::new(&traj, bytes, ProgramKind::Trajectory, None).unwrap();
+    let mut s = session(
+        MemFlash::new(SIM_FLASH_SIZE),
+        Limits::default(),
+        None,
+        SERIAL,
+        Faults::NONE,
+        11,
+    );
+    upload(&mut s, 3, &plan, |_, _| {}).unwrap();
+    assert_eq!(
+        s.slot_info(3).unwrap().unwrap().kind,
+        ProgramKind::Trajectory
+    );
+    let scene = SceneUpdate {
+        tool: traj.frames()[0].pose,
+        objects: heapless::Vec::new(),
+    };
+    let run = execute(&mut s, 3, scene, 10, AdaptConfig::default(), 100.0).unwrap();
+    // The trajectory's own samples (100 Hz) come back exactly.
+    for (got, want) in run.rows.iter().zip(traj.samples()) {
+        assert_eq!(got.pose, want.sample.pose);
+        assert!((got.t - want.sample.t).abs() < 1e-5);
+    }
+    assert_eq!(run.rows.len(), traj.samples().len());
+}
+
+/// Pause holds the setpoint; resume goes on where it was; the result is unchanged.
+#[test]
+fn pause_and_resume() {
+    let (program, payload) = program_at(50.0);
+    let mut s = session(
+        MemFlash::new(SIM_FLASH_SIZE),
+        Limits::default(),
+        None,
+        SERIAL,
+        Faults::NONE,
+        13,
+    );
+    upload(&mut s, 0, &plan(&program, &payload, None), |_, _| {}).unwrap();
+    let (scene, update) = new_scene(&program, 1);
+    s.call(Request::Scene(update)).unwrap();
+    s.call(Request::Start {
+        slot: 0,
+        telemetry_every: 0,
+        config: AdaptConfig::default(),
+    })
+    .unwrap();
+    let t = s.transport.0.now().plus(Duration::from_secs(2));
+    s.transport.0.run_until(t);
+    s.call(Request::Pause).unwrap();
+    let paused = s.status().unwrap();
+    assert_eq!(paused.state, RunState::Paused);
+    let t = s.transport.0.now().plus(Duration::from_secs(3));
+    s.transport.0.run_until(t);
+    assert_eq!(s.status().unwrap().tick, paused.tick);
+    assert!(matches!(
+        s.call(Request::Pause),
+        Err(DeviceError::Refused {
+            refusal: Refusal::NotRunning { .. },
+            ..
+        })
+    ));
+    s.call(Request::Resume).unwrap();
+    let t = s.transport.0.now().plus(Duration::from_secs(20));
+    s.transport.0.run_until(t);
+    assert_eq!(s.status().unwrap().state, RunState::Done);
+    let adapted = adapt_to(&program, &scene, &AdaptConfig::default()).unwrap();
+    let expected = setpoints(&adapted, Some(1000.0)).unwrap();
+    let got = &s.transport.0.setpoints;
+    assert_eq!(got.len(), expected.len());
+    assert!(got.iter().zip(&expected).all(|(g, w)| g.pose == w.pose));
+}
