@@ -372,12 +372,82 @@ impl<const N: usize, const M: usize, const S: usize> Program<N, M, S> {
         Ok(())
     }
 
+    /// Decodes a program from its postcard encoding (what `postcard::to_slice` of a
+    /// `Program` writes) into `self`, element by element: unlike
+    /// `postcard::from_bytes`, which returns the program by value, this needs no
+    /// stack temporary of the program's size, which a controller could not afford.
+    /// Returns the bytes used. On error `self` is left empty. Call
+    /// [`Program::validate`] before use, as for any program from outside.
+    ///
+    /// ```
+    /// use teachonce_core::Program;
+    /// let program = Program::<16, 2, 4>::new();
+    /// let mut buf = [0u8; 64];
+    /// let bytes = postcard::to_slice(&program, &mut buf).unwrap();
+    /// let mut decoded = Program::<16, 2, 4>::new();
+    /// assert_eq!(decoded.decode_in_place(bytes), Ok(bytes.len()));
+    /// assert_eq!(decoded, program);
+    /// ```
+    pub fn decode_in_place(&mut self, bytes: &[u8]) -> Result<usize, Error> {
+        self.clear();
+        let mut rest = bytes;
+        let result = self.decode_fields(&mut rest);
+        if result.is_err() {
+            self.clear();
+        }
+        result.map(|()| bytes.len().saturating_sub(rest.len()))
+    }
+
+    fn decode_fields(&mut self, rest: &mut &[u8]) -> Result<(), Error> {
+        // The field order of the struct, which is what serde's derive writes.
+        decode_seq(rest, &mut self.frames, Error::TooManyFrames { capacity: M })?;
+        decode_seq(
+            rest,
+            &mut self.samples,
+            Error::TooManySamples { capacity: N },
+        )?;
+        decode_seq(
+            rest,
+            &mut self.segments,
+            Error::TooManySegments { capacity: S },
+        )?;
+        self.has_gripper = take(rest)?;
+        self.up = take(rest)?;
+        self.demo_motion = take(rest)?;
+        Ok(())
+    }
+
     fn segment_of_index(&self, j: usize) -> Option<usize> {
         let j = u32::try_from(j).ok()?;
         self.segments
             .iter()
             .position(|seg| seg.first <= j && j <= seg.last)
     }
+}
+
+/// One postcard value off the front of `rest`.
+fn take<'a, T: Deserialize<'a>>(rest: &mut &'a [u8]) -> Result<T, Error> {
+    let (value, tail) =
+        postcard::take_from_bytes(rest).map_err(|_| Error::CorruptProgram { at: 0 })?;
+    *rest = tail;
+    Ok(value)
+}
+
+/// A postcard sequence (varint length, then the elements) pushed into `out`.
+fn decode_seq<'a, T: Deserialize<'a>, const C: usize>(
+    rest: &mut &'a [u8],
+    out: &mut Vec<T, C>,
+    full: Error,
+) -> Result<(), Error> {
+    let len: usize = take(rest)?;
+    if len > C {
+        return Err(full);
+    }
+    for _ in 0..len {
+        let value = take(rest)?;
+        out.push(value).map_err(|_| full)?;
+    }
+    Ok(())
 }
 
 /// Learns `program` from one demonstration and the objects of its scene with the

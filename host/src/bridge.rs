@@ -111,13 +111,23 @@ pub fn program_bytes(program: &HostProgram) -> CliResult<Vec<u8>> {
 /// Reads, checks (container, postcard, invariants) and returns a program file.
 pub fn load_program(path: &Path) -> CliResult<Box<HostProgram>> {
     let payload = container::read_program_bytes(path).map_err(CliError::from_display)?;
-    let program: HostProgram = postcard::from_bytes(&payload).map_err(|e| {
-        CliError(format!(
-            "{}: the program does not decode ({e}); fix: re-run `teachonce learn` with this version of teachonce",
-            path.display()
-        ))
-    })?;
-    let program = Box::new(program);
+    let mut program = empty_program();
+    match program.decode_in_place(&payload) {
+        Ok(used) if used == payload.len() => {}
+        Ok(used) => {
+            return Err(CliError(format!(
+                "{}: {} bytes after the program; fix: re-run `teachonce learn` with this version of teachonce",
+                path.display(),
+                payload.len() - used
+            )))
+        }
+        Err(e) => {
+            return Err(CliError(format!(
+                "{}: the program does not decode ({e}); fix: re-run `teachonce learn` with this version of teachonce",
+                path.display()
+            )))
+        }
+    }
     program.validate().map_err(|e| {
         CliError(format!(
             "{}: the program is inconsistent ({e}); fix: re-run `teachonce learn`",

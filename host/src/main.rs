@@ -424,28 +424,8 @@ fn run(cli: Cli) -> CliResult<()> {
     }
 }
 
-/// Stack of the thread the commands run on. A program holds up to 16384 samples
-/// (about 0.8 MB) and decoding one builds it on the stack, several times over in a
-/// debug build: more than the 1 to 8 MB main threads get (measured: release > 4 MB,
-/// debug > 16 MB). The memory is only reserved; pages are used as touched.
-const STACK_BYTES: usize = 64 << 20;
-
 fn main() -> ExitCode {
-    let cli = Cli::parse();
-    let worker = std::thread::Builder::new()
-        .name("teachonce".into())
-        .stack_size(STACK_BYTES)
-        .spawn(move || run(cli));
-    let result = match worker {
-        Ok(handle) => match handle.join() {
-            Ok(result) => result,
-            // The panic message is already printed; exit as a panic on the main thread would.
-            Err(panic) => std::panic::resume_unwind(panic),
-        },
-        Err(e) => Err(teachonce::bridge::CliError(format!(
-            "cannot start the worker thread: {e}; fix: free some memory and run again"
-        ))),
-    };
+    let result = run(Cli::parse());
     match result {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {

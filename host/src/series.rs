@@ -1333,20 +1333,10 @@ mod tests {
         assert!(on_sheet > 200, "{on_sheet}");
     }
 
-    #[test]
-    fn every_series_learns() {
-        // A program is built on the stack (see `main`): learn on a thread with room.
-        std::thread::Builder::new()
-            .stack_size(64 << 20)
-            .spawn(learn_every_series)
-            .unwrap()
-            .join()
-            .unwrap();
-    }
-
     /// The segmentation visits the objects in the task's order (f_0 = start):
     /// transfers go from object to object, not through the start's hull.
-    fn learn_every_series() {
+    #[test]
+    fn every_series_learns() {
         use teachonce_core::SegmentKind;
         for s in Series::ALL {
             let want: &[u8] = match s.task() {

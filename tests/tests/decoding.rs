@@ -182,12 +182,38 @@ fn encoded_program() -> impl Strategy<Value = Vec<u8>> {
     })
 }
 
+/// `Program::decode_in_place` (the controller's decoder, no stack temporary) accepts
+/// exactly what postcard accepts, with the same result (compared re-encoded, so that
+/// NaNs compare equal) and the same length used.
+fn decodes_like_postcard(bytes: &[u8]) -> Result<(), TestCaseError> {
+    let mut in_place = boxed::<64, 4, 16>();
+    let ours = in_place.decode_in_place(bytes);
+    match postcard::take_from_bytes::<SmallProg>(bytes) {
+        Ok((theirs, rest)) => {
+            prop_assert_eq!(ours, Ok(bytes.len() - rest.len()));
+            prop_assert_eq!(
+                postcard::to_allocvec(&*in_place).unwrap(),
+                postcard::to_allocvec(&theirs).unwrap()
+            );
+        }
+        Err(_) => {
+            prop_assert!(
+                ours.is_err(),
+                "postcard refused, decode_in_place took {ours:?}"
+            );
+            prop_assert!(in_place.samples().is_empty() && in_place.frames().is_empty());
+        }
+    }
+    Ok(())
+}
+
 proptest! {
     #![proptest_config(ProptestConfig::with_cases(10_000))]
 
     /// Arbitrary bytes.
     #[test]
     fn arbitrary_bytes_never_panic(bytes in prop::collection::vec(any::<u8>(), 0..2000)) {
+        decodes_like_postcard(&bytes)?;
         if let Ok(program) = postcard::from_bytes::<SmallProg>(&bytes) {
             exercise(&program, [0.1, 0.0, 0.0], [1.0, 0.0, 0.0, 0.0]);
         }
@@ -206,7 +232,9 @@ proptest! {
         prop_assert_eq!(original.validate(), Ok(()));
         prop_assert_eq!(postcard::to_allocvec(&original).unwrap(), bytes.clone());
         let mut bytes = bytes;
+        decodes_like_postcard(&bytes)?;
         mutate(&mut bytes, &mutations);
+        decodes_like_postcard(&bytes)?;
         if let Ok(program) = postcard::from_bytes::<SmallProg>(&bytes) {
             exercise(&program, shift, q32(&q));
         }

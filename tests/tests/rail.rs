@@ -188,25 +188,8 @@ fn csv_rows(path: &Path) -> (String, Vec<Vec<f64>>) {
     (header, rows)
 }
 
-/// Runs `f` on a thread with the stack the `teachonce` binary gives its commands:
-/// decoding and learning build a whole program (up to 0.8 MB) on the stack, several
-/// times over in a debug build, more than a test thread's 2 MB.
-fn with_big_stack(f: impl FnOnce() + Send + 'static) {
-    let handle = std::thread::Builder::new()
-        .stack_size(64 << 20)
-        .spawn(f)
-        .expect("spawn a thread");
-    if let Err(panic) = handle.join() {
-        std::panic::resume_unwind(panic);
-    }
-}
-
 #[test]
 fn every_rail_demonstration_learns_and_adapts_to_the_next_scene_and_its_own() {
-    with_big_stack(learn_and_adapt_all);
-}
-
-fn learn_and_adapt_all() {
     let Some(root) = rail_dir("every_rail_demonstration_learns_and_adapts") else {
         return;
     };

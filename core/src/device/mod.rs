@@ -604,11 +604,11 @@ impl<F: NorFlash, B: AsMut<[u8]>, const N: usize, const M: usize, const S: usize
             .as_mut()
             .get(..len)
             .ok_or(Refusal::TooLarge { len: h.len, max: 0 })?;
-        let decoded = postcard::take_from_bytes::<Program<N, M, S>>(bytes);
+        // In place: a decoded-by-value program would need its whole size on the stack.
         let bad = |fault| Refusal::BadProgram { fault };
-        match decoded {
-            Ok((program, [])) => self.program = program,
-            _ => return Err(bad(ProgramFault::Decode)),
+        if self.program.decode_in_place(bytes) != Ok(bytes.len()) {
+            self.program.clear();
+            return Err(bad(ProgramFault::Decode));
         }
         if let Err(e) = self.program.validate() {
             let at = match e {
