@@ -56,7 +56,8 @@ pub use program::{
     BYTES_PER_SEGMENT, NO_FRAME, PROGRAM_OVERHEAD,
 };
 pub use reproduce::{
-    adapt, grid_time, AdaptConfig, AdaptReport, Adapted, BlendShape, Cursor, Mapping, Setpoint,
-    TransferModel, TransferWindow, ADAPTATION_OVERHEAD, BYTES_PER_FRAME_MAP, BYTES_PER_SEGMENT_MAP,
+    adapt, grid_time, AdaptConfig, AdaptReport, Adaptation, Adapted, BlendShape, Cursor, Mapping,
+    Setpoint, TransferModel, TransferWindow, ADAPTATION_OVERHEAD, BYTES_PER_FRAME_MAP,
+    BYTES_PER_SEGMENT_MAP,
 };
 pub use transfer::{transfer_frame, TransferFrame, MIN_STRETCH_LENGTH};

@@ -225,10 +225,11 @@ enum SegmentMap {
         before: Option<Window>,
         after: Option<Window>,
     },
-    /// With a stretched transfer map.
-    Stretch(PoseMap),
-    /// Between the maps of the two frames.
-    TwoFrame(Window),
+    /// With a stretched transfer map; `squashed` when the new hulls overlap.
+    Stretch { map: PoseMap, squashed: bool },
+    /// Between the maps of the two frames; `limited` when the speed bound asked for a
+    /// wider window than the reach allows.
+    TwoFrame { window: Window, limited: bool },
 }
 
 /// The maps of a program into a new scene, per frame and per segment: the owned part
@@ -241,7 +242,9 @@ pub struct Adaptation<const M: usize, const S: usize> {
     segment_maps: Vec<SegmentMap, S>,
     config: AdaptConfig,
     report: AdaptReport,
-    /// Sample count of the program it was made for.
+    /// Each frame's pose in the scene adapted to (what `update` compares with).
+    new_poses: Vec<Pose, M>,
+    /// Sample count of the program it was made for ([`UNUSABLE`] after a failed update).
     samples: usize,
 }
 
@@ -264,144 +267,284 @@ pub fn adapt<'p, const N: usize, const M: usize, const S: usize>(
     objects: &[SceneObject],
     config: &AdaptConfig,
 ) -> Result<Adapted<'p, N, M, S>, Error> {
-    let frames = program.frames();
-    if frames.is_empty() || program.samples().is_empty() {
-        return Err(Error::CorruptProgram { at: 0 });
-    }
-    start
-        .check()
-        .map_err(|fault| Error::BadStartPose { fault })?;
-    for (object, o) in objects.iter().enumerate() {
-        o.pose
-            .check()
-            .map_err(|fault| Error::BadObjectPose { object, fault })?;
-        if !frames.iter().skip(1).any(|f| f.kind == o.kind) {
-            return Err(Error::UnknownObjectKind { object });
-        }
-    }
-    let matched = match_objects(program, objects)?;
-
-    let mut frame_maps: Vec<PoseMap, M> = Vec::new();
-    let mut new_poses: Vec<Pose, M> = Vec::new();
-    let mut report = AdaptReport::default();
-    for (i, frame) in frames.iter().enumerate() {
-        let new_pose = if i == 0 {
-            *start
-        } else {
-            let object = matched.get(i).copied().flatten();
-            object
-                .and_then(|k| objects.get(k))
-                .map(|o| o.pose)
-                .ok_or(Error::MissingObject { frame: i })?
-        };
-        let map = if new_pose.bits_eq(&frame.pose) {
-            PoseMap::Identity
-        } else {
-            report.moved_frames = report.moved_frames.saturating_add(1);
-            let demo = frame
-                .pose
-                .try_isometry()
-                .map_err(|_| Error::CorruptProgram { at: i })?;
-            let new = new_pose
-                .try_isometry()
-                .map_err(|_| Error::CorruptProgram { at: i })?;
-            PoseMap::Rigid(new * demo.inverse())
-        };
-        let full = Error::TooManyFrames { capacity: M };
-        frame_maps.push(map).map_err(|_| full)?;
-        new_poses.push(new_pose).map_err(|_| full)?;
-    }
-
-    let up = Vector3::from(program.up());
-    let mut windows: Vec<Option<Window>, S> = Vec::new();
-    for (k, seg) in program.segments().iter().enumerate() {
-        let window = match (seg.kind, config.transfer) {
-            (SegmentKind::Transfer { from, to }, TransferModel::TwoFrame) => {
-                let maps = (
-                    frame_maps.get(usize::from(from)),
-                    frame_maps.get(usize::from(to)),
-                );
-                let (Some(map_from), Some(map_to)) = maps else {
-                    return Err(Error::CorruptProgram { at: k });
-                };
-                let (window, limited) =
-                    choose_window(program, seg, from, to, map_from, map_to, &config.window)
-                        .ok_or(Error::CorruptProgram { at: k })?;
-                if limited {
-                    report.limited_windows = report.limited_windows.saturating_add(1);
-                }
-                Some(window)
-            }
-            _ => None,
-        };
-        windows
-            .push(window)
-            .map_err(|_| Error::TooManySegments { capacity: S })?;
-    }
-    let mut segment_maps: Vec<SegmentMap, S> = Vec::new();
-    for (k, seg) in program.segments().iter().enumerate() {
-        let bad = Error::CorruptProgram { at: k };
-        let map = match (seg.kind, config.transfer) {
-            (SegmentKind::Object { frame }, _) => {
-                if usize::from(frame) >= frame_maps.len() {
-                    return Err(bad);
-                }
-                let window = |i: Option<usize>| i.and_then(|i| windows.get(i).copied().flatten());
-                SegmentMap::Frame {
-                    frame,
-                    before: window(k.checked_sub(1)).filter(|w| w.b > seg.first),
-                    after: window(k.checked_add(1)).filter(|w| w.a < seg.last),
-                }
-            }
-            (SegmentKind::Transfer { .. }, TransferModel::TwoFrame) => {
-                SegmentMap::TwoFrame(windows.get(k).copied().flatten().ok_or(bad)?)
-            }
-            (SegmentKind::Transfer { from, to }, TransferModel::Stretch) => {
-                let unmoved =
-                    |f: u8| matches!(frame_maps.get(usize::from(f)), Some(PoseMap::Identity));
-                if unmoved(from) && unmoved(to) {
-                    SegmentMap::Stretch(PoseMap::Identity)
-                } else {
-                    let (f_from, f_to) = (usize::from(from), usize::from(to));
-                    let demo_p = frames.get(f_from).ok_or(bad)?;
-                    let demo_s = frames.get(f_to).ok_or(bad)?;
-                    let demo =
-                        frame_between(&demo_p.pose, &demo_s.pose, demo_p.d_max, demo_s.d_max, &up)
-                            .ok_or(Error::CoincidentFrames { a: f_from, b: f_to })?;
-                    let new_p = new_poses.get(f_from).ok_or(bad)?;
-                    let new_s = new_poses.get(f_to).ok_or(bad)?;
-                    let new = frame_between(new_p, new_s, demo_p.d_max, demo_s.d_max, &up)
-                        .ok_or(Error::CoincidentFrames { a: f_from, b: f_to })?;
-                    if new.length <= 0.0 {
-                        report.squashed_transfers = report.squashed_transfers.saturating_add(1);
-                    }
-                    let scale = if demo.length < MIN_STRETCH_LENGTH {
-                        1.0
-                    } else {
-                        new.length.max(0.0) / demo.length
-                    };
-                    SegmentMap::Stretch(PoseMap::Stretch {
-                        demo2local: isometry(&demo).inverse(),
-                        scale,
-                        local2new: isometry(&new),
-                    })
-                }
-            }
-        };
-        segment_maps
-            .push(map)
-            .map_err(|_| Error::TooManySegments { capacity: S })?;
-    }
+    let mut adaptation = Adaptation {
+        frame_maps: Vec::new(),
+        segment_maps: Vec::new(),
+        new_poses: Vec::new(),
+        config: *config,
+        report: AdaptReport::default(),
+        samples: UNUSABLE,
+    };
+    adaptation.compute(program, start, objects, None)?;
     Ok(Adapted {
         program,
-        adaptation: Adaptation {
-            frame_maps,
-            segment_maps,
-            config: *config,
-            report,
-            samples: program.samples().len(),
-        },
+        adaptation,
     })
+}
+
+/// `Adaptation::samples` of an adaptation that must not be used (no program has this
+/// many samples).
+const UNUSABLE: usize = usize::MAX;
+
+impl<const M: usize, const S: usize> Adaptation<M, S> {
+    /// Re-adapts to a changed scene (the robot's `start` and the `objects`), reusing
+    /// what did not change: a frame whose new pose has the same bits as in the last
+    /// adaptation keeps its map, segments before `from_segment` (already executed)
+    /// are not rebuilt (what they give afterwards is unspecified), and the others are
+    /// rebuilt only when a frame they depend on moved. Every sample of segment
+    /// `from_segment` on is then the same, bit for bit, as after a fresh [`adapt`] to
+    /// this scene; `from_segment = 0` gives a fresh adaptation. On error the
+    /// adaptation is unusable (every call returns [`Error::CorruptProgram`]) until an
+    /// update succeeds.
+    pub fn update<const N: usize>(
+        &mut self,
+        program: &Program<N, M, S>,
+        start: &Pose,
+        objects: &[SceneObject],
+        from_segment: usize,
+    ) -> Result<AdaptReport, Error> {
+        // After a failed update nothing is reused: the maps may be half rebuilt.
+        let reuse_from = if self.samples == UNUSABLE {
+            None
+        } else {
+            self.check(program)?;
+            Some(from_segment)
+        };
+        let result = self.compute(program, start, objects, reuse_from);
+        if result.is_err() {
+            self.samples = UNUSABLE;
+        }
+        result.map(|()| self.report)
+    }
+
+    /// Builds the maps for a scene; `reuse_from = Some(k)` keeps what did not change
+    /// and every map of the segments before `k`.
+    fn compute<const N: usize>(
+        &mut self,
+        program: &Program<N, M, S>,
+        start: &Pose,
+        objects: &[SceneObject],
+        reuse_from: Option<usize>,
+    ) -> Result<(), Error> {
+        let frames = program.frames();
+        if frames.is_empty() || program.samples().is_empty() {
+            return Err(Error::CorruptProgram { at: 0 });
+        }
+        start
+            .check()
+            .map_err(|fault| Error::BadStartPose { fault })?;
+        for (object, o) in objects.iter().enumerate() {
+            o.pose
+                .check()
+                .map_err(|fault| Error::BadObjectPose { object, fault })?;
+            if !frames.iter().skip(1).any(|f| f.kind == o.kind) {
+                return Err(Error::UnknownObjectKind { object });
+            }
+        }
+        let matched = match_objects(program, objects)?;
+        let reuse = reuse_from.is_some()
+            && self.frame_maps.len() == frames.len()
+            && self.segment_maps.len() == program.segments().len();
+        let from_segment = if reuse { reuse_from.unwrap_or(0) } else { 0 };
+        if !reuse {
+            self.frame_maps.clear();
+            self.segment_maps.clear();
+            self.new_poses.clear();
+        }
+
+        // Frames: the start is f_0, objects as matched.
+        let full = Error::TooManyFrames { capacity: M };
+        let mut changed: Vec<bool, M> = Vec::new();
+        let mut moved_frames: u16 = 0;
+        for (i, frame) in frames.iter().enumerate() {
+            let new_pose = if i == 0 {
+                *start
+            } else {
+                let object = matched.get(i).copied().flatten();
+                object
+                    .and_then(|k| objects.get(k))
+                    .map(|o| o.pose)
+                    .ok_or(Error::MissingObject { frame: i })?
+            };
+            let unmoved = new_pose.bits_eq(&frame.pose);
+            if !unmoved {
+                moved_frames = moved_frames.saturating_add(1);
+            }
+            let same_as_last = reuse && self.new_poses.get(i).is_some_and(|p| p.bits_eq(&new_pose));
+            changed.push(!same_as_last).map_err(|_| full)?;
+            if same_as_last {
+                continue;
+            }
+            let map = if unmoved {
+                PoseMap::Identity
+            } else {
+                let demo = frame
+                    .pose
+                    .try_isometry()
+                    .map_err(|_| Error::CorruptProgram { at: i })?;
+                let new = new_pose
+                    .try_isometry()
+                    .map_err(|_| Error::CorruptProgram { at: i })?;
+                PoseMap::Rigid(new * demo.inverse())
+            };
+            match (self.frame_maps.get_mut(i), self.new_poses.get_mut(i)) {
+                (Some(slot), Some(pose)) => {
+                    *slot = map;
+                    *pose = new_pose;
+                }
+                _ => {
+                    self.frame_maps.push(map).map_err(|_| full)?;
+                    self.new_poses.push(new_pose).map_err(|_| full)?;
+                }
+            }
+        }
+        let moved = |f: u8| changed.get(usize::from(f)).copied().unwrap_or(true);
+
+        // Transfer windows of the two-frame model (kept where nothing they depend on
+        // changed), then the segment maps from them.
+        let transfer = self.config.transfer;
+        let up = Vector3::from(program.up());
+        let full = Error::TooManySegments { capacity: S };
+        let mut windows: Vec<Option<(Window, bool)>, S> = Vec::new();
+        for (k, seg) in program.segments().iter().enumerate() {
+            let old = match self.segment_maps.get(k) {
+                Some(SegmentMap::TwoFrame { window, limited }) => Some((*window, *limited)),
+                _ => None,
+            };
+            let window = match (seg.kind, transfer) {
+                (SegmentKind::Transfer { from, to }, TransferModel::TwoFrame) => {
+                    // A window reaches into the neighbouring segments: the one right
+                    // before `from_segment` is rebuilt too.
+                    let executed = k.saturating_add(1) < from_segment;
+                    let keep = reuse && (executed || !(moved(from) || moved(to)));
+                    match (keep, old) {
+                        (true, Some(old)) => Some(old),
+                        _ => {
+                            let maps = (
+                                self.frame_maps.get(usize::from(from)),
+                                self.frame_maps.get(usize::from(to)),
+                            );
+                            let (Some(map_from), Some(map_to)) = maps else {
+                                return Err(Error::CorruptProgram { at: k });
+                            };
+                            let window = choose_window(
+                                program,
+                                seg,
+                                from,
+                                to,
+                                map_from,
+                                map_to,
+                                &self.config.window,
+                            )
+                            .ok_or(Error::CorruptProgram { at: k })?;
+                            Some(window)
+                        }
+                    }
+                }
+                _ => None,
+            };
+            windows.push(window).map_err(|_| full)?;
+        }
+        for (k, seg) in program.segments().iter().enumerate() {
+            if reuse && k < from_segment {
+                continue;
+            }
+            let bad = Error::CorruptProgram { at: k };
+            let map = match (seg.kind, transfer) {
+                (SegmentKind::Object { frame }, _) => {
+                    if usize::from(frame) >= self.frame_maps.len() {
+                        return Err(bad);
+                    }
+                    let window = |i: Option<usize>| {
+                        i.and_then(|i| windows.get(i).copied().flatten())
+                            .map(|(w, _)| w)
+                    };
+                    SegmentMap::Frame {
+                        frame,
+                        before: window(k.checked_sub(1)).filter(|w| w.b > seg.first),
+                        after: window(k.checked_add(1)).filter(|w| w.a < seg.last),
+                    }
+                }
+                (SegmentKind::Transfer { .. }, TransferModel::TwoFrame) => {
+                    let (window, limited) = windows.get(k).copied().flatten().ok_or(bad)?;
+                    SegmentMap::TwoFrame { window, limited }
+                }
+                (SegmentKind::Transfer { from, to }, TransferModel::Stretch) => {
+                    let kept = match self.segment_maps.get(k) {
+                        Some(old @ SegmentMap::Stretch { .. })
+                            if reuse && !(moved(from) || moved(to)) =>
+                        {
+                            Some(*old)
+                        }
+                        _ => None,
+                    };
+                    match kept {
+                        Some(old) => old,
+                        None => self.stretch_map(program, from, to, &up, k)?,
+                    }
+                }
+            };
+            match self.segment_maps.get_mut(k) {
+                Some(slot) => *slot = map,
+                None => self.segment_maps.push(map).map_err(|_| full)?,
+            }
+        }
+
+        let count = |f: &dyn Fn(&SegmentMap) -> bool| {
+            let n = self.segment_maps.iter().filter(|m| f(m)).count();
+            u16::try_from(n).unwrap_or(u16::MAX)
+        };
+        self.report = AdaptReport {
+            moved_frames,
+            squashed_transfers: count(&|m| matches!(m, SegmentMap::Stretch { squashed: true, .. })),
+            limited_windows: count(&|m| matches!(m, SegmentMap::TwoFrame { limited: true, .. })),
+        };
+        self.samples = program.samples().len();
+        Ok(())
+    }
+
+    /// The stretched transfer map of segment `k` from frame `from` to frame `to`.
+    fn stretch_map<const N: usize>(
+        &self,
+        program: &Program<N, M, S>,
+        from: u8,
+        to: u8,
+        up: &Vector3<f32>,
+        k: usize,
+    ) -> Result<SegmentMap, Error> {
+        let bad = Error::CorruptProgram { at: k };
+        let unmoved =
+            |f: u8| matches!(self.frame_maps.get(usize::from(f)), Some(PoseMap::Identity));
+        if unmoved(from) && unmoved(to) {
+            return Ok(SegmentMap::Stretch {
+                map: PoseMap::Identity,
+                squashed: false,
+            });
+        }
+        let (f_from, f_to) = (usize::from(from), usize::from(to));
+        let frames = program.frames();
+        let demo_p = frames.get(f_from).ok_or(bad)?;
+        let demo_s = frames.get(f_to).ok_or(bad)?;
+        let coincident = Error::CoincidentFrames { a: f_from, b: f_to };
+        let demo = frame_between(&demo_p.pose, &demo_s.pose, demo_p.d_max, demo_s.d_max, up)
+            .ok_or(coincident)?;
+        let new_p = self.new_poses.get(f_from).ok_or(bad)?;
+        let new_s = self.new_poses.get(f_to).ok_or(bad)?;
+        let new = frame_between(new_p, new_s, demo_p.d_max, demo_s.d_max, up).ok_or(coincident)?;
+        let scale = if demo.length < MIN_STRETCH_LENGTH {
+            1.0
+        } else {
+            new.length.max(0.0) / demo.length
+        };
+        Ok(SegmentMap::Stretch {
+            map: PoseMap::Stretch {
+                demo2local: isometry(&demo).inverse(),
+                scale,
+                local2new: isometry(&new),
+            },
+            squashed: new.length <= 0.0,
+        })
+    }
 }
 
 /// The two-frame window of transfer `seg` and whether the speed bound had to be
@@ -600,14 +743,16 @@ fn match_objects<const N: usize, const M: usize, const S: usize>(
     Ok(matched)
 }
 
-/// Bytes of RAM per frame slot of an [`Adapted`] (its map into the new scene).
-pub const BYTES_PER_FRAME_MAP: usize = core::mem::size_of::<PoseMap>();
+/// Bytes of RAM per frame slot of an [`Adaptation`] (its map into the new scene and
+/// its new pose).
+pub const BYTES_PER_FRAME_MAP: usize =
+    core::mem::size_of::<PoseMap>() + core::mem::size_of::<Pose>();
 /// Bytes of RAM per segment slot of an [`Adapted`].
 pub const BYTES_PER_SEGMENT_MAP: usize = core::mem::size_of::<SegmentMap>();
 /// Fixed bytes of an [`Adapted`] beyond its slots (program reference, settings,
 /// report, lengths).
 pub const ADAPTATION_OVERHEAD: usize = 64;
-const _: () = assert!(BYTES_PER_FRAME_MAP <= 64 && BYTES_PER_SEGMENT_MAP <= 64);
+const _: () = assert!(BYTES_PER_FRAME_MAP <= 96 && BYTES_PER_SEGMENT_MAP <= 72);
 const _: () = assert!(
     core::mem::size_of::<Adapted<'static, 2000, 8, 32>>()
         <= 8 * BYTES_PER_FRAME_MAP + 32 * BYTES_PER_SEGMENT_MAP + ADAPTATION_OVERHEAD
@@ -757,8 +902,8 @@ impl<const M: usize, const S: usize> Adaptation<M, S> {
                         Mapping::Object
                     }
                 }
-                SegmentMap::TwoFrame(_) => Mapping::Blend,
-                SegmentMap::Stretch(_) => {
+                SegmentMap::TwoFrame { .. } => Mapping::Blend,
+                SegmentMap::Stretch { .. } => {
                     if stored.blend_frame != NO_FRAME && self.config.blend != BlendShape::Off {
                         Mapping::Blend
                     } else {
@@ -861,8 +1006,8 @@ impl<const M: usize, const S: usize> Adaptation<M, S> {
                     _ => self.frame_map(*frame)?.apply(demo),
                 };
             }
-            SegmentMap::Stretch(map) => map.apply(demo)?,
-            SegmentMap::TwoFrame(window) => self.between(program, window, stored)?,
+            SegmentMap::Stretch { map, .. } => map.apply(demo)?,
+            SegmentMap::TwoFrame { window, .. } => self.between(program, window, stored)?,
         };
         if stored.blend_frame == NO_FRAME || self.config.blend == BlendShape::Off {
             return Ok(transfer);

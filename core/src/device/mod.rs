@@ -815,8 +815,9 @@ impl<F: NorFlash, B: AsMut<[u8]>, const N: usize, const M: usize, const S: usize
             tool: update.tool,
             objects,
         });
-        // While moving, re-adapt (the whole adaptation: O(m^2 + S log n)) and check
-        // the rest of the motion before it takes effect.
+        // While moving, re-adapt from the current segment on, recomputing only what
+        // depends on frames that moved, and check the rest of the motion before it
+        // takes effect (on a copy, so a refusal leaves the running one as it was).
         let Some(run) = self.run.as_ref() else {
             return Ok(());
         };
@@ -825,9 +826,17 @@ impl<F: NorFlash, B: AsMut<[u8]>, const N: usize, const M: usize, const S: usize
         }
         let config = run.config;
         let from_t = self.last.map_or(f32::NEG_INFINITY, |s| s.t);
-        let result = self
-            .adapt_now(&config, ProgramKind::Program)
-            .and_then(|a| self.check_limits(&a, from_t).map(|()| a));
+        let from_segment = self.last.map_or(0, |s| usize::from(s.segment));
+        let updated = match (self.adaptation.clone(), self.scene.as_ref()) {
+            (Some(mut a), Some(scene)) => a
+                .update(&self.program, &scene.tool, &scene.objects, from_segment)
+                .map(|_| a)
+                .map_err(|e| Refusal::Adapt {
+                    fault: AdaptFault::from_error(e),
+                }),
+            _ => self.adapt_now(&config, ProgramKind::Program),
+        };
+        let result = updated.and_then(|a| self.check_limits(&a, from_t).map(|()| a));
         match result {
             Ok(a) => {
                 self.adaptation = Some(a);
