@@ -135,11 +135,22 @@ pub fn slerp_short(
     let mixed = if angle < 1e-4 {
         qa + (qb - qa) * t
     } else {
-        let s = libm::sinf(angle);
-        qa * (libm::sinf((1.0 - t) * angle) / s) + qb * (libm::sinf(t * angle) / s)
+        let s = sin_quarter(angle);
+        qa * (sin_quarter((1.0 - t) * angle) / s) + qb * (sin_quarter(t * angle) / s)
     };
     // |qa + qb| >= sqrt(2) after the flip, so `mixed` is far from zero.
     UnitQuaternion::new_normalize(Quaternion::from(mixed))
+}
+
+/// `sin x` for `x` in `[0, pi/2]` (all that slerp needs; clamped there), an odd
+/// Taylor polynomial to `x^11`: truncation error below 6e-8 on the range. `libm::sinf`
+/// evaluates its kernel in `f64`, which a single-precision FPU (Cortex-M4F) emulates in
+/// software, about 1,000 instructions a call against about 15 here.
+fn sin_quarter(x: f32) -> f32 {
+    let x = x.clamp(0.0, core::f32::consts::FRAC_PI_2);
+    let x2 = x * x;
+    let tail = -1.0 / 5040.0 + x2 * (1.0 / 362_880.0 + x2 * (-1.0 / 39_916_800.0));
+    x * (1.0 + x2 * (-1.0 / 6.0 + x2 * (1.0 / 120.0 + x2 * tail)))
 }
 
 /// Linear interpolation of points; `t = 0` gives `a` exactly.
@@ -183,4 +194,22 @@ pub fn rotation_between(a: &UnitQuaternion<f32>, b: &UnitQuaternion<f32>) -> Vec
         delta
     };
     delta.scaled_axis()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn sin_quarter_matches_f64_sine() {
+        extern crate std;
+        let mut worst: f64 = 0.0;
+        for k in 0..=100_000 {
+            let x = k as f32 * core::f32::consts::FRAC_PI_2 / 100_000.0;
+            let err = (f64::from(sin_quarter(x)) - f64::from(x).sin()).abs();
+            worst = worst.max(err);
+        }
+        assert!(worst < 2e-7, "worst error {worst}");
+        assert_eq!(sin_quarter(0.0), 0.0);
+    }
 }
