@@ -1,0 +1,117 @@
+//! Host (x86-64) side of the performance budget.
+//!
+//! * `teachonce-perf check`: runs the device workload (`teachonce-perf-scenario::run`)
+//!   and prints exactly the lines the Cortex-M4F firmware prints, for
+//!   `qemu_count.py` to compare; under callgrind (`callgrind.py`) the inclusive
+//!   counts of the `measured_*` wrappers are the x86-64 instruction counts.
+//! * `teachonce-perf scale N M`: the scaling workload for `scaling.py`: an
+//!   `N`-sample demonstration over `M - 1` objects, `learn`, `adapt` to two moved
+//!   scenes, 100 ticks each, through the same wrappers.
+
+use std::process::ExitCode;
+
+use teachonce_core::{Cursor, DemoSample, Program, SceneObject};
+use teachonce_perf_scenario as scenario;
+use teachonce_perf_scenario::{
+    measured_adapt, measured_learn, measured_tick, NoMarkers, RunError, GROUPS, SEGMENTS,
+    TICKS_PER_GROUP, TICK_DT,
+};
+
+fn check() -> Result<(), RunError> {
+    let mut demo = Box::new([scenario::ZERO_SAMPLE; scenario::SAMPLES]);
+    let mut program = Box::new(scenario::DeviceProgram::new());
+    let mut out = String::new();
+    let result = scenario::run::<NoMarkers, String>(&mut out, &mut demo, &mut program);
+    print!("{out}");
+    result.map(|_| ())
+}
+
+fn scale<const N: usize, const M: usize>() -> Result<(), RunError> {
+    let k = M - 1;
+    let objects: Vec<SceneObject> = (0..k).map(|i| scenario::object(i, k, 0)).collect();
+    let demo: Vec<DemoSample> = (0..N)
+        .map(|j| scenario::demo_sample(j, N, &objects))
+        .collect();
+    let mut program: Box<Program<N, M, SEGMENTS>> = Box::new(Program::new());
+    measured_learn(&demo, &objects, &mut program)?;
+    let duration = program.duration();
+    let mut fnv = scenario::Fnv::default();
+    let mut ticks = 0usize;
+    for scene in 1..=2u32 {
+        let moved: Vec<SceneObject> = (0..k).map(|i| scenario::object(i, k, scene)).collect();
+        let adapted = measured_adapt(
+            &program,
+            &scenario::start(scene),
+            &moved,
+            &Default::default(),
+        )?;
+        let mut cursor = Cursor::default();
+        for t in 0..GROUPS * TICKS_PER_GROUP {
+            let time = scenario::tick_time(t, TICKS_PER_GROUP, GROUPS, duration);
+            if t % TICKS_PER_GROUP == 0 {
+                adapted.setpoint_at(&mut cursor, time - TICK_DT)?;
+            }
+            fnv.setpoint(&measured_tick(&adapted, &mut cursor, time)?);
+            ticks += 1;
+        }
+    }
+    println!(
+        "SCALE n={N} m={M} segments={} adapts=2 ticks={ticks} checksum={:08x}",
+        program.segments().len(),
+        fnv.0
+    );
+    Ok(())
+}
+
+macro_rules! dispatch {
+    ($n:expr, $m:expr; $(($N:literal, $M:literal)),* $(,)?) => {
+        match ($n, $m) {
+            $(($N, $M) => Some(scale::<$N, $M>()),)*
+            _ => None,
+        }
+    };
+}
+
+fn scale_command(n: &str, m: &str) -> Option<Result<(), RunError>> {
+    let (n, m): (usize, usize) = (n.parse().ok()?, m.parse().ok()?);
+    dispatch!(n, m;
+        (500, 2), (500, 4), (500, 8), (500, 16),
+        (1000, 2), (1000, 4), (1000, 8), (1000, 16),
+        (2000, 2), (2000, 4), (2000, 8), (2000, 16),
+        (4000, 2), (4000, 4), (4000, 8), (4000, 16),
+        (8000, 2), (8000, 4), (8000, 8), (8000, 16),
+        (16000, 2), (16000, 4), (16000, 8), (16000, 16),
+    )
+}
+
+fn main() -> ExitCode {
+    let args: Vec<String> = std::env::args().skip(1).collect();
+    let result = match args
+        .iter()
+        .map(String::as_str)
+        .collect::<Vec<_>>()
+        .as_slice()
+    {
+        ["check"] => check(),
+        ["scale", n, m] => match scale_command(n, m) {
+            Some(r) => r,
+            None => {
+                eprintln!(
+                    "teachonce-perf: no instance for n={n} m={m}; n in 500,1000,2000,4000,8000,16000, m in 2,4,8,16"
+                );
+                return ExitCode::from(2);
+            }
+        },
+        _ => {
+            eprintln!("usage: teachonce-perf check | teachonce-perf scale N M");
+            return ExitCode::from(2);
+        }
+    };
+    match result {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("teachonce-perf: {e:?}");
+            ExitCode::FAILURE
+        }
+    }
+}
