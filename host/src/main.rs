@@ -17,7 +17,7 @@ use teachonce_core::{AdaptConfig, BlendShape, TransferModel, TransferWindow};
 /// file teachonce writes; demonstrations may use `qx,qy,qz,qw` columns too.
 /// Poses are in the robot base (world) frame, z up.
 #[derive(Parser, Debug)]
-#[command(name = "teachonce", version, about, long_about = None, propagate_version = true)]
+#[command(name = "teachonce", version, about, propagate_version = true)]
 struct Cli {
     #[command(subcommand)]
     command: Command,
@@ -240,7 +240,7 @@ struct Model {
     /// Transfer model (default: two-frame, chosen by measurement; see README).
     #[arg(long, value_enum)]
     transfer: Option<TransferArg>,
-    /// Blend between transfer and object near the hulls.
+    /// Blend between transfer and object near the hulls [default: off; `paper` with --paper].
     #[arg(long, value_enum)]
     blend: Option<BlendArg>,
     /// Two-frame window: `tight` (the transfer only), `widest` (up to the objects'
@@ -272,7 +272,7 @@ fn parse_window(text: &str) -> Result<TransferWindow, String> {
 enum TransferArg {
     /// The paper's: rigid with the transfer frame, stretched along it.
     Stretch,
-    /// Mapped by both neighbouring frames, minimum-jerk weighted.
+    /// Mapped by both neighbouring frames: positions by spatial progress, orientations evenly in time.
     TwoFrame,
 }
 
