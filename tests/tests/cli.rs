@@ -12,91 +12,14 @@ use std::ffi::{OsStr, OsString};
 use std::fs;
 use std::path::{Path, PathBuf};
 use std::process::{Command, ExitStatus};
-use std::sync::OnceLock;
-use std::time::SystemTime;
 
 use teachonce::bridge::MAX_SAMPLES;
 use teachonce::scene::{format_scene, SceneFile};
 use teachonce::synth::{format_demo_csv, PickPlace};
+use teachonce_tests::binary::teachonce_bin;
 
 // ---------------------------------------------------------------------------
 // Locating and running the binary.
-
-fn workspace_root() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR"))
-        .parent()
-        .expect("tests/ lies in the workspace")
-        .to_path_buf()
-}
-
-/// Newest modification time of the files under `path`.
-fn newest_mtime(path: &Path) -> Option<SystemTime> {
-    let meta = fs::metadata(path).ok()?;
-    if meta.is_file() {
-        return meta.modified().ok();
-    }
-    fs::read_dir(path)
-        .ok()?
-        .filter_map(Result::ok)
-        .filter_map(|e| newest_mtime(&e.path()))
-        .max()
-}
-
-/// The binary is up to date with the sources it is built from.
-fn is_fresh(bin: &Path) -> bool {
-    let Some(built) = fs::metadata(bin).and_then(|m| m.modified()).ok() else {
-        return false;
-    };
-    let root = workspace_root();
-    ["host/src", "host/Cargo.toml", "core/src", "core/Cargo.toml"]
-        .iter()
-        .filter_map(|p| newest_mtime(&root.join(p)))
-        .all(|source| source <= built)
-}
-
-fn teachonce_bin() -> &'static Path {
-    static BIN: OnceLock<PathBuf> = OnceLock::new();
-    BIN.get_or_init(|| {
-        let exe = std::env::current_exe().expect("path of the test executable");
-        // target/<profile>/deps/cli-HASH -> target/<profile>
-        let profile_dir = exe
-            .parent()
-            .and_then(Path::parent)
-            .expect("the test executable lies in target/<profile>/deps");
-        let bin = profile_dir.join(format!("teachonce{}", std::env::consts::EXE_SUFFIX));
-        if !is_fresh(&bin) {
-            let profile = match profile_dir.file_name().and_then(OsStr::to_str) {
-                Some("debug") => "dev".to_string(),
-                Some(name) => name.to_string(),
-                None => if cfg!(debug_assertions) {
-                    "dev"
-                } else {
-                    "release"
-                }
-                .to_string(),
-            };
-            let cargo = std::env::var_os("CARGO").unwrap_or_else(|| "cargo".into());
-            let mut cmd = Command::new(cargo);
-            cmd.args([
-                "build",
-                "-p",
-                "teachonce",
-                "--bin",
-                "teachonce",
-                "--profile",
-            ])
-            .arg(&profile)
-            .current_dir(workspace_root());
-            if let Some(target_dir) = profile_dir.parent() {
-                cmd.env("CARGO_TARGET_DIR", target_dir);
-            }
-            let status = cmd.status().expect("cannot run `cargo build -p teachonce`");
-            assert!(status.success(), "`cargo build -p teachonce` failed");
-        }
-        assert!(bin.is_file(), "{} was not built", bin.display());
-        bin
-    })
-}
 
 /// What one run of the binary did.
 #[derive(Debug)]

@@ -10,20 +10,12 @@ use std::ffi::{OsStr, OsString};
 use std::fs;
 use std::path::{Path, PathBuf};
 use std::process::Command;
-use std::sync::OnceLock;
-use std::time::SystemTime;
 
 use teachonce::commands::{adapt_to, learn_files, read_new_scene, setpoints, LearnOptions};
 use teachonce_core::AdaptConfig;
+use teachonce_tests::binary::{teachonce_bin, teachonce_release_bin};
 
 const TASKS: [&str; 2] = ["REACHING", "PUSHING"];
-
-fn workspace_root() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR"))
-        .parent()
-        .expect("tests/ lies in the workspace")
-        .to_path_buf()
-}
 
 /// The data set root, or `None` (with a visible message) when it is absent.
 fn rail_dir(test: &str) -> Option<PathBuf> {
@@ -64,89 +56,6 @@ fn pairs(task_dir: &Path) -> Vec<(PathBuf, PathBuf)> {
             (csv, scene)
         })
         .collect()
-}
-
-// ---------------------------------------------------------------------------
-// The binary (as in cli.rs: target/<profile>/teachonce, built when missing or stale).
-
-fn newest_mtime(path: &Path) -> Option<SystemTime> {
-    let meta = fs::metadata(path).ok()?;
-    if meta.is_file() {
-        return meta.modified().ok();
-    }
-    fs::read_dir(path)
-        .ok()?
-        .filter_map(Result::ok)
-        .filter_map(|e| newest_mtime(&e.path()))
-        .max()
-}
-
-fn is_fresh(bin: &Path) -> bool {
-    let Some(built) = fs::metadata(bin).and_then(|m| m.modified()).ok() else {
-        return false;
-    };
-    let root = workspace_root();
-    ["host/src", "host/Cargo.toml", "core/src", "core/Cargo.toml"]
-        .iter()
-        .filter_map(|p| newest_mtime(&root.join(p)))
-        .all(|source| source <= built)
-}
-
-/// `target/<profile>/teachonce`, built with cargo when missing or stale.
-fn locate_or_build(profile_dir: &Path) -> PathBuf {
-    let bin = profile_dir.join(format!("teachonce{}", std::env::consts::EXE_SUFFIX));
-    if !is_fresh(&bin) {
-        let profile = match profile_dir.file_name().and_then(OsStr::to_str) {
-            Some("debug") => "dev",
-            Some(name) => name,
-            None => panic!("{}: no profile directory", profile_dir.display()),
-        };
-        let cargo = std::env::var_os("CARGO").unwrap_or_else(|| "cargo".into());
-        let mut cmd = Command::new(cargo);
-        cmd.args([
-            "build",
-            "-p",
-            "teachonce",
-            "--bin",
-            "teachonce",
-            "--profile",
-        ])
-        .arg(profile)
-        .current_dir(workspace_root());
-        if let Some(target_dir) = profile_dir.parent() {
-            cmd.env("CARGO_TARGET_DIR", target_dir);
-        }
-        let status = cmd.status().expect("cannot run `cargo build -p teachonce`");
-        assert!(status.success(), "`cargo build -p teachonce` failed");
-    }
-    assert!(bin.is_file(), "{} was not built", bin.display());
-    bin
-}
-
-/// `target/<profile>` of this test executable (`target/<profile>/deps/rail-HASH`).
-fn profile_dir() -> PathBuf {
-    let exe = std::env::current_exe().expect("path of the test executable");
-    exe.parent()
-        .and_then(Path::parent)
-        .expect("the test executable lies in target/<profile>/deps")
-        .to_path_buf()
-}
-
-/// The binary of this test's profile.
-fn teachonce_bin() -> &'static Path {
-    static BIN: OnceLock<PathBuf> = OnceLock::new();
-    BIN.get_or_init(|| locate_or_build(&profile_dir()))
-}
-
-/// The optimised binary, whatever this test's profile: the full cross
-/// validation takes about a second with it and minutes unoptimised.
-fn teachonce_release_bin() -> &'static Path {
-    static BIN: OnceLock<PathBuf> = OnceLock::new();
-    BIN.get_or_init(|| {
-        let dir = profile_dir();
-        let target = dir.parent().expect("target dir");
-        locate_or_build(&target.join("release"))
-    })
 }
 
 /// Runs the binary, expecting success; returns stdout.
