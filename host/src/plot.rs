@@ -10,7 +10,6 @@ use teachonce_core::{
     NO_FRAME,
 };
 
-use crate::atomic::write_atomic;
 use crate::bridge::{load_program, CliError, CliResult, HostProgram};
 use crate::commands::{adapt_to, read_new_scene, setpoints};
 use crate::svg::{FrameGlyph, LineStyle, Plot, SegmentClass, Series};
@@ -188,8 +187,7 @@ pub fn plot_command(
 ) -> CliResult<()> {
     let program = load_program(program_path)?;
     let plot = build_plot(program_path, &program, scenes, config)?;
-    let svg = crate::svg::render(&plot);
-    write_atomic(out, svg.as_bytes()).map_err(|e| crate::commands::write_error(out, &e))?;
+    crate::svg::write_svg(out, &plot).map_err(|e| crate::commands::write_error(out, &e))?;
     println!(
         "wrote {}: top and side view, {} trajectories; red = rigid with an object, blue = transfer, green = mapped by two frames or blended",
         out.display(),
