@@ -525,37 +525,12 @@ impl<F: NorFlash, B: AsMut<[u8]>, const N: usize, const M: usize, const S: usize
         }
         // Read back what flash holds: CRC, signature, and the bytes to decode.
         let payload = upload.bank_address.saturating_add(PAGE as u32);
-        let mut crc = Crc32::new();
         let mut signer = match &self.config.key {
             Some(key) => Some(Signer::new(key, h.kind, h.len).ok_or(Refusal::BadSignature)?),
             None => None,
         };
         let len = h.len as usize;
-        let mut page = [0u8; PAGE];
-        let mut done = 0usize;
-        while done < len {
-            let address = payload.saturating_add(done as u32);
-            self.flash
-                .read(address, &mut page)
-                .map_err(|_| slots::flash_error(FlashOp::Read, address))?;
-            let n = PAGE.min(len - done);
-            let bytes = page.get(..n).unwrap_or_default();
-            crc.update(bytes);
-            if let Some(s) = signer.as_mut() {
-                s.update(bytes);
-            }
-            if let Some(dst) = self.buffer.as_mut().get_mut(done..done + n) {
-                dst.copy_from_slice(bytes);
-            }
-            done += n;
-        }
-        let computed = crc.finish();
-        if computed != h.crc {
-            return Err(Refusal::CrcMismatch {
-                expected: h.crc,
-                computed,
-            });
-        }
+        self.read_back(payload, len, h.crc, signer.as_mut())?;
         if let Some(s) = signer {
             let ok = h.tag.is_some_and(|tag| s.verify(&tag));
             if !ok {
@@ -637,6 +612,42 @@ impl<F: NorFlash, B: AsMut<[u8]>, const N: usize, const M: usize, const S: usize
         Ok(())
     }
 
+    /// Reads `len` bytes of a program from flash at `payload` into the load buffer,
+    /// page by page, feeding the CRC (and the signature check, if any); refuses a CRC
+    /// other than `expected`.
+    fn read_back(
+        &mut self,
+        payload: u32,
+        len: usize,
+        expected: u32,
+        mut signer: Option<&mut Signer>,
+    ) -> Result<(), Refusal> {
+        let mut page = [0u8; PAGE];
+        let mut crc = Crc32::new();
+        let mut done = 0usize;
+        while done < len {
+            let address = payload.saturating_add(done as u32);
+            self.flash
+                .read(address, &mut page)
+                .map_err(|_| slots::flash_error(FlashOp::Read, address))?;
+            let n = PAGE.min(len - done);
+            let bytes = page.get(..n).unwrap_or_default();
+            crc.update(bytes);
+            if let Some(s) = signer.as_deref_mut() {
+                s.update(bytes);
+            }
+            if let Some(dst) = self.buffer.as_mut().get_mut(done..done + n) {
+                dst.copy_from_slice(bytes);
+            }
+            done += n;
+        }
+        let computed = crc.finish();
+        if computed != expected {
+            return Err(Refusal::CrcMismatch { expected, computed });
+        }
+        Ok(())
+    }
+
     /// Loads the active program of `slot` into RAM (if it is not there already).
     fn load(&mut self, slot: u8) -> Result<ProgramInfo, Refusal> {
         self.check_slot(slot)?;
@@ -655,29 +666,7 @@ impl<F: NorFlash, B: AsMut<[u8]>, const N: usize, const M: usize, const S: usize
         }
         let payload = layout.bank_address(slot, bank).saturating_add(PAGE as u32);
         let len = info.len as usize;
-        let mut page = [0u8; PAGE];
-        let mut crc = Crc32::new();
-        let mut done = 0usize;
-        while done < len {
-            let address = payload.saturating_add(done as u32);
-            self.flash
-                .read(address, &mut page)
-                .map_err(|_| slots::flash_error(FlashOp::Read, address))?;
-            let n = PAGE.min(len - done);
-            let bytes = page.get(..n).unwrap_or_default();
-            crc.update(bytes);
-            if let Some(dst) = self.buffer.as_mut().get_mut(done..done + n) {
-                dst.copy_from_slice(bytes);
-            }
-            done += n;
-        }
-        let computed = crc.finish();
-        if computed != info.crc {
-            return Err(Refusal::CrcMismatch {
-                expected: info.crc,
-                computed,
-            });
-        }
+        self.read_back(payload, len, info.crc, None)?;
         let h = UploadHeader {
             slot,
             kind: info.kind,
