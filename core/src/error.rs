@@ -1,6 +1,6 @@
 //! The one error type of the core. Every variant names its culprit.
 
-use crate::pose::PoseFault;
+use crate::method::pose::PoseFault;
 
 /// What went wrong, and where. Indices are 0-based: `sample` indexes the
 /// demonstration, `frame` the program's frames (`0` = the start frame `f_0`,

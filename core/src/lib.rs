@@ -32,32 +32,30 @@
 )]
 
 mod error;
-mod motion;
-mod pose;
-mod program;
-mod reproduce;
-mod transfer;
+pub mod method;
 
-pub mod can;
-pub mod checksum;
+#[cfg(feature = "device")]
 pub mod device;
+#[cfg(feature = "link")]
 pub mod link;
-pub mod serial;
-pub mod wire;
+
+#[cfg(feature = "link")]
+pub use link::{can, checksum, serial, wire};
 
 pub use error::Error;
-pub use motion::{MotionMeter, MotionStats};
-pub use pose::{
+pub use method::adapt::{
+    adapt, AdaptConfig, AdaptReport, Adaptation, Adapted, BlendShape, TransferModel,
+    TransferWindow, ADAPTATION_OVERHEAD, BYTES_PER_FRAME_MAP, BYTES_PER_SEGMENT_MAP,
+};
+pub use method::learn::{learn, learn_with};
+pub use method::motion::{MotionMeter, MotionStats};
+pub use method::pose::{
     interpolate, rotation_between, slerp_short, Pose, PoseFault, MAX_COORDINATE, UNIT_TOLERANCE,
 };
-pub use program::{
-    learn, learn_with, DemoSample, Distance, Euclidean, Frame, LearnConfig, Name, Program,
-    SceneObject, Segment, SegmentKind, StoredSample, BYTES_PER_FRAME, BYTES_PER_SAMPLE,
-    BYTES_PER_SEGMENT, NO_FRAME, PROGRAM_OVERHEAD,
+pub use method::program::{
+    DemoSample, Distance, Euclidean, Frame, LearnConfig, Name, Program, SceneObject, Segment,
+    SegmentKind, StoredSample, BYTES_PER_FRAME, BYTES_PER_SAMPLE, BYTES_PER_SEGMENT, NAME_CAPACITY,
+    NO_FRAME, PROGRAM_OVERHEAD,
 };
-pub use reproduce::{
-    adapt, grid_time, AdaptConfig, AdaptReport, Adaptation, Adapted, BlendShape, Cursor, Mapping,
-    Setpoint, TransferModel, TransferWindow, ADAPTATION_OVERHEAD, BYTES_PER_FRAME_MAP,
-    BYTES_PER_SEGMENT_MAP,
-};
-pub use transfer::{transfer_frame, TransferFrame, MIN_STRETCH_LENGTH};
+pub use method::reproduce::{grid_time, Cursor, Mapping, Setpoint};
+pub use method::transfer::{transfer_frame, TransferFrame, MIN_STRETCH_LENGTH};

@@ -12,8 +12,9 @@
 
 use heapless::Deque;
 
-use crate::reproduce::{Adaptation, Setpoint};
-use crate::wire::{LimitViolation, Limits};
+use crate::link::wire::{LimitViolation, Limits};
+use crate::method::adapt::Adaptation;
+use crate::method::reproduce::Setpoint;
 use crate::{Error, Program};
 
 /// Relative slack of the per-tick speed check over the pre-check (f32 rounding of

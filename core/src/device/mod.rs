@@ -29,15 +29,16 @@ use core::time::Duration;
 use embedded_storage::nor_flash::NorFlash;
 use heapless::Vec;
 
-use crate::checksum::Crc32;
-use crate::link::{Instant, ReplyCache, MAX_REPLY};
-use crate::program::SceneObject;
-use crate::reproduce::{adapt, grid_time, Adaptation, Cursor, Setpoint};
-use crate::wire::{
+use crate::link::checksum::Crc32;
+use crate::link::delivery::{Instant, ReplyCache, MAX_REPLY};
+use crate::link::wire::{
     encode_datagram, AdaptFault, DeviceInfo, Event, FlashOp, FromDevice, Limits, ProgramFault,
     ProgramInfo, ProgramKind, Refusal, Reply, Request, RunState, SceneUpdate, Status, StopReason,
     Telemetry, ToDevice, UploadHeader, MAX_CHUNK, MAX_OBJECTS, PROTOCOL_VERSION,
 };
+use crate::method::adapt::{adapt, Adaptation};
+use crate::method::program::SceneObject;
+use crate::method::reproduce::{grid_time, Cursor, Setpoint};
 use crate::{AdaptConfig, Pose, Program};
 
 pub use limits::TickMonitor;
@@ -300,8 +301,8 @@ impl<F: NorFlash, B: AsMut<[u8]>, const N: usize, const M: usize, const S: usize
         datagram: &[u8],
         reply: &mut [u8; MAX_REPLY],
     ) -> Option<usize> {
-        let body = crate::wire::check_datagram(datagram).ok()?;
-        let (seq, request) = match crate::wire::decode_datagram::<ToDevice>(datagram) {
+        let body = crate::link::wire::check_datagram(datagram).ok()?;
+        let (seq, request) = match crate::link::wire::decode_datagram::<ToDevice>(datagram) {
             Ok(m) => (m.seq, Some(m.request)),
             // The CRC is right but the request does not decode: refuse it clearly if
             // its sequence number can be read.

@@ -11,11 +11,11 @@ use embedded_can::Frame;
 use embedded_storage::nor_flash::NorFlash;
 use heapless::Deque;
 
-use crate::can::{reply_id, request_id, FrameFormat, Reassembler, Segmenter};
-use crate::link::{Instant, MAX_REPLY};
-use crate::reproduce::Setpoint;
-use crate::serial::{encode_frame, Feed, FrameAccumulator, MAX_FRAME};
-use crate::wire::{encode_datagram, Event, FromDevice, MAX_DATAGRAM};
+use crate::link::can::{reply_id, request_id, FrameFormat, Reassembler, Segmenter};
+use crate::link::delivery::{Instant, MAX_REPLY};
+use crate::link::serial::{encode_frame, Feed, FrameAccumulator, MAX_FRAME};
+use crate::link::wire::{encode_datagram, Event, FromDevice, MAX_DATAGRAM};
+use crate::method::reproduce::Setpoint;
 
 use super::{ConfigError, Controller, DeviceConfig};
 
@@ -71,7 +71,7 @@ impl<F: NorFlash, B: AsMut<[u8]>, const N: usize, const M: usize, const S: usize
     /// Takes received bytes; replies go to the transmit queue.
     pub fn receive(&mut self, now: Instant, mut bytes: &[u8]) {
         let mut reply = [0u8; MAX_REPLY];
-        let mut frame = [0u8; crate::serial::max_frame_len(MAX_REPLY)];
+        let mut frame = [0u8; crate::link::serial::max_frame_len(MAX_REPLY)];
         loop {
             match self.rx.feed(bytes) {
                 Feed::Consumed => return,
@@ -106,7 +106,7 @@ impl<F: NorFlash, B: AsMut<[u8]>, const N: usize, const M: usize, const S: usize
 
     fn queue_event(&mut self, event: &Event) -> bool {
         let mut datagram = [0u8; MAX_EVENT];
-        let mut frame = [0u8; crate::serial::max_frame_len(MAX_EVENT)];
+        let mut frame = [0u8; crate::link::serial::max_frame_len(MAX_EVENT)];
         let Ok(n) = encode_datagram(&FromDevice::Event(event.clone()), &mut datagram) else {
             return false;
         };

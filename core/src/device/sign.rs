@@ -6,7 +6,7 @@
 use hmac::{Hmac, Mac};
 use sha2::Sha256;
 
-use crate::wire::{ProgramKind, TAG_LEN};
+use crate::link::wire::{ProgramKind, TAG_LEN};
 
 /// Domain separation: what the tag is for, and the layout version of the message.
 pub const TAG_CONTEXT: &[u8] = b"teachonce program v1\0";

@@ -13,8 +13,8 @@
 
 use embedded_storage::nor_flash::NorFlash;
 
-use crate::checksum::crc32;
-use crate::wire::{FlashOp, ProgramInfo, ProgramKind, Refusal};
+use crate::link::checksum::crc32;
+use crate::link::wire::{FlashOp, ProgramInfo, ProgramKind, Refusal};
 use crate::Pose;
 
 /// Bytes of a header page and of every payload write.

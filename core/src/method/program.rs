@@ -1,15 +1,18 @@
-//! Learning: frames, distance thresholds, the segmentation `U`, the weights `W`
-//! with the transfer rule, and the segments of a [`Program`].
+//! A learned task: the [`Program`] (frames, stored samples, segments), its inputs
+//! (demonstration samples, scene objects, learning settings) and its validation;
+//! [`learn`](crate::learn) fills it.
 
 use heapless::Vec;
 use serde::{Deserialize, Serialize};
 
-use crate::motion::{MotionMeter, MotionStats};
-use crate::pose::Pose;
+use crate::method::motion::MotionStats;
+use crate::method::pose::Pose;
 use crate::Error;
 
-/// Object names and kinds: at most 15 bytes of UTF-8 (16 bytes of RAM).
-pub type Name = heapless::String<15, u8>;
+/// Object names and kinds: at most [`NAME_CAPACITY`] bytes of UTF-8 (16 bytes of RAM).
+pub type Name = heapless::String<NAME_CAPACITY, u8>;
+/// Bytes of UTF-8 a [`Name`] holds.
+pub const NAME_CAPACITY: usize = 15;
 
 /// Frame index value meaning "no frame".
 pub const NO_FRAME: u8 = u8::MAX;
@@ -196,12 +199,12 @@ impl Distance for Euclidean {
 /// ```
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct Program<const N: usize, const M: usize, const S: usize> {
-    frames: Vec<Frame, M>,
-    samples: Vec<StoredSample, N>,
-    segments: Vec<Segment, S>,
-    has_gripper: bool,
-    up: [f32; 3],
-    demo_motion: MotionStats,
+    pub(crate) frames: Vec<Frame, M>,
+    pub(crate) samples: Vec<StoredSample, N>,
+    pub(crate) segments: Vec<Segment, S>,
+    pub(crate) has_gripper: bool,
+    pub(crate) up: [f32; 3],
+    pub(crate) demo_motion: MotionStats,
 }
 
 /// Bytes of RAM per frame slot.
@@ -372,6 +375,17 @@ impl<const N: usize, const M: usize, const S: usize> Program<N, M, S> {
         Ok(())
     }
 
+    fn segment_of_index(&self, j: usize) -> Option<usize> {
+        let j = u32::try_from(j).ok()?;
+        self.segments
+            .iter()
+            .position(|seg| seg.first <= j && j <= seg.last)
+    }
+}
+
+/// Decoding of the postcard encoding (feature `link`, which brings postcard).
+#[cfg(feature = "link")]
+impl<const N: usize, const M: usize, const S: usize> Program<N, M, S> {
     /// Decodes a program from its postcard encoding (what `postcard::to_slice` of a
     /// `Program` writes) into `self`, element by element: unlike
     /// `postcard::from_bytes`, which returns the program by value, this needs no
@@ -416,16 +430,10 @@ impl<const N: usize, const M: usize, const S: usize> Program<N, M, S> {
         self.demo_motion = take(rest)?;
         Ok(())
     }
-
-    fn segment_of_index(&self, j: usize) -> Option<usize> {
-        let j = u32::try_from(j).ok()?;
-        self.segments
-            .iter()
-            .position(|seg| seg.first <= j && j <= seg.last)
-    }
 }
 
 /// One postcard value off the front of `rest`.
+#[cfg(feature = "link")]
 fn take<'a, T: Deserialize<'a>>(rest: &mut &'a [u8]) -> Result<T, Error> {
     let (value, tail) =
         postcard::take_from_bytes(rest).map_err(|_| Error::CorruptProgram { at: 0 })?;
@@ -434,6 +442,7 @@ fn take<'a, T: Deserialize<'a>>(rest: &mut &'a [u8]) -> Result<T, Error> {
 }
 
 /// A postcard sequence (varint length, then the elements) pushed into `out`.
+#[cfg(feature = "link")]
 fn decode_seq<'a, T: Deserialize<'a>, const C: usize>(
     rest: &mut &'a [u8],
     out: &mut Vec<T, C>,
@@ -446,401 +455,6 @@ fn decode_seq<'a, T: Deserialize<'a>, const C: usize>(
     for _ in 0..len {
         let value = take(rest)?;
         out.push(value).map_err(|_| full)?;
-    }
-    Ok(())
-}
-
-/// Learns `program` from one demonstration and the objects of its scene with the
-/// spatial Euclidean distance. `f_0` is the pose of the first sample.
-pub fn learn<const N: usize, const M: usize, const S: usize>(
-    demo: &[DemoSample],
-    objects: &[SceneObject],
-    config: &LearnConfig,
-    program: &mut Program<N, M, S>,
-) -> Result<(), Error> {
-    learn_with(demo, objects, config, &Euclidean, program)
-}
-
-/// [`learn`] with a caller-chosen distance function. On error `program` is left empty.
-/// Time O(n m), no allocation.
-pub fn learn_with<D: Distance, const N: usize, const M: usize, const S: usize>(
-    demo: &[DemoSample],
-    objects: &[SceneObject],
-    config: &LearnConfig,
-    distance: &D,
-    program: &mut Program<N, M, S>,
-) -> Result<(), Error> {
-    // Cleared in place: a `Program::new()` temporary would need the program's whole
-    // size on the stack.
-    program.clear();
-    let result = fill(demo, objects, config, distance, program);
-    if result.is_err() {
-        program.clear();
-    }
-    result
-}
-
-fn fill<D: Distance, const N: usize, const M: usize, const S: usize>(
-    demo: &[DemoSample],
-    objects: &[SceneObject],
-    config: &LearnConfig,
-    distance: &D,
-    program: &mut Program<N, M, S>,
-) -> Result<(), Error> {
-    check_demo(demo)?;
-    if demo.len() > N {
-        return Err(Error::TooManySamples { capacity: N });
-    }
-    let up_ok = config.up.iter().all(|c| c.is_finite()) && config.up.iter().any(|c| *c != 0.0);
-    if !(up_ok && config.core_scale.is_finite() && config.core_scale >= 0.0) {
-        return Err(Error::BadConfig);
-    }
-    program.up = config.up;
-    build_frames(demo, objects, config, &mut program.frames)?;
-    assign(demo, distance, program)?;
-    segment(program)?;
-    derive_blend(distance, program)?;
-    derive_reach(config.core_scale, program)?;
-    let mut meter = MotionMeter::new();
-    for s in demo {
-        meter.push(s.t, &s.pose);
-    }
-    program.demo_motion = meter.stats();
-    Ok(())
-}
-
-fn check_demo(demo: &[DemoSample]) -> Result<(), Error> {
-    if demo.is_empty() {
-        return Err(Error::EmptyDemonstration);
-    }
-    let mut previous_t = f32::NEG_INFINITY;
-    for (sample, s) in demo.iter().enumerate() {
-        if !s.t.is_finite() {
-            return Err(Error::BadTime { sample });
-        }
-        if s.t <= previous_t {
-            return Err(Error::TimeNotIncreasing { sample });
-        }
-        s.pose
-            .check()
-            .map_err(|fault| Error::BadSamplePose { sample, fault })?;
-        if !s.gripper.is_finite() {
-            return Err(Error::BadToolValue { sample });
-        }
-        previous_t = s.t;
-    }
-    Ok(())
-}
-
-/// `f_0` from the first sample, then one frame per object, with `d_max`/`d_blend`
-/// from (in order of precedence) the object's override, the call's override, the rules
-/// `d_max = min(2 s_max, o_min)`, `d_blend = min(1.5 d_max, o_min)`.
-fn build_frames<const M: usize>(
-    demo: &[DemoSample],
-    objects: &[SceneObject],
-    config: &LearnConfig,
-    frames: &mut Vec<Frame, M>,
-) -> Result<(), Error> {
-    let first = demo.first().ok_or(Error::EmptyDemonstration)?;
-    let start = Name::try_from("start").map_err(|_| Error::BadThreshold { frame: 0 })?;
-    // Frame indices are stored as `u8` with `NO_FRAME` (255) meaning "none", so at
-    // most 255 frames whatever `M` is (frame 255 was silently never assigned, and
-    // frames past it failed with a capacity of `M`).
-    let capacity = M.min(usize::from(NO_FRAME));
-    let too_many = Error::TooManyFrames { capacity };
-    if objects.len() >= capacity {
-        return Err(too_many);
-    }
-    frames
-        .push(Frame {
-            name: start.clone(),
-            kind: start,
-            pose: first.pose,
-            radius: 0.0,
-            d_max: 0.0,
-            d_blend: 0.0,
-        })
-        .map_err(|_| too_many)?;
-    for (object, o) in objects.iter().enumerate() {
-        o.pose
-            .check()
-            .map_err(|fault| Error::BadObjectPose { object, fault })?;
-        let frame = object.saturating_add(1);
-        let nonneg = |v: f32| v.is_finite() && v >= 0.0;
-        if !nonneg(o.radius) || !o.d_max.is_none_or(nonneg) || !o.d_blend.is_none_or(nonneg) {
-            return Err(Error::BadThreshold { frame });
-        }
-        frames
-            .push(Frame {
-                name: o.name.clone(),
-                kind: o.kind.clone(),
-                pose: o.pose,
-                radius: o.radius,
-                d_max: 0.0,
-                d_blend: 0.0,
-            })
-            .map_err(|_| too_many)?;
-    }
-
-    // s_max is the largest bounding-sphere *diameter*; o_min half the smallest
-    // distance between any two frames, f_0 included.
-    let s_max = objects.iter().map(|o| 2.0 * o.radius).fold(0.0, f32::max);
-    let mut o_min = f32::INFINITY;
-    for (a, fa) in frames.iter().enumerate() {
-        for (b, fb) in frames.iter().enumerate().skip(a.saturating_add(1)) {
-            let half = 0.5 * (fa.pose.point() - fb.pose.point()).norm();
-            if !(half > 0.0) {
-                return Err(Error::CoincidentFrames { a, b });
-            }
-            o_min = o_min.min(half);
-        }
-    }
-    let rule_d_max = (2.0 * s_max).min(o_min);
-    let call_d_max = config.d_max.unwrap_or(rule_d_max);
-    let call_d_blend = config.d_blend;
-    let has_objects = !objects.is_empty();
-    for (i, frame) in frames.iter_mut().enumerate() {
-        let object = i.checked_sub(1).and_then(|k| objects.get(k));
-        let d_max = object.and_then(|o| o.d_max).unwrap_or(call_d_max);
-        // With no objects at all there is nothing to adapt to: every sample stays
-        // with f_0 (see `assign`), so its thresholds stay 0.
-        let d_max = if has_objects { d_max } else { 0.0 };
-        let d_blend = object
-            .and_then(|o| o.d_blend)
-            .or(call_d_blend)
-            .unwrap_or((1.5 * d_max).min(o_min.max(d_max)));
-        let d_blend = if has_objects { d_blend } else { 0.0 };
-        if !(d_max.is_finite() && d_max >= 0.0 && d_blend.is_finite() && d_blend >= d_max) {
-            return Err(Error::BadThreshold { frame: i });
-        }
-        if has_objects && !(d_max > 0.0) {
-            return Err(Error::ZeroThreshold { frame: i });
-        }
-        frame.d_max = d_max;
-        frame.d_blend = d_blend;
-    }
-    Ok(())
-}
-
-/// The nearest frame of a sample and its distance; ties go to the lowest index so
-/// that every run is reproducible.
-fn nearest<D: Distance>(
-    frames: &[Frame],
-    distance: &D,
-    sample_index: usize,
-    sample: &DemoSample,
-) -> Result<(usize, f32), Error> {
-    let mut best: Option<(usize, f32)> = None;
-    for (frame, f) in frames.iter().enumerate() {
-        let d = distance.distance(f, sample);
-        if !(d.is_finite() && d >= 0.0) {
-            return Err(Error::BadDistance {
-                sample: sample_index,
-                frame,
-            });
-        }
-        if best.is_none_or(|(_, bd)| d < bd) {
-            best = Some((frame, d));
-        }
-    }
-    best.ok_or(Error::CorruptProgram { at: 0 })
-}
-
-/// Pass 1, the matrix `U`: pushes the samples, with `segment` temporarily holding
-/// the assigned frame (or `NO_FRAME`). `u_ij = 1` iff `f_i` is the nearest frame and
-/// `dist < d_max` of that frame.
-fn assign<D: Distance, const N: usize, const M: usize, const S: usize>(
-    demo: &[DemoSample],
-    distance: &D,
-    program: &mut Program<N, M, S>,
-) -> Result<(), Error> {
-    for (j, sample) in demo.iter().enumerate() {
-        let (frame, d) = nearest(&program.frames, distance, j, sample)?;
-        let within = program.frames.get(frame).is_some_and(|f| d < f.d_max);
-        let assigned = if within {
-            u16::try_from(frame).map_err(|_| Error::TooManyFrames { capacity: M })?
-        } else {
-            u16::from(NO_FRAME)
-        };
-        program
-            .samples
-            .push(StoredSample {
-                sample: *sample,
-                segment: assigned,
-                blend_frame: NO_FRAME,
-                blend_d_norm: 0.0,
-            })
-            .map_err(|_| Error::TooManySamples { capacity: N })?;
-    }
-    Ok(())
-}
-
-fn assigned_frame(stored: &StoredSample) -> Option<u8> {
-    u8::try_from(stored.segment).ok().filter(|f| *f != NO_FRAME)
-}
-
-/// Pass 2, the weights `W` and the segments. An unassigned run takes
-/// `0.5 u_p + 0.5 u_s`: a transfer from `p` to `s`; the same frame on both sides
-/// keeps the run with that frame (leave and return); no `s` (tail) gives `p`, no `p`
-/// (head) gives `s`, neither gives `f_0`.
-fn segment<const N: usize, const M: usize, const S: usize>(
-    program: &mut Program<N, M, S>,
-) -> Result<(), Error> {
-    let n = program.samples.len();
-    let mut j = 0usize;
-    let mut previous: Option<u8> = None;
-    while j < n {
-        let here = program.samples.get(j).and_then(assigned_frame);
-        let (kind, end) = match here {
-            Some(frame) => (SegmentKind::Object { frame }, j.saturating_add(1)),
-            None => {
-                let end = (j..n)
-                    .find(|&k| program.samples.get(k).and_then(assigned_frame).is_some())
-                    .unwrap_or(n);
-                let next = program.samples.get(end).and_then(assigned_frame);
-                let kind = match (previous, next) {
-                    (Some(p), Some(s)) if p != s => SegmentKind::Transfer { from: p, to: s },
-                    (Some(frame), _) | (None, Some(frame)) => SegmentKind::Object { frame },
-                    (None, None) => SegmentKind::Object { frame: 0 },
-                };
-                (kind, end)
-            }
-        };
-        if let Some(frame) = here {
-            previous = Some(frame);
-        }
-        push_run(program, kind, j, end)?;
-        j = end;
-    }
-    Ok(())
-}
-
-/// Labels samples `first..end` with `kind`, extending the last segment when it has
-/// the same kind (maximal runs).
-fn push_run<const N: usize, const M: usize, const S: usize>(
-    program: &mut Program<N, M, S>,
-    kind: SegmentKind,
-    first: usize,
-    end: usize,
-) -> Result<(), Error> {
-    let last = end.saturating_sub(1);
-    let last_u32 = u32::try_from(last).map_err(|_| Error::TooManySamples { capacity: N })?;
-    let first_u32 = u32::try_from(first).map_err(|_| Error::TooManySamples { capacity: N })?;
-    let too_many = Error::TooManySegments {
-        capacity: S.min(usize::from(u16::MAX)),
-    };
-    match program.segments.last_mut() {
-        Some(seg) if seg.kind == kind => {
-            seg.last = last_u32;
-            seg.reach_last = last_u32;
-        }
-        _ => {
-            program
-                .segments
-                .push(Segment {
-                    kind,
-                    first: first_u32,
-                    last: last_u32,
-                    reach_first: first_u32,
-                    reach_last: last_u32,
-                })
-                .map_err(|_| too_many)?;
-        }
-    }
-    let index = program.segments.len().saturating_sub(1);
-    let index = u16::try_from(index).map_err(|_| too_many)?;
-    for stored in program.samples.iter_mut().take(end).skip(first) {
-        stored.segment = index;
-    }
-    Ok(())
-}
-
-/// Pass 3, per transfer sample: its blend band, measured in the demonstration, to
-/// the nearest frame.
-fn derive_blend<D: Distance, const N: usize, const M: usize, const S: usize>(
-    distance: &D,
-    program: &mut Program<N, M, S>,
-) -> Result<(), Error> {
-    for seg in program.segments.iter() {
-        if !matches!(seg.kind, SegmentKind::Transfer { .. }) {
-            continue;
-        }
-        for j in seg.first as usize..=seg.last as usize {
-            let bad = Error::CorruptProgram { at: j };
-            let sample = program.samples.get(j).ok_or(bad)?.sample;
-            let (frame, d) = nearest(&program.frames, distance, j, &sample)?;
-            let f = program.frames.get(frame).ok_or(bad)?;
-            let band = f.d_blend - f.d_max;
-            let (blend_frame, blend_d_norm) = if d > f.d_max && d < f.d_blend && band > 0.0 {
-                let frame =
-                    u8::try_from(frame).map_err(|_| Error::TooManyFrames { capacity: M })?;
-                (frame, ((d - f.d_max) / band).clamp(0.0, 1.0))
-            } else {
-                (NO_FRAME, 0.0)
-            };
-            let stored = program.samples.get_mut(j).ok_or(bad)?;
-            stored.blend_frame = blend_frame;
-            stored.blend_d_norm = blend_d_norm;
-        }
-    }
-    Ok(())
-}
-
-/// Pass 4, per transfer: how far a widened window may reach into the neighbouring
-/// object segments: up to the frame's core (`core_scale * radius` from its origin)
-/// and, when the neighbour is shared with another transfer, up to its midpoint.
-fn derive_reach<const N: usize, const M: usize, const S: usize>(
-    core_scale: f32,
-    program: &mut Program<N, M, S>,
-) -> Result<(), Error> {
-    let count = program.segments.len();
-    for k in 0..count {
-        let bad = Error::CorruptProgram { at: k };
-        let seg = *program.segments.get(k).ok_or(bad)?;
-        let SegmentKind::Transfer { from, to } = seg.kind else {
-            continue;
-        };
-        let before = *program
-            .segments
-            .get(k.checked_sub(1).ok_or(bad)?)
-            .ok_or(bad)?;
-        let after = *program.segments.get(k.saturating_add(1)).ok_or(bad)?;
-        let shared_before = k >= 2;
-        let shared_after = k.saturating_add(2) < count;
-        let mid = |s: &Segment| s.first + (s.last - s.first) / 2;
-        // Never past the neighbour's midpoint if another transfer uses its other half.
-        let floor = if shared_before {
-            mid(&before).saturating_add(1)
-        } else {
-            before.first
-        };
-        let ceiling = if shared_after {
-            mid(&after)
-        } else {
-            after.last
-        };
-        let outside = |frame: u8, j: u32| -> bool {
-            match (
-                program.frames.get(usize::from(frame)),
-                program.samples.get(j as usize),
-            ) {
-                (Some(f), Some(s)) => {
-                    (s.sample.pose.point() - f.pose.point()).norm() >= core_scale * f.radius
-                }
-                _ => false,
-            }
-        };
-        let mut reach_first = seg.first;
-        while reach_first > floor && outside(from, reach_first - 1) {
-            reach_first -= 1;
-        }
-        let mut reach_last = seg.last;
-        while reach_last < ceiling && outside(to, reach_last + 1) {
-            reach_last += 1;
-        }
-        let seg = program.segments.get_mut(k).ok_or(bad)?;
-        seg.reach_first = reach_first;
-        seg.reach_last = reach_last;
     }
     Ok(())
 }

@@ -1,8 +1,8 @@
 //! The device link's messages (protocol version [`PROTOCOL_VERSION`]) and their
 //! *datagram* form: the postcard encoding of a message followed by its CRC-32/IEEE
-//! (u32 little endian). Serial links wrap datagrams in COBS ([`crate::serial`]), CAN
-//! links segment them into frames ([`crate::can`]); reliable delivery
-//! ([`crate::link`]) numbers the host's requests and matches the device's replies.
+//! (u32 little endian). Serial links wrap datagrams in COBS ([`crate::link::serial`]), CAN
+//! links segment them into frames ([`crate::link::can`]); reliable delivery
+//! ([`crate::link::delivery`]) numbers the host's requests and matches the device's replies.
 //!
 //! Everything on the wire is plain data: `[f32; 3]` positions, `[f32; 4]` unit
 //! quaternions scalar first (the core's [`Pose`]), small integers, enums and short
@@ -19,8 +19,8 @@
 use heapless::Vec;
 use serde::{de::DeserializeOwned, Deserialize, Serialize};
 
-use crate::checksum::crc32;
-use crate::program::Name;
+use crate::link::checksum::crc32;
+use crate::method::program::Name;
 use crate::{AdaptConfig, Pose};
 
 /// The protocol version this build speaks.

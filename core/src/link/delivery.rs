@@ -17,7 +17,7 @@
 
 use core::time::Duration;
 
-use crate::wire::{
+use crate::link::wire::{
     check_datagram, decode_datagram, encode_datagram, Event, FromDevice, Reply, Request, ToDevice,
     WireError, CRC_LEN, MAX_DATAGRAM,
 };
@@ -309,7 +309,7 @@ impl ReplyCache {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::wire::PROTOCOL_VERSION;
+    use crate::link::wire::PROTOCOL_VERSION;
 
     fn reply_datagram(seq: u16, reply: Reply) -> ([u8; 64], usize) {
         let mut buf = [0u8; 64];

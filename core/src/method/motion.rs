@@ -4,7 +4,7 @@
 use nalgebra::{UnitQuaternion, Vector3};
 use serde::{Deserialize, Serialize};
 
-use crate::pose::{rotation_between, Pose};
+use crate::method::pose::{rotation_between, Pose};
 
 /// Peaks of a trajectory: m/s, rad/s, m/s², rad/s².
 #[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]

@@ -1,4 +1,4 @@
-//! Serial framing: a datagram ([`crate::wire`]: postcard + CRC-32) is COBS-encoded
+//! Serial framing: a datagram ([`crate::link::wire`]: postcard + CRC-32) is COBS-encoded
 //! and ended by a `0x00` delimiter, so a receiver that joins mid-stream, or sees a
 //! garbled byte, resynchronises at the next delimiter.
 //!
@@ -11,7 +11,7 @@
 
 use serde::{de::DeserializeOwned, Serialize};
 
-use crate::wire::{decode_datagram, encode_datagram, WireError, MAX_DATAGRAM};
+use crate::link::wire::{decode_datagram, encode_datagram, WireError, MAX_DATAGRAM};
 
 /// Bytes of the COBS encoding of `len` bytes, plus the delimiter.
 pub const fn max_frame_len(len: usize) -> usize {
@@ -208,7 +208,7 @@ mod tests {
     use std::vec::Vec;
 
     use super::*;
-    use crate::wire::{Request, ToDevice};
+    use crate::link::wire::{Request, ToDevice};
 
     fn frame(msg: &ToDevice) -> Vec<u8> {
         let mut out = [0u8; MAX_FRAME];

@@ -1,4 +1,4 @@
-//! CAN framing: datagrams ([`crate::wire`]) segmented into classic CAN frames (8 data
+//! CAN framing: datagrams ([`crate::link::wire`]) segmented into classic CAN frames (8 data
 //! bytes) or CAN FD frames (64), over the `embedded-can` [`Frame`] trait, with
 //! reassembly, sequence checks and a timeout; the node id is in the CAN identifier so
 //! several controllers share one bus.
@@ -18,7 +18,7 @@
 //! out of sequence, one without a first frame, a message longer
 //! than the reassembly buffer, a malformed control byte or a silence longer than the
 //! timeout within a message drops the message; the reliable delivery above
-//! ([`crate::link`]) retransmits it. CAN FD frames are padded to the next valid FD
+//! ([`crate::link::delivery`]) retransmits it. CAN FD frames are padded to the next valid FD
 //! length (12, 16, 20, 24, 32, 48, 64 bytes).
 //!
 //! Why not `can-iso-tp` (0.2.0, looked at for this): it is young (one maintainer, a
@@ -34,8 +34,8 @@ use core::time::Duration;
 
 use embedded_can::{Frame, Id, StandardId};
 
-use crate::link::Instant;
-use crate::wire::MAX_DATAGRAM;
+use crate::link::delivery::Instant;
+use crate::link::wire::MAX_DATAGRAM;
 
 /// Largest CAN FD data field.
 pub const FD_MAX: usize = 64;

@@ -1,14 +1,14 @@
-//! Reproduction (paper III-C): maps of the program's frames into a new scene, per
-//! segment the rigid object map, the stretched transfer map or the two-frame map,
-//! blending near the hulls, and resampling, as a batch or a stream.
+//! Adaptation (paper III-C): maps of the program's frames into a new scene and, per
+//! segment, the rigid object map, the stretched transfer map or the two-frame map
+//! (its window chosen here); [`crate::method::reproduce`] reads samples through them.
 
 use heapless::Vec;
 use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
 use serde::{Deserialize, Serialize};
 
-use crate::pose::{interpolate, lerp_point, slerp_short, Pose};
-use crate::program::{Program, SceneObject, SegmentKind, StoredSample, NO_FRAME};
-use crate::transfer::{transfer_frame, TransferFrame, MIN_STRETCH_LENGTH};
+use crate::method::pose::Pose;
+use crate::method::program::{Program, SceneObject, SegmentKind, StoredSample};
+use crate::method::transfer::{transfer_frame, TransferFrame, MIN_STRETCH_LENGTH};
 use crate::Error;
 
 /// How transfer samples are mapped into the new scene.
@@ -102,32 +102,6 @@ impl Default for AdaptConfig {
     }
 }
 
-/// One output sample: time (s), `tool2world`, gripper (m), segment index.
-#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
-#[cfg_attr(feature = "defmt", derive(defmt::Format))]
-pub struct Setpoint {
-    /// Seconds.
-    pub t: f32,
-    /// `tool2world`.
-    pub pose: Pose,
-    /// Gripper opening, metres (copied from the demonstration).
-    pub gripper: f32,
-    /// Segment of the program the setpoint comes from.
-    pub segment: u16,
-}
-
-/// How a reproduced sample was mapped (for plots and reports).
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
-#[cfg_attr(feature = "defmt", derive(defmt::Format))]
-pub enum Mapping {
-    /// Rigidly with one frame.
-    Object,
-    /// By a transfer map alone (stretched transfer frame).
-    Transfer,
-    /// By two maps at once: the two-frame model's window, or a blend band.
-    Blend,
-}
-
 /// What an adaptation did, beside its result.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
 #[cfg_attr(feature = "defmt", derive(defmt::Format))]
@@ -144,7 +118,7 @@ pub struct AdaptReport {
 
 /// A map of demonstrated poses into the new scene.
 #[derive(Clone, Copy, Debug, PartialEq)]
-enum PoseMap {
+pub(crate) enum PoseMap {
     /// The frame did not move: the demonstrated bits are returned as they are.
     Identity,
     /// `F_new * F_demo^-1`.
@@ -158,7 +132,7 @@ enum PoseMap {
 }
 
 impl PoseMap {
-    fn rotation(&self) -> UnitQuaternion<f32> {
+    pub(crate) fn rotation(&self) -> UnitQuaternion<f32> {
         match self {
             PoseMap::Identity => UnitQuaternion::identity(),
             PoseMap::Rigid(map) => map.rotation,
@@ -170,7 +144,7 @@ impl PoseMap {
         }
     }
 
-    fn apply(&self, pose: &Pose) -> Result<Pose, Error> {
+    pub(crate) fn apply(&self, pose: &Pose) -> Result<Pose, Error> {
         let rotation = || {
             pose.try_rotation()
                 .map_err(|_| Error::CorruptProgram { at: 0 })
@@ -200,24 +174,24 @@ impl PoseMap {
 /// Where the two-frame model goes from frame `from`'s map (weight 0, at and before
 /// sample `a`) to frame `to`'s (weight 1, at and after sample `b`).
 #[derive(Clone, Copy, Debug, PartialEq)]
-struct Window {
-    from: u8,
-    to: u8,
-    a: u32,
-    b: u32,
-    t_a: f32,
-    t_b: f32,
+pub(crate) struct Window {
+    pub(crate) from: u8,
+    pub(crate) to: u8,
+    pub(crate) a: u32,
+    pub(crate) b: u32,
+    pub(crate) t_a: f32,
+    pub(crate) t_b: f32,
 }
 
 impl Window {
-    fn weight(&self, t: f32) -> f32 {
+    pub(crate) fn weight(&self, t: f32) -> f32 {
         window_weight((t - self.t_a) / (self.t_b - self.t_a))
     }
 }
 
 /// How one segment is reproduced.
 #[derive(Clone, Copy, Debug, PartialEq)]
-enum SegmentMap {
+pub(crate) enum SegmentMap {
     /// With frame `frame`'s map, except where a neighbouring transfer's window
     /// reaches in.
     Frame {
@@ -238,22 +212,22 @@ enum SegmentMap {
 /// [`Error::CorruptProgram`]).
 #[derive(Clone, Debug)]
 pub struct Adaptation<const M: usize, const S: usize> {
-    frame_maps: Vec<PoseMap, M>,
-    segment_maps: Vec<SegmentMap, S>,
-    config: AdaptConfig,
+    pub(crate) frame_maps: Vec<PoseMap, M>,
+    pub(crate) segment_maps: Vec<SegmentMap, S>,
+    pub(crate) config: AdaptConfig,
     report: AdaptReport,
     /// Each frame's pose in the scene adapted to (what `update` compares with).
-    new_poses: Vec<Pose, M>,
+    pub(crate) new_poses: Vec<Pose, M>,
     /// Sample count of the program it was made for ([`UNUSABLE`] after a failed update).
-    samples: usize,
+    pub(crate) samples: usize,
 }
 
 /// A program adapted to a new scene, made by [`adapt`]: the program and its
 /// [`Adaptation`]; every sample is O(1).
 #[derive(Clone, Debug)]
 pub struct Adapted<'p, const N: usize, const M: usize, const S: usize> {
-    program: &'p Program<N, M, S>,
-    adaptation: Adaptation<M, S>,
+    pub(crate) program: &'p Program<N, M, S>,
+    pub(crate) adaptation: Adaptation<M, S>,
 }
 
 /// Adapts `program` to a new scene: `start` is the robot's current tool pose
@@ -282,11 +256,42 @@ pub fn adapt<'p, const N: usize, const M: usize, const S: usize>(
     })
 }
 
+/// An adapted program reads as its adaptation ([`Adaptation::report`],
+/// [`Adaptation::config`]); its own methods bind the program.
+impl<const N: usize, const M: usize, const S: usize> core::ops::Deref for Adapted<'_, N, M, S> {
+    type Target = Adaptation<M, S>;
+    fn deref(&self) -> &Adaptation<M, S> {
+        &self.adaptation
+    }
+}
+
 /// `Adaptation::samples` of an adaptation that must not be used (no program has this
 /// many samples).
 const UNUSABLE: usize = usize::MAX;
 
 impl<const M: usize, const S: usize> Adaptation<M, S> {
+    /// What the adaptation did.
+    pub fn report(&self) -> AdaptReport {
+        self.report
+    }
+
+    /// The settings used.
+    pub fn config(&self) -> AdaptConfig {
+        self.config
+    }
+
+    /// Refuses a program other than the one this adaptation was made for (by shape).
+    pub(crate) fn check<const N: usize>(&self, program: &Program<N, M, S>) -> Result<(), Error> {
+        let same = program.samples().len() == self.samples
+            && program.segments().len() == self.segment_maps.len()
+            && program.frames().len() == self.frame_maps.len();
+        if same {
+            Ok(())
+        } else {
+            Err(Error::CorruptProgram { at: 0 })
+        }
+    }
+
     /// Re-adapts to a changed scene (the robot's `start` and the `objects`), reusing
     /// what did not change: a frame whose new pose has the same bits as in the last
     /// adaptation keeps its map, segments before `from_segment` (already executed)
@@ -551,7 +556,7 @@ impl<const M: usize, const S: usize> Adaptation<M, S> {
 /// given up for lack of reach. `None` only for a corrupt program.
 fn choose_window<const N: usize, const M: usize, const S: usize>(
     program: &Program<N, M, S>,
-    seg: &crate::program::Segment,
+    seg: &crate::method::program::Segment,
     from: u8,
     to: u8,
     map_from: &PoseMap,
@@ -677,7 +682,7 @@ const WINDOW_PEAK_RATE: f32 = 1.0 / (1.0 - WINDOW_RAMP);
 /// the ends with zero rate and zero rate change there, constant rate
 /// [`WINDOW_PEAK_RATE`] in the middle (lower peak speed than a minimum-jerk
 /// profile's 1.875 for the same window).
-fn window_weight(s: f32) -> f32 {
+pub(crate) fn window_weight(s: f32) -> f32 {
     if !(s > 0.0) {
         return 0.0;
     }
@@ -724,8 +729,9 @@ fn match_objects<const N: usize, const M: usize, const S: usize>(
             .push(None)
             .map_err(|_| Error::TooManyFrames { capacity: M })?;
     }
-    let by_name = |f: &crate::program::Frame, o: &SceneObject| f.kind == o.kind && f.name == o.name;
-    let by_kind = |f: &crate::program::Frame, o: &SceneObject| f.kind == o.kind;
+    let by_name =
+        |f: &crate::method::program::Frame, o: &SceneObject| f.kind == o.kind && f.name == o.name;
+    let by_kind = |f: &crate::method::program::Frame, o: &SceneObject| f.kind == o.kind;
     for rule in [&by_name as &dyn Fn(&_, &_) -> bool, &by_kind] {
         for i in 1..frames.len() {
             let (Some(frame), Some(None)) = (frames.get(i), matched.get(i)) else {
@@ -758,414 +764,6 @@ const _: () = assert!(
         <= 8 * BYTES_PER_FRAME_MAP + 32 * BYTES_PER_SEGMENT_MAP + ADAPTATION_OVERHEAD
 );
 
-/// A position in the program's time line for streaming: remembers the last sample
-/// interval so that calls with non-decreasing `t` cost O(1) each.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
-pub struct Cursor {
-    index: usize,
-}
-
-/// How far a cursor walks sample by sample before it bisects instead.
-const CURSOR_WALK: usize = 8;
-
-impl<'p, const N: usize, const M: usize, const S: usize> Adapted<'p, N, M, S> {
-    /// What the adaptation did.
-    pub fn report(&self) -> AdaptReport {
-        self.adaptation.report
-    }
-
-    /// The settings used.
-    pub fn config(&self) -> AdaptConfig {
-        self.adaptation.config
-    }
-
-    /// Number of reproduced samples (= demonstrated samples).
-    pub fn len(&self) -> usize {
-        self.program.samples().len()
-    }
-
-    /// Always false for an adapted program (learning refuses empty demonstrations).
-    pub fn is_empty(&self) -> bool {
-        self.program.samples().is_empty()
-    }
-
-    /// The program.
-    pub fn program(&self) -> &'p Program<N, M, S> {
-        self.program
-    }
-
-    /// The owned maps, to keep beside the program (e.g. in a controller's state).
-    pub fn into_adaptation(self) -> Adaptation<M, S> {
-        self.adaptation
-    }
-
-    /// See [`Adaptation::sample`].
-    pub fn sample(&self, j: usize) -> Result<Setpoint, Error> {
-        self.adaptation.sample(self.program, j)
-    }
-
-    /// See [`Adaptation::mapping`].
-    pub fn mapping(&self, j: usize) -> Result<Mapping, Error> {
-        self.adaptation.mapping(self.program, j)
-    }
-
-    /// See [`Adaptation::reproduce_into`].
-    pub fn reproduce_into(&self, out: &mut [Setpoint]) -> Result<usize, Error> {
-        self.adaptation.reproduce_into(self.program, out)
-    }
-
-    /// See [`Adaptation::setpoint_at`].
-    pub fn setpoint_at(&self, cursor: &mut Cursor, t: f32) -> Result<Setpoint, Error> {
-        self.adaptation.setpoint_at(self.program, cursor, t)
-    }
-
-    /// See [`Adaptation::resample_len`].
-    pub fn resample_len(&self, rate_hz: f32) -> Result<usize, Error> {
-        self.adaptation.resample_len(self.program, rate_hz)
-    }
-
-    /// See [`Adaptation::resample_into`].
-    pub fn resample_into(&self, rate_hz: f32, out: &mut [Setpoint]) -> Result<usize, Error> {
-        self.adaptation.resample_into(self.program, rate_hz, out)
-    }
-}
-
-impl<const M: usize, const S: usize> Adaptation<M, S> {
-    /// Refuses a program other than the one this adaptation was made for (by shape).
-    fn check<const N: usize>(&self, program: &Program<N, M, S>) -> Result<(), Error> {
-        let same = program.samples().len() == self.samples
-            && program.segments().len() == self.segment_maps.len()
-            && program.frames().len() == self.frame_maps.len();
-        if same {
-            Ok(())
-        } else {
-            Err(Error::CorruptProgram { at: 0 })
-        }
-    }
-
-    /// What the adaptation did.
-    pub fn report(&self) -> AdaptReport {
-        self.report
-    }
-
-    /// The settings used.
-    pub fn config(&self) -> AdaptConfig {
-        self.config
-    }
-
-    /// Reproduced sample `j`, at the demonstrated time. O(1).
-    pub fn sample<const N: usize>(
-        &self,
-        program: &Program<N, M, S>,
-        j: usize,
-    ) -> Result<Setpoint, Error> {
-        self.check(program)?;
-        let stored = program
-            .samples()
-            .get(j)
-            .ok_or(Error::SampleOutOfRange { index: j })?;
-        let pose = self.map_sample(program, j, stored)?;
-        Ok(Setpoint {
-            t: stored.sample.t,
-            pose,
-            gripper: stored.sample.gripper,
-            segment: stored.segment,
-        })
-    }
-
-    /// How sample `j` is mapped. O(1).
-    pub fn mapping<const N: usize>(
-        &self,
-        program: &Program<N, M, S>,
-        j: usize,
-    ) -> Result<Mapping, Error> {
-        self.check(program)?;
-        let stored = program
-            .samples()
-            .get(j)
-            .ok_or(Error::SampleOutOfRange { index: j })?;
-        let corrupt = Error::CorruptProgram {
-            at: usize::from(stored.segment),
-        };
-        let j = u32::try_from(j).map_err(|_| corrupt)?;
-        Ok(
-            match self
-                .segment_maps
-                .get(usize::from(stored.segment))
-                .ok_or(corrupt)?
-            {
-                SegmentMap::Frame { before, after, .. } => {
-                    let inside = before.is_some_and(|w| j < w.b) || after.is_some_and(|w| j > w.a);
-                    if inside {
-                        Mapping::Blend
-                    } else {
-                        Mapping::Object
-                    }
-                }
-                SegmentMap::TwoFrame { .. } => Mapping::Blend,
-                SegmentMap::Stretch { .. } => {
-                    if stored.blend_frame != NO_FRAME && self.config.blend != BlendShape::Off {
-                        Mapping::Blend
-                    } else {
-                        Mapping::Transfer
-                    }
-                }
-            },
-        )
-    }
-
-    fn frame_map(&self, frame: u8) -> Result<&PoseMap, Error> {
-        self.frame_maps
-            .get(usize::from(frame))
-            .ok_or(Error::CorruptProgram {
-                at: usize::from(frame),
-            })
-    }
-
-    /// The two-frame map inside a window. Orientations go from one map to the other
-    /// with the window's time weight, which bounds the added angular speed;
-    /// positions with the sample's spatial progress between the two frame origins,
-    /// `d_from / (d_from + d_to)` (measured in the demonstration and rescaled to run
-    /// from 0 at the window's start to 1 at its end), so that where the path is
-    /// near one frame it moves with that frame. A window over which that progress
-    /// does not grow falls back to the time weight.
-    fn between<const N: usize>(
-        &self,
-        program: &Program<N, M, S>,
-        window: &Window,
-        stored: &StoredSample,
-    ) -> Result<Pose, Error> {
-        let demo = &stored.sample.pose;
-        let a = self.frame_map(window.from)?.apply(demo)?;
-        let b = self.frame_map(window.to)?.apply(demo)?;
-        if a.bits_eq(&b) {
-            return Ok(a);
-        }
-        let w_time = window.weight(stored.sample.t);
-        let w_space = Self::spatial_progress(program, window, demo).map_or(w_time, window_weight);
-        let (Ok(qa), Ok(qb)) = (a.try_rotation(), b.try_rotation()) else {
-            return Err(Error::CorruptProgram {
-                at: usize::from(stored.segment),
-            });
-        };
-        Ok(Pose::from_parts(
-            &lerp_point(&a.point(), &b.point(), w_space),
-            &slerp_short(&qa, &qb, w_time),
-        ))
-    }
-
-    /// The spatial progress of `pose` through `window`, `None` when the window's ends
-    /// do not progress (less than 1e-3 apart).
-    fn spatial_progress<const N: usize>(
-        program: &Program<N, M, S>,
-        window: &Window,
-        pose: &Pose,
-    ) -> Option<f32> {
-        let frames = program.frames();
-        let (from, to) = (
-            frames.get(usize::from(window.from))?,
-            frames.get(usize::from(window.to))?,
-        );
-        let progress = |p: &Pose| {
-            let d_from = (p.point() - from.pose.point()).norm();
-            let d_to = (p.point() - to.pose.point()).norm();
-            // d_from + d_to >= |O_from - O_to| > 0 for the distinct frames of a program.
-            d_from / (d_from + d_to)
-        };
-        let samples = program.samples();
-        let start = progress(&samples.get(window.a as usize)?.sample.pose);
-        let end = progress(&samples.get(window.b as usize)?.sample.pose);
-        let span = end - start;
-        (span > 1e-3).then(|| ((progress(pose) - start) / span).clamp(0.0, 1.0))
-    }
-
-    fn map_sample<const N: usize>(
-        &self,
-        program: &Program<N, M, S>,
-        j: usize,
-        stored: &StoredSample,
-    ) -> Result<Pose, Error> {
-        let demo = &stored.sample.pose;
-        let corrupt = Error::CorruptProgram {
-            at: usize::from(stored.segment),
-        };
-        let map = self
-            .segment_maps
-            .get(usize::from(stored.segment))
-            .ok_or(corrupt)?;
-        let transfer = match map {
-            SegmentMap::Frame {
-                frame,
-                before,
-                after,
-            } => {
-                let j = u32::try_from(j).map_err(|_| corrupt)?;
-                return match (before, after) {
-                    (Some(w), _) if j < w.b => self.between(program, w, stored),
-                    (_, Some(w)) if j > w.a => self.between(program, w, stored),
-                    _ => self.frame_map(*frame)?.apply(demo),
-                };
-            }
-            SegmentMap::Stretch { map, .. } => map.apply(demo)?,
-            SegmentMap::TwoFrame { window, .. } => self.between(program, window, stored)?,
-        };
-        if stored.blend_frame == NO_FRAME || self.config.blend == BlendShape::Off {
-            return Ok(transfer);
-        }
-        let rigid = self.frame_map(stored.blend_frame)?.apply(demo)?;
-        // `interpolate` returns `rigid` itself when both agree, which keeps an
-        // unchanged scene exact.
-        Ok(interpolate(
-            &rigid,
-            &transfer,
-            self.config.blend.weight(stored.blend_d_norm),
-        ))
-    }
-
-    /// Writes every reproduced sample into `out` (one per demonstrated sample) and
-    /// returns how many. O(n).
-    pub fn reproduce_into<const N: usize>(
-        &self,
-        program: &Program<N, M, S>,
-        out: &mut [Setpoint],
-    ) -> Result<usize, Error> {
-        let n = program.samples().len();
-        if out.len() < n {
-            return Err(Error::OutputTooSmall { needed: n });
-        }
-        for (j, slot) in out.iter_mut().enumerate().take(n) {
-            *slot = self.sample(program, j)?;
-        }
-        Ok(n)
-    }
-
-    /// The setpoint at time `t` (seconds, the demonstration's clock), interpolated
-    /// between the two reproduced samples around it: positions linearly, orientations
-    /// by slerp, the gripper linearly. Before the first sample it is the first, after
-    /// the last the last. O(1) for non-decreasing `t` that advances at most a few
-    /// samples per call (a control loop at or above the demonstration's rate),
-    /// O(log n) otherwise.
-    pub fn setpoint_at<const N: usize>(
-        &self,
-        program: &Program<N, M, S>,
-        cursor: &mut Cursor,
-        t: f32,
-    ) -> Result<Setpoint, Error> {
-        let samples = program.samples();
-        let last = samples
-            .len()
-            .checked_sub(1)
-            .ok_or(Error::CorruptProgram { at: 0 })?;
-        let time = |j: usize| samples.get(j).map_or(f32::INFINITY, |s| s.sample.t);
-        if !(t > time(0)) {
-            cursor.index = 0;
-            return self.sample(program, 0);
-        }
-        if t >= time(last) {
-            cursor.index = last;
-            return self.sample(program, last);
-        }
-        // Invariant wanted: time(index) <= t < time(index + 1).
-        let mut index = cursor.index.min(last);
-        if time(index) > t {
-            index = 0;
-        }
-        let mut steps = 0;
-        while time(index.saturating_add(1)) <= t && steps < CURSOR_WALK {
-            index = index.saturating_add(1);
-            steps += 1;
-        }
-        if time(index.saturating_add(1)) <= t {
-            // Bisect in (index, last]: time(lo) <= t < time(hi).
-            let (mut lo, mut hi) = (index, last);
-            while hi.saturating_sub(lo) > 1 {
-                let mid = lo + (hi - lo) / 2;
-                if time(mid) <= t {
-                    lo = mid;
-                } else {
-                    hi = mid;
-                }
-            }
-            index = lo;
-        }
-        cursor.index = index;
-        let a = self.sample(program, index)?;
-        let b = self.sample(program, index.saturating_add(1))?;
-        let alpha = (t - a.t) / (b.t - a.t);
-        if !(alpha > 0.0) {
-            return Ok(a);
-        }
-        Ok(Setpoint {
-            t,
-            pose: interpolate(&a.pose, &b.pose, alpha),
-            gripper: a.gripper + (b.gripper - a.gripper) * alpha,
-            segment: a.segment,
-        })
-    }
-
-    /// Number of setpoints [`Adapted::resample_into`] writes at `rate_hz`: the grid
-    /// `t_0 + k / rate` up to the last sample, plus the last sample itself when it
-    /// is not on the grid.
-    pub fn resample_len<const N: usize>(
-        &self,
-        program: &Program<N, M, S>,
-        rate_hz: f32,
-    ) -> Result<usize, Error> {
-        resample_grid(program.duration(), rate_hz).map(|(ticks, extra)| ticks + extra)
-    }
-
-    /// Resamples the reproduction at `rate_hz` into `out`; returns the count. The
-    /// same code as the stream ([`Adapted::setpoint_at`]) at [`grid_time`]s, so both
-    /// agree exactly; the final setpoint is at the last sample's own time.
-    pub fn resample_into<const N: usize>(
-        &self,
-        program: &Program<N, M, S>,
-        rate_hz: f32,
-        out: &mut [Setpoint],
-    ) -> Result<usize, Error> {
-        let needed = self.resample_len(program, rate_hz)?;
-        if out.len() < needed {
-            return Err(Error::OutputTooSmall { needed });
-        }
-        let samples = program.samples();
-        let t0 = samples.first().map_or(0.0, |s| s.sample.t);
-        let t_end = samples.last().map_or(t0, |s| s.sample.t);
-        let mut cursor = Cursor::default();
-        for (k, slot) in out.iter_mut().enumerate().take(needed) {
-            // The final setpoint is the last sample itself: `t0 + duration` need not
-            // round back to its time (it fell one ulp short in ~8% of random demos).
-            let t = if k.saturating_add(1) == needed {
-                t_end
-            } else {
-                grid_time(t0, program.duration(), rate_hz, k)
-            };
-            *slot = self.setpoint_at(program, &mut cursor, t)?;
-        }
-        Ok(needed)
-    }
-}
-
-/// `(ticks on the grid, 1 if the end is off the grid else 0)`.
-fn resample_grid(duration: f32, rate_hz: f32) -> Result<(usize, usize), Error> {
-    if !(rate_hz.is_finite() && rate_hz > 0.0) {
-        return Err(Error::BadRate);
-    }
-    let span = duration * rate_hz;
-    if !(span.is_finite() && span < 1e8) {
-        return Err(Error::BadRate);
-    }
-    let whole = libm::floorf(span);
-    // An end within a thousandth of a tick of the grid counts as on it.
-    let extra = usize::from(span - whole > 1e-3);
-    Ok((whole as usize + 1, extra))
-}
-
-/// Time of grid point `k` (`t0 + duration` past the grid; [`Adapted::resample_into`]
-/// ends on the last sample's own time instead, which that sum may miss by an ulp).
-pub fn grid_time(t0: f32, duration: f32, rate_hz: f32, k: usize) -> f32 {
-    (t0 + k as f32 / rate_hz).min(t0 + duration)
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -1197,13 +795,5 @@ mod tests {
             last = w;
         }
         assert!((window_weight(0.5) - 0.5).abs() < 1e-6);
-    }
-
-    #[test]
-    fn grid_counts_the_end() {
-        assert_eq!(resample_grid(1.0, 10.0), Ok((11, 0)));
-        assert_eq!(resample_grid(1.05, 10.0), Ok((11, 1)));
-        assert_eq!(resample_grid(1.0, 0.0), Err(Error::BadRate));
-        assert_eq!(resample_grid(1.0, f32::NAN), Err(Error::BadRate));
     }
 }

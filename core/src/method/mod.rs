@@ -1,0 +1,14 @@
+//! The method (the paper's "adapting motion segments"): geometry ([`pose`]), learning
+//! a program from one demonstration by segmentation ([`program`], [`learn`]), the
+//! frame transfer ([`transfer`]), the adaptation to a new scene ([`adapt`]), its
+//! reproduction sample by sample or as a stream ([`reproduce`]) and motion metrics
+//! ([`motion`]). Needs no link dependency: this is what `--no-default-features`
+//! builds.
+
+pub mod adapt;
+pub mod learn;
+pub mod motion;
+pub mod pose;
+pub mod program;
+pub mod reproduce;
+pub mod transfer;
