@@ -12,7 +12,10 @@
 
 use heapless::Deque;
 
-use crate::link::wire::{LimitViolation, Limits};
+use embedded_storage::nor_flash::NorFlash;
+
+use super::Controller;
+use crate::link::wire::{AdaptFault, LimitViolation, Limits, Refusal};
 use crate::method::adapt::Adaptation;
 use crate::method::reproduce::Setpoint;
 use crate::{Error, Program};
@@ -195,5 +198,23 @@ impl TickMonitor {
             }
         }
         Ok(())
+    }
+}
+impl<F: NorFlash, B: AsMut<[u8]>, const N: usize, const M: usize, const S: usize>
+    Controller<F, B, N, M, S>
+{
+    /// Refuses an adaptation whose trajectory from `from_t` on breaks the limits.
+    pub(super) fn check_limits(
+        &self,
+        adaptation: &Adaptation<M, S>,
+        from_t: f32,
+    ) -> Result<(), Refusal> {
+        match check_trajectory(&self.program, adaptation, &self.limits, from_t) {
+            Ok(Ok(())) => Ok(()),
+            Ok(Err(violation)) => Err(Refusal::Limit { violation }),
+            Err(e) => Err(Refusal::Adapt {
+                fault: AdaptFault::from_error(e),
+            }),
+        }
     }
 }

@@ -13,7 +13,7 @@ use heapless::Deque;
 
 use crate::link::can::{reply_id, request_id, FrameFormat, Reassembler, Segmenter};
 use crate::link::delivery::{Instant, MAX_REPLY};
-use crate::link::serial::{encode_frame, Feed, FrameAccumulator, MAX_FRAME};
+use crate::link::serial::{encode_frame, FrameAccumulator, MAX_FRAME};
 use crate::link::wire::{encode_datagram, Event, FromDevice, MAX_DATAGRAM};
 use crate::method::reproduce::Setpoint;
 
@@ -69,27 +69,22 @@ impl<F: NorFlash, B: AsMut<[u8]>, const N: usize, const M: usize, const S: usize
     }
 
     /// Takes received bytes; replies go to the transmit queue.
-    pub fn receive(&mut self, now: Instant, mut bytes: &[u8]) {
+    pub fn receive(&mut self, now: Instant, bytes: &[u8]) {
         let mut reply = [0u8; MAX_REPLY];
         let mut frame = [0u8; crate::link::serial::max_frame_len(MAX_REPLY)];
-        loop {
-            match self.rx.feed(bytes) {
-                Feed::Consumed => return,
-                Feed::Dropped { remaining, .. } => bytes = remaining,
-                Feed::Datagram {
-                    datagram,
-                    remaining,
-                } => {
-                    bytes = remaining;
-                    let Some(n) = self.controller.on_datagram(now, datagram, &mut reply) else {
-                        continue;
-                    };
-                    if let Ok(m) = encode_frame(reply.get(..n).unwrap_or_default(), &mut frame) {
-                        let _ = push_all(&mut self.tx, frame.get(..m).unwrap_or_default());
-                    }
-                }
+        let (controller, tx) = (&mut self.controller, &mut self.tx);
+        // A dropped frame is ignored: the host sends its request again.
+        self.rx.feed_datagrams(bytes, |datagram| {
+            let Some(n) = datagram
+                .ok()
+                .and_then(|d| controller.on_datagram(now, d, &mut reply))
+            else {
+                return;
+            };
+            if let Ok(m) = encode_frame(reply.get(..n).unwrap_or_default(), &mut frame) {
+                let _ = push_all(tx, frame.get(..m).unwrap_or_default());
             }
-        }
+        });
     }
 
     /// Runs the control loop at `now`; returns the arm's setpoint of this tick, if

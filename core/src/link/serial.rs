@@ -176,12 +176,13 @@ impl<const N: usize> FrameAccumulator<N> {
         }
     }
 
-    /// Feeds `input` completely, calling `on_message` with every message decoded
-    /// (or the reason a frame was dropped), in order.
-    pub fn feed_messages<T: DeserializeOwned>(
+    /// Feeds `input` completely, calling `on_datagram` with every complete datagram
+    /// (CRC not yet checked) or the reason a frame was dropped, in order: the one
+    /// receive loop of every serial endpoint.
+    pub fn feed_datagrams(
         &mut self,
         mut input: &[u8],
-        mut on_message: impl FnMut(Result<T, FrameError>),
+        mut on_datagram: impl FnMut(Result<&[u8], FrameError>),
     ) {
         loop {
             match self.feed(input) {
@@ -190,15 +191,27 @@ impl<const N: usize> FrameAccumulator<N> {
                     datagram,
                     remaining,
                 } => {
-                    on_message(decode_datagram::<T>(datagram).map_err(FrameError::Wire));
+                    on_datagram(Ok(datagram));
                     input = remaining;
                 }
                 Feed::Dropped { error, remaining } => {
-                    on_message(Err(error));
+                    on_datagram(Err(error));
                     input = remaining;
                 }
             }
         }
+    }
+
+    /// Feeds `input` completely, calling `on_message` with every message decoded
+    /// (or the reason a frame was dropped), in order.
+    pub fn feed_messages<T: DeserializeOwned>(
+        &mut self,
+        input: &[u8],
+        mut on_message: impl FnMut(Result<T, FrameError>),
+    ) {
+        self.feed_datagrams(input, |datagram| {
+            on_message(datagram.and_then(|d| decode_datagram::<T>(d).map_err(FrameError::Wire)));
+        });
     }
 }
 

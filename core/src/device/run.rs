@@ -1,0 +1,309 @@
+//! Runs: the adaptation of the loaded program to the scene, the start, scene updates
+//! during motion, pause, resume and stop, and the control tick that streams the
+//! setpoints.
+
+use core::time::Duration;
+
+use embedded_storage::nor_flash::NorFlash;
+use heapless::Vec;
+
+use crate::link::delivery::Instant;
+use crate::link::wire::{
+    AdaptFault, Event, Limits, ProgramKind, Refusal, RunState, SceneUpdate, StopReason, Telemetry,
+    MAX_OBJECTS,
+};
+use crate::method::adapt::{adapt, Adaptation};
+use crate::method::program::SceneObject;
+use crate::method::reproduce::{grid_time, Cursor};
+use crate::{AdaptConfig, Pose};
+
+use super::limits::TickMonitor;
+use super::{Controller, TickOutput};
+
+pub(super) struct Scene {
+    pub(super) tool: Pose,
+    pub(super) objects: Vec<SceneObject, MAX_OBJECTS>,
+}
+
+pub(super) struct Run {
+    pub(super) slot: u8,
+    pub(super) kind: ProgramKind,
+    pub(super) config: AdaptConfig,
+    pub(super) tick: u32,
+    pub(super) ticks: u32,
+    pub(super) origin: Instant,
+    pub(super) paused_at: Option<Instant>,
+    pub(super) cursor: Cursor,
+    pub(super) every: u16,
+    pub(super) t0: f32,
+    pub(super) duration: f32,
+    pub(super) t_end: f32,
+    pub(super) monitor: TickMonitor,
+}
+
+impl<F: NorFlash, B: AsMut<[u8]>, const N: usize, const M: usize, const S: usize>
+    Controller<F, B, N, M, S>
+{
+    fn adapt_now(
+        &self,
+        config: &AdaptConfig,
+        kind: ProgramKind,
+    ) -> Result<Adaptation<M, S>, Refusal> {
+        let p = &self.program;
+        let result = match kind {
+            ProgramKind::Trajectory => {
+                let start = p.frames().first().map_or(Pose::IDENTITY, |f| f.pose);
+                adapt(p, &start, &[], config)
+            }
+            ProgramKind::Program => {
+                let scene = self.scene.as_ref().ok_or(Refusal::NoScene)?;
+                adapt(p, &scene.tool, &scene.objects, config)
+            }
+        };
+        result
+            .map(|a| a.into_adaptation())
+            .map_err(|e| Refusal::Adapt {
+                fault: AdaptFault::from_error(e),
+            })
+    }
+
+    pub(super) fn start(
+        &mut self,
+        now: Instant,
+        slot: u8,
+        every: u16,
+        config: AdaptConfig,
+    ) -> Result<(), Refusal> {
+        if self.moving() {
+            return Err(Refusal::Busy { state: self.state });
+        }
+        if self.upload.is_some() {
+            return Err(Refusal::Busy { state: self.state });
+        }
+        let info = self.load(slot)?;
+        let refused = |this: &mut Self, r: Refusal| {
+            this.state = RunState::Stopped;
+            this.reason = Some(match r {
+                Refusal::Limit { violation } => StopReason::Limit(violation),
+                Refusal::Adapt { fault } => StopReason::Adapt(fault),
+                _ => StopReason::Fault,
+            });
+            r
+        };
+        let adaptation = match self.adapt_now(&config, info.kind) {
+            Ok(a) => a,
+            Err(r @ Refusal::NoScene) => return Err(r),
+            Err(r) => return Err(refused(self, r)),
+        };
+        if let Err(r) = self.check_limits(&adaptation, f32::NEG_INFINITY) {
+            return Err(refused(self, r));
+        }
+        let rate = self.config.control_rate_hz as f32;
+        let p = &self.program;
+        let ticks = adaptation
+            .resample_len(p, rate)
+            .map_err(|_| Refusal::Adapt {
+                fault: AdaptFault::Other,
+            })?;
+        let n = p.samples().len();
+        let period = if n > 1 {
+            p.duration() / (n - 1) as f32
+        } else {
+            0.0
+        };
+        let t0 = p.samples().first().map_or(0.0, |s| s.sample.t);
+        let t_end = p.samples().last().map_or(t0, |s| s.sample.t);
+        self.run = Some(Run {
+            slot,
+            kind: info.kind,
+            config,
+            tick: 0,
+            ticks: u32::try_from(ticks).unwrap_or(u32::MAX),
+            origin: now,
+            paused_at: None,
+            cursor: Cursor::default(),
+            every,
+            t0,
+            duration: p.duration(),
+            t_end,
+            monitor: TickMonitor::new(1.0 / rate, TickMonitor::window_for(period, rate)),
+        });
+        self.adaptation = Some(adaptation);
+        self.state = RunState::Running;
+        self.reason = None;
+        self.last = None;
+        Ok(())
+    }
+
+    pub(super) fn scene(&mut self, now: Instant, update: SceneUpdate) -> Result<(), Refusal> {
+        let _ = now;
+        let mut objects: Vec<SceneObject, MAX_OBJECTS> = Vec::new();
+        for o in update.objects.iter() {
+            let object = SceneObject {
+                name: o.name.clone(),
+                kind: o.kind.clone(),
+                pose: o.pose,
+                radius: 0.0,
+                d_max: None,
+                d_blend: None,
+            };
+            // Same capacity on both sides: cannot fail.
+            let _ = objects.push(object);
+        }
+        self.scene = Some(Scene {
+            tool: update.tool,
+            objects,
+        });
+        // While moving, re-adapt from the current segment on, recomputing only what
+        // depends on frames that moved, and check the rest of the motion before it
+        // takes effect (on a copy, so a refusal leaves the running one as it was).
+        let Some(run) = self.run.as_ref() else {
+            return Ok(());
+        };
+        if !self.moving() || run.kind == ProgramKind::Trajectory {
+            return Ok(());
+        }
+        let config = run.config;
+        let from_t = self.last.map_or(f32::NEG_INFINITY, |s| s.t);
+        let from_segment = self.last.map_or(0, |s| usize::from(s.segment));
+        let updated = match (self.adaptation.clone(), self.scene.as_ref()) {
+            (Some(mut a), Some(scene)) => a
+                .update(&self.program, &scene.tool, &scene.objects, from_segment)
+                .map(|_| a)
+                .map_err(|e| Refusal::Adapt {
+                    fault: AdaptFault::from_error(e),
+                }),
+            _ => self.adapt_now(&config, ProgramKind::Program),
+        };
+        let result = updated.and_then(|a| self.check_limits(&a, from_t).map(|()| a));
+        match result {
+            Ok(a) => {
+                self.adaptation = Some(a);
+                Ok(())
+            }
+            Err(r) => {
+                self.state = RunState::Stopped;
+                self.reason = Some(match r {
+                    Refusal::Limit { violation } => StopReason::Limit(violation),
+                    Refusal::Adapt { fault } => StopReason::Adapt(fault),
+                    _ => StopReason::Fault,
+                });
+                Err(r)
+            }
+        }
+    }
+
+    pub(super) fn pause(&mut self, now: Instant) -> Result<(), Refusal> {
+        match (self.state, self.run.as_mut()) {
+            (RunState::Running, Some(run)) => {
+                run.paused_at = Some(now);
+                self.state = RunState::Paused;
+                Ok(())
+            }
+            (state, _) => Err(Refusal::NotRunning { state }),
+        }
+    }
+
+    pub(super) fn resume(&mut self, now: Instant) -> Result<(), Refusal> {
+        match (self.state, self.run.as_mut()) {
+            (RunState::Paused, Some(run)) => {
+                if let Some(at) = run.paused_at.take() {
+                    run.origin = run.origin.plus(now.since(at));
+                }
+                self.state = RunState::Running;
+                Ok(())
+            }
+            (state, _) => Err(Refusal::NotRunning { state }),
+        }
+    }
+
+    pub(super) fn stop(&mut self) -> Result<(), Refusal> {
+        if !self.moving() {
+            return Err(Refusal::NotRunning { state: self.state });
+        }
+        self.state = RunState::Stopped;
+        self.reason = Some(StopReason::Host);
+        Ok(())
+    }
+
+    fn tick_at(&self, run: &Run, tick: u32) -> Instant {
+        let rate = u64::from(self.config.control_rate_hz.max(1));
+        run.origin.plus(Duration::from_micros(
+            u64::from(tick).saturating_mul(1_000_000) / rate,
+        ))
+    }
+
+    /// When [`Controller::tick`] is due next (`None`: nothing is running).
+    pub fn poll_at(&self) -> Option<Instant> {
+        if self.state != RunState::Running {
+            return None;
+        }
+        self.run.as_ref().map(|run| self.tick_at(run, run.tick))
+    }
+
+    /// Runs the control tick if it is due at `now` (one tick per call: call again
+    /// while [`Controller::poll_at`] is not after `now`).
+    pub fn tick(&mut self, now: Instant) -> TickOutput {
+        let mut out = TickOutput::default();
+        let Some(due) = self.poll_at() else {
+            return out;
+        };
+        if now < due {
+            return out;
+        }
+        let rate = self.config.control_rate_hz as f32;
+        let (Some(run), Some(adaptation)) = (self.run.as_mut(), self.adaptation.as_ref()) else {
+            return out;
+        };
+        let k = run.tick;
+        let last_tick = k.saturating_add(1) >= run.ticks;
+        let t = if last_tick {
+            run.t_end
+        } else {
+            grid_time(run.t0, run.duration, rate, k as usize)
+        };
+        let setpoint = match adaptation.setpoint_at(&self.program, &mut run.cursor, t) {
+            Ok(s) => s,
+            Err(_) => {
+                self.state = RunState::Stopped;
+                self.reason = Some(StopReason::Fault);
+                let _ = out.events.push(Event::Finished(self.status()));
+                return out;
+            }
+        };
+        if let Err(v) = run.monitor.check(&setpoint, &self.limits) {
+            self.state = RunState::Stopped;
+            self.reason = Some(StopReason::Limit(v));
+            let _ = out.events.push(Event::Finished(self.status()));
+            return out;
+        }
+        let every = u32::from(run.every);
+        if every > 0 && (k % every == 0 || last_tick) {
+            let _ = out.events.push(Event::Telemetry(Telemetry {
+                tick: k,
+                t: setpoint.t,
+                pose: setpoint.pose,
+                gripper: setpoint.gripper,
+                segment: setpoint.segment,
+            }));
+        }
+        run.tick = k.saturating_add(1);
+        self.last = Some(setpoint);
+        if last_tick {
+            self.state = RunState::Done;
+            let _ = out.events.push(Event::Finished(self.status()));
+        }
+        out.setpoint = Some(setpoint);
+        out
+    }
+
+    /// Why the last motion stopped, if it did.
+    pub fn stop_reason(&self) -> Option<StopReason> {
+        self.reason
+    }
+
+    /// The limits in force.
+    pub fn limits(&self) -> Limits {
+        self.limits
+    }
+}

@@ -1,0 +1,332 @@
+//! Uploads: a program's bytes written page by page into the inactive bank of a slot
+//! ([`super::slots`]), the commit that reads them back from flash (CRC, signature),
+//! decodes and validates them in place before the header goes down, and the load of
+//! a slot's active program into RAM.
+
+use embedded_storage::nor_flash::NorFlash;
+
+use crate::link::checksum::Crc32;
+use crate::link::wire::{
+    FlashOp, ProgramFault, ProgramInfo, ProgramKind, Refusal, Reply, UploadHeader,
+};
+use crate::Pose;
+
+use super::sign::Signer;
+use super::slots::{self, Header, PAGE};
+use super::Controller;
+
+pub(super) struct Upload {
+    pub(super) header: UploadHeader,
+    pub(super) bank_address: u32,
+    pub(super) received: u32,
+    pub(super) page: [u8; PAGE],
+    pub(super) fill: usize,
+    /// Payload bytes written (whole pages).
+    pub(super) written: u32,
+    /// Flash erased from the bank's start up to here.
+    pub(super) erased_to: u32,
+}
+
+impl<F: NorFlash, B: AsMut<[u8]>, const N: usize, const M: usize, const S: usize>
+    Controller<F, B, N, M, S>
+{
+    pub(super) fn begin(&mut self, header: UploadHeader) -> Result<(), Refusal> {
+        self.check_slot(header.slot)?;
+        if self.moving() {
+            return Err(Refusal::Busy { state: self.state });
+        }
+        let max = self.max_program_bytes();
+        if header.len > max {
+            return Err(Refusal::TooLarge {
+                len: header.len,
+                max,
+            });
+        }
+        let capacity = u32::try_from(N).unwrap_or(u32::MAX);
+        if header.samples > capacity {
+            return Err(Refusal::TooManySamples {
+                samples: header.samples,
+                capacity,
+            });
+        }
+        let small = |v: usize| u16::try_from(v).unwrap_or(u16::MAX);
+        if usize::from(header.frames) > M {
+            return Err(Refusal::TooManyFrames {
+                frames: header.frames,
+                capacity: small(M),
+            });
+        }
+        if usize::from(header.segments) > S {
+            return Err(Refusal::TooManySegments {
+                segments: header.segments,
+                capacity: small(S),
+            });
+        }
+        if self.config.key.is_some() && header.tag.is_none() {
+            return Err(Refusal::SignatureRequired);
+        }
+        let layout = self.config.layout;
+        let bank = match slots::active(&mut self.flash, &layout, header.slot) {
+            Some((active, _)) => 1 - active,
+            None => 0,
+        };
+        let bank_address = layout.bank_address(header.slot, bank);
+        self.upload = None;
+        let mut upload = Upload {
+            header,
+            bank_address,
+            received: 0,
+            page: [0xff; PAGE],
+            fill: 0,
+            written: 0,
+            erased_to: bank_address,
+        };
+        // The header's sector goes first: from here on this bank is invalid.
+        self.erase_to(&mut upload, bank_address.saturating_add(PAGE as u32))?;
+        self.upload = Some(upload);
+        Ok(())
+    }
+
+    fn erase_to(&mut self, upload: &mut Upload, end: u32) -> Result<(), Refusal> {
+        let sector = u32::try_from(F::ERASE_SIZE).unwrap_or(u32::MAX);
+        while upload.erased_to < end {
+            let from = upload.erased_to;
+            let to = from.saturating_add(sector);
+            self.flash
+                .erase(from, to)
+                .map_err(|_| slots::flash_error(FlashOp::Erase, from))?;
+            upload.erased_to = to;
+        }
+        Ok(())
+    }
+
+    fn flush_page(&mut self, upload: &mut Upload) -> Result<(), Refusal> {
+        let address = upload
+            .bank_address
+            .saturating_add(PAGE as u32)
+            .saturating_add(upload.written);
+        self.erase_to(upload, address.saturating_add(PAGE as u32))?;
+        self.flash
+            .write(address, &upload.page)
+            .map_err(|_| slots::flash_error(FlashOp::Write, address))?;
+        upload.written = upload.written.saturating_add(PAGE as u32);
+        upload.page = [0xff; PAGE];
+        upload.fill = 0;
+        Ok(())
+    }
+
+    pub(super) fn chunk(&mut self, offset: u32, data: &[u8]) -> Result<(), Refusal> {
+        let mut upload = self.upload.take().ok_or(Refusal::NoUpload)?;
+        let result = self.chunk_into(&mut upload, offset, data);
+        // A refused chunk (wrong offset, past the end) keeps the upload open: the
+        // host may go on from the right offset. A flash failure ends it.
+        if !matches!(result, Err(Refusal::Flash { .. })) {
+            self.upload = Some(upload);
+        }
+        result
+    }
+
+    fn chunk_into(&mut self, upload: &mut Upload, offset: u32, data: &[u8]) -> Result<(), Refusal> {
+        if offset != upload.received {
+            return Err(Refusal::WrongOffset {
+                expected: upload.received,
+                got: offset,
+            });
+        }
+        let len = u32::try_from(data.len()).unwrap_or(u32::MAX);
+        if upload.received.saturating_add(len) > upload.header.len {
+            return Err(Refusal::PastEnd {
+                len: upload.header.len,
+            });
+        }
+        let mut rest = data;
+        while !rest.is_empty() {
+            let room = PAGE.saturating_sub(upload.fill);
+            let n = room.min(rest.len());
+            let (now, later) = rest.split_at(n);
+            if let Some(dst) = upload.page.get_mut(upload.fill..upload.fill + n) {
+                dst.copy_from_slice(now);
+            }
+            upload.fill += n;
+            rest = later;
+            if upload.fill == PAGE {
+                self.flush_page(upload)?;
+            }
+        }
+        upload.received = upload.received.saturating_add(len);
+        Ok(())
+    }
+
+    pub(super) fn commit(&mut self) -> Result<Reply, Refusal> {
+        let mut upload = self.upload.take().ok_or(Refusal::NoUpload)?;
+        let h = upload.header;
+        if upload.received != h.len {
+            let received = upload.received;
+            self.upload = Some(upload);
+            return Err(Refusal::Incomplete {
+                received,
+                len: h.len,
+            });
+        }
+        if upload.fill > 0 {
+            self.flush_page(&mut upload)?;
+        }
+        // Read back what flash holds: CRC, signature, and the bytes to decode.
+        let payload = upload.bank_address.saturating_add(PAGE as u32);
+        let mut signer = match &self.config.key {
+            Some(key) => Some(Signer::new(key, h.kind, h.len).ok_or(Refusal::BadSignature)?),
+            None => None,
+        };
+        let len = h.len as usize;
+        self.read_back(payload, len, h.crc, signer.as_mut())?;
+        if let Some(s) = signer {
+            let ok = h.tag.is_some_and(|tag| s.verify(&tag));
+            if !ok {
+                return Err(Refusal::BadSignature);
+            }
+        }
+        // Decode into RAM (what was loaded is replaced: nothing is running).
+        self.loaded = None;
+        self.adaptation = None;
+        self.decode(len, &h)?;
+        let sequence = slots::active(&mut self.flash, &self.config.layout, h.slot)
+            .map_or(1, |(_, a)| a.info.sequence.wrapping_add(1));
+        let start = self
+            .program
+            .frames()
+            .first()
+            .map_or(Pose::IDENTITY, |f| f.pose);
+        let header = Header {
+            info: ProgramInfo {
+                kind: h.kind,
+                sequence,
+                len: h.len,
+                crc: h.crc,
+                samples: h.samples,
+                frames: h.frames,
+                segments: h.segments,
+                duration: self.program.duration(),
+                has_gripper: self.program.has_gripper(),
+                start,
+                signed: h.tag.is_some() && self.config.key.is_some(),
+            },
+        };
+        slots::write_header(&mut self.flash, upload.bank_address, &header)?;
+        self.loaded = Some((h.slot, sequence));
+        Ok(Reply::Committed {
+            slot: h.slot,
+            sequence,
+            len: h.len,
+        })
+    }
+
+    /// Decodes and validates `len` bytes of the load buffer into the RAM program.
+    fn decode(&mut self, len: usize, h: &UploadHeader) -> Result<(), Refusal> {
+        let bytes = self
+            .buffer
+            .as_mut()
+            .get(..len)
+            .ok_or(Refusal::TooLarge { len: h.len, max: 0 })?;
+        // In place: a decoded-by-value program would need its whole size on the stack.
+        let bad = |fault| Refusal::BadProgram { fault };
+        if self.program.decode_in_place(bytes) != Ok(bytes.len()) {
+            self.program.clear();
+            return Err(bad(ProgramFault::Decode));
+        }
+        if let Err(e) = self.program.validate() {
+            let at = match e {
+                crate::Error::CorruptProgram { at } => u32::try_from(at).unwrap_or(u32::MAX),
+                _ => 0,
+            };
+            self.program.clear();
+            return Err(bad(ProgramFault::Invalid { at }));
+        }
+        let p = &self.program;
+        let counts = (p.samples().len(), p.frames().len(), p.segments().len());
+        if counts
+            != (
+                h.samples as usize,
+                usize::from(h.frames),
+                usize::from(h.segments),
+            )
+        {
+            self.program.clear();
+            return Err(bad(ProgramFault::HeaderMismatch));
+        }
+        if h.kind == ProgramKind::Trajectory && p.frames().len() != 1 {
+            self.program.clear();
+            return Err(bad(ProgramFault::NotATrajectory));
+        }
+        Ok(())
+    }
+
+    /// Reads `len` bytes of a program from flash at `payload` into the load buffer,
+    /// page by page, feeding the CRC (and the signature check, if any); refuses a CRC
+    /// other than `expected`.
+    fn read_back(
+        &mut self,
+        payload: u32,
+        len: usize,
+        expected: u32,
+        mut signer: Option<&mut Signer>,
+    ) -> Result<(), Refusal> {
+        let mut page = [0u8; PAGE];
+        let mut crc = Crc32::new();
+        let mut done = 0usize;
+        while done < len {
+            let address = payload.saturating_add(done as u32);
+            self.flash
+                .read(address, &mut page)
+                .map_err(|_| slots::flash_error(FlashOp::Read, address))?;
+            let n = PAGE.min(len - done);
+            let bytes = page.get(..n).unwrap_or_default();
+            crc.update(bytes);
+            if let Some(s) = signer.as_deref_mut() {
+                s.update(bytes);
+            }
+            if let Some(dst) = self.buffer.as_mut().get_mut(done..done + n) {
+                dst.copy_from_slice(bytes);
+            }
+            done += n;
+        }
+        let computed = crc.finish();
+        if computed != expected {
+            return Err(Refusal::CrcMismatch { expected, computed });
+        }
+        Ok(())
+    }
+
+    /// Loads the active program of `slot` into RAM (if it is not there already).
+    pub(super) fn load(&mut self, slot: u8) -> Result<ProgramInfo, Refusal> {
+        self.check_slot(slot)?;
+        let layout = self.config.layout;
+        let (bank, header) =
+            slots::active(&mut self.flash, &layout, slot).ok_or(Refusal::EmptySlot { slot })?;
+        let info = header.info;
+        if self.loaded == Some((slot, info.sequence)) {
+            return Ok(info);
+        }
+        self.loaded = None;
+        self.adaptation = None;
+        let max = self.max_program_bytes();
+        if info.len > max {
+            return Err(Refusal::TooLarge { len: info.len, max });
+        }
+        let payload = layout.bank_address(slot, bank).saturating_add(PAGE as u32);
+        let len = info.len as usize;
+        self.read_back(payload, len, info.crc, None)?;
+        let h = UploadHeader {
+            slot,
+            kind: info.kind,
+            len: info.len,
+            crc: info.crc,
+            samples: info.samples,
+            frames: info.frames,
+            segments: info.segments,
+            tag: None,
+        };
+        self.decode(len, &h)?;
+        self.loaded = Some((slot, info.sequence));
+        Ok(info)
+    }
+}
