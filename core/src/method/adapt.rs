@@ -7,7 +7,7 @@ use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
 use serde::{Deserialize, Serialize};
 
 use crate::method::pose::Pose;
-use crate::method::program::{Program, SceneObject, SegmentKind, StoredSample};
+use crate::method::program::{Frame, Program, SceneObject, Segment, SegmentKind, StoredSample};
 use crate::method::transfer::{transfer_frame, TransferFrame, MIN_STRETCH_LENGTH};
 use crate::Error;
 
@@ -323,7 +323,8 @@ impl<const M: usize, const S: usize> Adaptation<M, S> {
     }
 
     /// Builds the maps for a scene; `reuse_from = Some(k)` keeps what did not change
-    /// and every map of the segments before `k`.
+    /// and every map of the segments before `k`. Three passes: the frame maps, the
+    /// two-frame transfer windows, the segment maps.
     fn compute<const N: usize>(
         &mut self,
         program: &Program<N, M, S>,
@@ -331,24 +332,10 @@ impl<const M: usize, const S: usize> Adaptation<M, S> {
         objects: &[SceneObject],
         reuse_from: Option<usize>,
     ) -> Result<(), Error> {
-        let frames = program.frames();
-        if frames.is_empty() || program.samples().is_empty() {
-            return Err(Error::CorruptProgram { at: 0 });
-        }
-        start
-            .check()
-            .map_err(|fault| Error::BadStartPose { fault })?;
-        for (object, o) in objects.iter().enumerate() {
-            o.pose
-                .check()
-                .map_err(|fault| Error::BadObjectPose { object, fault })?;
-            if !frames.iter().skip(1).any(|f| f.kind == o.kind) {
-                return Err(Error::UnknownObjectKind { object });
-            }
-        }
+        check_scene(program, start, objects)?;
         let matched = match_objects(program, objects)?;
         let reuse = reuse_from.is_some()
-            && self.frame_maps.len() == frames.len()
+            && self.frame_maps.len() == program.frames().len()
             && self.segment_maps.len() == program.segments().len();
         let from_segment = if reuse { reuse_from.unwrap_or(0) } else { 0 };
         if !reuse {
@@ -356,12 +343,41 @@ impl<const M: usize, const S: usize> Adaptation<M, S> {
             self.segment_maps.clear();
             self.new_poses.clear();
         }
+        let rebuild = Rebuild {
+            reuse,
+            from_segment,
+        };
+        let (changed, moved_frames) = self.map_frames(program, start, objects, &matched, reuse)?;
+        let windows = self.choose_windows(program, &changed, rebuild)?;
+        self.map_segments(program, &windows, &changed, rebuild)?;
+        let count = |f: &dyn Fn(&SegmentMap) -> bool| {
+            let n = self.segment_maps.iter().filter(|m| f(m)).count();
+            u16::try_from(n).unwrap_or(u16::MAX)
+        };
+        self.report = AdaptReport {
+            moved_frames,
+            squashed_transfers: count(&|m| matches!(m, SegmentMap::Stretch { squashed: true, .. })),
+            limited_windows: count(&|m| matches!(m, SegmentMap::TwoFrame { limited: true, .. })),
+        };
+        self.samples = program.samples().len();
+        Ok(())
+    }
 
-        // Frames: the start is f_0, objects as matched.
+    /// Pass 1, the frame maps: the start is `f_0`, objects as matched. Returns which
+    /// frames changed since the last adaptation and how many moved from the
+    /// demonstration.
+    fn map_frames<const N: usize>(
+        &mut self,
+        program: &Program<N, M, S>,
+        start: &Pose,
+        objects: &[SceneObject],
+        matched: &[Option<usize>],
+        reuse: bool,
+    ) -> Result<(Vec<bool, M>, u16), Error> {
         let full = Error::TooManyFrames { capacity: M };
         let mut changed: Vec<bool, M> = Vec::new();
         let mut moved_frames: u16 = 0;
-        for (i, frame) in frames.iter().enumerate() {
+        for (i, frame) in program.frames().iter().enumerate() {
             let new_pose = if i == 0 {
                 *start
             } else {
@@ -403,12 +419,17 @@ impl<const M: usize, const S: usize> Adaptation<M, S> {
                 }
             }
         }
-        let moved = |f: u8| changed.get(usize::from(f)).copied().unwrap_or(true);
+        Ok((changed, moved_frames))
+    }
 
-        // Transfer windows of the two-frame model (kept where nothing they depend on
-        // changed), then the segment maps from them.
-        let transfer = self.config.transfer;
-        let up = Vector3::from(program.up());
+    /// Pass 2, the transfer windows of the two-frame model, per segment (kept where
+    /// nothing they depend on changed).
+    fn choose_windows<const N: usize>(
+        &self,
+        program: &Program<N, M, S>,
+        changed: &[bool],
+        rebuild: Rebuild,
+    ) -> Result<Vec<Option<(Window, bool)>, S>, Error> {
         let full = Error::TooManySegments { capacity: S };
         let mut windows: Vec<Option<(Window, bool)>, S> = Vec::new();
         for (k, seg) in program.segments().iter().enumerate() {
@@ -416,12 +437,13 @@ impl<const M: usize, const S: usize> Adaptation<M, S> {
                 Some(SegmentMap::TwoFrame { window, limited }) => Some((*window, *limited)),
                 _ => None,
             };
-            let window = match (seg.kind, transfer) {
+            let window = match (seg.kind, self.config.transfer) {
                 (SegmentKind::Transfer { from, to }, TransferModel::TwoFrame) => {
                     // A window reaches into the neighbouring segments: the one right
                     // before `from_segment` is rebuilt too.
-                    let executed = k.saturating_add(1) < from_segment;
-                    let keep = reuse && (executed || !(moved(from) || moved(to)));
+                    let executed = k.saturating_add(1) < rebuild.from_segment;
+                    let keep = rebuild.reuse
+                        && (executed || !(moved(changed, from) || moved(changed, to)));
                     match (keep, old) {
                         (true, Some(old)) => Some(old),
                         _ => {
@@ -432,16 +454,15 @@ impl<const M: usize, const S: usize> Adaptation<M, S> {
                             let (Some(map_from), Some(map_to)) = maps else {
                                 return Err(Error::CorruptProgram { at: k });
                             };
-                            let window = choose_window(
-                                program,
+                            let transfer = TransferMaps {
                                 seg,
                                 from,
                                 to,
                                 map_from,
                                 map_to,
-                                &self.config.window,
-                            )
-                            .ok_or(Error::CorruptProgram { at: k })?;
+                            };
+                            let window = choose_window(program, &transfer, &self.config.window)
+                                .ok_or(Error::CorruptProgram { at: k })?;
                             Some(window)
                         }
                     }
@@ -450,12 +471,26 @@ impl<const M: usize, const S: usize> Adaptation<M, S> {
             };
             windows.push(window).map_err(|_| full)?;
         }
+        Ok(windows)
+    }
+
+    /// Pass 3, the segment maps from the frame maps and the windows.
+    fn map_segments<const N: usize>(
+        &mut self,
+        program: &Program<N, M, S>,
+        windows: &[Option<(Window, bool)>],
+        changed: &[bool],
+        rebuild: Rebuild,
+    ) -> Result<(), Error> {
+        let up = Vector3::from(program.up());
+        let full = Error::TooManySegments { capacity: S };
+        let reuse = rebuild.reuse;
         for (k, seg) in program.segments().iter().enumerate() {
-            if reuse && k < from_segment {
+            if reuse && k < rebuild.from_segment {
                 continue;
             }
             let bad = Error::CorruptProgram { at: k };
-            let map = match (seg.kind, transfer) {
+            let map = match (seg.kind, self.config.transfer) {
                 (SegmentKind::Object { frame }, _) => {
                     if usize::from(frame) >= self.frame_maps.len() {
                         return Err(bad);
@@ -477,7 +512,7 @@ impl<const M: usize, const S: usize> Adaptation<M, S> {
                 (SegmentKind::Transfer { from, to }, TransferModel::Stretch) => {
                     let kept = match self.segment_maps.get(k) {
                         Some(old @ SegmentMap::Stretch { .. })
-                            if reuse && !(moved(from) || moved(to)) =>
+                            if reuse && !(moved(changed, from) || moved(changed, to)) =>
                         {
                             Some(*old)
                         }
@@ -494,17 +529,6 @@ impl<const M: usize, const S: usize> Adaptation<M, S> {
                 None => self.segment_maps.push(map).map_err(|_| full)?,
             }
         }
-
-        let count = |f: &dyn Fn(&SegmentMap) -> bool| {
-            let n = self.segment_maps.iter().filter(|m| f(m)).count();
-            u16::try_from(n).unwrap_or(u16::MAX)
-        };
-        self.report = AdaptReport {
-            moved_frames,
-            squashed_transfers: count(&|m| matches!(m, SegmentMap::Stretch { squashed: true, .. })),
-            limited_windows: count(&|m| matches!(m, SegmentMap::TwoFrame { limited: true, .. })),
-        };
-        self.samples = program.samples().len();
         Ok(())
     }
 
@@ -552,17 +576,68 @@ impl<const M: usize, const S: usize> Adaptation<M, S> {
     }
 }
 
+/// What an update may keep: with `reuse`, maps that did not change and every map of
+/// the segments before `from_segment`.
+#[derive(Clone, Copy, Debug)]
+struct Rebuild {
+    reuse: bool,
+    from_segment: usize,
+}
+
+/// Whether frame `f` changed since the last adaptation (unknown frames did).
+fn moved(changed: &[bool], f: u8) -> bool {
+    changed.get(usize::from(f)).copied().unwrap_or(true)
+}
+
+/// Refuses a program without frames or samples, a bad start or object pose and an
+/// object of a kind the program does not use.
+fn check_scene<const N: usize, const M: usize, const S: usize>(
+    program: &Program<N, M, S>,
+    start: &Pose,
+    objects: &[SceneObject],
+) -> Result<(), Error> {
+    let frames = program.frames();
+    if frames.is_empty() || program.samples().is_empty() {
+        return Err(Error::CorruptProgram { at: 0 });
+    }
+    start
+        .check()
+        .map_err(|fault| Error::BadStartPose { fault })?;
+    for (object, o) in objects.iter().enumerate() {
+        o.pose
+            .check()
+            .map_err(|fault| Error::BadObjectPose { object, fault })?;
+        if !frames.iter().skip(1).any(|f| f.kind == o.kind) {
+            return Err(Error::UnknownObjectKind { object });
+        }
+    }
+    Ok(())
+}
+
+/// A two-frame transfer segment `seg` from frame `from` to frame `to` and the two
+/// frames' maps.
+struct TransferMaps<'a> {
+    seg: &'a Segment,
+    from: u8,
+    to: u8,
+    map_from: &'a PoseMap,
+    map_to: &'a PoseMap,
+}
+
 /// The two-frame window of transfer `seg` and whether the speed bound had to be
 /// given up for lack of reach. `None` only for a corrupt program.
 fn choose_window<const N: usize, const M: usize, const S: usize>(
     program: &Program<N, M, S>,
-    seg: &crate::method::program::Segment,
-    from: u8,
-    to: u8,
-    map_from: &PoseMap,
-    map_to: &PoseMap,
+    transfer: &TransferMaps<'_>,
     window: &TransferWindow,
 ) -> Option<(Window, bool)> {
+    let TransferMaps {
+        seg,
+        from,
+        to,
+        map_from,
+        map_to,
+    } = *transfer;
     let samples = program.samples();
     let time = |j: u32| samples.get(j as usize).map(|s| s.sample.t);
     let (a_tight, b_tight) = (seg.first.checked_sub(1)?, seg.last.checked_add(1)?);
@@ -729,9 +804,8 @@ fn match_objects<const N: usize, const M: usize, const S: usize>(
             .push(None)
             .map_err(|_| Error::TooManyFrames { capacity: M })?;
     }
-    let by_name =
-        |f: &crate::method::program::Frame, o: &SceneObject| f.kind == o.kind && f.name == o.name;
-    let by_kind = |f: &crate::method::program::Frame, o: &SceneObject| f.kind == o.kind;
+    let by_name = |f: &Frame, o: &SceneObject| f.kind == o.kind && f.name == o.name;
+    let by_kind = |f: &Frame, o: &SceneObject| f.kind == o.kind;
     for rule in [&by_name as &dyn Fn(&_, &_) -> bool, &by_kind] {
         for i in 1..frames.len() {
             let (Some(frame), Some(None)) = (frames.get(i), matched.get(i)) else {
