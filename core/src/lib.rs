@@ -1,18 +1,4 @@
-//! # teachonce-core
-//!
-//! One-shot programming by demonstration (Bayreuth's "adapting motion segments"
-//! method) for an arm-side controller: `no_std`, no allocation, no panics, fixed
-//! capacities, no I/O and no clock.
-//!
-//! Conventions: metres, seconds, radians; poses are `x, y, z` plus a unit quaternion
-//! `w, x, y, z` (scalar first); all poses are in the world (robot base) frame, named
-//! `child2parent` (`tool2world`, `object2world`); gravity is `-up`, `up = +z` unless
-//! configured.
-//!
-//! Flow: [`learn`] a [`Program`] from one demonstration and its scene objects, then
-//! [`adapt`] it to a new start pose and objects and read the result sample by sample
-//! ([`Adapted::sample`]), resampled ([`Adapted::resample_into`]) or as a stream at
-//! the control rate ([`Adapted::setpoint_at`]).
+#![doc = include_str!("../README.md")]
 #![no_std]
 #![deny(unsafe_code)]
 #![deny(missing_docs)]

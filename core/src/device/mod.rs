@@ -2,7 +2,7 @@
 //! datagrams and `now`, and gives reply datagrams, events and setpoints
 //! (smoltcp's `poll(now, ...)` shape). It keeps programs in flash slots with atomic
 //! commits ([`slots`]), checks signatures ([`sign`]), adapts the active program to
-//! the scene with the core's [`adapt`], streams it at the control rate with
+//! the scene with the core's [`adapt`](crate::adapt), streams it at the control rate with
 //! [`Adaptation::setpoint_at`] and enforces device-side limits ([`limits`]).
 //! [`SerialDevice`] and [`CanDevice`] put it on a byte stream or a CAN bus.
 //!

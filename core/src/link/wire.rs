@@ -47,7 +47,7 @@ pub enum ProgramKind {
     Trajectory,
 }
 
-/// Opens an upload into `slot` (into its inactive copy; see [`crate::device`]).
+/// Opens an upload into `slot` (into its inactive copy; see the `device` module, feature `device`).
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
 #[cfg_attr(feature = "defmt", derive(defmt::Format))]
 pub struct UploadHeader {
@@ -65,7 +65,7 @@ pub struct UploadHeader {
     pub frames: u16,
     /// Segments.
     pub segments: u16,
-    /// HMAC-SHA256 tag ([`crate::device::program_tag`]); a keyed device requires it.
+    /// HMAC-SHA256 tag (`device::program_tag`); a keyed device requires it.
     pub tag: Option<[u8; TAG_LEN]>,
 }
 

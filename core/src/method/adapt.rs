@@ -832,7 +832,7 @@ pub const BYTES_PER_SEGMENT_MAP: usize = core::mem::size_of::<SegmentMap>();
 /// Fixed bytes of an [`Adapted`] beyond its slots (program reference, settings,
 /// report, lengths).
 pub const ADAPTATION_OVERHEAD: usize = 64;
-const _: () = assert!(BYTES_PER_FRAME_MAP <= 96 && BYTES_PER_SEGMENT_MAP <= 72);
+const _: () = assert!(BYTES_PER_FRAME_MAP == 92 && BYTES_PER_SEGMENT_MAP == 68);
 const _: () = assert!(
     core::mem::size_of::<Adapted<'static, 2000, 8, 32>>()
         <= 8 * BYTES_PER_FRAME_MAP + 32 * BYTES_PER_SEGMENT_MAP + ADAPTATION_OVERHEAD

@@ -234,7 +234,7 @@ impl<const N: usize, const M: usize, const S: usize> Default for Program<N, M, S
 }
 
 impl<const N: usize, const M: usize, const S: usize> Program<N, M, S> {
-    /// An empty program (no samples); fill it with [`learn`].
+    /// An empty program (no samples); fill it with [`learn`](crate::learn).
     pub const fn new() -> Self {
         Program {
             frames: Vec::new(),

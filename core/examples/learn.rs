@@ -1,0 +1,43 @@
+//! Learns a program from one demonstration and prints what learning found: the
+//! frames with their thresholds and the segments.
+//! `cargo run --release -p teachonce-core --example learn`
+
+mod demo;
+
+use teachonce_core::{learn, Error, LearnConfig, SegmentKind, BYTES_PER_SAMPLE};
+
+fn main() -> Result<(), Error> {
+    let demo = demo::demonstration();
+    let mut program = demo::DemoProgram::new();
+    learn(
+        &demo,
+        &[demo::cup(0.0)],
+        &LearnConfig::default(),
+        &mut program,
+    )?;
+    println!(
+        "{} samples over {:.2} s, peak speed {:.3} m/s; program {} bytes of RAM ({} per sample)",
+        program.samples().len(),
+        program.duration(),
+        program.demo_motion().peak_speed,
+        core::mem::size_of_val(&program),
+        BYTES_PER_SAMPLE
+    );
+    for (i, f) in program.frames().iter().enumerate() {
+        println!(
+            "frame {i} {:<6} at {:.3?}: d_max {:.3} m, d_blend {:.3} m",
+            f.name.as_str(),
+            f.pose.position,
+            f.d_max,
+            f.d_blend
+        );
+    }
+    for (k, seg) in program.segments().iter().enumerate() {
+        let what = match seg.kind {
+            SegmentKind::Object { frame } => format!("with frame {frame}"),
+            SegmentKind::Transfer { from, to } => format!("transfer {from} -> {to}"),
+        };
+        println!("segment {k}: samples {}..={} {what}", seg.first, seg.last);
+    }
+    Ok(())
+}
