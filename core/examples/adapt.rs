@@ -7,10 +7,10 @@ mod demo;
 use teachonce_core::{adapt, learn, AdaptConfig, Error, LearnConfig, Pose, TransferModel};
 
 fn main() -> Result<(), Error> {
-    let demo = demo::demonstration();
+    let samples = demo::demonstration();
     let mut program = demo::DemoProgram::new();
     learn(
-        &demo,
+        &samples,
         &[demo::cup(0.0)],
         &LearnConfig::default(),
         &mut program,
@@ -33,8 +33,8 @@ fn main() -> Result<(), Error> {
             let first = adapted.sample(seg.first as usize)?;
             let last = adapted.sample(seg.last as usize)?;
             let shift = |j: u32, p: &Pose| {
-                let demo = &program.samples()[j as usize].sample.pose;
-                core::array::from_fn::<f32, 3, _>(|i| p.position[i] - demo.position[i])
+                let demonstrated = &program.samples()[j as usize].sample.pose;
+                core::array::from_fn::<f32, 3, _>(|i| p.position[i] - demonstrated.position[i])
             };
             println!(
                 "  segment {k}: first sample moved {:.3?}, last {:.3?}",

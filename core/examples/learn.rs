@@ -7,10 +7,10 @@ mod demo;
 use teachonce_core::{learn, Error, LearnConfig, SegmentKind, BYTES_PER_SAMPLE};
 
 fn main() -> Result<(), Error> {
-    let demo = demo::demonstration();
+    let samples = demo::demonstration();
     let mut program = demo::DemoProgram::new();
     learn(
-        &demo,
+        &samples,
         &[demo::cup(0.0)],
         &LearnConfig::default(),
         &mut program,

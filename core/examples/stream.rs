@@ -14,10 +14,10 @@ use teachonce_core::{adapt, learn, AdaptConfig, Cursor, Error, LearnConfig, Pose
 const PERIOD_US: u64 = 1_000;
 
 fn main() -> Result<(), Error> {
-    let demo = demo::demonstration();
+    let samples = demo::demonstration();
     let mut program = demo::DemoProgram::new();
     learn(
-        &demo,
+        &samples,
         &[demo::cup(0.0)],
         &LearnConfig::default(),
         &mut program,
@@ -33,6 +33,7 @@ fn main() -> Result<(), Error> {
     let end_us = (f64::from(program.duration()) * 1e6) as u64;
     let (mut ticks, mut slowest, mut largest_step) = (0u32, Duration::ZERO, 0.0f32);
     let mut previous: Option<[f32; 3]> = None;
+    let mut next_print_us = 0;
     while clock_us <= end_us {
         let t = clock_us as f32 * 1e-6;
         let began = Instant::now();
@@ -45,7 +46,8 @@ fn main() -> Result<(), Error> {
             largest_step = largest_step.max(step);
         }
         previous = Some(p);
-        if clock_us % 250_000 == 0 {
+        if clock_us >= next_print_us {
+            next_print_us += 250_000;
             println!(
                 "t {t:.3} s: position {p:.3?}, gripper {:.3} m, segment {}",
                 setpoint.gripper, setpoint.segment
