@@ -4,18 +4,11 @@
 
 mod demo;
 
-use teachonce_core::{adapt, learn, AdaptConfig, Error, LearnConfig, Pose, TransferModel};
+use teachonce_core::{adapt, AdaptConfig, Error, Pose, TransferModel};
 
 fn main() -> Result<(), Error> {
-    let samples = demo::demonstration();
-    let mut program = demo::DemoProgram::new();
-    learn(
-        &samples,
-        &[demo::cup(0.0)],
-        &LearnConfig::default(),
-        &mut program,
-    )?;
-
+    let program = demo::learned()?;
+    // The arm starts 10 cm to the side of the demonstrated start.
     let start = Pose {
         position: [0.3, -0.1, 0.4],
         orientation: demo::DOWN,

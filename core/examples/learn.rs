@@ -1,20 +1,14 @@
-//! Learns a program from one demonstration and prints what learning found: the
-//! frames with their thresholds and the segments.
+//! Learns a program from one demonstration (`demo::learned`: one call of `learn`)
+//! and prints what learning found: the frames with their thresholds and the
+//! segments.
 //! `cargo run --release -p teachonce-core --example learn`
 
 mod demo;
 
-use teachonce_core::{learn, Error, LearnConfig, SegmentKind, BYTES_PER_SAMPLE};
+use teachonce_core::{Error, SegmentKind, BYTES_PER_SAMPLE};
 
 fn main() -> Result<(), Error> {
-    let samples = demo::demonstration();
-    let mut program = demo::DemoProgram::new();
-    learn(
-        &samples,
-        &[demo::cup(0.0)],
-        &LearnConfig::default(),
-        &mut program,
-    )?;
+    let program = demo::learned()?;
     println!(
         "{} samples over {:.2} s, peak speed {:.3} m/s; program {} bytes of RAM ({} per sample)",
         program.samples().len(),

@@ -8,20 +8,14 @@ mod demo;
 
 use std::time::{Duration, Instant};
 
-use teachonce_core::{adapt, learn, AdaptConfig, Cursor, Error, LearnConfig, Pose};
+use teachonce_core::{adapt, AdaptConfig, Cursor, Error, Pose};
 
 /// Control period: 1 kHz.
 const PERIOD_US: u64 = 1_000;
 
 fn main() -> Result<(), Error> {
-    let samples = demo::demonstration();
-    let mut program = demo::DemoProgram::new();
-    learn(
-        &samples,
-        &[demo::cup(0.0)],
-        &LearnConfig::default(),
-        &mut program,
-    )?;
+    let program = demo::learned()?;
+    // The arm starts 10 cm to the side of the demonstrated start.
     let start = Pose {
         position: [0.3, -0.1, 0.4],
         orientation: demo::DOWN,

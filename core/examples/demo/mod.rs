@@ -1,8 +1,8 @@
 //! The scene the examples share: a demonstration built in code (1.5 s at 100 Hz, the
 //! tool pointing down goes from above the table to a cup and closes the gripper on
-//! it) and the cup, at a chosen offset along `y`.
+//! it), the cup at a chosen offset along `y`, and the program learned from them.
 
-use teachonce_core::{DemoSample, Pose, Program, SceneObject};
+use teachonce_core::{learn, DemoSample, Error, LearnConfig, Pose, Program, SceneObject};
 
 /// The tool pointing down (a half turn about `x`).
 pub const DOWN: [f32; 4] = [0.0, 1.0, 0.0, 0.0];
@@ -39,4 +39,16 @@ pub fn cup(y: f32) -> SceneObject {
         d_max: None,
         d_blend: None,
     }
+}
+
+/// The program learned from [`demonstration`] with the cup where it was demonstrated.
+pub fn learned() -> Result<DemoProgram, Error> {
+    let mut program = DemoProgram::new();
+    learn(
+        &demonstration(),
+        &[cup(0.0)],
+        &LearnConfig::default(),
+        &mut program,
+    )?;
+    Ok(program)
 }
