@@ -1,22 +1,22 @@
 //! The simulated device in-process on a virtual clock: the host side sends and
-//! receives datagrams, the bench moves them over simulated channels (timing, faults)
-//! to the device, runs its control loop and the arm, and jumps the clock from event to
-//! event. Deterministic for a given seed; used by the tests of `teachonce push`/`run`.
+//! receives datagrams, the bench frames them for the link (COBS or CAN segments), runs
+//! the [`Simulator`] and jumps the clock from event to event. Deterministic for a
+//! given seed; used by the tests of `teachonce push`/`run`.
 
+use std::collections::VecDeque;
 use std::time::Duration;
 
 use embedded_storage::nor_flash::NorFlash;
-use teachonce_core::can::{reply_id, request_id, CanFrame, FrameFormat, Reassembler, Segmenter};
-use teachonce_core::device::{ConfigError, Controller, DeviceConfig};
+use teachonce_core::can::{reply_id, request_id, FrameFormat, Reassembler, Segmenter};
+use teachonce_core::device::{ConfigError, DeviceConfig};
 use teachonce_core::link::Instant;
-use teachonce_core::serial::{encode_frame, Feed, FrameAccumulator, MAX_FRAME};
-use teachonce_core::wire::MAX_DATAGRAM;
+use teachonce_core::serial::{encode_frame, max_frame_len, FrameAccumulator, MAX_FRAME};
+use teachonce_core::wire::{encode_datagram, FromDevice, MAX_DATAGRAM};
 use teachonce_core::{Pose, Setpoint};
 
-use crate::channel::{Channel, Faults, FrameSplitter, Timing};
-use crate::{
-    sim_buffer, SimArm, SimCanDevice, SimSerialDevice, SIM_FRAMES, SIM_SAMPLES, SIM_SEGMENTS,
-};
+use crate::channel::{Faults, Timing};
+use crate::sim::{CanPort, LinkConfig, Port, SerialPort, SimController, Simulator};
+use crate::{sim_buffer, SimArm, SimCanDevice, SimSerialDevice};
 
 /// The link of a bench.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -37,18 +37,14 @@ pub enum BenchLink {
     },
 }
 
+/// The simulator and the host's end of its link.
 enum Side<F: NorFlash> {
     Serial {
-        device: Box<SimSerialDevice<F>>,
-        to_device: Channel<Vec<u8>>,
-        to_host: Channel<Vec<u8>>,
-        splitter: FrameSplitter,
+        sim: Simulator<SerialPort<F>>,
         host_rx: Box<FrameAccumulator<MAX_FRAME>>,
     },
     Can {
-        device: Box<SimCanDevice<F>>,
-        to_device: Channel<CanFrame>,
-        to_host: Channel<CanFrame>,
+        sim: Simulator<CanPort<F>>,
         host_tx: Box<Segmenter>,
         host_rx: Box<Reassembler<MAX_DATAGRAM>>,
     },
@@ -58,12 +54,9 @@ enum Side<F: NorFlash> {
 pub struct Bench<F: NorFlash> {
     side: Side<F>,
     now: Instant,
-    rate: u32,
-    /// The arm.
-    pub arm: SimArm,
     /// Every setpoint commanded, in order.
     pub setpoints: Vec<Setpoint>,
-    inbox: std::collections::VecDeque<Vec<u8>>,
+    inbox: VecDeque<Vec<u8>>,
 }
 
 impl<F: NorFlash> Bench<F> {
@@ -77,14 +70,23 @@ impl<F: NorFlash> Bench<F> {
         seed: u64,
     ) -> Result<Self, ConfigError> {
         let rate = config.control_rate_hz;
+        let arm = SimArm::new(Pose::IDENTITY, 0.0);
+        let link_config = |timing| LinkConfig {
+            timing,
+            to_device,
+            to_host,
+            seed,
+        };
         let side = match link {
             BenchLink::Serial { baud } => {
-                let timing = Timing::Serial { baud };
+                let device = SimSerialDevice::new(flash, sim_buffer(), config)?;
                 Side::Serial {
-                    device: Box::new(SimSerialDevice::new(flash, sim_buffer(), config)?),
-                    to_device: Channel::new(timing, to_device, seed),
-                    to_host: Channel::new(timing, to_host, seed ^ 0x5555),
-                    splitter: FrameSplitter::default(),
+                    sim: Simulator::new(
+                        SerialPort::new(device),
+                        rate,
+                        link_config(Timing::Serial { baud }),
+                        arm,
+                    ),
                     host_rx: Box::new(FrameAccumulator::new()),
                 }
             }
@@ -93,17 +95,14 @@ impl<F: NorFlash> Bench<F> {
                 format,
                 node,
             } => {
-                let timing = Timing::Can { bitrate };
+                let device = SimCanDevice::new(flash, sim_buffer(), config, node, format)?;
                 Side::Can {
-                    device: Box::new(SimCanDevice::new(
-                        flash,
-                        sim_buffer(),
-                        config,
-                        node,
-                        format,
-                    )?),
-                    to_device: Channel::new(timing, to_device, seed),
-                    to_host: Channel::new(timing, to_host, seed ^ 0x5555),
+                    sim: Simulator::new(
+                        CanPort::new(device),
+                        rate,
+                        link_config(Timing::Can { bitrate }),
+                        arm,
+                    ),
                     host_tx: Box::new(Segmenter::new(request_id(node), format)),
                     host_rx: Box::new(Reassembler::new(reply_id(node), Duration::from_millis(100))),
                 }
@@ -112,10 +111,8 @@ impl<F: NorFlash> Bench<F> {
         Ok(Bench {
             side,
             now: Instant::ZERO,
-            rate,
-            arm: SimArm::new(Pose::IDENTITY, 0.0),
             setpoints: Vec::new(),
-            inbox: std::collections::VecDeque::new(),
+            inbox: VecDeque::new(),
         })
     }
 
@@ -125,12 +122,18 @@ impl<F: NorFlash> Bench<F> {
     }
 
     /// The controller (to inspect flash and state).
-    pub fn controller(
-        &mut self,
-    ) -> &mut Controller<F, Vec<u8>, SIM_SAMPLES, SIM_FRAMES, SIM_SEGMENTS> {
+    pub fn controller(&mut self) -> &mut SimController<F> {
         match &mut self.side {
-            Side::Serial { device, .. } => &mut device.controller,
-            Side::Can { device, .. } => &mut device.controller,
+            Side::Serial { sim, .. } => sim.port.controller_mut(),
+            Side::Can { sim, .. } => sim.port.controller_mut(),
+        }
+    }
+
+    /// The arm.
+    pub fn arm(&self) -> &SimArm {
+        match &self.side {
+            Side::Serial { sim, .. } => &sim.arm,
+            Side::Can { sim, .. } => &sim.arm,
         }
     }
 
@@ -138,19 +141,17 @@ impl<F: NorFlash> Bench<F> {
     pub fn send(&mut self, datagram: &[u8]) {
         let now = self.now;
         match &mut self.side {
-            Side::Serial { to_device, .. } => {
-                let mut frame = vec![0u8; datagram.len() + datagram.len() / 254 + 2];
+            Side::Serial { sim, .. } => {
+                let mut frame = vec![0u8; max_frame_len(datagram.len())];
                 if let Ok(n) = encode_frame(datagram, &mut frame) {
                     frame.truncate(n);
-                    to_device.send(now, frame);
+                    sim.send(now, frame);
                 }
             }
-            Side::Can {
-                to_device, host_tx, ..
-            } => {
+            Side::Can { sim, host_tx, .. } => {
                 if host_tx.load(datagram).is_ok() {
-                    while let Some(Ok(f)) = host_tx.next_frame::<CanFrame>() {
-                        to_device.send(now, f);
+                    while let Some(Ok(f)) = host_tx.next_frame() {
+                        sim.send(now, f);
                     }
                 }
             }
@@ -158,21 +159,10 @@ impl<F: NorFlash> Bench<F> {
     }
 
     fn next_event(&self) -> Option<Instant> {
-        let (a, b, c) = match &self.side {
-            Side::Serial {
-                device,
-                to_device,
-                to_host,
-                ..
-            } => (device.poll_at(), to_device.next_at(), to_host.next_at()),
-            Side::Can {
-                device,
-                to_device,
-                to_host,
-                ..
-            } => (device.poll_at(), to_device.next_at(), to_host.next_at()),
-        };
-        [a, b, c].into_iter().flatten().min()
+        match &self.side {
+            Side::Serial { sim, .. } => sim.next_event(),
+            Side::Can { sim, .. } => sim.next_event(),
+        }
     }
 
     /// Runs the simulation until a datagram reaches the host (returned) or `deadline`.
@@ -201,68 +191,25 @@ impl<F: NorFlash> Bench<F> {
         if let Some(d) = self.inbox.pop_front() {
             return Some(d);
         }
-        let dt = 1.0 / self.rate as f32;
+        let setpoints = &mut self.setpoints;
         let inbox = &mut self.inbox;
         match &mut self.side {
-            Side::Serial {
-                device,
-                to_device,
-                to_host,
-                splitter,
-                host_rx,
-            } => {
-                for frame in to_device.arrived(now) {
-                    device.receive(now, &frame);
-                }
-                while device.poll_at().is_some_and(|t| t <= now) {
-                    if let Some(sp) = device.poll(now) {
-                        self.arm.follow(&sp, dt);
-                        self.setpoints.push(sp);
-                    }
-                }
-                let mut out = vec![0u8; device.pending()];
-                let n = device.transmit(&mut out);
-                for frame in splitter.push(&out[..n]) {
-                    to_host.send(now, frame);
-                }
-                for frame in to_host.arrived(now) {
-                    let mut input: &[u8] = &frame;
-                    loop {
-                        match host_rx.feed(input) {
-                            Feed::Consumed => break,
-                            Feed::Dropped { remaining, .. } => input = remaining,
-                            Feed::Datagram {
-                                datagram,
-                                remaining,
-                            } => {
-                                inbox.push_back(datagram.to_vec());
-                                input = remaining;
-                            }
+            Side::Serial { sim, host_rx } => {
+                for frame in sim.step(now, |sp| setpoints.push(sp)) {
+                    // The host takes datagrams; a frame that does not decode (a fault
+                    // of the link) is dropped here as the host would drop it.
+                    host_rx.feed_messages::<FromDevice>(&frame, |message| {
+                        let Ok(message) = message else { return };
+                        let mut datagram = vec![0u8; MAX_DATAGRAM];
+                        if let Ok(n) = encode_datagram(&message, &mut datagram) {
+                            datagram.truncate(n);
+                            inbox.push_back(datagram);
                         }
-                    }
+                    });
                 }
             }
-            Side::Can {
-                device,
-                to_device,
-                to_host,
-                host_rx,
-                ..
-            } => {
-                for frame in to_device.arrived(now) {
-                    device.receive_frame(now, &frame);
-                }
-                while device.poll_at().is_some_and(|t| t <= now) {
-                    if let Some(sp) = device.poll(now) {
-                        self.arm.follow(&sp, dt);
-                        self.setpoints.push(sp);
-                    }
-                }
-                let _ = device.poll(now);
-                while let Some(f) = device.transmit_frame::<CanFrame>() {
-                    to_host.send(now, f);
-                }
-                for frame in to_host.arrived(now) {
+            Side::Can { sim, host_rx, .. } => {
+                for frame in sim.step(now, |sp| setpoints.push(sp)) {
                     if let Some(Ok(d)) = host_rx.push(now, &frame) {
                         inbox.push_back(d.to_vec());
                     }

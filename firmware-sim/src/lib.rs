@@ -10,6 +10,7 @@
 pub mod bench;
 pub mod channel;
 pub mod flash;
+pub mod sim;
 
 use teachonce_core::device::{CanDevice, DeviceConfig, SerialDevice, SlotLayout};
 use teachonce_core::wire::Limits;

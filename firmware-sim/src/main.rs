@@ -13,8 +13,9 @@ use embedded_can::Frame;
 use teachonce_core::can::{decode_record, encode_record, CanFrame, FrameFormat, RECORD_LEN};
 use teachonce_core::link::Instant;
 use teachonce_core::wire::Limits;
-use teachonce_firmware_sim::channel::{Channel, Faults, FrameSplitter, Timing};
+use teachonce_firmware_sim::channel::{Faults, FrameSplitter, Item, Timing};
 use teachonce_firmware_sim::flash::FileFlash;
+use teachonce_firmware_sim::sim::{CanPort, LinkConfig, Port, SerialPort, Simulator};
 use teachonce_firmware_sim::{
     sim_buffer, sim_config, SimArm, SimCanDevice, SimSerialDevice, SIM_FLASH_SIZE,
 };
@@ -71,18 +72,30 @@ struct Args {
     /// Seed of the fault generator.
     #[arg(long, default_value_t = 1)]
     seed: u64,
-    /// Workspace box, `xmin,ymin,zmin,xmax,ymax,zmax` (m).
-    #[arg(long, value_delimiter = ',', num_args = 6)]
-    workspace: Option<Vec<f32>>,
+    /// Workspace box, `xmin,ymin,zmin,xmax,ymax,zmax` (m); negative numbers allowed.
+    #[arg(
+        long,
+        allow_hyphen_values = true,
+        value_parser = parse_numbers::<6>,
+        value_name = "XMIN,YMIN,ZMIN,XMAX,YMAX,ZMAX",
+        default_value_t = Numbers::workspace(&Limits::default())
+    )]
+    workspace: Numbers<6>,
     /// Largest tool speed, m/s.
-    #[arg(long)]
-    max_speed: Option<f32>,
+    #[arg(long, default_value_t = Limits::default().max_speed)]
+    max_speed: f32,
     /// Largest tool acceleration, m/s^2.
-    #[arg(long)]
-    max_acceleration: Option<f32>,
+    #[arg(long, default_value_t = Limits::default().max_acceleration)]
+    max_acceleration: f32,
     /// Gripper range `min,max` (m).
-    #[arg(long, value_delimiter = ',', num_args = 2)]
-    gripper: Option<Vec<f32>>,
+    #[arg(
+        long,
+        allow_hyphen_values = true,
+        value_parser = parse_numbers::<2>,
+        value_name = "MIN,MAX",
+        default_value_t = Numbers([Limits::default().gripper_min, Limits::default().gripper_max])
+    )]
+    gripper: Numbers<2>,
 }
 
 /// A byte-stream link: the pty master, or a TCP connection accepted on demand.
@@ -194,6 +207,15 @@ struct Clock {
 }
 
 impl Clock {
+    fn new(fast: bool) -> Self {
+        Clock {
+            fast,
+            epoch: std::time::Instant::now(),
+            virtual_now: Instant::ZERO,
+            last_wall: std::time::Instant::now(),
+        }
+    }
+
     fn now(&mut self) -> Instant {
         if self.fast {
             self.virtual_now
@@ -230,65 +252,188 @@ impl Clock {
 fn main() {
     env_logger::Builder::from_env(env_logger::Env::default().default_filter_or("info")).init();
     let args = Args::parse();
-    if let Err(e) = run(args) {
+    if let Err(e) = run(&args) {
         eprintln!("teachonce-firmware-sim: error: {e}");
         std::process::exit(1);
     }
 }
 
-fn limits(args: &Args) -> Limits {
-    let mut l = Limits::default();
-    if let Some(w) = &args.workspace {
-        l.workspace_min = [w[0], w[1], w[2]];
-        l.workspace_max = [w[3], w[4], w[5]];
+/// `N` comma-separated numbers, as given to `--workspace` and `--gripper`.
+#[derive(Clone, Copy, Debug, PartialEq)]
+struct Numbers<const N: usize>([f32; N]);
+
+impl Numbers<6> {
+    /// The workspace box of `limits`.
+    fn workspace(limits: &Limits) -> Self {
+        let ([a, b, c], [d, e, f]) = (limits.workspace_min, limits.workspace_max);
+        Numbers([a, b, c, d, e, f])
     }
-    if let Some(v) = args.max_speed {
-        l.max_speed = v;
-    }
-    if let Some(a) = args.max_acceleration {
-        l.max_acceleration = a;
-    }
-    if let Some(g) = &args.gripper {
-        l.gripper_min = g[0];
-        l.gripper_max = g[1];
-    }
-    l
 }
 
-fn run(args: Args) -> Result<(), String> {
+impl<const N: usize> std::fmt::Display for Numbers<N> {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        for (i, v) in self.0.iter().enumerate() {
+            if i > 0 {
+                write!(f, ",")?;
+            }
+            write!(f, "{v}")?;
+        }
+        Ok(())
+    }
+}
+
+fn parse_numbers<const N: usize>(text: &str) -> Result<Numbers<N>, String> {
+    let values = text
+        .split(',')
+        .map(|v| {
+            v.trim()
+                .parse::<f32>()
+                .ok()
+                .filter(|x| x.is_finite())
+                .ok_or_else(|| format!("`{v}` is not a finite number"))
+        })
+        .collect::<Result<Vec<f32>, String>>()?;
+    let count = values.len();
+    values
+        .try_into()
+        .map(Numbers)
+        .map_err(|_| format!("{count} numbers, expected {N} separated by commas"))
+}
+
+fn limits(args: &Args) -> Limits {
+    let [x0, y0, z0, x1, y1, z1] = args.workspace.0;
+    let [g0, g1] = args.gripper.0;
+    Limits {
+        workspace_min: [x0, y0, z0],
+        workspace_max: [x1, y1, z1],
+        max_speed: args.max_speed,
+        max_acceleration: args.max_acceleration,
+        gripper_min: g0,
+        gripper_max: g1,
+    }
+}
+
+/// How the items of a link travel on the byte stream to the host.
+trait StreamItem: Item + Sized {
+    /// Collects items from the bytes read so far.
+    type Parser: Default;
+    /// The complete items in `bytes` (and what an earlier call left unfinished).
+    fn parse(parser: &mut Self::Parser, bytes: &[u8]) -> Vec<Self>;
+    /// The bytes of this item on the stream; `None` if it has none.
+    fn to_stream(&self) -> Option<Vec<u8>>;
+}
+
+impl StreamItem for Vec<u8> {
+    type Parser = FrameSplitter;
+
+    fn parse(parser: &mut FrameSplitter, bytes: &[u8]) -> Vec<Self> {
+        parser.push(bytes)
+    }
+
+    fn to_stream(&self) -> Option<Vec<u8>> {
+        Some(self.clone())
+    }
+}
+
+/// The simulated CAN bus carries fixed-size records of frames over TCP.
+impl StreamItem for CanFrame {
+    type Parser = Vec<u8>;
+
+    fn parse(partial: &mut Vec<u8>, bytes: &[u8]) -> Vec<Self> {
+        partial.extend_from_slice(bytes);
+        let whole = partial.len() - partial.len() % RECORD_LEN;
+        let frames = partial[..whole]
+            .chunks_exact(RECORD_LEN)
+            .filter_map(|r| r.try_into().ok().and_then(|r| decode_record(&r)))
+            .collect();
+        partial.drain(..whole);
+        frames
+    }
+
+    fn to_stream(&self) -> Option<Vec<u8>> {
+        (self.dlc() <= 64).then(|| encode_record(self).to_vec())
+    }
+}
+
+/// Runs `sim` on `link` for ever: bytes from the host go onto the simulated link,
+/// what reaches the host is written back; state changes are logged.
+fn serve<P: Port>(mut sim: Simulator<P>, mut link: ByteLink, fast: bool) -> Result<(), String>
+where
+    P::Item: StreamItem,
+{
+    let mut clock = Clock::new(fast);
+    let mut parser = <P::Item as StreamItem>::Parser::default();
+    let mut last_state = sim.port.controller().status().state;
+    let mut buf = vec![0u8; 8192];
+    loop {
+        let wait = clock.wait(sim.next_event());
+        let n = link.read(&mut buf, wait).map_err(|e| e.to_string())?;
+        let now = clock.now();
+        for item in P::Item::parse(&mut parser, &buf[..n]) {
+            sim.send(now, item);
+        }
+        clock.advance(sim.next_event().filter(|_| n == 0));
+        let now = clock.now();
+        for item in sim.step(now, |_| {}) {
+            if let Some(bytes) = item.to_stream() {
+                link.write(&bytes);
+            }
+        }
+        let status = sim.port.controller().status();
+        if status.state != last_state {
+            log::info!(
+                "state {:?} -> {:?} at t = {:.3} s, tick {}{}",
+                last_state,
+                status.state,
+                status.t,
+                status.tick,
+                status.reason.map_or(String::new(), |r| format!(": {r}"))
+            );
+            last_state = status.state;
+        }
+    }
+}
+
+/// Binds `addr` for `option` and prints where to connect.
+fn listen(option: &str, addr: &str) -> Result<TcpListener, String> {
+    let listener = TcpListener::bind(addr).map_err(|e| format!("{option} {addr}: {e}"))?;
+    println!("{}", listener.local_addr().map_err(|e| e.to_string())?);
+    Ok(listener)
+}
+
+fn run(args: &Args) -> Result<(), String> {
     let key = match &args.key {
         Some(p) => Some(std::fs::read(p).map_err(|e| format!("{}: {e}", p.display()))?),
         None => None,
     };
     let flash = FileFlash::open(&args.flash, SIM_FLASH_SIZE).map_err(|e| e.to_string())?;
-    let config = sim_config(limits(&args), key.as_deref(), args.rate);
+    let config = sim_config(limits(args), key.as_deref(), args.rate);
     let faults = Faults {
         drop: args.drop,
         corrupt: args.corrupt,
         duplicate: args.duplicate,
         delay_max: Duration::from_millis(args.delay_ms),
     };
-    let mut clock = Clock {
-        fast: args.fast,
-        epoch: std::time::Instant::now(),
-        virtual_now: Instant::ZERO,
-        last_wall: std::time::Instant::now(),
+    let link_config = |timing| LinkConfig {
+        timing,
+        to_device: faults,
+        to_host: faults,
+        seed: args.seed,
     };
-    let dt = 1.0 / args.rate.max(1) as f32;
-    let mut arm = SimArm::new(teachonce_core::Pose::IDENTITY, 0.005);
+    let arm = SimArm::new(teachonce_core::Pose::IDENTITY, 0.005);
     if let Some(addr) = &args.can {
-        let listener = TcpListener::bind(addr).map_err(|e| format!("--can {addr}: {e}"))?;
-        println!("{}", listener.local_addr().map_err(|e| e.to_string())?);
+        let link = ByteLink::Tcp {
+            listener: listen("--can", addr)?,
+            client: None,
+        };
         let _ = io::stdout().flush();
         let format = if args.fd {
             FrameFormat::Fd
         } else {
             FrameFormat::Classic
         };
-        let mut device = Box::new(
-            SimCanDevice::new(flash, sim_buffer(), config, args.node, format)
-                .map_err(|e| format!("{e:?}"))?,
-        );
+        let device = SimCanDevice::new(flash, sim_buffer(), config, args.node, format)
+            .map_err(|e| format!("{e:?}"))?;
         log::info!(
             "CAN node {} on the simulated bus {addr}, {} bit/s",
             args.node,
@@ -297,74 +442,24 @@ fn run(args: Args) -> Result<(), String> {
         let timing = Timing::Can {
             bitrate: args.bitrate,
         };
-        let mut to_device: Channel<CanFrame> = Channel::new(timing, faults, args.seed);
-        let mut to_host: Channel<CanFrame> = Channel::new(timing, faults, args.seed ^ 0x5555);
-        let mut link = ByteLink::Tcp {
-            listener,
-            client: None,
-        };
-        let mut partial: Vec<u8> = Vec::new();
-        loop {
-            let next = [device.poll_at(), to_device.next_at(), to_host.next_at()]
-                .into_iter()
-                .flatten()
-                .min();
-            let wait = clock.wait(next);
-            let mut buf = [0u8; 8192];
-            let n = link.read(&mut buf, wait).map_err(|e| e.to_string())?;
-            let now = clock.now();
-            partial.extend_from_slice(&buf[..n]);
-            while partial.len() >= RECORD_LEN {
-                let record: [u8; RECORD_LEN] =
-                    partial[..RECORD_LEN].try_into().unwrap_or([0; RECORD_LEN]);
-                partial.drain(..RECORD_LEN);
-                if let Some(f) = decode_record(&record) {
-                    to_device.send(now, f);
-                }
-            }
-            let next = [device.poll_at(), to_device.next_at(), to_host.next_at()]
-                .into_iter()
-                .flatten()
-                .min();
-            clock.advance(next.filter(|_| n == 0));
-            let now = clock.now();
-            for f in to_device.arrived(now) {
-                device.receive_frame(now, &f);
-            }
-            while device.poll_at().is_some_and(|t| t <= now) {
-                if let Some(sp) = device.poll(now) {
-                    arm.follow(&sp, dt);
-                }
-            }
-            let _ = device.poll(now);
-            while let Some(f) = device.transmit_frame::<CanFrame>() {
-                to_host.send(now, f);
-            }
-            for f in to_host.arrived(now) {
-                if f.dlc() <= 64 {
-                    link.write(&encode_record(&f));
-                }
-            }
-        }
+        let sim = Simulator::new(CanPort::new(device), args.rate, link_config(timing), arm);
+        return serve(sim, link, args.fast);
     }
-    let mut link = if args.pty {
+    let link = if args.pty {
         let (link, path) =
             open_pty().map_err(|e| format!("cannot create a pseudo-terminal: {e}"))?;
         println!("{}", path.display());
         link
     } else if let Some(addr) = &args.tcp {
-        let listener = TcpListener::bind(addr).map_err(|e| format!("--tcp {addr}: {e}"))?;
-        println!("{}", listener.local_addr().map_err(|e| e.to_string())?);
         ByteLink::Tcp {
-            listener,
+            listener: listen("--tcp", addr)?,
             client: None,
         }
     } else {
         return Err("no link; fix: pass --pty, --tcp ADDR or --can ADDR".into());
     };
     let _ = io::stdout().flush();
-    let mut device =
-        Box::new(SimSerialDevice::new(flash, sim_buffer(), config).map_err(|e| format!("{e:?}"))?);
+    let device = SimSerialDevice::new(flash, sim_buffer(), config).map_err(|e| format!("{e:?}"))?;
     log::info!(
         "serial device at {} baud, control rate {} Hz, {} clock{}",
         args.baud,
@@ -381,56 +476,6 @@ fn run(args: Args) -> Result<(), String> {
     } else {
         Timing::None
     };
-    let mut to_device: Channel<Vec<u8>> = Channel::new(timing, faults, args.seed);
-    let mut to_host: Channel<Vec<u8>> = Channel::new(timing, faults, args.seed ^ 0x5555);
-    let mut from_host = FrameSplitter::default();
-    let mut from_device = FrameSplitter::default();
-    let mut last_state = device.controller.status().state;
-    loop {
-        let next = [device.poll_at(), to_device.next_at(), to_host.next_at()]
-            .into_iter()
-            .flatten()
-            .min();
-        let wait = clock.wait(next);
-        let mut buf = [0u8; 8192];
-        let n = link.read(&mut buf, wait).map_err(|e| e.to_string())?;
-        let now = clock.now();
-        for frame in from_host.push(&buf[..n]) {
-            to_device.send(now, frame);
-        }
-        let next = [device.poll_at(), to_device.next_at(), to_host.next_at()]
-            .into_iter()
-            .flatten()
-            .min();
-        clock.advance(next.filter(|_| n == 0));
-        let now = clock.now();
-        for frame in to_device.arrived(now) {
-            device.receive(now, &frame);
-        }
-        while device.poll_at().is_some_and(|t| t <= now) {
-            if let Some(sp) = device.poll(now) {
-                arm.follow(&sp, dt);
-            }
-        }
-        let mut out = vec![0u8; device.pending()];
-        let m = device.transmit(&mut out);
-        for frame in from_device.push(&out[..m]) {
-            to_host.send(now, frame);
-        }
-        for frame in to_host.arrived(now) {
-            link.write(&frame);
-        }
-        let status = device.controller.status();
-        if status.state != last_state {
-            log::info!(
-                "state {:?} -> {:?} at t = {:.3} s, tick {}{}",
-                last_state,
-                status.state,
-                status.t,
-                status.tick,
-                status.reason.map_or(String::new(), |r| format!(": {r}"))
-            );
-            last_state = status.state;
-        }
-    }
+    let sim = Simulator::new(SerialPort::new(device), args.rate, link_config(timing), arm);
+    serve(sim, link, args.fast)
 }
