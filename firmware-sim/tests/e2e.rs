@@ -282,3 +282,87 @@ fn keyed_sim_over_tcp_refuses_unsigned_uploads() {
         "{err}"
     );
 }
+
+/// `--workspace` and `--gripper` take comma lists with negative numbers; the limits
+/// reach the device: the demo runs inside them and is refused before motion when the
+/// gripper range is narrower than its opening.
+#[test]
+fn limit_options_take_comma_lists_with_negative_numbers() {
+    let dir = tempfile::tempdir().unwrap();
+    let (program, scene) = demo(dir.path());
+    let run_with = |gripper: &str| {
+        let flash = dir.path().join(format!("flash-{gripper}.img"));
+        let sim = Sim::start(&[
+            "--tcp",
+            "127.0.0.1:0",
+            "--fast",
+            "--flash",
+            flash.to_str().unwrap(),
+            "--workspace",
+            "-1,-1,0,1,1,1.5",
+            "--gripper",
+            gripper,
+        ]);
+        ok(&["push", &program, "--tcp", &sim.first_line]);
+        let out = dir.path().join("run.csv");
+        cli(&[
+            "run",
+            "--tcp",
+            &sim.first_line,
+            "--scene",
+            &scene,
+            "-o",
+            out.to_str().unwrap(),
+        ])
+    };
+    let inside = run_with("0,0.1");
+    assert!(
+        inside.status.success(),
+        "{}",
+        String::from_utf8_lossy(&inside.stderr)
+    );
+    let narrow = run_with("0,0.01");
+    let err = String::from_utf8_lossy(&narrow.stderr);
+    assert!(
+        !narrow.status.success()
+            && err.contains("refused before motion")
+            && err.contains("gripper opening")
+            && err.contains("outside [0, 0.01]"),
+        "{err}"
+    );
+}
+
+/// `--help` states the default limits, which are the core's `Limits::default()`;
+/// a list of the wrong length or a non-number is refused naming the option.
+#[test]
+fn limit_options_state_their_defaults_and_refuse_bad_lists() {
+    let sim = env!("CARGO_BIN_EXE_teachonce-firmware-sim");
+    let help = Command::new(sim).arg("--help").output().unwrap();
+    let help = String::from_utf8_lossy(&help.stdout);
+    let l = teachonce_core::wire::Limits::default();
+    let [x0, y0, z0] = l.workspace_min;
+    let [x1, y1, z1] = l.workspace_max;
+    for default in [
+        format!("[default: {x0},{y0},{z0},{x1},{y1},{z1}]"),
+        format!("[default: {}]", l.max_speed),
+        format!("[default: {}]", l.max_acceleration),
+        format!("[default: {},{}]", l.gripper_min, l.gripper_max),
+    ] {
+        assert!(help.contains(&default), "{default} missing from:\n{help}");
+    }
+    for (option, value, says) in [
+        ("--workspace", "-1,-1,0,1,1", "5 numbers, expected 6"),
+        ("--gripper", "0,x", "`x` is not a finite number"),
+        ("--gripper", "0,inf", "`inf` is not a finite number"),
+    ] {
+        let out = Command::new(sim)
+            .args(["--pty", option, value])
+            .output()
+            .unwrap();
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(
+            !out.status.success() && err.contains(option) && err.contains(says),
+            "{option} {value}: {err}"
+        );
+    }
+}
