@@ -2,10 +2,11 @@
 //! firmware runs it, on a host: a NOR flash image in a file (or in memory, with power
 //! cuts for tests), a simulated link with bit-rate timing and seeded fault injection,
 //! and a simulated arm that follows the setpoints. The binary puts it on a
-//! pseudo-terminal, a TCP socket or a simulated CAN bus; [`bench`] runs it in-process
-//! on a virtual clock for tests.
+//! pseudo-terminal, a TCP socket or a simulated CAN bus; [`bench`](mod@bench) runs it
+//! in-process on a virtual clock for tests. Both run the one event loop of [`sim`].
 
 #![deny(unsafe_code)]
+#![warn(missing_docs)]
 
 pub mod bench;
 pub mod channel;
