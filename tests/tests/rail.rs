@@ -262,13 +262,14 @@ fn rail_cross_validation_matches_the_measured_accuracy() {
     let results: serde_json::Value = serde_json::from_str(&stdout).expect("eval --json is JSON");
     let results = results.as_array().expect("array of results");
     assert_eq!(results.len(), 4, "{stdout}");
-    // Mean MSD bounds (metres): measured REACHING 0.067 / 0.066 and PUSHING
-    // 0.076 / 0.095 for two-frame / stretch.
-    let bound = |task: &str, model: &str| match (task, model) {
-        ("REACHING", "two-frame") => 0.08,
-        ("PUSHING", "two-frame") => 0.10,
-        ("REACHING", "stretch") => 0.08,
-        ("PUSHING", "stretch") => 0.11,
+    // Upper bounds of the mean MSD (metres) and lower bounds of the mean R^2, a few
+    // per cent from what this method measures: a regression fails. The measured
+    // values are printed.
+    let bounds = |task: &str, model: &str| match (task, model) {
+        ("REACHING", "two-frame") => (0.064, 0.95),
+        ("PUSHING", "two-frame") => (0.070, 0.93),
+        ("REACHING", "stretch") => (0.070, 0.93),
+        ("PUSHING", "stretch") => (0.100, 0.83),
         other => panic!("unexpected result {other:?}"),
     };
     for task in TASKS {
@@ -280,14 +281,20 @@ fn rail_cross_validation_matches_the_measured_accuracy() {
             assert_eq!(r["pairs"], 3540, "{r}");
             assert_eq!(r["failed"], 0, "{r}");
             assert_eq!(r["self_mappings_exact"], true, "{r}");
+            let (max_msd, min_r2) = bounds(task, model);
             let msd = r["mean_msd"].as_f64().expect("mean_msd");
-            assert!(
-                msd.is_finite() && msd > 0.0 && msd < bound(task, model),
-                "{task} {model}: mean MSD {msd} m is not below {} m",
-                bound(task, model)
-            );
             let r2 = r["mean_r2"].as_f64().expect("mean_r2");
-            assert!(r2 > 0.8 && r2 <= 1.0, "{task} {model}: mean R2 {r2}");
+            println!(
+                "{task} {model}: mean MSD {msd:.4} m (bound {max_msd}), mean R2 {r2:.4} (bound {min_r2})"
+            );
+            assert!(
+                msd.is_finite() && msd > 0.0 && msd <= max_msd,
+                "{task} {model}: mean MSD {msd} m is above {max_msd} m"
+            );
+            assert!(
+                r2 >= min_r2 && r2 <= 1.0,
+                "{task} {model}: mean R2 {r2} is below {min_r2}"
+            );
         }
     }
 }
