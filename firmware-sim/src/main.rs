@@ -11,6 +11,7 @@ use std::time::Duration;
 use clap::Parser;
 use embedded_can::Frame;
 use teachonce_core::can::{decode_record, encode_record, CanFrame, FrameFormat, RECORD_LEN};
+use teachonce_core::device::DeviceConfig;
 use teachonce_core::link::Instant;
 use teachonce_core::wire::Limits;
 use teachonce_firmware_sim::channel::{Faults, FrameSplitter, Item, Timing};
@@ -395,70 +396,104 @@ where
 }
 
 /// Binds `addr` for `option` and prints where to connect.
-fn listen(option: &str, addr: &str) -> Result<TcpListener, String> {
+fn listen(option: &str, addr: &str) -> Result<ByteLink, String> {
     let listener = TcpListener::bind(addr).map_err(|e| format!("{option} {addr}: {e}"))?;
     println!("{}", listener.local_addr().map_err(|e| e.to_string())?);
-    Ok(listener)
+    let _ = io::stdout().flush();
+    Ok(ByteLink::Tcp {
+        listener,
+        client: None,
+    })
 }
 
-fn run(args: &Args) -> Result<(), String> {
+/// The device on `flash` with the limits, key and rate of `args`.
+fn device_config(args: &Args) -> Result<(FileFlash, DeviceConfig), String> {
     let key = match &args.key {
         Some(p) => Some(std::fs::read(p).map_err(|e| format!("{}: {e}", p.display()))?),
         None => None,
     };
     let flash = FileFlash::open(&args.flash, SIM_FLASH_SIZE).map_err(|e| e.to_string())?;
-    let config = sim_config(limits(args), key.as_deref(), args.rate);
+    Ok((flash, sim_config(limits(args), key.as_deref(), args.rate)))
+}
+
+/// The simulated link of `args` with `timing`: the same faults both ways.
+fn link_config(args: &Args, timing: Timing) -> LinkConfig {
     let faults = Faults {
         drop: args.drop,
         corrupt: args.corrupt,
         duplicate: args.duplicate,
         delay_max: Duration::from_millis(args.delay_ms),
     };
-    let link_config = |timing| LinkConfig {
+    LinkConfig {
         timing,
         to_device: faults,
         to_host: faults,
         seed: args.seed,
-    };
-    let arm = SimArm::new(teachonce_core::Pose::IDENTITY, 0.005);
-    if let Some(addr) = &args.can {
-        let link = ByteLink::Tcp {
-            listener: listen("--can", addr)?,
-            client: None,
-        };
-        let _ = io::stdout().flush();
-        let format = if args.fd {
-            FrameFormat::Fd
-        } else {
-            FrameFormat::Classic
-        };
-        let device = SimCanDevice::new(flash, sim_buffer(), config, args.node, format)
-            .map_err(|e| format!("{e:?}"))?;
-        log::info!(
-            "CAN node {} on the simulated bus {addr}, {} bit/s",
-            args.node,
-            args.bitrate
-        );
-        let timing = Timing::Can {
-            bitrate: args.bitrate,
-        };
-        let sim = Simulator::new(CanPort::new(device), args.rate, link_config(timing), arm);
-        return serve(sim, link, args.fast);
     }
-    let link = if args.pty {
-        let (link, path) =
-            open_pty().map_err(|e| format!("cannot create a pseudo-terminal: {e}"))?;
-        println!("{}", path.display());
-        link
-    } else if let Some(addr) = &args.tcp {
-        ByteLink::Tcp {
-            listener: listen("--tcp", addr)?,
-            client: None,
-        }
-    } else {
+}
+
+/// The arm of the simulated device: at the origin, a 5 ms lag.
+fn arm() -> SimArm {
+    SimArm::new(teachonce_core::Pose::IDENTITY, 0.005)
+}
+
+fn run(args: &Args) -> Result<(), String> {
+    if args.can.is_none() && args.tcp.is_none() && !args.pty {
         return Err("no link; fix: pass --pty, --tcp ADDR or --can ADDR".into());
+    }
+    // Flash and key first: a bad one fails before the link is announced.
+    let (flash, config) = device_config(args)?;
+    if let Some(bus) = &args.can {
+        return run_can(args, bus, flash, config);
+    }
+    let link = match &args.tcp {
+        Some(addr) => listen("--tcp", addr)?,
+        None => {
+            let (link, path) =
+                open_pty().map_err(|e| format!("cannot create a pseudo-terminal: {e}"))?;
+            println!("{}", path.display());
+            let _ = io::stdout().flush();
+            link
+        }
     };
-    let _ = io::stdout().flush();
+    run_serial(args, link, flash, config)
+}
+
+/// The device as a node on the simulated CAN bus at `bus`.
+fn run_can(args: &Args, bus: &str, flash: FileFlash, config: DeviceConfig) -> Result<(), String> {
+    let link = listen("--can", bus)?;
+    let format = if args.fd {
+        FrameFormat::Fd
+    } else {
+        FrameFormat::Classic
+    };
+    let device = SimCanDevice::new(flash, sim_buffer(), config, args.node, format)
+        .map_err(|e| format!("{e:?}"))?;
+    log::info!(
+        "CAN node {} on the simulated bus {bus}, {} bit/s",
+        args.node,
+        args.bitrate
+    );
+    let timing = Timing::Can {
+        bitrate: args.bitrate,
+    };
+    let sim = Simulator::new(
+        CanPort::new(device),
+        args.rate,
+        link_config(args, timing),
+        arm(),
+    );
+    serve(sim, link, args.fast)
+}
+
+/// The device on a byte stream (pseudo-terminal or TCP).
+fn run_serial(
+    args: &Args,
+    link: ByteLink,
+    flash: FileFlash,
+    config: DeviceConfig,
+) -> Result<(), String> {
+    let keyed = config.key.is_some();
     let device = SimSerialDevice::new(flash, sim_buffer(), config).map_err(|e| format!("{e:?}"))?;
     log::info!(
         "serial device at {} baud, control rate {} Hz, {} clock{}",
@@ -469,13 +504,18 @@ fn run(args: &Args) -> Result<(), String> {
         } else {
             "real-time"
         },
-        if key.is_some() { ", keyed" } else { "" }
+        if keyed { ", keyed" } else { "" }
     );
     let timing = if args.baud > 0 {
         Timing::Serial { baud: args.baud }
     } else {
         Timing::None
     };
-    let sim = Simulator::new(SerialPort::new(device), args.rate, link_config(timing), arm);
+    let sim = Simulator::new(
+        SerialPort::new(device),
+        args.rate,
+        link_config(args, timing),
+        arm(),
+    );
     serve(sim, link, args.fast)
 }

@@ -23,12 +23,12 @@ pub type SimController<F> = Controller<F, Vec<u8>, SIM_SAMPLES, SIM_FRAMES, SIM_
 pub trait Port {
     /// What travels on the wire: a serial frame's bytes or a CAN frame.
     type Item: Item;
+    /// The flash of the controller.
+    type Flash: NorFlash;
     /// The controller.
     fn controller(&self) -> &SimController<Self::Flash>;
     /// The controller, mutably.
     fn controller_mut(&mut self) -> &mut SimController<Self::Flash>;
-    /// The flash of the controller.
-    type Flash: NorFlash;
     /// Takes one item from the wire.
     fn receive(&mut self, now: Instant, item: &Self::Item);
     /// When [`Port::poll`] is due next.
