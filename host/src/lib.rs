@@ -1,17 +1,22 @@
-//! Host-side (std) file formats of teachonce: demonstration CSV, scene JSON,
-//! the program file container, SVG plots, and atomic file writes.
+//! The `teachonce` command-line tool as a library: the host (std) side of
+//! teachonce around the `no_std` core.
+//!
+//! Layers, from the outside in: [`cmd`] (one module per subcommand) uses
+//! [`pipeline`] (files to the core and back), which uses [`format`] (the files),
+//! [`convert`] (f64 file types to the core's f32 types) and [`explain`] (core
+//! errors as one-line messages). [`client`] talks to a device over a link;
+//! [`generate`] makes the generated demonstrations; [`svg`] and [`metrics`]
+//! serve `plot` and `eval`.
+#![deny(unsafe_code)]
 
 pub mod atomic;
-pub mod bridge;
-pub mod commands;
-pub mod container;
-pub mod demo_csv;
-pub mod device;
-pub mod eval;
+pub mod client;
+pub mod cmd;
+pub mod convert;
+pub mod error;
+pub mod explain;
+pub mod format;
+pub mod generate;
 pub mod metrics;
-pub mod plot;
-pub mod quickstart;
-pub mod scene;
-pub mod series;
+pub mod pipeline;
 pub mod svg;
-pub mod synth;

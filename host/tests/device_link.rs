@@ -6,10 +6,13 @@ use std::path::Path;
 use std::time::Duration;
 
 use embedded_storage::nor_flash::NorFlash;
-use teachonce::bridge::{pose_f32, HostProgram};
-use teachonce::commands::{adapt_to, learn_parsed, setpoints, LearnOptions, NewScene};
-use teachonce::device::{execute, upload, DeviceError, Session, Transport, UploadPlan};
-use teachonce::synth::PickPlace;
+use teachonce::client::{execute, upload, DeviceError, Session, Transport, UploadPlan};
+use teachonce::convert::pose_f32;
+use teachonce::format::program_file::HostProgram;
+use teachonce::generate::pick_place::PickPlace;
+use teachonce::pipeline::{
+    adapt_to, learn_parsed, setpoints, AdaptOptions, LearnOptions, NewScene,
+};
 use teachonce_core::can::FrameFormat;
 use teachonce_core::checksum::crc32;
 use teachonce_core::device::program_tag;
@@ -63,7 +66,7 @@ fn program_at(rate_hz: f64) -> (Box<HostProgram>, Vec<u8>) {
         &LearnOptions::default(),
     )
     .unwrap();
-    let payload = teachonce::container::decode(&learned.bytes)
+    let payload = teachonce::format::program_file::decode(&learned.bytes)
         .unwrap()
         .to_vec();
     (learned.program, payload)
@@ -100,7 +103,7 @@ fn new_scene(program: &HostProgram, which: usize) -> (NewScene, SceneUpdate) {
         .nth(which)
         .unwrap();
     let path = Path::new("scene.json").to_path_buf();
-    let objects = teachonce::bridge::scene_objects(&path, &file).unwrap();
+    let objects = teachonce::convert::scene_objects(&path, &file).unwrap();
     let start = file
         .start
         .as_ref()
@@ -651,7 +654,7 @@ fn one_crc_on_host_and_device() {
 
 fn crc32fast_hash(bytes: &[u8]) -> u32 {
     // The container's CRC, through its public encoding: the last four bytes.
-    let c = teachonce::container::encode(bytes);
+    let c = teachonce::format::program_file::encode(bytes);
     let body = &c[..c.len() - 4];
     let stored = u32::from_le_bytes(c[c.len() - 4..].try_into().unwrap());
     assert_eq!(crc32(body), stored);
@@ -675,25 +678,29 @@ fn trajectory_upload_plays_back_inner() {
     let g = PickPlace::default();
     let demo = dir.path().join("demo.csv");
     let scene = dir.path().join("scene.json");
-    std::fs::write(&demo, teachonce::synth::format_demo_csv(&g.demonstration())).unwrap();
-    std::fs::write(&scene, teachonce::scene::format_scene(&g.scene())).unwrap();
+    std::fs::write(
+        &demo,
+        teachonce::format::demo_csv::format_demo(&g.demonstration()),
+    )
+    .unwrap();
+    std::fs::write(&scene, teachonce::format::scene::format_scene(&g.scene())).unwrap();
     let program = dir.path().join("p.teach");
-    teachonce::commands::learn_command(&demo, &scene, &program, &LearnOptions::default()).unwrap();
+    teachonce::cmd::learn::learn(&demo, &scene, &program, &LearnOptions::default()).unwrap();
     let (name, new) = g.new_scenes().into_iter().next().unwrap();
     let new_path = dir.path().join(format!("{name}.json"));
-    std::fs::write(&new_path, teachonce::scene::format_scene(&new)).unwrap();
+    std::fs::write(&new_path, teachonce::format::scene::format_scene(&new)).unwrap();
     let csv = dir.path().join("adapted.csv");
-    teachonce::commands::adapt_command(
+    teachonce::cmd::adapt::adapt(
         &program,
         &new_path,
         &csv,
-        &teachonce::commands::AdaptOptions {
+        &AdaptOptions {
             config: AdaptConfig::default(),
             rate: None,
         },
     )
     .unwrap();
-    let (traj, bytes) = teachonce::device::trajectory_program(&csv).unwrap();
+    let (traj, bytes) = teachonce::client::trajectory_program(&csv).unwrap();
     let plan = UploadPlan::new(&traj, bytes, ProgramKind::Trajectory, None).unwrap();
     let mut s = session(
         MemFlash::new(SIM_FLASH_SIZE),

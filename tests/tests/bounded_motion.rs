@@ -5,9 +5,9 @@
 
 use std::path::Path;
 
-use teachonce::bridge::{pose_f32, scene_objects};
-use teachonce::commands::{learn_parsed, motion_of, LearnOptions};
-use teachonce::synth::PickPlace;
+use teachonce::convert::{pose_f32, scene_objects};
+use teachonce::generate::pick_place::PickPlace;
+use teachonce::pipeline::{learn_parsed, motion_of, LearnOptions};
 use teachonce_core::{adapt, AdaptConfig, MotionStats};
 
 fn yaw_wxyz(q: [f64; 4]) -> f64 {

@@ -13,9 +13,10 @@ use std::fs;
 use std::path::{Path, PathBuf};
 use std::process::{Command, ExitStatus};
 
-use teachonce::bridge::MAX_SAMPLES;
-use teachonce::scene::{format_scene, SceneFile};
-use teachonce::synth::{format_demo_csv, PickPlace};
+use teachonce::format::demo_csv::format_demo;
+use teachonce::format::program_file::MAX_SAMPLES;
+use teachonce::format::scene::{format_scene, SceneFile};
+use teachonce::generate::pick_place::PickPlace;
 use teachonce_tests::binary::teachonce_bin;
 
 // ---------------------------------------------------------------------------
@@ -550,7 +551,7 @@ fn eval_on_generated_task_reports_exact_self_mappings() {
         };
         fs::write(
             task.join(format!("s{k}.csv")),
-            format_demo_csv(&g.demonstration()),
+            format_demo(&g.demonstration()),
         )
         .expect("write demo");
         fs::write(
@@ -1122,7 +1123,7 @@ fn small_program(fx: &Fixture) -> (PathBuf, Vec<u8>) {
     };
     let demo = dir.join("small.csv");
     let scene = dir.join("small.scene.json");
-    fs::write(&demo, format_demo_csv(&g.demonstration())).expect("write");
+    fs::write(&demo, format_demo(&g.demonstration())).expect("write");
     fs::write(&scene, format_scene(&g.scene())).expect("write");
     let program = dir.join("small.teach");
     teachonce(args!["learn", &demo, "--scene", &scene, "-o", &program]).assert_ok("learn small");

@@ -11,7 +11,7 @@ use std::fs;
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
-use teachonce::commands::{adapt_to, learn_files, read_new_scene, setpoints, LearnOptions};
+use teachonce::pipeline::{adapt_to, learn_files, read_new_scene, setpoints, LearnOptions};
 use teachonce_core::AdaptConfig;
 use teachonce_tests::binary::{teachonce_bin, teachonce_release_bin};
 

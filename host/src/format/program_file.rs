@@ -19,7 +19,10 @@
 use std::io;
 use std::path::Path;
 
+use teachonce_core::Program;
+
 use crate::atomic::write_atomic;
+use crate::error::{CliError, CliResult};
 
 /// First 8 bytes of every program file.
 pub const MAGIC: [u8; 8] = *b"TEACHONC";
@@ -150,6 +153,56 @@ pub fn read_program_bytes(path: &Path) -> Result<Vec<u8>, ProgramFileError> {
 /// Writes `payload` as a program file, atomically.
 pub fn write_program_bytes(path: &Path, payload: &[u8]) -> io::Result<()> {
     write_atomic(path, &encode(payload))
+}
+
+/// Samples a host program holds (at 100 Hz: 163 s of demonstration).
+pub const MAX_SAMPLES: usize = 16_384;
+/// Frames a host program holds (the start and 15 objects).
+pub const MAX_FRAMES: usize = 16;
+/// Segments a host program holds.
+pub const MAX_SEGMENTS: usize = 128;
+/// The program type of the host tool.
+pub type HostProgram = Program<MAX_SAMPLES, MAX_FRAMES, MAX_SEGMENTS>;
+
+/// A boxed empty host program (about 0.8 MB: kept off the stack).
+pub fn empty_program() -> Box<HostProgram> {
+    Box::new(HostProgram::new())
+}
+
+/// Serialises a program into the file container.
+pub fn program_bytes(program: &HostProgram) -> CliResult<Vec<u8>> {
+    let payload = postcard::to_stdvec(program)
+        .map_err(|e| CliError(format!("cannot encode the program: {e}")))?;
+    Ok(encode(&payload))
+}
+
+/// Reads, checks (container, postcard, invariants) and returns a program file.
+pub fn load_program(path: &Path) -> CliResult<Box<HostProgram>> {
+    let payload = read_program_bytes(path).map_err(CliError::from_display)?;
+    let mut program = empty_program();
+    match program.decode_in_place(&payload) {
+        Ok(used) if used == payload.len() => {}
+        Ok(used) => {
+            return Err(CliError(format!(
+                "{}: {} bytes after the program; fix: re-run `teachonce learn` with this version of teachonce",
+                path.display(),
+                payload.len() - used
+            )))
+        }
+        Err(e) => {
+            return Err(CliError(format!(
+                "{}: the program does not decode ({e}); fix: re-run `teachonce learn` with this version of teachonce",
+                path.display()
+            )))
+        }
+    }
+    program.validate().map_err(|e| {
+        CliError(format!(
+            "{}: the program is inconsistent ({e}); fix: re-run `teachonce learn`",
+            path.display()
+        ))
+    })?;
+    Ok(program)
 }
 
 #[cfg(test)]

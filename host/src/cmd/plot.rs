@@ -10,9 +10,36 @@ use teachonce_core::{
     NO_FRAME,
 };
 
-use crate::bridge::{load_program, CliError, CliResult, HostProgram};
-use crate::commands::{adapt_to, read_new_scene, setpoints};
+use super::Model;
+use crate::error::{write_error, CliError, CliResult};
+use crate::format::program_file::{load_program, HostProgram};
+use crate::pipeline::{adapt_to, read_new_scene, setpoints};
 use crate::svg::{FrameGlyph, LineStyle, Plot, SegmentClass, Series};
+
+/// Arguments of `teachonce plot`.
+#[derive(clap::Args, Debug)]
+pub struct Args {
+    /// Program file.
+    pub program: PathBuf,
+    /// New scenes to reproduce in (repeatable).
+    #[arg(long)]
+    pub scene: Vec<PathBuf>,
+    /// SVG file to write.
+    #[arg(short, long)]
+    pub output: PathBuf,
+    #[command(flatten)]
+    pub model: Model,
+}
+
+/// `teachonce plot`.
+pub fn run(args: &Args) -> CliResult<()> {
+    plot(
+        &args.program,
+        &args.scene,
+        &args.output,
+        &args.model.config(),
+    )
+}
 
 fn rotation_columns(pose: &Pose) -> [[f64; 3]; 3] {
     let r = pose
@@ -178,8 +205,8 @@ pub fn build_plot(
     })
 }
 
-/// `teachonce plot`.
-pub fn plot_command(
+/// Plots the program in `program_path` and its reproductions in `scenes` to `out`.
+pub fn plot(
     program_path: &Path,
     scenes: &[PathBuf],
     out: &Path,
@@ -187,7 +214,7 @@ pub fn plot_command(
 ) -> CliResult<()> {
     let program = load_program(program_path)?;
     let plot = build_plot(program_path, &program, scenes, config)?;
-    crate::svg::write_svg(out, &plot).map_err(|e| crate::commands::write_error(out, &e))?;
+    crate::svg::write_svg(out, &plot).map_err(|e| write_error(out, &e))?;
     println!(
         "wrote {}: top and side view, {} trajectories; red = rigid with an object, blue = transfer, green = mapped by two frames or blended",
         out.display(),

@@ -1,10 +1,10 @@
-//! `teachonce push` and `teachonce run`: the host side of the device link.
+//! The device client: the host side of the device link that `push` and `run` use.
 //!
 //! The protocol, framing and reliable delivery are the core's (`teachonce_core::wire`,
 //! `serial`, `can`, `link`): the same code runs on the device. This module adds the
 //! transports (a serial tty in raw mode, TCP, CAN on the simulator's bus or on
 //! SocketCAN), a [`Session`] (hello, request/reply with retransmission, events), the
-//! upload and run procedures, and the two commands with one-line errors.
+//! upload and run procedures, and the link flags ([`LinkArgs`]) with one-line errors.
 
 use std::collections::{BTreeMap, VecDeque};
 use std::fs::{File, OpenOptions};
@@ -25,15 +25,17 @@ use teachonce_core::device::program_tag;
 use teachonce_core::link::{Instant, LinkError, Received, Requester};
 use teachonce_core::serial::{encode_frame, Feed, FrameAccumulator, MAX_FRAME};
 use teachonce_core::wire::{
-    state_text, DeviceInfo, Event, ProgramInfo, ProgramKind, Refusal, Reply, Request, RunState,
-    SceneUpdate, Status, Telemetry, UploadHeader, WireObject, MAX_CHUNK, MAX_DATAGRAM, MAX_OBJECTS,
+    DeviceInfo, Event, ProgramInfo, ProgramKind, Refusal, Reply, Request, RunState, SceneUpdate,
+    Status, Telemetry, UploadHeader, WireObject, MAX_CHUNK, MAX_DATAGRAM, MAX_OBJECTS,
     PROTOCOL_VERSION,
 };
 use teachonce_core::{AdaptConfig, Pose};
 
-use crate::atomic::write_atomic;
-use crate::bridge::{pose_f32, scene_objects, CliError, CliResult, HostProgram};
-use crate::demo_csv::{format_trajectory, OutRow};
+use crate::convert::{demo_samples, pose_f32, scene_objects};
+use crate::error::{CliError, CliResult};
+use crate::format::demo_csv::read_demo;
+use crate::format::program_file::{empty_program, HostProgram};
+use crate::format::scene::read_scene;
 
 /// A datagram link to a device, with its clock.
 pub trait Transport {
@@ -892,29 +894,71 @@ pub fn execute<T: Transport>(
     })
 }
 
-/// How to reach the device.
-#[derive(Clone, Debug, Default)]
-pub struct LinkOptions {
-    /// Serial device path.
+/// How to reach the device: the link flags of `push` and `run`.
+#[derive(clap::Args, Clone, Debug)]
+pub struct LinkArgs {
+    /// Serial port (a tty, or the pseudo-terminal teachonce-firmware-sim prints).
+    #[arg(long)]
     pub port: Option<PathBuf>,
-    /// Baud rate for `port`.
+    /// Baud rate of --port (unchanged if not given).
+    #[arg(long)]
     pub baud: Option<u32>,
-    /// TCP address.
+    /// TCP address of the device, HOST:PORT.
+    #[arg(long)]
     pub tcp: Option<String>,
-    /// CAN bus: `sim:HOST:PORT` (the simulator's bus) or `socketcan:IFACE`.
+    /// CAN bus: `sim:HOST:PORT` (teachonce-firmware-sim's bus) or `socketcan:IFACE`.
+    // Parsed by `CanAddress` once the link is opened, so that a wrong one is a
+    // one-line error like every other link problem.
+    #[arg(long)]
     pub can: Option<String>,
-    /// CAN node id.
+    /// CAN node id of the device (1..=127).
+    #[arg(long, default_value_t = 1)]
     pub node: u8,
-    /// CAN FD frames.
+    /// Use CAN FD frames (64 bytes).
+    #[arg(long)]
     pub fd: bool,
-    /// Reply timeout per transmission, ms.
+    /// Reply timeout per transmission, milliseconds.
+    #[arg(long, default_value_t = 1000)]
     pub timeout_ms: u64,
-    /// Transmissions per request.
+    /// Transmissions per request before giving up.
+    #[arg(long, default_value_t = 8)]
     pub tries: u8,
 }
 
+/// A CAN bus address: `sim:HOST:PORT` or `socketcan:IFACE`.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub enum CanAddress {
+    /// teachonce-firmware-sim's simulated bus at `HOST:PORT`.
+    Sim(String),
+    /// A SocketCAN interface (Linux).
+    SocketCan(String),
+}
+
+impl std::str::FromStr for CanAddress {
+    type Err = String;
+
+    fn from_str(text: &str) -> Result<Self, String> {
+        if let Some(addr) = text.strip_prefix("sim:") {
+            Ok(CanAddress::Sim(addr.to_string()))
+        } else if let Some(iface) = text.strip_prefix("socketcan:") {
+            Ok(CanAddress::SocketCan(iface.to_string()))
+        } else {
+            Err("not `sim:HOST:PORT` or `socketcan:IFACE`; fix: e.g. --can sim:127.0.0.1:7410 or --can socketcan:can0".into())
+        }
+    }
+}
+
+impl std::fmt::Display for CanAddress {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            CanAddress::Sim(addr) => write!(f, "sim:{addr}"),
+            CanAddress::SocketCan(iface) => write!(f, "socketcan:{iface}"),
+        }
+    }
+}
+
 /// Opens the link the options name.
-pub fn open_link(link: &LinkOptions) -> CliResult<Box<dyn Transport>> {
+pub fn open_link(link: &LinkArgs) -> CliResult<Box<dyn Transport>> {
     let chosen = [link.port.is_some(), link.tcp.is_some(), link.can.is_some()]
         .iter()
         .filter(|b| **b)
@@ -956,32 +1000,29 @@ pub fn open_link(link: &LinkOptions) -> CliResult<Box<dyn Transport>> {
         )));
     }
     let place = format!("can {spec} node {}", link.node);
-    if let Some(addr) = spec.strip_prefix("sim:") {
-        let bus = SimCanBus::connect(addr).map_err(|e| {
-            CliError(format!("{place}: cannot connect to the simulated bus: {e}; fix: start teachonce-firmware-sim --can {addr}"))
-        })?;
-        return Ok(Box::new(CanTransport::new(bus, link.node, format, place)));
-    }
-    if let Some(iface) = spec.strip_prefix("socketcan:") {
+    let address: CanAddress = spec
+        .parse()
+        .map_err(|e| CliError(format!("--can {spec}: {e}")))?;
+    match address {
+        CanAddress::Sim(addr) => {
+            let bus = SimCanBus::connect(&addr).map_err(|e| {
+                CliError(format!("{place}: cannot connect to the simulated bus: {e}; fix: start teachonce-firmware-sim --can {addr}"))
+            })?;
+            Ok(Box::new(CanTransport::new(bus, link.node, format, place)))
+        }
         #[cfg(target_os = "linux")]
-        {
-            let bus = SocketCanBus::open(iface).map_err(|e| {
+        CanAddress::SocketCan(iface) => {
+            let bus = SocketCanBus::open(&iface).map_err(|e| {
                 CliError(format!("{place}: cannot open SocketCAN interface `{iface}`: {e}; fix: check `ip link show {iface}` (and that it is up)"))
             })?;
-            return Ok(Box::new(CanTransport::new(bus, link.node, format, place)));
+            Ok(Box::new(CanTransport::new(bus, link.node, format, place)))
         }
         #[cfg(not(target_os = "linux"))]
-        {
-            let _ = iface;
-            return Err(CliError(format!("{place}: SocketCAN exists on Linux only; fix: use --can sim:HOST:PORT or a serial link")));
-        }
+        CanAddress::SocketCan(_) => Err(CliError(format!("{place}: SocketCAN exists on Linux only; fix: use --can sim:HOST:PORT or a serial link"))),
     }
-    Err(CliError(format!(
-        "--can {spec}: not `sim:HOST:PORT` or `socketcan:IFACE`; fix: e.g. --can sim:127.0.0.1:7410 or --can socketcan:can0"
-    )))
 }
 
-fn connect(link: &LinkOptions) -> CliResult<Session<Box<dyn Transport>>> {
+pub(crate) fn connect(link: &LinkArgs) -> CliResult<Session<Box<dyn Transport>>> {
     let transport = open_link(link)?;
     Session::connect(
         transport,
@@ -1009,66 +1050,12 @@ pub fn read_key(path: &Path) -> CliResult<Vec<u8>> {
     Ok(key)
 }
 
-/// `teachonce push`.
-pub fn push_command(
-    program_path: &Path,
-    link: &LinkOptions,
-    slot: u8,
-    key: Option<&Path>,
-    trajectory: bool,
-) -> CliResult<()> {
-    let key = key.map(read_key).transpose()?;
-    let (program, payload, kind) = if trajectory {
-        let (p, bytes) = trajectory_program(program_path)?;
-        (p, bytes, ProgramKind::Trajectory)
-    } else {
-        let program = crate::bridge::load_program(program_path)?;
-        let payload =
-            crate::container::read_program_bytes(program_path).map_err(CliError::from_display)?;
-        (program, payload, ProgramKind::Program)
-    };
-    let plan = UploadPlan::new(&program, payload, kind, key.as_deref())
-        .ok_or_else(|| CliError("the key must be 16 to 64 bytes".into()))?;
-    let mut session = connect(link)?;
-    let place = session.transport.describe();
-    if usize::from(slot) >= usize::from(session.info.slots) {
-        return Err(CliError(format!(
-            "{place}: --slot {slot}: the device has slots 0..{}; fix: choose one of them",
-            session.info.slots.saturating_sub(1)
-        )));
-    }
-    let bar = indicatif::ProgressBar::new(plan.payload.len() as u64);
-    bar.set_style(
-        indicatif::ProgressStyle::with_template(
-            "{bar:40} {bytes}/{total_bytes} {bytes_per_sec} eta {eta}",
-        )
-        .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
-    );
-    let report = upload(&mut session, slot, &plan, |done, _| {
-        bar.set_position(done as u64)
-    });
-    bar.finish_and_clear();
-    let report = report.map_err(CliError::from_display)?;
-    println!(
-        "pushed {} to slot {slot} on {place}: {} bytes in {:.2} s ({:.1} kB/s), {} retries; slot sequence {}, CRC {:#010x}{}",
-        program_path.display(),
-        report.bytes,
-        report.seconds,
-        report.bytes as f64 / report.seconds.max(1e-9) / 1000.0,
-        report.retries,
-        report.sequence,
-        report.crc,
-        if plan.tag.is_some() { ", signed" } else { "" }
-    );
-    Ok(())
-}
-
 /// A trajectory CSV (as `adapt` writes it) as a playback program: learnt without
 /// objects, so every sample stays with the start frame and plays back as it is.
 pub fn trajectory_program(path: &Path) -> CliResult<(Box<HostProgram>, Vec<u8>)> {
-    let demo = crate::demo_csv::read_demo(path).map_err(CliError::from_display)?;
-    let samples = crate::bridge::demo_samples(&demo);
-    let mut program = crate::bridge::empty_program();
+    let demo = read_demo(path).map_err(CliError::from_display)?;
+    let samples = demo_samples(&demo);
+    let mut program = empty_program();
     teachonce_core::learn(
         &samples,
         &[],
@@ -1089,7 +1076,7 @@ pub fn trajectory_program(path: &Path) -> CliResult<(Box<HostProgram>, Vec<u8>)>
 
 /// The scene file as a wire scene update; `start` of the program if the file has none.
 pub fn scene_update(path: &Path, program_start: Pose) -> CliResult<SceneUpdate> {
-    let file = crate::scene::read_scene(path).map_err(CliError::from_display)?;
+    let file = read_scene(path).map_err(CliError::from_display)?;
     let objects = scene_objects(path, &file)?;
     if objects.len() > MAX_OBJECTS {
         return Err(CliError(format!(
@@ -1111,76 +1098,4 @@ pub fn scene_update(path: &Path, program_start: Pose) -> CliResult<SceneUpdate> 
         tool,
         objects: wire,
     })
-}
-
-/// `teachonce run`.
-pub fn run_command(
-    link: &LinkOptions,
-    slot: u8,
-    scene_path: &Path,
-    out: &Path,
-    telemetry_rate: f64,
-    config: AdaptConfig,
-) -> CliResult<()> {
-    let mut session = connect(link)?;
-    let place = session.transport.describe();
-    let info = session
-        .slot_info(slot)
-        .map_err(CliError::from_display)?
-        .ok_or_else(|| CliError(format!("{place}: slot {slot} holds no program; fix: teachonce push PROGRAM --slot {slot} first")))?;
-    let scene = scene_update(scene_path, info.start)?;
-    let rate = session.info.control_rate_hz;
-    let every = f64::from(rate) / telemetry_rate;
-    if !(telemetry_rate.is_finite() && telemetry_rate > 0.0)
-        || every.fract() != 0.0
-        || every < 1.0
-        || every > f64::from(u16::MAX)
-    {
-        return Err(CliError(format!(
-            "--telemetry-rate {telemetry_rate}: must divide the device's control rate of {rate} Hz; fix: e.g. --telemetry-rate 100"
-        )));
-    }
-    let max_seconds = f64::from(info.duration) * 2.0 + 30.0;
-    let report = execute(&mut session, slot, scene, every as u16, config, max_seconds)
-        .map_err(CliError::from_display)?;
-    let rows: Vec<OutRow> = report
-        .rows
-        .iter()
-        .map(|t| OutRow {
-            t: t.t,
-            position: t.pose.position,
-            orientation_wxyz: t.pose.orientation,
-            gripper: info.has_gripper.then_some(t.gripper),
-            segment: u32::from(t.segment),
-        })
-        .collect();
-    write_atomic(out, format_trajectory(&rows).as_bytes())
-        .map_err(|e| crate::commands::write_error(out, &e))?;
-    let s = &report.status;
-    let lost = if report.missing > 0 {
-        format!("; {} telemetry rows lost on the link", report.missing)
-    } else {
-        String::new()
-    };
-    match s.state {
-        RunState::Done => {
-            println!(
-                "ran slot {slot} on {place}: {} ticks ({:.3} s of program), wrote {}: {} rows at {telemetry_rate} Hz{lost}",
-                s.tick,
-                s.t,
-                out.display(),
-                rows.len()
-            );
-            Ok(())
-        }
-        state => Err(CliError(format!(
-            "{place}: the motion {} at t = {:.3} s: {}; wrote the {} rows executed to {}",
-            state_text(state),
-            s.t,
-            s.reason
-                .map_or("no reason given".to_string(), |r| r.to_string()),
-            rows.len(),
-            out.display()
-        ))),
-    }
 }

@@ -1,141 +1,14 @@
-//! Between the host's f64 files and the core's f32 types: conversions, the program
-//! file (container around postcard), and one-line explanations of core errors that
-//! name the file, the line or field, and the fix.
+//! Core errors explained in one line that names the file, the line or field,
+//! and the fix; and the labels of frames and segments those lines and `inspect` use.
 
 use std::path::Path;
 
-use teachonce_core::{
-    DemoSample, Error, Frame, Name, Pose, PoseFault, Program, SceneObject, SegmentKind,
-    BYTES_PER_SAMPLE,
-};
+use teachonce_core::{Error, Frame, PoseFault, SegmentKind};
 
-use crate::container;
-use crate::demo_csv::Demo;
-use crate::scene::{field_location, ObjectF64, PoseF64, SceneField, SceneFile};
-
-/// Samples a host program holds (at 100 Hz: 163 s of demonstration).
-pub const MAX_SAMPLES: usize = 16_384;
-/// Frames a host program holds (the start and 15 objects).
-pub const MAX_FRAMES: usize = 16;
-/// Segments a host program holds.
-pub const MAX_SEGMENTS: usize = 128;
-/// The program type of the host tool.
-pub type HostProgram = Program<MAX_SAMPLES, MAX_FRAMES, MAX_SEGMENTS>;
-
-/// A one-line, user-facing error: what, where (file, line or field) and the fix.
-#[derive(Debug, thiserror::Error)]
-#[error("{0}")]
-pub struct CliError(pub String);
-
-impl CliError {
-    /// Wraps any displayable error (the file modules already say file, line and fix).
-    pub fn from_display(e: impl std::fmt::Display) -> Self {
-        CliError(e.to_string())
-    }
-}
-
-/// Result of a command.
-pub type CliResult<T> = Result<T, CliError>;
-
-/// f64 pose of a file to the core's f32 pose.
-pub fn pose_f32(p: &PoseF64) -> Pose {
-    Pose {
-        position: p.position.map(|v| v as f32),
-        orientation: p.orientation_wxyz.map(|v| v as f32),
-    }
-}
-
-/// The core's pose back to the file form.
-pub fn pose_f64(p: &Pose) -> PoseF64 {
-    PoseF64 {
-        position: p.position.map(f64::from),
-        orientation_wxyz: p.orientation.map(f64::from),
-    }
-}
-
-/// Demonstration rows as core samples (a missing gripper is 0).
-pub fn demo_samples(demo: &Demo) -> Vec<DemoSample> {
-    demo.rows
-        .iter()
-        .map(|r| DemoSample {
-            t: r.t as f32,
-            pose: Pose {
-                position: r.position.map(|v| v as f32),
-                orientation: r.orientation_wxyz.map(|v| v as f32),
-            },
-            gripper: r.gripper.unwrap_or(0.0) as f32,
-        })
-        .collect()
-}
-
-fn name(file: &Path, field: &str, text: &str) -> CliResult<Name> {
-    Name::try_from(text).map_err(|_| {
-        CliError(format!(
-            "{}: {field}: `{text}` is longer than 15 bytes; fix: use a shorter name",
-            file.display()
-        ))
-    })
-}
-
-/// Scene objects as core objects.
-pub fn scene_objects(file: &Path, scene: &SceneFile) -> CliResult<Vec<SceneObject>> {
-    scene
-        .objects
-        .iter()
-        .enumerate()
-        .map(|(i, o): (usize, &ObjectF64)| {
-            Ok(SceneObject {
-                name: name(file, &format!("objects[{i}].name"), &o.name)?,
-                kind: name(file, &format!("objects[{i}].kind"), &o.kind)?,
-                pose: pose_f32(&o.pose),
-                radius: o.radius as f32,
-                d_max: o.d_max.map(|v| v as f32),
-                d_blend: o.d_blend.map(|v| v as f32),
-            })
-        })
-        .collect()
-}
-
-/// A boxed empty host program (about 0.8 MB: kept off the stack).
-pub fn empty_program() -> Box<HostProgram> {
-    Box::new(HostProgram::new())
-}
-
-/// Serialises a program into the file container.
-pub fn program_bytes(program: &HostProgram) -> CliResult<Vec<u8>> {
-    let payload = postcard::to_stdvec(program)
-        .map_err(|e| CliError(format!("cannot encode the program: {e}")))?;
-    Ok(container::encode(&payload))
-}
-
-/// Reads, checks (container, postcard, invariants) and returns a program file.
-pub fn load_program(path: &Path) -> CliResult<Box<HostProgram>> {
-    let payload = container::read_program_bytes(path).map_err(CliError::from_display)?;
-    let mut program = empty_program();
-    match program.decode_in_place(&payload) {
-        Ok(used) if used == payload.len() => {}
-        Ok(used) => {
-            return Err(CliError(format!(
-                "{}: {} bytes after the program; fix: re-run `teachonce learn` with this version of teachonce",
-                path.display(),
-                payload.len() - used
-            )))
-        }
-        Err(e) => {
-            return Err(CliError(format!(
-                "{}: the program does not decode ({e}); fix: re-run `teachonce learn` with this version of teachonce",
-                path.display()
-            )))
-        }
-    }
-    program.validate().map_err(|e| {
-        CliError(format!(
-            "{}: the program is inconsistent ({e}); fix: re-run `teachonce learn`",
-            path.display()
-        ))
-    })?;
-    Ok(program)
-}
+use crate::error::CliError;
+use crate::format::demo_csv::Demo;
+use crate::format::program_file::HostProgram;
+use crate::format::scene::{field_location, SceneField, SceneFile};
 
 /// A short human name of frame `i` of a program.
 pub fn frame_label(frames: &[Frame], i: usize) -> String {
@@ -310,9 +183,4 @@ pub fn explain_adapt(
         Error::BadRate => "--rate: must be a positive number of Hz; fix: e.g. --rate 1000".to_string(),
         other => format!("{s}: cannot adapt: {other}"),
     })
-}
-
-/// Bytes of RAM the stored samples of `program` take in the core.
-pub fn sample_bytes(program: &HostProgram) -> usize {
-    program.samples().len() * BYTES_PER_SAMPLE
 }

@@ -1,7 +1,7 @@
 //! `teachonce synth`: the paper's experiment series (Sec. IV-A), generated.
 //!
 //! **These are not human data.** Each demonstration is a scripted sequence of
-//! via points joined by minimum-jerk legs (the building blocks of [`crate::synth`]),
+//! via points joined by minimum-jerk legs (the building blocks of [`crate::generate::plan`]),
 //! sampled at 100 Hz, with human-like variation drawn from a seeded PRNG, so the
 //! same `--seed` always gives the same files, bit for bit. What varies, per
 //! demonstration:
@@ -51,18 +51,16 @@
 //! orientation is taken, as a person would.
 
 use std::f64::consts::PI;
-use std::path::Path;
 
-use crate::atomic::write_atomic;
-use crate::bridge::{CliError, CliResult};
-use crate::commands::write_error;
-use crate::demo_csv::Demo;
-use crate::scene::{format_scene, PoseF64, SceneFile};
-use crate::synth::{
-    add, dot4, format_demo_csv, norm, object_at, quat_exp, quat_mul, scale, sub, tilted_tool_quat,
-    yaw_quat, Circle, Leg, Plan, SplitMix64, Via, CUBE_POSITION, CUBE_YAW_DEG, GRASP_ABOVE_CUBE,
-    GRIPPER_CLOSED, GRIPPER_OPEN, HOVER_HEIGHT, PAD_POSITION, PAD_YAW_DEG, PLACE_ABOVE_PAD,
-    START_POSITION,
+use crate::format::demo_csv::Demo;
+use crate::format::scene::{PoseF64, SceneFile};
+use crate::generate::pick_place::{
+    CUBE_POSITION, CUBE_YAW_DEG, GRASP_ABOVE_CUBE, GRIPPER_CLOSED, GRIPPER_OPEN, HOVER_HEIGHT,
+    PAD_POSITION, PAD_YAW_DEG, PLACE_ABOVE_PAD, START_POSITION,
+};
+use crate::generate::plan::{
+    add, dot4, norm, object_at, quat_exp, quat_mul, scale, sub, tilted_tool_quat, yaw_quat, Circle,
+    Leg, Plan, SplitMix64, Via,
 };
 
 /// `teachonce synth --help`: the generative model in brief.
@@ -921,70 +919,21 @@ fn v_up(p: &PoseF64) -> [f64; 3] {
 // ---------------------------------------------------------------------------
 // Command.
 
-fn file_stem(series: Series, index: usize) -> String {
+pub(crate) fn file_stem(series: Series, index: usize) -> String {
     format!("{}_d{:02}", series.tag(), index + 1)
-}
-
-/// `teachonce synth --series LIST -o DIR [--seed N]`.
-pub fn synth_command(list: &str, out: &Path, seed: u64) -> CliResult<()> {
-    let series = parse_series_list(list).map_err(|e| {
-        CliError(format!(
-            "--series {list}: {e}; fix: e.g. --series S1..S7 or --series T3..T5"
-        ))
-    })?;
-    for s in &series {
-        let dir = out.join(s.task());
-        std::fs::create_dir_all(&dir).map_err(|e| {
-            CliError(format!(
-                "{}: cannot create the directory: {e}; fix: choose a writable -o DIR",
-                dir.display()
-            ))
-        })?;
-        let (mut shortest, mut longest, mut samples) = (f64::INFINITY, 0.0f64, 0usize);
-        for index in 0..DEMOS_PER_SERIES {
-            let g = generate(*s, seed, index);
-            let stem = file_stem(*s, index);
-            let csv = dir.join(format!("{stem}.csv"));
-            let scene = dir.join(format!("{stem}.scene.json"));
-            write_atomic(&csv, format_demo_csv(&g.demo).as_bytes())
-                .map_err(|e| write_error(&csv, &e))?;
-            write_atomic(&scene, format_scene(&g.scene).as_bytes())
-                .map_err(|e| write_error(&scene, &e))?;
-            let t = g.demo.rows.last().map_or(0.0, |r| r.t);
-            shortest = shortest.min(t);
-            longest = longest.max(t);
-            samples += g.demo.rows.len();
-        }
-        println!(
-            "wrote {}/{}_d01..d{:02}.csv + .scene.json: {}, {} ({} demonstrations, {:.1}..{:.1} s, {} samples at {} Hz, with gripper)",
-            dir.display(),
-            s.tag(),
-            DEMOS_PER_SERIES,
-            s.tag(),
-            s.title(),
-            DEMOS_PER_SERIES,
-            shortest,
-            longest,
-            samples,
-            RATE_HZ
-        );
-    }
-    let mut tasks: Vec<&str> = series.iter().map(|s| s.task()).collect();
-    tasks.dedup();
-    println!(
-        "synthetic (seed {seed}), not human data: see `teachonce synth --help`; next: teachonce eval {}",
-        tasks
-            .iter()
-            .map(|t| out.join(t).display().to_string())
-            .collect::<Vec<_>>()
-            .join(" ")
-    );
-    Ok(())
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    fn synth_command(list: &str, out: &std::path::Path, seed: u64) -> crate::error::CliResult<()> {
+        crate::cmd::synth::run(&crate::cmd::synth::Args {
+            series: list.into(),
+            output: out.into(),
+            seed,
+        })
+    }
 
     fn yaw_of(q: [f64; 4]) -> f64 {
         // Heading of the object's x axis in the horizontal plane.
@@ -997,7 +946,10 @@ mod tests {
     }
 
     fn bits(g: &Generated) -> (String, String) {
-        (format_demo_csv(&g.demo), format_scene(&g.scene))
+        (
+            crate::format::demo_csv::format_demo(&g.demo),
+            crate::format::scene::format_scene(&g.scene),
+        )
     }
 
     #[test]
@@ -1065,9 +1017,9 @@ mod tests {
         }
         // What was written reads back through the product's own readers.
         let csv = a.join("T1/S1_d01.csv");
-        let demo = crate::demo_csv::read_demo(&csv).unwrap();
+        let demo = crate::format::demo_csv::read_demo(&csv).unwrap();
         assert_eq!(demo, generate(Series::S1, 5, 0).demo);
-        crate::scene::read_scene(&a.join("T1/S1_d01.scene.json")).unwrap();
+        crate::format::scene::read_scene(&a.join("T1/S1_d01.scene.json")).unwrap();
         let e = synth_command("S1..S9", &a, 5).unwrap_err().0;
         assert!(
             e.contains("`S9`") && e.contains("fix:") && !e.contains('\n'),
@@ -1346,12 +1298,12 @@ mod tests {
             };
             for i in (0..DEMOS_PER_SERIES).step_by(3) {
                 let g = generate(s, 1, i);
-                let learned = crate::commands::learn_parsed(
+                let learned = crate::pipeline::learn_parsed(
                     &g.demo,
-                    Path::new("gen.csv"),
+                    std::path::Path::new("gen.csv"),
                     &g.scene,
-                    Path::new("gen.scene.json"),
-                    &crate::commands::LearnOptions::default(),
+                    std::path::Path::new("gen.scene.json"),
+                    &crate::pipeline::LearnOptions::default(),
                 )
                 .unwrap();
                 let p = &learned.program;

@@ -1,4 +1,5 @@
-//! Demonstration CSV reader and adapted-trajectory CSV writer.
+//! The demonstration CSV: its reader, its writer, and the one pose-CSV writer
+//! that the adapted trajectory CSV shares.
 //!
 //! # Input format
 //!
@@ -16,13 +17,13 @@
 //!   quaternion `qw,qx,qy,qz` (so both `qw,qx,qy,qz` and `qx,qy,qz,qw` layouts
 //!   work), and optionally `gripper`.
 //! * An optional `segment` column is accepted and ignored, so that the output
-//!   of `teachonce adapt` ([`format_trajectory`]) can be fed back in as a
+//!   of `teachonce adapt` ([`crate::format::adapted_csv::format_trajectory`]) can be fed back in as a
 //!   demonstration.
 //! * Any other column is refused with the list of accepted ones: silently
 //!   dropping a column could hide data the user expected to be used.
 //! * Fields are separated by commas; quoting is not supported (all fields are
 //!   numbers). An empty `gripper` field reads as `None`, matching what
-//!   [`format_trajectory`] writes for rows without a gripper value.
+//!   [`crate::format::adapted_csv::format_trajectory`] writes for rows without a gripper value.
 //! * Times must strictly increase; quaternions must be unit within
 //!   [`QUATERNION_NORM_TOLERANCE`]. Values are returned as written (not
 //!   renormalised).
@@ -30,8 +31,6 @@
 use std::fmt::Write as _;
 use std::io;
 use std::path::Path;
-
-use crate::atomic::write_atomic;
 
 // ---------------------------------------------------------------------------
 // Shared validation, also used by `scene`.
@@ -560,35 +559,36 @@ fn parse_row(name: &str, header: &Header, line: usize, text: &str) -> Result<Dem
 }
 
 // ---------------------------------------------------------------------------
-// Writer.
+// Writers.
 
-/// One sample of an adapted trajectory, as produced by the core (f32).
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct OutRow {
-    pub t: f32,
-    pub position: [f32; 3],
-    pub orientation_wxyz: [f32; 4],
-    pub gripper: Option<f32>,
-    /// Index of the segment this sample belongs to.
-    pub segment: u32,
+/// One row of a pose CSV: time, position, orientation `(w, x, y, z)`, gripper, segment.
+pub(crate) struct PoseCsvRow<T> {
+    pub(crate) t: T,
+    pub(crate) position: [T; 3],
+    pub(crate) orientation_wxyz: [T; 4],
+    pub(crate) gripper: Option<T>,
+    pub(crate) segment: Option<u32>,
 }
 
-/// Formats rows as CSV: header `t,x,y,z,qw,qx,qy,qz[,gripper],segment`.
-///
-/// The `gripper` column is present if any row has a gripper value; rows
-/// without one get an empty field (read back as `None`). Every number is
-/// printed with `{}`, the shortest text that parses back to the same f32
-/// bits, so no precision is lost. Non-finite values would be printed as
-/// `NaN`/`inf`, which [`read_demo`] refuses; [`write_trajectory`] rejects them.
-pub fn format_trajectory(rows: &[OutRow]) -> String {
-    let with_gripper = rows.iter().any(|r| r.gripper.is_some());
+/// Rows as CSV `t,x,y,z,qw,qx,qy,qz[,gripper][,segment]`. Every number is printed
+/// with `{}`, the shortest text that parses back to the same bits, so no precision
+/// is lost; a row without a gripper value gets an empty `gripper` field (read back
+/// as `None`).
+pub(crate) fn pose_csv<T: std::fmt::Display>(
+    rows: impl ExactSizeIterator<Item = PoseCsvRow<T>>,
+    with_gripper: bool,
+    with_segment: bool,
+) -> String {
     // Roughly 10 fields of ~10 characters each.
     let mut s = String::with_capacity(64 + rows.len() * 100);
     s.push_str("t,x,y,z,qw,qx,qy,qz");
     if with_gripper {
         s.push_str(",gripper");
     }
-    s.push_str(",segment\n");
+    if with_segment {
+        s.push_str(",segment");
+    }
+    s.push('\n');
     for r in rows {
         // Writing to a String cannot fail.
         let _ = write!(s, "{}", r.t);
@@ -601,45 +601,34 @@ pub fn format_trajectory(rows: &[OutRow]) -> String {
                 let _ = write!(s, "{g}");
             }
         }
-        let _ = writeln!(s, ",{}", r.segment);
+        if let (true, Some(k)) = (with_segment, r.segment) {
+            let _ = write!(s, ",{k}");
+        }
+        s.push('\n');
     }
     s
 }
 
-/// Writes [`format_trajectory`] output atomically. Refuses rows with
-/// non-finite values (the file could not be read back) without touching
-/// `path`.
-pub fn write_trajectory(path: &Path, rows: &[OutRow]) -> io::Result<()> {
-    for (i, r) in rows.iter().enumerate() {
-        let named = [
-            ("t", r.t),
-            ("x", r.position[0]),
-            ("y", r.position[1]),
-            ("z", r.position[2]),
-            ("qw", r.orientation_wxyz[0]),
-            ("qx", r.orientation_wxyz[1]),
-            ("qy", r.orientation_wxyz[2]),
-            ("qz", r.orientation_wxyz[3]),
-            ("gripper", r.gripper.unwrap_or(0.0)),
-        ];
-        if let Some((col, v)) = named.iter().find(|(_, v)| !v.is_finite()) {
-            return Err(io::Error::new(
-                io::ErrorKind::InvalidInput,
-                format!(
-                    "{}: trajectory row {} (segment {}): {col} is {v}; fix: this is a bug in the computation that produced it, nothing was written",
-                    path.display(),
-                    i + 1,
-                    r.segment
-                ),
-            ));
-        }
-    }
-    write_atomic(path, format_trajectory(rows).as_bytes())
+/// Formats a demonstration as CSV (`t,x,y,z,qw,qx,qy,qz[,gripper]`) that
+/// [`parse_demo`] reads back to identical rows.
+pub fn format_demo(demo: &Demo) -> String {
+    pose_csv(
+        demo.rows.iter().map(|r| PoseCsvRow {
+            t: r.t,
+            position: r.position,
+            orientation_wxyz: r.orientation_wxyz,
+            gripper: r.gripper,
+            segment: None,
+        }),
+        demo.has_gripper,
+        false,
+    )
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::format::adapted_csv::{format_trajectory, write_trajectory, OutRow};
 
     const GOOD: &str = "\
 # a comment

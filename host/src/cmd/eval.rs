@@ -13,13 +13,68 @@
 use std::path::{Path, PathBuf};
 
 use indicatif::{ProgressBar, ProgressStyle};
-use teachonce_core::{adapt, AdaptConfig};
+use teachonce_core::{adapt, AdaptConfig, TransferWindow};
 
-use crate::bridge::{demo_samples, scene_objects, CliError, CliResult, HostProgram};
-use crate::commands::{learn_parsed, LearnOptions};
-use crate::demo_csv::{read_demo, Demo};
+use clap::ValueEnum;
+
+use super::{parse_window, BlendArg, Thresholds, TransferArg};
+use crate::convert::{demo_samples, scene_objects};
+use crate::error::{CliError, CliResult};
+use crate::format::demo_csv::{read_demo, Demo};
+use crate::format::program_file::HostProgram;
+use crate::format::scene::read_scene;
 use crate::metrics::{similarity, Similarity};
-use crate::scene::read_scene;
+use crate::pipeline::{learn_parsed, LearnOptions};
+
+/// Arguments of `teachonce eval`.
+#[derive(clap::Args, Debug)]
+pub struct Args {
+    /// Task directories.
+    #[arg(required = true)]
+    pub dirs: Vec<PathBuf>,
+    /// Transfer models to evaluate (repeatable); default: both.
+    #[arg(long, value_enum)]
+    pub transfer: Vec<TransferArg>,
+    /// Blend shape (default: the model's default: off for two-frame, paper for stretch).
+    #[arg(long, value_enum)]
+    pub blend: Option<BlendArg>,
+    /// Two-frame window (see `adapt --help`).
+    #[arg(long, value_parser = parse_window)]
+    pub window: Option<TransferWindow>,
+    /// Machine-readable output.
+    #[arg(long)]
+    pub json: bool,
+    #[command(flatten)]
+    pub thresholds: Thresholds,
+}
+
+/// `teachonce eval`: every chosen model (both by default) over every directory.
+pub fn run(args: &Args) -> CliResult<()> {
+    let transfers = if args.transfer.is_empty() {
+        vec![TransferArg::TwoFrame, TransferArg::Stretch]
+    } else {
+        args.transfer.clone()
+    };
+    let models: Vec<(String, AdaptConfig)> = transfers
+        .into_iter()
+        .map(|t| {
+            let label = t
+                .to_possible_value()
+                .map_or("?".into(), |v| v.get_name().to_string());
+            let base = match t {
+                TransferArg::Stretch => AdaptConfig::PAPER,
+                TransferArg::TwoFrame => AdaptConfig::default(),
+            };
+            let config = AdaptConfig {
+                transfer: t.into(),
+                blend: args.blend.map_or(base.blend, Into::into),
+                window: args.window.unwrap_or(base.window),
+            };
+            (label, config)
+        })
+        .collect();
+    evaluate(&args.dirs, &args.thresholds.options(), &models, args.json)
+}
 
 /// One demonstration of a task, learned.
 struct Case {
@@ -337,8 +392,9 @@ pub fn eval_task(
     Ok(results)
 }
 
-/// `teachonce eval`.
-pub fn eval_command(
+/// Evaluates `models` over the task directories `dirs` and prints (or, with
+/// `json`, writes as JSON) one line per task and model.
+pub fn evaluate(
     dirs: &[PathBuf],
     learn: &LearnOptions,
     models: &[(String, AdaptConfig)],

@@ -4,20 +4,34 @@
 
 use std::path::{Path, PathBuf};
 
-use teachonce_core::AdaptConfig;
-
+use super::adapt::adapt;
+use super::learn::learn;
+use super::plot::plot;
+use super::Model;
 use crate::atomic::write_atomic;
-use crate::bridge::{CliError, CliResult};
-use crate::commands::{adapt_command, learn_command, AdaptOptions, LearnOptions};
-use crate::scene::format_scene;
-use crate::synth::{format_demo_csv, PickPlace};
+use crate::error::{write_error, CliError, CliResult};
+use crate::format::demo_csv::format_demo;
+use crate::format::scene::format_scene;
+use crate::generate::pick_place::PickPlace;
+use crate::pipeline::{AdaptOptions, LearnOptions};
+
+/// Arguments of `teachonce demo`.
+#[derive(clap::Args, Debug)]
+pub struct Args {
+    /// Directory to write into (created if missing).
+    #[arg(long, default_value = "teachonce-demo")]
+    pub out: PathBuf,
+    #[command(flatten)]
+    pub model: Model,
+}
 
 fn write(path: &Path, text: &str) -> CliResult<()> {
-    write_atomic(path, text.as_bytes()).map_err(|e| crate::commands::write_error(path, &e))
+    write_atomic(path, text.as_bytes()).map_err(|e| write_error(path, &e))
 }
 
 /// `teachonce demo --out DIR`.
-pub fn demo_command(out: &Path, config: &AdaptConfig) -> CliResult<()> {
+pub fn run(args: &Args) -> CliResult<()> {
+    let (out, config) = (&args.out, &args.model.config());
     std::fs::create_dir_all(out).map_err(|e| {
         CliError(format!(
             "{}: cannot create the directory: {e}; fix: choose a writable --out",
@@ -28,7 +42,7 @@ pub fn demo_command(out: &Path, config: &AdaptConfig) -> CliResult<()> {
     let demo_path = out.join("demo.csv");
     let scene_path = out.join("scene.json");
     let program_path = out.join("pick-place.teach");
-    write(&demo_path, &format_demo_csv(&generator.demonstration()))?;
+    write(&demo_path, &format_demo(&generator.demonstration()))?;
     write(&scene_path, &format_scene(&generator.scene()))?;
     println!(
         "wrote {}: a generated pick-and-place demonstration (cube -> pad, with gripper)",
@@ -38,7 +52,7 @@ pub fn demo_command(out: &Path, config: &AdaptConfig) -> CliResult<()> {
         "wrote {}: its scene (start, cube, pad)",
         scene_path.display()
     );
-    learn_command(
+    learn(
         &demo_path,
         &scene_path,
         &program_path,
@@ -51,7 +65,7 @@ pub fn demo_command(out: &Path, config: &AdaptConfig) -> CliResult<()> {
         write(&path, &format_scene(&scene))?;
         let adapted = out.join(format!("adapted-{name}.csv"));
         println!("wrote {}: new scene `{name}`", path.display());
-        adapt_command(
+        adapt(
             &program_path,
             &path,
             &adapted,
@@ -63,7 +77,7 @@ pub fn demo_command(out: &Path, config: &AdaptConfig) -> CliResult<()> {
         scenes.push(path);
     }
     let plot_path = out.join("plot.svg");
-    crate::plot::plot_command(&program_path, &scenes, &plot_path, config)?;
+    plot(&program_path, &scenes, &plot_path, config)?;
     println!(
         "next: open {} in a browser; try `teachonce inspect {}`",
         plot_path.display(),

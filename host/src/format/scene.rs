@@ -20,7 +20,7 @@ use std::path::Path;
 
 use serde::Deserialize;
 
-use crate::demo_csv::{
+use crate::format::demo_csv::{
     fmt_computed, read_text, strip_bom, validate_quaternion, QuaternionProblem, TextError,
     QUATERNION_NORM_TOLERANCE,
 };

@@ -1,0 +1,97 @@
+//! `teachonce adapt`: a program adapted to a new scene, written as CSV.
+
+use std::path::{Path, PathBuf};
+
+use super::Model;
+use crate::error::{write_error, CliError, CliResult};
+use crate::explain::explain_adapt;
+use crate::format::adapted_csv::write_trajectory;
+use crate::format::program_file::load_program;
+use crate::pipeline::{
+    adapt_to, motion_lines, motion_of, out_rows, read_new_scene, setpoints, AdaptOptions,
+};
+
+/// Arguments of `teachonce adapt`.
+#[derive(clap::Args, Debug)]
+pub struct Args {
+    /// Program file written by `teachonce learn`.
+    pub program: PathBuf,
+    /// New scene JSON (`start` = the robot's current tool pose; optional).
+    #[arg(long)]
+    pub scene: PathBuf,
+    /// Output CSV: `t,x,y,z,qw,qx,qy,qz[,gripper],segment`.
+    #[arg(short, long)]
+    pub output: PathBuf,
+    /// Resample to this rate (Hz); without it, one row per demonstrated sample.
+    #[arg(long, allow_negative_numbers = true)]
+    pub rate: Option<f64>,
+    #[command(flatten)]
+    pub model: Model,
+}
+
+/// `teachonce adapt`.
+pub fn run(args: &Args) -> CliResult<()> {
+    adapt(
+        &args.program,
+        &args.scene,
+        &args.output,
+        &AdaptOptions {
+            config: args.model.config(),
+            rate: args.rate,
+        },
+    )
+}
+
+/// Adapts the program in `program_path` to the scene in `scene_path`, writes the
+/// trajectory to `out` and prints its peaks against the demonstration's.
+pub fn adapt(
+    program_path: &Path,
+    scene_path: &Path,
+    out: &Path,
+    options: &AdaptOptions,
+) -> CliResult<()> {
+    if let Some(rate) = options.rate {
+        if !(rate.is_finite() && rate > 0.0) {
+            return Err(CliError(format!(
+                "--rate {rate}: must be a positive number of Hz; fix: e.g. --rate 1000"
+            )));
+        }
+    }
+    let program = load_program(program_path)?;
+    let scene = read_new_scene(scene_path, &program)?;
+    let adapted = adapt_to(&program, &scene, &options.config)?;
+    let rows = setpoints(&adapted, options.rate)
+        .map_err(|e| explain_adapt(e, &program, scene_path, &scene.file))?;
+    let (demo_motion, result_motion) = motion_of(&program, &adapted)
+        .map_err(|e| explain_adapt(e, &program, scene_path, &scene.file))?;
+    write_trajectory(out, &out_rows(&program, &rows)).map_err(|e| write_error(out, &e))?;
+    let report = adapted.report();
+    println!(
+        "wrote {}: {} rows{}; {} of {} frames moved{}",
+        out.display(),
+        rows.len(),
+        options
+            .rate
+            .map_or(String::new(), |r| format!(" at {r} Hz")),
+        report.moved_frames,
+        program.frames().len(),
+        if report.squashed_transfers > 0 {
+            format!(
+                "; warning: {} transfer(s) squashed (objects closer than their hulls)",
+                report.squashed_transfers
+            )
+        } else {
+            String::new()
+        }
+    );
+    if report.limited_windows > 0 {
+        println!(
+            "  warning: {} transfer(s) lack the room to spread their correction within the speed bound (the objects turned too far for the demonstrated motion); check the peaks below",
+            report.limited_windows
+        );
+    }
+    for line in motion_lines(&demo_motion, &result_motion) {
+        println!("  {line}");
+    }
+    Ok(())
+}

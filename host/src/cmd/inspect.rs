@@ -1,0 +1,151 @@
+//! `teachonce inspect`: a program's frames, segments, thresholds and sizes, and
+//! optionally its adaptations to scenes.
+
+use std::path::PathBuf;
+
+use teachonce_core::{
+    MotionMeter, SegmentKind, BYTES_PER_FRAME, BYTES_PER_SAMPLE, BYTES_PER_SEGMENT, NO_FRAME,
+    PROGRAM_OVERHEAD,
+};
+
+use super::Model;
+use crate::error::{CliError, CliResult};
+use crate::explain::{explain_adapt, frame_label, segment_label};
+use crate::format::program_file::load_program;
+use crate::pipeline::{adapt_to, motion_lines, motion_of, read_new_scene};
+
+/// Arguments of `teachonce inspect`.
+#[derive(clap::Args, Debug)]
+pub struct Args {
+    /// Program file.
+    pub program: PathBuf,
+    /// Also adapt to these scenes and report peak speeds against the demonstration.
+    #[arg(long)]
+    pub scene: Vec<PathBuf>,
+    /// Machine-readable output.
+    #[arg(long)]
+    pub json: bool,
+    #[command(flatten)]
+    pub model: Model,
+}
+
+/// `teachonce inspect`.
+pub fn run(args: &Args) -> CliResult<()> {
+    let (program_path, scenes, json) = (&args.program, &args.scene, args.json);
+    let config = &args.model.config();
+    let program = load_program(program_path)?;
+    let file_bytes = std::fs::metadata(program_path)
+        .map(|m| m.len())
+        .unwrap_or(0);
+    let frames = program.frames();
+    let mut demo_meter = MotionMeter::new();
+    for s in program.samples() {
+        demo_meter.push(s.sample.t, &s.sample.pose);
+    }
+    let demo_motion = demo_meter.stats();
+    let ram = PROGRAM_OVERHEAD
+        + program.samples().len() * BYTES_PER_SAMPLE
+        + frames.len() * BYTES_PER_FRAME
+        + program.segments().len() * BYTES_PER_SEGMENT;
+    let mut adaptations = Vec::new();
+    for path in scenes {
+        let scene = read_new_scene(path, &program)?;
+        let adapted = adapt_to(&program, &scene, config)?;
+        let (_, result) = motion_of(&program, &adapted)
+            .map_err(|e| explain_adapt(e, &program, path, &scene.file))?;
+        adaptations.push((path.clone(), adapted.report(), result));
+    }
+    if json {
+        let value = serde_json::json!({
+            "program": program_path.display().to_string(),
+            "samples": program.samples().len(),
+            "duration_s": program.duration(),
+            "has_gripper": program.has_gripper(),
+            "frames": frames.iter().enumerate().map(|(i, f)| serde_json::json!({
+                "index": i, "name": f.name.as_str(), "kind": f.kind.as_str(),
+                "position": f.pose.position, "orientation_wxyz": f.pose.orientation,
+                "radius": f.radius, "d_max": f.d_max, "d_blend": f.d_blend,
+            })).collect::<Vec<_>>(),
+            "segments": program.segments().iter().enumerate().map(|(k, s)| {
+                let (kind, from, to) = match s.kind {
+                    SegmentKind::Object { frame } => ("object", frame, frame),
+                    SegmentKind::Transfer { from, to } => ("transfer", from, to),
+                };
+                serde_json::json!({"index": k, "kind": kind, "from_frame": from, "to_frame": to,
+                    "first_sample": s.first, "last_sample": s.last,
+                    "blend_samples": (s.first..=s.last).filter(|&j| program.samples().get(j as usize).is_some_and(|x| x.blend_frame != NO_FRAME)).count()})
+            }).collect::<Vec<_>>(),
+            "bytes": {"file": file_bytes, "ram_used": ram, "per_sample": BYTES_PER_SAMPLE,
+                      "per_frame": BYTES_PER_FRAME, "per_segment": BYTES_PER_SEGMENT, "overhead": PROGRAM_OVERHEAD},
+            "demonstration_motion": demo_motion,
+            "adaptations": adaptations.iter().map(|(p, r, m)| serde_json::json!({
+                "scene": p.display().to_string(), "moved_frames": r.moved_frames,
+                "squashed_transfers": r.squashed_transfers, "motion": m, "ratio": m.ratio_to(&demo_motion),
+            })).collect::<Vec<_>>(),
+        });
+        println!(
+            "{}",
+            serde_json::to_string_pretty(&value).map_err(CliError::from_display)?
+        );
+        return Ok(());
+    }
+    println!(
+        "{}: {} samples over {:.3} s{}",
+        program_path.display(),
+        program.samples().len(),
+        program.duration(),
+        if program.has_gripper() {
+            ", with gripper"
+        } else {
+            ""
+        }
+    );
+    println!("frames (d_max / d_blend in metres):");
+    for (i, f) in frames.iter().enumerate() {
+        println!(
+            "  {:<28} at [{:.3}, {:.3}, {:.3}]  radius {:.3}  d_max {:.4}  d_blend {:.4}",
+            frame_label(frames, i),
+            f.pose.position[0],
+            f.pose.position[1],
+            f.pose.position[2],
+            f.radius,
+            f.d_max,
+            f.d_blend
+        );
+    }
+    println!("segments:");
+    for (k, s) in program.segments().iter().enumerate() {
+        let t = |j: u32| {
+            program
+                .samples()
+                .get(j as usize)
+                .map_or(0.0, |x| x.sample.t)
+        };
+        println!(
+            "  {k:>3}: samples {:>5}..={:<5} t {:>7.3}..{:<7.3} s  {}",
+            s.first,
+            s.last,
+            t(s.first),
+            t(s.last),
+            segment_label(frames, &s.kind)
+        );
+    }
+    println!(
+        "bytes: file {file_bytes}; core RAM in use {ram} = {} samples x {BYTES_PER_SAMPLE} + {} frames x {BYTES_PER_FRAME} + {} segments x {BYTES_PER_SEGMENT} + {PROGRAM_OVERHEAD}",
+        program.samples().len(),
+        frames.len(),
+        program.segments().len()
+    );
+    println!("demonstration motion: peak speed {:.3} m/s, angular {:.3} rad/s, acceleration {:.3} m/s^2, angular {:.3} rad/s^2", demo_motion.peak_speed, demo_motion.peak_angular_speed, demo_motion.peak_acceleration, demo_motion.peak_angular_acceleration);
+    for (path, report, motion) in &adaptations {
+        println!(
+            "adapted to {} ({} frames moved):",
+            path.display(),
+            report.moved_frames
+        );
+        for line in motion_lines(&demo_motion, motion) {
+            println!("  {line}");
+        }
+    }
+    Ok(())
+}

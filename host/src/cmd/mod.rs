@@ -1,0 +1,197 @@
+//! The `teachonce` subcommands, one module each: its clap `Args` and its `run`.
+//! Every command reads and checks all its inputs first and writes its outputs
+//! last, atomically, so an error never leaves a partial file.
+
+pub mod adapt;
+pub mod demo;
+pub mod eval;
+pub mod inspect;
+pub mod learn;
+pub mod plot;
+pub mod push;
+pub mod run;
+pub mod synth;
+
+use clap::{Parser, Subcommand, ValueEnum};
+use teachonce_core::{AdaptConfig, BlendShape, TransferModel, TransferWindow};
+
+use crate::error::CliResult;
+use crate::pipeline::LearnOptions;
+
+/// One-shot robot programming by demonstration: learn a task from one guided
+/// demonstration, adapt it to new positions and orientations of the objects.
+///
+/// Units: metres, seconds. Quaternions: unit, scalar first (w, x, y, z) in every
+/// file teachonce writes; demonstrations may use `qx,qy,qz,qw` columns too.
+/// Poses are in the robot base (world) frame, z up.
+#[derive(Parser, Debug)]
+#[command(name = "teachonce", version, about, propagate_version = true)]
+pub struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand, Debug)]
+enum Command {
+    /// Learn a program from one demonstration and the objects of its scene.
+    ///
+    /// The scene's objects are the demonstration's frames; f_0 is the first sample.
+    Learn(learn::Args),
+    /// Adapt a program to a new scene and write the trajectory as CSV.
+    ///
+    /// Prints the peak linear and angular speed and acceleration of the result
+    /// against the demonstration's.
+    Adapt(adapt::Args),
+    /// Show a program's frames, segments, thresholds and sizes.
+    Inspect(inspect::Args),
+    /// Plot the demonstration and its reproductions (top and side view) as SVG.
+    Plot(plot::Args),
+    /// Quickstart: generate a pick-and-place demonstration, learn it, adapt it to
+    /// new scenes, write CSVs and an SVG plot.
+    Demo(demo::Args),
+    /// Upload a program into a slot of a device (or of teachonce-firmware-sim).
+    ///
+    /// The upload goes to the slot's inactive copy and becomes active only when the
+    /// device has verified it (length, CRC-32, signature, content).
+    Push(push::Args),
+    /// Start a slot's program on a device with a new scene and record the setpoints.
+    ///
+    /// Writes the setpoint telemetry as CSV with the columns of `adapt`.
+    Run(run::Args),
+    /// Pairwise cross validation over task directories (NAME.csv + NAME.scene.json).
+    Eval(eval::Args),
+    /// Generate the paper's experiment series (synthetic, not human data) for `eval`.
+    #[command(long_about = crate::generate::series::HELP)]
+    Synth(synth::Args),
+}
+
+impl Cli {
+    /// Runs the chosen subcommand.
+    pub fn run(&self) -> CliResult<()> {
+        match &self.command {
+            Command::Learn(args) => learn::run(args),
+            Command::Adapt(args) => adapt::run(args),
+            Command::Inspect(args) => inspect::run(args),
+            Command::Plot(args) => plot::run(args),
+            Command::Demo(args) => demo::run(args),
+            Command::Push(args) => push::run(args),
+            Command::Run(args) => run::run(args),
+            Command::Eval(args) => eval::run(args),
+            Command::Synth(args) => synth::run(args),
+        }
+    }
+}
+
+/// The learning thresholds `learn` and `eval` take.
+#[derive(clap::Args, Debug, Clone, Copy, Default)]
+pub struct Thresholds {
+    /// Override the hull radius rule d_max = min(2 s_max, o_min), metres.
+    #[arg(long)]
+    pub d_max: Option<f64>,
+    /// Override the blend radius rule d_blend = min(1.5 d_max, o_min), metres.
+    #[arg(long)]
+    pub d_blend: Option<f64>,
+    /// Core around each object that always stays rigid with it, in multiples of its radius [default: 1].
+    #[arg(long)]
+    pub core_scale: Option<f64>,
+}
+
+impl Thresholds {
+    /// As learning options.
+    pub fn options(&self) -> LearnOptions {
+        LearnOptions {
+            d_max: self.d_max,
+            d_blend: self.d_blend,
+            core_scale: self.core_scale,
+        }
+    }
+}
+
+/// The reproduction model the commands that adapt take.
+#[derive(clap::Args, Debug, Clone, Copy, Default)]
+pub struct Model {
+    /// Transfer model (default: two-frame, chosen by measurement; see README).
+    #[arg(long, value_enum)]
+    pub transfer: Option<TransferArg>,
+    /// Blend between transfer and object near the hulls [default: off; `paper` with --paper].
+    #[arg(long, value_enum)]
+    pub blend: Option<BlendArg>,
+    /// Two-frame window: `tight` (the transfer only), `widest` (up to the objects'
+    /// cores) [default], or a ratio R > 1: only as wide as needed to keep the added
+    /// speed within (R - 1) x the demonstrated peaks.
+    #[arg(long, value_parser = parse_window)]
+    pub window: Option<TransferWindow>,
+    /// The paper exactly: --transfer stretch --blend paper.
+    #[arg(long, conflicts_with_all = ["transfer", "blend", "window"])]
+    pub paper: bool,
+}
+
+impl Model {
+    /// The core's configuration: the defaults, or the paper's, with the overrides.
+    pub fn config(&self) -> AdaptConfig {
+        if self.paper {
+            return AdaptConfig::PAPER;
+        }
+        let default = AdaptConfig::default();
+        AdaptConfig {
+            transfer: self.transfer.map_or(default.transfer, Into::into),
+            blend: self.blend.map_or(default.blend, Into::into),
+            window: self.window.unwrap_or(default.window),
+        }
+    }
+}
+
+/// Parses `--window`.
+fn parse_window(text: &str) -> Result<TransferWindow, String> {
+    match text {
+        "tight" => Ok(TransferWindow::Tight),
+        "widest" => Ok(TransferWindow::Widest),
+        _ => match text.parse::<f32>() {
+            Ok(r) if r.is_finite() && r > 1.0 => {
+                Ok(TransferWindow::SpeedBounded { speed_ratio: r })
+            }
+            _ => Err(format!(
+                "`{text}` is not `tight`, `widest` or a speed ratio > 1 such as 2"
+            )),
+        },
+    }
+}
+
+/// `--transfer`.
+#[derive(ValueEnum, Debug, Clone, Copy, PartialEq, Eq)]
+pub enum TransferArg {
+    /// The paper's: rigid with the transfer frame, stretched along it.
+    Stretch,
+    /// Mapped by both neighbouring frames: positions by spatial progress, orientations evenly in time.
+    TwoFrame,
+}
+
+/// `--blend`.
+#[derive(ValueEnum, Debug, Clone, Copy, PartialEq, Eq)]
+pub enum BlendArg {
+    /// No blending.
+    Off,
+    /// The paper's sigmoid.
+    Paper,
+    /// The paper's sigmoid rescaled to hit 0 and 1 exactly.
+    Normalised,
+}
+
+impl From<TransferArg> for TransferModel {
+    fn from(t: TransferArg) -> Self {
+        match t {
+            TransferArg::Stretch => TransferModel::Stretch,
+            TransferArg::TwoFrame => TransferModel::TwoFrame,
+        }
+    }
+}
+
+impl From<BlendArg> for BlendShape {
+    fn from(b: BlendArg) -> Self {
+        match b {
+            BlendArg::Off => BlendShape::Off,
+            BlendArg::Paper => BlendShape::PaperSigmoid,
+            BlendArg::Normalised => BlendShape::NormalisedSigmoid,
+        }
+    }
+}

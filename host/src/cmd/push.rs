@@ -1,0 +1,76 @@
+//! `teachonce push`: a program (or a trajectory) into a slot of a device.
+
+use std::path::PathBuf;
+
+use teachonce_core::wire::ProgramKind;
+
+use crate::client::{connect, read_key, trajectory_program, upload, LinkArgs, UploadPlan};
+use crate::error::{CliError, CliResult};
+use crate::format::program_file::{load_program, read_program_bytes};
+
+/// Arguments of `teachonce push`.
+#[derive(clap::Args, Debug)]
+pub struct Args {
+    /// Program file written by `teachonce learn` (with --trajectory: an adapted CSV).
+    pub program: PathBuf,
+    #[command(flatten)]
+    pub link: LinkArgs,
+    /// Program slot on the device.
+    #[arg(long, default_value_t = 0)]
+    pub slot: u8,
+    /// Sign with this pre-shared key (a file of 16 to 64 raw bytes).
+    #[arg(long)]
+    pub key: Option<PathBuf>,
+    /// PROGRAM is an adapted trajectory CSV for plain playback.
+    #[arg(long)]
+    pub trajectory: bool,
+}
+
+/// `teachonce push`.
+pub fn run(args: &Args) -> CliResult<()> {
+    let (program_path, link, slot, trajectory) =
+        (&args.program, &args.link, args.slot, args.trajectory);
+    let key = args.key.as_deref().map(read_key).transpose()?;
+    let (program, payload, kind) = if trajectory {
+        let (p, bytes) = trajectory_program(program_path)?;
+        (p, bytes, ProgramKind::Trajectory)
+    } else {
+        let program = load_program(program_path)?;
+        let payload = read_program_bytes(program_path).map_err(CliError::from_display)?;
+        (program, payload, ProgramKind::Program)
+    };
+    let plan = UploadPlan::new(&program, payload, kind, key.as_deref())
+        .ok_or_else(|| CliError("the key must be 16 to 64 bytes".into()))?;
+    let mut session = connect(link)?;
+    let place = session.transport.describe();
+    if usize::from(slot) >= usize::from(session.info.slots) {
+        return Err(CliError(format!(
+            "{place}: --slot {slot}: the device has slots 0..{}; fix: choose one of them",
+            session.info.slots.saturating_sub(1)
+        )));
+    }
+    let bar = indicatif::ProgressBar::new(plan.payload.len() as u64);
+    bar.set_style(
+        indicatif::ProgressStyle::with_template(
+            "{bar:40} {bytes}/{total_bytes} {bytes_per_sec} eta {eta}",
+        )
+        .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
+    );
+    let report = upload(&mut session, slot, &plan, |done, _| {
+        bar.set_position(done as u64)
+    });
+    bar.finish_and_clear();
+    let report = report.map_err(CliError::from_display)?;
+    println!(
+        "pushed {} to slot {slot} on {place}: {} bytes in {:.2} s ({:.1} kB/s), {} retries; slot sequence {}, CRC {:#010x}{}",
+        program_path.display(),
+        report.bytes,
+        report.seconds,
+        report.bytes as f64 / report.seconds.max(1e-9) / 1000.0,
+        report.retries,
+        report.sequence,
+        report.crc,
+        if plan.tag.is_some() { ", signed" } else { "" }
+    );
+    Ok(())
+}

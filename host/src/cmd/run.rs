@@ -1,0 +1,105 @@
+//! `teachonce run`: start a slot's program on a device with a new scene and
+//! record the setpoints it streams.
+
+use std::path::PathBuf;
+
+use teachonce_core::wire::{state_text, RunState};
+
+use super::Model;
+use crate::atomic::write_atomic;
+use crate::client::{connect, execute, scene_update, LinkArgs};
+use crate::error::{write_error, CliError, CliResult};
+use crate::format::adapted_csv::{format_trajectory, OutRow};
+
+/// Arguments of `teachonce run`.
+#[derive(clap::Args, Debug)]
+pub struct Args {
+    #[command(flatten)]
+    pub link: LinkArgs,
+    /// Program slot on the device.
+    #[arg(long, default_value_t = 0)]
+    pub slot: u8,
+    /// New scene JSON (`start` = the robot's current tool pose; optional).
+    #[arg(long)]
+    pub scene: PathBuf,
+    /// Output CSV: `t,x,y,z,qw,qx,qy,qz[,gripper],segment`.
+    #[arg(short, long)]
+    pub output: PathBuf,
+    /// Telemetry rate (Hz); must divide the device's control rate.
+    #[arg(long, default_value_t = 100.0)]
+    pub telemetry_rate: f64,
+    #[command(flatten)]
+    pub model: Model,
+}
+
+/// `teachonce run`.
+pub fn run(args: &Args) -> CliResult<()> {
+    let (link, slot, scene_path, out, telemetry_rate) = (
+        &args.link,
+        args.slot,
+        &args.scene,
+        &args.output,
+        args.telemetry_rate,
+    );
+    let config = args.model.config();
+    let mut session = connect(link)?;
+    let place = session.transport.describe();
+    let info = session
+        .slot_info(slot)
+        .map_err(CliError::from_display)?
+        .ok_or_else(|| CliError(format!("{place}: slot {slot} holds no program; fix: teachonce push PROGRAM --slot {slot} first")))?;
+    let scene = scene_update(scene_path, info.start)?;
+    let rate = session.info.control_rate_hz;
+    let every = f64::from(rate) / telemetry_rate;
+    if !(telemetry_rate.is_finite() && telemetry_rate > 0.0)
+        || every.fract() != 0.0
+        || every < 1.0
+        || every > f64::from(u16::MAX)
+    {
+        return Err(CliError(format!(
+            "--telemetry-rate {telemetry_rate}: must divide the device's control rate of {rate} Hz; fix: e.g. --telemetry-rate 100"
+        )));
+    }
+    let max_seconds = f64::from(info.duration) * 2.0 + 30.0;
+    let report = execute(&mut session, slot, scene, every as u16, config, max_seconds)
+        .map_err(CliError::from_display)?;
+    let rows: Vec<OutRow> = report
+        .rows
+        .iter()
+        .map(|t| OutRow {
+            t: t.t,
+            position: t.pose.position,
+            orientation_wxyz: t.pose.orientation,
+            gripper: info.has_gripper.then_some(t.gripper),
+            segment: u32::from(t.segment),
+        })
+        .collect();
+    write_atomic(out, format_trajectory(&rows).as_bytes()).map_err(|e| write_error(out, &e))?;
+    let s = &report.status;
+    let lost = if report.missing > 0 {
+        format!("; {} telemetry rows lost on the link", report.missing)
+    } else {
+        String::new()
+    };
+    match s.state {
+        RunState::Done => {
+            println!(
+                "ran slot {slot} on {place}: {} ticks ({:.3} s of program), wrote {}: {} rows at {telemetry_rate} Hz{lost}",
+                s.tick,
+                s.t,
+                out.display(),
+                rows.len()
+            );
+            Ok(())
+        }
+        state => Err(CliError(format!(
+            "{place}: the motion {} at t = {:.3} s: {}; wrote the {} rows executed to {}",
+            state_text(state),
+            s.t,
+            s.reason
+                .map_or("no reason given".to_string(), |r| r.to_string()),
+            rows.len(),
+            out.display()
+        ))),
+    }
+}

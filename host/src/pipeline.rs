@@ -1,0 +1,218 @@
+//! From files to the core and back, as every command does it: learn from a
+//! demonstration and its scene, read a new scene, adapt, take the setpoints and
+//! measure the motion.
+
+use std::path::{Path, PathBuf};
+
+use teachonce_core::{
+    adapt, learn, AdaptConfig, Adapted, LearnConfig, MotionMeter, MotionStats, Pose, Setpoint,
+};
+
+use crate::convert::{demo_samples, pose_f32, scene_objects};
+use crate::error::{CliError, CliResult};
+use crate::explain::{explain_adapt, explain_learn};
+use crate::format::adapted_csv::OutRow;
+use crate::format::demo_csv::{read_demo, Demo};
+use crate::format::program_file::{
+    empty_program, program_bytes, HostProgram, MAX_FRAMES, MAX_SAMPLES, MAX_SEGMENTS,
+};
+use crate::format::scene::{read_scene, SceneFile};
+
+/// Learning options shared by `learn` and `demo`.
+#[derive(Clone, Copy, Debug, Default)]
+pub struct LearnOptions {
+    /// Overrides the `d_max` rule (metres).
+    pub d_max: Option<f64>,
+    /// Overrides the `d_blend` rule (metres).
+    pub d_blend: Option<f64>,
+    /// Overrides the core (multiple of each object's radius) that stays rigid with it.
+    pub core_scale: Option<f64>,
+}
+
+/// What `learn` produced.
+pub struct Learned {
+    /// The program.
+    pub program: Box<HostProgram>,
+    /// The container bytes written.
+    pub bytes: Vec<u8>,
+}
+
+/// Reads a demonstration and its scene and learns a program (no output written).
+pub fn learn_files(
+    demo_path: &Path,
+    scene_path: &Path,
+    options: &LearnOptions,
+) -> CliResult<Learned> {
+    let demo = read_demo(demo_path).map_err(CliError::from_display)?;
+    let scene = read_scene(scene_path).map_err(CliError::from_display)?;
+    learn_parsed(&demo, demo_path, &scene, scene_path, options)
+}
+
+/// Learns from already parsed files (`eval` learns each file once this way).
+pub fn learn_parsed(
+    demo: &Demo,
+    demo_path: &Path,
+    scene: &SceneFile,
+    scene_path: &Path,
+    options: &LearnOptions,
+) -> CliResult<Learned> {
+    if demo.rows.len() > MAX_SAMPLES {
+        return Err(explain_learn(
+            teachonce_core::Error::TooManySamples {
+                capacity: MAX_SAMPLES,
+            },
+            demo_path,
+            demo,
+            scene_path,
+            scene,
+        ));
+    }
+    let samples = demo_samples(demo);
+    let objects = scene_objects(scene_path, scene)?;
+    let config = LearnConfig {
+        d_max: options.d_max.map(|v| v as f32),
+        d_blend: options.d_blend.map(|v| v as f32),
+        core_scale: options
+            .core_scale
+            .map_or(LearnConfig::default().core_scale, |v| v as f32),
+        ..LearnConfig::default()
+    };
+    let mut program = empty_program();
+    learn(&samples, &objects, &config, &mut program)
+        .map_err(|e| explain_learn(e, demo_path, demo, scene_path, scene))?;
+    program.set_has_gripper(demo.has_gripper);
+    let bytes = program_bytes(&program)?;
+    Ok(Learned { program, bytes })
+}
+
+/// Reproduction options shared by `adapt`, `inspect`, `plot`, `demo`, `eval`.
+#[derive(Clone, Copy, Debug, Default)]
+pub struct AdaptOptions {
+    /// Model and blend.
+    pub config: AdaptConfig,
+    /// Output rate in Hz; `None`: one row per demonstrated sample.
+    pub rate: Option<f64>,
+}
+
+/// A scene file read and converted for the core.
+pub struct NewScene {
+    /// Path, for messages.
+    pub path: PathBuf,
+    /// As read.
+    pub file: SceneFile,
+    /// Robot start pose (the scene's `start`, else the demonstration's own start).
+    pub start: Pose,
+    /// Objects for the core.
+    pub objects: Vec<teachonce_core::SceneObject>,
+}
+
+/// Reads a new scene for `program`.
+pub fn read_new_scene(path: &Path, program: &HostProgram) -> CliResult<NewScene> {
+    let file = read_scene(path).map_err(CliError::from_display)?;
+    let objects = scene_objects(path, &file)?;
+    let start = match &file.start {
+        Some(p) => pose_f32(p),
+        None => program
+            .frames()
+            .first()
+            .map(|f| f.pose)
+            .unwrap_or(Pose::IDENTITY),
+    };
+    Ok(NewScene {
+        path: path.to_path_buf(),
+        file,
+        start,
+        objects,
+    })
+}
+
+/// Adapts `program` to `scene`.
+pub fn adapt_to<'p>(
+    program: &'p HostProgram,
+    scene: &NewScene,
+    config: &AdaptConfig,
+) -> CliResult<Adapted<'p, MAX_SAMPLES, MAX_FRAMES, MAX_SEGMENTS>> {
+    adapt(program, &scene.start, &scene.objects, config)
+        .map_err(|e| explain_adapt(e, program, &scene.path, &scene.file))
+}
+
+/// The output rows of an adaptation: per demonstrated sample, or resampled.
+pub fn setpoints(
+    adapted: &Adapted<'_, MAX_SAMPLES, MAX_FRAMES, MAX_SEGMENTS>,
+    rate: Option<f64>,
+) -> Result<Vec<Setpoint>, teachonce_core::Error> {
+    let blank = Setpoint {
+        t: 0.0,
+        pose: Pose::IDENTITY,
+        gripper: 0.0,
+        segment: 0,
+    };
+    match rate {
+        None => {
+            let mut out = vec![blank; adapted.len()];
+            adapted.reproduce_into(&mut out)?;
+            Ok(out)
+        }
+        Some(hz) => {
+            let hz = hz as f32;
+            let mut out = vec![blank; adapted.resample_len(hz)?];
+            adapted.resample_into(hz, &mut out)?;
+            Ok(out)
+        }
+    }
+}
+
+/// Peaks of the demonstration and of its adaptation, both taken at the demonstrated
+/// samples so that the ratios do not depend on an output rate.
+pub fn motion_of(
+    program: &HostProgram,
+    adapted: &Adapted<'_, MAX_SAMPLES, MAX_FRAMES, MAX_SEGMENTS>,
+) -> Result<(MotionStats, MotionStats), teachonce_core::Error> {
+    let mut demo = MotionMeter::new();
+    let mut result = MotionMeter::new();
+    for (j, s) in program.samples().iter().enumerate() {
+        demo.push(s.sample.t, &s.sample.pose);
+        let r = adapted.sample(j)?;
+        result.push(r.t, &r.pose);
+    }
+    Ok((demo.stats(), result.stats()))
+}
+
+/// One line per quantity: result, demonstration, ratio.
+pub fn motion_lines(demo: &MotionStats, result: &MotionStats) -> Vec<String> {
+    let r = result.ratio_to(demo);
+    vec![
+        format!(
+            "peak speed           {:>9.3} m/s     (demonstration {:>8.3}, x{:.2})",
+            result.peak_speed, demo.peak_speed, r.peak_speed
+        ),
+        format!(
+            "peak angular speed   {:>9.3} rad/s   (demonstration {:>8.3}, x{:.2})",
+            result.peak_angular_speed, demo.peak_angular_speed, r.peak_angular_speed
+        ),
+        format!(
+            "peak acceleration    {:>9.3} m/s^2   (demonstration {:>8.3}, x{:.2})",
+            result.peak_acceleration, demo.peak_acceleration, r.peak_acceleration
+        ),
+        format!(
+            "peak angular accel.  {:>9.3} rad/s^2 (demonstration {:>8.3}, x{:.2})",
+            result.peak_angular_acceleration,
+            demo.peak_angular_acceleration,
+            r.peak_angular_acceleration
+        ),
+    ]
+}
+
+/// The rows of the adapted CSV for `setpoints` of `program`.
+pub fn out_rows(program: &HostProgram, setpoints: &[Setpoint]) -> Vec<OutRow> {
+    setpoints
+        .iter()
+        .map(|s| OutRow {
+            t: s.t,
+            position: s.pose.position,
+            orientation_wxyz: s.pose.orientation,
+            gripper: program.has_gripper().then_some(s.gripper),
+            segment: u32::from(s.segment),
+        })
+        .collect()
+}
