@@ -2,28 +2,21 @@
 //! new one, never a partial write (a crash or a full disk mid-write leaves the
 //! old file untouched).
 
-use std::fs::{self, File, OpenOptions};
+use std::fs::{self, File};
 use std::io::{self, Write};
 use std::path::{Path, PathBuf};
-use std::sync::atomic::{AtomicU64, Ordering};
-
-/// Distinguishes temp files of concurrent writes from one process.
-static COUNTER: AtomicU64 = AtomicU64::new(0);
-
-/// How many temp names to try before giving up (only collides if stale temp
-/// files with our exact pid and counter exist).
-const TEMP_ATTEMPTS: u32 = 16;
 
 /// Writes `bytes` to `path` atomically.
 ///
-/// The data go to a temporary file `.NAME.PID.N.tmp` in the same directory
-/// (same file system, so the rename is atomic), which is fsynced and then
-/// renamed over `path`. On any error the temporary file is removed and `path`
-/// is left as it was. The directory is fsynced afterwards on Unix (best
-/// effort: some file systems refuse it, and the data are already in place).
+/// The data go to a [`tempfile::NamedTempFile`] `.NAME.XXXXXX.tmp` in the same
+/// directory (same file system, so the rename is atomic), which is fsynced and
+/// then persisted (renamed) over `path`. On any error the temporary file is
+/// removed and `path` is left as it was. The directory is fsynced afterwards on
+/// Unix (best effort: some file systems refuse it, and the data are already in
+/// place).
 ///
-/// The new file gets default permissions, like [`std::fs::write`]; if `path`
-/// is a symlink, the link itself is replaced.
+/// The new file gets default permissions (0o666 less the umask), like
+/// [`std::fs::write`]; if `path` is a symlink, the link itself is replaced.
 ///
 /// Errors keep their [`io::ErrorKind`] and carry a one-line message naming
 /// the file, the failed step and a fix.
@@ -42,54 +35,29 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> io::Result<()> {
         Some(p) if !p.as_os_str().is_empty() => p.to_path_buf(),
         _ => PathBuf::from("."),
     };
-
-    let (tmp_path, mut file) = create_temp(&dir, file_name)
+    let mut prefix = std::ffi::OsString::from(".");
+    prefix.push(file_name);
+    prefix.push(".");
+    let mut builder = tempfile::Builder::new();
+    builder.prefix(&prefix).suffix(".tmp");
+    #[cfg(unix)]
+    {
+        use std::os::unix::fs::PermissionsExt;
+        builder.permissions(fs::Permissions::from_mode(0o666));
+    }
+    // Dropping the temporary file on an error below removes it.
+    let mut file = builder
+        .tempfile_in(&dir)
         .map_err(|e| annotate(e, path, "cannot create a temporary file next to it"))?;
-
-    let result = file
-        .write_all(bytes)
-        .map_err(|e| annotate(e, path, "cannot write"))
-        .and_then(|()| {
-            file.sync_all()
-                .map_err(|e| annotate(e, path, "cannot flush to disk"))
-        })
-        .and_then(|()| {
-            // Close before renaming: required on Windows, harmless elsewhere.
-            drop(file);
-            fs::rename(&tmp_path, path).map_err(|e| annotate(e, path, "cannot replace"))
-        });
-
-    match result {
-        Ok(()) => {
-            sync_dir(&dir);
-            Ok(())
-        }
-        Err(e) => {
-            // Ignore a failure here: the original error is the one to report.
-            let _ = fs::remove_file(&tmp_path);
-            Err(e)
-        }
-    }
-}
-
-/// Creates a fresh temp file with `create_new`, so an existing file is never
-/// truncated or shared.
-fn create_temp(dir: &Path, file_name: &std::ffi::OsStr) -> io::Result<(PathBuf, File)> {
-    let pid = std::process::id();
-    let mut last_err = None;
-    for _ in 0..TEMP_ATTEMPTS {
-        let n = COUNTER.fetch_add(1, Ordering::Relaxed);
-        let mut name = std::ffi::OsString::from(".");
-        name.push(file_name);
-        name.push(format!(".{pid}.{n}.tmp"));
-        let tmp = dir.join(name);
-        match OpenOptions::new().write(true).create_new(true).open(&tmp) {
-            Ok(f) => return Ok((tmp, f)),
-            Err(e) if e.kind() == io::ErrorKind::AlreadyExists => last_err = Some(e),
-            Err(e) => return Err(e),
-        }
-    }
-    Err(last_err.unwrap_or_else(|| io::Error::other("no free temporary file name")))
+    file.write_all(bytes)
+        .map_err(|e| annotate(e, path, "cannot write"))?;
+    file.as_file()
+        .sync_all()
+        .map_err(|e| annotate(e, path, "cannot flush to disk"))?;
+    file.persist(path)
+        .map_err(|e| annotate(e.error, path, "cannot replace"))?;
+    sync_dir(&dir);
+    Ok(())
 }
 
 #[cfg(unix)]
@@ -189,6 +157,18 @@ mod tests {
         let e = write_atomic(Path::new("/"), b"x").unwrap_err();
         assert_eq!(e.kind(), io::ErrorKind::InvalidInput);
         assert!(e.to_string().contains("no file name"), "{e}");
+    }
+
+    #[cfg(unix)]
+    #[test]
+    fn new_file_gets_default_permissions() {
+        use std::os::unix::fs::PermissionsExt;
+        let dir = tempfile::tempdir().unwrap();
+        let (atomic, plain) = (dir.path().join("atomic"), dir.path().join("plain"));
+        write_atomic(&atomic, b"x").unwrap();
+        fs::write(&plain, b"x").unwrap();
+        let mode = |p: &Path| fs::metadata(p).unwrap().permissions().mode();
+        assert_eq!(mode(&atomic), mode(&plain));
     }
 
     #[cfg(unix)]

@@ -1,5 +1,6 @@
 //! Between the host's f64 file types and the core's f32 types.
 
+use std::marker::PhantomData;
 use std::path::Path;
 
 use teachonce_core::{DemoSample, Name, Pose, SceneObject};
@@ -7,6 +8,13 @@ use teachonce_core::{DemoSample, Name, Pose, SceneObject};
 use crate::error::{CliError, CliResult};
 use crate::format::demo_csv::Demo;
 use crate::format::scene::{ObjectF64, PoseF64, SceneFile};
+
+/// Bytes a core [`Name`] (an object's name or kind) holds: its capacity, from the type.
+pub const MAX_NAME_BYTES: usize = capacity_of(PhantomData::<Name>);
+
+const fn capacity_of<const N: usize>(_: PhantomData<heapless::String<N, u8>>) -> usize {
+    N
+}
 
 /// f64 pose of a file to the core's f32 pose.
 pub fn pose_f32(p: &PoseF64) -> Pose {
@@ -42,7 +50,7 @@ pub fn demo_samples(demo: &Demo) -> Vec<DemoSample> {
 fn name(file: &Path, field: &str, text: &str) -> CliResult<Name> {
     Name::try_from(text).map_err(|_| {
         CliError(format!(
-            "{}: {field}: `{text}` is longer than 15 bytes; fix: use a shorter name",
+            "{}: {field}: `{text}` is longer than {MAX_NAME_BYTES} bytes; fix: use a shorter name",
             file.display()
         ))
     })

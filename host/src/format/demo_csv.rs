@@ -25,20 +25,17 @@
 //!   numbers). An empty `gripper` field reads as `None`, matching what
 //!   [`crate::format::adapted_csv::format_trajectory`] writes for rows without a gripper value.
 //! * Times must strictly increase; quaternions must be unit within
-//!   [`QUATERNION_NORM_TOLERANCE`]. Values are returned as written (not
+//!   the core's [`UNIT_TOLERANCE`]. Values are returned as written (not
 //!   renormalised).
 
 use std::fmt::Write as _;
 use std::io;
 use std::path::Path;
 
+use teachonce_core::UNIT_TOLERANCE;
+
 // ---------------------------------------------------------------------------
 // Shared validation, also used by `scene`.
-
-/// Largest accepted `|‖q‖ − 1|` for an orientation quaternion. Loose enough
-/// for values printed with 4–5 decimals, tight enough to catch a swapped or
-/// missing component.
-pub const QUATERNION_NORM_TOLERANCE: f64 = 1e-3;
 
 /// Below this norm a quaternion carries no direction at all (typically an
 /// unfilled orientation), which deserves its own message.
@@ -56,7 +53,7 @@ pub(crate) fn validate_quaternion(q: &[f64; 4]) -> Result<(), QuaternionProblem>
     let norm = q.iter().map(|c| c * c).sum::<f64>().sqrt();
     if norm < ZERO_NORM {
         Err(QuaternionProblem::Zero)
-    } else if (norm - 1.0).abs() <= QUATERNION_NORM_TOLERANCE {
+    } else if (norm - 1.0).abs() <= f64::from(UNIT_TOLERANCE) {
         Ok(())
     } else {
         // Also reached for NaN/inf norms, which fail the comparison above.
@@ -219,7 +216,7 @@ pub enum InputError {
         line: usize,
         columns: String,
     },
-    #[error("{file}:{line}: columns {columns}: quaternion norm {} is not 1 (±{QUATERNION_NORM_TOLERANCE:e}); fix: normalise the quaternion or check the column order", fmt_computed(*.norm))]
+    #[error("{file}:{line}: columns {columns}: quaternion norm {} is not 1 (±{UNIT_TOLERANCE:e}); fix: normalise the quaternion or check the column order", fmt_computed(*.norm))]
     NonUnitQuaternion {
         file: String,
         line: usize,

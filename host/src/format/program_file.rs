@@ -19,6 +19,7 @@
 use std::io;
 use std::path::Path;
 
+use teachonce_core::checksum::crc32;
 use teachonce_core::Program;
 
 use crate::atomic::write_atomic;
@@ -67,7 +68,7 @@ pub fn encode(payload: &[u8]) -> Vec<u8> {
     out.extend_from_slice(&0u16.to_le_bytes());
     out.extend_from_slice(&len.to_le_bytes());
     out.extend_from_slice(payload);
-    let crc = crc32fast::hash(&out);
+    let crc = crc32(&out);
     out.extend_from_slice(&crc.to_le_bytes());
     out
 }
@@ -115,7 +116,7 @@ pub fn decode(bytes: &[u8]) -> Result<&[u8], ContainerError> {
     let mut stored = [0u8; CRC_LEN];
     stored.copy_from_slice(crc_bytes);
     let stored = u32::from_le_bytes(stored);
-    let computed = crc32fast::hash(body);
+    let computed = crc32(body);
     if stored != computed {
         return Err(ContainerError::CrcMismatch { stored, computed });
     }
@@ -220,10 +221,10 @@ mod tests {
         assert_eq!(&b[10..12], &[0, 0]);
         assert_eq!(&b[12..16], &(PAYLOAD.len() as u32).to_le_bytes());
         assert_eq!(&b[16..16 + PAYLOAD.len()], PAYLOAD);
-        let crc = crc32fast::hash(&b[..b.len() - 4]);
+        let crc = crc32(&b[..b.len() - 4]);
         assert_eq!(&b[b.len() - 4..], &crc.to_le_bytes());
         // CRC-32/IEEE check value, to pin the algorithm.
-        assert_eq!(crc32fast::hash(b"123456789"), 0xcbf4_3926);
+        assert_eq!(crc32(b"123456789"), 0xcbf4_3926);
     }
 
     #[test]
@@ -314,7 +315,7 @@ mod tests {
     fn future_version_and_unknown_flags_with_valid_crc() {
         let reseal = |mut b: Vec<u8>| {
             let n = b.len() - 4;
-            let crc = crc32fast::hash(&b[..n]);
+            let crc = crc32(&b[..n]);
             b[n..].copy_from_slice(&crc.to_le_bytes());
             b
         };

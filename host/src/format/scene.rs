@@ -14,20 +14,17 @@
 //! `start` is optional; `d_max` and `d_blend` (metres) are optional
 //! per-object overrides. Unknown fields are refused so a misspelt override is
 //! not silently ignored. Lengths are metres, quaternions scalar first and
-//! unit within [`QUATERNION_NORM_TOLERANCE`]; values are returned as written.
+//! unit within the core's [`UNIT_TOLERANCE`](teachonce_core::UNIT_TOLERANCE); values are returned as written.
 
 use std::path::Path;
 
 use serde::Deserialize;
+use teachonce_core::UNIT_TOLERANCE;
 
+use crate::convert::MAX_NAME_BYTES;
 use crate::format::demo_csv::{
     fmt_computed, read_text, strip_bom, validate_quaternion, QuaternionProblem, TextError,
-    QUATERNION_NORM_TOLERANCE,
 };
-
-/// Longest accepted object name or kind in bytes: the core keeps them in
-/// fixed 16-byte strings.
-pub const MAX_NAME_BYTES: usize = 15;
 
 /// A pose in the world frame.
 #[derive(Debug, Clone, PartialEq)]
@@ -69,7 +66,7 @@ pub enum SceneProblem {
     NonFinite { value: f64 },
     #[error("quaternion is zero; fix: fill in the orientation as [w, x, y, z] (identity is [1, 0, 0, 0])")]
     ZeroQuaternion,
-    #[error("quaternion norm {} is not 1 (±{QUATERNION_NORM_TOLERANCE:e}); fix: normalise the quaternion and check the order is [w, x, y, z]", fmt_computed(*.norm))]
+    #[error("quaternion norm {} is not 1 (±{UNIT_TOLERANCE:e}); fix: normalise the quaternion and check the order is [w, x, y, z]", fmt_computed(*.norm))]
     NonUnitQuaternion { norm: f64 },
     #[error("radius {value} is not a finite number >= 0; fix: give the hull radius in metres (0 for a point)")]
     BadRadius { value: f64 },
