@@ -807,105 +807,11 @@ fn draw_legend(s: &mut String, entries: &[LegendEntry], placed: &[(f64, usize)],
 mod tests {
     use super::*;
 
-    /// Minimal XML well-formedness check: balanced, properly nested tags,
-    /// quoted attributes, no stray `<` or `&`. Returns the root tag name.
+    /// Parses `doc` as XML (well-formed, or an error); returns the root tag name.
     fn check_xml(doc: &str) -> Result<String, String> {
-        fn check_text(t: &str) -> Result<(), String> {
-            let mut rest = t;
-            while let Some(i) = rest.find('&') {
-                rest = &rest[i..];
-                let ok = ["&amp;", "&lt;", "&gt;", "&quot;", "&apos;"]
-                    .iter()
-                    .any(|e| rest.starts_with(e));
-                if !ok {
-                    return Err(format!("bad entity at {:?}", &rest[..rest.len().min(10)]));
-                }
-                rest = &rest[1..];
-            }
-            if t.contains('>') {
-                return Err(format!("bare > in {t:?}"));
-            }
-            Ok(())
-        }
-        let mut stack: Vec<String> = Vec::new();
-        let mut root = None;
-        let mut rest = doc;
-        while let Some(i) = rest.find('<') {
-            check_text(&rest[..i])?;
-            if !stack.is_empty() || rest[..i].trim().is_empty() {
-            } else {
-                return Err("text outside the root".into());
-            }
-            rest = &rest[i..];
-            if let Some(r) = rest.strip_prefix("<?") {
-                rest = &r[r.find("?>").ok_or("unclosed <?")? + 2..];
-                continue;
-            }
-            if let Some(r) = rest.strip_prefix("</") {
-                let end = r.find('>').ok_or("unclosed end tag")?;
-                let name = r[..end].trim();
-                match stack.pop() {
-                    Some(open) if open == name => {}
-                    other => return Err(format!("</{name}> closes {other:?}")),
-                }
-                rest = &r[end + 1..];
-                continue;
-            }
-            let r = &rest[1..];
-            let name_end = r
-                .find(|c: char| c.is_whitespace() || c == '>' || c == '/')
-                .ok_or("unterminated tag")?;
-            let name = r[..name_end].to_string();
-            if name.is_empty() {
-                return Err("empty tag name".into());
-            }
-            let mut a = &r[name_end..];
-            loop {
-                a = a.trim_start();
-                let self_closing = a.starts_with("/>");
-                if self_closing || a.starts_with('>') {
-                    a = &a[if self_closing { 2 } else { 1 }..];
-                    if stack.is_empty() {
-                        if root.is_some() {
-                            return Err("two roots".into());
-                        }
-                        root = Some(name.clone());
-                    }
-                    if !self_closing {
-                        stack.push(name.clone());
-                    }
-                    break;
-                }
-                let eq = a
-                    .find('=')
-                    .ok_or(format!("attribute without = in <{name}>"))?;
-                let attr = a[..eq].trim();
-                if attr.is_empty() || attr.contains(|c: char| c.is_whitespace()) {
-                    return Err(format!("bad attribute name {attr:?} in <{name}>"));
-                }
-                let v = &a[eq + 1..];
-                let q = v.chars().next().ok_or("missing value")?;
-                if q != '"' && q != '\'' {
-                    return Err(format!("unquoted attribute {attr} in <{name}>"));
-                }
-                let close = v[1..].find(q).ok_or("unclosed attribute")?;
-                let value = &v[1..1 + close];
-                if value.contains('<') {
-                    return Err(format!("< in attribute {attr}"));
-                }
-                check_text(value)?;
-                a = &v[close + 2..];
-            }
-            rest = a;
-        }
-        check_text(rest)?;
-        if !rest.trim().is_empty() {
-            return Err("trailing text".into());
-        }
-        if let Some(open) = stack.pop() {
-            return Err(format!("<{open}> not closed"));
-        }
-        root.ok_or_else(|| "no root element".into())
+        roxmltree::Document::parse(doc)
+            .map(|d| d.root_element().tag_name().name().to_string())
+            .map_err(|e| e.to_string())
     }
 
     fn assert_good(svg: &str) {
@@ -925,19 +831,6 @@ mod tests {
 
     fn identity() -> [[f64; 3]; 3] {
         [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]]
-    }
-
-    #[test]
-    fn checker_rejects_bad_xml() {
-        assert!(check_xml("<svg><g></svg>").is_err());
-        assert!(check_xml("<svg a=1/>").is_err());
-        assert!(check_xml("<svg>&x</svg>").is_err());
-        assert!(check_xml("<svg>").is_err());
-        assert!(check_xml("<svg/><svg/>").is_err());
-        assert_eq!(
-            check_xml("<?xml v?><svg a=\"&amp;\"><g/></svg>"),
-            Ok("svg".into())
-        );
     }
 
     #[test]
