@@ -16,9 +16,11 @@
 //! not silently ignored. Lengths are metres, quaternions scalar first and
 //! unit within the core's [`UNIT_TOLERANCE`](teachonce_core::UNIT_TOLERANCE); values are returned as written.
 
+use std::fmt;
 use std::path::Path;
 
-use serde::Deserialize;
+use serde::de::{self, DeserializeSeed, IgnoredAny, MapAccess, SeqAccess, Visitor};
+use serde::{Deserialize, Deserializer, Serialize};
 use teachonce_core::UNIT_TOLERANCE;
 
 use crate::convert::MAX_NAME_BYTES;
@@ -27,16 +29,19 @@ use crate::format::demo_csv::{
 };
 
 /// A pose in the world frame.
-#[derive(Debug, Clone, PartialEq)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct PoseF64 {
     /// Metres.
     pub position: [f64; 3],
     /// Unit quaternion, scalar first.
+    #[serde(deserialize_with = "unit_quaternion")]
     pub orientation_wxyz: [f64; 4],
 }
 
 /// One object of a scene.
-#[derive(Debug, Clone, PartialEq)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(from = "RawObject", into = "RawObject")]
 pub struct ObjectF64 {
     /// Unique within the scene, 1 to [`MAX_NAME_BYTES`] bytes.
     pub name: String,
@@ -52,18 +57,20 @@ pub struct ObjectF64 {
 }
 
 /// A validated scene file.
-#[derive(Debug, Clone, PartialEq)]
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct SceneFile {
+    #[serde(default)]
     pub start: Option<PoseF64>,
     pub objects: Vec<ObjectF64>,
 }
 
-/// What is wrong with a value that is valid JSON of the right shape.
+/// What is wrong with a value that is valid JSON of the right shape: raised
+/// while deserialising, so that serde_json says where, or for the checks across
+/// values, found after parsing and located by [`locate`].
 /// Display is `what; fix: what to do`.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum SceneProblem {
-    #[error("value {value} is not a finite number; fix: write a finite number in metres")]
-    NonFinite { value: f64 },
     #[error("quaternion is zero; fix: fill in the orientation as [w, x, y, z] (identity is [1, 0, 0, 0])")]
     ZeroQuaternion,
     #[error("quaternion norm {} is not 1 (±{UNIT_TOLERANCE:e}); fix: normalise the quaternion and check the order is [w, x, y, z]", fmt_computed(*.norm))]
@@ -74,12 +81,20 @@ pub enum SceneProblem {
     Empty { what: &'static str },
     #[error("{what} is {len} bytes, more than {MAX_NAME_BYTES}; fix: shorten it (the core stores names and kinds in 16-byte strings)")]
     TooLong { what: &'static str, len: usize },
-    #[error("object name `{name}` is already used by objects[{first}]; fix: give every object a unique name")]
-    DuplicateName { name: String, first: usize },
+    #[error("objects[{index}].name: object name `{name}` is already used by objects[{first}]; fix: give every object a unique name")]
+    DuplicateName {
+        name: String,
+        index: usize,
+        first: usize,
+    },
     #[error("{what} {value} is not a positive number; fix: give {what} in metres, > 0, or leave it out to use the default")]
     NotPositive { what: &'static str, value: f64 },
-    #[error("d_blend {d_blend} is smaller than d_max {d_max}; fix: make d_blend at least d_max (the blend band lies outside the object region)")]
-    BlendBelowMax { d_blend: f64, d_max: f64 },
+    #[error("objects[{index}].d_blend: d_blend {d_blend} is smaller than d_max {d_max}; fix: make d_blend at least d_max (the blend band lies outside the object region)")]
+    BlendBelowMax {
+        index: usize,
+        d_blend: f64,
+        d_max: f64,
+    },
 }
 
 /// A problem with a scene file. Display is one line,
@@ -94,70 +109,157 @@ pub enum SceneError {
         line: usize,
         column: usize,
     },
-    /// Syntax or shape error reported by the JSON parser.
-    #[error("{file}:{line}:{column}: {message}; fix: {fix}")]
+    /// A syntax, shape or value error, where serde_json found it; `path` is like
+    /// `objects[1].orientation_wxyz` (empty at the top level).
+    #[error("{file}:{line}:{column}: {}{message}; fix: {fix}", path_prefix(.path))]
     Json {
         file: String,
         line: usize,
         column: usize,
-        message: String,
-        fix: &'static str,
-    },
-    /// A value of the right type but not acceptable; `path` is like
-    /// `objects[1].orientation_wxyz`, `location` is (line, column) of the
-    /// value when known.
-    #[error("{file}{}: {path}: {problem}", fmt_location(.location))]
-    Invalid {
-        file: String,
-        location: Option<(usize, usize)>,
         path: String,
-        problem: SceneProblem,
+        message: String,
+        fix: String,
     },
 }
 
-fn fmt_location(location: &Option<(usize, usize)>) -> String {
-    location.map_or_else(String::new, |(l, c)| format!(":{l}:{c}"))
+fn path_prefix(path: &str) -> String {
+    if path.is_empty() || path == "." {
+        String::new()
+    } else {
+        format!("{path}: ")
+    }
 }
 
-// The on-disk shape. Kept private: the public types group the pose, which
-// `#[serde(flatten)]` could express but not together with
-// `deny_unknown_fields`.
-#[derive(Deserialize)]
-#[serde(deny_unknown_fields)]
-struct RawScene {
-    #[serde(default)]
-    start: Option<RawPose>,
-    objects: Vec<RawObject>,
-}
-
-#[derive(Deserialize)]
-#[serde(deny_unknown_fields)]
-struct RawPose {
-    position: [f64; 3],
-    orientation_wxyz: [f64; 4],
-}
-
-#[derive(Deserialize)]
+// The on-disk shape of an object: flat, while [`ObjectF64`] groups the pose
+// (`#[serde(flatten)]` would do it, but not together with `deny_unknown_fields`).
+#[derive(Clone, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 struct RawObject {
+    #[serde(deserialize_with = "object_name")]
     name: String,
+    #[serde(deserialize_with = "object_kind")]
     kind: String,
     position: [f64; 3],
+    #[serde(deserialize_with = "unit_quaternion")]
     orientation_wxyz: [f64; 4],
+    #[serde(deserialize_with = "radius")]
     radius: f64,
-    #[serde(default)]
+    #[serde(
+        default,
+        deserialize_with = "d_max",
+        skip_serializing_if = "Option::is_none"
+    )]
     d_max: Option<f64>,
-    #[serde(default)]
+    #[serde(
+        default,
+        deserialize_with = "d_blend",
+        skip_serializing_if = "Option::is_none"
+    )]
     d_blend: Option<f64>,
 }
 
-impl From<RawPose> for PoseF64 {
-    fn from(p: RawPose) -> Self {
-        PoseF64 {
-            position: p.position,
-            orientation_wxyz: p.orientation_wxyz,
+impl From<RawObject> for ObjectF64 {
+    fn from(o: RawObject) -> Self {
+        ObjectF64 {
+            name: o.name,
+            kind: o.kind,
+            pose: PoseF64 {
+                position: o.position,
+                orientation_wxyz: o.orientation_wxyz,
+            },
+            radius: o.radius,
+            d_max: o.d_max,
+            d_blend: o.d_blend,
         }
     }
+}
+
+impl From<ObjectF64> for RawObject {
+    fn from(o: ObjectF64) -> Self {
+        RawObject {
+            name: o.name,
+            kind: o.kind,
+            position: o.pose.position,
+            orientation_wxyz: o.pose.orientation_wxyz,
+            radius: o.radius,
+            d_max: o.d_max,
+            d_blend: o.d_blend,
+        }
+    }
+}
+
+impl Serialize for SceneFile {
+    fn serialize<S: serde::Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+        // `start` is left out rather than written as null when there is none.
+        #[derive(Serialize)]
+        struct Out<'a> {
+            #[serde(skip_serializing_if = "Option::is_none")]
+            start: Option<&'a PoseF64>,
+            objects: &'a [ObjectF64],
+        }
+        Out {
+            start: self.start.as_ref(),
+            objects: &self.objects,
+        }
+        .serialize(s)
+    }
+}
+
+fn unit_quaternion<'de, D: Deserializer<'de>>(d: D) -> Result<[f64; 4], D::Error> {
+    let q = <[f64; 4]>::deserialize(d)?;
+    validate_quaternion(&q).map_err(|p| {
+        de::Error::custom(match p {
+            QuaternionProblem::Zero => SceneProblem::ZeroQuaternion,
+            QuaternionProblem::NotUnit { norm } => SceneProblem::NonUnitQuaternion { norm },
+        })
+    })?;
+    Ok(q)
+}
+
+fn name_of<'de, D: Deserializer<'de>>(d: D, what: &'static str) -> Result<String, D::Error> {
+    let text = String::deserialize(d)?;
+    if text.trim().is_empty() {
+        return Err(de::Error::custom(SceneProblem::Empty { what }));
+    }
+    if text.len() > MAX_NAME_BYTES {
+        let len = text.len();
+        return Err(de::Error::custom(SceneProblem::TooLong { what, len }));
+    }
+    Ok(text)
+}
+
+fn object_name<'de, D: Deserializer<'de>>(d: D) -> Result<String, D::Error> {
+    name_of(d, "name")
+}
+
+fn object_kind<'de, D: Deserializer<'de>>(d: D) -> Result<String, D::Error> {
+    name_of(d, "kind")
+}
+
+fn radius<'de, D: Deserializer<'de>>(d: D) -> Result<f64, D::Error> {
+    let value = f64::deserialize(d)?;
+    if value.is_finite() && value >= 0.0 {
+        Ok(value)
+    } else {
+        Err(de::Error::custom(SceneProblem::BadRadius { value }))
+    }
+}
+
+fn positive<'de, D: Deserializer<'de>>(d: D, what: &'static str) -> Result<Option<f64>, D::Error> {
+    match Option::<f64>::deserialize(d)? {
+        Some(value) if value <= 0.0 => {
+            Err(de::Error::custom(SceneProblem::NotPositive { what, value }))
+        }
+        v => Ok(v),
+    }
+}
+
+fn d_max<'de, D: Deserializer<'de>>(d: D) -> Result<Option<f64>, D::Error> {
+    positive(d, "d_max")
+}
+
+fn d_blend<'de, D: Deserializer<'de>>(d: D) -> Result<Option<f64>, D::Error> {
+    positive(d, "d_blend")
 }
 
 /// Reads and validates a scene file; messages name `path` as given.
@@ -173,312 +275,95 @@ pub fn read_scene(path: &Path) -> Result<SceneFile, SceneError> {
 /// Parses and validates scene JSON; `name` stands for the file in messages.
 pub fn parse_scene(name: &str, text: &str) -> Result<SceneFile, SceneError> {
     let text = strip_bom(text);
-    let raw: RawScene = serde_json::from_str(text).map_err(|e| json_error(name, &e))?;
-    let scene = SceneFile {
-        start: raw.start.map(PoseF64::from),
-        objects: raw
-            .objects
-            .into_iter()
-            .map(|o| ObjectF64 {
-                name: o.name,
-                kind: o.kind,
-                pose: PoseF64 {
-                    position: o.position,
-                    orientation_wxyz: o.orientation_wxyz,
-                },
-                radius: o.radius,
-                d_max: o.d_max,
-                d_blend: o.d_blend,
-            })
-            .collect(),
-    };
-    validate_scene(&scene).map_err(|(path, problem)| SceneError::Invalid {
-        file: name.to_string(),
-        location: locate(text, &path).map(|off| line_column(text, off)),
-        path: fmt_path(&path),
-        problem,
-    })?;
+    let mut de = serde_json::Deserializer::from_str(text);
+    let scene: SceneFile = serde_path_to_error::deserialize(&mut de)
+        .map_err(|e| json_error(name, &e.path().to_string(), e.inner()))?;
+    de.end().map_err(|e| json_error(name, "", &e))?;
+    if let Some((steps, problem)) = check_across(&scene) {
+        let (line, column) = locate(text, &steps).unwrap_or((1, 1));
+        let message = problem.to_string();
+        let (message, fix) = message.split_once("; fix: ").unwrap_or((&message, ""));
+        return Err(SceneError::Json {
+            file: name.to_string(),
+            line,
+            column,
+            path: String::new(),
+            message: message.to_string(),
+            fix: fix.to_string(),
+        });
+    }
     Ok(scene)
 }
 
-fn json_error(name: &str, e: &serde_json::Error) -> SceneError {
+/// The checks across values: unique names, `d_blend >= d_max`.
+fn check_across(scene: &SceneFile) -> Option<(Vec<Step>, SceneProblem)> {
+    scene.objects.iter().enumerate().find_map(|(i, o)| {
+        let at = |key| vec![Step::Key("objects"), Step::Index(i), Step::Key(key)];
+        if let Some(first) = scene.objects.iter().take(i).position(|p| p.name == o.name) {
+            let name = o.name.clone();
+            return Some((
+                at("name"),
+                SceneProblem::DuplicateName {
+                    name,
+                    index: i,
+                    first,
+                },
+            ));
+        }
+        match (o.d_max, o.d_blend) {
+            (Some(d_max), Some(d_blend)) if d_blend < d_max => Some((
+                at("d_blend"),
+                SceneProblem::BlendBelowMax {
+                    index: i,
+                    d_blend,
+                    d_max,
+                },
+            )),
+            _ => None,
+        }
+    })
+}
+
+fn json_error(name: &str, path: &str, e: &serde_json::Error) -> SceneError {
     // serde_json appends " at line L column C"; we print the location first.
     let full = e.to_string();
     let suffix = format!(" at line {} column {}", e.line(), e.column());
-    let message = full.strip_suffix(&suffix).unwrap_or(&full).to_string();
-    let fix = match e.classify() {
-        serde_json::error::Category::Eof => {
-            "the file ends too early: close every bracket and brace, or copy the file again"
-        }
-        serde_json::error::Category::Syntax if message.contains("out of range") => {
-            "the number is too large for a 64-bit float; check its exponent"
-        }
-        serde_json::error::Category::Syntax => {
-            "check the JSON syntax there (commas, brackets, double quotes; NaN and Infinity are not JSON)"
-        }
-        _ if message.starts_with("unknown field") => {
-            "remove or rename the field (unknown fields are refused so a misspelt setting is not ignored)"
-        }
-        _ if message.starts_with("missing field") => {
-            "add the field; each object needs name, kind, position, orientation_wxyz and radius"
-        }
-        _ if message.starts_with("duplicate field") => "keep only one of the two",
-        _ if message.starts_with("invalid length") => {
-            "position is [x, y, z] in metres and orientation_wxyz is [w, x, y, z]"
-        }
-        _ => {
-            "the shape is {\"start\": {\"position\": [x,y,z], \"orientation_wxyz\": [w,x,y,z]}, \"objects\": [{\"name\", \"kind\", \"position\", \"orientation_wxyz\", \"radius\"}]}"
-        }
+    let message = full.strip_suffix(&suffix).unwrap_or(&full);
+    // The value checks above say their own fix (`SceneProblem`); serde's own
+    // errors get one by category.
+    let (message, fix) = match message.split_once("; fix: ") {
+        Some((what, fix)) => (what.to_string(), fix.to_string()),
+        None => (message.to_string(), match e.classify() {
+            serde_json::error::Category::Eof => {
+                "the file ends too early: close every bracket and brace, or copy the file again"
+            }
+            serde_json::error::Category::Syntax | serde_json::error::Category::Io => {
+                "check the JSON syntax there (commas, brackets, double quotes; numbers within a 64-bit float; NaN and Infinity are not JSON)"
+            }
+            serde_json::error::Category::Data => {
+                "the shape is {\"start\": {\"position\": [x,y,z], \"orientation_wxyz\": [w,x,y,z]}, \"objects\": [{\"name\", \"kind\", \"position\", \"orientation_wxyz\", \"radius\"[, \"d_max\", \"d_blend\"]}]} (unknown fields are refused so a misspelt setting is not ignored)"
+            }
+        }.to_string()),
     };
     SceneError::Json {
         file: name.to_string(),
         line: e.line().max(1),
         // serde_json says column 0 before the first character of a line.
         column: e.column().max(1),
+        // Where in the shape a syntax error falls says nothing (and may be `?`).
+        path: match e.classify() {
+            serde_json::error::Category::Data => path.to_string(),
+            _ => String::new(),
+        },
         message,
         fix,
     }
 }
 
-/// One step of a path into the JSON document.
-#[derive(Debug, Clone, Copy, PartialEq)]
-enum Seg {
-    Key(&'static str),
-    Index(usize),
-}
-
-fn fmt_path(path: &[Seg]) -> String {
-    let mut s = String::new();
-    for seg in path {
-        match seg {
-            Seg::Key(k) if s.is_empty() => s.push_str(k),
-            Seg::Key(k) => {
-                s.push('.');
-                s.push_str(k);
-            }
-            Seg::Index(i) => s.push_str(&format!("[{i}]")),
-        }
-    }
-    s
-}
-
-type Located = (Vec<Seg>, SceneProblem);
-
-fn validate_scene(scene: &SceneFile) -> Result<(), Located> {
-    if let Some(start) = &scene.start {
-        validate_pose(start, &[Seg::Key("start")])?;
-    }
-    for (i, o) in scene.objects.iter().enumerate() {
-        let at = |key| vec![Seg::Key("objects"), Seg::Index(i), Seg::Key(key)];
-        for (key, what, text) in [("name", "name", &o.name), ("kind", "kind", &o.kind)] {
-            if text.trim().is_empty() {
-                return Err((at(key), SceneProblem::Empty { what }));
-            }
-            if text.len() > MAX_NAME_BYTES {
-                let len = text.len();
-                return Err((at(key), SceneProblem::TooLong { what, len }));
-            }
-        }
-        if let Some(first) = scene.objects.iter().take(i).position(|p| p.name == o.name) {
-            let name = o.name.clone();
-            return Err((at("name"), SceneProblem::DuplicateName { name, first }));
-        }
-        validate_pose(&o.pose, &[Seg::Key("objects"), Seg::Index(i)])?;
-        if !(o.radius.is_finite() && o.radius >= 0.0) {
-            return Err((at("radius"), SceneProblem::BadRadius { value: o.radius }));
-        }
-        for (key, value) in [("d_max", o.d_max), ("d_blend", o.d_blend)] {
-            match value {
-                Some(v) if !v.is_finite() => {
-                    return Err((at(key), SceneProblem::NonFinite { value: v }));
-                }
-                Some(v) if v <= 0.0 => {
-                    return Err((
-                        at(key),
-                        SceneProblem::NotPositive {
-                            what: key,
-                            value: v,
-                        },
-                    ));
-                }
-                _ => {}
-            }
-        }
-        if let (Some(d_max), Some(d_blend)) = (o.d_max, o.d_blend) {
-            if d_blend < d_max {
-                return Err((
-                    at("d_blend"),
-                    SceneProblem::BlendBelowMax { d_blend, d_max },
-                ));
-            }
-        }
-    }
-    Ok(())
-}
-
-fn validate_pose(pose: &PoseF64, prefix: &[Seg]) -> Result<(), Located> {
-    let at = |key, index: Option<usize>| {
-        let mut p = prefix.to_vec();
-        p.push(Seg::Key(key));
-        p.extend(index.map(Seg::Index));
-        p
-    };
-    let components = pose
-        .position
-        .iter()
-        .enumerate()
-        .map(|(i, v)| ("position", i, v))
-        .chain(
-            pose.orientation_wxyz
-                .iter()
-                .enumerate()
-                .map(|(i, v)| ("orientation_wxyz", i, v)),
-        );
-    for (key, i, &value) in components {
-        if !value.is_finite() {
-            return Err((at(key, Some(i)), SceneProblem::NonFinite { value }));
-        }
-    }
-    validate_quaternion(&pose.orientation_wxyz).map_err(|p| {
-        let problem = match p {
-            QuaternionProblem::Zero => SceneProblem::ZeroQuaternion,
-            QuaternionProblem::NotUnit { norm } => SceneProblem::NonUnitQuaternion { norm },
-        };
-        (at("orientation_wxyz", None), problem)
-    })
-}
-
 // ---------------------------------------------------------------------------
-// Locating a value in the text, so semantic errors get a line and column
-// like syntax errors do. Only run on text serde_json accepted, so the
-// structure is valid and nesting is shallow (serde_json caps it at 128); any
-// surprise just yields `None`.
-
-/// Byte offset of the value at `path`.
-fn locate(text: &str, path: &[Seg]) -> Option<usize> {
-    let mut i = 0;
-    find(text.as_bytes(), &mut i, path)
-}
-
-fn skip_ws(b: &[u8], i: &mut usize) {
-    while matches!(b.get(*i), Some(b' ' | b'\t' | b'\n' | b'\r')) {
-        *i += 1;
-    }
-}
-
-fn find(b: &[u8], i: &mut usize, path: &[Seg]) -> Option<usize> {
-    skip_ws(b, i);
-    let Some((seg, rest)) = path.split_first() else {
-        return Some(*i);
-    };
-    match (seg, *b.get(*i)?) {
-        (Seg::Key(key), b'{') => {
-            *i += 1;
-            loop {
-                skip_ws(b, i);
-                match *b.get(*i)? {
-                    b'}' => return None,
-                    b',' => {
-                        *i += 1;
-                        skip_ws(b, i);
-                    }
-                    _ => {}
-                }
-                let k = skip_string(b, i)?;
-                skip_ws(b, i);
-                if *b.get(*i)? != b':' {
-                    return None;
-                }
-                *i += 1;
-                if k == key.as_bytes() {
-                    return find(b, i, rest);
-                }
-                skip_value(b, i)?;
-            }
-        }
-        (Seg::Index(n), b'[') => {
-            *i += 1;
-            let mut index = 0;
-            loop {
-                skip_ws(b, i);
-                match *b.get(*i)? {
-                    b']' => return None,
-                    b',' => *i += 1,
-                    _ => {}
-                }
-                if index == *n {
-                    return find(b, i, rest);
-                }
-                skip_value(b, i)?;
-                index += 1;
-            }
-        }
-        _ => None,
-    }
-}
-
-/// Skips a string starting at `"`, returning its raw (unescaped) content.
-fn skip_string<'a>(b: &'a [u8], i: &mut usize) -> Option<&'a [u8]> {
-    if *b.get(*i)? != b'"' {
-        return None;
-    }
-    let start = *i + 1;
-    *i = start;
-    loop {
-        match *b.get(*i)? {
-            b'"' => {
-                let s = b.get(start..*i)?;
-                *i += 1;
-                return Some(s);
-            }
-            b'\\' => *i += 2,
-            _ => *i += 1,
-        }
-    }
-}
-
-fn skip_value(b: &[u8], i: &mut usize) -> Option<()> {
-    skip_ws(b, i);
-    match *b.get(*i)? {
-        b'"' => skip_string(b, i).map(|_| ()),
-        open @ (b'{' | b'[') => {
-            let close = if open == b'{' { b'}' } else { b']' };
-            *i += 1;
-            loop {
-                skip_ws(b, i);
-                match *b.get(*i)? {
-                    c if c == close => {
-                        *i += 1;
-                        return Some(());
-                    }
-                    b',' => *i += 1,
-                    _ => {
-                        if open == b'{' {
-                            skip_string(b, i)?;
-                            skip_ws(b, i);
-                            if *b.get(*i)? != b':' {
-                                return None;
-                            }
-                            *i += 1;
-                        }
-                        skip_value(b, i)?;
-                    }
-                }
-            }
-        }
-        _ => {
-            // Number, true, false or null: runs up to a delimiter.
-            let start = *i;
-            while !matches!(
-                b.get(*i),
-                None | Some(b',' | b']' | b'}' | b' ' | b'\t' | b'\n' | b'\r')
-            ) {
-                *i += 1;
-            }
-            (*i > start).then_some(())
-        }
-    }
-}
+// Locating a value of a scene that parsed, for messages about a scene that does
+// not fit a program: serde_json walks to the value and stops there with an
+// error, whose position is the value's.
 
 /// A value in a scene file, located for messages about a scene that parsed
 /// but does not fit a program.
@@ -492,104 +377,188 @@ pub enum SceneField {
     Start(&'static str),
 }
 
-/// Line and column of `field` in the scene file `file` (read again; scenes are
-/// small). `None` if the file cannot be read or has no such value.
-pub fn field_location(file: &Path, field: SceneField) -> Option<(usize, usize)> {
-    let text = read_text(file).ok()?;
-    let text = strip_bom(&text);
-    let path = match field {
-        SceneField::Objects => vec![Seg::Key("objects")],
-        SceneField::Object(i, key) => vec![Seg::Key("objects"), Seg::Index(i), Seg::Key(key)],
-        SceneField::Start(key) => vec![Seg::Key("start"), Seg::Key(key)],
-    };
-    locate(text, &path).map(|off| line_column(text, off))
+/// One step of a path into the JSON document.
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum Step {
+    Key(&'static str),
+    Index(usize),
 }
 
-/// 1-based line and column (in characters) of byte offset `off`.
-fn line_column(text: &str, off: usize) -> (usize, usize) {
-    let before = text.get(..off).unwrap_or(text);
-    let line = before.matches('\n').count() + 1;
-    let line_start = before.rfind('\n').map_or(0, |p| p + 1);
-    let column = before.get(line_start..).map_or(0, |s| s.chars().count()) + 1;
-    (line, column)
+/// Walks the document along its steps and fails at the end of them.
+struct Seek<'p>(&'p [Step]);
+
+/// The error [`Seek`] stops with once it reached the value.
+const FOUND: &str = "found";
+
+impl<'de> DeserializeSeed<'de> for Seek<'_> {
+    type Value = ();
+    fn deserialize<D: Deserializer<'de>>(self, d: D) -> Result<(), D::Error> {
+        match self.0.first() {
+            None => Err(de::Error::custom(FOUND)),
+            Some(Step::Key(_)) => d.deserialize_map(self),
+            Some(Step::Index(_)) => d.deserialize_seq(self),
+        }
+    }
+}
+
+impl<'de> Visitor<'de> for Seek<'_> {
+    type Value = ();
+    fn expecting(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str("the path of a scene value")
+    }
+    fn visit_map<A: MapAccess<'de>>(self, mut map: A) -> Result<(), A::Error> {
+        let [Step::Key(key), rest @ ..] = self.0 else {
+            return Ok(());
+        };
+        while let Some(k) = map.next_key::<String>()? {
+            if k == *key {
+                return map.next_value_seed(Seek(rest));
+            }
+            map.next_value::<IgnoredAny>()?;
+        }
+        Ok(())
+    }
+    fn visit_seq<A: SeqAccess<'de>>(self, mut seq: A) -> Result<(), A::Error> {
+        let [Step::Index(index), rest @ ..] = self.0 else {
+            return Ok(());
+        };
+        for _ in 0..*index {
+            if seq.next_element::<IgnoredAny>()?.is_none() {
+                return Ok(());
+            }
+        }
+        seq.next_element_seed(Seek(rest)).map(|_| ())
+    }
+}
+
+/// Line and column of `field` in the scene file `file` (read again; scenes are
+/// small): where its value starts. `None` if the file cannot be read or has no
+/// such value.
+pub fn field_location(file: &Path, field: SceneField) -> Option<(usize, usize)> {
+    let text = read_text(file).ok()?;
+    let steps = match field {
+        SceneField::Objects => vec![Step::Key("objects")],
+        SceneField::Object(i, key) => vec![Step::Key("objects"), Step::Index(i), Step::Key(key)],
+        SceneField::Start(key) => vec![Step::Key("start"), Step::Key(key)],
+    };
+    locate(strip_bom(&text), &steps)
+}
+
+fn locate(text: &str, steps: &[Step]) -> Option<(usize, usize)> {
+    let mut de = serde_json::Deserializer::from_str(text);
+    match Seek(steps).deserialize(&mut de) {
+        Err(e) if e.to_string().starts_with(FOUND) => Some((e.line(), e.column() + 1)),
+        _ => None,
+    }
 }
 
 // ---------------------------------------------------------------------------
 // Writer.
 
-/// Formats a scene as pretty JSON of the shape [`parse_scene`] reads, arrays
-/// on one line. Numbers use Rust's shortest round-trip form, so
-/// `parse_scene(format_scene(s)) == s` for valid scenes; a non-finite value
-/// (never in a validated scene) is written as `null`, which is refused on
-/// reading.
-pub fn format_scene(scene: &SceneFile) -> String {
-    let mut s = String::from("{\n");
-    if let Some(p) = &scene.start {
-        s.push_str("  \"start\": {\n");
-        s.push_str(&format!("    \"position\": {},\n", json_array(&p.position)));
-        s.push_str(&format!(
-            "    \"orientation_wxyz\": {}\n",
-            json_array(&p.orientation_wxyz)
-        ));
-        s.push_str("  },\n");
-    }
-    s.push_str("  \"objects\": [");
-    for (i, o) in scene.objects.iter().enumerate() {
-        s.push_str(if i == 0 { "\n    {\n" } else { ",\n    {\n" });
-        let mut fields = vec![
-            ("name", json_string(&o.name)),
-            ("kind", json_string(&o.kind)),
-            ("position", json_array(&o.pose.position)),
-            ("orientation_wxyz", json_array(&o.pose.orientation_wxyz)),
-            ("radius", json_number(o.radius)),
-        ];
-        fields.extend(o.d_max.map(|v| ("d_max", json_number(v))));
-        fields.extend(o.d_blend.map(|v| ("d_blend", json_number(v))));
-        let body: Vec<String> = fields
-            .into_iter()
-            .map(|(k, v)| format!("      \"{k}\": {v}"))
-            .collect();
-        s.push_str(&body.join(",\n"));
-        s.push_str("\n    }");
-    }
-    if !scene.objects.is_empty() {
-        s.push_str("\n  ");
-    }
-    s.push_str("]\n}\n");
-    s
+/// serde_json's pretty layout, but arrays (of numbers) on one line, so that every
+/// field of a scene is on a line of its own.
+struct SceneFormatter {
+    indent: usize,
+    in_array: bool,
+    has_value: bool,
 }
 
-fn json_number(v: f64) -> String {
-    if v.is_finite() {
-        // Debug, unlike Display, switches to exponent form for tiny/huge
-        // values (valid JSON) and still round-trips exactly.
-        format!("{v:?}")
-    } else {
-        "null".to_string()
+impl serde_json::ser::Formatter for SceneFormatter {
+    fn begin_array<W: ?Sized + std::io::Write>(&mut self, w: &mut W) -> std::io::Result<()> {
+        self.in_array = true;
+        self.has_value = false;
+        w.write_all(b"[")
     }
-}
-
-fn json_array(v: &[f64]) -> String {
-    let items: Vec<String> = v.iter().map(|&x| json_number(x)).collect();
-    format!("[{}]", items.join(", "))
-}
-
-fn json_string(text: &str) -> String {
-    let mut s = String::with_capacity(text.len() + 2);
-    s.push('"');
-    for c in text.chars() {
-        match c {
-            '"' => s.push_str("\\\""),
-            '\\' => s.push_str("\\\\"),
-            '\n' => s.push_str("\\n"),
-            '\t' => s.push_str("\\t"),
-            '\r' => s.push_str("\\r"),
-            c if u32::from(c) < 0x20 => s.push_str(&format!("\\u{:04x}", u32::from(c))),
-            c => s.push(c),
+    fn end_array<W: ?Sized + std::io::Write>(&mut self, w: &mut W) -> std::io::Result<()> {
+        if self.in_array {
+            self.in_array = false;
+            self.has_value = true;
+            return w.write_all(b"]");
         }
+        self.indent -= 1;
+        if self.has_value {
+            self.newline(w)?;
+        }
+        self.has_value = true;
+        w.write_all(b"]")
     }
-    s.push('"');
-    s
+    fn begin_array_value<W: ?Sized + std::io::Write>(
+        &mut self,
+        w: &mut W,
+        first: bool,
+    ) -> std::io::Result<()> {
+        if self.in_array {
+            return w.write_all(if first { b"" } else { b", " });
+        }
+        w.write_all(if first { b"" } else { b"," })?;
+        self.newline(w)
+    }
+    fn end_array_value<W: ?Sized + std::io::Write>(&mut self, _w: &mut W) -> std::io::Result<()> {
+        self.has_value = true;
+        Ok(())
+    }
+    fn begin_object<W: ?Sized + std::io::Write>(&mut self, w: &mut W) -> std::io::Result<()> {
+        if self.in_array {
+            // An array of objects (`objects`) is laid out like an object.
+            self.in_array = false;
+            self.indent += 1;
+            self.newline(w)?;
+        }
+        self.indent += 1;
+        self.has_value = false;
+        w.write_all(b"{")
+    }
+    fn end_object<W: ?Sized + std::io::Write>(&mut self, w: &mut W) -> std::io::Result<()> {
+        self.indent -= 1;
+        if self.has_value {
+            self.newline(w)?;
+        }
+        self.has_value = true;
+        w.write_all(b"}")
+    }
+    fn begin_object_key<W: ?Sized + std::io::Write>(
+        &mut self,
+        w: &mut W,
+        first: bool,
+    ) -> std::io::Result<()> {
+        w.write_all(if first { b"" } else { b"," })?;
+        self.newline(w)
+    }
+    fn begin_object_value<W: ?Sized + std::io::Write>(&mut self, w: &mut W) -> std::io::Result<()> {
+        w.write_all(b": ")
+    }
+    fn end_object_value<W: ?Sized + std::io::Write>(&mut self, _w: &mut W) -> std::io::Result<()> {
+        self.has_value = true;
+        Ok(())
+    }
+}
+
+impl SceneFormatter {
+    fn newline<W: ?Sized + std::io::Write>(&self, w: &mut W) -> std::io::Result<()> {
+        w.write_all(b"\n")?;
+        for _ in 0..self.indent {
+            w.write_all(b"  ")?;
+        }
+        Ok(())
+    }
+}
+
+/// Formats a scene as pretty JSON of the shape [`parse_scene`] reads, arrays
+/// of numbers on one line. Numbers keep every bit, so
+/// `parse_scene(format_scene(s)) == s` for valid scenes; a non-finite value
+/// (never in a parsed scene) is written as `null`, which is refused on reading.
+pub fn format_scene(scene: &SceneFile) -> String {
+    let formatter = SceneFormatter {
+        indent: 0,
+        in_array: false,
+        has_value: false,
+    };
+    let mut out = Vec::new();
+    let mut ser = serde_json::Serializer::with_formatter(&mut out, formatter);
+    // Serialising plain structs of numbers and strings into memory cannot fail.
+    let _ = scene.serialize(&mut ser);
+    out.push(b'\n');
+    String::from_utf8(out).unwrap_or_default()
 }
 
 #[cfg(test)]
@@ -680,7 +649,8 @@ mod tests {
         let m = msg(&two(&obj("").replace("[1, 2, 3]", "[1e400, 2, 3]")));
         assert!(m.starts_with("scene.json:3:"), "{m}");
         assert!(
-            m.contains("out of range; fix: the number is too large"),
+            m.contains("out of range; fix: check the JSON syntax")
+                && m.contains("numbers within a 64-bit float"),
             "{m}"
         );
     }
@@ -690,7 +660,8 @@ mod tests {
         let m = msg(&two(&obj(", \"colour\": \"red\"")));
         assert!(m.starts_with("scene.json:3:"), "{m}");
         assert!(m.contains("unknown field `colour`, expected one of"), "{m}");
-        assert!(m.contains("fix: remove or rename the field"), "{m}");
+        assert!(m.contains("objects[1].colour: unknown field"), "{m}");
+        assert!(m.contains("unknown fields are refused"), "{m}");
         let m = msg("{\"objects\": [], \"extra\": 1}");
         assert!(m.contains("unknown field `extra`"), "{m}");
         let m = msg(
@@ -703,19 +674,20 @@ mod tests {
     fn missing_duplicate_wrong_length_and_type() {
         let m = msg("{\"start\": null}");
         assert!(
-            m.contains("missing field `objects`; fix: add the field"),
+            m.contains("missing field `objects`; fix: the shape is"),
             "{m}"
         );
         let m = msg(&two(&obj("").replace(", \"radius\": 0.1", "")));
         assert!(m.contains("missing field `radius`"), "{m}");
         let m = msg(&two(&obj(", \"radius\": 0.2")));
         assert!(
-            m.contains("duplicate field `radius`; fix: keep only one"),
+            m.contains("objects[1]: duplicate field `radius`; fix: the shape is"),
             "{m}"
         );
         let m = msg(&two(&obj("").replace("[1, 2, 3]", "[1, 2]")));
         assert!(
-            m.contains("invalid length 2") && m.contains("position is [x, y, z]"),
+            m.contains("objects[1].position: invalid length 2")
+                && m.contains("\"position\": [x,y,z]"),
             "{m}"
         );
         let m = msg(&two(&obj("").replace("\"b\"", "7")));
@@ -731,18 +703,18 @@ mod tests {
         let m = msg(&two(&obj("").replace("[1, 0, 0, 0]", "[0, 0, 0, 0]")));
         assert_eq!(
             m,
-            "scene.json:3:75: objects[1].orientation_wxyz: quaternion is zero; fix: fill in the orientation as [w, x, y, z] (identity is [1, 0, 0, 0])"
+            "scene.json:3:86: objects[1].orientation_wxyz: quaternion is zero; fix: fill in the orientation as [w, x, y, z] (identity is [1, 0, 0, 0])"
         );
         let m = msg(&two(&obj("").replace("[1, 0, 0, 0]", "[0.61, 0, 0, 0]")));
         assert!(
-            m.starts_with("scene.json:3:75: objects[1].orientation_wxyz: quaternion norm 0.61 is not 1 (±1e-3); fix: normalise"),
+            m.starts_with("scene.json:3:89: objects[1].orientation_wxyz: quaternion norm 0.61 is not 1 (±1e-3); fix: normalise"),
             "{m}"
         );
         let m = msg(
             r#"{"start": {"position": [0,0,0], "orientation_wxyz": [2,0,0,0]}, "objects": []}"#,
         );
         assert!(
-            m.starts_with("scene.json:1:53: start.orientation_wxyz: quaternion norm 2"),
+            m.starts_with("scene.json:1:62: start.orientation_wxyz: quaternion norm 2"),
             "{m}"
         );
     }
@@ -812,52 +784,30 @@ mod tests {
     }
 
     #[test]
-    fn non_finite_values_are_caught_by_validation() {
-        // JSON cannot carry NaN/inf, but validation also guards scenes built
-        // in code (e.g. before format_scene).
-        let mut s = parse_scene("s", REAL).unwrap();
-        s.objects[0].pose.position[2] = f64::NAN;
-        let (path, problem) = validate_scene(&s).unwrap_err();
-        assert_eq!(fmt_path(&path), "objects[0].position[2]");
-        assert!(matches!(problem, SceneProblem::NonFinite { .. }));
-        s.objects[0].pose.position[2] = 0.0;
-        s.objects[0].radius = f64::INFINITY;
-        let (path, problem) = validate_scene(&s).unwrap_err();
-        assert_eq!(fmt_path(&path), "objects[0].radius");
+    fn locate_finds_the_start_of_a_value_or_nothing() {
+        let text = r#"{"a": {"x": "q\"}[,", "b": [1, {"c": [true, null]}, "z"]}, "objects": [ 5 , [6] ], "start": {"position": [1,2,3]}}"#;
+        // One line: the column says where the value starts.
+        let at = |p: &[Step]| {
+            locate(text, p).map(|(line, column)| (line, &text[column - 1..column + 2]))
+        };
         assert_eq!(
-            problem,
-            SceneProblem::BadRadius {
-                value: f64::INFINITY
-            }
+            at(&[Step::Key("objects"), Step::Index(1)]),
+            Some((1, "[6]"))
         );
-        s.objects[0].radius = 0.1;
-        s.objects[0].d_blend = Some(f64::NAN);
-        let (path, _) = validate_scene(&s).unwrap_err();
-        assert_eq!(fmt_path(&path), "objects[0].d_blend");
-        s.objects[0].d_blend = None;
-        s.start.as_mut().unwrap().orientation_wxyz[1] = f64::NEG_INFINITY;
-        let (path, problem) = validate_scene(&s).unwrap_err();
-        assert_eq!(fmt_path(&path), "start.orientation_wxyz[1]");
         assert_eq!(
-            problem.to_string(),
-            "value -inf is not a finite number; fix: write a finite number in metres"
+            at(&[Step::Key("objects"), Step::Index(0)]),
+            Some((1, "5 ,"))
         );
-    }
-
-    #[test]
-    fn locate_handles_nesting_strings_and_missing_paths() {
-        let text =
-            r#"{"a": {"x": "q\"}[,", "b": [1, {"c": [true, null]}, "z"]}, "objects": [ 5 , [6] ]}"#;
-        let at = |p: &[Seg]| locate(text, p).map(|o| &text[o..o + 3]);
-        assert_eq!(at(&[Seg::Key("objects"), Seg::Index(1)]), Some("[6]"));
-        assert_eq!(at(&[Seg::Key("objects"), Seg::Index(0)]), Some("5 ,"));
-        assert_eq!(at(&[Seg::Key("objects"), Seg::Index(2)]), None);
-        assert_eq!(at(&[Seg::Key("nope")]), None);
-        assert_eq!(at(&[Seg::Key("a"), Seg::Index(0)]), None);
-        assert_eq!(locate("", &[Seg::Key("a")]), None);
-        assert_eq!(locate("{\"a\"", &[Seg::Key("b")]), None);
-        assert_eq!(line_column("ab\ncé\nx", 7), (3, 1));
-        assert_eq!(line_column("ab\ncé\nx", 3), (2, 1));
+        assert_eq!(
+            at(&[Step::Key("start"), Step::Key("position")]),
+            Some((1, "[1,"))
+        );
+        assert_eq!(at(&[Step::Key("objects"), Step::Index(2)]), None);
+        assert_eq!(at(&[Step::Key("nope")]), None);
+        assert_eq!(at(&[Step::Key("a"), Step::Index(0)]), None);
+        assert_eq!(locate("", &[Step::Key("a")]), None);
+        assert_eq!(locate("{\"a\"", &[Step::Key("b")]), None);
+        assert_eq!(locate("{\n\"b\":\n  [1]}", &[Step::Key("b")]), Some((3, 3)));
     }
 
     #[test]
