@@ -149,30 +149,7 @@ impl PickPlace {
     fn plan(&self) -> Plan {
         let mut rng = SplitMix64::new(self.seed ^ 0x7EAC_05EE_u64);
         let v = self.variation;
-        let mut jit = |amp: f64| -> [f64; 3] {
-            [
-                v * amp * rng.sym(),
-                v * amp * rng.sym(),
-                v * amp * rng.sym(),
-            ]
-        };
-        let pos_j = 0.005;
-        // Via-point jitter (positions ±5 mm per axis).
-        let j_pre = jit(pos_j);
-        let j_grasp = jit(pos_j);
-        let j_lift = jit(pos_j);
-        let j_above_pad = jit(pos_j);
-        let j_place = jit(pos_j);
-        let j_lift2 = jit(pos_j);
-        let j_home = jit(pos_j);
-        // Orientation jitter: (yaw, tilt x, tilt y) in radians.
-        let o_pre = jit(0.02);
-        let o_grasp = jit(0.02);
-        let o_lift = jit(0.02);
-        let o_above_pad = jit(0.02);
-        let o_place = jit(0.02);
-        let o_lift2 = jit(0.02);
-        let o_home = jit(0.02);
+        let jitter = Jitter::draw(&mut rng, v);
         let mut rng2 = SplitMix64::new(self.seed.wrapping_mul(0x9E37_79B9_7F4A_7C15) ^ 0xC0FFEE);
         let curl_amp = CURL_BULGE * (1.0 + 0.1 * v * rng2.sym());
         let mut djit = |nominal: f64| nominal * (1.0 + 0.1 * v * rng2.sym());
@@ -183,46 +160,38 @@ impl PickPlace {
         let place = self.place_point();
         let up = [0.0, 0.0, HOVER_HEIGHT];
 
-        let via = |p: [f64; 3], yaw: f64, o: [f64; 3], g: f64| Via {
-            p,
-            q: tilted_tool_quat(yaw + o[0], o[1], o[2]),
-            g,
+        // A via point near nominal position `p` and yaw, moved by the jitter of `stop`.
+        let via = |p: [f64; 3], yaw: f64, stop: Stop, g: f64| {
+            let (dp, o) = (
+                jitter.position[stop as usize],
+                jitter.orientation[stop as usize],
+            );
+            Via {
+                p: add(p, dp),
+                q: tilted_tool_quat(yaw + o[0], o[1], o[2]),
+                g,
+            }
         };
         let start = Via {
             p: START_POSITION,
             q: tilted_tool_quat(0.0, 0.0, 0.0),
             g: GRIPPER_OPEN,
         };
-        let pre = via(add(add(grasp, up), j_pre), cube_yaw, o_pre, GRIPPER_OPEN);
-        let at_cube = via(add(grasp, j_grasp), cube_yaw, o_grasp, GRIPPER_OPEN);
+        let pre = via(add(grasp, up), cube_yaw, Stop::Pre, GRIPPER_OPEN);
+        let at_cube = via(grasp, cube_yaw, Stop::Grasp, GRIPPER_OPEN);
         let at_cube_closed = Via {
             g: GRIPPER_CLOSED,
             ..at_cube
         };
-        let lift = via(
-            add(add(at_cube.p, up), j_lift),
-            cube_yaw,
-            o_lift,
-            GRIPPER_CLOSED,
-        );
-        let above_pad = via(
-            add(add(place, up), j_above_pad),
-            pad_yaw,
-            o_above_pad,
-            GRIPPER_CLOSED,
-        );
-        let at_pad = via(add(place, j_place), pad_yaw, o_place, GRIPPER_CLOSED);
+        let lift = via(add(at_cube.p, up), cube_yaw, Stop::Lift, GRIPPER_CLOSED);
+        let above_pad = via(add(place, up), pad_yaw, Stop::AbovePad, GRIPPER_CLOSED);
+        let at_pad = via(place, pad_yaw, Stop::Place, GRIPPER_CLOSED);
         let at_pad_open = Via {
             g: GRIPPER_OPEN,
             ..at_pad
         };
-        let lift2 = via(
-            add(add(at_pad.p, up), j_lift2),
-            pad_yaw,
-            o_lift2,
-            GRIPPER_OPEN,
-        );
-        let home = via(add(START_POSITION, j_home), 0.0, o_home, GRIPPER_OPEN);
+        let lift2 = via(add(at_pad.p, up), pad_yaw, Stop::Lift2, GRIPPER_OPEN);
+        let home = via(START_POSITION, 0.0, Stop::Home, GRIPPER_OPEN);
 
         // Lateral bulge of the transfer: horizontal, perpendicular to the
         // straight line, pointing away from the robot base.
@@ -270,6 +239,48 @@ impl PickPlace {
 
         let mut rng3 = SplitMix64::new(self.seed.rotate_left(17) ^ 0x7AE3_B1E5);
         Plan::with_tremor(legs, &mut rng3, v)
+    }
+}
+
+/// The via points of the pick-and-place that a person does not hit exactly.
+#[derive(Debug, Clone, Copy)]
+enum Stop {
+    Pre,
+    Grasp,
+    Lift,
+    AbovePad,
+    Place,
+    Lift2,
+    Home,
+}
+
+/// How many [`Stop`]s there are.
+const STOPS: usize = 7;
+/// Via-point jitter of positions, metres per axis.
+const POSITION_JITTER: f64 = 0.005;
+/// Via-point jitter of orientations (yaw, tilt x, tilt y), radians.
+const ORIENTATION_JITTER: f64 = 0.02;
+
+/// The human variation of the [`Stop`]s, indexed by `Stop as usize`.
+struct Jitter {
+    /// Position offsets, metres.
+    position: [[f64; 3]; STOPS],
+    /// Orientation offsets (yaw, tilt x, tilt y), radians.
+    orientation: [[f64; 3]; STOPS],
+}
+
+impl Jitter {
+    /// Draws all positions, then all orientations, each in `Stop` order, scaled by
+    /// `variation`.
+    fn draw(rng: &mut SplitMix64, variation: f64) -> Self {
+        let mut draw =
+            |amp: f64| -> [f64; 3] { std::array::from_fn(|_| variation * amp * rng.sym()) };
+        let position = std::array::from_fn(|_| draw(POSITION_JITTER));
+        let orientation = std::array::from_fn(|_| draw(ORIENTATION_JITTER));
+        Jitter {
+            position,
+            orientation,
+        }
     }
 }
 
