@@ -1,6 +1,8 @@
 //! The building blocks of the generators: via points joined by minimum-jerk legs
 //! (with bulges, loops and tremor), a seeded random stream, and pose helpers.
 
+use nalgebra::{Quaternion, UnitQuaternion, Vector3, Vector4};
+
 use crate::format::demo_csv::{Demo, DemoRow, QuaternionOrder};
 use crate::format::scene::{ObjectF64, PoseF64};
 
@@ -111,7 +113,7 @@ impl Plan {
             let (p, mut q, g) = self.eval(t);
             if let Some(pq) = prev_q {
                 if dot4(pq, q) < 0.0 {
-                    q = neg4(q);
+                    q = q.map(|c| -c);
                 }
             }
             prev_q = Some(q);
@@ -162,7 +164,7 @@ impl Plan {
         for (i, c) in self.tremor_r.iter().enumerate() {
             w[i] = c[0].at(t) + c[1].at(t);
         }
-        let q = normalize4(quat_mul(q_nom, quat_exp(w)));
+        let q = quat_mul(q_nom, quat_exp(w));
         (p, q, g)
     }
 }
@@ -231,78 +233,52 @@ pub(crate) fn tool_pose(p: [f64; 3], yaw: f64) -> PoseF64 {
 
 /// Rotation about world z by `yaw`.
 pub(crate) fn yaw_quat(yaw: f64) -> [f64; 4] {
-    let h = 0.5 * yaw;
-    [h.cos(), 0.0, 0.0, h.sin()]
+    wxyz(&UnitQuaternion::from_axis_angle(&Vector3::z_axis(), yaw))
 }
 
 /// Tool pointing down (180 deg about x), tilted slightly about world x and
 /// y by `tx`, `ty`, then yawed about world z.
 pub(crate) fn tilted_tool_quat(yaw: f64, tx: f64, ty: f64) -> [f64; 4] {
-    let down = [0.0, 1.0, 0.0, 0.0];
-    normalize4(quat_mul(
-        yaw_quat(yaw),
-        quat_mul(quat_exp([tx, ty, 0.0]), down),
-    ))
+    let down = UnitQuaternion::from_axis_angle(&Vector3::x_axis(), std::f64::consts::PI);
+    let tilt = UnitQuaternion::from_scaled_axis(Vector3::new(tx, ty, 0.0));
+    wxyz(&(unit(yaw_quat(yaw)) * tilt * down))
 }
 
+/// `[w, x, y, z]` (the files' order) as a nalgebra unit quaternion.
+pub(crate) fn unit(q: [f64; 4]) -> UnitQuaternion<f64> {
+    UnitQuaternion::from_quaternion(Quaternion::new(q[0], q[1], q[2], q[3]))
+}
+
+/// A nalgebra unit quaternion as `[w, x, y, z]`.
+pub(crate) fn wxyz(q: &UnitQuaternion<f64>) -> [f64; 4] {
+    [q.w, q.i, q.j, q.k]
+}
+
+/// The product `a * b` of two `[w, x, y, z]` rotations (`b` first, then `a`).
 pub(crate) fn quat_mul(a: [f64; 4], b: [f64; 4]) -> [f64; 4] {
-    [
-        a[0] * b[0] - a[1] * b[1] - a[2] * b[2] - a[3] * b[3],
-        a[0] * b[1] + a[1] * b[0] + a[2] * b[3] - a[3] * b[2],
-        a[0] * b[2] - a[1] * b[3] + a[2] * b[0] + a[3] * b[1],
-        a[0] * b[3] + a[1] * b[2] - a[2] * b[1] + a[3] * b[0],
-    ]
+    wxyz(&(unit(a) * unit(b)))
 }
 
 /// Quaternion of the rotation vector `w` (axis * angle).
 pub(crate) fn quat_exp(w: [f64; 3]) -> [f64; 4] {
-    let a = norm(w);
-    if a < 1e-12 {
-        return normalize4([1.0, 0.5 * w[0], 0.5 * w[1], 0.5 * w[2]]);
-    }
-    let s = (0.5 * a).sin() / a;
-    [(0.5 * a).cos(), w[0] * s, w[1] * s, w[2] * s]
+    wxyz(&UnitQuaternion::from_scaled_axis(Vector3::from(w)))
 }
 
-pub(crate) fn slerp(a: [f64; 4], b: [f64; 4], t: f64) -> [f64; 4] {
-    let mut b = b;
-    let mut d = dot4(a, b);
-    if d < 0.0 {
-        b = neg4(b);
-        d = -d;
-    }
-    if d > 0.9995 {
-        let r = [
-            a[0] + t * (b[0] - a[0]),
-            a[1] + t * (b[1] - a[1]),
-            a[2] + t * (b[2] - a[2]),
-            a[3] + t * (b[3] - a[3]),
-        ];
-        return normalize4(r);
-    }
-    let th = d.min(1.0).acos();
-    let st = th.sin();
-    let wa = ((1.0 - t) * th).sin() / st;
-    let wb = (t * th).sin() / st;
-    normalize4([
-        wa * a[0] + wb * b[0],
-        wa * a[1] + wb * b[1],
-        wa * a[2] + wb * b[2],
-        wa * a[3] + wb * b[3],
-    ])
+/// `v` rotated by `q`.
+pub(crate) fn rotate(q: [f64; 4], v: [f64; 3]) -> [f64; 3] {
+    (unit(q) * Vector3::from(v)).into()
 }
 
+/// The cosine-like agreement of two `[w, x, y, z]` quaternions (their 4-D dot product).
 pub(crate) fn dot4(a: [f64; 4], b: [f64; 4]) -> f64 {
-    a[0] * b[0] + a[1] * b[1] + a[2] * b[2] + a[3] * b[3]
+    Vector4::from(a).dot(&Vector4::from(b))
 }
 
-pub(crate) fn neg4(a: [f64; 4]) -> [f64; 4] {
-    [-a[0], -a[1], -a[2], -a[3]]
-}
-
-pub(crate) fn normalize4(a: [f64; 4]) -> [f64; 4] {
-    let n = dot4(a, a).sqrt();
-    [a[0] / n, a[1] / n, a[2] / n, a[3] / n]
+/// Spherical interpolation along the shorter arc from `a` (t = 0) to `b` (t = 1).
+pub(crate) fn slerp(a: [f64; 4], b: [f64; 4], t: f64) -> [f64; 4] {
+    let (a, b) = (unit(a), unit(b));
+    // `None` only for (nearly) equal rotations, where `a` is the answer.
+    wxyz(&a.try_slerp(&b, t, f64::EPSILON).unwrap_or(a))
 }
 
 pub(crate) fn add(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {

@@ -59,8 +59,8 @@ use crate::generate::pick_place::{
     PAD_POSITION, PAD_YAW_DEG, PLACE_ABOVE_PAD, START_POSITION,
 };
 use crate::generate::plan::{
-    add, dot4, norm, object_at, quat_exp, quat_mul, scale, sub, tilted_tool_quat, yaw_quat, Circle,
-    Leg, Plan, SplitMix64, Via,
+    add, dot4, norm, object_at, quat_exp, quat_mul, rotate, scale, sub, tilted_tool_quat, yaw_quat,
+    Circle, Leg, Plan, SplitMix64, Via,
 };
 
 /// `teachonce synth --help`: the generative model in brief.
@@ -316,13 +316,6 @@ fn jitter3(rng: &mut SplitMix64, amp: [f64; 3]) -> [f64; 3] {
 }
 
 /// Rotates `v` by the unit quaternion `q`.
-fn rotate(q: [f64; 4], v: [f64; 3]) -> [f64; 3] {
-    let r = quat_mul(
-        quat_mul(q, [0.0, v[0], v[1], v[2]]),
-        [q[0], -q[1], -q[2], -q[3]],
-    );
-    [r[1], r[2], r[3]]
-}
 
 /// The nominal scene of a series with fixed constraints (S1, S2, S3, S5), before
 /// placement noise; `None` for the series drawn per demonstration.
