@@ -2,7 +2,7 @@
 //! teachonce around the `no_std` core.
 //!
 //! Layers, from the outside in: [`cmd`] (one module per subcommand) uses
-//! [`pipeline`] (files to the core and back), which uses [`format`] (the files),
+//! [`pipeline`] (files to the core and back), which uses [`format`](mod@format) (the files),
 //! [`convert`] (f64 file types to the core's f32 types) and [`explain`] (core
 //! errors as one-line messages). [`client`] talks to a device over a link;
 //! [`generate`] makes the generated demonstrations; [`svg`] and [`metrics`]

@@ -108,6 +108,8 @@ impl Thresholds {
 }
 
 /// The reproduction model the commands that adapt take.
+// The field docs are clap's help text, where `[default]` is meant literally.
+#[allow(rustdoc::broken_intra_doc_links)]
 #[derive(clap::Args, Debug, Clone, Copy, Default)]
 pub struct Model {
     /// Transfer model (default: two-frame, chosen by measurement; see README).

@@ -14,7 +14,7 @@
 //! `start` is optional; `d_max` and `d_blend` (metres) are optional
 //! per-object overrides. Unknown fields are refused so a misspelt override is
 //! not silently ignored. Lengths are metres, quaternions scalar first and
-//! unit within the core's [`UNIT_TOLERANCE`](teachonce_core::UNIT_TOLERANCE); values are returned as written.
+//! unit within the core's [`UNIT_TOLERANCE`]; values are returned as written.
 
 use std::fmt;
 use std::path::Path;
@@ -67,7 +67,7 @@ pub struct SceneFile {
 
 /// What is wrong with a value that is valid JSON of the right shape: raised
 /// while deserialising, so that serde_json says where, or for the checks across
-/// values, found after parsing and located by [`locate`].
+/// values, found after parsing and located by letting serde_json seek the value.
 /// Display is `what; fix: what to do`.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum SceneProblem {

@@ -1,7 +1,7 @@
 //! `teachonce synth`: the paper's experiment series (Sec. IV-A), generated.
 //!
 //! **These are not human data.** Each demonstration is a scripted sequence of
-//! via points joined by minimum-jerk legs (the building blocks of [`crate::generate::plan`]),
+//! via points joined by minimum-jerk legs (the building blocks of `generate::plan`),
 //! sampled at 100 Hz, with human-like variation drawn from a seeded PRNG, so the
 //! same `--seed` always gives the same files, bit for bit. What varies, per
 //! demonstration:
@@ -314,8 +314,6 @@ fn down() -> [f64; 4] {
 fn jitter3(rng: &mut SplitMix64, amp: [f64; 3]) -> [f64; 3] {
     [amp[0] * rng.sym(), amp[1] * rng.sym(), amp[2] * rng.sym()]
 }
-
-/// Rotates `v` by the unit quaternion `q`.
 
 /// The nominal scene of a series with fixed constraints (S1, S2, S3, S5), before
 /// placement noise; `None` for the series drawn per demonstration.
