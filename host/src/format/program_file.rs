@@ -19,7 +19,11 @@
 use std::io;
 use std::path::Path;
 
+use teachonce_core::checksum::crc32;
+use teachonce_core::Program;
+
 use crate::atomic::write_atomic;
+use crate::error::{CliError, CliResult};
 
 /// First 8 bytes of every program file.
 pub const MAGIC: [u8; 8] = *b"TEACHONC";
@@ -64,7 +68,7 @@ pub fn encode(payload: &[u8]) -> Vec<u8> {
     out.extend_from_slice(&0u16.to_le_bytes());
     out.extend_from_slice(&len.to_le_bytes());
     out.extend_from_slice(payload);
-    let crc = crc32fast::hash(&out);
+    let crc = crc32(&out);
     out.extend_from_slice(&crc.to_le_bytes());
     out
 }
@@ -112,7 +116,7 @@ pub fn decode(bytes: &[u8]) -> Result<&[u8], ContainerError> {
     let mut stored = [0u8; CRC_LEN];
     stored.copy_from_slice(crc_bytes);
     let stored = u32::from_le_bytes(stored);
-    let computed = crc32fast::hash(body);
+    let computed = crc32(body);
     if stored != computed {
         return Err(ContainerError::CrcMismatch { stored, computed });
     }
@@ -152,6 +156,56 @@ pub fn write_program_bytes(path: &Path, payload: &[u8]) -> io::Result<()> {
     write_atomic(path, &encode(payload))
 }
 
+/// Samples a host program holds (at 100 Hz: 163 s of demonstration).
+pub const MAX_SAMPLES: usize = 16_384;
+/// Frames a host program holds (the start and 15 objects).
+pub const MAX_FRAMES: usize = 16;
+/// Segments a host program holds.
+pub const MAX_SEGMENTS: usize = 128;
+/// The program type of the host tool.
+pub type HostProgram = Program<MAX_SAMPLES, MAX_FRAMES, MAX_SEGMENTS>;
+
+/// A boxed empty host program (about 0.8 MB: kept off the stack).
+pub fn empty_program() -> Box<HostProgram> {
+    Box::new(HostProgram::new())
+}
+
+/// Serialises a program into the file container.
+pub fn program_bytes(program: &HostProgram) -> CliResult<Vec<u8>> {
+    let payload = postcard::to_stdvec(program)
+        .map_err(|e| CliError(format!("cannot encode the program: {e}")))?;
+    Ok(encode(&payload))
+}
+
+/// Reads, checks (container, postcard, invariants) and returns a program file.
+pub fn load_program(path: &Path) -> CliResult<Box<HostProgram>> {
+    let payload = read_program_bytes(path).map_err(CliError::from_display)?;
+    let mut program = empty_program();
+    match program.decode_in_place(&payload) {
+        Ok(used) if used == payload.len() => {}
+        Ok(used) => {
+            return Err(CliError(format!(
+                "{}: {} bytes after the program; fix: re-run `teachonce learn` with this version of teachonce",
+                path.display(),
+                payload.len() - used
+            )))
+        }
+        Err(e) => {
+            return Err(CliError(format!(
+                "{}: the program does not decode ({e}); fix: re-run `teachonce learn` with this version of teachonce",
+                path.display()
+            )))
+        }
+    }
+    program.validate().map_err(|e| {
+        CliError(format!(
+            "{}: the program is inconsistent ({e}); fix: re-run `teachonce learn`",
+            path.display()
+        ))
+    })?;
+    Ok(program)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -167,10 +221,10 @@ mod tests {
         assert_eq!(&b[10..12], &[0, 0]);
         assert_eq!(&b[12..16], &(PAYLOAD.len() as u32).to_le_bytes());
         assert_eq!(&b[16..16 + PAYLOAD.len()], PAYLOAD);
-        let crc = crc32fast::hash(&b[..b.len() - 4]);
+        let crc = crc32(&b[..b.len() - 4]);
         assert_eq!(&b[b.len() - 4..], &crc.to_le_bytes());
         // CRC-32/IEEE check value, to pin the algorithm.
-        assert_eq!(crc32fast::hash(b"123456789"), 0xcbf4_3926);
+        assert_eq!(crc32(b"123456789"), 0xcbf4_3926);
     }
 
     #[test]
@@ -261,7 +315,7 @@ mod tests {
     fn future_version_and_unknown_flags_with_valid_crc() {
         let reseal = |mut b: Vec<u8>| {
             let n = b.len() - 4;
-            let crc = crc32fast::hash(&b[..n]);
+            let crc = crc32(&b[..n]);
             b[n..].copy_from_slice(&crc.to_le_bytes());
             b
         };
