@@ -118,6 +118,12 @@ pub enum Error {
         /// The segment (or sample, for sample-level faults) at fault.
         at: usize,
     },
+    /// A conditioning setting is out of range: a tolerance negative or not finite,
+    /// more than `MAX_SMOOTHING_ITERATIONS` iterations, `max_gap` not positive.
+    BadConditionConfig {
+        /// The setting's field name in `ConditionConfig`.
+        setting: &'static str,
+    },
 }
 
 impl core::fmt::Display for Error {
@@ -178,6 +184,9 @@ impl core::fmt::Display for Error {
             ),
             Error::SampleOutOfRange { index } => write!(f, "sample {index} is past the end"),
             Error::CorruptProgram { at } => write!(f, "the program is inconsistent at {at}"),
+            Error::BadConditionConfig { setting } => {
+                write!(f, "conditioning setting `{setting}` is out of range")
+            }
         }
     }
 }

@@ -31,6 +31,7 @@
     )
 )]
 
+mod condition;
 mod error;
 mod motion;
 mod pose;
@@ -45,6 +46,7 @@ pub mod link;
 pub mod serial;
 pub mod wire;
 
+pub use condition::{condition, ConditionConfig, ConditionReport, MAX_SMOOTHING_ITERATIONS};
 pub use error::Error;
 pub use motion::{MotionMeter, MotionStats};
 pub use pose::{

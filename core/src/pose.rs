@@ -130,8 +130,7 @@ pub fn slerp_short(
     } else {
         b.coords
     };
-    // Angle between the two as unit 4-vectors, in [0, pi/2] after the flip.
-    let angle = 2.0 * libm::atan2f((qb - qa).norm(), (qb + qa).norm());
+    let angle = arc(&qa, &qb);
     let mixed = if angle < 1e-4 {
         qa + (qb - qa) * t
     } else {
@@ -140,6 +139,21 @@ pub fn slerp_short(
     };
     // |qa + qb| >= sqrt(2) after the flip, so `mixed` is far from zero.
     UnitQuaternion::new_normalize(Quaternion::from(mixed))
+}
+
+/// Angle between two unit quaternions as 4-vectors (`b` already on `a`'s side),
+/// in `[0, pi/2]`: half the rotation angle between them. `2 atan2(|b - a|, |b + a|)`
+/// stays accurate for nearby quaternions, where `acos` of the dot product does not.
+fn arc(a: &nalgebra::Vector4<f32>, b: &nalgebra::Vector4<f32>) -> f32 {
+    2.0 * libm::atan2f((b - a).norm(), (b + a).norm())
+}
+
+/// Rotation angle (radians, `[0, pi]`) between two orientations, `q` and `-q` the
+/// same; accurate for small angles (see [`slerp_short`]).
+pub(crate) fn angle_between(a: &UnitQuaternion<f32>, b: &UnitQuaternion<f32>) -> f32 {
+    let (qa, qb) = (a.coords, b.coords);
+    let qb = if qa.dot(&qb) < 0.0 { -qb } else { qb };
+    2.0 * arc(&qa, &qb)
 }
 
 /// `sin x` for `x` in `[0, pi/2]` (all that slerp needs; clamped there), an odd

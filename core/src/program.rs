@@ -509,7 +509,7 @@ fn fill<D: Distance, const N: usize, const M: usize, const S: usize>(
     Ok(())
 }
 
-fn check_demo(demo: &[DemoSample]) -> Result<(), Error> {
+pub(crate) fn check_demo(demo: &[DemoSample]) -> Result<(), Error> {
     if demo.is_empty() {
         return Err(Error::EmptyDemonstration);
     }
