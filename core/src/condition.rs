@@ -372,8 +372,12 @@ fn relax(
         let length2 = chord.norm_squared();
         if length2 > 0.0 {
             let along = (out.pose.point() - before.pose.point()).dot(&chord) / length2;
-            let t = before.t + along.clamp(0.0, 1.0) * span;
-            out.t = t.clamp(recorded.earliest, recorded.t);
+            let t = (before.t + along.clamp(0.0, 1.0) * span).clamp(recorded.earliest, recorded.t);
+            // Strictly between the neighbours as they are now, whatever `f32` rounding
+            // did to the bounds: so every sweep keeps the times increasing.
+            if before.t < t && t < after.t {
+                out.t = t;
+            }
         }
     }
     out

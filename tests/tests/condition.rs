@@ -24,8 +24,10 @@ use teachonce_tests::{angle_between, boxed, distance, q32, sample, setpoint_bits
 /// carry about 1e-7 m of rounding, quaternion components about 6e-8.
 const POSITION_SLACK: f64 = 1e-6;
 const ANGLE_SLACK: f64 = 1e-6;
-/// `f32` times below 16 s are spaced at most 1e-6 s apart.
-const TIME_SLACK: f64 = 1e-6;
+/// Two `f32` spacings of a time `t`: the rounding of a time shift computed in `f32`.
+fn time_slack(t: f32) -> f64 {
+    2.0 * f64::from(t.abs().max(1.0)) * f64::from(f32::EPSILON)
+}
 
 /// Checks a conditioning result against the recording it came from: the kept
 /// samples are the first, the last and every one that differs from its predecessor
@@ -79,7 +81,7 @@ fn check_conditioned(
             config.orientation_tolerance
         );
         assert!(
-            (0.0..=step + TIME_SLACK).contains(&shift),
+            (0.0..=step + time_slack(r.t)).contains(&shift),
             "sample {k}: time moved by {shift} s (recorder step {step} s)"
         );
         worst_position = worst_position.max(d);
@@ -97,7 +99,11 @@ fn check_conditioned(
             worst_position,
             POSITION_SLACK
         ) && close(report.max_orientation_deviation, worst_angle, ANGLE_SLACK)
-            && close(report.max_time_shift, worst_shift, TIME_SLACK),
+            && close(
+                report.max_time_shift,
+                worst_shift,
+                time_slack(recorded[n - 1].t)
+            ),
         "report {report:?}, measured {worst_position} m, {worst_angle} rad, {worst_shift} s"
     );
 }
@@ -108,6 +114,8 @@ fn check_conditioned(
 /// gripper switching between 0.08 and 0.0 at the given samples.
 #[derive(Clone, Debug)]
 struct Noisy {
+    /// Time of the first sample, seconds.
+    t0: f64,
     n: usize,
     seed: u64,
     noise_m: f64,
@@ -147,7 +155,7 @@ fn noisy_recording(spec: &Noisy) -> Vec<DemoSample> {
             }
         };
         out.push(DemoSample {
-            t: t as f32,
+            t: (spec.t0 + t) as f32,
             pose,
             gripper,
         });
@@ -157,6 +165,7 @@ fn noisy_recording(spec: &Noisy) -> Vec<DemoSample> {
 
 fn arb_noisy() -> impl Strategy<Value = Noisy> {
     (
+        prop_oneof![Just(0.0), 0.0f64..10_000.0],
         2usize..300,
         any::<u64>(),
         0.0f64..0.004,
@@ -164,7 +173,8 @@ fn arb_noisy() -> impl Strategy<Value = Noisy> {
         0.0f64..0.8,
         prop::collection::vec(0usize..300, 0..5),
     )
-        .prop_map(|(n, seed, noise_m, noise_rad, hold, switches)| Noisy {
+        .prop_map(|(t0, n, seed, noise_m, noise_rad, hold, switches)| Noisy {
+            t0,
             n,
             seed,
             noise_m,
@@ -239,6 +249,7 @@ proptest! {
 fn a_clean_path_moves_less_than_the_bound_and_a_straight_one_not_at_all() {
     let config = ConditionConfig::default();
     let clean = Noisy {
+        t0: 0.0,
         n: 400,
         seed: 1,
         noise_m: 0.0,
@@ -275,6 +286,7 @@ fn a_clean_path_moves_less_than_the_bound_and_a_straight_one_not_at_all() {
 #[test]
 fn disabled_leaves_the_recording_as_it_is_and_still_checks_the_clock() {
     let spec = Noisy {
+        t0: 0.0,
         n: 120,
         seed: 9,
         noise_m: 0.002,
@@ -299,6 +311,7 @@ fn disabled_leaves_the_recording_as_it_is_and_still_checks_the_clock() {
 #[test]
 fn bad_settings_are_named() {
     let mut demo = noisy_recording(&Noisy {
+        t0: 0.0,
         n: 10,
         seed: 2,
         noise_m: 0.0,
