@@ -24,7 +24,8 @@ use crate::program::check_demo;
 use crate::{DemoSample, Error};
 
 /// Most smoothing iterations a call may ask for (the size of the ring of recorded
-/// poses the in-place smoothing keeps: `MAX_SMOOTHING_ITERATIONS * 28` bytes of stack).
+/// samples the in-place smoothing keeps: `MAX_SMOOTHING_ITERATIONS * 36` bytes of
+/// stack).
 pub const MAX_SMOOTHING_ITERATIONS: u8 = 32;
 
 /// Share of a tolerance a projection aims at, so that `f32` rounding of the
