@@ -33,6 +33,9 @@ pub use method::adapt::{
     adapt, AdaptConfig, AdaptReport, Adaptation, Adapted, BlendShape, TransferModel,
     TransferWindow, ADAPTATION_OVERHEAD, BYTES_PER_FRAME_MAP, BYTES_PER_SEGMENT_MAP,
 };
+pub use method::condition::{
+    condition, ConditionConfig, ConditionReport, MAX_SMOOTHING_ITERATIONS,
+};
 pub use method::learn::{learn, learn_with};
 pub use method::motion::{MotionMeter, MotionStats};
 pub use method::pose::{

@@ -2,10 +2,11 @@
 //! a program from one demonstration by segmentation ([`program`], [`learn`]), the
 //! frame transfer ([`transfer`]), the adaptation to a new scene ([`adapt`]), its
 //! reproduction sample by sample or as a stream ([`reproduce`]) and motion metrics
-//! ([`motion`]). Needs no link dependency: this is what `--no-default-features`
+//! ([`motion`]), and the conditioning of a recording before learning ([`condition`]). Needs no link dependency: this is what `--no-default-features`
 //! builds.
 
 pub mod adapt;
+pub mod condition;
 pub mod learn;
 pub mod motion;
 pub mod pose;
