@@ -8,9 +8,9 @@ use std::path::{Path, PathBuf};
 
 use nalgebra::{UnitQuaternion, Vector3};
 use proptest::prelude::*;
-use teachonce::bridge::{demo_samples, scene_objects};
-use teachonce::demo_csv::read_demo;
-use teachonce::scene::read_scene;
+use teachonce::convert::{demo_samples, scene_objects};
+use teachonce::format::demo_csv::read_demo;
+use teachonce::format::scene::read_scene;
 use teachonce_core::device::limits::check_trajectory;
 use teachonce_core::device::TickMonitor;
 use teachonce_core::wire::Limits;
