@@ -6,7 +6,8 @@
 //! [`convert`] (f64 file types to the core's f32 types) and [`explain`] (core
 //! errors as one-line messages). [`client`] talks to a device over a link;
 //! [`generate`] makes the generated demonstrations; [`svg`] and [`metrics`]
-//! serve `plot` and `eval`.
+//! serve `plot` and `eval`; [`plausibility`] finds inputs that parse but are
+//! probably wrong (millimetres, swapped columns, a scene of another recording).
 #![deny(unsafe_code)]
 
 pub mod atomic;
@@ -19,4 +20,5 @@ pub mod format;
 pub mod generate;
 pub mod metrics;
 pub mod pipeline;
+pub mod plausibility;
 pub mod svg;

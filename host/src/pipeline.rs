@@ -5,7 +5,8 @@
 use std::path::{Path, PathBuf};
 
 use teachonce_core::{
-    adapt, learn, AdaptConfig, Adapted, LearnConfig, MotionMeter, MotionStats, Pose, Setpoint,
+    adapt, condition, learn, AdaptConfig, Adapted, ConditionConfig, ConditionReport, LearnConfig,
+    MotionMeter, MotionStats, Pose, Setpoint,
 };
 
 use crate::convert::{demo_samples, pose_f32, scene_objects};
@@ -14,9 +15,12 @@ use crate::explain::{explain_adapt, explain_learn};
 use crate::format::adapted_csv::OutRow;
 use crate::format::demo_csv::{read_demo, Demo};
 use crate::format::program_file::{
-    empty_program, program_bytes, HostProgram, MAX_FRAMES, MAX_SAMPLES, MAX_SEGMENTS,
+    empty_program, program_bytes, HostProgram, ProgramNotes, MAX_FRAMES, MAX_SAMPLES, MAX_SEGMENTS,
 };
 use crate::format::scene::{read_scene, SceneFile};
+use crate::plausibility::{
+    check_demo, check_objects_approached, check_scene_units, check_start, located, Warning,
+};
 
 /// Learning options shared by `learn` and `demo`.
 #[derive(Clone, Copy, Debug, Default)]
@@ -27,6 +31,31 @@ pub struct LearnOptions {
     pub d_blend: Option<f64>,
     /// Overrides the core (multiple of each object's radius) that stays rigid with it.
     pub core_scale: Option<f64>,
+    /// Learn the recording as it is (no merging of repeats, no smoothing).
+    pub no_condition: bool,
+    /// Overrides how far conditioning may move a position (millimetres).
+    pub condition_tolerance_mm: Option<f64>,
+    /// Overrides how far conditioning may turn an orientation (radians).
+    pub condition_tolerance_rad: Option<f64>,
+}
+
+impl LearnOptions {
+    /// The conditioning these options ask for.
+    pub fn condition_config(&self) -> ConditionConfig {
+        if self.no_condition {
+            return ConditionConfig::DISABLED;
+        }
+        let default = ConditionConfig::default();
+        ConditionConfig {
+            position_tolerance: self
+                .condition_tolerance_mm
+                .map_or(default.position_tolerance, |mm| (mm * 1e-3) as f32),
+            orientation_tolerance: self
+                .condition_tolerance_rad
+                .map_or(default.orientation_tolerance, |rad| rad as f32),
+            ..default
+        }
+    }
 }
 
 /// What `learn` produced.
@@ -35,6 +64,29 @@ pub struct Learned {
     pub program: Box<HostProgram>,
     /// The container bytes written.
     pub bytes: Vec<u8>,
+    /// What conditioning changed in the recording (also in the file's notes).
+    pub condition: ConditionReport,
+    /// What looks wrong with the inputs (printed as warnings; errors under `--strict`).
+    pub warnings: Vec<Warning>,
+}
+
+/// The plausibility checks of a scene's own values (units).
+pub fn scene_warnings(path: &Path, scene: &SceneFile) -> Vec<Warning> {
+    let positions = scene
+        .start
+        .iter()
+        .map(|s| ("start", s.position.map(|v| v as f32)))
+        .chain(
+            scene
+                .objects
+                .iter()
+                .map(|o| (o.name.as_str(), o.pose.position.map(|v| v as f32))),
+        );
+    let radii = scene
+        .objects
+        .iter()
+        .map(|o| (o.name.as_str(), o.radius as f32));
+    located(path, check_scene_units(positions, radii)).collect()
 }
 
 /// Reads a demonstration and its scene and learns a program (no output written).
@@ -67,7 +119,19 @@ pub fn learn_parsed(
             scene,
         ));
     }
-    let samples = demo_samples(demo);
+    // Conditioning refuses a bad clock naming the recording's own sample index,
+    // so its errors map to CSV lines like learning's.
+    let mut samples = demo_samples(demo);
+    let line_of = |j: usize| demo.rows.get(j).map_or(0, |r| r.line);
+    let mut warnings: Vec<Warning> = located(demo_path, check_demo(&samples, line_of)).collect();
+    warnings.extend(scene_warnings(scene_path, scene));
+    if let (Some(first), Some(start)) = (samples.first(), &scene.start) {
+        warnings.extend(located(scene_path, check_start(first, &pose_f32(start))));
+    }
+    let recording = samples.clone();
+    let report = condition(&mut samples, &options.condition_config())
+        .map_err(|e| explain_learn(e, demo_path, demo, scene_path, scene))?;
+    samples.truncate(report.samples_out as usize);
     let objects = scene_objects(scene_path, scene)?;
     let config = LearnConfig {
         d_max: options.d_max.map(|v| v as f32),
@@ -81,8 +145,20 @@ pub fn learn_parsed(
     learn(&samples, &objects, &config, &mut program)
         .map_err(|e| explain_learn(e, demo_path, demo, scene_path, scene))?;
     program.set_has_gripper(demo.has_gripper);
-    let bytes = program_bytes(&program)?;
-    Ok(Learned { program, bytes })
+    warnings.extend(located(
+        scene_path,
+        check_objects_approached(&recording, program.frames(), program.segments()),
+    ));
+    let notes = ProgramNotes {
+        condition: (!options.no_condition).then_some(report),
+    };
+    let bytes = program_bytes(&program, &notes)?;
+    Ok(Learned {
+        program,
+        bytes,
+        condition: report,
+        warnings,
+    })
 }
 
 /// Reproduction options shared by `adapt`, `inspect`, `plot`, `demo`, `eval`.

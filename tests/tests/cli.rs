@@ -307,13 +307,16 @@ fn learn_and_adapt_to_the_own_scene_reproduces_the_demonstration_bit_for_bit() {
     let fx = Fixture::new();
     let work = fx.dir("work");
     let program = work.join("p.teach");
+    // The recording itself is what must come back: learned without conditioning
+    // (a conditioned program reproduces its stored samples; tests/tests/condition.rs).
     let run = teachonce(args![
         "learn",
         fx.demo(),
         "--scene",
         fx.scene(),
         "-o",
-        &program
+        &program,
+        "--no-condition"
     ]);
     run.assert_ok("learn");
     assert_eq!(claimed_files(&run.stdout), vec![program.clone()]);

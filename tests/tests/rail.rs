@@ -219,7 +219,10 @@ fn rail_learn_and_adapt_through_the_binary() {
             "-o".as_ref(),
             program.as_os_str(),
         ]);
-        assert!(stdout.contains("2 frames"), "{stdout}");
+        assert!(
+            stdout.contains("2 frames") && stdout.contains("conditioned:"),
+            "{stdout}"
+        );
         let stdout = teachonce(&[
             "adapt".as_ref(),
             program.as_os_str(),
@@ -233,14 +236,22 @@ fn rail_learn_and_adapt_through_the_binary() {
         assert_eq!(demo_header, "t,x,y,z,qw,qx,qy,qz");
         let (header, rows) = csv_rows(&out);
         assert_eq!(header, "t,x,y,z,qw,qx,qy,qz,segment");
-        assert_eq!(rows.len(), demo.len(), "{}", out.display());
-        for (j, (r, d)) in rows.iter().zip(&demo).enumerate() {
+        // Conditioning merged the repeated samples: fewer rows, same first and last time.
+        assert!(rows.len() < demo.len(), "{}", out.display());
+        let time = |row: &[f64]| row[0] as f32;
+        assert_eq!(time(&rows[0]), time(&demo[0]), "{}", out.display());
+        assert_eq!(time(&rows[rows.len() - 1]), time(&demo[demo.len() - 1]));
+        for (j, r) in rows.iter().enumerate() {
             assert!(
                 r.iter().all(|v| v.is_finite()),
                 "{}: row {j}",
                 out.display()
             );
-            assert_eq!(r[0] as f32, d[0] as f32, "{}: row {j}: t", out.display());
+            assert!(
+                j == 0 || time(r) > time(&rows[j - 1]),
+                "{}: row {j}: t",
+                out.display()
+            );
             let norm = r[4..8].iter().map(|q| q * q).sum::<f64>().sqrt();
             assert!((norm - 1.0).abs() <= 1e-5, "{}: row {j}", out.display());
         }

@@ -57,6 +57,7 @@ pub fn run(args: &Args) -> CliResult<()> {
         &scene_path,
         &program_path,
         &LearnOptions::default(),
+        false,
     )?;
 
     let mut scenes: Vec<PathBuf> = Vec::new();

@@ -24,7 +24,7 @@ use crate::format::demo_csv::{read_demo, Demo};
 use crate::format::program_file::HostProgram;
 use crate::format::scene::read_scene;
 use crate::metrics::{similarity, Similarity};
-use crate::pipeline::{learn_parsed, LearnOptions};
+use crate::pipeline::{learn_parsed, setpoints, LearnOptions};
 
 /// Arguments of `teachonce eval`.
 #[derive(clap::Args, Debug)]
@@ -82,6 +82,9 @@ struct Case {
     demo: Demo,
     objects: Vec<teachonce_core::SceneObject>,
     program: Box<HostProgram>,
+    /// The recorder's rate (samples over duration), Hz: conditioned programs are
+    /// reproduced at it, so that both sides of a comparison are evenly spaced in time.
+    recorder_rate: f32,
 }
 
 /// Results of one task under one model.
@@ -284,11 +287,18 @@ fn load_task(dir: &Path, learn: &LearnOptions) -> CliResult<Vec<Case>> {
         let scene = read_scene(&scene_path).map_err(CliError::from_display)?;
         let objects = scene_objects(&scene_path, &scene)?;
         let learned = learn_parsed(&demo, &demo_path, &scene, &scene_path, learn)?;
+        let duration = learned.program.duration();
+        let steps = learned.condition.samples_in.saturating_sub(1) as f32;
         cases.push(Case {
             series: series_tag(&demo_path),
             demo,
             objects,
             program: learned.program,
+            recorder_rate: if duration > 0.0 {
+                steps / duration
+            } else {
+                1.0
+            },
         });
     }
     if cases.len() < 2 {
@@ -301,18 +311,39 @@ fn load_task(dir: &Path, learn: &LearnOptions) -> CliResult<Vec<Case>> {
 }
 
 /// Learn from `a`, adapt to `b`'s start and objects, compare with `b`.
-fn compare(a: &Case, b: &Case, config: &AdaptConfig) -> Option<Similarity> {
+fn compare(
+    a: &Case,
+    b: &Case,
+    config: &AdaptConfig,
+    against_recording: bool,
+) -> Option<Similarity> {
     let start = demo_samples(&b.demo).first()?.pose;
     let adapted = adapt(&a.program, &start, &b.objects, config).ok()?;
+    let conditioned = a.program.samples().len() != a.demo.rows.len();
     let mut reproduced = Vec::with_capacity(adapted.len());
-    for j in 0..adapted.len() {
-        reproduced.push(adapted.sample(j).ok()?.pose.position.map(f64::from));
+    if conditioned && against_recording {
+        // Merged repeats leave the stored samples unevenly spaced in time; the
+        // metric pairs samples by index.
+        let out = setpoints(&adapted, Some(f64::from(a.recorder_rate))).ok()?;
+        reproduced.extend(out.iter().map(|s| s.pose.position.map(f64::from)));
+    } else {
+        for j in 0..adapted.len() {
+            reproduced.push(adapted.sample(j).ok()?.pose.position.map(f64::from));
+        }
     }
     // Compare in the f32 values both sides went through, so self-mappings are exact.
-    let reference: Vec<[f64; 3]> = demo_samples(&b.demo)
-        .iter()
-        .map(|s| s.pose.position.map(f64::from))
-        .collect();
+    let reference: Vec<[f64; 3]> = if against_recording {
+        demo_samples(&b.demo)
+            .iter()
+            .map(|s| s.pose.position.map(f64::from))
+            .collect()
+    } else {
+        b.program
+            .samples()
+            .iter()
+            .map(|s| s.sample.pose.position.map(f64::from))
+            .collect()
+    };
     Some(similarity(&reproduced, &reference))
 }
 
@@ -335,7 +366,7 @@ pub fn eval_task(
         progress.set_message(format!("{task} {label}"));
         let self_exact = cases
             .iter()
-            .all(|c| compare(c, c, config) == Some(Similarity { msd: 0.0, r2: 1.0 }));
+            .all(|c| compare(c, c, config, false) == Some(Similarity { msd: 0.0, r2: 1.0 }));
         // Rows of the pair matrix, split over the cores.
         let threads = std::thread::available_parallelism()
             .map_or(1, |p| p.get())
@@ -350,7 +381,7 @@ pub fn eval_task(
                             .map(|i| {
                                 let row: Vec<_> = (0..n)
                                     .filter(|&k| k != i)
-                                    .map(|k| (k, compare(&cases[i], &cases[k], config)))
+                                    .map(|k| (k, compare(&cases[i], &cases[k], config, true)))
                                     .collect();
                                 progress.inc(row.len() as u64);
                                 (i, row)

@@ -11,7 +11,7 @@ use teachonce_core::{
 use super::Model;
 use crate::error::{CliError, CliResult};
 use crate::explain::{explain_adapt, frame_label, segment_label};
-use crate::format::program_file::load_program;
+use crate::format::program_file::load_program_with_notes;
 use crate::pipeline::{adapt_to, motion_lines, motion_of, read_new_scene};
 
 /// Arguments of `teachonce inspect`.
@@ -33,7 +33,7 @@ pub struct Args {
 pub fn run(args: &Args) -> CliResult<()> {
     let (program_path, scenes, json) = (&args.program, &args.scene, args.json);
     let config = &args.model.config();
-    let program = load_program(program_path)?;
+    let (program, notes) = load_program_with_notes(program_path)?;
     let file_bytes = std::fs::metadata(program_path)
         .map(|m| m.len())
         .unwrap_or(0);
@@ -61,6 +61,7 @@ pub fn run(args: &Args) -> CliResult<()> {
             "samples": program.samples().len(),
             "duration_s": program.duration(),
             "has_gripper": program.has_gripper(),
+            "conditioning": notes.condition,
             "frames": frames.iter().enumerate().map(|(i, f)| serde_json::json!({
                 "index": i, "name": f.name.as_str(), "kind": f.kind.as_str(),
                 "position": f.pose.position, "orientation_wxyz": f.pose.orientation,
@@ -100,6 +101,20 @@ pub fn run(args: &Args) -> CliResult<()> {
             ""
         }
     );
+    match &notes.condition {
+        Some(c) => println!(
+            "conditioned at learning: {} of {} recorded samples were repeats (merged); stored path within {:.3} mm and {:.4} rad of the recording (max), times moved <= {:.1} ms; {} clock steps above the gap limit, longest {:.3} s at sample {}",
+            c.merged,
+            c.samples_in,
+            c.max_position_deviation * 1e3,
+            c.max_orientation_deviation,
+            c.max_time_shift * 1e3,
+            c.gaps,
+            c.longest_step,
+            c.longest_step_at
+        ),
+        None => println!("not conditioned at learning (--no-condition, or a version 1 file)"),
+    }
     println!("frames (d_max / d_blend in metres):");
     for (i, f) in frames.iter().enumerate() {
         println!(

@@ -2,7 +2,7 @@
 
 use std::path::{Path, PathBuf};
 
-use super::Thresholds;
+use super::{report_warnings, Thresholds};
 use crate::atomic::write_atomic;
 use crate::error::{write_error, CliResult};
 use crate::explain::segment_label;
@@ -21,6 +21,9 @@ pub struct Args {
     pub output: PathBuf,
     #[command(flatten)]
     pub thresholds: Thresholds,
+    /// Refuse (exit 1, nothing written) when a plausibility check warns.
+    #[arg(long)]
+    pub strict: bool,
 }
 
 /// `teachonce learn`.
@@ -30,6 +33,7 @@ pub fn run(args: &Args) -> CliResult<()> {
         &args.scene,
         &args.output,
         &args.thresholds.options(),
+        args.strict,
     )
 }
 
@@ -40,8 +44,10 @@ pub fn learn(
     scene_path: &Path,
     out: &Path,
     options: &LearnOptions,
+    strict: bool,
 ) -> CliResult<()> {
     let learned = learn_files(demo_path, scene_path, options)?;
+    report_warnings(&learned.warnings, strict)?;
     write_atomic(out, &learned.bytes).map_err(|e| write_error(out, &e))?;
     let p = &learned.program;
     println!(
@@ -52,6 +58,21 @@ pub fn learn(
         p.segments().len(),
         learned.bytes.len()
     );
+    let c = &learned.condition;
+    if options.no_condition {
+        println!("  not conditioned (--no-condition): the recording as it is");
+    } else {
+        println!(
+            "  conditioned: {} of {} samples were repeats (merged); the stored path stays within {:.3} mm and {:.4} rad of the recording, times moved <= {:.1} ms; longest clock step {:.3} s (sample {})",
+            c.merged,
+            c.samples_in,
+            c.max_position_deviation * 1e3,
+            c.max_orientation_deviation,
+            c.max_time_shift * 1e3,
+            c.longest_step,
+            c.longest_step_at,
+        );
+    }
     for (k, seg) in p.segments().iter().enumerate() {
         println!(
             "  segment {k}: samples {}..={}: {}",

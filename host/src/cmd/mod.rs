@@ -94,6 +94,15 @@ pub struct Thresholds {
     /// Core around each object that always stays rigid with it, in multiples of its radius [default: 1].
     #[arg(long)]
     pub core_scale: Option<f64>,
+    /// Learn the recording as it is: no merging of repeated samples, no smoothing.
+    #[arg(long)]
+    pub no_condition: bool,
+    /// How far conditioning may move a recorded position, millimetres [default: 1].
+    #[arg(long, conflicts_with = "no_condition")]
+    pub condition_tolerance_mm: Option<f64>,
+    /// How far conditioning may turn a recorded orientation, radians [default: 0.01].
+    #[arg(long, conflicts_with = "no_condition")]
+    pub condition_tolerance_rad: Option<f64>,
 }
 
 impl Thresholds {
@@ -103,7 +112,26 @@ impl Thresholds {
             d_max: self.d_max,
             d_blend: self.d_blend,
             core_scale: self.core_scale,
+            no_condition: self.no_condition,
+            condition_tolerance_mm: self.condition_tolerance_mm,
+            condition_tolerance_rad: self.condition_tolerance_rad,
         }
+    }
+}
+
+/// Prints each warning on stderr, or, under `strict`, refuses with the first
+/// (after printing all), so that nothing is written.
+pub fn report_warnings(warnings: &[crate::plausibility::Warning], strict: bool) -> CliResult<()> {
+    for w in warnings {
+        eprintln!("teachonce: warning: {w}");
+    }
+    match warnings.first() {
+        Some(first) if strict => Err(crate::error::CliError(format!(
+            "{first} (refused under --strict: {} warning{})",
+            warnings.len(),
+            if warnings.len() == 1 { "" } else { "s" }
+        ))),
+        _ => Ok(()),
     }
 }
 

@@ -36,7 +36,7 @@ pub fn run(args: &Args) -> CliResult<()> {
         (p, bytes, ProgramKind::Trajectory)
     } else {
         let program = load_program(program_path)?;
-        let payload = read_program_bytes(program_path).map_err(CliError::from_display)?;
+        let (payload, _notes) = read_program_bytes(program_path).map_err(CliError::from_display)?;
         (program, payload, ProgramKind::Program)
     };
     let plan = UploadPlan::new(&program, payload, kind, key.as_deref())

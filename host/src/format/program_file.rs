@@ -1,34 +1,41 @@
-//! Program file container around the postcard-encoded program.
+//! Program file container around the postcard-encoded program and its notes.
 //!
 //! ```text
 //! offset  size  field
 //!      0     8  magic b"TEACHONC"
-//!      8     2  format version, u16 LE (= FORMAT_VERSION)
+//!      8     2  format version, u16 LE (= FORMAT_VERSION = 2; 1 is still read)
 //!     10     2  flags, u16 LE (= 0; none defined yet)
-//!     12     4  payload length N, u32 LE
-//!     16     N  payload (postcard bytes)
-//!   16+N     4  CRC-32/IEEE, u32 LE, over bytes 0 .. 16+N
+//!     12     4  program length N, u32 LE
+//!     16     N  program (postcard bytes of the core's `Program`: what a device gets)
+//!   16+N     4  notes length K, u32 LE                      (version 2 only)
+//!   20+N     K  notes (postcard bytes of [`ProgramNotes`])  (version 2 only)
+//!   end-4    4  CRC-32/IEEE, u32 LE, over every byte before it
 //! ```
 //!
 //! The magic tells a program from a stray file, the version lets a future
-//! layout be refused clearly, the length catches truncation and appended
+//! layout be refused clearly, the lengths catch truncation and appended
 //! bytes, and the CRC catches corruption, so postcard never sees damaged
 //! bytes (it would either fail with an obscure message or, worse, decode
-//! garbage into a valid-looking program).
+//! garbage into a valid-looking program). The notes are the host's record of
+//! how the program was made (what conditioning changed); a device never needs
+//! them. A version 1 file has no notes.
 
 use std::io;
 use std::path::Path;
 
+use serde::{Deserialize, Serialize};
 use teachonce_core::checksum::crc32;
-use teachonce_core::Program;
+use teachonce_core::{ConditionReport, Program};
 
 use crate::atomic::write_atomic;
 use crate::error::{CliError, CliResult};
 
 /// First 8 bytes of every program file.
 pub const MAGIC: [u8; 8] = *b"TEACHONC";
-/// The only layout this build reads and writes.
-pub const FORMAT_VERSION: u16 = 1;
+/// The layout this build writes.
+pub const FORMAT_VERSION: u16 = 2;
+/// The first layout (no notes), still read.
+pub const FORMAT_VERSION_1: u16 = 1;
 /// Magic, version, flags and length.
 pub const HEADER_LEN: usize = 16;
 /// The trailing CRC.
@@ -45,7 +52,7 @@ pub enum ContainerError {
     BadMagic,
     #[error("program format version {found} is not supported (this teachonce reads version {supported}); fix: use the teachonce release that wrote the file, or re-run `teachonce learn` with this one")]
     UnsupportedVersion { found: u16, supported: u16 },
-    #[error("file is truncated: the header announces {expected} bytes but the file has {found}; fix: re-run learn or copy the file again")]
+    #[error("file is truncated: its lengths announce {expected} bytes but the file has {found}; fix: re-run learn or copy the file again")]
     Truncated { expected: u64, found: u64 },
     #[error("checksum mismatch (stored {stored:#010x}, computed {computed:#010x}): the file is corrupted; fix: re-run learn or copy the file again")]
     CrcMismatch { stored: u32, computed: u32 },
@@ -55,30 +62,55 @@ pub enum ContainerError {
     UnsupportedFlags { flags: u16 },
 }
 
-/// Wraps `payload` in the container.
-///
-/// A payload over `u32::MAX` bytes cannot be described by the length field;
-/// it is written with a saturated length, which [`decode`] then refuses, so
-/// such a file is never mistaken for a valid one. (Programs are a few KiB.)
-pub fn encode(payload: &[u8]) -> Vec<u8> {
-    let len = u32::try_from(payload.len()).unwrap_or(u32::MAX);
-    let mut out = Vec::with_capacity(HEADER_LEN + payload.len() + CRC_LEN);
+/// The sections of a program file.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Sections<'a> {
+    /// The postcard bytes of the program.
+    pub program: &'a [u8],
+    /// The postcard bytes of its [`ProgramNotes`] (empty in a version 1 file).
+    pub notes: &'a [u8],
+}
+
+/// How a program was made, kept beside it in the file for `inspect`.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct ProgramNotes {
+    /// What conditioning changed in the recording (`None`: learned unconditioned,
+    /// or a version 1 file).
+    pub condition: Option<ConditionReport>,
+}
+
+fn length_field(len: usize) -> [u8; 4] {
+    // A section over u32::MAX bytes cannot be described; a saturated length makes
+    // `decode` refuse the file, so it is never mistaken for a valid one.
+    u32::try_from(len).unwrap_or(u32::MAX).to_le_bytes()
+}
+
+/// Wraps a program's bytes and its notes' bytes in the container (version 2).
+pub fn encode(program: &[u8], notes: &[u8]) -> Vec<u8> {
+    let mut out = Vec::with_capacity(HEADER_LEN + program.len() + 4 + notes.len() + CRC_LEN);
     out.extend_from_slice(&MAGIC);
     out.extend_from_slice(&FORMAT_VERSION.to_le_bytes());
     out.extend_from_slice(&0u16.to_le_bytes());
-    out.extend_from_slice(&len.to_le_bytes());
-    out.extend_from_slice(payload);
+    out.extend_from_slice(&length_field(program.len()));
+    out.extend_from_slice(program);
+    out.extend_from_slice(&length_field(notes.len()));
+    out.extend_from_slice(notes);
     let crc = crc32(&out);
     out.extend_from_slice(&crc.to_le_bytes());
     out
 }
 
-/// Checks the container and returns the payload.
+fn u32_at(bytes: &[u8], at: usize) -> Option<u32> {
+    let field = bytes.get(at..at.checked_add(4)?)?;
+    Some(u32::from_le_bytes(field.try_into().ok()?))
+}
+
+/// Checks the container and returns its sections.
 ///
 /// Checks run in an order that gives the most useful message: magic (is it
 /// ours at all), version (a newer file says so instead of "corrupt"),
-/// length, CRC, and flags last so a flipped flag bit reads as corruption.
-pub fn decode(bytes: &[u8]) -> Result<&[u8], ContainerError> {
+/// lengths, CRC, and flags last so a flipped flag bit reads as corruption.
+pub fn decode(bytes: &[u8]) -> Result<Sections<'_>, ContainerError> {
     let prefix = bytes.get(..MAGIC.len()).unwrap_or(bytes);
     if prefix != &MAGIC[..prefix.len()] {
         return Err(ContainerError::BadMagic);
@@ -90,18 +122,31 @@ pub fn decode(bytes: &[u8]) -> Result<&[u8], ContainerError> {
     let u16_at = |i: usize| u16::from_le_bytes([header[i], header[i + 1]]);
     let version = u16_at(8);
     let flags = u16_at(10);
-    let payload_len = u32::from_le_bytes([header[12], header[13], header[14], header[15]]);
-
-    if version != FORMAT_VERSION {
+    if version != FORMAT_VERSION && version != FORMAT_VERSION_1 {
         return Err(ContainerError::UnsupportedVersion {
             found: version,
             supported: FORMAT_VERSION,
         });
     }
 
-    // u64 so the sum cannot overflow on any target.
-    let expected = (HEADER_LEN + CRC_LEN) as u64 + u64::from(payload_len);
+    // u64 so the sums cannot overflow on any target.
     let found = bytes.len() as u64;
+    let program_len = u64::from(u32_at(header, 12).unwrap_or(u32::MAX));
+    let program_end = HEADER_LEN as u64 + program_len;
+    let mut expected = program_end + CRC_LEN as u64;
+    let mut notes_len = 0;
+    if version == FORMAT_VERSION {
+        expected += 4;
+        // The notes length sits right after the program, if the file reaches it.
+        let notes_field = usize::try_from(program_end)
+            .ok()
+            .and_then(|at| u32_at(bytes, at));
+        match notes_field {
+            Some(k) if found >= expected => notes_len = u64::from(k),
+            _ => return Err(ContainerError::Truncated { expected, found }),
+        }
+        expected += notes_len;
+    }
     if found < expected {
         return Err(ContainerError::Truncated { expected, found });
     }
@@ -111,7 +156,7 @@ pub fn decode(bytes: &[u8]) -> Result<&[u8], ContainerError> {
         });
     }
 
-    // Lengths now agree, so the split is in range.
+    // Lengths now agree, so the splits are in range.
     let (body, crc_bytes) = bytes.split_at(bytes.len() - CRC_LEN);
     let mut stored = [0u8; CRC_LEN];
     stored.copy_from_slice(crc_bytes);
@@ -124,7 +169,15 @@ pub fn decode(bytes: &[u8]) -> Result<&[u8], ContainerError> {
     if flags != 0 {
         return Err(ContainerError::UnsupportedFlags { flags });
     }
-    Ok(body.get(HEADER_LEN..).unwrap_or_default())
+    let at = |from: u64, len: u64| {
+        let from = usize::try_from(from).unwrap_or(usize::MAX);
+        let to = from.saturating_add(usize::try_from(len).unwrap_or(usize::MAX));
+        body.get(from..to).unwrap_or_default()
+    };
+    Ok(Sections {
+        program: at(HEADER_LEN as u64, program_len),
+        notes: at(program_end + 4, notes_len),
+    })
 }
 
 /// A program file that cannot be used. Display is one line naming the file.
@@ -136,24 +189,24 @@ pub enum ProgramFileError {
     Invalid { file: String, error: ContainerError },
 }
 
-/// Reads a program file and returns its payload.
-pub fn read_program_bytes(path: &Path) -> Result<Vec<u8>, ProgramFileError> {
+/// Reads a program file and returns its sections' bytes: (program, notes).
+pub fn read_program_bytes(path: &Path) -> Result<(Vec<u8>, Vec<u8>), ProgramFileError> {
     let file = || path.display().to_string();
     let bytes = std::fs::read(path).map_err(|cause| ProgramFileError::Unreadable {
         file: file(),
         cause,
     })?;
     decode(&bytes)
-        .map(<[u8]>::to_vec)
+        .map(|s| (s.program.to_vec(), s.notes.to_vec()))
         .map_err(|error| ProgramFileError::Invalid {
             file: file(),
             error,
         })
 }
 
-/// Writes `payload` as a program file, atomically.
-pub fn write_program_bytes(path: &Path, payload: &[u8]) -> io::Result<()> {
-    write_atomic(path, &encode(payload))
+/// Writes a program's bytes and its notes' bytes as a program file, atomically.
+pub fn write_program_bytes(path: &Path, program: &[u8], notes: &[u8]) -> io::Result<()> {
+    write_atomic(path, &encode(program, notes))
 }
 
 /// Samples a host program holds (at 100 Hz: 163 s of demonstration).
@@ -170,16 +223,32 @@ pub fn empty_program() -> Box<HostProgram> {
     Box::new(HostProgram::new())
 }
 
-/// Serialises a program into the file container.
-pub fn program_bytes(program: &HostProgram) -> CliResult<Vec<u8>> {
-    let payload = postcard::to_stdvec(program)
-        .map_err(|e| CliError(format!("cannot encode the program: {e}")))?;
-    Ok(encode(&payload))
+/// Serialises a program and its notes into the file container.
+pub fn program_bytes(program: &HostProgram, notes: &ProgramNotes) -> CliResult<Vec<u8>> {
+    let encode_error = |e: postcard::Error| CliError(format!("cannot encode the program: {e}"));
+    let payload = postcard::to_stdvec(program).map_err(encode_error)?;
+    let notes = postcard::to_stdvec(notes).map_err(encode_error)?;
+    Ok(encode(&payload, &notes))
 }
 
 /// Reads, checks (container, postcard, invariants) and returns a program file.
 pub fn load_program(path: &Path) -> CliResult<Box<HostProgram>> {
-    let payload = read_program_bytes(path).map_err(CliError::from_display)?;
+    load_program_with_notes(path).map(|(program, _)| program)
+}
+
+/// [`load_program`], with the notes the file keeps beside the program.
+pub fn load_program_with_notes(path: &Path) -> CliResult<(Box<HostProgram>, ProgramNotes)> {
+    let (payload, notes) = read_program_bytes(path).map_err(CliError::from_display)?;
+    let notes = if notes.is_empty() {
+        ProgramNotes::default()
+    } else {
+        postcard::from_bytes(&notes).map_err(|e| {
+            CliError(format!(
+                "{}: the program's notes do not decode ({e}); fix: re-run `teachonce learn` with this version of teachonce",
+                path.display()
+            ))
+        })?
+    };
     let mut program = empty_program();
     match program.decode_in_place(&payload) {
         Ok(used) if used == payload.len() => {}
@@ -203,7 +272,7 @@ pub fn load_program(path: &Path) -> CliResult<Box<HostProgram>> {
             path.display()
         ))
     })?;
-    Ok(program)
+    Ok((program, notes))
 }
 
 #[cfg(test)]
@@ -211,16 +280,36 @@ mod tests {
     use super::*;
 
     const PAYLOAD: &[u8] = b"\x01\x02postcard bytes\x00\xff";
+    const NOTES: &[u8] = b"\x01notes";
+
+    fn sections<'a>(program: &'a [u8], notes: &'a [u8]) -> Sections<'a> {
+        Sections { program, notes }
+    }
+
+    /// A version 1 file as the first release wrote it.
+    fn version_1(payload: &[u8]) -> Vec<u8> {
+        let mut b = MAGIC.to_vec();
+        b.extend_from_slice(&1u16.to_le_bytes());
+        b.extend_from_slice(&0u16.to_le_bytes());
+        b.extend_from_slice(&(payload.len() as u32).to_le_bytes());
+        b.extend_from_slice(payload);
+        let crc = crc32(&b);
+        b.extend_from_slice(&crc.to_le_bytes());
+        b
+    }
 
     #[test]
     fn layout_is_as_documented() {
-        let b = encode(PAYLOAD);
-        assert_eq!(b.len(), 16 + PAYLOAD.len() + 4);
+        let b = encode(PAYLOAD, NOTES);
+        let n = PAYLOAD.len();
+        assert_eq!(b.len(), 16 + n + 4 + NOTES.len() + 4);
         assert_eq!(&b[..8], b"TEACHONC");
-        assert_eq!(&b[8..10], &[1, 0]);
+        assert_eq!(&b[8..10], &[2, 0]);
         assert_eq!(&b[10..12], &[0, 0]);
-        assert_eq!(&b[12..16], &(PAYLOAD.len() as u32).to_le_bytes());
-        assert_eq!(&b[16..16 + PAYLOAD.len()], PAYLOAD);
+        assert_eq!(&b[12..16], &(n as u32).to_le_bytes());
+        assert_eq!(&b[16..16 + n], PAYLOAD);
+        assert_eq!(&b[16 + n..20 + n], &(NOTES.len() as u32).to_le_bytes());
+        assert_eq!(&b[20 + n..20 + n + NOTES.len()], NOTES);
         let crc = crc32(&b[..b.len() - 4]);
         assert_eq!(&b[b.len() - 4..], &crc.to_le_bytes());
         // CRC-32/IEEE check value, to pin the algorithm.
@@ -229,26 +318,38 @@ mod tests {
 
     #[test]
     fn round_trip_including_empty_payload() {
-        assert_eq!(decode(&encode(PAYLOAD)).unwrap(), PAYLOAD);
-        assert_eq!(decode(&encode(b"")).unwrap(), b"");
+        assert_eq!(
+            decode(&encode(PAYLOAD, NOTES)).unwrap(),
+            sections(PAYLOAD, NOTES)
+        );
+        assert_eq!(decode(&encode(b"", b"")).unwrap(), sections(b"", b""));
         let big: Vec<u8> = (0..100_000u32).map(|i| (i * 7) as u8).collect();
-        assert_eq!(decode(&encode(&big)).unwrap(), &big[..]);
+        assert_eq!(decode(&encode(&big, &big)).unwrap(), sections(&big, &big));
+    }
+
+    #[test]
+    fn version_1_files_still_read_without_notes() {
+        assert_eq!(decode(&version_1(PAYLOAD)).unwrap(), sections(PAYLOAD, b""));
+        let b = version_1(PAYLOAD);
+        for n in 0..b.len() {
+            assert!(decode(&b[..n]).is_err(), "len {n}");
+        }
     }
 
     #[test]
     fn every_truncation_is_refused() {
-        let b = encode(PAYLOAD);
+        let b = encode(PAYLOAD, NOTES);
+        // Before the notes length is read, a file can only be known to be longer
+        // than the program section.
+        let before_notes = (16 + PAYLOAD.len() + 4 + 4) as u64;
         for n in 0..b.len() {
             let e = decode(&b[..n]).unwrap_err();
             match n {
                 0..=19 => assert_eq!(e, ContainerError::TooShort { len: n }, "len {n}"),
-                _ => assert_eq!(
-                    e,
-                    ContainerError::Truncated {
-                        expected: b.len() as u64,
-                        found: n as u64
-                    },
-                    "len {n}"
+                _ => assert!(
+                    matches!(e, ContainerError::Truncated { expected, found }
+                        if found == n as u64 && (expected == b.len() as u64 || expected == before_notes)),
+                    "len {n}: {e:?}"
                 ),
             }
         }
@@ -256,7 +357,8 @@ mod tests {
 
     #[test]
     fn every_bit_flip_is_refused() {
-        let b = encode(PAYLOAD);
+        let b = encode(PAYLOAD, NOTES);
+        let notes_length = 16 + PAYLOAD.len()..20 + PAYLOAD.len();
         for byte in 0..b.len() {
             for bit in 0..8 {
                 let mut c = b.clone();
@@ -264,8 +366,15 @@ mod tests {
                 let e = decode(&c).unwrap_err();
                 let ok = match byte {
                     0..=7 => e == ContainerError::BadMagic,
-                    8..=9 => matches!(e, ContainerError::UnsupportedVersion { .. }),
-                    12..=15 => matches!(
+                    // Bit 1 of the version byte turns 2 into 1 (no notes: the
+                    // file then reads as too long or its CRC fails).
+                    8..=9 => matches!(
+                        e,
+                        ContainerError::UnsupportedVersion { .. }
+                            | ContainerError::TrailingBytes { .. }
+                            | ContainerError::CrcMismatch { .. }
+                    ),
+                    _ if (12..=15).contains(&byte) || notes_length.contains(&byte) => matches!(
                         e,
                         ContainerError::Truncated { .. } | ContainerError::TrailingBytes { .. }
                     ),
@@ -279,15 +388,16 @@ mod tests {
 
     #[test]
     fn trailing_bytes_are_refused() {
-        let mut b = encode(PAYLOAD);
+        let mut b = encode(PAYLOAD, NOTES);
         b.push(0);
         assert_eq!(decode(&b), Err(ContainerError::TrailingBytes { extra: 1 }));
-        let twice = [encode(PAYLOAD), encode(PAYLOAD)].concat();
+        let one = encode(PAYLOAD, NOTES);
+        let twice = [one.clone(), one.clone()].concat();
         let e = decode(&twice).unwrap_err();
         assert_eq!(
             e,
             ContainerError::TrailingBytes {
-                extra: encode(PAYLOAD).len() as u64
+                extra: one.len() as u64
             }
         );
         assert!(e.to_string().contains("concatenated"), "{e}");
@@ -319,21 +429,21 @@ mod tests {
             b[n..].copy_from_slice(&crc.to_le_bytes());
             b
         };
-        let mut b = encode(PAYLOAD);
-        b[8] = 2;
+        let mut b = encode(PAYLOAD, NOTES);
+        b[8] = 3;
         let e = decode(&reseal(b)).unwrap_err();
         assert_eq!(
             e,
             ContainerError::UnsupportedVersion {
-                found: 2,
-                supported: 1
+                found: 3,
+                supported: 2
             }
         );
         assert!(e
             .to_string()
-            .contains("version 2 is not supported (this teachonce reads version 1)"));
+            .contains("version 3 is not supported (this teachonce reads version 2)"));
 
-        let mut b = encode(PAYLOAD);
+        let mut b = encode(PAYLOAD, NOTES);
         b[10] = 0x01;
         b[11] = 0x80;
         let e = decode(&reseal(b)).unwrap_err();
@@ -383,7 +493,7 @@ mod tests {
         }
         .to_string()
         .contains(
-            "announces 40 bytes but the file has 30; fix: re-run learn or copy the file again"
+            "announce 40 bytes but the file has 30; fix: re-run learn or copy the file again"
         ));
     }
 
@@ -391,8 +501,11 @@ mod tests {
     fn program_file_read_write_and_errors_name_the_file() {
         let dir = tempfile::tempdir().unwrap();
         let p = dir.path().join("prog.bin");
-        write_program_bytes(&p, PAYLOAD).unwrap();
-        assert_eq!(read_program_bytes(&p).unwrap(), PAYLOAD);
+        write_program_bytes(&p, PAYLOAD, NOTES).unwrap();
+        assert_eq!(
+            read_program_bytes(&p).unwrap(),
+            (PAYLOAD.to_vec(), NOTES.to_vec())
+        );
 
         std::fs::write(&p, b"t,x,y,z\n").unwrap();
         let e = read_program_bytes(&p).unwrap_err();
