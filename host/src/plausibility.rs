@@ -133,7 +133,7 @@ pub fn check_demo(demo: &[DemoSample], line_of: impl Fn(usize) -> usize) -> Vec<
     for (j, pair) in demo.windows(2).enumerate() {
         let [a, b] = pair else { continue };
         let dt = b.t - a.t;
-        if !(dt > 0.0) {
+        if dt.is_nan() || dt <= 0.0 {
             continue;
         }
         let step = (b.pose.point() - a.pose.point()).norm();
@@ -277,10 +277,7 @@ pub fn check_scene_units<'a>(
             "write the scene in metres (divide by 1000)",
         ));
     }
-    if let Some((name, r)) = radii
-        .filter(|(_, r)| *r > 0.5 * MAX_PLAUSIBLE_REACH_M)
-        .next()
-    {
+    if let Some((name, r)) = radii.find(|(_, r)| *r > 0.5 * MAX_PLAUSIBLE_REACH_M) {
         findings.push(finding(
             Check::Units,
             format!("{name}: radius {r} m is larger than a workspace; that looks like millimetres"),
