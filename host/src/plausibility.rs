@@ -259,7 +259,7 @@ pub fn check_start(first: &DemoSample, start: &Pose) -> Vec<Finding> {
 /// Positions of a scene (objects, start) beyond any arm's reach: millimetres.
 pub fn check_scene_units<'a>(
     positions: impl Iterator<Item = (&'a str, [f32; 3])>,
-    radii: impl Iterator<Item = (&'a str, f32)>,
+    mut radii: impl Iterator<Item = (&'a str, f32)>,
 ) -> Vec<Finding> {
     let mut findings = Vec::new();
     if let Some((name, p)) = positions
