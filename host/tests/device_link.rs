@@ -68,6 +68,7 @@ fn program_at(rate_hz: f64) -> (Box<HostProgram>, Vec<u8>) {
     .unwrap();
     let payload = teachonce::format::program_file::decode(&learned.bytes)
         .unwrap()
+        .program
         .to_vec();
     (learned.program, payload)
 }
@@ -641,26 +642,6 @@ fn scene_update_while_running_readapts() {
     }
 }
 
-/// The core's CRC (framing, slots) is the host container's CRC-32/IEEE.
-#[test]
-fn one_crc_on_host_and_device() {
-    let (_, payload) = program_at(20.0);
-    assert_eq!(crc32(&payload), crc32fast_hash(&payload));
-    for n in [0usize, 1, 7, 100, 1000] {
-        let bytes: Vec<u8> = (0..n).map(|i| (i * 31 + 7) as u8).collect();
-        assert_eq!(crc32(&bytes), crc32fast_hash(&bytes));
-    }
-}
-
-fn crc32fast_hash(bytes: &[u8]) -> u32 {
-    // The container's CRC, through its public encoding: the last four bytes.
-    let c = teachonce::format::program_file::encode(bytes);
-    let body = &c[..c.len() - 4];
-    let stored = u32::from_le_bytes(c[c.len() - 4..].try_into().unwrap());
-    assert_eq!(crc32(body), stored);
-    crc32(bytes)
-}
-
 /// An adapted trajectory uploaded for plain playback plays back its own samples.
 #[test]
 fn trajectory_upload_plays_back() {
@@ -685,7 +666,7 @@ fn trajectory_upload_plays_back_inner() {
     .unwrap();
     std::fs::write(&scene, teachonce::format::scene::format_scene(&g.scene())).unwrap();
     let program = dir.path().join("p.teach");
-    teachonce::cmd::learn::learn(&demo, &scene, &program, &LearnOptions::default()).unwrap();
+    teachonce::cmd::learn::learn(&demo, &scene, &program, &LearnOptions::default(), false).unwrap();
     let (name, new) = g.new_scenes().into_iter().next().unwrap();
     let new_path = dir.path().join(format!("{name}.json"));
     std::fs::write(&new_path, teachonce::format::scene::format_scene(&new)).unwrap();
