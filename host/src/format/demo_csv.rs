@@ -85,7 +85,30 @@ pub(crate) enum TextError {
 
 /// Reads a UTF-8 text file, locating the first invalid byte for the message.
 pub(crate) fn read_text(path: &Path) -> Result<String, TextError> {
-    let bytes = std::fs::read(path).map_err(TextError::Io)?;
+    text_of(std::fs::read(path).map_err(TextError::Io)?)
+}
+
+/// What a file that is not a demonstration CSV holds instead, when it is one of
+/// the files teachonce itself uses: (what it is, the fix).
+fn foreign_kind(bytes: &[u8]) -> Option<(&'static str, &'static str)> {
+    let first = bytes.iter().find(|b| !b.is_ascii_whitespace());
+    if bytes.starts_with(&crate::format::program_file::MAGIC) {
+        Some((
+            "a teachonce program file (written by `teachonce learn`), not a demonstration CSV",
+            "pass the recorded demonstration CSV to `learn`; a program goes to `adapt`, `inspect`, `plot` or `push`",
+        ))
+    } else if matches!(first, Some(b'{' | b'[')) {
+        Some((
+            "JSON, not a demonstration CSV (a scene file?)",
+            "pass the demonstration CSV here and the scene with --scene",
+        ))
+    } else {
+        None
+    }
+}
+
+/// The bytes as UTF-8 text, locating the first invalid byte for the message.
+fn text_of(bytes: Vec<u8>) -> Result<String, TextError> {
     String::from_utf8(bytes).map_err(|e| {
         let valid = e.utf8_error().valid_up_to();
         let before = e.as_bytes().get(..valid).unwrap_or_default();
@@ -157,6 +180,12 @@ const REQUIRED: &str = "t,x,y,z,qw,qx,qy,qz";
 pub enum InputError {
     #[error("{file}: cannot read: {cause}; fix: check the path and the permissions")]
     Unreadable { file: String, cause: io::Error },
+    #[error("{file}: this is {what}; fix: {fix}")]
+    NotCsv {
+        file: String,
+        what: &'static str,
+        fix: &'static str,
+    },
     #[error("{file}:{line}:{column}: text is not valid UTF-8; fix: save the file as UTF-8 (plain ASCII is fine)")]
     NotUtf8 {
         file: String,
@@ -344,7 +373,14 @@ struct Header {
 /// Reads and validates a demonstration CSV; messages name `path` as given.
 pub fn read_demo(path: &Path) -> Result<Demo, InputError> {
     let file = path.display().to_string();
-    match read_text(path) {
+    let bytes = std::fs::read(path).map_err(|cause| InputError::Unreadable {
+        file: file.clone(),
+        cause,
+    })?;
+    if let Some((what, fix)) = foreign_kind(&bytes) {
+        return Err(InputError::NotCsv { file, what, fix });
+    }
+    match text_of(bytes) {
         Ok(text) => parse_demo(&file, &text),
         Err(TextError::Io(cause)) => Err(InputError::Unreadable { file, cause }),
         Err(TextError::NotUtf8 { line, column }) => Err(InputError::NotUtf8 { file, line, column }),
