@@ -118,6 +118,16 @@ pub enum Error {
         /// The segment (or sample, for sample-level faults) at fault.
         at: usize,
     },
+    /// More behaviors than the executive's (or the selection's) capacity `B`.
+    TooManyBehaviors {
+        /// The capacity that was exceeded.
+        capacity: usize,
+    },
+    /// A behavior id the executive does not have.
+    UnknownBehavior {
+        /// The id asked for.
+        index: usize,
+    },
 }
 
 impl core::fmt::Display for Error {
@@ -178,6 +188,10 @@ impl core::fmt::Display for Error {
             ),
             Error::SampleOutOfRange { index } => write!(f, "sample {index} is past the end"),
             Error::CorruptProgram { at } => write!(f, "the program is inconsistent at {at}"),
+            Error::TooManyBehaviors { capacity } => {
+                write!(f, "more than {capacity} behaviors (the capacity)")
+            }
+            Error::UnknownBehavior { index } => write!(f, "no behavior {index}"),
         }
     }
 }

@@ -38,6 +38,7 @@ mod program;
 mod reproduce;
 mod transfer;
 
+pub mod behavior;
 pub mod can;
 pub mod checksum;
 pub mod device;

@@ -1,0 +1,225 @@
+//! What a behavior needs: its object frames, the gripper, and what it holds when.
+
+use heapless::Vec;
+use serde::{Deserialize, Serialize};
+
+use crate::program::{Name, Program, SegmentKind};
+use crate::Error;
+
+/// How grasps and releases are read from the gripper channel.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+pub struct GraspConfig {
+    /// A grasp is the opening falling by more than this (metres) below the widest
+    /// opening since the last release; a release is it rising by more than this above
+    /// the narrowest opening since the grasp. The hysteresis keeps sensor noise and
+    /// slow drift from reading as grasps.
+    pub threshold: f32,
+}
+
+impl Default for GraspConfig {
+    /// 1 cm: well above tremor, well below a real grasp (8 cm to 1.2 cm in `synth`).
+    fn default() -> Self {
+        GraspConfig { threshold: 0.01 }
+    }
+}
+
+/// An object a behavior needs: one per object frame of its program.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+pub struct ObjectNeed {
+    /// Frame index in the program (`>= 1`).
+    pub frame: u8,
+    /// Kind of the demonstrated object.
+    pub kind: Name,
+    /// Name of the demonstrated object.
+    pub name: Name,
+    /// `false` (what [`Resources::of`] extracts): any object of `kind` will do, and
+    /// one named `name` is preferred when present. `true`: only an object named `name`
+    /// (and of `kind`) will do; set by whoever stores the behavior (e.g. the user at
+    /// push time), since one demonstration cannot tell which the user meant.
+    pub name_required: bool,
+    /// The frame's origin in the demonstration (world, metres): matching keeps the
+    /// demonstrated distances between frames.
+    pub position: [f32; 3],
+}
+
+/// The object of frame `frame` is held from segment `grasp` (where the gripper
+/// closed) to segment `release` (where it opened again), both inclusive.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+pub struct Hold {
+    /// Frame of the held object (`>= 1`).
+    pub frame: u8,
+    /// Segment of the grasp (an object segment of `frame`).
+    pub grasp: u16,
+    /// Segment of the release; `None`: still held when the program ends.
+    pub release: Option<u16>,
+    /// Sample of the grasp (the first sample closed past the threshold).
+    pub grasp_sample: u32,
+    /// Sample of the release, likewise.
+    pub release_sample: Option<u32>,
+}
+
+impl Hold {
+    /// Whether the object is in the gripper at the boundary after segment `k`
+    /// (grasped in or before `k`, released after it).
+    pub fn held_after(&self, k: u16) -> bool {
+        self.grasp <= k && self.release.is_none_or(|r| r > k)
+    }
+
+    /// Whether the object is in the gripper during some part of segment `k`.
+    pub fn held_during(&self, k: u16) -> bool {
+        self.grasp <= k && self.release.is_none_or(|r| r >= k)
+    }
+
+    /// Whether the object is in the gripper at sample `j`.
+    pub fn held_at(&self, j: u32) -> bool {
+        self.grasp_sample <= j && self.release_sample.is_none_or(|r| r > j)
+    }
+}
+
+/// The resources of a behavior, extracted from its program. `M` bounds the object
+/// frames (a program with `M` frames has at most `M - 1`), `S` the holds (at most one
+/// per segment).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+pub struct Resources<const M: usize, const S: usize> {
+    /// The object frames `f_1 ..`, in frame order.
+    pub objects: Vec<ObjectNeed, M>,
+    /// Whether the program operates the gripper (its opening changes by more than the
+    /// grasp threshold).
+    pub gripper: bool,
+    /// What is held when, in time order.
+    pub holds: Vec<Hold, S>,
+}
+
+/// The gripper as the demonstration leaves it, while scanning the samples.
+#[derive(Clone, Copy)]
+enum Grip {
+    /// Open; the widest opening since it opened.
+    Open { widest: f32 },
+    /// Closed on the object of the hold being recorded; the narrowest opening since.
+    Holding { narrowest: f32 },
+    /// Closed outside an object segment (on nothing the program knows).
+    Empty { narrowest: f32 },
+}
+
+impl<const M: usize, const S: usize> Resources<M, S> {
+    /// [`Resources::of_with`] the default [`GraspConfig`].
+    pub fn of<const N: usize, const PM: usize, const PS: usize>(
+        program: &Program<N, PM, PS>,
+    ) -> Result<Self, Error> {
+        Self::of_with(program, &GraspConfig::default())
+    }
+
+    /// Extracts the resources of `program`. O(n). A grasp is a closing (see
+    /// [`GraspConfig`]) inside an object segment of an object frame; a closing
+    /// elsewhere holds nothing. Errors: [`Error::TooManyFrames`] /
+    /// [`Error::TooManySegments`] when `M` / `S` are too small, [`Error::BadThreshold`]
+    /// for a threshold that is not finite and positive, [`Error::CorruptProgram`].
+    pub fn of_with<const N: usize, const PM: usize, const PS: usize>(
+        program: &Program<N, PM, PS>,
+        config: &GraspConfig,
+    ) -> Result<Self, Error> {
+        if !(config.threshold.is_finite() && config.threshold > 0.0) {
+            return Err(Error::BadThreshold { frame: 0 });
+        }
+        let mut objects = Vec::new();
+        for (i, f) in program.frames().iter().enumerate().skip(1) {
+            let frame = u8::try_from(i).map_err(|_| Error::TooManyFrames { capacity: M })?;
+            objects
+                .push(ObjectNeed {
+                    frame,
+                    kind: f.kind.clone(),
+                    name: f.name.clone(),
+                    name_required: false,
+                    position: f.pose.position,
+                })
+                .map_err(|_| Error::TooManyFrames { capacity: M })?;
+        }
+        let mut resources = Resources {
+            objects,
+            gripper: false,
+            holds: Vec::new(),
+        };
+        if program.has_gripper() {
+            resources.scan_gripper(program, config.threshold)?;
+        }
+        Ok(resources)
+    }
+
+    fn scan_gripper<const N: usize, const PM: usize, const PS: usize>(
+        &mut self,
+        program: &Program<N, PM, PS>,
+        threshold: f32,
+    ) -> Result<(), Error> {
+        let first = program.samples().first().map_or(0.0, |s| s.sample.gripper);
+        let mut grip = Grip::Open { widest: first };
+        let mut lowest = first;
+        let mut highest = first;
+        for (j, stored) in program.samples().iter().enumerate() {
+            let g = stored.sample.gripper;
+            lowest = lowest.min(g);
+            highest = highest.max(g);
+            let segment = stored.segment;
+            let sample = u32::try_from(j).map_err(|_| Error::CorruptProgram { at: j })?;
+            let seg = program
+                .segments()
+                .get(usize::from(segment))
+                .ok_or(Error::CorruptProgram { at: j })?;
+            grip = match grip {
+                Grip::Open { widest } if g < widest - threshold => match seg.kind {
+                    SegmentKind::Object { frame } if frame >= 1 => {
+                        self.holds
+                            .push(Hold {
+                                frame,
+                                grasp: segment,
+                                release: None,
+                                grasp_sample: sample,
+                                release_sample: None,
+                            })
+                            .map_err(|_| Error::TooManySegments { capacity: S })?;
+                        Grip::Holding { narrowest: g }
+                    }
+                    _ => Grip::Empty { narrowest: g },
+                },
+                Grip::Open { widest } => Grip::Open {
+                    widest: widest.max(g),
+                },
+                Grip::Holding { narrowest } | Grip::Empty { narrowest }
+                    if g > narrowest + threshold =>
+                {
+                    if let (Grip::Holding { .. }, Some(hold)) = (grip, self.holds.last_mut()) {
+                        hold.release = Some(segment);
+                        hold.release_sample = Some(sample);
+                    }
+                    Grip::Open { widest: g }
+                }
+                Grip::Holding { narrowest } => Grip::Holding {
+                    narrowest: narrowest.min(g),
+                },
+                Grip::Empty { narrowest } => Grip::Empty {
+                    narrowest: narrowest.min(g),
+                },
+            };
+        }
+        self.gripper = highest - lowest > threshold;
+        Ok(())
+    }
+
+    /// The need of frame `frame` (`>= 1`).
+    pub fn need(&self, frame: u8) -> Option<&ObjectNeed> {
+        self.objects.iter().find(|n| n.frame == frame)
+    }
+
+    /// The frame held at the boundary after segment `k`, if any.
+    pub fn held_after(&self, k: u16) -> Option<u8> {
+        self.holds.iter().find(|h| h.held_after(k)).map(|h| h.frame)
+    }
+
+    /// The frame held at sample `j`, if any.
+    pub fn held_at(&self, j: u32) -> Option<u8> {
+        self.holds.iter().find(|h| h.held_at(j)).map(|h| h.frame)
+    }
+}
