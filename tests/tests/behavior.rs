@@ -1029,6 +1029,15 @@ fn expected_verdict(spec: &str) -> (Standing, Option<Reason>) {
     }
 }
 
+/// Objects by kind, with the red bowl?, the top behavior, the verdicts of
+/// `[stir, place, reach, stir_red]`.
+type SelectionRow = (
+    &'static [&'static str],
+    bool,
+    Option<&'static str>,
+    [&'static str; 4],
+);
+
 #[test]
 fn selection_picks_the_right_behavior_and_explains_every_refusal() {
     let mut stir_red = stir();
@@ -1039,10 +1048,8 @@ fn selection_picks_the_right_behavior_and_explains_every_refusal() {
     let red_bowl = moved(&demo_object("bowl"), "red_bowl", [0.0; 3]);
     // Every scene also holds a cup, a kind no behavior uses: ignored everywhere.
     let cup = object("cup", "cup", [0.4, 0.0, 0.0], Q_DOWN, 0.03);
-    // (objects by kind, with the red bowl?, the top behavior, the verdicts of
-    // [stir, place, reach, stir_red]).
     #[rustfmt::skip]
-    let table: [(&[&str], bool, Option<&str>, [&str; 4]); 12] = [
+    let table: [SelectionRow; 12] = [
         (&[], false, None, ["blocked: spoon", "blocked: object", "blocked: mark", "blocked: spoon"]),
         (&["spoon", "bowl"], false, Some("stir"), ["ready", "blocked: object", "blocked: mark", "partial: red_bowl"]),
         (&["spoon"], false, Some("stir"), ["partial: bowl", "blocked: object", "blocked: mark", "partial: red_bowl"]),
