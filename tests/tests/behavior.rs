@@ -392,7 +392,9 @@ struct Tick {
 struct Script {
     behaviors: Vec<Desc>,
     timeline: Vec<(f32, Vec<SceneObject>)>,
-    requests: Vec<(f32, u8, u8)>,
+    /// `(t, behavior, Some(priority))` requests, `(t, behavior, None)` cancels, in
+    /// time order.
+    calls: Vec<(f32, u8, Option<u8>)>,
     until: f32,
 }
 
@@ -437,11 +439,14 @@ fn run(script: &Script) -> Run {
             break;
         }
         step += 1;
-        while let Some(&(at, b, p)) = script.requests.get(issued) {
+        while let Some(&(at, b, call)) = script.calls.get(issued) {
             if at > t {
                 break;
             }
-            exec.request(t, b, p).unwrap();
+            match call {
+                Some(priority) => exec.request(t, b, priority).unwrap(),
+                None => exec.cancel(t, b).unwrap(),
+            }
             issued += 1;
         }
         let scene = scene_at(&script.timeline, t);
@@ -611,7 +616,7 @@ fn stir_and_place_with_late(present: &[&str], late: &str, at: f32) -> Run {
     run_logged(&Script {
         behaviors: vec![stir(), place()],
         timeline: vec![(0.0, scene_of(present)), (at, scene_of(&later))],
-        requests: vec![(0.0, 0, 1), (0.0, 1, 1)],
+        calls: vec![(0.0, 0, Some(1)), (0.0, 1, Some(1))],
         until: 80.0,
     })
 }
@@ -741,7 +746,7 @@ fn higher_priority_takes_over_at_the_next_safe_point_only() {
     let script = Script {
         behaviors: vec![d_stir.clone(), place()],
         timeline: vec![(0.0, all)],
-        requests: vec![(0.0, 0, 1), (grasp_t, 1, 5)],
+        calls: vec![(0.0, 0, Some(1)), (grasp_t, 1, Some(5))],
         until: 70.0,
     };
     let r = run_logged(&script);
@@ -795,7 +800,7 @@ fn an_object_lost_mid_segment_stops_the_behavior_which_resumes_where_it_stopped(
             (lost_at, vec![]),
             (lost_at + 2.0, scene_of(&["mark"])),
         ],
-        requests: vec![(0.0, 0, 0)],
+        calls: vec![(0.0, 0, Some(0))],
         until: 20.0,
     };
     let r = run_logged(&script);
@@ -856,7 +861,7 @@ fn cancel_waits_for_a_safe_point_and_a_finished_grasp_keeps_the_gripper() {
     let script = Script {
         behaviors: vec![grasp, place()],
         timeline: vec![(0.0, scene)],
-        requests: vec![(0.0, 0, 2), (0.0, 1, 1)],
+        calls: vec![(0.0, 0, Some(2)), (0.0, 1, Some(1))],
         until: 40.0,
     };
     let mut r = run(&script);
@@ -875,6 +880,15 @@ fn cancel_waits_for_a_safe_point_and_a_finished_grasp_keeps_the_gripper() {
             == EventKind::Refused {
                 reason: Reason::GripperHeldBy { by: name("grasp") }
             }));
+    assert!(r.exec.holding(0).is_some());
+    // Requested again while it holds: refused, it keeps the gripper.
+    r.exec.request(40.0, 0, 2).unwrap();
+    assert_eq!(
+        r.exec.pop_event().map(|e| e.kind),
+        Some(EventKind::Refused {
+            reason: Reason::GripperHeldBy { by: name("grasp") }
+        })
+    );
     assert!(r.exec.holding(0).is_some());
     r.exec.cancel(40.0, 0).unwrap();
     assert_eq!(r.exec.phase(0), Some(Phase::Idle));
@@ -905,12 +919,13 @@ fn cancel_waits_for_a_safe_point_and_a_finished_grasp_keeps_the_gripper() {
 
 const KINDS: [&str; 5] = ["spoon", "bowl", "object", "destination", "mark"];
 
-/// Per object kind: toggle times (presence flips at each), and whether it is
-/// present at the end (from the last toggle on).
+/// Per object kind, toggle times (presence flips at each, present at 0); per
+/// behavior a request `(t, priority)` and maybe a cancel time.
 #[derive(Clone, Debug)]
 struct Case {
     toggles: Vec<Vec<f32>>,
-    requests: Vec<(f32, u8, u8)>,
+    requests: Vec<(f32, u8)>,
+    cancels: Vec<Option<f32>>,
 }
 
 fn arb_case() -> impl Strategy<Value = Case> {
@@ -921,22 +936,35 @@ fn arb_case() -> impl Strategy<Value = Case> {
         }),
         KINDS.len(),
     );
-    let requests = prop::collection::vec((0.0f32..30.0, 0u8..3, 0u8..3), 3).prop_map(|v| {
-        let mut v: Vec<(f32, u8, u8)> = v
-            .into_iter()
-            .enumerate()
-            .map(|(b, (t, _, p))| (t, b as u8, p))
-            .collect();
-        v.sort_by(|a, b| a.0.total_cmp(&b.0));
-        v
-    });
-    (toggles, requests).prop_map(|(toggles, requests)| Case { toggles, requests })
+    let requests = prop::collection::vec((0.0f32..30.0, 0u8..3), 3);
+    let cancels = prop::collection::vec(prop::option::weighted(0.15, 0.0f32..60.0), 3);
+    (toggles, requests, cancels).prop_map(|(toggles, requests, cancels)| Case {
+        toggles,
+        requests,
+        cancels,
+    })
 }
 
 impl Case {
     fn present(&self, kind: usize, t: f32) -> bool {
         // Present at t = 0 when the number of toggles before t is even.
         self.toggles[kind].iter().filter(|x| **x <= t).count() % 2 == 0
+    }
+
+    fn calls(&self) -> Vec<(f32, u8, Option<u8>)> {
+        let requests = self
+            .requests
+            .iter()
+            .enumerate()
+            .map(|(b, &(t, p))| (t, b as u8, Some(p)));
+        let cancels = self
+            .cancels
+            .iter()
+            .enumerate()
+            .filter_map(|(b, c)| c.map(|t| (t, b as u8, None)));
+        let mut calls: Vec<_> = requests.chain(cancels).collect();
+        calls.sort_by(|a, b| a.0.total_cmp(&b.0));
+        calls
     }
 
     fn script(&self) -> Script {
@@ -957,7 +985,7 @@ impl Case {
         Script {
             behaviors: vec![stir(), place(), reach()],
             timeline,
-            requests: self.requests.clone(),
+            calls: self.calls(),
             until: 200.0,
         }
     }
@@ -967,8 +995,9 @@ proptest! {
     #![proptest_config(ProptestConfig { cases: 1000, ..ProptestConfig::default() })]
 
     /// Exclusion and entry conditions (checked at every tick by `run`), determinism,
-    /// and liveness: a behavior whose objects are all present at the end finishes
-    /// unless it waits for a behavior stuck on a missing object, and the events say so.
+    /// and liveness: a behavior whose objects are all present at the end finishes (or
+    /// is cancelled as asked) unless it waits for a behavior stuck on a missing
+    /// object, and the events say so.
     #[test]
     fn executive_properties_over_random_timelines(case in arb_case()) {
         let script = case.script();
@@ -985,7 +1014,9 @@ proptest! {
             d.resources.objects.iter().any(|n| missing_at_end.contains(n.kind.as_str()))
         };
         for (b, who) in names.iter().enumerate() {
-            let done = first.events.iter().any(|e| e.behavior.as_str() == *who && finished(&e.kind));
+            let last_end = first.events.iter().rev().find(|e| e.behavior.as_str() == *who
+                && matches!(e.kind, EventKind::Finished { .. } | EventKind::Cancelled | EventKind::Requested { .. }));
+            let done = last_end.is_some_and(|e| finished(&e.kind) || e.kind == EventKind::Cancelled);
             if missing_at_end.is_empty() {
                 prop_assert!(done, "{} did not finish with every object present", who);
                 continue;

@@ -429,9 +429,17 @@ impl<const B: usize, const M: usize, const S: usize, const E: usize> Executive<B
         self.slots.get(usize::from(behavior))?.start
     }
 
-    /// Queues `behavior` with `priority` (higher first), or changes its priority.
+    /// Queues `behavior` with `priority` (higher first), or changes its priority. A
+    /// behavior that finished with an object in the gripper is refused (it still
+    /// holds it): cancel it first, once the object is out.
     pub fn request(&mut self, now: f32, behavior: u8, priority: u8) -> Result<(), Error> {
         let slot = self.slot_mut(behavior)?;
+        if slot.phase == Phase::Finished && slot.holds().is_some() {
+            let by = slot.descriptor.name.clone();
+            let reason = Reason::GripperHeldBy { by };
+            self.push_event(now, behavior, 0, EventKind::Refused { reason });
+            return Ok(());
+        }
         if matches!(slot.phase, Phase::Idle | Phase::Finished) {
             slot.phase = Phase::Queued;
             slot.latched.iter_mut().for_each(|l| *l = None);
@@ -676,7 +684,8 @@ impl<const B: usize, const M: usize, const S: usize, const E: usize> Executive<B
         };
         for (i, slot) in self.slots.iter().enumerate() {
             let verdict = match slot.next_segment() {
-                Some(from) if !slot.cancel => {
+                // A behavior cancelled while holding goes on to its next safe point.
+                Some(from) => {
                     let owner = |k: usize| self.owner(i, scene, k);
                     let others = Others {
                         gripper: self.gripper_holder(i),

@@ -223,3 +223,106 @@ impl<const M: usize, const S: usize> Resources<M, S> {
         self.holds.iter().find(|h| h.held_at(j)).map(|h| h.frame)
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::pose::Pose;
+    use crate::program::{learn, DemoSample, LearnConfig, SceneObject};
+
+    const Q: [f32; 4] = [1.0, 0.0, 0.0, 0.0];
+
+    /// Start at x = 0, over to an object at x = 1 and back; `gripper(j)` per sample.
+    fn program(gripper: impl Fn(usize) -> f32) -> Program<400, 4, 16> {
+        let x = |j: usize| match j {
+            0..100 => 0.0,
+            100..150 => (j - 100) as f32 / 50.0,
+            150..250 => 1.0,
+            250..300 => 1.0 - (j - 250) as f32 / 50.0,
+            _ => 0.0,
+        };
+        let demo: heapless::Vec<DemoSample, 400> = (0..400)
+            .map(|j| DemoSample {
+                t: j as f32 * 0.01,
+                pose: Pose {
+                    position: [x(j), 0.0, 0.1],
+                    orientation: Q,
+                },
+                gripper: gripper(j),
+            })
+            .collect();
+        let object = SceneObject {
+            name: Name::try_from("cube").unwrap(),
+            kind: Name::try_from("cube").unwrap(),
+            pose: Pose {
+                position: [1.0, 0.0, 0.1],
+                orientation: Q,
+            },
+            radius: 0.05,
+            d_max: None,
+            d_blend: None,
+        };
+        let mut p = Program::new();
+        learn(&demo, &[object], &LearnConfig::default(), &mut p).unwrap();
+        p.set_has_gripper(true);
+        p
+    }
+
+    #[test]
+    fn a_closing_at_the_object_is_a_grasp_and_noise_below_the_threshold_is_not() {
+        // Wiggles of 5 mm everywhere, a close to 1 cm at sample 200, open at 350.
+        let p = program(|j| {
+            let wiggle = if j % 7 == 0 { 0.005 } else { 0.0 };
+            (if (200..350).contains(&j) { 0.01 } else { 0.08 }) - wiggle
+        });
+        let r = Resources::<4, 16>::of(&p).unwrap();
+        assert!(r.gripper);
+        assert_eq!(r.holds.len(), 1);
+        let h = r.holds[0];
+        assert_eq!(h.frame, 1);
+        assert_eq!(h.grasp_sample, 200);
+        assert_eq!(h.release_sample, Some(350));
+        assert_eq!(
+            p.segments()[usize::from(h.grasp)].kind,
+            SegmentKind::Object { frame: 1 }
+        );
+        assert_eq!(p.samples()[350].segment, h.release.unwrap());
+        assert!(h.held_after(h.grasp) && !h.held_after(h.release.unwrap()));
+    }
+
+    #[test]
+    fn a_closing_away_from_objects_holds_nothing() {
+        // Closed at the start (f_0), opened there again.
+        let p = program(|j| if (20..80).contains(&j) { 0.01 } else { 0.08 });
+        let r = Resources::<4, 16>::of(&p).unwrap();
+        assert!(r.gripper, "it operates the gripper");
+        assert!(r.holds.is_empty());
+        // Never closed: no gripper use.
+        let p = program(|_| 0.08);
+        assert!(!Resources::<4, 16>::of(&p).unwrap().gripper);
+    }
+
+    #[test]
+    fn capacities_and_thresholds_are_errors_not_panics() {
+        let p = program(|j| if j >= 200 { 0.01 } else { 0.08 });
+        assert_eq!(
+            Resources::<0, 16>::of(&p),
+            Err(Error::TooManyFrames { capacity: 0 })
+        );
+        assert_eq!(
+            Resources::<4, 0>::of(&p),
+            Err(Error::TooManySegments { capacity: 0 })
+        );
+        let bad = GraspConfig {
+            threshold: f32::NAN,
+        };
+        assert_eq!(
+            Resources::<4, 16>::of_with(&p, &bad),
+            Err(Error::BadThreshold { frame: 0 })
+        );
+        // Held to the end: no release.
+        let r = Resources::<4, 16>::of(&p).unwrap();
+        assert_eq!(r.holds[0].release, None);
+        assert_eq!(r.held_after(u16::MAX - 1), Some(1));
+    }
+}
