@@ -15,13 +15,14 @@
 //! Objects whose kind no frame uses are ignored ([`Match::ignored`] lists them) or,
 //! with [`MatchConfig::strict`], refused with [`Error::UnknownObjectKind`].
 //!
-//! Cost: a depth-first search over the assignments, pruned when it cannot beat the
-//! best so far: at most `prod_i c_i` leaves (`c_i` the candidates of frame `i`, at
-//! most the scene's objects `k`), each `O(m)` for `m` frames, so `O(k^m m)` in the
-//! worst case (several frames of one kind in a crowded scene) and `O(m k)` when the
-//! frames' kinds differ and each has one candidate. [`MatchConfig::budget`] caps the
-//! nodes visited; past it the best assignment found so far is kept (the first one
-//! found is the greedy one in scene order) and [`Match::exhaustive`] is `false`.
+//! Cost, for `m` frames and `k` scene objects: `O(m k)` to find each frame's
+//! candidates, then a depth-first search over the assignments, pruned when it cannot
+//! beat the best so far, at most `prod_i c_i` leaves (`c_i` the candidates of frame
+//! `i`), each node `O(k + m)`: `O(k^m (k + m))` in the worst case (several frames of
+//! one kind in a crowded scene), `O(m (k + m))` when every frame has one candidate.
+//! [`MatchConfig::budget`] caps the nodes visited; past it the best assignment found
+//! so far is kept (the first one found is the greedy one in scene order) and
+//! [`Match::exhaustive`] is `false`. No allocation; the recursion is `m` deep.
 
 use heapless::Vec;
 
@@ -137,19 +138,24 @@ pub fn match_objects<const M: usize, const S: usize>(
         scene,
         latched,
         excluded,
+        by_name: Vec::new(),
         current: Vec::new(),
         best: Vec::new(),
         best_key: None,
         nodes: 0,
         budget: config.budget,
     };
+    for need in resources.objects.iter() {
+        let by_name = search.by_name(need);
+        search.by_name.push(by_name).map_err(|_| full)?;
+    }
     search.visit(0, 0, 0.0)?;
     let cost = search.best_key.map_or(0.0, |(_, c)| c);
     let exhaustive = search.nodes <= search.budget;
     let mut choices = Vec::new();
     for (i, need) in resources.objects.iter().enumerate() {
         let object = search.best.get(i).copied().flatten();
-        let candidates = search.candidates(i, need).count();
+        let candidates = (0..scene.len()).filter(|&k| search.takes(i, k)).count();
         let rule = match (object, latched.get(i).and_then(Option::as_ref)) {
             (None, _) => Rule::Missing,
             (Some(_), Some(_)) => Rule::Latched,
@@ -184,6 +190,8 @@ struct Search<'a, const M: usize> {
     scene: &'a [SceneObject],
     latched: &'a [Option<SceneObject>],
     excluded: &'a dyn Fn(usize) -> bool,
+    /// Per frame: [`Search::by_name`], computed once.
+    by_name: Vec<bool, M>,
     current: Vec<Option<u16>, M>,
     best: Vec<Option<u16>, M>,
     /// (frames matched, cost) of `best`.
@@ -193,28 +201,34 @@ struct Search<'a, const M: usize> {
 }
 
 impl<const M: usize> Search<'_, M> {
-    /// The scene objects frame `i` may take, ignoring the other frames' choices.
-    fn candidates<'s>(
-        &'s self,
-        i: usize,
-        need: &'s ObjectNeed,
-    ) -> impl Iterator<Item = usize> + 's {
-        let latched = self.latched.get(i).and_then(Option::as_ref);
-        let usable = move |k: usize, o: &SceneObject| o.kind == need.kind && !(self.excluded)(k);
-        let named = self
-            .scene
-            .iter()
-            .enumerate()
-            .any(|(k, o)| usable(k, o) && o.name == need.name);
-        let by_name = named || need.name_required;
-        self.scene
-            .iter()
-            .enumerate()
-            .filter(move |(k, o)| match latched {
-                Some(l) => o.kind == l.kind && o.name == l.name,
-                None => usable(*k, o) && (!by_name || o.name == need.name),
-            })
-            .map(|(k, _)| k)
+    /// Whether frame `i` prefers objects with its name: one is usable, or the name
+    /// is required. O(k).
+    fn by_name(&self, need: &ObjectNeed) -> bool {
+        need.name_required
+            || self
+                .scene
+                .iter()
+                .enumerate()
+                .any(|(k, o)| self.usable(need, k, o) && o.name == need.name)
+    }
+
+    fn usable(&self, need: &ObjectNeed, k: usize, o: &SceneObject) -> bool {
+        o.kind == need.kind && !(self.excluded)(k)
+    }
+
+    /// Whether frame `i` may take scene object `k`, ignoring the other frames'
+    /// choices. O(1).
+    fn takes(&self, i: usize, k: usize) -> bool {
+        let (Some(need), Some(o)) = (self.needs.get(i), self.scene.get(k)) else {
+            return false;
+        };
+        match self.latched.get(i).and_then(Option::as_ref) {
+            Some(l) => o.kind == l.kind && o.name == l.name,
+            None => {
+                let by_name = self.by_name.get(i).copied().unwrap_or(false);
+                self.usable(need, k, o) && (!by_name || o.name == need.name)
+            }
+        }
     }
 
     /// Where frame `i` is under the current assignment: latched pose first.
@@ -251,8 +265,7 @@ impl<const M: usize> Search<'_, M> {
                 return Ok(());
             }
         }
-        let needs = self.needs;
-        let Some(need) = needs.get(i) else {
+        if i >= self.needs.len() {
             let better = self
                 .best_key
                 .is_none_or(|(m, c)| matched > m || (matched == m && cost < c));
@@ -261,22 +274,14 @@ impl<const M: usize> Search<'_, M> {
                 self.best_key = Some((matched, cost));
             }
             return Ok(());
-        };
+        }
         let full = Error::TooManyFrames { capacity: M };
         let mut any = false;
-        let mut k = 0;
-        // Candidates in scene order; `k` walks the scene so that the borrow of
-        // `self` by the iterator ends before the recursion.
-        loop {
-            let next = self.candidates(i, need).find(|c| *c >= k);
-            let Some(next) = next else {
+        for k in 0..self.scene.len() {
+            let Ok(index) = u16::try_from(k) else {
                 break;
             };
-            k = next.saturating_add(1);
-            let Ok(index) = u16::try_from(next) else {
-                break;
-            };
-            if self.current.contains(&Some(index)) {
+            if !self.takes(i, k) || self.current.contains(&Some(index)) {
                 continue;
             }
             any = true;
