@@ -1148,3 +1148,65 @@ fn contradictory_demonstrations_are_found() {
         "a required name tells them apart"
     );
 }
+
+#[test]
+fn latched_objects_keep_their_pose_and_a_strict_executive_refuses_unknown_kinds() {
+    // The spoon is reported moving once grasped (it is in the gripper), the bowl
+    // appears at 6 s and is pushed while stir stirs in it: the poses to adapt to
+    // stay the latched ones.
+    let base = scene_of(&["spoon", "bowl"]);
+    let shifted = |dx: f32| -> Vec<SceneObject> {
+        base.iter()
+            .map(|o| moved(o, o.name.as_str(), [dx, 0.0, 0.1]))
+            .collect()
+    };
+    let script = Script {
+        behaviors: vec![stir()],
+        timeline: vec![
+            (0.0, base[..1].to_vec()),
+            (6.0, shifted(0.05)),
+            (12.0, shifted(0.1)),
+        ],
+        calls: vec![(0.0, 0, Some(0))],
+        until: 13.0,
+    };
+    let r = run(&script);
+    let (b, segment) = r.exec.running().expect("stir runs");
+    let d = r.exec.descriptor(b).unwrap();
+    let bowl = d
+        .resources
+        .objects
+        .iter()
+        .position(|n| n.kind.as_str() == "bowl")
+        .unwrap();
+    assert!(d.machine.states[usize::from(segment)]
+        .condition
+        .frames
+        .contains(&d.resources.objects[bowl].frame));
+    let now = shifted(0.1);
+    let objects = r.exec.objects_for(b, &now).unwrap();
+    // The spoon was latched when the transfer to it began (t < 6 s), the bowl when
+    // the transfer to it began (at 6 s): neither follows the scene afterwards.
+    let spoon = 1 - bowl;
+    assert_eq!(objects[spoon].as_ref().unwrap().pose, base[0].pose);
+    assert_eq!(objects[bowl].as_ref().unwrap().pose, shifted(0.05)[1].pose);
+    assert_ne!(objects[bowl].as_ref().unwrap().pose, now[1].pose);
+    assert_eq!(r.exec.start_pose(b), Some(pose([0.3, 0.0, 0.45], Q_DOWN)));
+
+    let mut strict = Exec::new(MatchConfig {
+        strict: true,
+        ..MatchConfig::default()
+    });
+    strict.add(stir()).unwrap();
+    let mut scene = base.clone();
+    scene.insert(1, object("cup", "cup", [0.4, 0.0, 0.0], Q_DOWN, 0.03));
+    let arm = ArmStatus {
+        pose: pose([0.3, 0.0, 0.45], Q_DOWN),
+        progress: Progress::Still,
+    };
+    assert_eq!(
+        strict.poll(0.0, &scene, &arm),
+        Err(Error::UnknownObjectKind { object: 1 })
+    );
+    assert_eq!(strict.poll(0.0, &base, &arm), Ok(Decision::Idle));
+}

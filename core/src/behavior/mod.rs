@@ -11,7 +11,7 @@
 //! | `A`, `a_k = <T_k>_{f_k}` | [`State::action`] ([`Action`]: the segment's sample range, adapted by the device from the program it keeps) |
 //! | `δ(s_k, c) = s_{k+1}` when `c_{k+1}` holds | [`Executive::poll`] entering the next segment ([`Decision::Run`]); otherwise it pauses at the boundary ([`EventKind::Paused`]) |
 //! | `ω(s_k, c) = a_{k+1}` | the segment named by [`Decision::Run`] |
-//! | the matching of [22] | [`match_objects`] (rule in [`matching`]) |
+//! | the matching of the paper's ref. 22 | [`match_objects`] (rule in [`matching`]) |
 //! | resources, preemption | [`Resources`] (objects, gripper, holds) and the [`Executive`] |
 //!
 //! A [`Descriptor`] (name, resources, machine) is all the executive keeps of a
