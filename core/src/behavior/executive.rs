@@ -459,7 +459,8 @@ impl<const B: usize, const M: usize, const S: usize, const E: usize> Executive<B
     }
 
     /// Cancels `behavior`: at once when it holds neither the arm nor an object,
-    /// otherwise at its next safe point (a boundary with the gripper empty).
+    /// otherwise at its next safe point (a boundary with the gripper empty, or the
+    /// end of a deceleration with the gripper empty); until then it goes on.
     pub fn cancel(&mut self, now: f32, behavior: u8) -> Result<(), Error> {
         let slot = self.slot_mut(behavior)?;
         let idle = slot.phase == Phase::Idle;
@@ -579,6 +580,9 @@ impl<const B: usize, const M: usize, const S: usize, const E: usize> Executive<B
                     let slot = self.slot_mut(id)?;
                     slot.phase = Phase::Stopped { segment, sample };
                     slot.disturbed = true;
+                    if slot.cancel && slot.holds().is_none() {
+                        self.retire(now, id, EventKind::Cancelled);
+                    }
                 }
                 (Phase::Stopping { segment, .. }, _) => {
                     return Ok(Decision::Decelerate {

@@ -14,6 +14,21 @@
 //! | the matching of the paper's ref. 22 | [`match_objects`] (rule in [`matching`]) |
 //! | resources, preemption | [`Resources`] (objects, gripper, holds) and the [`Executive`] |
 //!
+//! Driving the [`Executive`] from a controller (sans-IO; the controller owns the
+//! programs, the adaptations and the setpoint stream):
+//! - on a request or cancel: [`Executive::request`] / [`Executive::cancel`], then
+//!   [`Executive::poll`];
+//! - on a scene update, at the end of a segment (its last setpoint sent), at the
+//!   end of a deceleration: [`Executive::poll`] with the complete
+//!   scene and [`ArmStatus`]; between those, the running segment streams on and
+//!   nothing changes (polling every tick is allowed, and costs one matching per
+//!   waiting behavior);
+//! - on [`Decision::Run`] with a new [`Entry`]: adapt (or update from that segment)
+//!   the behavior's program with [`Executive::start_pose`] and
+//!   [`Executive::objects_for`], as the entry says; on [`Decision::Decelerate`]:
+//!   decelerate along the path, gripper unchanged; on [`Decision::Idle`]: hold;
+//! - after each poll: drain [`Executive::pop_event`] into the event stream.
+//!
 //! A [`Descriptor`] (name, resources, machine) is all the executive keeps of a
 //! behavior: the device keeps the programs themselves (in flash slots) and computes
 //! the setpoints. [`rank`] says which behaviors a scene allows and why the others
