@@ -1210,3 +1210,24 @@ fn latched_objects_keep_their_pose_and_a_strict_executive_refuses_unknown_kinds(
     );
     assert_eq!(strict.poll(0.0, &base, &arm), Ok(Decision::Idle));
 }
+
+#[test]
+fn events_and_decisions_travel_as_postcard() {
+    let r = stir_and_place_with_late(&["spoon", "object", "destination"], "bowl", 6.0);
+    for e in &r.events {
+        let bytes = postcard::to_stdvec(e).unwrap();
+        assert!(
+            bytes.len() <= 64,
+            "an event fits a small frame: {} bytes",
+            bytes.len()
+        );
+        assert_eq!(&postcard::from_bytes::<Event>(&bytes).unwrap(), e);
+    }
+    for t in &r.ticks {
+        let bytes = postcard::to_stdvec(&t.decision).unwrap();
+        assert_eq!(
+            postcard::from_bytes::<Decision>(&bytes).unwrap(),
+            t.decision
+        );
+    }
+}

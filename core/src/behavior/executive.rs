@@ -2,6 +2,7 @@
 //! run segment by segment, sans-IO.
 
 use heapless::{Deque, Vec};
+use serde::{Deserialize, Serialize};
 
 use super::matching::{match_objects, MatchConfig};
 use super::selection::{readiness, Others};
@@ -11,7 +12,7 @@ use crate::program::{Name, SceneObject};
 use crate::Error;
 
 /// Where the running segment stands, as the caller reports it.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
 #[cfg_attr(feature = "defmt", derive(defmt::Format))]
 pub enum Progress {
     /// Executing the running segment; the program sample of the last setpoint sent.
@@ -26,7 +27,7 @@ pub enum Progress {
 }
 
 /// What the caller reports at every poll.
-#[derive(Clone, Copy, Debug, PartialEq)]
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 #[cfg_attr(feature = "defmt", derive(defmt::Format))]
 pub struct ArmStatus {
     /// The arm's actual tool pose (`tool2world`).
@@ -36,7 +37,7 @@ pub struct ArmStatus {
 }
 
 /// How the caller enters the segment of a [`Decision::Run`].
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
 #[cfg_attr(feature = "defmt", derive(defmt::Format))]
 pub enum Entry {
     /// Segment 0 of a fresh run: adapt the program with `start` = the arm's pose
@@ -61,7 +62,7 @@ pub enum Entry {
 }
 
 /// What the arm does next.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
 #[cfg_attr(feature = "defmt", derive(defmt::Format))]
 pub enum Decision {
     /// Nothing runs: hold the arm where it is (a paused behavior keeps its gripper).
@@ -87,7 +88,7 @@ pub enum Decision {
 }
 
 /// What happened, to whom, when.
-#[derive(Clone, Debug, PartialEq)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[cfg_attr(feature = "defmt", derive(defmt::Format))]
 pub struct Event {
     /// Time of the poll (or call) that decided it, seconds.
@@ -101,7 +102,7 @@ pub struct Event {
 }
 
 /// The executive's decisions.
-#[derive(Clone, Debug, PartialEq)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[cfg_attr(feature = "defmt", derive(defmt::Format))]
 pub enum EventKind {
     /// Queued (or its priority changed).
@@ -171,7 +172,7 @@ impl core::fmt::Display for Event {
 }
 
 /// Where a behavior is.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
 #[cfg_attr(feature = "defmt", derive(defmt::Format))]
 pub enum Phase {
     /// Not requested.

@@ -25,13 +25,14 @@
 //! [`Match::exhaustive`] is `false`. No allocation; the recursion is `m` deep.
 
 use heapless::Vec;
+use serde::{Deserialize, Serialize};
 
 use super::resources::{ObjectNeed, Resources};
 use crate::program::SceneObject;
 use crate::Error;
 
 /// Matching settings.
-#[derive(Clone, Copy, Debug, PartialEq)]
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 #[cfg_attr(feature = "defmt", derive(defmt::Format))]
 pub struct MatchConfig {
     /// Refuse a scene holding an object of a kind no frame uses (the old
@@ -52,7 +53,7 @@ impl Default for MatchConfig {
 }
 
 /// How a frame got its object.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
 #[cfg_attr(feature = "defmt", derive(defmt::Format))]
 pub enum Rule {
     /// The frame is latched and its object is in the scene.
@@ -68,7 +69,7 @@ pub enum Rule {
 }
 
 /// The choice for one frame.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
 #[cfg_attr(feature = "defmt", derive(defmt::Format))]
 pub struct Choice {
     /// Frame index (`>= 1`).
@@ -83,7 +84,7 @@ pub struct Choice {
 }
 
 /// The assignment of a behavior's object frames in a scene.
-#[derive(Clone, Debug, PartialEq)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[cfg_attr(feature = "defmt", derive(defmt::Format))]
 pub struct Match<const M: usize> {
     /// One choice per object frame, in the order of [`Resources::objects`].

@@ -147,7 +147,7 @@ impl<const M: usize, const S: usize> core::fmt::Display for Descriptor<M, S> {
 }
 
 /// Why a behavior cannot enter a state (or take the arm).
-#[derive(Clone, Debug, PartialEq, Eq)]
+#[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
 #[cfg_attr(feature = "defmt", derive(defmt::Format))]
 pub enum Reason {
     /// No object for a frame of the condition: named by the latched object, the

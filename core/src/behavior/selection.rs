@@ -2,6 +2,7 @@
 //! (which adds what other behaviors hold) and by [`rank`] (a scene alone).
 
 use heapless::Vec;
+use serde::{Deserialize, Serialize};
 
 use super::matching::{match_objects, Match, MatchConfig};
 use super::{Descriptor, Reason};
@@ -131,7 +132,7 @@ fn missing<const M: usize, const S: usize>(
 }
 
 /// How far a behavior gets in a scene.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord, Serialize, Deserialize)]
 #[cfg_attr(feature = "defmt", derive(defmt::Format))]
 pub enum Standing {
     /// Every state's condition holds: it can run to the end.
@@ -143,7 +144,7 @@ pub enum Standing {
 }
 
 /// One behavior's verdict in a scene.
-#[derive(Clone, Debug, PartialEq)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[cfg_attr(feature = "defmt", derive(defmt::Format))]
 pub struct Verdict<const M: usize> {
     /// Index of the behavior in the slice given to [`rank`].
