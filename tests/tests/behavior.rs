@@ -1231,3 +1231,51 @@ fn events_and_decisions_travel_as_postcard() {
         );
     }
 }
+
+#[test]
+fn an_object_in_use_by_a_preempted_behavior_is_busy_for_the_other() {
+    // Two reaches to the one mark; the second, more urgent, preempts the first once
+    // that one has latched the mark, then waits for it at its own transfer.
+    let mut again = reach();
+    again.name = name("reach_again");
+    // Halfway through the first reach's transfer to the mark.
+    let transfer = usize::from(again.first_object_state().unwrap());
+    let states = &again.machine.states;
+    let durations: f32 = states[..transfer].iter().map(|s| s.action.duration).sum();
+    let urgent_at = durations + 0.5 * states[transfer].action.duration;
+    let script = Script {
+        behaviors: vec![reach(), again],
+        timeline: vec![(0.0, scene_of(&["mark"]))],
+        calls: vec![(0.0, 0, Some(0)), (urgent_at, 1, Some(5))],
+        until: 30.0,
+    };
+    let r = run_logged(&script);
+    let ev = &r.events;
+    let preempted = first(ev, "reach", |(_, _, k)| {
+        matches!(k, EventKind::Preempted { .. })
+    })
+    .expect("preempted at its first safe point after the request");
+    assert_eq!(
+        preempted.2,
+        EventKind::Preempted {
+            by: name("reach_again")
+        }
+    );
+    let paused = first(ev, "reach_again", |(_, _, k)| {
+        matches!(k, EventKind::Paused { .. })
+    })
+    .unwrap();
+    assert_eq!(
+        paused.2,
+        EventKind::Paused {
+            reason: Reason::ObjectBusy {
+                object: name("mark"),
+                by: name("reach")
+            }
+        }
+    );
+    let first_done = time_of(ev, "reach", finished).unwrap();
+    let resumed = time_of(ev, "reach_again", |k| *k == EventKind::Resumed).unwrap();
+    assert!(resumed >= first_done);
+    assert!(time_of(ev, "reach_again", finished).is_some());
+}
