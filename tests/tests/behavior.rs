@@ -736,6 +736,30 @@ fn spoon_absent_at_first_place_runs_first_then_stir() {
     assert!(time_of(ev, "stir", finished).is_some());
 }
 
+/// `first` requested at 0 (priority 1), `second` at `at` (priority 5); `first` is
+/// preempted by `second`: the run and that event (time, segment, kind).
+fn urgent_second(
+    first_: Desc,
+    second: Desc,
+    scene: Vec<SceneObject>,
+    at: f32,
+    until: f32,
+) -> (Run, (f32, u16, EventKind)) {
+    let (who, by) = (first_.name.clone(), second.name.clone());
+    let r = run_logged(&Script {
+        behaviors: vec![first_, second],
+        timeline: vec![(0.0, scene)],
+        calls: vec![(0.0, 0, Some(1)), (at, 1, Some(5))],
+        until,
+    });
+    let preempted = first(&r.events, &who, |(_, _, k)| {
+        matches!(k, EventKind::Preempted { .. })
+    })
+    .expect("preempted at its first safe point after the request");
+    assert_eq!(preempted.2, EventKind::Preempted { by });
+    (r, preempted)
+}
+
 #[test]
 fn higher_priority_takes_over_at_the_next_safe_point_only() {
     let d_stir = stir();
@@ -743,19 +767,8 @@ fn higher_priority_takes_over_at_the_next_safe_point_only() {
     let all = scene_of(&["spoon", "bowl", "object", "destination"]);
     // place (priority 5) is requested while stir holds the spoon.
     let grasp_t = 4.0;
-    let script = Script {
-        behaviors: vec![d_stir.clone(), place()],
-        timeline: vec![(0.0, all)],
-        calls: vec![(0.0, 0, Some(1)), (grasp_t, 1, Some(5))],
-        until: 70.0,
-    };
-    let r = run_logged(&script);
+    let (r, preempted) = urgent_second(d_stir.clone(), place(), all, grasp_t, 70.0);
     let ev = &r.events;
-    let preempted = first(ev, "stir", |(_, _, k)| {
-        matches!(k, EventKind::Preempted { .. })
-    })
-    .expect("stir preempted");
-    assert_eq!(preempted.2, EventKind::Preempted { by: name("place") });
     // The first boundary after the request at which stir's gripper is empty: the
     // one after the release.
     let release = hold.release.unwrap();
@@ -1243,24 +1256,8 @@ fn an_object_in_use_by_a_preempted_behavior_is_busy_for_the_other() {
     let states = &again.machine.states;
     let durations: f32 = states[..transfer].iter().map(|s| s.action.duration).sum();
     let urgent_at = durations + 0.5 * states[transfer].action.duration;
-    let script = Script {
-        behaviors: vec![reach(), again],
-        timeline: vec![(0.0, scene_of(&["mark"]))],
-        calls: vec![(0.0, 0, Some(0)), (urgent_at, 1, Some(5))],
-        until: 30.0,
-    };
-    let r = run_logged(&script);
+    let (r, _) = urgent_second(reach(), again, scene_of(&["mark"]), urgent_at, 30.0);
     let ev = &r.events;
-    let preempted = first(ev, "reach", |(_, _, k)| {
-        matches!(k, EventKind::Preempted { .. })
-    })
-    .expect("preempted at its first safe point after the request");
-    assert_eq!(
-        preempted.2,
-        EventKind::Preempted {
-            by: name("reach_again")
-        }
-    );
     let paused = first(ev, "reach_again", |(_, _, k)| {
         matches!(k, EventKind::Paused { .. })
     })
