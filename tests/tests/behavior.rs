@@ -597,6 +597,19 @@ fn run_logged(script: &Script) -> Run {
     r
 }
 
+/// The first pause of `who`: time, segment, reason.
+fn first_pause(events: &[Event], who: &str) -> (f32, u16, Reason) {
+    events
+        .iter()
+        .find_map(|e| match &e.kind {
+            EventKind::Paused { reason } if e.behavior.as_str() == who => {
+                Some((e.t, e.segment, reason.clone()))
+            }
+            _ => None,
+        })
+        .expect("a pause")
+}
+
 fn time_of(events: &[Event], who: &str, what: impl Fn(&EventKind) -> bool) -> Option<f32> {
     events
         .iter()
@@ -635,17 +648,12 @@ fn t5_story_stir_pauses_for_the_bowl_place_is_refused_then_runs() {
     let ev = &r.events;
     // stir starts at once, grasps the spoon, pauses before the transfer to the bowl.
     assert_eq!(time_of(ev, "stir", |k| *k == EventKind::Started), Some(0.0));
-    let paused = first(ev, "stir", |(_, _, k)| {
-        matches!(k, EventKind::Paused { .. })
-    })
-    .expect("stir pauses");
+    let paused = first_pause(ev, "stir");
     assert_eq!(paused.1, pause_segment);
     assert_eq!(
         paused.2,
-        EventKind::Paused {
-            reason: Reason::Missing {
-                object: name("bowl")
-            }
+        Reason::Missing {
+            object: name("bowl")
         }
     );
     assert!(paused.0 < 6.0);
@@ -701,16 +709,11 @@ fn spoon_absent_at_first_place_runs_first_then_stir() {
     let r = stir_and_place_with_late(&["bowl", "object", "destination"], "spoon", 8.0);
     let ev = &r.events;
     // stir's first state needs nothing; it pauses before the spoon, holding nothing.
-    let paused = first(ev, "stir", |(_, _, k)| {
-        matches!(k, EventKind::Paused { .. })
-    })
-    .unwrap();
+    let paused = first_pause(ev, "stir");
     assert_eq!(
         paused.2,
-        EventKind::Paused {
-            reason: Reason::Missing {
-                object: name("spoon")
-            }
+        Reason::Missing {
+            object: name("spoon")
         }
     );
     assert_eq!(
@@ -1258,17 +1261,12 @@ fn an_object_in_use_by_a_preempted_behavior_is_busy_for_the_other() {
     let urgent_at = durations + 0.5 * states[transfer].action.duration;
     let (r, _) = urgent_second(reach(), again, scene_of(&["mark"]), urgent_at, 30.0);
     let ev = &r.events;
-    let paused = first(ev, "reach_again", |(_, _, k)| {
-        matches!(k, EventKind::Paused { .. })
-    })
-    .unwrap();
+    let paused = first_pause(ev, "reach_again");
     assert_eq!(
         paused.2,
-        EventKind::Paused {
-            reason: Reason::ObjectBusy {
-                object: name("mark"),
-                by: name("reach")
-            }
+        Reason::ObjectBusy {
+            object: name("mark"),
+            by: name("reach")
         }
     );
     let first_done = time_of(ev, "reach", finished).unwrap();
