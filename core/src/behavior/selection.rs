@@ -233,17 +233,14 @@ pub fn contradictory<const M: usize, const S: usize>(
             .iter()
             .all(|n| count(a, &key(a, n)) == count(b, &key(a, n)));
     let first_kinds = |d: &Descriptor<M, S>| {
-        let mut kinds: Vec<Name, 2> = Vec::new();
+        let mut kinds: [Option<Name>; 2] = [None, None];
         let first = d.first_object_state().and_then(|k| d.machine.state(k));
-        for frame in first
+        let frames = first
             .map(|s| s.condition.frames.iter())
             .into_iter()
-            .flatten()
-        {
-            if let Some(n) = d.resources.need(*frame) {
-                // Two entries at most: `push` cannot fail.
-                let _ = kinds.push(n.kind.clone());
-            }
+            .flatten();
+        for (kind, frame) in kinds.iter_mut().zip(frames) {
+            *kind = d.resources.need(*frame).map(|n| n.kind.clone());
         }
         kinds.sort_unstable();
         kinds
