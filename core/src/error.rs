@@ -128,6 +128,11 @@ pub enum Error {
         /// The id asked for.
         index: usize,
     },
+    /// The behavior is requested, running or holds an object: cancel it first.
+    BehaviorBusy {
+        /// Its id.
+        index: usize,
+    },
 }
 
 impl core::fmt::Display for Error {
@@ -192,6 +197,9 @@ impl core::fmt::Display for Error {
                 write!(f, "more than {capacity} behaviors (the capacity)")
             }
             Error::UnknownBehavior { index } => write!(f, "no behavior {index}"),
+            Error::BehaviorBusy { index } => {
+                write!(f, "behavior {index} is requested or busy; cancel it first")
+            }
         }
     }
 }

@@ -928,6 +928,14 @@ fn cancel_waits_for_a_safe_point_and_a_finished_grasp_keeps_the_gripper() {
             entry: Entry::Start
         }
     ));
+    // place runs now: its slot cannot be replaced; the idle grasp slot can.
+    assert_eq!(
+        r.exec.replace(1, reach()),
+        Err(Error::BehaviorBusy { index: 1 })
+    );
+    r.exec.replace(0, reach()).unwrap();
+    assert_eq!(r.exec.descriptor(0).unwrap().name.as_str(), "reach");
+    assert_eq!(r.exec.phase(0), Some(Phase::Idle));
 }
 
 // ---------------------------------------------------------------------------

@@ -223,6 +223,27 @@ struct Slot<const M: usize, const S: usize> {
 }
 
 impl<const M: usize, const S: usize> Slot<M, S> {
+    /// A slot for `descriptor`, not requested, nothing latched.
+    fn idle(descriptor: Descriptor<M, S>) -> Result<Self, Error> {
+        let mut latched = Vec::new();
+        for _ in &descriptor.resources.objects {
+            latched
+                .push(None)
+                .map_err(|_| Error::TooManyFrames { capacity: M })?;
+        }
+        Ok(Slot {
+            descriptor,
+            phase: Phase::Idle,
+            priority: 0,
+            order: 0,
+            latched,
+            start: None,
+            note: None,
+            disturbed: false,
+            cancel: false,
+        })
+    }
+
     /// The frame this behavior has in the gripper now.
     fn holds(&self) -> Option<u8> {
         let r = &self.descriptor.resources;
@@ -379,26 +400,22 @@ impl<const B: usize, const M: usize, const S: usize, const E: usize> Executive<B
             capacity: B.min(usize::from(u8::MAX)),
         };
         let id = u8::try_from(self.slots.len()).map_err(|_| full)?;
-        let mut latched = Vec::new();
-        for _ in &descriptor.resources.objects {
-            latched
-                .push(None)
-                .map_err(|_| Error::TooManyFrames { capacity: M })?;
-        }
-        self.slots
-            .push(Slot {
-                descriptor,
-                phase: Phase::Idle,
-                priority: 0,
-                order: 0,
-                latched,
-                start: None,
-                note: None,
-                disturbed: false,
-                cancel: false,
-            })
-            .map_err(|_| full)?;
+        let slot = Slot::idle(descriptor)?;
+        self.slots.push(slot).map_err(|_| full)?;
         Ok(id)
+    }
+
+    /// Replaces behavior `behavior` (a device slot pushed anew); it becomes idle,
+    /// not requested. [`Error::BehaviorBusy`] while it is requested or holds the arm
+    /// or an object: cancel it first.
+    pub fn replace(&mut self, behavior: u8, descriptor: Descriptor<M, S>) -> Result<(), Error> {
+        let index = usize::from(behavior);
+        let slot = self.slot_mut(behavior)?;
+        if !matches!(slot.phase, Phase::Idle | Phase::Finished) || slot.holds().is_some() {
+            return Err(Error::BehaviorBusy { index });
+        }
+        *slot = Slot::idle(descriptor)?;
+        Ok(())
     }
 
     /// The behaviors, by id.
