@@ -753,16 +753,28 @@ impl<const B: usize, const M: usize, const S: usize, const E: usize> Executive<B
 
     /// Reports `reason` for slot `i` if it changed.
     fn refuse(&mut self, now: f32, i: usize, reason: Reason) {
+        if self
+            .slots
+            .get(i)
+            .is_some_and(|s| s.note.as_ref() == Some(&reason))
+        {
+            return;
+        }
+        let kind = EventKind::Refused {
+            reason: reason.clone(),
+        };
+        self.report(now, i, kind, reason);
+    }
+
+    /// Pushes `kind` for slot `i` (at its next segment) and remembers `note`.
+    fn report(&mut self, now: f32, i: usize, kind: EventKind, note: Reason) {
         let Some(slot) = self.slots.get_mut(i) else {
             return;
         };
-        if slot.note.as_ref() == Some(&reason) {
-            return;
-        }
-        slot.note = Some(reason.clone());
+        slot.note = Some(note);
         let segment = slot.next_segment().unwrap_or(0);
         let id = u8::try_from(i).unwrap_or(u8::MAX);
-        self.push_event(now, id, segment, EventKind::Refused { reason });
+        self.push_event(now, id, segment, kind);
     }
 
     /// The arm is free (or `boundary` is at a segment boundary): choose who runs.
@@ -804,32 +816,20 @@ impl<const B: usize, const M: usize, const S: usize, const E: usize> Executive<B
             }
             let at_boundary = boundary.is_some_and(|b| usize::from(b) == i);
             let by = chosen_name.clone().unwrap_or_default();
+            // The behavior at the boundary always says why it stops there; the others
+            // only when their reason changes.
             match (reason, at_boundary) {
                 (None, true) => {
-                    let id = u8::try_from(i).unwrap_or(u8::MAX);
-                    let next = self.slots.get(i).and_then(Slot::next_segment).unwrap_or(0);
-                    self.push_event(now, id, next, EventKind::Preempted { by: by.clone() });
-                    if let Some(slot) = self.slots.get_mut(i) {
-                        slot.note = Some(Reason::ArmBusy { by });
-                    }
+                    let kind = EventKind::Preempted { by: by.clone() };
+                    self.report(now, i, kind, Reason::ArmBusy { by });
                 }
                 (Some(reason), true) => {
-                    let id = u8::try_from(i).unwrap_or(u8::MAX);
-                    let next = self.slots.get(i).and_then(Slot::next_segment).unwrap_or(0);
-                    self.push_event(
-                        now,
-                        id,
-                        next,
-                        EventKind::Paused {
-                            reason: reason.clone(),
-                        },
-                    );
-                    if let Some(slot) = self.slots.get_mut(i) {
-                        slot.note = Some(reason);
-                    }
+                    let kind = EventKind::Paused {
+                        reason: reason.clone(),
+                    };
+                    self.report(now, i, kind, reason);
                 }
-                (None, false) => self.refuse(now, i, Reason::ArmBusy { by }),
-                (Some(reason), false) => self.refuse(now, i, reason),
+                (reason, false) => self.refuse(now, i, reason.unwrap_or(Reason::ArmBusy { by })),
             }
         }
         match chosen {
