@@ -124,6 +124,21 @@ pub enum Error {
         /// The setting's field name in `ConditionConfig`.
         setting: &'static str,
     },
+    /// More behaviors than the executive's (or the selection's) capacity `B`.
+    TooManyBehaviors {
+        /// The capacity that was exceeded.
+        capacity: usize,
+    },
+    /// A behavior id the executive does not have.
+    UnknownBehavior {
+        /// The id asked for.
+        index: usize,
+    },
+    /// The behavior is requested, running or holds an object: cancel it first.
+    BehaviorBusy {
+        /// Its id.
+        index: usize,
+    },
 }
 
 impl core::fmt::Display for Error {
@@ -186,6 +201,13 @@ impl core::fmt::Display for Error {
             Error::CorruptProgram { at } => write!(f, "the program is inconsistent at {at}"),
             Error::BadConditionConfig { setting } => {
                 write!(f, "conditioning setting `{setting}` is out of range")
+            }
+            Error::TooManyBehaviors { capacity } => {
+                write!(f, "more than {capacity} behaviors (the capacity)")
+            }
+            Error::UnknownBehavior { index } => write!(f, "no behavior {index}"),
+            Error::BehaviorBusy { index } => {
+                write!(f, "behavior {index} is requested or busy; cancel it first")
             }
         }
     }

@@ -20,6 +20,7 @@
 mod error;
 pub mod method;
 
+pub mod behavior;
 #[cfg(feature = "device")]
 pub mod device;
 #[cfg(feature = "link")]
