@@ -13,7 +13,7 @@ pub mod channel;
 pub mod flash;
 pub mod sim;
 
-use teachonce_core::device::{CanDevice, DeviceConfig, SerialDevice, SlotLayout};
+use teachonce_core::device::{CanDevice, ConfigError, DeviceConfig, SerialDevice, SlotLayout};
 use teachonce_core::wire::Limits;
 use teachonce_core::{Pose, Setpoint};
 
@@ -36,8 +36,17 @@ pub type SimSerialDevice<F> = SerialDevice<F, Vec<u8>, SIM_SAMPLES, SIM_FRAMES, 
 pub type SimCanDevice<F> = CanDevice<F, Vec<u8>, SIM_SAMPLES, SIM_FRAMES, SIM_SEGMENTS>;
 
 /// The simulated device's configuration with these limits and key.
-pub fn sim_config(limits: Limits, key: Option<&[u8]>, control_rate_hz: u32) -> DeviceConfig {
-    DeviceConfig {
+///
+/// A key outside 16..=64 bytes is refused ([`ConfigError::BadKey`]), never dropped.
+pub fn sim_config(
+    limits: Limits,
+    key: Option<&[u8]>,
+    control_rate_hz: u32,
+) -> Result<DeviceConfig, ConfigError> {
+    let key = key
+        .map(teachonce_core::device::sign::key_from)
+        .transpose()?;
+    Ok(DeviceConfig {
         control_rate_hz,
         layout: SlotLayout {
             base: 0,
@@ -45,8 +54,8 @@ pub fn sim_config(limits: Limits, key: Option<&[u8]>, control_rate_hz: u32) -> D
             slots: SIM_SLOTS,
         },
         limits,
-        key: key.and_then(|k| heapless::Vec::from_slice(k).ok()),
-    }
+        key,
+    })
 }
 
 /// The load buffer of the simulated device.

@@ -5,7 +5,7 @@
 use std::io::{self, Read, Write};
 use std::net::{TcpListener, TcpStream};
 use std::os::fd::{AsFd, OwnedFd};
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::time::Duration;
 
 use clap::Parser;
@@ -413,7 +413,19 @@ fn device_config(args: &Args) -> Result<(FileFlash, DeviceConfig), String> {
         None => None,
     };
     let flash = FileFlash::open(&args.flash, SIM_FLASH_SIZE).map_err(|e| e.to_string())?;
-    Ok((flash, sim_config(limits(args), key.as_deref(), args.rate)))
+    let config = sim_config(limits(args), key.as_deref(), args.rate).map_err(|_| {
+        let (path, len) = (
+            args.key.as_deref().unwrap_or(Path::new("")),
+            key.as_ref().map_or(0, Vec::len),
+        );
+        format!(
+            "{}: the key is {len} bytes; it must be {} to {} bytes (it is never truncated); fix: e.g. `head -c 32 /dev/urandom > device.key`",
+            path.display(),
+            teachonce_core::device::sign::MIN_KEY,
+            teachonce_core::device::sign::MAX_KEY
+        )
+    })?;
+    Ok((flash, config))
 }
 
 /// The simulated link of `args` with `timing`: the same faults both ways.

@@ -366,3 +366,43 @@ fn limit_options_state_their_defaults_and_refuse_bad_lists() {
         );
     }
 }
+
+/// A key outside 16..=64 bytes is refused at start (never truncated or dropped, which
+/// would leave the device unkeyed), by the simulator and by `teachonce push`.
+#[test]
+fn keys_of_the_wrong_length_are_refused_at_start() {
+    let dir = tempfile::tempdir().unwrap();
+    let sim = env!("CARGO_BIN_EXE_teachonce-firmware-sim");
+    for len in [0usize, 15, 65, 100] {
+        let key = dir.path().join(format!("k{len}"));
+        std::fs::write(&key, vec![7u8; len]).unwrap();
+        let flash = dir.path().join("flash.img");
+        let out = Command::new(sim)
+            .args(["--tcp", "127.0.0.1:0", "--fast", "--key"])
+            .arg(&key)
+            .arg("--flash")
+            .arg(&flash)
+            .output()
+            .unwrap();
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(!out.status.success(), "{len}-byte key accepted");
+        assert!(
+            err.contains(&format!(
+                "the key is {len} bytes; it must be 16 to 64 bytes"
+            )),
+            "{len}: {err}"
+        );
+        let out = cli(&[
+            "push",
+            "nonexistent.teach",
+            "--tcp",
+            "127.0.0.1:9",
+            "--key",
+            key.to_str().unwrap(),
+        ]);
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(!out.status.success());
+        // The key is checked before anything else is read or connected.
+        assert!(err.contains("it must be 16 to 64 bytes"), "{len}: {err}");
+    }
+}

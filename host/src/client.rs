@@ -1040,13 +1040,15 @@ pub fn read_key(path: &Path) -> CliResult<Vec<u8>> {
             path.display()
         ))
     })?;
-    if !(16..=64).contains(&key.len()) {
-        return Err(CliError(format!(
-            "{}: the key is {} bytes; it must be 16 to 64 bytes; fix: e.g. `head -c 32 /dev/urandom > device.key`",
+    teachonce_core::device::sign::key_from(&key).map_err(|_| {
+        CliError(format!(
+            "{}: the key is {} bytes; it must be {} to {} bytes (it is never truncated); fix: e.g. `head -c 32 /dev/urandom > device.key`",
             path.display(),
-            key.len()
-        )));
-    }
+            key.len(),
+            teachonce_core::device::sign::MIN_KEY,
+            teachonce_core::device::sign::MAX_KEY
+        ))
+    })?;
     Ok(key)
 }
 

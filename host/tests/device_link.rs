@@ -87,7 +87,7 @@ fn session<F: NorFlash>(
 ) -> Session<BenchTransport<F>> {
     let bench = Bench::new(
         flash,
-        sim_config(limits, key, 1000),
+        sim_config(limits, key, 1000).unwrap(),
         link,
         faults,
         faults,
@@ -344,7 +344,7 @@ fn controller(
         teachonce_core::device::Controller::new(
             flash,
             teachonce_firmware_sim::sim_buffer(),
-            sim_config(Limits::default(), key, 1000),
+            sim_config(Limits::default(), key, 1000).unwrap(),
         )
         .unwrap(),
     );
@@ -535,7 +535,7 @@ fn version_mismatch_and_hello_first() {
         teachonce_core::device::Controller::<_, _, 4096, 8, 64>::new(
             MemFlash::new(SIM_FLASH_SIZE),
             teachonce_firmware_sim::sim_buffer(),
-            sim_config(Limits::default(), None, 1000),
+            sim_config(Limits::default(), None, 1000).unwrap(),
         )
         .unwrap(),
     );

@@ -18,6 +18,15 @@ pub const MAX_KEY: usize = 64;
 /// A pre-shared key.
 pub type Key = heapless::Vec<u8, MAX_KEY>;
 
+/// The key of `bytes`: refused (never truncated, never dropped) unless it is
+/// `MIN_KEY..=MAX_KEY` bytes long.
+pub fn key_from(bytes: &[u8]) -> Result<Key, super::ConfigError> {
+    if !(MIN_KEY..=MAX_KEY).contains(&bytes.len()) {
+        return Err(super::ConfigError::BadKey);
+    }
+    Key::from_slice(bytes).map_err(|_| super::ConfigError::BadKey)
+}
+
 fn kind_byte(kind: ProgramKind) -> u8 {
     match kind {
         ProgramKind::Program => 0,
