@@ -42,6 +42,15 @@ pub enum Error {
         /// Sample index.
         sample: usize,
     },
+    /// The time from the previous sample is below `MIN_SAMPLE_STEP` (no recorder
+    /// samples that fast; speeds would be meaningless) or above `MAX_SAMPLE_STEP`
+    /// (a clock jump, not a pause).
+    TimeStepOutOfRange {
+        /// Sample index.
+        sample: usize,
+        /// Seconds since the previous sample.
+        step: f32,
+    },
     /// A demonstration sample's pose is not finite or its quaternion is not unit.
     BadSamplePose {
         /// Sample index.
@@ -161,6 +170,12 @@ impl core::fmt::Display for Error {
             Error::TimeNotIncreasing { sample } => {
                 write!(f, "sample {sample}: time is not greater than the previous sample's")
             }
+            Error::TimeStepOutOfRange { sample, step } => write!(
+                f,
+                "sample {sample}: {step} s after the previous sample, outside {} to {} s",
+                crate::method::learn::MIN_SAMPLE_STEP,
+                crate::method::learn::MAX_SAMPLE_STEP
+            ),
             Error::BadSamplePose { sample, fault } => {
                 write!(f, "sample {sample}: {}", fault_text(*fault))
             }

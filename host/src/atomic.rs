@@ -21,6 +21,19 @@ use std::path::{Path, PathBuf};
 /// Errors keep their [`io::ErrorKind`] and carry a one-line message naming
 /// the file, the failed step and a fix.
 pub fn write_atomic(path: &Path, bytes: &[u8]) -> io::Result<()> {
+    // Replacing a FIFO or a device node by a regular file would break whatever
+    // uses it (`-o /dev/null` as root); refuse instead.
+    if let Ok(meta) = fs::metadata(path) {
+        if !meta.is_file() {
+            return Err(io::Error::new(
+                io::ErrorKind::InvalidInput,
+                format!(
+                    "{}: not a regular file (a directory, FIFO or device): teachonce replaces its outputs whole; fix: name a regular file",
+                    path.display()
+                ),
+            ));
+        }
+    }
     let Some(file_name) = path.file_name() else {
         return Err(io::Error::new(
             io::ErrorKind::InvalidInput,
@@ -58,6 +71,38 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> io::Result<()> {
         .map_err(|e| annotate(e.error, path, "cannot replace"))?;
     sync_dir(&dir);
     Ok(())
+}
+
+/// Refuses an output path that names one of the inputs (the same file, through
+/// any path or hard link): the atomic replacement would destroy the input.
+pub fn check_output(output: &Path, inputs: &[&Path]) -> io::Result<()> {
+    let Ok(out) = fs::metadata(output) else {
+        return Ok(()); // A new file cannot be an input.
+    };
+    for input in inputs {
+        if fs::metadata(input).is_ok_and(|i| same_file(&i, &out)) {
+            return Err(io::Error::new(
+                io::ErrorKind::InvalidInput,
+                format!(
+                    "{}: the output is also an input ({}); writing it would destroy the input; fix: choose another output path",
+                    output.display(),
+                    input.display()
+                ),
+            ));
+        }
+    }
+    Ok(())
+}
+
+#[cfg(unix)]
+fn same_file(a: &fs::Metadata, b: &fs::Metadata) -> bool {
+    use std::os::unix::fs::MetadataExt;
+    a.dev() == b.dev() && a.ino() == b.ino()
+}
+
+#[cfg(not(unix))]
+fn same_file(a: &fs::Metadata, b: &fs::Metadata) -> bool {
+    a.len() == b.len() && a.modified().ok() == b.modified().ok()
 }
 
 #[cfg(unix)]
@@ -119,6 +164,43 @@ mod tests {
     }
 
     #[test]
+    fn refuses_non_regular_targets_and_leaves_them() {
+        let dir = tempfile::tempdir().unwrap();
+        let e = write_atomic(dir.path(), b"x").unwrap_err();
+        assert!(e.to_string().contains("not a regular file"), "{e}");
+        let e = write_atomic(Path::new("/dev/null"), b"x").unwrap_err();
+        assert_eq!(e.kind(), io::ErrorKind::InvalidInput);
+        assert!(e.to_string().starts_with("/dev/null: not a regular file"), "{e}");
+        #[cfg(unix)]
+        {
+            use std::os::unix::fs::FileTypeExt;
+            let fifo = dir.path().join("fifo");
+            let made = std::process::Command::new("mkfifo").arg(&fifo).status();
+            if made.is_ok_and(|s| s.success()) {
+                assert!(write_atomic(&fifo, b"x").is_err());
+                assert!(fs::symlink_metadata(&fifo).unwrap().file_type().is_fifo());
+            }
+        }
+    }
+
+    #[test]
+    fn an_output_naming_an_input_is_refused() {
+        let dir = tempfile::tempdir().unwrap();
+        let input = dir.path().join("demo.csv");
+        fs::write(&input, b"t\n").unwrap();
+        let other = dir.path().join("sub");
+        fs::create_dir(&other).unwrap();
+        let same = other.join("..").join("demo.csv");
+        let e = check_output(&same, &[Path::new("x"), &input]).unwrap_err();
+        assert!(e.to_string().contains("the output is also an input"), "{e}");
+        let linked = dir.path().join("hard.csv");
+        fs::hard_link(&input, &linked).unwrap();
+        assert!(check_output(&linked, &[&input]).is_err());
+        assert!(check_output(&dir.path().join("new.csv"), &[&input]).is_ok());
+        assert_eq!(fs::read(&input).unwrap(), b"t\n");
+    }
+
+    #[test]
     fn writes_empty_file() {
         let dir = tempfile::tempdir().unwrap();
         let p = dir.path().join("empty");
@@ -146,7 +228,7 @@ mod tests {
         fs::create_dir(&target).unwrap();
         fs::write(target.join("keep"), b"k").unwrap();
         let e = write_atomic(&target, b"x").unwrap_err();
-        assert!(e.to_string().contains("cannot replace"), "{e}");
+        assert!(e.to_string().contains("not a regular file"), "{e}");
         // Only the directory itself remains: the temp file was removed.
         assert_eq!(entries(dir.path()), vec!["sub".to_string()]);
         assert_eq!(fs::read(target.join("keep")).unwrap(), b"k");
@@ -154,7 +236,7 @@ mod tests {
 
     #[test]
     fn path_without_file_name_is_refused() {
-        let e = write_atomic(Path::new("/"), b"x").unwrap_err();
+        let e = write_atomic(Path::new("no-such-dir/.."), b"x").unwrap_err();
         assert_eq!(e.kind(), io::ErrorKind::InvalidInput);
         assert!(e.to_string().contains("no file name"), "{e}");
     }

@@ -95,8 +95,14 @@ pub fn explain_learn(
             "{d}: the demonstration splits into more than {capacity} segments; fix: smooth the recording or set a larger --d-max"
         ),
         Error::TimeNotIncreasing { sample } => format!(
-            "{d}:{}: time is not after the previous sample's once stored as 32-bit float; fix: samples must be at least ~1 us apart",
+            "{d}:{}: time is not after the previous sample's once stored as 32-bit float; fix: samples must be at least 0.1 ms apart",
             line(sample)
+        ),
+        Error::TimeStepOutOfRange { sample, step } => format!(
+            "{d}:{}: {step} s after the previous sample, outside {} to {} s; fix: check the time column's unit (seconds) and the recorder's clock",
+            line(sample),
+            teachonce_core::method::learn::MIN_SAMPLE_STEP,
+            teachonce_core::method::learn::MAX_SAMPLE_STEP
         ),
         Error::BadTime { sample } | Error::BadToolValue { sample } => {
             format!("{d}:{}: value is not finite; fix: repair the row", line(sample))

@@ -69,6 +69,14 @@ fn fill<D: Distance, const N: usize, const M: usize, const S: usize>(
     Ok(())
 }
 
+/// The shortest time between two samples accepted, seconds: no recorder samples a
+/// tool pose at more than 10 kHz, and `f32` times of a few minutes resolve about
+/// 10 us, so shorter steps only make speeds meaningless.
+pub const MIN_SAMPLE_STEP: f32 = 1e-4;
+/// The longest time between two samples accepted, seconds: a longer step is a
+/// clock jump, not a pause (a pause is recorded as samples that do not move).
+pub const MAX_SAMPLE_STEP: f32 = 3600.0;
+
 pub(crate) fn check_demo(demo: &[DemoSample]) -> Result<(), Error> {
     if demo.is_empty() {
         return Err(Error::EmptyDemonstration);
@@ -80,6 +88,10 @@ pub(crate) fn check_demo(demo: &[DemoSample]) -> Result<(), Error> {
         }
         if s.t <= previous_t {
             return Err(Error::TimeNotIncreasing { sample });
+        }
+        let step = s.t - previous_t;
+        if sample > 0 && !(MIN_SAMPLE_STEP..=MAX_SAMPLE_STEP).contains(&step) {
+            return Err(Error::TimeStepOutOfRange { sample, step });
         }
         s.pose
             .check()

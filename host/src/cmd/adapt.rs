@@ -31,6 +31,8 @@ pub struct Args {
 
 /// `teachonce adapt`.
 pub fn run(args: &Args) -> CliResult<()> {
+    crate::atomic::check_output(&args.output, &[&args.program, &args.scene])
+        .map_err(|e| crate::error::CliError(e.to_string()))?;
     adapt(
         &args.program,
         &args.scene,

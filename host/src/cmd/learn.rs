@@ -28,6 +28,8 @@ pub struct Args {
 
 /// `teachonce learn`.
 pub fn run(args: &Args) -> CliResult<()> {
+    crate::atomic::check_output(&args.output, &[&args.demo, &args.scene])
+        .map_err(|e| crate::error::CliError(e.to_string()))?;
     learn(
         &args.demo,
         &args.scene,

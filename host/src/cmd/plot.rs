@@ -33,6 +33,10 @@ pub struct Args {
 
 /// `teachonce plot`.
 pub fn run(args: &Args) -> CliResult<()> {
+    let mut inputs: Vec<&std::path::Path> = vec![&args.program];
+    inputs.extend(args.scene.iter().map(std::path::PathBuf::as_path));
+    crate::atomic::check_output(&args.output, &inputs)
+        .map_err(|e| crate::error::CliError(e.to_string()))?;
     plot(
         &args.program,
         &args.scene,

@@ -34,6 +34,8 @@ pub struct Args {
 
 /// `teachonce run`.
 pub fn run(args: &Args) -> CliResult<()> {
+    crate::atomic::check_output(&args.output, &[&args.scene])
+        .map_err(|e| crate::error::CliError(e.to_string()))?;
     let (link, slot, scene_path, out, telemetry_rate) = (
         &args.link,
         args.slot,

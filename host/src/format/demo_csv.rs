@@ -34,6 +34,8 @@ use std::path::Path;
 
 use teachonce_core::UNIT_TOLERANCE;
 
+use crate::format::program_file::MAX_SAMPLES;
+
 // ---------------------------------------------------------------------------
 // Shared validation, also used by `scene`.
 
@@ -170,6 +172,10 @@ pub struct Demo {
     pub quaternion_columns: QuaternionOrder,
 }
 
+/// The largest demonstration file read: [`MAX_SAMPLES`] rows of up to 4 KiB
+/// (a row of full-precision numbers is about 200 bytes; comments count too).
+pub const MAX_DEMO_FILE_BYTES: u64 = MAX_SAMPLES as u64 * 4096;
+
 /// Columns accepted in the header, in the order listed to users.
 const ACCEPTED: &str = "t,x,y,z,qw,qx,qy,qz,gripper,segment";
 const REQUIRED: &str = "t,x,y,z,qw,qx,qy,qz";
@@ -180,6 +186,8 @@ const REQUIRED: &str = "t,x,y,z,qw,qx,qy,qz";
 pub enum InputError {
     #[error("{file}: cannot read: {cause}; fix: check the path and the permissions")]
     Unreadable { file: String, cause: io::Error },
+    #[error("{file}: {len} bytes is more than any demonstration a program holds ({MAX_DEMO_FILE_BYTES} bytes for {MAX_SAMPLES} samples); fix: split the recording or decimate it")]
+    TooLarge { file: String, len: u64 },
     #[error("{file}: this is {what}; fix: {fix}")]
     NotCsv {
         file: String,
@@ -373,10 +381,16 @@ struct Header {
 /// Reads and validates a demonstration CSV; messages name `path` as given.
 pub fn read_demo(path: &Path) -> Result<Demo, InputError> {
     let file = path.display().to_string();
-    let bytes = std::fs::read(path).map_err(|cause| InputError::Unreadable {
+    let unreadable = |cause| InputError::Unreadable {
         file: file.clone(),
         cause,
-    })?;
+    };
+    // Memory is bounded by what a program can hold, not by the file.
+    let len = std::fs::metadata(path).map_err(unreadable)?.len();
+    if len > MAX_DEMO_FILE_BYTES {
+        return Err(InputError::TooLarge { file, len });
+    }
+    let bytes = std::fs::read(path).map_err(unreadable)?;
     if let Some((what, fix)) = foreign_kind(&bytes) {
         return Err(InputError::NotCsv { file, what, fix });
     }
