@@ -170,7 +170,10 @@ mod tests {
         assert!(e.to_string().contains("not a regular file"), "{e}");
         let e = write_atomic(Path::new("/dev/null"), b"x").unwrap_err();
         assert_eq!(e.kind(), io::ErrorKind::InvalidInput);
-        assert!(e.to_string().starts_with("/dev/null: not a regular file"), "{e}");
+        assert!(
+            e.to_string().starts_with("/dev/null: not a regular file"),
+            "{e}"
+        );
         #[cfg(unix)]
         {
             use std::os::unix::fs::FileTypeExt;

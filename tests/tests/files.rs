@@ -1,0 +1,170 @@
+//! How the `teachonce` binary treats its files (issue: host file handling): an
+//! output that names an input, an output that is a FIFO or a device node, a
+//! demonstration far larger than a program holds, and clocks that step by 1e-40 s
+//! or jump by 1e30 s are each refused with a one-line error, exit status 1, and
+//! nothing written or replaced.
+
+use std::fs;
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+use teachonce_tests::binary::teachonce_bin;
+
+fn teachonce(args: &[&Path]) -> (bool, String) {
+    let out = Command::new(teachonce_bin())
+        .args(args)
+        .env_remove("RUST_BACKTRACE")
+        .output()
+        .expect("cannot start teachonce");
+    let stderr = String::from_utf8_lossy(&out.stderr).into_owned();
+    assert!(!stderr.contains("panicked"), "{stderr}");
+    (out.status.success(), stderr)
+}
+
+fn p(s: &str) -> &Path {
+    Path::new(s)
+}
+
+/// The one-line error of a refused run.
+fn refused(args: &[&Path]) -> String {
+    let (ok, stderr) = teachonce(args);
+    assert!(!ok, "accepted: {args:?}");
+    let lines: Vec<&str> = stderr.lines().collect();
+    assert_eq!(lines.len(), 1, "{stderr}");
+    assert!(lines[0].starts_with("teachonce: error: ") && lines[0].contains("; fix: "));
+    lines[0].to_string()
+}
+
+struct Files {
+    _tmp: tempfile::TempDir,
+    dir: PathBuf,
+}
+
+impl Files {
+    fn new() -> Self {
+        let tmp = tempfile::tempdir().expect("temp dir");
+        let dir = tmp.path().join("demo");
+        let (ok, stderr) = teachonce(&[p("demo"), p("--out"), &dir]);
+        assert!(ok, "{stderr}");
+        Files { _tmp: tmp, dir }
+    }
+    fn at(&self, name: &str) -> PathBuf {
+        self.dir.join(name)
+    }
+}
+
+#[test]
+fn an_output_that_names_an_input_is_refused_and_the_input_kept() {
+    let f = Files::new();
+    let (demo, scene, program) = (
+        f.at("demo.csv"),
+        f.at("scene.json"),
+        f.at("pick-place.teach"),
+    );
+    let before = fs::read(&demo).unwrap();
+    let e = refused(&[p("learn"), &demo, p("--scene"), &scene, p("-o"), &demo]);
+    assert!(e.contains("the output is also an input"), "{e}");
+    assert_eq!(fs::read(&demo).unwrap(), before);
+    // Through another path to the same file.
+    let other = f.dir.join(".").join("scene.json");
+    let e = refused(&[p("adapt"), &program, p("--scene"), &scene, p("-o"), &other]);
+    assert!(e.contains("the output is also an input"), "{e}");
+    let e = refused(&[p("plot"), &program, p("--scene"), &scene, p("-o"), &program]);
+    assert!(e.contains("the output is also an input"), "{e}");
+    assert!(fs::read(&program).unwrap().starts_with(b"TEACHONC"));
+}
+
+#[test]
+fn outputs_that_are_not_regular_files_are_left_alone() {
+    let f = Files::new();
+    let (program, scene) = (f.at("pick-place.teach"), f.at("scene-moved.json"));
+    let e = refused(&[
+        p("adapt"),
+        &program,
+        p("--scene"),
+        &scene,
+        p("-o"),
+        p("/dev/null"),
+    ]);
+    assert!(e.contains("/dev/null: not a regular file"), "{e}");
+    let fifo = f.at("fifo");
+    if Command::new("mkfifo")
+        .arg(&fifo)
+        .status()
+        .is_ok_and(|s| s.success())
+    {
+        let e = refused(&[p("adapt"), &program, p("--scene"), &scene, p("-o"), &fifo]);
+        assert!(e.contains("not a regular file"), "{e}");
+        use std::os::unix::fs::FileTypeExt;
+        assert!(fs::symlink_metadata(&fifo).unwrap().file_type().is_fifo());
+    }
+}
+
+#[test]
+fn a_demonstration_larger_than_a_program_holds_is_refused_before_reading() {
+    let f = Files::new();
+    let big = f.at("big.csv");
+    let file = fs::File::create(&big).unwrap();
+    // Sparse: the size is what is checked, before anything is read.
+    file.set_len(2 << 30).unwrap();
+    let out = f.at("big.teach");
+    let e = refused(&[
+        p("learn"),
+        &big,
+        p("--scene"),
+        &f.at("scene.json"),
+        p("-o"),
+        &out,
+    ]);
+    assert!(
+        e.contains("big.csv: 2147483648 bytes is more than any demonstration"),
+        "{e}"
+    );
+    assert!(!out.exists());
+}
+
+#[test]
+fn clocks_that_step_too_little_or_jump_too_far_are_refused_naming_the_line() {
+    let f = Files::new();
+    let text = fs::read_to_string(f.at("demo.csv")).unwrap();
+    let lines: Vec<&str> = text.lines().collect();
+    let header = lines.iter().position(|l| l.starts_with("t,")).unwrap();
+    let with_times = |time: &dyn Fn(usize, f64) -> f64| -> String {
+        let mut out: Vec<String> = lines[..=header].iter().map(|l| l.to_string()).collect();
+        for (k, l) in lines[header + 1..].iter().enumerate() {
+            let (t, rest) = l.split_once(',').unwrap();
+            out.push(format!("{:e},{rest}", time(k, t.parse().unwrap())));
+        }
+        out.join("\n") + "\n"
+    };
+    let rows = lines.len() - header - 1;
+    let cases: [(&str, String, usize); 2] = [
+        // Every sample 1e-40 s after the one before: distinct, but no recorder.
+        ("tiny", with_times(&|k, _| k as f64 * 1e-40), header + 3),
+        // The last sample 1e30 s late: a clock jump, not a pause.
+        (
+            "jump",
+            with_times(&|k, t| if k + 1 == rows { t + 1e30 } else { t }),
+            lines.len(),
+        ),
+    ];
+    for (name, text, line) in cases {
+        let demo = f.at(&format!("{name}.csv"));
+        fs::write(&demo, text).unwrap();
+        let out = f.at(&format!("{name}.teach"));
+        let e = refused(&[
+            p("learn"),
+            &demo,
+            p("--scene"),
+            &f.at("scene.json"),
+            p("-o"),
+            &out,
+        ]);
+        assert!(
+            e.contains(&format!("{name}.csv:{line}: ")),
+            "{name}: line {line}: {e}"
+        );
+        assert!(e.contains("outside 0.0001 to 3600 s"), "{name}: {e}");
+        assert!(!out.exists());
+    }
+}
