@@ -11,7 +11,7 @@ use teachonce_core::can::{reply_id, request_id, FrameFormat, Reassembler, Segmen
 use teachonce_core::device::{ConfigError, DeviceConfig};
 use teachonce_core::link::Instant;
 use teachonce_core::serial::{encode_frame, max_frame_len, FrameAccumulator, MAX_FRAME};
-use teachonce_core::wire::{encode_datagram, FromDevice, MAX_DATAGRAM};
+use teachonce_core::wire::MAX_DATAGRAM;
 use teachonce_core::{Pose, Setpoint};
 
 use crate::channel::{Faults, Timing};
@@ -196,14 +196,11 @@ impl<F: NorFlash> Bench<F> {
         match &mut self.side {
             Side::Serial { sim, host_rx } => {
                 for frame in sim.step(now, |sp| setpoints.push(sp)) {
-                    // The host takes datagrams; a frame that does not decode (a fault
-                    // of the link) is dropped here as the host would drop it.
-                    host_rx.feed_messages::<FromDevice>(&frame, |message| {
-                        let Ok(message) = message else { return };
-                        let mut datagram = vec![0u8; MAX_DATAGRAM];
-                        if let Ok(n) = encode_datagram(&message, &mut datagram) {
-                            datagram.truncate(n);
-                            inbox.push_back(datagram);
+                    // A frame the framing drops (a fault of the link) never reaches
+                    // the host, as on a real serial line.
+                    host_rx.feed_datagrams(&frame, |datagram| {
+                        if let Ok(d) = datagram {
+                            inbox.push_back(d.to_vec());
                         }
                     });
                 }

@@ -23,7 +23,7 @@ use teachonce_core::can::{
 use teachonce_core::checksum::crc32;
 use teachonce_core::device::program_tag;
 use teachonce_core::link::{Instant, LinkError, Received, Requester};
-use teachonce_core::serial::{encode_frame, Feed, FrameAccumulator, MAX_FRAME};
+use teachonce_core::serial::{encode_frame, FrameAccumulator, MAX_FRAME};
 use teachonce_core::wire::{
     DeviceInfo, Event, ProgramInfo, ProgramKind, Refusal, Reply, Request, RunState, SceneUpdate,
     Status, Telemetry, UploadHeader, WireObject, MAX_CHUNK, MAX_DATAGRAM, MAX_OBJECTS,
@@ -142,20 +142,13 @@ impl<S: Read + Write + AsFd> Transport for StreamTransport<S> {
                 }
                 Err(e) => return Err(e),
             };
-            let mut input = &buf[..n];
-            loop {
-                match self.acc.feed(input) {
-                    Feed::Consumed => break,
-                    Feed::Dropped { remaining, .. } => input = remaining,
-                    Feed::Datagram {
-                        datagram,
-                        remaining,
-                    } => {
-                        self.inbox.push_back(datagram.to_vec());
-                        input = remaining;
-                    }
+            let inbox = &mut self.inbox;
+            // A frame dropped by the framing is a fault of the link: delivery retries.
+            self.acc.feed_datagrams(&buf[..n], |datagram| {
+                if let Ok(d) = datagram {
+                    inbox.push_back(d.to_vec());
                 }
-            }
+            });
         }
     }
 
