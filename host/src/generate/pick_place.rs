@@ -17,6 +17,8 @@
 //! ±5 mm, leg-duration jitter of ±10 %, sub-millimetre smooth tremor), so
 //! the same seed always gives bit-identical output.
 
+use nalgebra::Vector3;
+
 use super::plan::*;
 use crate::format::demo_csv::Demo;
 use crate::format::scene::SceneFile;
@@ -84,13 +86,13 @@ impl PickPlace {
     }
 
     /// Nominal grasp point (tool centre point while closing the gripper).
-    pub fn grasp_point(&self) -> [f64; 3] {
-        add(CUBE_POSITION, [0.0, 0.0, GRASP_ABOVE_CUBE])
+    pub fn grasp_point(&self) -> Vector3<f64> {
+        Vector3::from(CUBE_POSITION) + Vector3::new(0.0, 0.0, GRASP_ABOVE_CUBE)
     }
 
     /// Nominal place point (tool centre point while opening the gripper).
-    pub fn place_point(&self) -> [f64; 3] {
-        add(PAD_POSITION, [0.0, 0.0, PLACE_ABOVE_PAD])
+    pub fn place_point(&self) -> Vector3<f64> {
+        Vector3::from(PAD_POSITION) + Vector3::new(0.0, 0.0, PLACE_ABOVE_PAD)
     }
 
     /// Named new situations for the quickstart:
@@ -107,9 +109,9 @@ impl PickPlace {
         };
 
         let moved = base(
-            add(CUBE_POSITION, [0.04, -0.03, 0.0]),
+            (Vector3::from(CUBE_POSITION) + Vector3::new(0.04, -0.03, 0.0)).into(),
             cube_yaw,
-            add(PAD_POSITION, [-0.03, 0.04, 0.0]),
+            (Vector3::from(PAD_POSITION) + Vector3::new(-0.03, 0.04, 0.0)).into(),
             pad_yaw,
         );
         // Only the cube's yaw about its own vertical axis changes (+1 rad).
@@ -158,61 +160,61 @@ impl PickPlace {
         let pad_yaw = PAD_YAW_DEG.to_radians();
         let grasp = self.grasp_point();
         let place = self.place_point();
-        let up = [0.0, 0.0, HOVER_HEIGHT];
+        let up = Vector3::new(0.0, 0.0, HOVER_HEIGHT);
 
         // A via point near nominal position `p` and yaw, moved by the jitter of `stop`.
-        let via = |p: [f64; 3], yaw: f64, stop: Stop, g: f64| {
+        let via = |p: Vector3<f64>, yaw: f64, stop: Stop, g: f64| {
             let (dp, o) = (
                 jitter.position[stop as usize],
                 jitter.orientation[stop as usize],
             );
             Via {
-                p: add(p, dp),
+                p: p + Vector3::from(dp),
                 q: tilted_tool_quat(yaw + o[0], o[1], o[2]),
                 g,
             }
         };
         let start = Via {
-            p: START_POSITION,
+            p: START_POSITION.into(),
             q: tilted_tool_quat(0.0, 0.0, 0.0),
             g: GRIPPER_OPEN,
         };
-        let pre = via(add(grasp, up), cube_yaw, Stop::Pre, GRIPPER_OPEN);
+        let pre = via(grasp + up, cube_yaw, Stop::Pre, GRIPPER_OPEN);
         let at_cube = via(grasp, cube_yaw, Stop::Grasp, GRIPPER_OPEN);
         let at_cube_closed = Via {
             g: GRIPPER_CLOSED,
             ..at_cube
         };
-        let lift = via(add(at_cube.p, up), cube_yaw, Stop::Lift, GRIPPER_CLOSED);
-        let above_pad = via(add(place, up), pad_yaw, Stop::AbovePad, GRIPPER_CLOSED);
+        let lift = via(at_cube.p + up, cube_yaw, Stop::Lift, GRIPPER_CLOSED);
+        let above_pad = via(place + up, pad_yaw, Stop::AbovePad, GRIPPER_CLOSED);
         let at_pad = via(place, pad_yaw, Stop::Place, GRIPPER_CLOSED);
         let at_pad_open = Via {
             g: GRIPPER_OPEN,
             ..at_pad
         };
-        let lift2 = via(add(at_pad.p, up), pad_yaw, Stop::Lift2, GRIPPER_OPEN);
-        let home = via(START_POSITION, 0.0, Stop::Home, GRIPPER_OPEN);
+        let lift2 = via(at_pad.p + up, pad_yaw, Stop::Lift2, GRIPPER_OPEN);
+        let home = via(START_POSITION.into(), 0.0, Stop::Home, GRIPPER_OPEN);
 
         // Lateral bulge of the transfer: horizontal, perpendicular to the
         // straight line, pointing away from the robot base.
-        let d = sub(above_pad.p, lift.p);
-        let mut lat = [d[1], -d[0], 0.0];
-        let ln = norm(lat);
+        let d = above_pad.p - lift.p;
+        let mut lat = Vector3::new(d.y, -d.x, 0.0);
+        let ln = lat.norm();
         if ln > 1e-9 {
-            lat = scale(lat, 1.0 / ln);
+            lat *= 1.0 / ln;
         }
-        let mid = scale(add(lift.p, above_pad.p), 0.5);
-        if lat[0] * mid[0] + lat[1] * mid[1] < 0.0 {
-            lat = scale(lat, -1.0);
+        let mid = (lift.p + above_pad.p) * 0.5;
+        if lat.x * mid.x + lat.y * mid.y < 0.0 {
+            lat = -lat;
         }
-        let mut bulge = scale(lat, curl_amp);
-        bulge[2] = 0.03; // and a slight arc over the table
+        let mut bulge = lat * curl_amp;
+        bulge.z = 0.03; // and a slight arc over the table
 
         let mv = |a: Via, b: Via, dur: f64| Leg {
             a,
             b,
             dur,
-            bulge: [0.0; 3],
+            bulge: Vector3::zeros(),
             circle: None,
         };
         let legs = vec![
@@ -289,8 +291,8 @@ mod tests {
     use super::*;
     use crate::format::scene::PoseF64;
 
-    fn dist(a: [f64; 3], b: [f64; 3]) -> f64 {
-        norm(sub(a, b))
+    fn dist(a: impl Into<Vector3<f64>>, b: impl Into<Vector3<f64>>) -> f64 {
+        (a.into() - b.into()).norm()
     }
 
     /// Rotation angle between two unit quaternions (numerically robust).
@@ -313,7 +315,7 @@ mod tests {
         (v, w)
     }
 
-    fn closest(d: &Demo, x: [f64; 3]) -> usize {
+    fn closest(d: &Demo, x: Vector3<f64>) -> usize {
         let mut best = 0;
         let mut bd = f64::INFINITY;
         for (i, r) in d.rows.iter().enumerate() {
@@ -470,7 +472,7 @@ mod tests {
             assert!(dist(d.rows[ic].position, g.grasp_point()) < 0.02);
             assert!(dist(d.rows[ip].position, g.place_point()) < 0.02);
             // Pre-grasp 0.12 m above the cube is visited too.
-            let pre = add(g.grasp_point(), [0.0, 0.0, HOVER_HEIGHT]);
+            let pre = g.grasp_point() + Vector3::new(0.0, 0.0, HOVER_HEIGHT);
             let before = Demo {
                 rows: d.rows[..ic].to_vec(),
                 ..d.clone()
@@ -494,18 +496,14 @@ mod tests {
         let d = g.demonstration();
         let ic = closest(&d, g.grasp_point());
         let ip = closest(&d, g.place_point());
-        let a = add(g.grasp_point(), [0.0, 0.0, HOVER_HEIGHT]);
-        let b = add(g.place_point(), [0.0, 0.0, HOVER_HEIGHT]);
-        let ab = sub(b, a);
-        let l = norm(ab);
-        let u = scale(ab, 1.0 / l);
+        let hover = Vector3::new(0.0, 0.0, HOVER_HEIGHT);
+        let a = g.grasp_point() + hover;
+        let u = (g.place_point() + hover - a).normalize();
         let max_lat = d.rows[ic..ip]
             .iter()
             .map(|r| {
-                let ap = sub(r.position, a);
-                let along = ap[0] * u[0] + ap[1] * u[1] + ap[2] * u[2];
-                let perp = sub(ap, scale(u, along));
-                (perp[0] * perp[0] + perp[1] * perp[1]).sqrt()
+                let ap = Vector3::from(r.position) - a;
+                (ap - u * ap.dot(&u)).xy().norm()
             })
             .fold(0.0, f64::max);
         assert!((0.06..0.10).contains(&max_lat), "lateral bulge {max_lat}");

@@ -9,7 +9,7 @@ use crate::format::scene::{ObjectF64, PoseF64};
 /// One via point: position, orientation and gripper opening.
 #[derive(Debug, Clone, Copy)]
 pub(crate) struct Via {
-    pub(crate) p: [f64; 3],
+    pub(crate) p: Vector3<f64>,
     pub(crate) q: [f64; 4],
     pub(crate) g: f64,
 }
@@ -22,7 +22,7 @@ pub(crate) struct Leg {
     pub(crate) a: Via,
     pub(crate) b: Via,
     pub(crate) dur: f64,
-    pub(crate) bulge: [f64; 3],
+    pub(crate) bulge: Vector3<f64>,
     pub(crate) circle: Option<Circle>,
 }
 
@@ -37,18 +37,15 @@ pub(crate) struct Circle {
     pub(crate) turns: f64,
     pub(crate) phase0: f64,
     /// Unit vectors spanning the plane of the circle.
-    pub(crate) u: [f64; 3],
-    pub(crate) v: [f64; 3],
+    pub(crate) u: Vector3<f64>,
+    pub(crate) v: Vector3<f64>,
 }
 
 impl Circle {
-    fn offset(&self, sig: f64) -> [f64; 3] {
+    fn offset(&self, sig: f64) -> Vector3<f64> {
         let phi = self.phase0 + 2.0 * std::f64::consts::PI * self.turns * sig;
         let (c, s) = (phi.cos() - self.phase0.cos(), phi.sin() - self.phase0.sin());
-        add(
-            scale(self.u, self.radius * c),
-            scale(self.v, self.radius * s),
-        )
+        self.u * (self.radius * c) + self.v * (self.radius * s)
     }
 }
 
@@ -120,7 +117,7 @@ impl Plan {
             rows.push(DemoRow {
                 line: k + 2,
                 t,
-                position: p,
+                position: p.into(),
                 orientation_wxyz: q,
                 gripper: Some(g),
             });
@@ -132,9 +129,9 @@ impl Plan {
         }
     }
 
-    fn eval(&self, t: f64) -> ([f64; 3], [f64; 4], f64) {
+    fn eval(&self, t: f64) -> (Vector3<f64>, [f64; 4], f64) {
         let Some(&last) = self.legs.last() else {
-            return ([0.0; 3], [1.0, 0.0, 0.0, 0.0], 0.0);
+            return (Vector3::zeros(), [1.0, 0.0, 0.0, 0.0], 0.0);
         };
         let mut t0 = 0.0;
         let mut leg = last;
@@ -148,19 +145,19 @@ impl Plan {
             t0 += l.dur;
         }
         let sig = min_jerk(s);
-        let mut p = add(
-            lerp3(leg.a.p, leg.b.p, sig),
-            scale(leg.bulge, (std::f64::consts::PI * sig).sin()),
-        );
+        // `a + (b - a) sig` rather than nalgebra's `lerp` (`a (1 - sig) + b sig`),
+        // which rounds differently: the same seed keeps giving the same files.
+        let mut p =
+            leg.a.p + (leg.b.p - leg.a.p) * sig + leg.bulge * (std::f64::consts::PI * sig).sin();
         if let Some(c) = &leg.circle {
-            p = add(p, c.offset(sig));
+            p += c.offset(sig);
         }
         let q_nom = slerp(leg.a.q, leg.b.q, sig);
         let g = leg.a.g + (leg.b.g - leg.a.g) * sig;
         for (i, c) in self.tremor_p.iter().enumerate() {
             p[i] += c[0].at(t) + c[1].at(t);
         }
-        let mut w = [0.0; 3];
+        let mut w = Vector3::zeros();
         for (i, c) in self.tremor_r.iter().enumerate() {
             w[i] = c[0].at(t) + c[1].at(t);
         }
@@ -260,13 +257,13 @@ pub(crate) fn quat_mul(a: [f64; 4], b: [f64; 4]) -> [f64; 4] {
 }
 
 /// Quaternion of the rotation vector `w` (axis * angle).
-pub(crate) fn quat_exp(w: [f64; 3]) -> [f64; 4] {
-    wxyz(&UnitQuaternion::from_scaled_axis(Vector3::from(w)))
+pub(crate) fn quat_exp(w: Vector3<f64>) -> [f64; 4] {
+    wxyz(&UnitQuaternion::from_scaled_axis(w))
 }
 
 /// `v` rotated by `q`.
-pub(crate) fn rotate(q: [f64; 4], v: [f64; 3]) -> [f64; 3] {
-    (unit(q) * Vector3::from(v)).into()
+pub(crate) fn rotate(q: [f64; 4], v: Vector3<f64>) -> Vector3<f64> {
+    unit(q) * v
 }
 
 /// The cosine-like agreement of two `[w, x, y, z]` quaternions (their 4-D dot product).
@@ -279,28 +276,4 @@ pub(crate) fn slerp(a: [f64; 4], b: [f64; 4], t: f64) -> [f64; 4] {
     let (a, b) = (unit(a), unit(b));
     // `None` only for (nearly) equal rotations, where `a` is the answer.
     wxyz(&a.try_slerp(&b, t, f64::EPSILON).unwrap_or(a))
-}
-
-pub(crate) fn add(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
-    [a[0] + b[0], a[1] + b[1], a[2] + b[2]]
-}
-
-pub(crate) fn sub(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
-    [a[0] - b[0], a[1] - b[1], a[2] - b[2]]
-}
-
-pub(crate) fn scale(a: [f64; 3], k: f64) -> [f64; 3] {
-    [a[0] * k, a[1] * k, a[2] * k]
-}
-
-pub(crate) fn norm(a: [f64; 3]) -> f64 {
-    (a[0] * a[0] + a[1] * a[1] + a[2] * a[2]).sqrt()
-}
-
-pub(crate) fn lerp3(a: [f64; 3], b: [f64; 3], t: f64) -> [f64; 3] {
-    [
-        a[0] + t * (b[0] - a[0]),
-        a[1] + t * (b[1] - a[1]),
-        a[2] + t * (b[2] - a[2]),
-    ]
 }

@@ -52,6 +52,8 @@
 
 use std::f64::consts::PI;
 
+use nalgebra::Vector3;
+
 use crate::format::demo_csv::Demo;
 use crate::format::scene::{PoseF64, SceneFile};
 use crate::generate::pick_place::{
@@ -59,8 +61,8 @@ use crate::generate::pick_place::{
     PAD_POSITION, PAD_YAW_DEG, PLACE_ABOVE_PAD, START_POSITION,
 };
 use crate::generate::plan::{
-    add, dot4, norm, object_at, quat_exp, quat_mul, rotate, scale, sub, tilted_tool_quat, yaw_quat,
-    Circle, Leg, Plan, SplitMix64, Via,
+    dot4, object_at, quat_exp, quat_mul, rotate, tilted_tool_quat, yaw_quat, Circle, Leg, Plan,
+    SplitMix64, Via,
 };
 
 /// `teachonce synth --help`: the generative model in brief.
@@ -311,8 +313,8 @@ fn down() -> [f64; 4] {
     tilted_tool_quat(0.0, 0.0, 0.0)
 }
 
-fn jitter3(rng: &mut SplitMix64, amp: [f64; 3]) -> [f64; 3] {
-    [amp[0] * rng.sym(), amp[1] * rng.sym(), amp[2] * rng.sym()]
+fn jitter3(rng: &mut SplitMix64, amp: [f64; 3]) -> Vector3<f64> {
+    Vector3::new(amp[0] * rng.sym(), amp[1] * rng.sym(), amp[2] * rng.sym())
 }
 
 /// The nominal scene of a series with fixed constraints (S1, S2, S3, S5), before
@@ -337,12 +339,12 @@ pub fn nominal_scene(series: Series) -> Option<SceneFile> {
                 .clone()
                 .unwrap_or_else(|| pose(START_POSITION, down()));
             let target = s.objects[0].pose.clone();
-            let mut c = scale(add(start.position, target.position), 0.5);
-            c[2] = 0.0;
+            let mut c = (Vector3::from(start.position) + Vector3::from(target.position)) * 0.5;
+            c.z = 0.0;
             let q = yaw_quat(PI / 2.0);
             let turn = |p: &PoseF64| {
                 pose(
-                    add(c, rotate(q, sub(p.position, c))),
+                    (c + rotate(q, Vector3::from(p.position) - c)).into(),
                     quat_mul(q, p.orientation_wxyz),
                 )
             };
@@ -414,7 +416,7 @@ pub fn nominal_scene(series: Series) -> Option<SceneFile> {
 /// Moves `p` on the table by up to `shift` in x and y and turns it by up to
 /// `yaw` about up.
 fn place_noise(rng: &mut SplitMix64, p: &mut PoseF64, shift: f64, yaw: f64) {
-    p.position = add(p.position, jitter3(rng, [shift, shift, 0.0]));
+    p.position = (Vector3::from(p.position) + jitter3(rng, [shift, shift, 0.0])).into();
     p.orientation_wxyz = quat_mul(yaw_quat(yaw * rng.sym()), p.orientation_wxyz);
 }
 
@@ -444,7 +446,10 @@ fn random_object_pose(rng: &mut SplitMix64, max_tilt: f64) -> PoseF64 {
     let yaw = yaw_quat(PI * rng.sym());
     pose(
         p,
-        quat_mul(yaw, quat_exp([tilt * dir.cos(), tilt * dir.sin(), 0.0])),
+        quat_mul(
+            yaw,
+            quat_exp(Vector3::new(tilt * dir.cos(), tilt * dir.sin(), 0.0)),
+        ),
     )
 }
 
@@ -464,19 +469,18 @@ fn draw_until<T>(
     value
 }
 
-fn distance(a: [f64; 3], b: [f64; 3]) -> f64 {
-    norm(sub(a, b))
+fn distance(a: impl Into<Vector3<f64>>, b: impl Into<Vector3<f64>>) -> f64 {
+    (a.into() - b.into()).norm()
 }
 
-fn horizontal_distance(a: [f64; 3], b: [f64; 3]) -> f64 {
-    let d = sub(a, b);
-    (d[0] * d[0] + d[1] * d[1]).sqrt()
+fn horizontal_distance(a: impl Into<Vector3<f64>>, b: impl Into<Vector3<f64>>) -> f64 {
+    (a.into() - b.into()).xy().norm()
 }
 
 /// The scene of one demonstration.
 fn layout(series: Series, rng: &mut SplitMix64) -> SceneFile {
     let start_noise = |rng: &mut SplitMix64, p: &mut PoseF64| {
-        p.position = add(p.position, jitter3(rng, [0.002; 3]));
+        p.position = (Vector3::from(p.position) + jitter3(rng, [0.002; 3])).into();
         p.orientation_wxyz = quat_mul(p.orientation_wxyz, quat_exp(jitter3(rng, [0.01; 3])));
     };
     match series {
@@ -598,7 +602,7 @@ impl Builder {
             tempo,
             legs: Vec::new(),
             at: Via {
-                p: start.position,
+                p: start.position.into(),
                 q: start.orientation_wxyz,
                 g: GRIPPER_OPEN,
             },
@@ -606,11 +610,11 @@ impl Builder {
     }
 
     /// A via point near `p` (±`amp` per axis) with orientation `q` jittered.
-    fn via(&mut self, p: [f64; 3], q: [f64; 4], amp: f64) -> Via {
+    fn via(&mut self, p: Vector3<f64>, q: [f64; 4], amp: f64) -> Via {
         let dp = jitter3(&mut self.rng, [amp; 3]);
         let dq = jitter3(&mut self.rng, [ORIENTATION_JITTER; 3]);
         Via {
-            p: add(p, dp),
+            p: p + dp,
             q: quat_mul(q, quat_exp(dq)),
             g: self.at.g,
         }
@@ -620,7 +624,7 @@ impl Builder {
         nominal * self.tempo * (1.0 + LEG_DURATION * self.rng.sym())
     }
 
-    fn leg(&mut self, to: Via, nominal: f64, bulge: [f64; 3], circle: Option<Circle>) {
+    fn leg(&mut self, to: Via, nominal: f64, bulge: Vector3<f64>, circle: Option<Circle>) {
         let dur = self.duration(nominal);
         self.legs.push(Leg {
             a: self.at,
@@ -634,14 +638,14 @@ impl Builder {
 
     /// Straight minimum-jerk move.
     fn go(&mut self, to: Via, nominal: f64) {
-        self.leg(to, nominal, [0.0; 3], None);
+        self.leg(to, nominal, Vector3::zeros(), None);
     }
 
     /// Free move, arcing up by about `up` and sideways by up to 2 cm; its
     /// duration follows the distance.
     fn arc(&mut self, to: Via, up: f64) {
-        let d = sub(to.p, self.at.p);
-        let nominal = 0.9 + 2.6 * norm(d);
+        let d = to.p - self.at.p;
+        let nominal = 0.9 + 2.6 * d.norm();
         let up = up * (1.0 + 0.3 * self.rng.sym());
         let side = 0.02 * self.rng.sym();
         self.leg(to, nominal, bulge(d, up, side), None);
@@ -658,15 +662,17 @@ impl Builder {
 }
 
 /// `up` metres up plus `side` metres to the left of the horizontal direction `d`.
-fn bulge(d: [f64; 3], up: f64, side: f64) -> [f64; 3] {
-    let left = [-d[1], d[0], 0.0];
-    let n = norm(left);
+fn bulge(d: Vector3<f64>, up: f64, side: f64) -> Vector3<f64> {
+    let left = Vector3::new(-d.y, d.x, 0.0);
+    let n = left.norm();
+    // `left * (1 / n)`, not `normalize` (`left / n`): the same seed keeps giving
+    // the same files.
     let left = if n > 1e-9 {
-        scale(left, 1.0 / n)
+        left * (1.0 / n)
     } else {
-        [0.0; 3]
+        Vector3::zeros()
     };
-    add(scale(left, side), [0.0, 0.0, up])
+    left * side + Vector3::new(0.0, 0.0, up)
 }
 
 /// Of a parallel gripper's two grasps of `object` from above along its z axis
@@ -682,8 +688,8 @@ fn grasp_orientation(object: [f64; 4], current: [f64; 4]) -> [f64; 4] {
 }
 
 /// Point `local` in the frame of `p`.
-fn at(p: &PoseF64, local: [f64; 3]) -> [f64; 3] {
-    add(p.position, rotate(p.orientation_wxyz, local))
+fn at(p: &PoseF64, local: Vector3<f64>) -> Vector3<f64> {
+    Vector3::from(p.position) + rotate(p.orientation_wxyz, local)
 }
 
 /// How an object is picked: tool centre height above its origin while gripping,
@@ -700,22 +706,30 @@ fn pick(b: &mut Builder, object: &PoseF64, how: &Pick) {
     let q = grasp_orientation(object.orientation_wxyz, b.at.q);
     b.hold(0.6);
     let pre = b.via(
-        at(object, [0.0, 0.0, how.above + how.hover]),
+        at(object, Vector3::new(0.0, 0.0, how.above + how.hover)),
         q,
         FREE_JITTER,
     );
     b.arc(pre, 0.03);
     b.hold(0.2);
-    let grip = b.via(at(object, [0.0, 0.0, how.above]), q, CONTACT_JITTER);
+    let grip = b.via(
+        at(object, Vector3::new(0.0, 0.0, how.above)),
+        q,
+        CONTACT_JITTER,
+    );
     b.go(grip, 1.0);
     b.grip(how.closed, 0.4);
-    let lift = b.via(at(object, [0.0, 0.0, how.above + how.lift]), q, FREE_JITTER);
+    let lift = b.via(
+        at(object, Vector3::new(0.0, 0.0, how.above + how.lift)),
+        q,
+        FREE_JITTER,
+    );
     b.go(lift, 0.9);
 }
 
 /// Back to (near) the start, settle.
 fn return_home(b: &mut Builder, start: &PoseF64) {
-    let home = b.via(start.position, start.orientation_wxyz, FREE_JITTER);
+    let home = b.via(start.position.into(), start.orientation_wxyz, FREE_JITTER);
     b.arc(home, 0.03);
     b.hold(0.6);
 }
@@ -726,16 +740,20 @@ fn grasp(b: &mut Builder, target: &PoseF64) {
     let q = grasp_orientation(target.orientation_wxyz, b.at.q);
     b.hold(0.5);
     let near = b.via(
-        at(target, [0.0, 0.0, GRASP_ABOVE_CUBE + 0.05]),
+        at(target, Vector3::new(0.0, 0.0, GRASP_ABOVE_CUBE + 0.05)),
         q,
         FREE_JITTER,
     );
     b.arc(near, 0.02);
-    let grip = b.via(at(target, [0.0, 0.0, GRASP_ABOVE_CUBE]), q, CONTACT_JITTER);
+    let grip = b.via(
+        at(target, Vector3::new(0.0, 0.0, GRASP_ABOVE_CUBE)),
+        q,
+        CONTACT_JITTER,
+    );
     b.go(grip, 0.8);
     b.grip(GRIPPER_CLOSED, 0.4);
     let lift = b.via(
-        at(target, [0.0, 0.0, GRASP_ABOVE_CUBE + 0.06]),
+        at(target, Vector3::new(0.0, 0.0, GRASP_ABOVE_CUBE + 0.06)),
         q,
         FREE_JITTER,
     );
@@ -763,15 +781,18 @@ fn pick_and_place(
     );
     let q = grasp_orientation(destination.orientation_wxyz, b.at.q);
     let above = b.via(
-        at(destination, [0.0, 0.0, PLACE_ABOVE_PAD + HOVER_HEIGHT]),
+        at(
+            destination,
+            Vector3::new(0.0, 0.0, PLACE_ABOVE_PAD + HOVER_HEIGHT),
+        ),
         q,
         FREE_JITTER,
     );
     if curl {
-        let d = sub(above.p, b.at.p);
-        let nominal = 1.5 + 2.6 * norm(d);
+        let d = above.p - b.at.p;
+        let nominal = 1.5 + 2.6 * d.norm();
         let left = bulge(d, 0.0, 1.0);
-        let forward = [left[1], -left[0], 0.0];
+        let forward = Vector3::new(left.y, -left.x, 0.0);
         let radius = 0.09 * (1.0 + 0.1 * b.rng.sym());
         let up = 0.03 * (1.0 + 0.3 * b.rng.sym());
         let circle = Circle {
@@ -781,20 +802,23 @@ fn pick_and_place(
             u: forward,
             v: left,
         };
-        b.leg(above, nominal, [0.0, 0.0, up], Some(circle));
+        b.leg(above, nominal, Vector3::new(0.0, 0.0, up), Some(circle));
     } else {
         b.arc(above, 0.04);
     }
     b.hold(0.2);
     let put = b.via(
-        at(destination, [0.0, 0.0, PLACE_ABOVE_PAD]),
+        at(destination, Vector3::new(0.0, 0.0, PLACE_ABOVE_PAD)),
         q,
         CONTACT_JITTER,
     );
     b.go(put, 1.1);
     b.grip(GRIPPER_OPEN, 0.4);
     let lift = b.via(
-        at(destination, [0.0, 0.0, PLACE_ABOVE_PAD + HOVER_HEIGHT]),
+        at(
+            destination,
+            Vector3::new(0.0, 0.0, PLACE_ABOVE_PAD + HOVER_HEIGHT),
+        ),
         q,
         FREE_JITTER,
     );
@@ -820,7 +844,11 @@ fn draw_arrow(b: &mut Builder, start: &PoseF64, pen: &PoseF64, sheet: &PoseF64) 
     );
     let q = b.at.q;
     let h = PEN_GRIP;
-    let above = b.via(at(sheet, [-0.05, 0.0, h + 0.08]), q, FREE_JITTER);
+    let above = b.via(
+        at(sheet, Vector3::new(-0.05, 0.0, h + 0.08)),
+        q,
+        FREE_JITTER,
+    );
     b.arc(above, 0.04);
     b.hold(0.2);
     for (local, dur) in [
@@ -830,10 +858,14 @@ fn draw_arrow(b: &mut Builder, start: &PoseF64, pen: &PoseF64, sheet: &PoseF64) 
         ([0.05, 0.0, h], 0.5),    // back to the head
         ([0.02, -0.025, h], 0.5), // second barb
     ] {
-        let p = b.via(at(sheet, local), q, CONTACT_JITTER);
+        let p = b.via(at(sheet, Vector3::from(local)), q, CONTACT_JITTER);
         b.go(p, dur);
     }
-    let up = b.via(at(sheet, [0.02, -0.025, h + 0.08]), q, FREE_JITTER);
+    let up = b.via(
+        at(sheet, Vector3::new(0.02, -0.025, h + 0.08)),
+        q,
+        FREE_JITTER,
+    );
     b.go(up, 0.6);
     return_home(b, start);
 }
@@ -860,16 +892,17 @@ fn stir(b: &mut Builder, start: &PoseF64, spoon: &PoseF64, bowl: &PoseF64) {
     let radius = STIR_RADIUS * (1.0 + 0.2 * b.rng.sym());
     let phase0 = PI * b.rng.sym();
     let (u, v) = (
-        rotate(bowl.orientation_wxyz, [1.0, 0.0, 0.0]),
-        rotate(bowl.orientation_wxyz, [0.0, 1.0, 0.0]),
+        rotate(bowl.orientation_wxyz, Vector3::x()),
+        rotate(bowl.orientation_wxyz, Vector3::y()),
     );
     // The circle's centre is within 1 cm of the bowl's axis; the entry is on it.
     let off = jitter3(&mut b.rng, [0.01, 0.01, CONTACT_JITTER]);
-    let entry_local = add(
-        off,
-        [radius * phase0.cos(), radius * phase0.sin(), STIR_HEIGHT],
+    let entry_local = off + Vector3::new(radius * phase0.cos(), radius * phase0.sin(), STIR_HEIGHT);
+    let above = b.via(
+        at(bowl, entry_local + Vector3::new(0.0, 0.0, 0.15)),
+        q,
+        FREE_JITTER,
     );
-    let above = b.via(at(bowl, add(entry_local, [0.0, 0.0, 0.15])), q, FREE_JITTER);
     b.arc(above, 0.04);
     let entry = b.via(at(bowl, entry_local), q, 0.0);
     b.go(entry, 1.0);
@@ -881,20 +914,24 @@ fn stir(b: &mut Builder, start: &PoseF64, spoon: &PoseF64, bowl: &PoseF64) {
         u,
         v,
     };
-    b.leg(stirred, 4.5, [0.0; 3], Some(circle));
-    let raised = b.via(add(stirred.p, scale(v_up(bowl), 0.15)), q, FREE_JITTER);
+    b.leg(stirred, 4.5, Vector3::zeros(), Some(circle));
+    let raised = b.via(stirred.p + v_up(bowl) * 0.15, q, FREE_JITTER);
     b.go(raised, 0.9);
     let back = b.via(
-        at(spoon, [0.0, 0.0, how.above + how.lift]),
+        at(spoon, Vector3::new(0.0, 0.0, how.above + how.lift)),
         grasp_orientation(spoon.orientation_wxyz, q),
         FREE_JITTER,
     );
     b.arc(back, 0.04);
-    let put = b.via(at(spoon, [0.0, 0.0, how.above]), back.q, CONTACT_JITTER);
+    let put = b.via(
+        at(spoon, Vector3::new(0.0, 0.0, how.above)),
+        back.q,
+        CONTACT_JITTER,
+    );
     b.go(put, 1.0);
     b.grip(GRIPPER_OPEN, 0.4);
     let lift = b.via(
-        at(spoon, [0.0, 0.0, how.above + how.hover]),
+        at(spoon, Vector3::new(0.0, 0.0, how.above + how.hover)),
         back.q,
         FREE_JITTER,
     );
@@ -903,8 +940,8 @@ fn stir(b: &mut Builder, start: &PoseF64, spoon: &PoseF64, bowl: &PoseF64) {
 }
 
 /// The object's z axis in the world.
-fn v_up(p: &PoseF64) -> [f64; 3] {
-    rotate(p.orientation_wxyz, [0.0, 0.0, 1.0])
+fn v_up(p: &PoseF64) -> Vector3<f64> {
+    rotate(p.orientation_wxyz, Vector3::z())
 }
 
 // ---------------------------------------------------------------------------
@@ -928,7 +965,7 @@ mod tests {
 
     fn yaw_of(q: [f64; 4]) -> f64 {
         // Heading of the object's x axis in the horizontal plane.
-        let x = rotate(q, [1.0, 0.0, 0.0]);
+        let x = rotate(q, Vector3::x());
         x[1].atan2(x[0])
     }
 
@@ -1060,7 +1097,7 @@ mod tests {
             let st = s.start.as_ref().unwrap();
             let t = &s.objects[0].pose;
             (
-                sub(t.position, st.position),
+                Vector3::from(t.position) - Vector3::from(st.position),
                 yaw_of(t.orientation_wxyz),
                 yaw_of(st.orientation_wxyz),
             )
@@ -1081,11 +1118,9 @@ mod tests {
             // The demonstrated motion is turned with it: its horizontal travel
             // direction at the grasp is rotated by about 90 deg.
             let heading = |g: &Generated| {
-                let d = sub(
-                    g.demo.rows.last().unwrap().position,
-                    g.demo.rows[0].position,
-                );
-                d[1].atan2(d[0])
+                let d = Vector3::from(g.demo.rows.last().unwrap().position)
+                    - Vector3::from(g.demo.rows[0].position);
+                d.y.atan2(d.x)
             };
             assert!(
                 wrap(heading(&gb) - heading(&ga) - PI / 2.0).abs() < 0.1,
@@ -1106,7 +1141,7 @@ mod tests {
         assert!(
             wrap(yaw_of(tb.orientation_wxyz) - yaw_of(ta.orientation_wxyz) - PI / 2.0).abs() < 1e-9
         );
-        let up = |q: [f64; 4]| rotate(q, [0.0, 0.0, 1.0]);
+        let up = |q: [f64; 4]| rotate(q, Vector3::z());
         assert!(distance(up(ta.orientation_wxyz), up(tb.orientation_wxyz)) < 1e-12);
         for i in 0..DEMOS_PER_SERIES {
             let (ga, gb) = (generate(Series::S1, 3, i), generate(Series::S3, 3, i));
@@ -1168,9 +1203,9 @@ mod tests {
                 let g = generate(s, 4, i);
                 let o = &g.scene.objects[0].pose;
                 let grip_point = match s {
-                    Series::T3 => at(o, [0.0, 0.0, PEN_GRIP]),
-                    Series::T5 => at(o, [0.0, 0.0, SPOON_GRIP]),
-                    _ => at(o, [0.0, 0.0, GRASP_ABOVE_CUBE]),
+                    Series::T3 => at(o, Vector3::new(0.0, 0.0, PEN_GRIP)),
+                    Series::T5 => at(o, Vector3::new(0.0, 0.0, SPOON_GRIP)),
+                    _ => at(o, Vector3::new(0.0, 0.0, GRASP_ABOVE_CUBE)),
                 };
                 let (mut closing, mut opening) = (0, 0);
                 for w in g.demo.rows.windows(2) {
@@ -1183,7 +1218,10 @@ mod tests {
                         opening += 1;
                         let put = match s {
                             Series::T5 => grip_point,
-                            _ => at(&g.scene.objects[1].pose, [0.0, 0.0, PLACE_ABOVE_PAD]),
+                            _ => at(
+                                &g.scene.objects[1].pose,
+                                Vector3::new(0.0, 0.0, PLACE_ABOVE_PAD),
+                            ),
                         };
                         let d = distance(w[0].position, put);
                         assert!(d < 0.012, "{s:?} {i}: opening {d} m from the place");
@@ -1242,7 +1280,7 @@ mod tests {
             let mut total = 0.0;
             let mut prev: Option<f64> = None;
             for w in g.demo.rows.windows(2) {
-                let d = sub(w[1].position, w[0].position);
+                let d = Vector3::from(w[1].position) - Vector3::from(w[0].position);
                 if w[0].gripper != Some(GRIPPER_CLOSED) || d[0].hypot(d[1]) < 0.0005 {
                     continue;
                 }
@@ -1268,7 +1306,7 @@ mod tests {
             .rows
             .iter()
             .filter(|r| {
-                let tip = sub(r.position, [0.0, 0.0, PEN_GRIP]);
+                let tip = Vector3::from(r.position) - Vector3::new(0.0, 0.0, PEN_GRIP);
                 (tip[2] - sheet.position[2]).abs() < 0.006
                     && horizontal_distance(tip, sheet.position) < 0.07
             })
