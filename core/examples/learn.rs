@@ -14,7 +14,7 @@ fn main() -> Result<(), Error> {
         program.samples().len(),
         program.duration(),
         program.demo_motion().peak_speed,
-        core::mem::size_of_val(&program),
+        size_of_val(&program),
         BYTES_PER_SAMPLE
     );
     for (i, f) in program.frames().iter().enumerate() {

@@ -279,13 +279,12 @@ impl SocketCanBus {
 impl CanBus for SocketCanBus {
     fn send_frame(&mut self, frame: &CanFrame) -> io::Result<()> {
         use socketcan::Socket;
-        let f = <socketcan::CanFrame as embedded_can::Frame>::new(frame.id(), frame.data())
-            .ok_or_else(|| {
-                io::Error::new(
-                    io::ErrorKind::InvalidInput,
-                    "SocketCAN carries classic frames only here; drop --fd",
-                )
-            })?;
+        let f = <socketcan::CanFrame as Frame>::new(frame.id(), frame.data()).ok_or_else(|| {
+            io::Error::new(
+                io::ErrorKind::InvalidInput,
+                "SocketCAN carries classic frames only here; drop --fd",
+            )
+        })?;
         self.socket.write_frame(&f)
     }
 

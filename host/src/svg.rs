@@ -21,14 +21,18 @@ use crate::atomic::write_atomic;
 /// What to plot.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Plot {
+    /// Title above the views.
     pub title: String,
+    /// The trajectories.
     pub series: Vec<Series>,
+    /// The coordinate frames.
     pub frames: Vec<FrameGlyph>,
 }
 
 /// One trajectory.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Series {
+    /// Name in the legend.
     pub label: String,
     /// Positions in metres.
     pub points: Vec<[f64; 3]>,
@@ -37,14 +41,18 @@ pub struct Series {
     /// point of a new class. Missing entries count as
     /// [`SegmentClass::Transfer`], extra ones are ignored.
     pub classes: Vec<SegmentClass>,
+    /// How the line is drawn.
     pub style: LineStyle,
 }
 
 /// Segment class of a trajectory point.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum SegmentClass {
+    /// Rigid with an object.
     Object,
+    /// The transfer between two objects.
     Transfer,
+    /// Mapped by two frames, or blended between transfer and object.
     Blend,
 }
 
@@ -52,13 +60,16 @@ pub enum SegmentClass {
 /// lighter with growing n).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum LineStyle {
+    /// The demonstration.
     Demonstration,
+    /// The reproduction with this 0-based index.
     Reproduction(usize),
 }
 
 /// A coordinate frame drawn as an RGB axis triad.
 #[derive(Debug, Clone, PartialEq)]
 pub struct FrameGlyph {
+    /// Name in the legend.
     pub label: String,
     /// Metres.
     pub origin: [f64; 3],
@@ -67,6 +78,7 @@ pub struct FrameGlyph {
     pub rotation: [[f64; 3]; 3],
     /// Hull radius in metres, drawn as a dashed circle.
     pub radius: Option<f64>,
+    /// How the line is drawn.
     pub style: LineStyle,
 }
 

@@ -609,11 +609,11 @@ fn scene_update_while_running_readapts() {
     let (scene2, second) = new_scene(&program, 0);
     // The same scene with the objects 2 mm further along x.
     let mut second = second;
-    for o in second.objects.iter_mut() {
+    for o in &mut second.objects {
         o.pose.position[0] += 0.002;
     }
     let mut scene2 = scene2;
-    for o in scene2.objects.iter_mut() {
+    for o in &mut scene2.objects {
         o.pose.position[0] += 0.002;
     }
     s.call(Request::Scene(first)).unwrap();

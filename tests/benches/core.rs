@@ -3,6 +3,9 @@
 //!
 //! Run: `cargo bench -p teachonce-tests --bench core`
 
+// criterion_group! defines the undocumented `pub fn core_benches`.
+#![allow(missing_docs)]
+
 use criterion::{black_box, criterion_group, criterion_main, Criterion, Throughput};
 use teachonce_core::{
     adapt, learn, AdaptConfig, Cursor, DemoSample, LearnConfig, Name, Pose, Program, SceneObject,
@@ -94,7 +97,7 @@ fn benches(c: &mut Criterion) {
                 &LearnConfig::default(),
                 &mut p,
             )
-        })
+        });
     });
     let mut out = vec![
         Setpoint {
@@ -118,7 +121,7 @@ fn benches(c: &mut Criterion) {
                 let adapted =
                     adapt(&program, black_box(&start), black_box(&moved), &config).expect("adapts");
                 adapted.reproduce_into(&mut out).expect("fits")
-            })
+            });
         });
     }
     group.bench_function("stream at 1 kHz (per tick)", |b| {
@@ -134,7 +137,7 @@ fn benches(c: &mut Criterion) {
                     .position[0];
             }
             last
-        })
+        });
     });
     group.finish();
 }

@@ -674,7 +674,9 @@ pub mod binary {
             .to_path_buf()
     }
 
-    pub fn newest_mtime(path: &Path) -> Option<SystemTime> {
+    /// The newest modification time of `path` or of any file below it (`None` when
+    /// nothing there can be read).
+    fn newest_mtime(path: &Path) -> Option<SystemTime> {
         let meta = fs::metadata(path).ok()?;
         if meta.is_file() {
             return meta.modified().ok();
@@ -686,7 +688,8 @@ pub mod binary {
             .max()
     }
 
-    pub fn is_fresh(bin: &Path) -> bool {
+    /// Whether `bin` exists and is newer than every source of the host and the core.
+    fn is_fresh(bin: &Path) -> bool {
         let Some(built) = fs::metadata(bin).and_then(|m| m.modified()).ok() else {
             return false;
         };

@@ -778,7 +778,7 @@ fn bad_demonstrations_are_refused_with_file_line_and_fix() {
                     .split(',')
                     .next()
                     .expect("t")
-                    .into()
+                    .into();
             }),
             L,
         ),
@@ -828,7 +828,7 @@ fn too_many_samples_are_refused_and_the_capacity_is_reachable() {
     );
     let run = teachonce(args!["learn", &path, "--scene", fx.scene(), "-o", &out]);
     assert!(
-        run.stderr.contains(&format!("{}", MAX_SAMPLES)),
+        run.stderr.contains(&format!("{MAX_SAMPLES}")),
         "{}",
         run.stderr
     );

@@ -589,8 +589,8 @@ fn coordinates_near_f32_max_are_finite_or_refused() {
     assert!(
         matches!(
             refused,
-            Err(teachonce_core::Error::BadStartPose {
-                fault: teachonce_core::PoseFault::OutOfRange
+            Err(Error::BadStartPose {
+                fault: PoseFault::OutOfRange
             })
         ),
         "{:?}",

@@ -115,7 +115,7 @@ pub struct Controller<F: NorFlash, B: AsMut<[u8]>, const N: usize, const M: usiz
 /// adaptation and scene (upload page, run state, tick monitor, reply cache, limits).
 pub const CONTROLLER_OVERHEAD: usize = 3072;
 /// Bytes of one scene object in RAM.
-pub const BYTES_PER_SCENE_OBJECT: usize = core::mem::size_of::<SceneObject>();
+pub const BYTES_PER_SCENE_OBJECT: usize = size_of::<SceneObject>();
 
 /// A flash of no size, for the size assertions.
 #[doc(hidden)]
@@ -146,10 +146,10 @@ impl NorFlash for NoFlash {
 
 const _: () = assert!(BYTES_PER_SCENE_OBJECT <= 88);
 const _: () = assert!(
-    core::mem::size_of::<Controller<NoFlash, &'static mut [u8], 4096, 8, 64>>()
-        <= core::mem::size_of::<&'static mut [u8]>()
-            + core::mem::size_of::<Program<4096, 8, 64>>()
-            + core::mem::size_of::<Adaptation<8, 64>>()
+    size_of::<Controller<NoFlash, &'static mut [u8], 4096, 8, 64>>()
+        <= size_of::<&'static mut [u8]>()
+            + size_of::<Program<4096, 8, 64>>()
+            + size_of::<Adaptation<8, 64>>()
             + MAX_OBJECTS * BYTES_PER_SCENE_OBJECT
             + CONTROLLER_OVERHEAD
 );
@@ -364,13 +364,13 @@ mod tests {
     #[test]
     fn ram_of_the_simulated_device() {
         type C = Controller<NoFlash, &'static mut [u8], 4096, 8, 64>;
-        let controller = core::mem::size_of::<C>();
-        let program = core::mem::size_of::<Program<4096, 8, 64>>();
-        let adaptation = core::mem::size_of::<Adaptation<8, 64>>();
+        let controller = size_of::<C>();
+        let program = size_of::<Program<4096, 8, 64>>();
+        let adaptation = size_of::<Adaptation<8, 64>>();
         let scene = MAX_OBJECTS * BYTES_PER_SCENE_OBJECT;
         let rest = controller - program - adaptation - scene;
-        let serial = core::mem::size_of::<SerialDevice<NoFlash, &'static mut [u8], 4096, 8, 64>>();
-        let can = core::mem::size_of::<CanDevice<NoFlash, &'static mut [u8], 4096, 8, 64>>();
+        let serial = size_of::<SerialDevice<NoFlash, &'static mut [u8], 4096, 8, 64>>();
+        let can = size_of::<CanDevice<NoFlash, &'static mut [u8], 4096, 8, 64>>();
         std::println!(
             "controller {controller} = program {program} + adaptation {adaptation} + scene {scene} + rest {rest}; serial device {serial}; CAN device {can}"
         );

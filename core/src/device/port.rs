@@ -51,9 +51,8 @@ pub struct SerialDevice<F: NorFlash, B: AsMut<[u8]>, const N: usize, const M: us
 }
 
 const _: () = assert!(
-    core::mem::size_of::<SerialDevice<super::NoFlash, &'static mut [u8], 16, 2, 4>>()
-        <= core::mem::size_of::<Controller<super::NoFlash, &'static mut [u8], 16, 2, 4>>()
-            + SERIAL_PORT_BYTES
+    size_of::<SerialDevice<super::NoFlash, &'static mut [u8], 16, 2, 4>>()
+        <= size_of::<Controller<super::NoFlash, &'static mut [u8], 16, 2, 4>>() + SERIAL_PORT_BYTES
 );
 
 impl<F: NorFlash, B: AsMut<[u8]>, const N: usize, const M: usize, const S: usize>
@@ -91,7 +90,7 @@ impl<F: NorFlash, B: AsMut<[u8]>, const N: usize, const M: usize, const S: usize
     /// one was due. Call again while [`SerialDevice::poll_at`] is not after `now`.
     pub fn poll(&mut self, now: Instant) -> Option<Setpoint> {
         let out = self.controller.tick(now);
-        for event in out.events.iter() {
+        for event in &out.events {
             if !self.queue_event(event) {
                 self.controller.count_dropped_telemetry();
             }
@@ -148,9 +147,8 @@ pub struct CanDevice<F: NorFlash, B: AsMut<[u8]>, const N: usize, const M: usize
 }
 
 const _: () = assert!(
-    core::mem::size_of::<CanDevice<super::NoFlash, &'static mut [u8], 16, 2, 4>>()
-        <= core::mem::size_of::<Controller<super::NoFlash, &'static mut [u8], 16, 2, 4>>()
-            + CAN_PORT_BYTES
+    size_of::<CanDevice<super::NoFlash, &'static mut [u8], 16, 2, 4>>()
+        <= size_of::<Controller<super::NoFlash, &'static mut [u8], 16, 2, 4>>() + CAN_PORT_BYTES
 );
 
 impl<F: NorFlash, B: AsMut<[u8]>, const N: usize, const M: usize, const S: usize>
@@ -199,7 +197,7 @@ impl<F: NorFlash, B: AsMut<[u8]>, const N: usize, const M: usize, const S: usize
     pub fn poll(&mut self, now: Instant) -> Option<Setpoint> {
         let _ = self.rx.poll(now);
         let out = self.controller.tick(now);
-        for event in out.events.iter() {
+        for event in &out.events {
             let mut datagram = [0u8; MAX_EVENT];
             let queued = encode_datagram(&FromDevice::Event(event.clone()), &mut datagram)
                 .is_ok_and(|n| self.queue_datagram(datagram.get(..n).unwrap_or_default()));

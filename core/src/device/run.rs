@@ -61,7 +61,7 @@ impl<F: NorFlash, B: AsMut<[u8]>, const N: usize, const M: usize, const S: usize
             }
         };
         result
-            .map(|a| a.into_adaptation())
+            .map(super::super::method::adapt::Adapted::into_adaptation)
             .map_err(|e| Refusal::Adapt {
                 fault: AdaptFault::from_error(e),
             })
@@ -138,7 +138,7 @@ impl<F: NorFlash, B: AsMut<[u8]>, const N: usize, const M: usize, const S: usize
     pub(super) fn scene(&mut self, now: Instant, update: SceneUpdate) -> Result<(), Refusal> {
         let _ = now;
         let mut objects: Vec<SceneObject, MAX_OBJECTS> = Vec::new();
-        for o in update.objects.iter() {
+        for o in &update.objects {
             let object = SceneObject {
                 name: o.name.clone(),
                 kind: o.kind.clone(),
@@ -262,14 +262,11 @@ impl<F: NorFlash, B: AsMut<[u8]>, const N: usize, const M: usize, const S: usize
         } else {
             grid_time(run.t0, run.duration, rate, k as usize)
         };
-        let setpoint = match adaptation.setpoint_at(&self.program, &mut run.cursor, t) {
-            Ok(s) => s,
-            Err(_) => {
-                self.state = RunState::Stopped;
-                self.reason = Some(StopReason::Fault);
-                let _ = out.events.push(Event::Finished(self.status()));
-                return out;
-            }
+        let Ok(setpoint) = adaptation.setpoint_at(&self.program, &mut run.cursor, t) else {
+            self.state = RunState::Stopped;
+            self.reason = Some(StopReason::Fault);
+            let _ = out.events.push(Event::Finished(self.status()));
+            return out;
         };
         if let Err(v) = run.monitor.check(&setpoint, &self.limits) {
             self.state = RunState::Stopped;

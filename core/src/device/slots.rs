@@ -156,7 +156,7 @@ impl Header {
         r.u16()?;
         let duration = f32::from_bits(r.u32()?);
         let mut v = [0f32; 7];
-        for x in v.iter_mut() {
+        for x in &mut v {
             *x = f32::from_bits(r.u32()?);
         }
         let [px, py, pz, qw, qx, qy, qz] = v;

@@ -546,7 +546,7 @@ mod tests {
         for (a, b) in mine.iter().zip(theirs.iter()) {
             assert!(r.push(Instant::ZERO, b).is_none());
             if let Some(res) = r.push(Instant::ZERO, a) {
-                got.push(res.map(|d| d.to_vec()));
+                got.push(res.map(<[u8]>::to_vec));
             }
         }
         assert_eq!(got, [Ok(datagram.clone())]);
@@ -558,7 +558,7 @@ mod tests {
                 continue;
             }
             if let Some(res) = r.push(Instant::ZERO, f) {
-                results.push(res.map(|d| d.to_vec()));
+                results.push(res.map(<[u8]>::to_vec));
             }
         }
         assert_eq!(

@@ -804,9 +804,11 @@ fn match_objects<const N: usize, const M: usize, const S: usize>(
             .push(None)
             .map_err(|_| Error::TooManyFrames { capacity: M })?;
     }
-    let by_name = |f: &Frame, o: &SceneObject| f.kind == o.kind && f.name == o.name;
-    let by_kind = |f: &Frame, o: &SceneObject| f.kind == o.kind;
-    for rule in [&by_name as &dyn Fn(&_, &_) -> bool, &by_kind] {
+    // First pass: kind and name; second: kind alone.
+    let fits = |f: &Frame, o: &SceneObject, by_name: bool| {
+        f.kind == o.kind && (!by_name || f.name == o.name)
+    };
+    for by_name in [true, false] {
         for i in 1..frames.len() {
             let (Some(frame), Some(None)) = (frames.get(i), matched.get(i)) else {
                 continue;
@@ -814,7 +816,7 @@ fn match_objects<const N: usize, const M: usize, const S: usize>(
             let found = objects
                 .iter()
                 .enumerate()
-                .position(|(k, o)| rule(frame, o) && !matched.contains(&Some(k)));
+                .position(|(k, o)| fits(frame, o, by_name) && !matched.contains(&Some(k)));
             if let (Some(k), Some(slot)) = (found, matched.get_mut(i)) {
                 *slot = Some(k);
             }
@@ -825,16 +827,15 @@ fn match_objects<const N: usize, const M: usize, const S: usize>(
 
 /// Bytes of RAM per frame slot of an [`Adaptation`] (its map into the new scene and
 /// its new pose).
-pub const BYTES_PER_FRAME_MAP: usize =
-    core::mem::size_of::<PoseMap>() + core::mem::size_of::<Pose>();
+pub const BYTES_PER_FRAME_MAP: usize = size_of::<PoseMap>() + size_of::<Pose>();
 /// Bytes of RAM per segment slot of an [`Adapted`].
-pub const BYTES_PER_SEGMENT_MAP: usize = core::mem::size_of::<SegmentMap>();
+pub const BYTES_PER_SEGMENT_MAP: usize = size_of::<SegmentMap>();
 /// Fixed bytes of an [`Adapted`] beyond its slots (program reference, settings,
 /// report, lengths).
 pub const ADAPTATION_OVERHEAD: usize = 64;
 const _: () = assert!(BYTES_PER_FRAME_MAP == 92 && BYTES_PER_SEGMENT_MAP == 68);
 const _: () = assert!(
-    core::mem::size_of::<Adapted<'static, 2000, 8, 32>>()
+    size_of::<Adapted<'static, 2000, 8, 32>>()
         <= 8 * BYTES_PER_FRAME_MAP + 32 * BYTES_PER_SEGMENT_MAP + ADAPTATION_OVERHEAD
 );
 

@@ -321,7 +321,7 @@ fn derive_blend<D: Distance, const N: usize, const M: usize, const S: usize>(
     distance: &D,
     program: &mut Program<N, M, S>,
 ) -> Result<(), Error> {
-    for seg in program.segments.iter() {
+    for seg in &program.segments {
         if !matches!(seg.kind, SegmentKind::Transfer { .. }) {
             continue;
         }

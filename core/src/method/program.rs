@@ -152,7 +152,7 @@ pub struct StoredSample {
 }
 
 /// Bytes of RAM per stored sample.
-pub const BYTES_PER_SAMPLE: usize = core::mem::size_of::<StoredSample>();
+pub const BYTES_PER_SAMPLE: usize = size_of::<StoredSample>();
 const _: () = assert!(BYTES_PER_SAMPLE == 44);
 
 /// A replaceable distance function `dist(f_i, t_j) >= 0` (the paper names spatial,
@@ -208,22 +208,22 @@ pub struct Program<const N: usize, const M: usize, const S: usize> {
 }
 
 /// Bytes of RAM per frame slot.
-pub const BYTES_PER_FRAME: usize = core::mem::size_of::<Frame>();
+pub const BYTES_PER_FRAME: usize = size_of::<Frame>();
 /// Bytes of RAM per segment slot.
-pub const BYTES_PER_SEGMENT: usize = core::mem::size_of::<Segment>();
+pub const BYTES_PER_SEGMENT: usize = size_of::<Segment>();
 /// Fixed bytes of a program beyond its slots (lengths, flags, `up`).
 pub const PROGRAM_OVERHEAD: usize = 64;
 const _: () = assert!(BYTES_PER_FRAME == 72);
 const _: () = assert!(BYTES_PER_SEGMENT == 20);
 const _: () = assert!(
-    core::mem::size_of::<Program<2000, 8, 32>>()
+    size_of::<Program<2000, 8, 32>>()
         <= 2000 * BYTES_PER_SAMPLE
             + 8 * BYTES_PER_FRAME
             + 32 * BYTES_PER_SEGMENT
             + PROGRAM_OVERHEAD
 );
 const _: () = assert!(
-    core::mem::size_of::<Program<1, 1, 1>>()
+    size_of::<Program<1, 1, 1>>()
         <= BYTES_PER_SAMPLE + BYTES_PER_FRAME + BYTES_PER_SEGMENT + PROGRAM_OVERHEAD
 );
 

@@ -25,6 +25,7 @@ pub struct Args {
     /// Resample to this rate (Hz); without it, one row per demonstrated sample.
     #[arg(long, allow_negative_numbers = true)]
     pub rate: Option<f64>,
+    /// The transfer model and the blend.
     #[command(flatten)]
     pub model: Model,
 }

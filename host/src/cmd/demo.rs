@@ -21,6 +21,7 @@ pub struct Args {
     /// Directory to write into (created if missing).
     #[arg(long, default_value = "teachonce-demo")]
     pub out: PathBuf,
+    /// The transfer model and the blend.
     #[command(flatten)]
     pub model: Model,
 }

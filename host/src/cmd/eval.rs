@@ -44,6 +44,7 @@ pub struct Args {
     /// Machine-readable output.
     #[arg(long)]
     pub json: bool,
+    /// The learning thresholds.
     #[command(flatten)]
     pub thresholds: Thresholds,
 }
@@ -338,7 +339,7 @@ pub fn eval_task(
             .all(|c| compare(c, c, config) == Some(Similarity { msd: 0.0, r2: 1.0 }));
         // Rows of the pair matrix, split over the cores.
         let threads = std::thread::available_parallelism()
-            .map_or(1, |p| p.get())
+            .map_or(1, std::num::NonZeroUsize::get)
             .min(n);
         let rows: Vec<Vec<(usize, Option<Similarity>)>> = std::thread::scope(|scope| {
             let handles: Vec<_> = (0..threads)
@@ -411,7 +412,7 @@ pub fn evaluate(
         // Pairs are known once the directory is listed; count them up front for the bar.
         let files = std::fs::read_dir(dir)
             .map(|e| {
-                e.filter_map(|e| e.ok())
+                e.filter_map(Result::ok)
                     .filter(|e| e.path().to_string_lossy().ends_with(".scene.json"))
                     .count()
             })

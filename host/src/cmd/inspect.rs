@@ -25,6 +25,7 @@ pub struct Args {
     /// Machine-readable output.
     #[arg(long)]
     pub json: bool,
+    /// The transfer model and the blend.
     #[command(flatten)]
     pub model: Model,
 }

@@ -19,6 +19,7 @@ pub struct Args {
     /// Program file to write.
     #[arg(short, long)]
     pub output: PathBuf,
+    /// The learning thresholds.
     #[command(flatten)]
     pub thresholds: Thresholds,
 }

@@ -27,6 +27,7 @@ pub struct Args {
     /// SVG file to write.
     #[arg(short, long)]
     pub output: PathBuf,
+    /// The transfer model and the blend.
     #[command(flatten)]
     pub model: Model,
 }
@@ -44,7 +45,7 @@ pub fn run(args: &Args) -> CliResult<()> {
 fn rotation_columns(pose: &Pose) -> [[f64; 3]; 3] {
     let r = pose
         .try_rotation()
-        .map(|q| q.to_rotation_matrix())
+        .map(nalgebra::UnitQuaternion::to_rotation_matrix)
         .unwrap_or_default();
     let m = r.matrix();
     [0, 1, 2].map(|c| [0, 1, 2].map(|row| f64::from(m[(row, c)])))

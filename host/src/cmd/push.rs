@@ -13,6 +13,7 @@ use crate::format::program_file::{load_program, read_program_bytes};
 pub struct Args {
     /// Program file written by `teachonce learn` (with --trajectory: an adapted CSV).
     pub program: PathBuf,
+    /// The link to the device.
     #[command(flatten)]
     pub link: LinkArgs,
     /// Program slot on the device.
@@ -57,7 +58,7 @@ pub fn run(args: &Args) -> CliResult<()> {
         .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
     );
     let report = upload(&mut session, slot, &plan, |done, _| {
-        bar.set_position(done as u64)
+        bar.set_position(done as u64);
     });
     bar.finish_and_clear();
     let report = report.map_err(CliError::from_display)?;

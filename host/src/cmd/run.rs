@@ -14,6 +14,7 @@ use crate::format::adapted_csv::{format_trajectory, OutRow};
 /// Arguments of `teachonce run`.
 #[derive(clap::Args, Debug)]
 pub struct Args {
+    /// The link to the device.
     #[command(flatten)]
     pub link: LinkArgs,
     /// Program slot on the device.
@@ -28,6 +29,7 @@ pub struct Args {
     /// Telemetry rate (Hz); must divide the device's control rate.
     #[arg(long, default_value_t = 100.0)]
     pub telemetry_rate: f64,
+    /// The transfer model and the blend.
     #[command(flatten)]
     pub model: Model,
 }

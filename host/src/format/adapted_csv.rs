@@ -10,9 +10,13 @@ use crate::format::demo_csv::{pose_csv, PoseCsvRow};
 /// One sample of an adapted trajectory, as produced by the core (f32).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct OutRow {
+    /// Time, seconds.
     pub t: f32,
+    /// Tool position, metres.
     pub position: [f32; 3],
+    /// Tool orientation, unit quaternion `[w, x, y, z]`.
     pub orientation_wxyz: [f32; 4],
+    /// Gripper opening, metres, when the program has a gripper.
     pub gripper: Option<f32>,
     /// Index of the segment this sample belongs to.
     pub segment: u32,

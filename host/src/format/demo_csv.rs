@@ -80,7 +80,13 @@ pub(crate) fn fmt_computed(v: f64) -> String {
 #[derive(Debug)]
 pub(crate) enum TextError {
     Io(io::Error),
-    NotUtf8 { line: usize, column: usize },
+    /// The file is not UTF-8.
+    NotUtf8 {
+        /// 1-based line number.
+        line: usize,
+        /// 1-based byte column of the first invalid byte.
+        column: usize,
+    },
 }
 
 /// Reads a UTF-8 text file, locating the first invalid byte for the message.
@@ -141,9 +147,11 @@ pub struct DemoRow {
 /// times, finite values and unit quaternions.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Demo {
+    /// The samples, in file order.
     pub rows: Vec<DemoRow>,
     /// The file has a `gripper` column.
     pub has_gripper: bool,
+    /// The order of the quaternion columns in the header.
     pub quaternion_columns: QuaternionOrder,
 }
 
@@ -155,93 +163,170 @@ const REQUIRED: &str = "t,x,y,z,qw,qx,qy,qz";
 /// `FILE:LINE: what is wrong; fix: what to do`.
 #[derive(Debug, thiserror::Error)]
 pub enum InputError {
+    /// The file cannot be read.
     #[error("{file}: cannot read: {cause}; fix: check the path and the permissions")]
-    Unreadable { file: String, cause: io::Error },
+    Unreadable {
+        /// The file's path, as given.
+        file: String,
+        /// The error of the read.
+        cause: io::Error,
+    },
+    /// The file is not UTF-8.
     #[error("{file}:{line}:{column}: text is not valid UTF-8; fix: save the file as UTF-8 (plain ASCII is fine)")]
     NotUtf8 {
+        /// The file's path, as given.
         file: String,
+        /// 1-based line number.
         line: usize,
+        /// 1-based byte column of the first invalid byte.
         column: usize,
     },
+    /// No header row: the file is empty or holds only comments.
     #[error("{file}:{line}: no header row (the file is empty or holds only comments); fix: add a header such as `{REQUIRED}` and one line per sample")]
-    Empty { file: String, line: usize },
+    Empty {
+        /// The file's path, as given.
+        file: String,
+        /// 1-based line number.
+        line: usize,
+    },
+    /// The first row holds numbers, not column names.
     #[error("{file}:{line}: the first line holds numbers, not column names; fix: add a header line such as `{REQUIRED}` above the data")]
-    NoHeader { file: String, line: usize },
+    NoHeader {
+        /// The file's path, as given.
+        file: String,
+        /// 1-based line number.
+        line: usize,
+    },
+    /// Required columns are missing from the header.
     #[error("{file}:{line}: header: missing column{} {}; fix: add {}; required columns: {REQUIRED}", plural(.columns.len()), .columns.join(","), if .columns.len() == 1 { "it" } else { "them" })]
     MissingColumn {
+        /// The file's path, as given.
         file: String,
+        /// 1-based line number.
         line: usize,
+        /// The missing columns, in the order of the accepted ones.
         columns: Vec<&'static str>,
     },
+    /// A column appears twice in the header.
     #[error("{file}:{line}: header: column `{column}` appears twice (fields {first} and {second}); fix: remove or rename one of them")]
     DuplicateColumn {
+        /// The file's path, as given.
         file: String,
+        /// 1-based line number.
         line: usize,
+        /// The column's name.
         column: String,
+        /// 1-based field of its first occurrence.
         first: usize,
+        /// 1-based field of its second occurrence.
         second: usize,
     },
+    /// The header names a column that is not accepted.
     #[error("{file}:{line}: header field {field}: {}; fix: rename or remove it (unknown columns are refused so no data is silently dropped); accepted columns, comma-separated, any order: {ACCEPTED}", describe_unknown(.column))]
     UnknownColumn {
+        /// The file's path, as given.
         file: String,
+        /// 1-based line number.
         line: usize,
+        /// The column's name.
         column: String,
+        /// 1-based field in the header.
         field: usize,
     },
+    /// A row has a different number of fields than the header.
     #[error("{file}:{line}: {found} field{}, but the header on line {header_line} has {expected} columns; fix: give one value per column (check for missing or extra commas)", plural(*.found))]
     FieldCount {
+        /// The file's path, as given.
         file: String,
+        /// 1-based line number.
         line: usize,
+        /// Columns in the header.
         expected: usize,
+        /// Fields found.
         found: usize,
+        /// Line of the header.
         header_line: usize,
     },
+    /// A field is not a number.
     #[error("{file}:{line}: column {column}: {} is not a number; fix: write a decimal number such as 0.125 (units: seconds, metres)", describe_text(.text))]
     BadNumber {
+        /// The file's path, as given.
         file: String,
+        /// 1-based line number.
         line: usize,
+        /// The column's name.
         column: String,
+        /// The field as written.
         text: String,
     },
+    /// A field is infinite or NaN.
     #[error("{file}:{line}: column {column}: `{text}` is not a finite number; fix: replace it with a measured value or remove the sample")]
     NonFinite {
+        /// The file's path, as given.
         file: String,
+        /// 1-based line number.
         line: usize,
+        /// The column's name.
         column: String,
+        /// The field as written.
         text: String,
     },
+    /// A row's quaternion is zero.
     #[error("{file}:{line}: columns {columns}: quaternion is zero; fix: fill in the orientation (identity is qw=1, qx=qy=qz=0)")]
     ZeroQuaternion {
+        /// The file's path, as given.
         file: String,
+        /// 1-based line number.
         line: usize,
+        /// The quaternion's columns, as in the header.
         columns: String,
     },
+    /// A row's quaternion is not of unit norm.
     #[error("{file}:{line}: columns {columns}: quaternion norm {} is not 1 (±{UNIT_TOLERANCE:e}); fix: normalise the quaternion or check the column order", fmt_computed(*.norm))]
     NonUnitQuaternion {
+        /// The file's path, as given.
         file: String,
+        /// 1-based line number.
         line: usize,
+        /// The quaternion's columns, as in the header.
         columns: String,
+        /// The norm found.
         norm: f64,
     },
+    /// A row's time is earlier than the previous row's.
     #[error("{file}:{line}: column t: time {t} s is earlier than {prev_t} s on line {prev_line}; fix: sort the samples by time (times must strictly increase)")]
     NotIncreasing {
+        /// The file's path, as given.
         file: String,
+        /// 1-based line number.
         line: usize,
+        /// The row's time, seconds.
         t: f64,
+        /// Line of the previous row.
         prev_line: usize,
+        /// The previous row's time, seconds.
         prev_t: f64,
     },
+    /// A row's time equals the previous row's.
     #[error("{file}:{line}: column t: time {t} s is the same as on line {prev_line}; fix: remove the duplicate sample (times must strictly increase)")]
     DuplicateTime {
+        /// The file's path, as given.
         file: String,
+        /// 1-based line number.
         line: usize,
+        /// The row's time, seconds.
         t: f64,
+        /// Line of the previous row.
         prev_line: usize,
     },
+    /// Fewer than 2 samples after the header.
     #[error("{file}:{line}: only {found} sample{} after the header; fix: a demonstration needs at least 2 samples", plural(*.found))]
     TooFewSamples {
+        /// The file's path, as given.
         file: String,
+        /// 1-based line number.
         line: usize,
+        /// Samples found.
         found: usize,
     },
 }

@@ -39,20 +39,51 @@ pub const CRC_LEN: usize = 4;
 /// [`ProgramFileError`]).
 #[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
 pub enum ContainerError {
+    /// Shorter than header and checksum.
     #[error("file is {len} bytes, shorter than the {} bytes of header and checksum; fix: the file is truncated, re-run `teachonce learn` or copy the file again", HEADER_LEN + CRC_LEN)]
-    TooShort { len: usize },
+    TooShort {
+        /// Length of the file, bytes.
+        len: usize,
+    },
+    /// The magic bytes are not a teachonce program's.
     #[error("not a teachonce program (bad magic); fix: pass a file written by `teachonce learn`")]
     BadMagic,
+    /// A format version this build does not read.
     #[error("program format version {found} is not supported (this teachonce reads version {supported}); fix: use the teachonce release that wrote the file, or re-run `teachonce learn` with this one")]
-    UnsupportedVersion { found: u16, supported: u16 },
+    UnsupportedVersion {
+        /// The file's version.
+        found: u16,
+        /// The version this build reads.
+        supported: u16,
+    },
+    /// Fewer bytes than the header announces.
     #[error("file is truncated: the header announces {expected} bytes but the file has {found}; fix: re-run learn or copy the file again")]
-    Truncated { expected: u64, found: u64 },
+    Truncated {
+        /// Length the header announces, bytes.
+        expected: u64,
+        /// Length of the file, bytes.
+        found: u64,
+    },
+    /// The checksum does not match the contents.
     #[error("checksum mismatch (stored {stored:#010x}, computed {computed:#010x}): the file is corrupted; fix: re-run learn or copy the file again")]
-    CrcMismatch { stored: u32, computed: u32 },
+    CrcMismatch {
+        /// The checksum stored in the file.
+        stored: u32,
+        /// The checksum of the contents.
+        computed: u32,
+    },
+    /// Bytes after the checksum.
     #[error("{extra} unexpected byte{} after the checksum (the file was appended to or concatenated); fix: re-run learn or copy the file again", if *.extra == 1 { "" } else { "s" })]
-    TrailingBytes { extra: u64 },
+    TrailingBytes {
+        /// Number of bytes after the checksum.
+        extra: u64,
+    },
+    /// Header flags this build does not know.
     #[error("unknown flags {flags:#06x} (this teachonce knows none); fix: use the teachonce release that wrote the file, or re-run `teachonce learn` with this one")]
-    UnsupportedFlags { flags: u16 },
+    UnsupportedFlags {
+        /// The header's flags.
+        flags: u16,
+    },
 }
 
 /// Wraps `payload` in the container.
@@ -130,10 +161,22 @@ pub fn decode(bytes: &[u8]) -> Result<&[u8], ContainerError> {
 /// A program file that cannot be used. Display is one line naming the file.
 #[derive(Debug, thiserror::Error)]
 pub enum ProgramFileError {
+    /// The file cannot be read.
     #[error("{file}: cannot read: {cause}; fix: check the path and the permissions")]
-    Unreadable { file: String, cause: io::Error },
+    Unreadable {
+        /// The file's path, as given.
+        file: String,
+        /// The error of the read.
+        cause: io::Error,
+    },
+    /// The file's bytes are not a valid container.
     #[error("{file}: {error}")]
-    Invalid { file: String, error: ContainerError },
+    Invalid {
+        /// The file's path, as given.
+        file: String,
+        /// Why the bytes are not valid.
+        error: ContainerError,
+    },
 }
 
 /// Reads a program file and returns its payload.

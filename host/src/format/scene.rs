@@ -47,6 +47,7 @@ pub struct ObjectF64 {
     pub name: String,
     /// 1 to [`MAX_NAME_BYTES`] bytes.
     pub kind: String,
+    /// Pose of the object's frame in the world.
     pub pose: PoseF64,
     /// Hull radius in metres, `>= 0`.
     pub radius: f64,
@@ -60,8 +61,10 @@ pub struct ObjectF64 {
 #[derive(Debug, Clone, PartialEq, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct SceneFile {
+    /// The robot's start pose; `None` keeps the demonstrated one.
     #[serde(default)]
     pub start: Option<PoseF64>,
+    /// The objects, at most the core's limit.
     pub objects: Vec<ObjectF64>,
 }
 
@@ -71,28 +74,61 @@ pub struct SceneFile {
 /// Display is `what; fix: what to do`.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum SceneProblem {
+    /// A quaternion is zero.
     #[error("quaternion is zero; fix: fill in the orientation as [w, x, y, z] (identity is [1, 0, 0, 0])")]
     ZeroQuaternion,
+    /// A quaternion is not of unit norm.
     #[error("quaternion norm {} is not 1 (±{UNIT_TOLERANCE:e}); fix: normalise the quaternion and check the order is [w, x, y, z]", fmt_computed(*.norm))]
-    NonUnitQuaternion { norm: f64 },
+    NonUnitQuaternion {
+        /// The norm found.
+        norm: f64,
+    },
+    /// A radius is negative or not finite.
     #[error("radius {value} is not a finite number >= 0; fix: give the hull radius in metres (0 for a point)")]
-    BadRadius { value: f64 },
+    BadRadius {
+        /// The value found.
+        value: f64,
+    },
+    /// A name or kind is empty.
     #[error("{what} is empty; fix: give every object a {what}")]
-    Empty { what: &'static str },
+    Empty {
+        /// Which value: `name`, `kind`, `d_max` or `d_blend`.
+        what: &'static str,
+    },
+    /// A name or kind is longer than the core stores.
     #[error("{what} is {len} bytes, more than {MAX_NAME_BYTES}; fix: shorten it (the core stores names and kinds in 16-byte strings)")]
-    TooLong { what: &'static str, len: usize },
+    TooLong {
+        /// Which value: `name`, `kind`, `d_max` or `d_blend`.
+        what: &'static str,
+        /// Its length, bytes.
+        len: usize,
+    },
+    /// Two objects share a name.
     #[error("objects[{index}].name: object name `{name}` is already used by objects[{first}]; fix: give every object a unique name")]
     DuplicateName {
+        /// The name.
         name: String,
+        /// Index of the second object with the name.
         index: usize,
+        /// Index of the first object with the name.
         first: usize,
     },
+    /// A distance threshold is not positive.
     #[error("{what} {value} is not a positive number; fix: give {what} in metres, > 0, or leave it out to use the default")]
-    NotPositive { what: &'static str, value: f64 },
+    NotPositive {
+        /// Which value: `name`, `kind`, `d_max` or `d_blend`.
+        what: &'static str,
+        /// The value found.
+        value: f64,
+    },
+    /// An object's `d_blend` is smaller than its `d_max`.
     #[error("objects[{index}].d_blend: d_blend {d_blend} is smaller than d_max {d_max}; fix: make d_blend at least d_max (the blend band lies outside the object region)")]
     BlendBelowMax {
+        /// Index of the object in `objects`.
         index: usize,
+        /// The object's `d_blend`, metres.
         d_blend: f64,
+        /// The object's `d_max`, metres.
         d_max: f64,
     },
 }
@@ -101,23 +137,39 @@ pub enum SceneProblem {
 /// `FILE:LINE:COLUMN: [path: ]what is wrong; fix: what to do`.
 #[derive(Debug, thiserror::Error)]
 pub enum SceneError {
+    /// The file cannot be read.
     #[error("{file}: cannot read: {cause}; fix: check the path and the permissions")]
-    Unreadable { file: String, cause: std::io::Error },
+    Unreadable {
+        /// The file's path, as given.
+        file: String,
+        /// The error of the read.
+        cause: std::io::Error,
+    },
+    /// The file is not UTF-8.
     #[error("{file}:{line}:{column}: text is not valid UTF-8; fix: save the file as UTF-8")]
     NotUtf8 {
+        /// The file's path, as given.
         file: String,
+        /// 1-based line number.
         line: usize,
+        /// 1-based byte column of the first invalid byte.
         column: usize,
     },
     /// A syntax, shape or value error, where serde_json found it; `path` is like
     /// `objects[1].orientation_wxyz` (empty at the top level).
     #[error("{file}:{line}:{column}: {}{message}; fix: {fix}", path_prefix(.path))]
     Json {
+        /// The file's path, as given.
         file: String,
+        /// 1-based line where serde_json found it.
         line: usize,
+        /// 1-based column where serde_json found it.
         column: usize,
+        /// Where in the document (empty at the top level).
         path: String,
+        /// What is wrong.
         message: String,
+        /// What to do.
         fix: String,
     },
 }
