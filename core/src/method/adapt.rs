@@ -709,35 +709,27 @@ fn choose_window<const N: usize, const M: usize, const S: usize>(
     Some((make(a, b)?, false))
 }
 
+/// The last sample in `[lo, hi]` at or before `t` (`lo` when there is none).
 fn last_at_or_before(samples: &[StoredSample], lo: u32, hi: u32, t: f32) -> u32 {
-    let time = |j: u32| {
-        samples
-            .get(j as usize)
-            .map_or(f32::INFINITY, |s| s.sample.t)
-    };
-    let (mut lo, mut hi) = (lo, hi);
-    // Invariant: time(lo) <= t (or lo is the floor); answer in [lo, hi].
-    while lo < hi {
-        let mid = lo + (hi - lo).div_ceil(2);
-        if time(mid) <= t {
-            lo = mid;
-        } else {
-            hi = mid - 1;
-        }
-    }
-    lo
+    first_where(samples, lo.saturating_add(1), hi.saturating_add(1), |s| {
+        s > t
+    })
+    .saturating_sub(1)
 }
 
+/// The first sample in `[lo, hi]` at or after `t` (`hi` when there is none).
 fn first_at_or_after(samples: &[StoredSample], lo: u32, hi: u32, t: f32) -> u32 {
-    let time = |j: u32| {
-        samples
-            .get(j as usize)
-            .map_or(f32::NEG_INFINITY, |s| s.sample.t)
-    };
+    first_where(samples, lo, hi, |s| s >= t)
+}
+
+/// Bisection: the first index in `[lo, hi]` whose time is `past` (a predicate that
+/// time order makes false, then true), `hi` when none is; an index beyond the samples
+/// counts as past.
+fn first_where(samples: &[StoredSample], lo: u32, hi: u32, past: impl Fn(f32) -> bool) -> u32 {
     let (mut lo, mut hi) = (lo, hi);
     while lo < hi {
         let mid = lo + (hi - lo) / 2;
-        if time(mid) >= t {
+        if samples.get(mid as usize).is_none_or(|s| past(s.sample.t)) {
             hi = mid;
         } else {
             lo = mid + 1;

@@ -101,17 +101,26 @@ impl<'p, const N: usize, const M: usize, const S: usize> Adapted<'p, N, M, S> {
 }
 
 impl<const M: usize, const S: usize> Adaptation<M, S> {
+    /// Stored sample `j` of `program`, once the adaptation is checked to be of it.
+    fn stored<'p, const N: usize>(
+        &self,
+        program: &'p Program<N, M, S>,
+        j: usize,
+    ) -> Result<&'p StoredSample, Error> {
+        self.check(program)?;
+        program
+            .samples()
+            .get(j)
+            .ok_or(Error::SampleOutOfRange { index: j })
+    }
+
     /// Reproduced sample `j`, at the demonstrated time. O(1).
     pub fn sample<const N: usize>(
         &self,
         program: &Program<N, M, S>,
         j: usize,
     ) -> Result<Setpoint, Error> {
-        self.check(program)?;
-        let stored = program
-            .samples()
-            .get(j)
-            .ok_or(Error::SampleOutOfRange { index: j })?;
+        let stored = self.stored(program, j)?;
         let pose = self.map_sample(program, j, stored)?;
         Ok(Setpoint {
             t: stored.sample.t,
@@ -127,11 +136,7 @@ impl<const M: usize, const S: usize> Adaptation<M, S> {
         program: &Program<N, M, S>,
         j: usize,
     ) -> Result<Mapping, Error> {
-        self.check(program)?;
-        let stored = program
-            .samples()
-            .get(j)
-            .ok_or(Error::SampleOutOfRange { index: j })?;
+        let stored = self.stored(program, j)?;
         let corrupt = Error::CorruptProgram {
             at: usize::from(stored.segment),
         };
