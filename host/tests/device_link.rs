@@ -641,24 +641,17 @@ fn scene_update_while_running_readapts() {
     }
 }
 
-/// The core's CRC (framing, slots) is the host container's CRC-32/IEEE.
+/// The core's CRC (framing, slots) is CRC-32/IEEE (its catalogue check value) and is
+/// the one the host's program file container stores after its body.
 #[test]
 fn one_crc_on_host_and_device() {
+    assert_eq!(crc32(b"123456789"), 0xCBF4_3926);
     let (_, payload) = program_at(20.0);
-    assert_eq!(crc32(&payload), crc32fast_hash(&payload));
-    for n in [0usize, 1, 7, 100, 1000] {
-        let bytes: Vec<u8> = (0..n).map(|i| (i * 31 + 7) as u8).collect();
-        assert_eq!(crc32(&bytes), crc32fast_hash(&bytes));
+    for bytes in [payload, Vec::new(), vec![7u8; 1000]] {
+        let c = teachonce::format::program_file::encode(&bytes);
+        let (body, stored) = c.split_at(c.len() - 4);
+        assert_eq!(u32::from_le_bytes(stored.try_into().unwrap()), crc32(body));
     }
-}
-
-fn crc32fast_hash(bytes: &[u8]) -> u32 {
-    // The container's CRC, through its public encoding: the last four bytes.
-    let c = teachonce::format::program_file::encode(bytes);
-    let body = &c[..c.len() - 4];
-    let stored = u32::from_le_bytes(c[c.len() - 4..].try_into().unwrap());
-    assert_eq!(crc32(body), stored);
-    crc32(bytes)
 }
 
 /// An adapted trajectory uploaded for plain playback plays back its own samples.
