@@ -119,7 +119,7 @@ fn finding(check: Check, message: String, fix: &str) -> Finding {
 
 fn max_coordinate(points: impl Iterator<Item = [f32; 3]>) -> f32 {
     points
-        .flat_map(|p| p.into_iter())
+        .flat_map(IntoIterator::into_iter)
         .fold(0.0_f32, |m, c| m.max(c.abs()))
 }
 

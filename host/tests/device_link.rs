@@ -610,11 +610,11 @@ fn scene_update_while_running_readapts() {
     let (scene2, second) = new_scene(&program, 0);
     // The same scene with the objects 2 mm further along x.
     let mut second = second;
-    for o in second.objects.iter_mut() {
+    for o in &mut second.objects {
         o.pose.position[0] += 0.002;
     }
     let mut scene2 = scene2;
-    for o in scene2.objects.iter_mut() {
+    for o in &mut scene2.objects {
         o.pose.position[0] += 0.002;
     }
     s.call(Request::Scene(first)).unwrap();
@@ -639,6 +639,19 @@ fn scene_update_while_running_readapts() {
         for (a, b) in g.pose.position.iter().zip(w.pose.position.iter()) {
             assert!((a - b).abs() <= 1e-6, "{g:?} {w:?}");
         }
+    }
+}
+
+/// The core's CRC (framing, slots) is CRC-32/IEEE (its catalogue check value) and is
+/// the one the host's program file container stores after its body.
+#[test]
+fn one_crc_on_host_and_device() {
+    assert_eq!(crc32(b"123456789"), 0xCBF4_3926);
+    let (_, payload) = program_at(20.0);
+    for bytes in [payload, Vec::new(), vec![7u8; 1000]] {
+        let c = teachonce::format::program_file::encode(&bytes, b"notes");
+        let (body, stored) = c.split_at(c.len() - 4);
+        assert_eq!(u32::from_le_bytes(stored.try_into().unwrap()), crc32(body));
     }
 }
 

@@ -430,7 +430,7 @@ fn peaks(
     let pre = check_trajectory(program, &adapted.into_adaptation(), &limits, t0).unwrap();
     let windowed = phases
         .iter()
-        .map(|m| m.stats())
+        .map(MotionMeter::stats)
         .fold(MotionStats::default(), |a, b| MotionStats {
             peak_speed: a.peak_speed.max(b.peak_speed),
             peak_angular_speed: a.peak_angular_speed.max(b.peak_angular_speed),

@@ -130,7 +130,7 @@ fn clocks_that_step_too_little_or_jump_too_far_are_refused_naming_the_line() {
     let lines: Vec<&str> = text.lines().collect();
     let header = lines.iter().position(|l| l.starts_with("t,")).unwrap();
     let with_times = |time: &dyn Fn(usize, f64) -> f64| -> String {
-        let mut out: Vec<String> = lines[..=header].iter().map(|l| l.to_string()).collect();
+        let mut out: Vec<String> = lines[..=header].iter().map(ToString::to_string).collect();
         for (k, l) in lines[header + 1..].iter().enumerate() {
             let (t, rest) = l.split_once(',').unwrap();
             out.push(format!("{:e},{rest}", time(k, t.parse().unwrap())));

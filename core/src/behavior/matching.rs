@@ -146,7 +146,7 @@ pub fn match_objects<const M: usize, const S: usize>(
         nodes: 0,
         budget: config.budget,
     };
-    for need in resources.objects.iter() {
+    for need in &resources.objects {
         let by_name = search.by_name(need);
         search.by_name.push(by_name).map_err(|_| full)?;
     }

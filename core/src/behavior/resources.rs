@@ -242,7 +242,7 @@ mod tests {
             250..300 => 1.0 - (j - 250) as f32 / 50.0,
             _ => 0.0,
         };
-        let demo: heapless::Vec<DemoSample, 400> = (0..400)
+        let demo: Vec<DemoSample, 400> = (0..400)
             .map(|j| DemoSample {
                 t: j as f32 * 0.01,
                 pose: Pose {

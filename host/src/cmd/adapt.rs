@@ -25,6 +25,7 @@ pub struct Args {
     /// Resample to this rate (Hz); without it, one row per demonstrated sample.
     #[arg(long, allow_negative_numbers = true)]
     pub rate: Option<f64>,
+    /// The transfer model and the blend.
     #[command(flatten)]
     pub model: Model,
 }
@@ -32,7 +33,7 @@ pub struct Args {
 /// `teachonce adapt`.
 pub fn run(args: &Args) -> CliResult<()> {
     crate::atomic::check_output(&args.output, &[&args.program, &args.scene])
-        .map_err(|e| crate::error::CliError(e.to_string()))?;
+        .map_err(|e| CliError(e.to_string()))?;
     adapt(
         &args.program,
         &args.scene,

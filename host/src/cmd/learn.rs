@@ -19,6 +19,7 @@ pub struct Args {
     /// Program file to write.
     #[arg(short, long)]
     pub output: PathBuf,
+    /// The learning thresholds.
     #[command(flatten)]
     pub thresholds: Thresholds,
     /// Refuse (exit 1, nothing written) when a plausibility check warns.

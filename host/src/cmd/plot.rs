@@ -27,16 +27,16 @@ pub struct Args {
     /// SVG file to write.
     #[arg(short, long)]
     pub output: PathBuf,
+    /// The transfer model and the blend.
     #[command(flatten)]
     pub model: Model,
 }
 
 /// `teachonce plot`.
 pub fn run(args: &Args) -> CliResult<()> {
-    let mut inputs: Vec<&std::path::Path> = vec![&args.program];
-    inputs.extend(args.scene.iter().map(std::path::PathBuf::as_path));
-    crate::atomic::check_output(&args.output, &inputs)
-        .map_err(|e| crate::error::CliError(e.to_string()))?;
+    let mut inputs: Vec<&Path> = vec![&args.program];
+    inputs.extend(args.scene.iter().map(PathBuf::as_path));
+    crate::atomic::check_output(&args.output, &inputs).map_err(|e| CliError(e.to_string()))?;
     plot(
         &args.program,
         &args.scene,
@@ -48,7 +48,7 @@ pub fn run(args: &Args) -> CliResult<()> {
 fn rotation_columns(pose: &Pose) -> [[f64; 3]; 3] {
     let r = pose
         .try_rotation()
-        .map(|q| q.to_rotation_matrix())
+        .map(nalgebra::UnitQuaternion::to_rotation_matrix)
         .unwrap_or_default();
     let m = r.matrix();
     [0, 1, 2].map(|c| [0, 1, 2].map(|row| f64::from(m[(row, c)])))
