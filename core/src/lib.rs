@@ -30,7 +30,7 @@ pub use link::{can, checksum, serial, wire};
 
 pub use error::Error;
 pub use method::adapt::{
-    adapt, AdaptConfig, AdaptReport, Adaptation, Adapted, BlendShape, TransferModel,
+    adapt, AdaptConfig, AdaptReport, Adaptation, Adapted, BlendShape, StartMapping, TransferModel,
     TransferWindow, ADAPTATION_OVERHEAD, BYTES_PER_FRAME_MAP, BYTES_PER_SEGMENT_MAP,
 };
 pub use method::condition::{

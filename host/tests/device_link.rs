@@ -19,7 +19,7 @@ use teachonce_core::device::program_tag;
 use teachonce_core::link::Instant;
 use teachonce_core::wire::{
     encode_datagram, LimitViolation, Limits, ProgramKind, Refusal, Reply, Request, RunState,
-    SceneUpdate, StopReason, ToDevice, WireObject,
+    SceneUpdate, StopReason, ToDevice, WireObject, PROTOCOL_VERSION,
 };
 use teachonce_core::AdaptConfig;
 use teachonce_firmware_sim::bench::{Bench, BenchLink};
@@ -349,7 +349,12 @@ fn controller(
         .unwrap(),
     );
     assert!(matches!(
-        handle(&mut c, Request::Hello { version: 1 }),
+        handle(
+            &mut c,
+            Request::Hello {
+                version: PROTOCOL_VERSION
+            }
+        ),
         Reply::Hello { .. }
     ));
     c
@@ -543,24 +548,32 @@ fn version_mismatch_and_hello_first() {
         c.handle(Instant::ZERO, Request::Status),
         Reply::Nak(Refusal::HelloFirst)
     );
-    let r = c.handle(Instant::ZERO, Request::Hello { version: 2 });
+    let other = PROTOCOL_VERSION + 1;
+    let r = c.handle(Instant::ZERO, Request::Hello { version: other });
     assert_eq!(
         r,
-        Reply::Nak(Refusal::VersionMismatch { device: 1, host: 2 })
+        Reply::Nak(Refusal::VersionMismatch {
+            device: PROTOCOL_VERSION,
+            host: other
+        })
     );
     let Reply::Nak(refusal) = r else {
         unreachable!()
     };
     assert_eq!(
         refusal.to_string(),
-        "protocol version mismatch: the device speaks version 1, the host version 2"
+        format!(
+            "protocol version mismatch: the device speaks version {PROTOCOL_VERSION}, the host version {other}"
+        )
     );
     // As datagrams, duplicates get the cached reply and are not executed twice.
     let mut buf = [0u8; 64];
     let n = encode_datagram(
         &ToDevice {
             seq: 9,
-            request: Request::Hello { version: 1 },
+            request: Request::Hello {
+                version: PROTOCOL_VERSION,
+            },
         },
         &mut buf,
     )

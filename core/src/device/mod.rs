@@ -13,9 +13,9 @@
 //! 88 bytes), the upload page, the limits, the run state and the tick monitor, the
 //! reply cache. [`SerialDevice`] adds [`SERIAL_PORT_BYTES`], [`CanDevice`]
 //! [`CAN_PORT_BYTES`]. For the simulator's `<4096, 8, 64>` on x86-64 (the test
-//! `ram_of_the_simulated_device` asserts these exactly): controller 191,080 bytes
-//! (program 182,136, adaptation 5,144, scene 1,200, the rest 2,600), on a serial link
-//! 196,240, on CAN 197,336.
+//! `ram_of_the_simulated_device` asserts these exactly): controller 191,096 bytes
+//! (program 182,136, adaptation 5,152, scene 1,200, the rest 2,608), on a serial link
+//! 196,256, on CAN 197,352.
 //! The caller also provides the load buffer `B` (at least the largest program
 //! encoding: the program is read back from flash into it to be decoded in place, so
 //! no program-sized temporary goes on the stack).
@@ -379,9 +379,9 @@ mod tests {
         if cfg!(target_arch = "x86_64") {
             assert_eq!(
                 (controller, program, adaptation, scene, rest),
-                (191_080, 182_136, 5_144, 1_200, 2_600)
+                (191_096, 182_136, 5_152, 1_200, 2_608)
             );
-            assert_eq!((serial, can), (196_240, 197_336));
+            assert_eq!((serial, can), (196_256, 197_352));
         }
     }
 }

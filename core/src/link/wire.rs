@@ -6,7 +6,7 @@
 //!
 //! Everything on the wire is plain data: `[f32; 3]` positions, `[f32; 4]` unit
 //! quaternions scalar first (the core's [`Pose`]), small integers, enums and short
-//! strings; no nalgebra type. The layout of these types *is* protocol version 1: a test
+//! strings; no nalgebra type. The layout of these types *is* protocol version 2: a test
 //! pins the bytes of sample messages, so any change to them (or to [`Pose`],
 //! [`AdaptConfig`]) must bump [`PROTOCOL_VERSION`].
 //!
@@ -24,7 +24,7 @@ use crate::method::program::Name;
 use crate::{AdaptConfig, Pose};
 
 /// The protocol version this build speaks.
-pub const PROTOCOL_VERSION: u16 = 1;
+pub const PROTOCOL_VERSION: u16 = 2;
 /// Largest program bytes carried by one [`Request::Chunk`].
 pub const MAX_CHUNK: usize = 256;
 /// Most objects in one [`SceneUpdate`] (a host program's 16 frames less the start).
@@ -951,10 +951,11 @@ mod tests {
         ));
     }
 
-    /// The bytes of protocol version 1: a change here breaks compatibility with
-    /// deployed devices and must bump `PROTOCOL_VERSION`.
+    /// The bytes of protocol version 2 (1 had no start mapping in [`AdaptConfig`]): a
+    /// change here breaks compatibility with deployed devices and must bump
+    /// `PROTOCOL_VERSION`.
     #[test]
-    fn version_1_bytes_are_pinned() {
+    fn version_2_bytes_are_pinned() {
         let mut buf = [0u8; 128];
         let hello = ToDevice {
             seq: 0x1234,
@@ -984,7 +985,8 @@ mod tests {
             config: AdaptConfig::default(),
         };
         let n = postcard::to_slice(&start, &mut buf).unwrap().len();
-        assert_eq!(&buf[..n], &[8, 1, 10, 1, 0, 2]);
+        // ... then the start mapping: variant 1 (heading), share 0.5 as f32 LE.
+        assert_eq!(&buf[..n], &[8, 1, 10, 1, 0, 2, 1, 0, 0, 0, 0x3f]);
     }
 
     #[test]

@@ -3,7 +3,7 @@
 //! (its window chosen here); [`crate::method::reproduce`] reads samples through them.
 
 use heapless::Vec;
-use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
+use nalgebra::{Isometry3, Translation3, Unit, UnitQuaternion, Vector3};
 use serde::{Deserialize, Serialize};
 
 use crate::method::pose::Pose;
@@ -70,6 +70,30 @@ pub enum TransferWindow {
     Widest,
 }
 
+/// How the start frame `f_0` (the robot's tool pose when the motion starts) maps the
+/// samples it holds into the new scene: the head of every task, and the whole of a
+/// task done in free space (no object within `d_max`), which is one `f_0` segment.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+pub enum StartMapping {
+    /// The paper's: rigidly with the start pose, orientation included, so a tool
+    /// that starts turned about its own axis turns the task by as much.
+    Rigid,
+    /// Positions move with the start position and turn about `up` with the next
+    /// frame the demonstration goes to: by the mean, weighted `heading_share` to
+    /// `1 - heading_share`, of the change of heading (angle about `up`) of the line
+    /// from the start to that frame and of that frame's own turn about `up` (the
+    /// twist of its orientation change), taken as directions `(cos, sin)`. With no
+    /// such frame (a task in free space) they only translate. Orientations carry the
+    /// start orientation's change as [`StartMapping::Rigid`] does,
+    /// `q_j' = q_0' q_0^-1 q_j`. The tool's grip at the start never moves the path; a
+    /// turn of the whole scene about `up` turns it.
+    TurnWithNext {
+        /// Weight of the heading change against the next frame's turn, 0 to 1.
+        heading_share: f32,
+    },
+}
+
 /// Reproduction settings. [`AdaptConfig::default`] is the measured default (see the
 /// README); [`AdaptConfig::PAPER`] is the paper exactly.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
@@ -81,6 +105,8 @@ pub struct AdaptConfig {
     pub blend: BlendShape,
     /// Window of the two-frame model (ignored by [`TransferModel::Stretch`]).
     pub window: TransferWindow,
+    /// Map of the start frame `f_0`.
+    pub start: StartMapping,
 }
 
 impl AdaptConfig {
@@ -89,6 +115,7 @@ impl AdaptConfig {
         transfer: TransferModel::Stretch,
         blend: BlendShape::PaperSigmoid,
         window: TransferWindow::Tight,
+        start: StartMapping::Rigid,
     };
 }
 
@@ -98,6 +125,7 @@ impl Default for AdaptConfig {
             transfer: TransferModel::TwoFrame,
             blend: BlendShape::Off,
             window: TransferWindow::Widest,
+            start: StartMapping::TurnWithNext { heading_share: 0.5 },
         }
     }
 }
@@ -123,6 +151,11 @@ pub(crate) enum PoseMap {
     Identity,
     /// `F_new * F_demo^-1`.
     Rigid(Isometry3<f32>),
+    /// `positions` on positions, `rotation * q` on orientations.
+    Start {
+        positions: Isometry3<f32>,
+        rotation: UnitQuaternion<f32>,
+    },
     /// `V' * diag(k, 1, 1) * V^-1` on positions, `V' * V^-1` on orientations.
     Stretch {
         demo2local: Isometry3<f32>,
@@ -132,18 +165,6 @@ pub(crate) enum PoseMap {
 }
 
 impl PoseMap {
-    pub(crate) fn rotation(&self) -> UnitQuaternion<f32> {
-        match self {
-            PoseMap::Identity => UnitQuaternion::identity(),
-            PoseMap::Rigid(map) => map.rotation,
-            PoseMap::Stretch {
-                demo2local,
-                local2new,
-                ..
-            } => local2new.rotation * demo2local.rotation,
-        }
-    }
-
     pub(crate) fn apply(&self, pose: &Pose) -> Result<Pose, Error> {
         let rotation = || {
             pose.try_rotation()
@@ -154,6 +175,13 @@ impl PoseMap {
             PoseMap::Rigid(map) => Ok(Pose::from_parts(
                 &(map * pose.point()),
                 &(map.rotation * rotation()?),
+            )),
+            PoseMap::Start {
+                positions,
+                rotation: turn,
+            } => Ok(Pose::from_parts(
+                &(positions * pose.point()),
+                &(turn * rotation()?),
             )),
             PoseMap::Stretch {
                 demo2local,
@@ -363,9 +391,10 @@ impl<const M: usize, const S: usize> Adaptation<M, S> {
         Ok(())
     }
 
-    /// Pass 1, the frame maps: the start is `f_0`, objects as matched. Returns which
-    /// frames changed since the last adaptation and how many moved from the
-    /// demonstration.
+    /// Pass 1, the frame maps: the start is `f_0` (its map turns toward the next
+    /// frame the demonstration goes to, so it is rebuilt when that frame moved),
+    /// objects as matched. Returns which frames changed since the last adaptation
+    /// and how many moved from the demonstration.
     fn map_frames<const N: usize>(
         &mut self,
         program: &Program<N, M, S>,
@@ -374,29 +403,44 @@ impl<const M: usize, const S: usize> Adaptation<M, S> {
         matched: &[Option<usize>],
         reuse: bool,
     ) -> Result<(Vec<bool, M>, u16), Error> {
+        let new_pose_of = |i: usize| {
+            let object = matched.get(i).copied().flatten();
+            object
+                .and_then(|k| objects.get(k))
+                .map(|o| o.pose)
+                .ok_or(Error::MissingObject { frame: i })
+        };
+        let up = Vector3::from(program.up());
+        let frames = program.frames();
+        // The next frame the demonstration goes to after its head and its new pose.
+        let next = match next_frame(program) {
+            Some(k) => Some((k, new_pose_of(k)?)),
+            None => None,
+        };
         let full = Error::TooManyFrames { capacity: M };
         let mut changed: Vec<bool, M> = Vec::new();
         let mut moved_frames: u16 = 0;
-        for (i, frame) in program.frames().iter().enumerate() {
-            let new_pose = if i == 0 {
-                *start
-            } else {
-                let object = matched.get(i).copied().flatten();
-                object
-                    .and_then(|k| objects.get(k))
-                    .map(|o| o.pose)
-                    .ok_or(Error::MissingObject { frame: i })?
-            };
+        for (i, frame) in frames.iter().enumerate() {
+            let new_pose = if i == 0 { *start } else { new_pose_of(i)? };
             let unmoved = new_pose.bits_eq(&frame.pose);
             if !unmoved {
                 moved_frames = moved_frames.saturating_add(1);
             }
-            let same_as_last = reuse && self.new_poses.get(i).is_some_and(|p| p.bits_eq(&new_pose));
+            let same = |i: usize, new: &Pose| self.new_poses.get(i).is_some_and(|p| p.bits_eq(new));
+            let same_as_last = reuse
+                && same(i, &new_pose)
+                && (i != 0 || next.is_none_or(|(k, pose)| same(k, &pose)));
             changed.push(!same_as_last).map_err(|_| full)?;
             if same_as_last {
                 continue;
             }
-            let map = if unmoved {
+            let map = if i == 0 {
+                let next_poses = next
+                    .as_ref()
+                    .and_then(|(k, pose)| Some((&frames.get(*k)?.pose, pose)));
+                start_map(self.config.start, &frame.pose, &new_pose, &up, next_poses)
+                    .ok_or(Error::CorruptProgram { at: 0 })?
+            } else if unmoved {
                 PoseMap::Identity
             } else {
                 let demo = frame
@@ -576,6 +620,79 @@ impl<const M: usize, const S: usize> Adaptation<M, S> {
     }
 }
 
+/// The next frame the demonstration goes to after its head (`f_0`'s segment): the
+/// first object segment's frame other than `f_0`, or the first transfer's target;
+/// `None` for a task in free space.
+fn next_frame<const N: usize, const M: usize, const S: usize>(
+    program: &Program<N, M, S>,
+) -> Option<usize> {
+    program.segments().iter().find_map(|s| match s.kind {
+        SegmentKind::Object { frame } if frame != 0 => Some(usize::from(frame)),
+        SegmentKind::Transfer { to, .. } => Some(usize::from(to)),
+        SegmentKind::Object { .. } => None,
+    })
+}
+
+/// The start frame's map from its demonstrated pose `demo` to `new`, with `next` the
+/// demonstrated and new pose of the next frame the demonstration goes to. `None`
+/// for a non-unit orientation or a zero `up`.
+fn start_map(
+    mapping: StartMapping,
+    demo: &Pose,
+    new: &Pose,
+    up: &Vector3<f32>,
+    next: Option<(&Pose, &Pose)>,
+) -> Option<PoseMap> {
+    let next_unmoved = next.is_none_or(|(a, b)| a.bits_eq(b)) || mapping == StartMapping::Rigid;
+    if new.bits_eq(demo) && next_unmoved {
+        return Some(PoseMap::Identity);
+    }
+    let (d, n) = (demo.try_isometry().ok()?, new.try_isometry().ok()?);
+    let StartMapping::TurnWithNext { heading_share } = mapping else {
+        return Some(PoseMap::Rigid(n * d.inverse()));
+    };
+    let up = Unit::try_new(*up, 0.0)?;
+    let angle = match next {
+        None => 0.0,
+        Some((o_demo, o_new)) => {
+            // Both turns as vectors (cos, sin) about `up`, mixed as vectors so that a
+            // turn of the whole scene turns the mix by as much. The heading change, a
+            // unit vector (none for a frame straight above or below the start):
+            let flat = |v: Vector3<f32>| v - up.into_inner() * up.dot(&v);
+            let (a, b) = (
+                flat(o_demo.point() - demo.point()),
+                flat(o_new.point() - new.point()),
+            );
+            let (cos, sin) = (a.dot(&b), a.cross(&b).dot(&up));
+            let norm = libm::sqrtf(cos * cos + sin * sin);
+            let heading = if norm > 0.0 {
+                (cos / norm, sin / norm)
+            } else {
+                (0.0, 0.0)
+            };
+            // The frame's twist about `up`, `(w^2 - u^2, 2 w u)` for its turn with
+            // scalar part `w` and `u` along `up`: of length 1 for a turn about `up`,
+            // shrinking to 0 toward a half turn about a horizontal axis (no twist).
+            let turn = o_new.try_rotation().ok()? * o_demo.try_rotation().ok()?.inverse();
+            let (w, u) = (turn.w, turn.imag().dot(&up));
+            let twist = (w * w - u * u, 2.0 * w * u);
+            let s = heading_share;
+            libm::atan2f(
+                s * heading.1 + (1.0 - s) * twist.1,
+                s * heading.0 + (1.0 - s) * twist.0,
+            )
+        }
+    };
+    let turn = UnitQuaternion::from_axis_angle(&up, angle);
+    Some(PoseMap::Start {
+        positions: Isometry3::from_parts(
+            Translation3::from(new.point() - turn * demo.point()),
+            turn,
+        ),
+        rotation: n.rotation * d.rotation.inverse(),
+    })
+}
+
 /// What an update may keep: with `reuse`, maps that did not change and every map of
 /// the segments before `from_segment`.
 #[derive(Clone, Copy, Debug)]
@@ -665,14 +782,14 @@ fn choose_window<const N: usize, const M: usize, const S: usize>(
             // The demonstration's own motion in the window adds to the correction's;
             // keep a margin so the sum stays under the ratio in practice.
             let budget = WINDOW_BUDGET_SHARE * (speed_ratio - 1.0);
-            // The largest gap between the two maps at the ends of the transfer.
-            let mut gap: f32 = 0.0;
+            // The largest gap and turn between the two maps at the ends of the transfer.
+            let (mut gap, mut turn): (f32, f32) = (0.0, 0.0);
             for j in [a_tight, b_tight] {
                 let pose = &samples.get(j as usize)?.sample.pose;
                 let (p, q) = (map_from.apply(pose).ok()?, map_to.apply(pose).ok()?);
                 gap = gap.max((p.point() - q.point()).norm());
+                turn = turn.max(p.try_rotation().ok()?.angle_to(&q.try_rotation().ok()?));
             }
-            let turn = map_from.rotation().angle_to(&map_to.rotation());
             let t_linear = gap / (budget * motion.peak_speed);
             let t_angular = turn / (budget * motion.peak_angular_speed);
             // A zero budget or a motionless demonstration gives an infinite need: widest.
@@ -831,7 +948,7 @@ pub const BYTES_PER_FRAME_MAP: usize =
 pub const BYTES_PER_SEGMENT_MAP: usize = core::mem::size_of::<SegmentMap>();
 /// Fixed bytes of an [`Adapted`] beyond its slots (program reference, settings,
 /// report, lengths).
-pub const ADAPTATION_OVERHEAD: usize = 64;
+pub const ADAPTATION_OVERHEAD: usize = 72;
 const _: () = assert!(BYTES_PER_FRAME_MAP == 92 && BYTES_PER_SEGMENT_MAP == 68);
 const _: () = assert!(
     core::mem::size_of::<Adapted<'static, 2000, 8, 32>>()

@@ -13,11 +13,11 @@
 use std::path::{Path, PathBuf};
 
 use indicatif::{ProgressBar, ProgressStyle};
-use teachonce_core::{adapt, AdaptConfig, TransferWindow};
+use teachonce_core::{adapt, AdaptConfig, StartMapping, TransferWindow};
 
 use clap::ValueEnum;
 
-use super::{parse_window, BlendArg, Thresholds, TransferArg};
+use super::{parse_start, parse_window, BlendArg, Thresholds, TransferArg};
 use crate::convert::{demo_samples, scene_objects};
 use crate::error::{CliError, CliResult};
 use crate::format::demo_csv::{read_demo, Demo};
@@ -41,6 +41,9 @@ pub struct Args {
     /// Two-frame window (see `adapt --help`).
     #[arg(long, value_parser = parse_window)]
     pub window: Option<TransferWindow>,
+    /// Map of the start frame f_0 (see `adapt --help`) [default: turn; rigid for stretch].
+    #[arg(long, value_parser = parse_start)]
+    pub start: Option<StartMapping>,
     /// Machine-readable output.
     #[arg(long)]
     pub json: bool,
@@ -69,6 +72,7 @@ pub fn run(args: &Args) -> CliResult<()> {
                 transfer: t.into(),
                 blend: args.blend.map_or(base.blend, Into::into),
                 window: args.window.unwrap_or(base.window),
+                start: args.start.unwrap_or(base.start),
             };
             (label, config)
         })

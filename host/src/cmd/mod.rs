@@ -13,7 +13,7 @@ pub mod run;
 pub mod synth;
 
 use clap::{Parser, Subcommand, ValueEnum};
-use teachonce_core::{AdaptConfig, BlendShape, TransferModel, TransferWindow};
+use teachonce_core::{AdaptConfig, BlendShape, StartMapping, TransferModel, TransferWindow};
 
 use crate::error::CliResult;
 use crate::pipeline::LearnOptions;
@@ -151,8 +151,15 @@ pub struct Model {
     /// speed within (R - 1) x the demonstrated peaks.
     #[arg(long, value_parser = parse_window)]
     pub window: Option<TransferWindow>,
-    /// The paper exactly: --transfer stretch --blend paper.
-    #[arg(long, conflicts_with_all = ["transfer", "blend", "window"])]
+    /// Map of the start frame f_0 (the head of a task, all of a task in free space):
+    /// `rigid` (the paper's: the task turns with the tool's grip) or `turn[=S]`:
+    /// positions move with the start and turn about up by S x the change of direction
+    /// start -> next object plus (1 - S) x that object's own turn, in free space they
+    /// only translate [default: turn=0.5].
+    #[arg(long, value_parser = parse_start)]
+    pub start: Option<StartMapping>,
+    /// The paper exactly: --transfer stretch --blend paper --start rigid.
+    #[arg(long, conflicts_with_all = ["transfer", "blend", "window", "start"])]
     pub paper: bool,
 }
 
@@ -167,6 +174,7 @@ impl Model {
             transfer: self.transfer.map_or(default.transfer, Into::into),
             blend: self.blend.map_or(default.blend, Into::into),
             window: self.window.unwrap_or(default.window),
+            start: self.start.unwrap_or(default.start),
         }
     }
 }
@@ -185,6 +193,25 @@ fn parse_window(text: &str) -> Result<TransferWindow, String> {
             )),
         },
     }
+}
+
+/// Parses `--start`.
+fn parse_start(text: &str) -> Result<StartMapping, String> {
+    if text == "rigid" {
+        return Ok(StartMapping::Rigid);
+    }
+    let share = match text {
+        "turn" => Some(0.5),
+        _ => text
+            .strip_prefix("turn=")
+            .and_then(|s| s.parse::<f32>().ok())
+            .filter(|s| (0.0..=1.0).contains(s)),
+    };
+    share
+        .map(|heading_share| StartMapping::TurnWithNext { heading_share })
+        .ok_or(format!(
+            "`{text}` is not `rigid`, `turn` or `turn=S` with S from 0 to 1"
+        ))
 }
 
 /// `--transfer`.
