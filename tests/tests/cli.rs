@@ -1117,6 +1117,52 @@ fn bad_rates_are_refused_before_anything_is_read() {
     }
 }
 
+/// `--start` takes `rigid`, `turn` or `turn=S` with S from 0 to 1, and not beside
+/// `--paper` (which fixes the paper's rigid start frame): clap refuses the rest,
+/// naming the option, before anything is written.
+#[test]
+fn bad_start_mappings_are_refused_before_anything_is_written() {
+    let fx = Fixture::new();
+    let out = fx.dir("out").join("adapted.csv");
+    let p = fx.program();
+    let s = fx.new_scene("moved");
+    let cases: Vec<Vec<OsString>> = vec![
+        args!["adapt", &p, "--scene", &s, "-o", &out, "--start", "turn=1.5"],
+        args![
+            "adapt",
+            &p,
+            "--scene",
+            &s,
+            "-o",
+            &out,
+            "--start",
+            "turn=-0.1"
+        ],
+        args!["adapt", &p, "--scene", &s, "-o", &out, "--start", "turn=NaN"],
+        args!["adapt", &p, "--scene", &s, "-o", &out, "--start", "twist"],
+        args!["adapt", &p, "--scene", &s, "-o", &out, "--paper", "--start", "rigid"],
+    ];
+    for args in cases {
+        let what = format!("{:?}", &args[args.len() - 2..]);
+        let run = teachonce(&args);
+        assert!(
+            matches!(run.status.code(), Some(c) if c != 0),
+            "{what}: exit {:?}",
+            run.status
+        );
+        assert!(run.stderr.contains("--start"), "{what}: {}", run.stderr);
+        assert!(!run.stderr.contains("panicked"), "{what}: {}", run.stderr);
+        assert!(!out.exists(), "{what}: {} was written", out.display());
+    }
+    for start in ["rigid", "turn", "turn=0", "turn=1"] {
+        teachonce(args![
+            "adapt", &p, "--scene", &s, "-o", &out, "--start", start
+        ])
+        .assert_ok(&format!("--start {start}"));
+        check_trajectory(&out);
+    }
+}
+
 /// A small program (53 samples) so that every 7th truncation can be tried.
 fn small_program(fx: &Fixture) -> (PathBuf, Vec<u8>) {
     let dir = fx.dir("small");

@@ -6,7 +6,7 @@
 use proptest::prelude::*;
 use teachonce_core::{
     adapt, learn, AdaptConfig, BlendShape, Cursor, LearnConfig, Pose, SceneObject, Setpoint,
-    TransferModel, TransferWindow,
+    StartMapping, TransferModel, TransferWindow,
 };
 use teachonce_tests::{arb_demo_case, arb_quat, boxed, q32, SmallProg};
 
@@ -53,11 +53,13 @@ fn exercise(program: &SmallProg, scene_shift: [f32; 3], q: [f32; 4]) -> bool {
             transfer: TransferModel::TwoFrame,
             blend: BlendShape::NormalisedSigmoid,
             window: TransferWindow::SpeedBounded { speed_ratio: 1.5 },
+            start: StartMapping::Rigid,
         },
         AdaptConfig {
             transfer: TransferModel::TwoFrame,
             blend: BlendShape::PaperSigmoid,
             window: TransferWindow::Tight,
+            start: StartMapping::TurnWithNext { heading_share: 1.0 },
         },
     ];
     for (start, scene) in [(&first.pose, &own), (&moved_start, &moved)] {

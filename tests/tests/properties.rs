@@ -6,7 +6,8 @@
 use proptest::prelude::*;
 use teachonce_core::{
     adapt, grid_time, learn, transfer_frame, AdaptConfig, BlendShape, Cursor, Distance, Euclidean,
-    LearnConfig, Pose, SegmentKind, Setpoint, TransferModel, TransferWindow, NO_FRAME,
+    LearnConfig, Mapping, Pose, SegmentKind, Setpoint, StartMapping, TransferModel, TransferWindow,
+    NO_FRAME,
 };
 use teachonce_tests::{
     angle_between, arb_degenerate_scene, arb_demo_case, arb_scene, arb_wild_case, boxed, distance,
@@ -27,19 +28,28 @@ fn all_configs() -> Vec<AdaptConfig> {
         TransferWindow::SpeedBounded { speed_ratio: 1.2 },
         TransferWindow::Widest,
     ];
+    let starts = [
+        StartMapping::Rigid,
+        AdaptConfig::default().start,
+        StartMapping::TurnWithNext { heading_share: 1.0 },
+    ];
     let mut out = vec![AdaptConfig::default(), AdaptConfig::PAPER];
-    for blend in blends {
-        out.push(AdaptConfig {
-            transfer: TransferModel::Stretch,
-            blend,
-            window: TransferWindow::Tight,
-        });
-        for window in windows {
+    for start in starts {
+        for blend in blends {
             out.push(AdaptConfig {
-                transfer: TransferModel::TwoFrame,
+                transfer: TransferModel::Stretch,
                 blend,
-                window,
+                window: TransferWindow::Tight,
+                start,
             });
+            for window in windows {
+                out.push(AdaptConfig {
+                    transfer: TransferModel::TwoFrame,
+                    blend,
+                    window,
+                    start,
+                });
+            }
         }
     }
     out
@@ -250,6 +260,51 @@ fn arb_case_and_scene(
     })
 }
 
+/// How well defined the turn of [`StartMapping::TurnWithNext`] is in this scene: the
+/// length of its mix of the heading change (a unit vector) and the next frame's
+/// twist (a vector of length 1 for a pure twist, 0 for a half turn about a
+/// horizontal axis). Where it is near 0 (the two disagree by about half a turn,
+/// with equal weights) the turn is undefined, and equivariance holds only up to
+/// the rounding of that ill-conditioned direction; 0 without a next frame. 1 for
+/// other mappings.
+fn turn_conditioning(
+    program: &Prog,
+    start: &Pose,
+    scene: &[teachonce_core::SceneObject],
+    config: &AdaptConfig,
+) -> f64 {
+    let StartMapping::TurnWithNext { heading_share } = config.start else {
+        return 1.0;
+    };
+    let next = program.segments().iter().find_map(|s| match s.kind {
+        SegmentKind::Object { frame } if frame != 0 => Some(usize::from(frame)),
+        SegmentKind::Transfer { to, .. } => Some(usize::from(to)),
+        SegmentKind::Object { .. } => None,
+    });
+    // A task in free space only translates with the start: a turn of the whole
+    // scene, which is only the start then, deliberately does not turn it.
+    let Some(k) = next else { return 0.0 };
+    let frames = program.frames();
+    let Some(object) = scene.iter().find(|o| o.name == frames[k].name) else {
+        return 1.0;
+    };
+    let flat = |p: [f32; 3], q: [f32; 3]| [f64::from(p[0] - q[0]), f64::from(p[1] - q[1])];
+    let a = flat(frames[k].pose.position, frames[0].pose.position);
+    let b = flat(object.pose.position, start.position);
+    let (cos, sin) = (a[0] * b[0] + a[1] * b[1], a[0] * b[1] - a[1] * b[0]);
+    let norm = cos.hypot(sin);
+    if norm < 1e-6 {
+        return 0.0;
+    }
+    let turn = teachonce_tests::uq(object.pose.orientation)
+        * teachonce_tests::uq(frames[k].pose.orientation).inverse();
+    let (w, u) = (turn.w, turn.k);
+    let s = f64::from(heading_share);
+    let x = s * cos / norm + (1.0 - s) * (w * w - u * u);
+    let y = s * sin / norm + (1.0 - s) * 2.0 * w * u;
+    x.hypot(y)
+}
+
 fn assert_equivariant(
     program: &Prog,
     g: &Rigid,
@@ -314,8 +369,9 @@ proptest! {
     }
 
     /// Property 2: a rigid motion about the vertical (yaw + translation) of the whole
-    /// new scene moves the adapted trajectory by the same motion, for both models and
-    /// every blend shape.
+    /// new scene moves the adapted trajectory by the same motion, for both models,
+    /// every blend shape and every start mapping (for `TurnWithNext`: where the task
+    /// goes to an object and the turn is defined, see [`turn_conditioning`]).
     #[test]
     fn rigid_yaw_invariance(
         (case, (start, scene)) in arb_case_and_scene(),
@@ -325,6 +381,9 @@ proptest! {
         let program = learned(&case, &LearnConfig::default()).unwrap();
         let g = Rigid::yaw(yaw, t);
         for config in all_configs() {
+            if turn_conditioning(&program, &start, &scene, &config) < 0.1 {
+                continue;
+            }
             assert_equivariant(&program, &g, &start, &scene, &config, |_| true)?;
         }
     }
@@ -356,6 +415,21 @@ proptest! {
             matches!(seg.kind, SegmentKind::Object { .. })
         };
         for config in all_configs() {
+            if config.start != StartMapping::Rigid {
+                // f_0's turn about gravity does not tilt with the scene either: the
+                // samples an object's map alone gives still move by G exactly.
+                let moved: Vec<_> = scene.iter().map(|o| g.apply_object(o)).collect();
+                let own = adapt(&*program, &start, &scene, &config).unwrap();
+                let tilted = adapt(&*program, &g.apply(&start), &moved, &config).unwrap();
+                let by_object = |j: usize| {
+                    let seg = program.segments()[program.samples()[j].segment as usize];
+                    matches!(seg.kind, SegmentKind::Object { frame } if frame != 0)
+                        && own.mapping(j) == Ok(Mapping::Object)
+                        && tilted.mapping(j) == Ok(Mapping::Object)
+                };
+                assert_equivariant(&program, &g, &start, &scene, &config, by_object)?;
+                continue;
+            }
             match config.transfer {
                 TransferModel::TwoFrame => {
                     assert_equivariant(&program, &g, &start, &scene, &config, |_| true)?;
@@ -371,6 +445,7 @@ proptest! {
             transfer: TransferModel::Stretch,
             blend: BlendShape::Off,
             window: TransferWindow::Tight,
+            start: StartMapping::Rigid,
         };
         let moved_scene: Vec<_> = scene.iter().map(|o| g.apply_object(o)).collect();
         let moved_start = g.apply(&start);

@@ -278,7 +278,7 @@ fn rail_cross_validation_matches_the_measured_accuracy() {
     // values are printed.
     let bounds = |task: &str, model: &str| match (task, model) {
         ("REACHING", "two-frame") => (0.064, 0.95),
-        ("PUSHING", "two-frame") => (0.070, 0.93),
+        ("PUSHING", "two-frame") => (0.067, 0.93),
         ("REACHING", "stretch") => (0.070, 0.93),
         ("PUSHING", "stretch") => (0.100, 0.83),
         other => panic!("unexpected result {other:?}"),

@@ -4,8 +4,8 @@
 
 use proptest::prelude::*;
 use teachonce_core::{
-    adapt, learn, AdaptConfig, BlendShape, LearnConfig, Pose, SceneObject, TransferModel,
-    TransferWindow,
+    adapt, learn, AdaptConfig, BlendShape, LearnConfig, Pose, SceneObject, StartMapping,
+    TransferModel, TransferWindow,
 };
 use teachonce_tests::{arb_demo_case, arb_scene, boxed, setpoint_bits, DemoCase, Prog};
 
@@ -17,11 +17,13 @@ fn configs() -> [AdaptConfig; 4] {
             transfer: TransferModel::TwoFrame,
             blend: BlendShape::NormalisedSigmoid,
             window: TransferWindow::SpeedBounded { speed_ratio: 2.0 },
+            start: StartMapping::TurnWithNext { heading_share: 1.0 },
         },
         AdaptConfig {
             transfer: TransferModel::Stretch,
             blend: BlendShape::Off,
             window: TransferWindow::Tight,
+            start: StartMapping::Rigid,
         },
     ]
 }

@@ -6,8 +6,8 @@
 use nalgebra::{UnitQuaternion, Vector3};
 use teachonce_core::{
     adapt, learn, transfer_frame, AdaptConfig, BlendShape, Cursor, DemoSample, Error, LearnConfig,
-    MotionMeter, PoseFault, SceneObject, SegmentKind, Setpoint, TransferFrame, TransferModel,
-    TransferWindow, NO_FRAME,
+    MotionMeter, PoseFault, SceneObject, SegmentKind, Setpoint, StartMapping, TransferFrame,
+    TransferModel, TransferWindow, NO_FRAME,
 };
 use teachonce_tests::{
     angle_between, boxed, distance, object, pose, pose_bits, pose_ok, reproduce, sample,
@@ -18,6 +18,7 @@ const STRETCH_OFF: AdaptConfig = AdaptConfig {
     transfer: TransferModel::Stretch,
     blend: BlendShape::Off,
     window: TransferWindow::Tight,
+    start: StartMapping::Rigid,
 };
 
 /// Start above and left of A, down to A, an arc (up, and sideways in y) over to B,
@@ -607,6 +608,57 @@ fn coordinates_near_f32_max_are_finite_or_refused() {
     .unwrap();
     for s in reproduce(&adapted) {
         assert!(pose_ok(&s.pose, 1e-4), "{s:?}");
+    }
+}
+
+/// A task in free space (no object: one `f_0` segment), a figure eight written on a
+/// table with the tool pointing down: a start turned by 40 degrees about the tool's
+/// own axis (and moved) moves the figure with the start and does not turn it; the
+/// orientations carry the start's turn. The paper's rigid start frame turns it by
+/// the 40 degrees, and the unchanged start gives the demonstration back bit for bit.
+#[test]
+fn turned_grip_does_not_turn_a_free_space_task() {
+    let down = teachonce_tests::uq(Q_DOWN);
+    let demo: Vec<DemoSample> = (0..200)
+        .map(|i| {
+            let s = std::f32::consts::TAU * i as f32 / 199.0;
+            let p = [0.5 + 0.1 * s.sin(), 0.05 * (2.0 * s).sin(), 0.1];
+            sample(i as f32 * 0.01, p, Q_DOWN, 0.0)
+        })
+        .collect();
+    let mut program = boxed::<512, 8, 64>();
+    learn(&demo, &[], &LearnConfig::default(), &mut program).unwrap();
+    let twist = UnitQuaternion::from_axis_angle(&Vector3::z_axis(), 40f64.to_radians());
+    let offset = [0.05f32, -0.1, 0.02];
+    let start_position: [f32; 3] = std::array::from_fn(|k| demo[0].pose.position[k] + offset[k]);
+    let start = pose(start_position, teachonce_tests::q32(&(down * twist)));
+    let turned = reproduce(&adapt(&*program, &start, &[], &AdaptConfig::default()).unwrap());
+    for (j, (out, d)) in turned.iter().zip(&demo).enumerate() {
+        let moved: [f32; 3] = std::array::from_fn(|k| d.pose.position[k] + offset[k]);
+        assert!(
+            distance(out.pose.position, moved) < 1e-6,
+            "sample {j} turned"
+        );
+        assert!(angle_between(out.pose.orientation, start.orientation) < 1e-5);
+    }
+    let paper = AdaptConfig {
+        start: StartMapping::Rigid,
+        ..AdaptConfig::default()
+    };
+    let rigid = reproduce(&adapt(&*program, &start, &[], &paper).unwrap());
+    // The far end of the figure (0.1 m from the start) swings by 2 sin(20 deg) 0.1 m.
+    let swing = rigid
+        .iter()
+        .zip(&turned)
+        .map(|(r, t)| distance(r.pose.position, t.pose.position))
+        .fold(0.0, f64::max);
+    assert!(
+        (swing - 2.0 * 20f64.to_radians().sin() * 0.1).abs() < 2e-3,
+        "{swing}"
+    );
+    let own = reproduce(&adapt(&*program, &demo[0].pose, &[], &AdaptConfig::default()).unwrap());
+    for (out, d) in own.iter().zip(&demo) {
+        assert_eq!(pose_bits(&out.pose), pose_bits(&d.pose));
     }
 }
 
