@@ -4,6 +4,8 @@
 
 use std::path::{Path, PathBuf};
 
+use teachonce_core::behavior::{match_objects, Machine, Match, MatchConfig, Rule};
+use teachonce_core::method::program::Name;
 use teachonce_core::{
     adapt, condition, learn, AdaptConfig, Adapted, ConditionConfig, ConditionReport, LearnConfig,
     MotionMeter, MotionStats, Pose, Setpoint,
@@ -15,7 +17,8 @@ use crate::explain::{explain_adapt, explain_learn};
 use crate::format::adapted_csv::OutRow;
 use crate::format::demo_csv::{read_demo, Demo};
 use crate::format::program_file::{
-    empty_program, program_bytes, HostProgram, ProgramNotes, MAX_FRAMES, MAX_SAMPLES, MAX_SEGMENTS,
+    empty_program, program_bytes, HostDescriptor, HostProgram, HostResources, ProgramNotes,
+    MAX_FRAMES, MAX_SAMPLES, MAX_SEGMENTS,
 };
 use crate::format::scene::{read_scene, SceneFile};
 use crate::plausibility::{
@@ -23,7 +26,7 @@ use crate::plausibility::{
 };
 
 /// Learning options shared by `learn` and `demo`.
-#[derive(Clone, Copy, Debug, Default)]
+#[derive(Clone, Debug, Default)]
 pub struct LearnOptions {
     /// Overrides the `d_max` rule (metres).
     pub d_max: Option<f64>,
@@ -37,6 +40,8 @@ pub struct LearnOptions {
     pub condition_tolerance_mm: Option<f64>,
     /// Overrides how far conditioning may turn an orientation (radians).
     pub condition_tolerance_rad: Option<f64>,
+    /// Names of scene objects whose frames take only an object of that name.
+    pub require_name: Vec<String>,
 }
 
 impl LearnOptions {
@@ -149,8 +154,12 @@ pub fn learn_parsed(
         scene_path,
         check_objects_approached(&recording, program.frames(), program.segments()),
     ));
+    let mut resources = HostResources::of(&*program)
+        .map_err(|e| explain_learn(e, demo_path, demo, scene_path, scene))?;
+    require_names(&mut resources, &options.require_name)?;
     let notes = ProgramNotes {
         condition: (!options.no_condition).then_some(report),
+        behavior: Some(resources),
     };
     let bytes = program_bytes(&program, &notes)?;
     Ok(Learned {
@@ -161,6 +170,47 @@ pub fn learn_parsed(
     })
 }
 
+/// Sets `name_required` on the frames of the objects named in `names`.
+fn require_names(resources: &mut HostResources, names: &[String]) -> CliResult<()> {
+    for wanted in names {
+        let need = resources
+            .objects
+            .iter_mut()
+            .find(|n| n.name == wanted.as_str());
+        match need {
+            Some(need) => need.name_required = true,
+            None => {
+                let known: Vec<&str> = resources.objects.iter().map(|n| n.name.as_str()).collect();
+                return Err(CliError(format!(
+                    "--require-name {wanted}: no object of the demonstration's scene has that name (its objects: {}); fix: pass one of those names",
+                    known.join(", ")
+                )));
+            }
+        }
+    }
+    Ok(())
+}
+
+/// The behavior of `program` under `name` (cut to the 15 bytes a name holds) with
+/// its stored `resources`.
+pub fn descriptor(
+    name: &str,
+    program: &HostProgram,
+    resources: HostResources,
+) -> Result<HostDescriptor, teachonce_core::Error> {
+    let mut short = Name::new();
+    for c in name.chars() {
+        if short.push(c).is_err() {
+            break;
+        }
+    }
+    Ok(HostDescriptor {
+        name: short,
+        resources,
+        machine: Machine::of(program)?,
+    })
+}
+
 /// Reproduction options shared by `adapt`, `inspect`, `plot`, `demo`, `eval`.
 #[derive(Clone, Copy, Debug, Default)]
 pub struct AdaptOptions {
@@ -168,9 +218,11 @@ pub struct AdaptOptions {
     pub config: AdaptConfig,
     /// Output rate in Hz; `None`: one row per demonstrated sample.
     pub rate: Option<f64>,
+    /// Refuse a scene object of a kind the program does not use (else ignored).
+    pub strict_objects: bool,
 }
 
-/// A scene file read and converted for the core.
+/// A scene file read, its objects matched to a program's frames.
 pub struct NewScene {
     /// Path, for messages.
     pub path: PathBuf,
@@ -178,14 +230,96 @@ pub struct NewScene {
     pub file: SceneFile,
     /// Robot start pose (the scene's `start`, else the demonstration's own start).
     pub start: Pose,
-    /// Objects for the core.
+    /// The objects the frames took, in frame order, each renamed to its frame's
+    /// name so that the core's adaptation pairs them as the matching chose.
     pub objects: Vec<teachonce_core::SceneObject>,
 }
 
-/// Reads a new scene for `program`.
-pub fn read_new_scene(path: &Path, program: &HostProgram) -> CliResult<NewScene> {
+/// How a frame got its object, as the notes and `select` say it.
+pub fn rule_text(rule: Rule) -> &'static str {
+    match rule {
+        Rule::Latched => "latched",
+        Rule::Name => "by name",
+        Rule::Only => "the only one of its kind",
+        Rule::Relations => "by the demonstrated distances between the frames",
+        Rule::Missing => "missing",
+    }
+}
+
+/// The note for a scene object no frame of `user` (e.g. `the program`) uses.
+pub fn ignored_note(scene_path: &Path, object: &teachonce_core::SceneObject, user: &str) -> String {
+    format!(
+        "{}: object `{}` (kind `{}`) is not used by {user} (ignored)",
+        scene_path.display(),
+        object.name,
+        object.kind
+    )
+}
+
+/// The note for a frame that had several candidates.
+pub fn choice_notes(
+    scene_path: &Path,
+    resources: &HostResources,
+    matched: &Match<MAX_FRAMES>,
+    objects: &[teachonce_core::SceneObject],
+) -> Vec<String> {
+    resources
+        .objects
+        .iter()
+        .zip(&matched.choices)
+        .filter(|(_, c)| c.candidates > 1)
+        .filter_map(|(need, c)| {
+            let object = objects.get(usize::from(c.object?))?;
+            Some(format!(
+                "{}: f_{} `{}` takes object `{}` of {} candidates of kind `{}` ({})",
+                scene_path.display(),
+                need.frame,
+                need.name,
+                object.name,
+                c.candidates,
+                need.kind,
+                rule_text(c.rule)
+            ))
+        })
+        .collect()
+}
+
+/// Reads a new scene for `program` and matches its objects to the frames of
+/// `resources` (the core's [`match_objects`]): objects of other kinds are ignored
+/// (a note on stderr each) or, with `strict_objects`, refused; the choice among
+/// several candidates is noted.
+pub fn read_new_scene(
+    path: &Path,
+    program: &HostProgram,
+    resources: &HostResources,
+    strict_objects: bool,
+) -> CliResult<NewScene> {
     let file = read_scene(path).map_err(CliError::from_display)?;
-    let objects = scene_objects(path, &file)?;
+    let all = scene_objects(path, &file)?;
+    let config = MatchConfig {
+        strict: strict_objects,
+        ..MatchConfig::default()
+    };
+    let matched = match_objects(resources, &all, &[], &|_| false, &config)
+        .map_err(|e| explain_adapt(e, program, path, &file))?;
+    for (_, o) in Match::ignored(resources, &all) {
+        eprintln!("teachonce: note: {}", ignored_note(path, o, "the program"));
+    }
+    for note in choice_notes(path, resources, &matched, &all) {
+        eprintln!("teachonce: note: {note}");
+    }
+    let objects = resources
+        .objects
+        .iter()
+        .zip(&matched.choices)
+        .filter_map(|(need, c)| {
+            let object = all.get(usize::from(c.object?))?;
+            Some(teachonce_core::SceneObject {
+                name: need.name.clone(),
+                ..object.clone()
+            })
+        })
+        .collect();
     let start = match &file.start {
         Some(p) => pose_f32(p),
         None => program

@@ -2,11 +2,11 @@
 
 use std::path::{Path, PathBuf};
 
-use super::Model;
+use super::{Model, ObjectsArgs};
 use crate::error::{write_error, CliError, CliResult};
 use crate::explain::explain_adapt;
 use crate::format::adapted_csv::write_trajectory;
-use crate::format::program_file::load_program;
+use crate::format::program_file::load_behavior;
 use crate::pipeline::{
     adapt_to, motion_lines, motion_of, out_rows, read_new_scene, setpoints, AdaptOptions,
 };
@@ -27,6 +27,8 @@ pub struct Args {
     pub rate: Option<f64>,
     #[command(flatten)]
     pub model: Model,
+    #[command(flatten)]
+    pub objects: ObjectsArgs,
 }
 
 /// `teachonce adapt`.
@@ -38,6 +40,7 @@ pub fn run(args: &Args) -> CliResult<()> {
         &AdaptOptions {
             config: args.model.config(),
             rate: args.rate,
+            strict_objects: args.objects.strict_objects,
         },
     )
 }
@@ -57,8 +60,8 @@ pub fn adapt(
             )));
         }
     }
-    let program = load_program(program_path)?;
-    let scene = read_new_scene(scene_path, &program)?;
+    let (program, resources) = load_behavior(program_path)?;
+    let scene = read_new_scene(scene_path, &program, &resources, options.strict_objects)?;
     let adapted = adapt_to(&program, &scene, &options.config)?;
     let rows = setpoints(&adapted, options.rate)
         .map_err(|e| explain_adapt(e, &program, scene_path, &scene.file))?;

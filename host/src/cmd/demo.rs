@@ -73,12 +73,13 @@ pub fn run(args: &Args) -> CliResult<()> {
             &AdaptOptions {
                 config: *config,
                 rate: None,
+                strict_objects: false,
             },
         )?;
         scenes.push(path);
     }
     let plot_path = out.join("plot.svg");
-    plot(&program_path, &scenes, &plot_path, config)?;
+    plot(&program_path, &scenes, &plot_path, config, false)?;
     println!(
         "next: open {} in a browser; try `teachonce inspect {}`",
         plot_path.display(),

@@ -1,5 +1,5 @@
-//! `teachonce inspect`: a program's frames, segments, thresholds and sizes, and
-//! optionally its adaptations to scenes.
+//! `teachonce inspect`: a program's frames, segments, thresholds and sizes, its
+//! behavior (resources and Mealy machine), and optionally its adaptations to scenes.
 
 use std::path::PathBuf;
 
@@ -8,11 +8,11 @@ use teachonce_core::{
     PROGRAM_OVERHEAD,
 };
 
-use super::Model;
+use super::{Model, ObjectsArgs};
 use crate::error::{CliError, CliResult};
 use crate::explain::{explain_adapt, frame_label, segment_label};
-use crate::format::program_file::load_program_with_notes;
-use crate::pipeline::{adapt_to, motion_lines, motion_of, read_new_scene};
+use crate::format::program_file::{load_program_with_notes, HostDescriptor};
+use crate::pipeline::{adapt_to, descriptor, motion_lines, motion_of, read_new_scene};
 
 /// Arguments of `teachonce inspect`.
 #[derive(clap::Args, Debug)]
@@ -27,6 +27,8 @@ pub struct Args {
     pub json: bool,
     #[command(flatten)]
     pub model: Model,
+    #[command(flatten)]
+    pub objects: ObjectsArgs,
 }
 
 /// `teachonce inspect`.
@@ -34,6 +36,19 @@ pub fn run(args: &Args) -> CliResult<()> {
     let (program_path, scenes, json) = (&args.program, &args.scene, args.json);
     let config = &args.model.config();
     let (program, notes) = load_program_with_notes(program_path)?;
+    let stored = notes.behavior.is_some();
+    let name = program_path
+        .file_stem()
+        .map_or_else(String::new, |s| s.to_string_lossy().into_owned());
+    let behavior = notes
+        .resources(&program)
+        .and_then(|r| descriptor(&name, &program, r))
+        .map_err(|e| {
+            CliError(format!(
+                "{}: the program's behavior cannot be made ({e}); fix: re-run `teachonce learn`",
+                program_path.display()
+            ))
+        })?;
     let file_bytes = std::fs::metadata(program_path)
         .map(|m| m.len())
         .unwrap_or(0);
@@ -49,7 +64,12 @@ pub fn run(args: &Args) -> CliResult<()> {
         + program.segments().len() * BYTES_PER_SEGMENT;
     let mut adaptations = Vec::new();
     for path in scenes {
-        let scene = read_new_scene(path, &program)?;
+        let scene = read_new_scene(
+            path,
+            &program,
+            &behavior.resources,
+            args.objects.strict_objects,
+        )?;
         let adapted = adapt_to(&program, &scene, config)?;
         let (_, result) = motion_of(&program, &adapted)
             .map_err(|e| explain_adapt(e, &program, path, &scene.file))?;
@@ -76,6 +96,7 @@ pub fn run(args: &Args) -> CliResult<()> {
                     "first_sample": s.first, "last_sample": s.last,
                     "blend_samples": (s.first..=s.last).filter(|&j| program.samples().get(j as usize).is_some_and(|x| x.blend_frame != NO_FRAME)).count()})
             }).collect::<Vec<_>>(),
+            "behavior": behavior_json(&behavior, stored),
             "bytes": {"file": file_bytes, "ram_used": ram, "per_sample": BYTES_PER_SAMPLE,
                       "per_frame": BYTES_PER_FRAME, "per_segment": BYTES_PER_SEGMENT, "overhead": PROGRAM_OVERHEAD},
             "demonstration_motion": demo_motion,
@@ -146,6 +167,15 @@ pub fn run(args: &Args) -> CliResult<()> {
         );
     }
     println!(
+        "resources {}",
+        if stored {
+            "as stored at learning"
+        } else {
+            "extracted from the program (a file from before behaviors: no name required)"
+        }
+    );
+    print!("{behavior}");
+    println!(
         "bytes: file {file_bytes}; core RAM in use {ram} = {} samples x {BYTES_PER_SAMPLE} + {} frames x {BYTES_PER_FRAME} + {} segments x {BYTES_PER_SEGMENT} + {PROGRAM_OVERHEAD}",
         program.samples().len(),
         frames.len(),
@@ -163,4 +193,38 @@ pub fn run(args: &Args) -> CliResult<()> {
         }
     }
     Ok(())
+}
+
+/// The behavior in `inspect --json`: resources and the Mealy machine.
+fn behavior_json(behavior: &HostDescriptor, stored: bool) -> serde_json::Value {
+    let r = &behavior.resources;
+    let frame_name = |frame: u8| r.need(frame).map(|n| n.name.as_str());
+    serde_json::json!({
+        "name": behavior.name.as_str(),
+        "resources_stored": stored,
+        "arm": true,
+        "gripper": r.gripper,
+        "objects": r.objects.iter().map(|n| serde_json::json!({
+            "frame": n.frame, "kind": n.kind.as_str(), "name": n.name.as_str(),
+            "name_required": n.name_required, "position": n.position,
+        })).collect::<Vec<_>>(),
+        "holds": r.holds.iter().map(|h| serde_json::json!({
+            "frame": h.frame, "object": frame_name(h.frame), "grasp_state": h.grasp,
+            "release_state": h.release, "grasp_sample": h.grasp_sample,
+            "release_sample": h.release_sample,
+        })).collect::<Vec<_>>(),
+        "states": behavior.machine.states.iter().enumerate().map(|(k, s)| {
+            let (kind, from, to) = match s.action.kind {
+                SegmentKind::Object { frame } => ("object", frame, frame),
+                SegmentKind::Transfer { from, to } => ("transfer", from, to),
+            };
+            serde_json::json!({
+                "index": k,
+                "condition": s.condition.frames.iter().map(|f| frame_name(*f)).collect::<Vec<_>>(),
+                "action": {"kind": kind, "from_frame": from, "to_frame": to,
+                    "first_sample": s.action.first, "last_sample": s.action.last,
+                    "duration_s": s.action.duration},
+            })
+        }).collect::<Vec<_>>(),
+    })
 }

@@ -24,6 +24,11 @@ pub struct Args {
     /// Refuse (exit 1, nothing written) when a plausibility check warns.
     #[arg(long)]
     pub strict: bool,
+    /// The frame of the scene object named so takes only an object of that name in
+    /// a new scene (by default any object of its kind, the same name preferred).
+    /// Repeatable.
+    #[arg(long, value_name = "FRAME_NAME")]
+    pub require_name: Vec<String>,
 }
 
 /// `teachonce learn`.
@@ -32,7 +37,10 @@ pub fn run(args: &Args) -> CliResult<()> {
         &args.demo,
         &args.scene,
         &args.output,
-        &args.thresholds.options(),
+        &LearnOptions {
+            require_name: args.require_name.clone(),
+            ..args.thresholds.options()
+        },
         args.strict,
     )
 }

@@ -10,6 +10,7 @@ pub mod learn;
 pub mod plot;
 pub mod push;
 pub mod run;
+pub mod select;
 pub mod synth;
 
 use clap::{Parser, Subcommand, ValueEnum};
@@ -58,6 +59,13 @@ enum Command {
     ///
     /// Writes the setpoint telemetry as CSV with the columns of `adapt`.
     Run(run::Args),
+    /// Rank programs (behaviors) for a scene: which can run, which cannot and why.
+    ///
+    /// Each program is ready (every state's condition holds), partial (it can start,
+    /// then waits for an object) or blocked, with the state it cannot enter and the
+    /// object it waits for, and the object each frame takes (by which rule).
+    /// Warns about contradictory demonstrations (the same conditions and resources).
+    Select(select::Args),
     /// Pairwise cross validation over task directories (NAME.csv + NAME.scene.json).
     Eval(eval::Args),
     /// Generate the paper's experiment series (synthetic, not human data) for `eval`.
@@ -76,6 +84,7 @@ impl Cli {
             Command::Demo(args) => demo::run(args),
             Command::Push(args) => push::run(args),
             Command::Run(args) => run::run(args),
+            Command::Select(args) => select::run(args),
             Command::Eval(args) => eval::run(args),
             Command::Synth(args) => synth::run(args),
         }
@@ -115,6 +124,7 @@ impl Thresholds {
             no_condition: self.no_condition,
             condition_tolerance_mm: self.condition_tolerance_mm,
             condition_tolerance_rad: self.condition_tolerance_rad,
+            require_name: Vec::new(),
         }
     }
 }
@@ -133,6 +143,15 @@ pub fn report_warnings(warnings: &[crate::plausibility::Warning], strict: bool) 
         ))),
         _ => Ok(()),
     }
+}
+
+/// How the commands that adapt treat a scene's objects.
+#[derive(clap::Args, Debug, Clone, Copy, Default)]
+pub struct ObjectsArgs {
+    /// Refuse a scene object of a kind the program does not use (the behaviour before
+    /// behaviors) instead of ignoring it with a note.
+    #[arg(long)]
+    pub strict_objects: bool,
 }
 
 /// The reproduction model the commands that adapt take.

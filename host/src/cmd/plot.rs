@@ -10,9 +10,9 @@ use teachonce_core::{
     NO_FRAME,
 };
 
-use super::Model;
+use super::{Model, ObjectsArgs};
 use crate::error::{write_error, CliError, CliResult};
-use crate::format::program_file::{load_program, HostProgram};
+use crate::format::program_file::{load_behavior, HostProgram, HostResources};
 use crate::pipeline::{adapt_to, read_new_scene, setpoints};
 use crate::svg::{FrameGlyph, LineStyle, Plot, SegmentClass, Series};
 
@@ -29,6 +29,8 @@ pub struct Args {
     pub output: PathBuf,
     #[command(flatten)]
     pub model: Model,
+    #[command(flatten)]
+    pub objects: ObjectsArgs,
 }
 
 /// `teachonce plot`.
@@ -38,6 +40,7 @@ pub fn run(args: &Args) -> CliResult<()> {
         &args.scene,
         &args.output,
         &args.model.config(),
+        args.objects.strict_objects,
     )
 }
 
@@ -137,8 +140,10 @@ fn demo_classes(program: &HostProgram, config: &AdaptConfig) -> Vec<SegmentClass
 pub fn build_plot(
     program_path: &Path,
     program: &HostProgram,
+    resources: &HostResources,
     scenes: &[PathBuf],
     config: &AdaptConfig,
+    strict_objects: bool,
 ) -> CliResult<Plot> {
     let mut series = vec![Series {
         label: "demonstration".to_string(),
@@ -158,7 +163,7 @@ pub fn build_plot(
         .collect();
     frames.extend(transfer_glyphs(program));
     for (index, path) in scenes.iter().enumerate() {
-        let scene = read_new_scene(path, program)?;
+        let scene = read_new_scene(path, program, resources, strict_objects)?;
         let adapted = adapt_to(program, &scene, config)?;
         let points = setpoints(&adapted, None)
             .map_err(|e| CliError(format!("{}: cannot adapt: {e}", path.display())))?
@@ -178,7 +183,7 @@ pub fn build_plot(
             classes,
             style: LineStyle::Reproduction(index),
         });
-        // The new frames: f_0 is the new start, objects as matched by kind and name.
+        // The new frames: f_0 is the new start, objects as matched (named by frame).
         for (i, f) in program.frames().iter().enumerate() {
             let pose = if i == 0 {
                 Some(scene.start)
@@ -186,8 +191,7 @@ pub fn build_plot(
                 scene
                     .objects
                     .iter()
-                    .find(|o| o.kind == f.kind && o.name == f.name)
-                    .or_else(|| scene.objects.iter().find(|o| o.kind == f.kind))
+                    .find(|o| o.name == f.name)
                     .map(|o| o.pose)
             };
             if let Some(pose) = pose {
@@ -211,9 +215,17 @@ pub fn plot(
     scenes: &[PathBuf],
     out: &Path,
     config: &AdaptConfig,
+    strict_objects: bool,
 ) -> CliResult<()> {
-    let program = load_program(program_path)?;
-    let plot = build_plot(program_path, &program, scenes, config)?;
+    let (program, resources) = load_behavior(program_path)?;
+    let plot = build_plot(
+        program_path,
+        &program,
+        &resources,
+        scenes,
+        config,
+        strict_objects,
+    )?;
     crate::svg::write_svg(out, &plot).map_err(|e| write_error(out, &e))?;
     println!(
         "wrote {}: top and side view, {} trajectories; red = rigid with an object, blue = transfer, green = mapped by two frames or blended",

@@ -17,13 +17,18 @@
 //! bytes, and the CRC catches corruption, so postcard never sees damaged
 //! bytes (it would either fail with an obscure message or, worse, decode
 //! garbage into a valid-looking program). The notes are the host's record of
-//! how the program was made (what conditioning changed); a device never needs
-//! them. A version 1 file has no notes.
+//! how the program was made (what conditioning changed, the behavior's resources);
+//! a device never needs them. A version 1 file has no notes.
+//!
+//! The notes grow by appending fields: postcard writes a struct as its fields one
+//! after the other, so notes written before a field existed are a prefix of the
+//! new layout and read with that field absent ([`ProgramNotes::decode`]).
 
 use std::io;
 use std::path::Path;
 
-use serde::{Deserialize, Serialize};
+use serde::Serialize;
+use teachonce_core::behavior::{Descriptor, Resources};
 use teachonce_core::checksum::crc32;
 use teachonce_core::{ConditionReport, Program};
 
@@ -71,12 +76,43 @@ pub struct Sections<'a> {
     pub notes: &'a [u8],
 }
 
-/// How a program was made, kept beside it in the file for `inspect`.
-#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+/// How a program was made, kept beside it in the file for `inspect`. Fields are
+/// only ever appended (see the module doc).
+#[derive(Clone, Debug, Default, PartialEq, Serialize)]
 pub struct ProgramNotes {
     /// What conditioning changed in the recording (`None`: learned unconditioned,
     /// or a version 1 file).
     pub condition: Option<ConditionReport>,
+    /// The behavior's resources as learned, with the names the user required
+    /// (`None`: a file from before behaviors; [`ProgramNotes::resources`] extracts
+    /// them from the program then).
+    pub behavior: Option<HostResources>,
+}
+
+impl ProgramNotes {
+    /// Decodes notes of this layout or of an older one (a prefix of it: the fields
+    /// it lacks are absent).
+    pub fn decode(bytes: &[u8]) -> Result<Self, postcard::Error> {
+        let (condition, rest) = postcard::take_from_bytes::<Option<ConditionReport>>(bytes)?;
+        let behavior = if rest.is_empty() {
+            None
+        } else {
+            postcard::from_bytes(rest)?
+        };
+        Ok(ProgramNotes {
+            condition,
+            behavior,
+        })
+    }
+
+    /// The behavior's resources: as stored, else extracted from `program` (no name
+    /// required).
+    pub fn resources(&self, program: &HostProgram) -> Result<HostResources, teachonce_core::Error> {
+        match &self.behavior {
+            Some(r) => Ok(r.clone()),
+            None => Resources::of(program),
+        }
+    }
 }
 
 fn length_field(len: usize) -> [u8; 4] {
@@ -217,6 +253,10 @@ pub const MAX_FRAMES: usize = 16;
 pub const MAX_SEGMENTS: usize = 128;
 /// The program type of the host tool.
 pub type HostProgram = Program<MAX_SAMPLES, MAX_FRAMES, MAX_SEGMENTS>;
+/// The resources of a host program's behavior.
+pub type HostResources = Resources<MAX_FRAMES, MAX_SEGMENTS>;
+/// A host program's behavior as the executive and selection see it.
+pub type HostDescriptor = Descriptor<MAX_FRAMES, MAX_SEGMENTS>;
 
 /// A boxed empty host program (about 0.8 MB: kept off the stack).
 pub fn empty_program() -> Box<HostProgram> {
@@ -236,13 +276,26 @@ pub fn load_program(path: &Path) -> CliResult<Box<HostProgram>> {
     load_program_with_notes(path).map(|(program, _)| program)
 }
 
+/// [`load_program`], with its behavior's resources (stored, or extracted from an
+/// older file's program).
+pub fn load_behavior(path: &Path) -> CliResult<(Box<HostProgram>, HostResources)> {
+    let (program, notes) = load_program_with_notes(path)?;
+    let resources = notes.resources(&program).map_err(|e| {
+        CliError(format!(
+            "{}: the program's resources cannot be extracted ({e}); fix: re-run `teachonce learn`",
+            path.display()
+        ))
+    })?;
+    Ok((program, resources))
+}
+
 /// [`load_program`], with the notes the file keeps beside the program.
 pub fn load_program_with_notes(path: &Path) -> CliResult<(Box<HostProgram>, ProgramNotes)> {
     let (payload, notes) = read_program_bytes(path).map_err(CliError::from_display)?;
     let notes = if notes.is_empty() {
         ProgramNotes::default()
     } else {
-        postcard::from_bytes(&notes).map_err(|e| {
+        ProgramNotes::decode(&notes).map_err(|e| {
             CliError(format!(
                 "{}: the program's notes do not decode ({e}); fix: re-run `teachonce learn` with this version of teachonce",
                 path.display()
@@ -296,6 +349,52 @@ mod tests {
         let crc = crc32(&b);
         b.extend_from_slice(&crc.to_le_bytes());
         b
+    }
+
+    #[test]
+    fn notes_written_before_the_behavior_field_still_decode() {
+        /// The notes as the first version 2 files wrote them.
+        #[derive(Serialize)]
+        struct NotesBeforeBehavior {
+            condition: Option<ConditionReport>,
+        }
+        let condition = Some(ConditionReport {
+            samples_in: 120,
+            merged: 3,
+            ..ConditionReport::default()
+        });
+        for old in [condition, None] {
+            let bytes = postcard::to_stdvec(&NotesBeforeBehavior { condition: old }).unwrap();
+            let notes = ProgramNotes::decode(&bytes).unwrap();
+            assert_eq!(notes.condition, old);
+            assert_eq!(notes.behavior, None);
+        }
+        // The new layout round-trips, with and without conditioning.
+        let mut resources = HostResources {
+            objects: heapless::Vec::new(),
+            gripper: true,
+            holds: heapless::Vec::new(),
+        };
+        resources
+            .objects
+            .push(teachonce_core::behavior::ObjectNeed {
+                frame: 1,
+                kind: "cup".try_into().unwrap(),
+                name: "red_cup".try_into().unwrap(),
+                name_required: true,
+                position: [0.4, -0.1, 0.02],
+            })
+            .unwrap();
+        for condition in [condition, None] {
+            let notes = ProgramNotes {
+                condition,
+                behavior: Some(resources.clone()),
+            };
+            let bytes = postcard::to_stdvec(&notes).unwrap();
+            assert_eq!(ProgramNotes::decode(&bytes).unwrap(), notes);
+            // A cut-off behavior section is an error, not silently absent.
+            assert!(ProgramNotes::decode(&bytes[..bytes.len() - 1]).is_err());
+        }
     }
 
     #[test]
