@@ -308,6 +308,25 @@ pub fn read_new_scene(
     for note in choice_notes(path, resources, &matched, &all) {
         eprintln!("teachonce: note: {note}");
     }
+    for (need, c) in resources.objects.iter().zip(&matched.choices) {
+        let others: Vec<&str> = all
+            .iter()
+            .filter(|o| o.kind == need.kind)
+            .map(|o| o.name.as_str())
+            .collect();
+        if c.object.is_none() && need.name_required && !others.is_empty() {
+            return Err(CliError(format!(
+                "{}: objects: no object named `{}` for f_{} (the program requires the name; of kind `{}` there are only: {}); fix: name the object \"{}\" in the scene, or learn without --require-name {}",
+                path.display(),
+                need.name,
+                need.frame,
+                need.kind,
+                others.join(", "),
+                need.name,
+                need.name
+            )));
+        }
+    }
     let objects = resources
         .objects
         .iter()
