@@ -71,6 +71,8 @@ pub struct Learned {
     pub bytes: Vec<u8>,
     /// What conditioning changed in the recording (also in the file's notes).
     pub condition: ConditionReport,
+    /// The behavior's resources (also in the file's notes).
+    pub resources: HostResources,
     /// What looks wrong with the inputs (printed as warnings; errors under `--strict`).
     pub warnings: Vec<Warning>,
 }
@@ -159,13 +161,14 @@ pub fn learn_parsed(
     require_names(&mut resources, &options.require_name)?;
     let notes = ProgramNotes {
         condition: (!options.no_condition).then_some(report),
-        behavior: Some(resources),
+        behavior: Some(resources.clone()),
     };
     let bytes = program_bytes(&program, &notes)?;
     Ok(Learned {
         program,
         bytes,
         condition: report,
+        resources,
         warnings,
     })
 }

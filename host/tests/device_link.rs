@@ -678,6 +678,7 @@ fn trajectory_upload_plays_back_inner() {
         &AdaptOptions {
             config: AdaptConfig::default(),
             rate: None,
+            strict_objects: false,
         },
     )
     .unwrap();

@@ -868,25 +868,28 @@ fn bad_scenes_are_refused_with_file_line_and_fix() {
         fs::read_to_string(fx.scene()).expect("scene")
     );
 
-    // An object of a kind the program does not know.
+    // An object of a kind the program does not know, refused under
+    // --strict-objects (ignored with a note otherwise: tests/tests/select.rs).
     let text = edited_scene(&scene, |s| s.objects[1].kind = "banana".into());
     let path = bad.join("unknown-kind.json");
     fs::write(&path, &text).expect("write");
-    expect_failure(
-        "unknown kind",
-        &args!["adapt", fx.program(), "--scene", &path, "-o", &out_csv],
-        Some(&out_csv),
-        "unknown-kind.json",
-        At::Line(line_of(&text, "\"banana\"")),
-    );
-    let run = teachonce(args![
+    let strict = args![
         "adapt",
         fx.program(),
         "--scene",
         &path,
         "-o",
-        &out_csv
-    ]);
+        &out_csv,
+        "--strict-objects"
+    ];
+    expect_failure(
+        "unknown kind",
+        &strict,
+        Some(&out_csv),
+        "unknown-kind.json",
+        At::Line(line_of(&text, "\"banana\"")),
+    );
+    let run = teachonce(&strict);
     assert!(run.stderr.contains("banana"), "{}", run.stderr);
 
     // An object the program needs is missing.

@@ -124,8 +124,8 @@ fn every_rail_demonstration_learns_and_adapts_to_the_next_scene_and_its_own() {
             let next = &files[(i + 1) % files.len()].1;
             for new_scene in [next, scene] {
                 let what = format!("{} -> {}", csv.display(), new_scene.display());
-                let s =
-                    read_new_scene(new_scene, program).unwrap_or_else(|e| panic!("{what}: {e}"));
+                let s = read_new_scene(new_scene, program, &learned.resources, false)
+                    .unwrap_or_else(|e| panic!("{what}: {e}"));
                 let adapted =
                     adapt_to(program, &s, &config).unwrap_or_else(|e| panic!("{what}: {e}"));
                 let points = setpoints(&adapted, None).unwrap_or_else(|e| panic!("{what}: {e}"));
@@ -172,7 +172,8 @@ fn every_rail_demonstration_learns_and_adapts_to_the_next_scene_and_its_own() {
             }
             // Started exactly at the first sample, the own scene gives back the
             // demonstration bit for bit.
-            let mut own = read_new_scene(scene, program).expect("read again");
+            let mut own =
+                read_new_scene(scene, program, &learned.resources, false).expect("read again");
             own.start = program.samples()[0].sample.pose;
             let adapted = adapt_to(program, &own, &config).expect("adapt to own scene");
             let points = setpoints(&adapted, None).expect("setpoints");

@@ -40,10 +40,17 @@ enum Command {
     Learn(learn::Args),
     /// Adapt a program to a new scene and write the trajectory as CSV.
     ///
-    /// Prints the peak linear and angular speed and acceleration of the result
-    /// against the demonstration's.
+    /// Each frame takes an object of its kind (by name when there is one, else the
+    /// one keeping the demonstrated distances between the frames; the choice is
+    /// noted); objects of other kinds are ignored with a note (--strict-objects
+    /// refuses them). Prints the peak linear and angular speed and acceleration of the
+    /// result against the demonstration's.
     Adapt(adapt::Args),
-    /// Show a program's frames, segments, thresholds and sizes.
+    /// Show a program's frames, segments, thresholds and sizes, and its behavior.
+    ///
+    /// The behavior: its resources (arm, gripper, one object per frame, what is held
+    /// when) and its Mealy machine (one state per segment: the condition to enter it,
+    /// the objects that must be present, and its action, the segment's samples).
     Inspect(inspect::Args),
     /// Plot the demonstration and its reproductions (top and side view) as SVG.
     Plot(plot::Args),
