@@ -194,9 +194,30 @@ fn require_names(resources: &mut HostResources, names: &[String]) -> CliResult<(
     Ok(())
 }
 
+/// The behavior of the program read from `path` with its `notes`, named by the
+/// file's stem.
+pub fn behavior_of(
+    path: &Path,
+    program: &HostProgram,
+    notes: &ProgramNotes,
+) -> CliResult<HostDescriptor> {
+    let name = path
+        .file_stem()
+        .map_or_else(String::new, |s| s.to_string_lossy().into_owned());
+    notes
+        .resources(program)
+        .and_then(|r| descriptor(&name, program, r))
+        .map_err(|e| {
+            CliError(format!(
+                "{}: the program's behavior cannot be made ({e}); fix: re-run `teachonce learn`",
+                path.display()
+            ))
+        })
+}
+
 /// The behavior of `program` under `name` (cut to the 15 bytes a name holds) with
 /// its stored `resources`.
-pub fn descriptor(
+fn descriptor(
     name: &str,
     program: &HostProgram,
     resources: HostResources,
@@ -259,8 +280,8 @@ pub fn ignored_note(scene_path: &Path, object: &teachonce_core::SceneObject, use
     )
 }
 
-/// The note for a frame that had several candidates.
-pub fn choice_notes(
+/// The notes for the frames that had several candidates.
+fn choice_notes(
     scene_path: &Path,
     resources: &HostResources,
     matched: &Match<MAX_FRAMES>,

@@ -12,7 +12,7 @@ use super::{Model, ObjectsArgs};
 use crate::error::{CliError, CliResult};
 use crate::explain::{explain_adapt, frame_label, segment_label};
 use crate::format::program_file::{load_program_with_notes, HostDescriptor};
-use crate::pipeline::{adapt_to, descriptor, motion_lines, motion_of, read_new_scene};
+use crate::pipeline::{adapt_to, behavior_of, motion_lines, motion_of, read_new_scene};
 
 /// Arguments of `teachonce inspect`.
 #[derive(clap::Args, Debug)]
@@ -37,18 +37,7 @@ pub fn run(args: &Args) -> CliResult<()> {
     let config = &args.model.config();
     let (program, notes) = load_program_with_notes(program_path)?;
     let stored = notes.behavior.is_some();
-    let name = program_path
-        .file_stem()
-        .map_or_else(String::new, |s| s.to_string_lossy().into_owned());
-    let behavior = notes
-        .resources(&program)
-        .and_then(|r| descriptor(&name, &program, r))
-        .map_err(|e| {
-            CliError(format!(
-                "{}: the program's behavior cannot be made ({e}); fix: re-run `teachonce learn`",
-                program_path.display()
-            ))
-        })?;
+    let behavior = behavior_of(program_path, &program, &notes)?;
     let file_bytes = std::fs::metadata(program_path)
         .map(|m| m.len())
         .unwrap_or(0);

@@ -8,9 +8,11 @@ use teachonce_core::SceneObject;
 
 use crate::convert::scene_objects;
 use crate::error::{CliError, CliResult};
-use crate::format::program_file::{load_behavior, HostDescriptor, MAX_FRAMES, MAX_SEGMENTS};
+use crate::format::program_file::{
+    load_program_with_notes, HostDescriptor, MAX_FRAMES, MAX_SEGMENTS,
+};
 use crate::format::scene::read_scene;
-use crate::pipeline::{descriptor, ignored_note, rule_text};
+use crate::pipeline::{behavior_of, ignored_note, rule_text};
 
 /// Programs `select` ranks at once.
 pub const MAX_PROGRAMS: usize = 64;
@@ -36,19 +38,10 @@ struct Candidate {
 }
 
 fn load(path: &Path) -> CliResult<Candidate> {
-    let (program, resources) = load_behavior(path)?;
-    let name = path
-        .file_stem()
-        .map_or_else(String::new, |s| s.to_string_lossy().into_owned());
-    let behavior = descriptor(&name, &program, resources).map_err(|e| {
-        CliError(format!(
-            "{}: the program's behavior cannot be made ({e}); fix: re-run `teachonce learn`",
-            path.display()
-        ))
-    })?;
+    let (program, notes) = load_program_with_notes(path)?;
     Ok(Candidate {
         path: path.to_path_buf(),
-        behavior,
+        behavior: behavior_of(path, &program, &notes)?,
     })
 }
 
