@@ -254,8 +254,7 @@ pub struct NewScene {
     pub file: SceneFile,
     /// Robot start pose (the scene's `start`, else the demonstration's own start).
     pub start: Pose,
-    /// The objects the frames took, in frame order, each renamed to its frame's
-    /// name so that the core's adaptation pairs them as the matching chose.
+    /// The objects the frames took ([`chosen_objects`]).
     pub objects: Vec<teachonce_core::SceneObject>,
 }
 
@@ -308,6 +307,34 @@ fn choice_notes(
         .collect()
 }
 
+/// The objects the frames of `resources` take in `scene` ([`match_objects`]), in
+/// frame order, each renamed to its frame's name so that the core's adaptation
+/// pairs them as the matching chose, and the match.
+pub fn chosen_objects(
+    resources: &HostResources,
+    scene: &[teachonce_core::SceneObject],
+    strict_objects: bool,
+) -> Result<(Match<MAX_FRAMES>, Vec<teachonce_core::SceneObject>), teachonce_core::Error> {
+    let config = MatchConfig {
+        strict: strict_objects,
+        ..MatchConfig::default()
+    };
+    let matched = match_objects(resources, scene, &[], &|_| false, &config)?;
+    let objects = resources
+        .objects
+        .iter()
+        .zip(&matched.choices)
+        .filter_map(|(need, c)| {
+            let object = scene.get(usize::from(c.object?))?;
+            Some(teachonce_core::SceneObject {
+                name: need.name.clone(),
+                ..object.clone()
+            })
+        })
+        .collect();
+    Ok((matched, objects))
+}
+
 /// Reads a new scene for `program` and matches its objects to the frames of
 /// `resources` (the core's [`match_objects`]): objects of other kinds are ignored
 /// (a note on stderr each) or, with `strict_objects`, refused; the choice among
@@ -320,11 +347,7 @@ pub fn read_new_scene(
 ) -> CliResult<NewScene> {
     let file = read_scene(path).map_err(CliError::from_display)?;
     let all = scene_objects(path, &file)?;
-    let config = MatchConfig {
-        strict: strict_objects,
-        ..MatchConfig::default()
-    };
-    let matched = match_objects(resources, &all, &[], &|_| false, &config)
+    let (matched, objects) = chosen_objects(resources, &all, strict_objects)
         .map_err(|e| explain_adapt(e, program, path, &file))?;
     for (_, o) in Match::ignored(resources, &all) {
         eprintln!("teachonce: note: {}", ignored_note(path, o, "the program"));
@@ -351,18 +374,6 @@ pub fn read_new_scene(
             )));
         }
     }
-    let objects = resources
-        .objects
-        .iter()
-        .zip(&matched.choices)
-        .filter_map(|(need, c)| {
-            let object = all.get(usize::from(c.object?))?;
-            Some(teachonce_core::SceneObject {
-                name: need.name.clone(),
-                ..object.clone()
-            })
-        })
-        .collect();
     let start = match &file.start {
         Some(p) => pose_f32(p),
         None => program

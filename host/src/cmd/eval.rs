@@ -21,10 +21,10 @@ use super::{parse_window, BlendArg, Thresholds, TransferArg};
 use crate::convert::{demo_samples, scene_objects};
 use crate::error::{CliError, CliResult};
 use crate::format::demo_csv::{read_demo, Demo};
-use crate::format::program_file::HostProgram;
+use crate::format::program_file::{HostProgram, HostResources};
 use crate::format::scene::read_scene;
 use crate::metrics::{similarity, Similarity};
-use crate::pipeline::{learn_parsed, setpoints, LearnOptions};
+use crate::pipeline::{chosen_objects, learn_parsed, setpoints, LearnOptions};
 
 /// Arguments of `teachonce eval`.
 #[derive(clap::Args, Debug)]
@@ -82,6 +82,7 @@ struct Case {
     demo: Demo,
     objects: Vec<teachonce_core::SceneObject>,
     program: Box<HostProgram>,
+    resources: HostResources,
     /// The recorder's rate (samples over duration), Hz: conditioned programs are
     /// reproduced at it, so that both sides of a comparison are evenly spaced in time.
     recorder_rate: f32,
@@ -294,6 +295,7 @@ fn load_task(dir: &Path, learn: &LearnOptions) -> CliResult<Vec<Case>> {
             demo,
             objects,
             program: learned.program,
+            resources: learned.resources,
             recorder_rate: if duration > 0.0 {
                 steps / duration
             } else {
@@ -318,7 +320,8 @@ fn compare(
     against_recording: bool,
 ) -> Option<Similarity> {
     let start = demo_samples(&b.demo).first()?.pose;
-    let adapted = adapt(&a.program, &start, &b.objects, config).ok()?;
+    let (_, objects) = chosen_objects(&a.resources, &b.objects, false).ok()?;
+    let adapted = adapt(&a.program, &start, &objects, config).ok()?;
     let conditioned = a.program.samples().len() != a.demo.rows.len();
     let mut reproduced = Vec::with_capacity(adapted.len());
     if conditioned && against_recording {
