@@ -2,11 +2,11 @@
 
 use std::path::{Path, PathBuf};
 
-use super::Model;
+use super::{Model, ObjectsArgs};
 use crate::error::{write_error, CliError, CliResult};
 use crate::explain::explain_adapt;
 use crate::format::adapted_csv::write_trajectory;
-use crate::format::program_file::load_program;
+use crate::format::program_file::load_behavior;
 use crate::pipeline::{
     adapt_to, motion_lines, motion_of, out_rows, read_new_scene, setpoints, AdaptOptions,
 };
@@ -28,6 +28,9 @@ pub struct Args {
     /// The transfer model and the blend.
     #[command(flatten)]
     pub model: Model,
+    /// How the scene's objects are matched to the program's frames.
+    #[command(flatten)]
+    pub objects: ObjectsArgs,
 }
 
 /// `teachonce adapt`.
@@ -41,6 +44,7 @@ pub fn run(args: &Args) -> CliResult<()> {
         &AdaptOptions {
             config: args.model.config(),
             rate: args.rate,
+            strict_objects: args.objects.strict_objects,
         },
     )
 }
@@ -60,8 +64,8 @@ pub fn adapt(
             )));
         }
     }
-    let program = load_program(program_path)?;
-    let scene = read_new_scene(scene_path, &program)?;
+    let (program, resources) = load_behavior(program_path)?;
+    let scene = read_new_scene(scene_path, &program, &resources, options.strict_objects)?;
     let adapted = adapt_to(&program, &scene, &options.config)?;
     let rows = setpoints(&adapted, options.rate)
         .map_err(|e| explain_adapt(e, &program, scene_path, &scene.file))?;
