@@ -47,4 +47,7 @@ pub use method::program::{
     NO_FRAME, PROGRAM_OVERHEAD,
 };
 pub use method::reproduce::{grid_time, Cursor, Mapping, Setpoint};
+pub use method::timescale::{
+    Limit, ScaleStatus, ScaledTick, TimeLimits, TimeScaleError, TimeScaler, LOOKAHEAD,
+};
 pub use method::transfer::{transfer_frame, TransferFrame, MIN_STRETCH_LENGTH};

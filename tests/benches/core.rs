@@ -6,7 +6,7 @@
 use criterion::{black_box, criterion_group, criterion_main, Criterion, Throughput};
 use teachonce_core::{
     adapt, learn, AdaptConfig, Cursor, DemoSample, LearnConfig, Name, Pose, Program, SceneObject,
-    Setpoint, TransferModel,
+    Setpoint, TimeLimits, TimeScaler, TransferModel,
 };
 
 const SAMPLES: usize = 2_000;
@@ -130,6 +130,31 @@ fn benches(c: &mut Criterion) {
                 last += adapted
                     .setpoint_at(&mut cursor, k as f32 * 0.001)
                     .expect("ok")
+                    .pose
+                    .position[0];
+            }
+            last
+        })
+    });
+    // Slowed to half the demonstration's own peaks: path coordinates, knots
+    // entering the look-ahead window, the backward pass.
+    group.bench_function("time-scaled stream at 1 kHz (per tick)", |b| {
+        let adapted = adapt(&program, &start, &moved, &AdaptConfig::default()).expect("adapts");
+        let own = TimeLimits::from_demonstration(&program, 1000.0).expect("limits");
+        let limits = TimeLimits {
+            max_speed: own.max_speed * 0.5,
+            max_acceleration: own.max_acceleration * 0.5,
+            ..own
+        };
+        let mut scaler = TimeScaler::<32>::new(&limits, 1000.0).expect("limits");
+        b.iter(|| {
+            scaler.reset();
+            let mut last = 0.0;
+            for _ in 0..SAMPLES {
+                last += scaler
+                    .next(adapted.program(), adapted.adaptation())
+                    .expect("ok")
+                    .setpoint
                     .pose
                     .position[0];
             }

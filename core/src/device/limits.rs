@@ -1,14 +1,11 @@
-//! Device-side limits: a whole-trajectory check before motion (and before a scene
-//! update takes effect) and a per-tick monitor. Violations are reported, never clamped.
+//! Device-side limits: a workspace and gripper check of the whole path before motion
+//! (and before a scene update takes effect) and a per-tick monitor. Speed and
+//! acceleration are kept by the time scaler ([`crate::TimeScaler`]); the monitor is
+//! the safety net behind it. Violations are reported, never clamped.
 //!
-//! Speeds and accelerations are finite differences, as `teachonce adapt` reports
-//! them: before motion between consecutive reproduced samples (velocity between
-//! samples, acceleration between consecutive velocities); at every tick the speed
-//! between consecutive setpoints (which, with the linear interpolation between
-//! samples, equals the speed between samples) and the acceleration between two
-//! velocities averaged over a window of about one demonstrated sample period
-//! (shorter windows would measure the corners of the piecewise-linear interpolation,
-//! not the motion).
+//! The monitor's speed is the finite difference of consecutive setpoints, its
+//! acceleration the difference of two velocities averaged over a window of about one
+//! demonstrated sample period.
 
 use heapless::Deque;
 
@@ -69,8 +66,9 @@ pub fn check_point(sp: &Setpoint, limits: &Limits) -> Result<(), LimitViolation>
     Ok(())
 }
 
-/// Checks the reproduced samples at and after `from_t` (and the one before it, for
-/// the speed into it): box, gripper, speed, acceleration. O(n).
+/// Checks the reproduced samples at and after `from_t` (and the one before it):
+/// box and gripper (the path between samples stays in the box, which is convex;
+/// speed and acceleration are the time scaler's, [`crate::TimeScaler`]). O(n).
 pub fn check_trajectory<const N: usize, const M: usize, const S: usize>(
     program: &Program<N, M, S>,
     adaptation: &Adaptation<M, S>,
@@ -83,43 +81,10 @@ pub fn check_trajectory<const N: usize, const M: usize, const S: usize>(
         .position(|s| s.sample.t >= from_t)
         .unwrap_or(samples.len())
         .saturating_sub(1);
-    let mut last: Option<Setpoint> = None;
-    let mut last_v: Option<(f32, [f32; 3])> = None;
     for j in first..samples.len() {
-        let sp = adaptation.sample(program, j)?;
-        if let Err(v) = check_point(&sp, limits) {
+        if let Err(v) = check_point(&adaptation.sample(program, j)?, limits) {
             return Ok(Err(v));
         }
-        if let Some(prev) = last {
-            let dt = sp.t - prev.t;
-            if dt > 0.0 {
-                let v = sub_scaled(sp.pose.position, prev.pose.position, 1.0 / dt);
-                let speed = norm(v, [0.0; 3]);
-                if !(speed <= limits.max_speed) {
-                    return Ok(Err(LimitViolation::Speed {
-                        t: sp.t,
-                        value: speed,
-                        limit: limits.max_speed,
-                    }));
-                }
-                let mid = prev.t + 0.5 * dt;
-                if let Some((mid0, v0)) = last_v {
-                    let dtm = mid - mid0;
-                    if dtm > 0.0 {
-                        let a = norm(v, v0) / dtm;
-                        if !(a <= limits.max_acceleration) {
-                            return Ok(Err(LimitViolation::Acceleration {
-                                t: prev.t,
-                                value: a,
-                                limit: limits.max_acceleration,
-                            }));
-                        }
-                    }
-                }
-                last_v = Some((mid, v));
-            }
-        }
-        last = Some(sp);
     }
     Ok(Ok(()))
 }

@@ -2,20 +2,22 @@
 //! datagrams and `now`, and gives reply datagrams, events and setpoints
 //! (smoltcp's `poll(now, ...)` shape). It keeps programs in flash slots with atomic
 //! commits ([`slots`]), checks signatures ([`sign`]), adapts the active program to
-//! the scene with the core's [`adapt`](crate::adapt), streams it at the control rate with
-//! [`Adaptation::setpoint_at`] and enforces device-side limits ([`limits`]).
+//! the scene with the core's [`adapt`](crate::adapt), streams it at the control rate
+//! time-scaled within its limits ([`crate::TimeScaler`], [`device_time_limits`]) and
+//! checks them at every tick ([`limits`]).
 //! [`SerialDevice`] and [`CanDevice`] put it on a byte stream or a CAN bus.
 //!
 //! RAM (x86-64 host; thumbv7em is equal or smaller), asserted below:
 //! `size_of::<Controller<F, B, N, M, S>>() <= size_of::<F>() + size_of::<B>() +
 //! size_of::<Program<N, M, S>>() + size_of::<Adaptation<M, S>>() + 15 * 88 +
 //! CONTROLLER_OVERHEAD`: the program, its adaptation, the scene (15 objects of at most
-//! 88 bytes), the upload page, the limits, the run state and the tick monitor, the
-//! reply cache. [`SerialDevice`] adds [`SERIAL_PORT_BYTES`], [`CanDevice`]
-//! [`CAN_PORT_BYTES`]. For the simulator's `<4096, 8, 64>` on x86-64 (the test
-//! `ram_of_the_simulated_device` asserts these exactly): controller 191,080 bytes
-//! (program 182,136, adaptation 5,144, scene 1,200, the rest 2,600), on a serial link
-//! 196,240, on CAN 197,336.
+//! 88 bytes), the upload page, the limits, the run state with its time scaler (a
+//! look-ahead of [`crate::LOOKAHEAD`] samples) and the tick monitor, the reply cache.
+//! [`SerialDevice`] adds [`SERIAL_PORT_BYTES`], [`CanDevice`] [`CAN_PORT_BYTES`]. For
+//! the simulator's `<4096, 8, 64>` on x86-64 (the test `ram_of_the_simulated_device`
+//! asserts these exactly): controller 194,520 bytes (program 182,136, adaptation
+//! 5,144, scene 1,200, time scaler 3,464, the rest 2,576), on a serial link 199,680,
+//! on CAN 200,776.
 //! The caller also provides the load buffer `B` (at least the largest program
 //! encoding: the program is read back from flash into it to be decoded in place, so
 //! no program-sized temporary goes on the stack).
@@ -44,6 +46,7 @@ use crate::method::program::SceneObject;
 use crate::method::reproduce::Setpoint;
 use crate::Program;
 
+pub use run::device_time_limits;
 use run::{Run, Scene};
 use upload::Upload;
 
@@ -112,8 +115,10 @@ pub struct Controller<F: NorFlash, B: AsMut<[u8]>, const N: usize, const M: usiz
 }
 
 /// Upper bound of the controller's fixed bytes beyond flash, buffer, program,
-/// adaptation and scene (upload page, run state, tick monitor, reply cache, limits).
-pub const CONTROLLER_OVERHEAD: usize = 3072;
+/// adaptation and scene (upload page, run state with its time scaler, tick monitor,
+/// reply cache, limits).
+pub const CONTROLLER_OVERHEAD: usize =
+    3072 + core::mem::size_of::<crate::TimeScaler<{ crate::LOOKAHEAD }>>();
 /// Bytes of one scene object in RAM.
 pub const BYTES_PER_SCENE_OBJECT: usize = core::mem::size_of::<SceneObject>();
 
@@ -368,20 +373,21 @@ mod tests {
         let program = core::mem::size_of::<Program<4096, 8, 64>>();
         let adaptation = core::mem::size_of::<Adaptation<8, 64>>();
         let scene = MAX_OBJECTS * BYTES_PER_SCENE_OBJECT;
-        let rest = controller - program - adaptation - scene;
+        let scaler = core::mem::size_of::<crate::TimeScaler<{ crate::LOOKAHEAD }>>();
+        let rest = controller - program - adaptation - scene - scaler;
         let serial = core::mem::size_of::<SerialDevice<NoFlash, &'static mut [u8], 4096, 8, 64>>();
         let can = core::mem::size_of::<CanDevice<NoFlash, &'static mut [u8], 4096, 8, 64>>();
         std::println!(
-            "controller {controller} = program {program} + adaptation {adaptation} + scene {scene} + rest {rest}; serial device {serial}; CAN device {can}"
+            "controller {controller} = program {program} + adaptation {adaptation} + scene {scene} + time scaler {scaler} + rest {rest}; serial device {serial}; CAN device {can}"
         );
         assert!(serial - controller <= SERIAL_PORT_BYTES);
         assert!(can - controller <= CAN_PORT_BYTES);
         if cfg!(target_arch = "x86_64") {
             assert_eq!(
-                (controller, program, adaptation, scene, rest),
-                (191_080, 182_136, 5_144, 1_200, 2_600)
+                (controller, program, adaptation, scene, scaler, rest),
+                (194_520, 182_136, 5_144, 1_200, 3_464, 2_576)
             );
-            assert_eq!((serial, can), (196_240, 197_336));
+            assert_eq!((serial, can), (199_680, 200_776));
         }
     }
 }

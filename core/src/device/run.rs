@@ -1,6 +1,6 @@
 //! Runs: the adaptation of the loaded program to the scene, the start, scene updates
 //! during motion, pause, resume and stop, and the control tick that streams the
-//! setpoints.
+//! setpoints, time-scaled within the device's limits ([`TimeScaler`]).
 
 use core::time::Duration;
 
@@ -13,8 +13,8 @@ use crate::link::wire::{
     MAX_OBJECTS,
 };
 use crate::method::adapt::{adapt, Adaptation};
-use crate::method::program::SceneObject;
-use crate::method::reproduce::{grid_time, Cursor};
+use crate::method::program::{Program, SceneObject};
+use crate::method::timescale::{ScaleStatus, TimeLimits, TimeScaleError, TimeScaler, LOOKAHEAD};
 use crate::{AdaptConfig, Pose};
 
 use super::limits::TickMonitor;
@@ -30,15 +30,37 @@ pub(super) struct Run {
     pub(super) kind: ProgramKind,
     pub(super) config: AdaptConfig,
     pub(super) tick: u32,
-    pub(super) ticks: u32,
     pub(super) origin: Instant,
     pub(super) paused_at: Option<Instant>,
-    pub(super) cursor: Cursor,
     pub(super) every: u16,
-    pub(super) t0: f32,
-    pub(super) duration: f32,
-    pub(super) t_end: f32,
+    pub(super) scaler: TimeScaler<LOOKAHEAD>,
+    /// Path time (the demonstrated clock) of the last setpoint: where a scene update
+    /// takes effect.
+    pub(super) path_time: f32,
     pub(super) monitor: TickMonitor,
+}
+
+/// The limits the device scales a program's motion to: the program's own peaks
+/// ([`TimeLimits::from_demonstration`] at the control rate) capped by the device's
+/// speed and acceleration, the rule `teachonce adapt` applies to its options, so
+/// that `adapt --rate` with the device's limits writes what the device runs.
+pub fn device_time_limits<const N: usize, const M: usize, const S: usize>(
+    program: &Program<N, M, S>,
+    limits: &Limits,
+    rate_hz: f32,
+) -> Result<TimeLimits, TimeScaleError> {
+    let device = TimeLimits {
+        max_speed: limits.max_speed,
+        max_acceleration: limits.max_acceleration,
+        ..TimeLimits::UNLIMITED
+    };
+    Ok(TimeLimits::from_demonstration(program, rate_hz)?.capped_by(&device))
+}
+
+fn scale_refusal(e: TimeScaleError) -> Refusal {
+    Refusal::Adapt {
+        fault: AdaptFault::from_time_scale(e),
+    }
 }
 
 impl<F: NorFlash, B: AsMut<[u8]>, const N: usize, const M: usize, const S: usize>
@@ -100,11 +122,21 @@ impl<F: NorFlash, B: AsMut<[u8]>, const N: usize, const M: usize, const S: usize
         }
         let rate = self.config.control_rate_hz as f32;
         let p = &self.program;
-        let ticks = adaptation
-            .resample_len(p, rate)
-            .map_err(|_| Refusal::Adapt {
-                fault: AdaptFault::Other,
-            })?;
+        // The whole motion once before it starts, so that a path the scaler cannot
+        // stream is refused before anything moves (O(ticks), outside the tick).
+        let scaler = device_time_limits(p, &self.limits, rate)
+            .and_then(|limits| TimeScaler::<LOOKAHEAD>::new(&limits, rate))
+            .and_then(|mut scaler| {
+                while scaler.next(p, &adaptation)?.status != ScaleStatus::Finished {}
+                scaler.reset();
+                scaler.prime(p, &adaptation)?;
+                Ok(scaler)
+            });
+        let scaler = match scaler {
+            Ok(s) => s,
+            Err(e) => return Err(refused(self, scale_refusal(e))),
+        };
+        let p = &self.program;
         let n = p.samples().len();
         let period = if n > 1 {
             p.duration() / (n - 1) as f32
@@ -112,20 +144,16 @@ impl<F: NorFlash, B: AsMut<[u8]>, const N: usize, const M: usize, const S: usize
             0.0
         };
         let t0 = p.samples().first().map_or(0.0, |s| s.sample.t);
-        let t_end = p.samples().last().map_or(t0, |s| s.sample.t);
         self.run = Some(Run {
             slot,
             kind: info.kind,
             config,
             tick: 0,
-            ticks: u32::try_from(ticks).unwrap_or(u32::MAX),
             origin: now,
             paused_at: None,
-            cursor: Cursor::default(),
             every,
-            t0,
-            duration: p.duration(),
-            t_end,
+            scaler,
+            path_time: t0,
             monitor: TickMonitor::new(1.0 / rate, TickMonitor::window_for(period, rate)),
         });
         self.adaptation = Some(adaptation);
@@ -164,7 +192,11 @@ impl<F: NorFlash, B: AsMut<[u8]>, const N: usize, const M: usize, const S: usize
             return Ok(());
         }
         let config = run.config;
-        let from_t = self.last.map_or(f32::NEG_INFINITY, |s| s.t);
+        let from_t = if self.last.is_some() {
+            run.path_time
+        } else {
+            f32::NEG_INFINITY
+        };
         let from_segment = self.last.map_or(0, |s| usize::from(s.segment));
         let updated = match (self.adaptation.clone(), self.scene.as_ref()) {
             (Some(mut a), Some(scene)) => a
@@ -175,7 +207,19 @@ impl<F: NorFlash, B: AsMut<[u8]>, const N: usize, const M: usize, const S: usize
                 }),
             _ => self.adapt_now(&config, ProgramKind::Program),
         };
-        let result = updated.and_then(|a| self.check_limits(&a, from_t).map(|()| a));
+        // The changed path from where the motion is: within the workspace, and
+        // reachable from the current speed within the limits (the scaler keeps the
+        // running plan when it refuses).
+        let result = updated
+            .and_then(|a| self.check_limits(&a, from_t).map(|()| a))
+            .and_then(|a| match self.run.as_mut() {
+                Some(run) => run
+                    .scaler
+                    .reload(&self.program, &a)
+                    .map(|()| a)
+                    .map_err(scale_refusal),
+                None => Ok(a),
+            });
         match result {
             Ok(a) => {
                 self.adaptation = Some(a);
@@ -251,19 +295,15 @@ impl<F: NorFlash, B: AsMut<[u8]>, const N: usize, const M: usize, const S: usize
         if now < due {
             return out;
         }
-        let rate = self.config.control_rate_hz as f32;
         let (Some(run), Some(adaptation)) = (self.run.as_mut(), self.adaptation.as_ref()) else {
             return out;
         };
         let k = run.tick;
-        let last_tick = k.saturating_add(1) >= run.ticks;
-        let t = if last_tick {
-            run.t_end
-        } else {
-            grid_time(run.t0, run.duration, rate, k as usize)
-        };
-        let setpoint = match adaptation.setpoint_at(&self.program, &mut run.cursor, t) {
-            Ok(s) => s,
+        let (setpoint, last_tick) = match run.scaler.next(&self.program, adaptation) {
+            Ok(tick) => {
+                run.path_time = tick.path_time;
+                (tick.setpoint, tick.status == ScaleStatus::Finished)
+            }
             Err(_) => {
                 self.state = RunState::Stopped;
                 self.reason = Some(StopReason::Fault);

@@ -345,6 +345,19 @@ pub enum AdaptFault {
     },
     /// Any other core error (its `Display` on the device log).
     Other,
+    /// The time scaler's look-ahead window cannot pass this sample: the samples
+    /// around it are closer than about three control periods (a recording denser
+    /// than the control rate).
+    SamplesTooDense {
+        /// Sample index.
+        sample: u16,
+    },
+    /// After a scene update the motion cannot slow down in time, within the
+    /// limits, for this sample of the changed path.
+    CannotSlowInTime {
+        /// Sample index.
+        sample: u16,
+    },
 }
 
 impl AdaptFault {
@@ -367,6 +380,23 @@ impl AdaptFault {
                 b: small(b),
             },
             _ => AdaptFault::Other,
+        }
+    }
+
+    /// The plain-data form of a time-scaling error.
+    pub fn from_time_scale(e: crate::TimeScaleError) -> Self {
+        let small = |v: usize| u16::try_from(v).unwrap_or(u16::MAX);
+        match e {
+            crate::TimeScaleError::WindowTooShort { sample, .. } => AdaptFault::SamplesTooDense {
+                sample: small(sample),
+            },
+            crate::TimeScaleError::CannotSlowInTime { sample } => AdaptFault::CannotSlowInTime {
+                sample: small(sample),
+            },
+            crate::TimeScaleError::Path(e) => AdaptFault::from_error(e),
+            crate::TimeScaleError::BadLimit { .. } | crate::TimeScaleError::BadRate => {
+                AdaptFault::Other
+            }
         }
     }
 }
@@ -805,6 +835,14 @@ impl core::fmt::Display for AdaptFault {
                 write!(f, "frames {a} and {b} are at the same position")
             }
             AdaptFault::Other => write!(f, "the program cannot be adapted to the scene"),
+            AdaptFault::SamplesTooDense { sample } => write!(
+                f,
+                "the samples around sample {sample} are closer than about three control periods, too dense for the time scaler to brake between them; fix: learn from the recording with conditioning on (the default of teachonce learn) or resampled to at most a third of the control rate"
+            ),
+            AdaptFault::CannotSlowInTime { sample } => write!(
+                f,
+                "after the scene update the motion cannot slow down in time for sample {sample} within the limits; fix: update the scene earlier in the motion, or move the object less"
+            ),
         }
     }
 }

@@ -64,6 +64,11 @@ impl<'p, const N: usize, const M: usize, const S: usize> Adapted<'p, N, M, S> {
         self.program
     }
 
+    /// The owned maps, borrowed (what [`crate::TimeScaler`] reads beside the program).
+    pub fn adaptation(&self) -> &Adaptation<M, S> {
+        &self.adaptation
+    }
+
     /// The owned maps, to keep beside the program (e.g. in a controller's state).
     pub fn into_adaptation(self) -> Adaptation<M, S> {
         self.adaptation

@@ -1,0 +1,901 @@
+//! Time scaling of an adapted path within velocity and acceleration limits, as a
+//! stream with a fixed look-ahead, the same code on the device and on the host.
+//!
+//! The adapted path is the reproduced samples (knots) joined as the stream joins
+//! them ([`Adaptation::setpoint_at`]: positions linearly, orientations by slerp), so
+//! between knots `i` and `i + 1` the path velocity `dp/dtau = v_i` and the angular
+//! velocity `w_i` are constant. The scaler picks, tick by tick at the control period
+//! `h`, the path-time step `delta_k = tau_(k+1) - tau_k` in `(0, h]` (`dtau/dt =
+//! delta / h <= 1`): the path, and the gripper's place along it, are kept; only
+//! time is slowed. What it bounds is what a tick monitor measures: the finite
+//! differences of consecutive setpoints, `u_k = (p_(k+1) - p_k) / h` and
+//! `(u_k - u_(k-1)) / h`, linear and angular, with the arm at rest before the first
+//! and after the last setpoint.
+//!
+//! Rules, for `delta_(k-1)` and the knots around `tau_k` (`r = h (1 + 2^-8)`):
+//! - *Frozen* ticks, with a knot within `r` of `tau_k`, keep `delta_k = delta_(k-1)`.
+//!   Their window `[tau_(k-1), tau_(k+1)]` then only crosses knots (each velocity
+//!   jump counts once, `|(u_k - u_(k-1)) / h| <= delta * (sum of jumps) / h^2`), so a
+//!   junction cap bounds it; every knot's *zone cap* is the least of its junction
+//!   cap (jumps of the knots within `2r` after it) and the speed caps of the
+//!   segments its frozen ticks step over.
+//! - *Free* ticks lie inside one segment: `|(u_k - u_(k-1)) / h| = |v_i| |delta_k -
+//!   delta_(k-1)| / h^2`, so `delta` may change by `rho_i = h^2 A / |v_i|` (and the
+//!   angular counterpart) per tick, up to the segment's speed cap, and no more than
+//!   lets it brake (by `rho_i` a tick) to the next zone's cap before that zone.
+//! - A backward pass over the look-ahead window gives each knot the largest step
+//!   with which its zone can be entered and everything after it kept, down to a
+//!   full stop at the window's last knot: the scaler can always stop within the
+//!   `K` samples it holds, and what it chose stays feasible as the window moves on
+//!   (a later sample only relaxes that stop).
+//!
+//! Guarantee (exact arithmetic on the `f32` path): every finite difference within
+//! its limit; angular ones to first order in the rotation per tick (a tick that
+//! crosses a knot composes two rotations). Measured in `f32`, add the rounding of
+//! the setpoints (a few ulp of the coordinates, over `h^2`) and, while unscaled, of
+//! the `f32` grid times the unscaled stream uses. While the unscaled stream fits
+//! (every step `h` allowed), the output *is* the unscaled stream, bit for bit,
+//! `tau = t` (the same calls as [`Adaptation::resample_into`]); from the first
+//! slow-down on it runs in path coordinates (segment, offset), and where it runs at
+//! full speed again it is the unscaled motion delayed.
+//!
+//! Cost: O(1) per tick; each sample, when it enters the window, costs one
+//! [`Adaptation::sample`] and a backward pass over the window, O(K) (times the
+//! knots within `2h` of each other). A window shorter than the path's braking
+//! distance slows the motion; one too short to reach a knot past the next one's
+//! zone is refused ([`TimeScaleError::WindowTooShort`]).
+
+use heapless::Deque;
+
+use crate::method::adapt::Adaptation;
+use crate::method::pose::{interpolate, rotation_between};
+use crate::method::program::Program;
+use crate::method::reproduce::{grid_time, Cursor, Setpoint};
+use crate::Error;
+
+/// Limits of the tool's motion: m/s, m/s², rad/s, rad/s². `f32::INFINITY` is no
+/// limit.
+#[derive(Clone, Copy, Debug, PartialEq)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+pub struct TimeLimits {
+    /// Linear speed of the tool centre, m/s.
+    pub max_speed: f32,
+    /// Linear acceleration, m/s².
+    pub max_acceleration: f32,
+    /// Angular speed, rad/s.
+    pub max_angular_speed: f32,
+    /// Angular acceleration, rad/s².
+    pub max_angular_acceleration: f32,
+}
+
+/// Which limit.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+pub enum Limit {
+    /// [`TimeLimits::max_speed`].
+    Speed,
+    /// [`TimeLimits::max_acceleration`].
+    Acceleration,
+    /// [`TimeLimits::max_angular_speed`].
+    AngularSpeed,
+    /// [`TimeLimits::max_angular_acceleration`].
+    AngularAcceleration,
+}
+
+/// Why time scaling failed.
+#[derive(Clone, Copy, Debug, PartialEq)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+pub enum TimeScaleError {
+    /// A limit is not positive (or NaN).
+    BadLimit {
+        /// Which.
+        limit: Limit,
+        /// Its value.
+        value: f32,
+    },
+    /// The control rate is not finite and positive, or the path too long for it.
+    BadRate,
+    /// The look-ahead window of `capacity` samples holds too little path to pass
+    /// sample `sample` (fewer than about `4 h` of path time beyond the next knot).
+    WindowTooShort {
+        /// `K`.
+        capacity: usize,
+        /// The sample that could not be passed.
+        sample: usize,
+    },
+    /// After a change of the path ([`TimeScaler::reload`]): from its current speed
+    /// the motion cannot slow down in time for sample `sample` within the limits.
+    CannotSlowInTime {
+        /// The first sample whose zone it would enter too fast.
+        sample: usize,
+    },
+    /// Reading the adapted path failed.
+    Path(Error),
+}
+
+impl From<Error> for TimeScaleError {
+    fn from(e: Error) -> Self {
+        TimeScaleError::Path(e)
+    }
+}
+
+/// The look-ahead window, in samples, of the host's and the device's scalers
+/// (`TimeScaler<LOOKAHEAD>`): the same window on both, so that they compute the same
+/// stream.
+pub const LOOKAHEAD: usize = 32;
+
+/// Half-width of a knot's frozen zone, in control periods (a little over one, so
+/// that the `f32` rounding of times cannot hide a knot from a tick's window).
+const REACH: f32 = 1.0 + 1.0 / 256.0;
+/// Share of the braking rate the backward pass plans with (slack for rounding).
+const PLAN: f32 = 1.0 - 1.0 / 256.0;
+/// How far a step may exceed its plan by `f32` rounding (the plan's own comparisons
+/// are made in different orders) before [`TimeScaler::reload`] calls it too fast.
+const ROUNDING: f32 = 1.0 + 1.0 / 1024.0;
+/// Headroom of [`TimeLimits::from_demonstration`] over the measured peaks, so that
+/// the demonstration's own timing fits after `f32` rounding.
+const HEADROOM: f32 = 1.0 + 1.0 / 1024.0;
+
+impl TimeLimits {
+    /// No limit at all.
+    pub const UNLIMITED: TimeLimits = TimeLimits {
+        max_speed: f32::INFINITY,
+        max_acceleration: f32::INFINITY,
+        max_angular_speed: f32::INFINITY,
+        max_angular_acceleration: f32::INFINITY,
+    };
+
+    /// Each limit the lesser of the two: how the device's limits, and `adapt`'s
+    /// options, cap the demonstration's own peaks (one rule, so that the host and the
+    /// device scale alike).
+    pub fn capped_by(&self, cap: &TimeLimits) -> TimeLimits {
+        TimeLimits {
+            max_speed: self.max_speed.min(cap.max_speed),
+            max_acceleration: self.max_acceleration.min(cap.max_acceleration),
+            max_angular_speed: self.max_angular_speed.min(cap.max_angular_speed),
+            max_angular_acceleration: self
+                .max_angular_acceleration
+                .min(cap.max_angular_acceleration),
+        }
+    }
+
+    /// Refuses a limit that is not positive (NaN included).
+    pub fn check(&self) -> Result<(), TimeScaleError> {
+        let all = [
+            (Limit::Speed, self.max_speed),
+            (Limit::Acceleration, self.max_acceleration),
+            (Limit::AngularSpeed, self.max_angular_speed),
+            (Limit::AngularAcceleration, self.max_angular_acceleration),
+        ];
+        match all.iter().find(|(_, value)| !(*value > 0.0)) {
+            Some(&(limit, value)) => Err(TimeScaleError::BadLimit { limit, value }),
+            None => Ok(()),
+        }
+    }
+
+    /// The demonstration's own peaks as the scaler measures motion at `rate_hz`:
+    /// the largest segment speed (linear, angular) and the largest junction
+    /// acceleration (velocity jumps within `2h` of a knot over `h`, from rest at the
+    /// start and to rest at the end), plus 0.1 % for rounding. With these limits the
+    /// demonstration played in its own scene is not slowed (given a window longer
+    /// than its braking distance), and a farther target takes longer. A peak of 0
+    /// (no rotation in the demonstration, say) gives no limit. O(n).
+    pub fn from_demonstration<const N: usize, const M: usize, const S: usize>(
+        program: &Program<N, M, S>,
+        rate_hz: f32,
+    ) -> Result<TimeLimits, TimeScaleError> {
+        let h = period(rate_hz)?;
+        let samples = program.samples();
+        let at = |j: usize| {
+            samples.get(j).map(|s| Setpoint {
+                t: s.sample.t,
+                pose: s.sample.pose,
+                gripper: s.sample.gripper,
+                segment: s.segment,
+            })
+        };
+        let velocity = |j: usize| match (at(j), at(j.saturating_add(1))) {
+            (Some(a), Some(b)) => segment_velocity(&a, &b, j),
+            _ => Ok(Velocity::REST),
+        };
+        let mut peak = [0.0f32; 4];
+        for j in 0..samples.len() {
+            let v = velocity(j)?;
+            peak[0] = peak[0].max(norm(v.linear));
+            peak[1] = peak[1].max(norm(v.angular));
+        }
+        // Every velocity is valid now (checked above).
+        let jump_at = |j: usize| {
+            let incoming = match j.checked_sub(1) {
+                Some(i) => velocity(i).ok()?,
+                None => Velocity::REST,
+            };
+            Some((at(j)?.t, Jump::between(&incoming, &velocity(j).ok()?)))
+        };
+        for (j, s) in samples.iter().enumerate() {
+            let sum = junction_sum((j..samples.len()).map_while(jump_at), s.sample.t, h);
+            peak[2] = peak[2].max(sum.linear / h);
+            peak[3] = peak[3].max(sum.angular / h);
+        }
+        let limit = |p: f32| {
+            if p > 0.0 {
+                p * HEADROOM
+            } else {
+                f32::INFINITY
+            }
+        };
+        let limits = TimeLimits {
+            max_speed: limit(peak[0]),
+            max_angular_speed: limit(peak[1]),
+            max_acceleration: limit(peak[2]),
+            max_angular_acceleration: limit(peak[3]),
+        };
+        limits.check()?;
+        Ok(limits)
+    }
+}
+
+fn period(rate_hz: f32) -> Result<f32, TimeScaleError> {
+    if rate_hz.is_finite() && rate_hz > 0.0 && (1.0 / rate_hz).is_normal() {
+        Ok(1.0 / rate_hz)
+    } else {
+        Err(TimeScaleError::BadRate)
+    }
+}
+
+fn norm(v: [f32; 3]) -> f32 {
+    libm::sqrtf(v[0] * v[0] + v[1] * v[1] + v[2] * v[2])
+}
+
+fn difference(a: [f32; 3], b: [f32; 3]) -> [f32; 3] {
+    [a[0] - b[0], a[1] - b[1], a[2] - b[2]]
+}
+
+/// `limit / value`, infinite for a zero value.
+fn ratio(limit: f32, value: f32) -> f32 {
+    if value > 0.0 {
+        limit / value
+    } else {
+        f32::INFINITY
+    }
+}
+
+/// Path velocity of a segment, per second of path time.
+#[derive(Clone, Copy, Debug, PartialEq)]
+struct Velocity {
+    linear: [f32; 3],
+    angular: [f32; 3],
+}
+
+impl Velocity {
+    const REST: Velocity = Velocity {
+        linear: [0.0; 3],
+        angular: [0.0; 3],
+    };
+}
+
+/// The velocity from knot `a` (sample `j`) to knot `b`, as the stream interpolates.
+fn segment_velocity(a: &Setpoint, b: &Setpoint, j: usize) -> Result<Velocity, TimeScaleError> {
+    let corrupt = TimeScaleError::Path(Error::CorruptProgram { at: j });
+    let dt = b.t - a.t;
+    if !(dt > 0.0) {
+        return Err(corrupt);
+    }
+    let (Ok(qa), Ok(qb)) = (a.pose.try_rotation(), b.pose.try_rotation()) else {
+        return Err(corrupt);
+    };
+    let w = rotation_between(&qa, &qb) / dt;
+    let d = difference(b.pose.position, a.pose.position);
+    Ok(Velocity {
+        linear: [d[0] / dt, d[1] / dt, d[2] / dt],
+        angular: [w.x, w.y, w.z],
+    })
+}
+
+/// Size of a knot's velocity jump, linear and angular.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+struct Jump {
+    linear: f32,
+    angular: f32,
+}
+
+impl Jump {
+    fn between(incoming: &Velocity, outgoing: &Velocity) -> Jump {
+        Jump {
+            linear: norm(difference(outgoing.linear, incoming.linear)),
+            angular: norm(difference(outgoing.angular, incoming.angular)),
+        }
+    }
+}
+
+/// Sum of the jumps of the knots at `t ..= t + 2 r` (`knots` in time order,
+/// starting at or after `t`): all that a frozen tick's window can cross.
+fn junction_sum(knots: impl Iterator<Item = (f32, Jump)>, t: f32, h: f32) -> Jump {
+    knots
+        .take_while(|(ts, _)| *ts - t <= 2.0 * REACH * h)
+        .fold(Jump::default(), |sum, (_, j)| Jump {
+            linear: sum.linear + j.linear,
+            angular: sum.angular + j.angular,
+        })
+}
+
+/// One reproduced sample in the look-ahead window.
+#[derive(Clone, Copy, Debug)]
+struct Knot {
+    point: Setpoint,
+    /// Velocity of the segment into it (rest before the first).
+    incoming: Velocity,
+    /// Velocity of the segment out of it (rest after the last); `None` until the
+    /// next sample is in the window.
+    outgoing: Option<Velocity>,
+    /// Its zone cap, once the window reaches `2r` past it (it does not change then).
+    zone: Option<f32>,
+    /// Largest step with which its zone may be entered; 0 when not yet known.
+    entry_step: f32,
+}
+
+/// How the current tick's path time is held.
+#[derive(Clone, Copy, Debug)]
+enum Clock {
+    /// Not slowed yet: `tau = t` on the unscaled grid.
+    Grid(Cursor),
+    /// Path coordinates: `offset` seconds past the window's first knot.
+    Path { offset: f32 },
+}
+
+/// How a tick relates to the unscaled stream.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+pub enum ScaleStatus {
+    /// The unscaled stream's setpoint, bit for bit (`tau = t`).
+    Unscaled,
+    /// Slowed (now or before: the path runs behind the demonstrated clock).
+    Slowed,
+    /// The last setpoint: the path's end. Further calls repeat it.
+    Finished,
+}
+
+/// One tick's output.
+#[derive(Clone, Copy, Debug, PartialEq)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+pub struct ScaledTick {
+    /// The setpoint; its `t` is wall time (`t_0 + k / rate`; the grid time while
+    /// unscaled).
+    pub setpoint: Setpoint,
+    /// Path time `tau` (the demonstrated clock) the setpoint is taken at.
+    pub path_time: f32,
+    /// See [`ScaleStatus`].
+    pub status: ScaleStatus,
+}
+
+/// The streaming time scaler: feed it the adapted path, one call per control tick.
+/// `K` is the look-ahead window in samples (it can always stop within them).
+///
+/// ```
+/// use teachonce_core::{adapt, learn, AdaptConfig, DemoSample, LearnConfig, Pose, Program};
+/// use teachonce_core::{ScaleStatus, TimeLimits, TimeScaler};
+/// let down = [0.0, 1.0, 0.0, 0.0];
+/// // 0.2 m in 0.98 s, 0.2 m/s.
+/// let demo: Vec<DemoSample> = (0..50)
+///     .map(|j| DemoSample {
+///         t: j as f32 * 0.02,
+///         pose: Pose { position: [0.3 + 0.004 * j as f32, 0.0, 0.3], orientation: down },
+///         gripper: 0.05,
+///     })
+///     .collect();
+/// let mut program: Box<Program<64, 2, 4>> = Box::default();
+/// learn(&demo, &[], &LearnConfig::default(), &mut program).unwrap();
+/// let adapted = adapt(&program, &demo[0].pose, &[], &AdaptConfig::default()).unwrap();
+/// // Half the speed: twice as long (and 0.1 s to start from and come to rest at
+/// // 5 m/s^2), the same path to its end.
+/// let limits = TimeLimits { max_speed: 0.1, max_acceleration: 5.0, ..TimeLimits::UNLIMITED };
+/// let mut scaler = TimeScaler::<16>::new(&limits, 1000.0).unwrap();
+/// let last = loop {
+///     let tick = scaler.next(adapted.program(), adapted.adaptation()).unwrap();
+///     assert!(tick.path_time <= tick.setpoint.t);
+///     if tick.status == ScaleStatus::Finished {
+///         break tick;
+///     }
+/// };
+/// assert_eq!(last.path_time, demo[49].t);
+/// assert_eq!(last.setpoint.pose, demo[49].pose);
+/// assert!(last.setpoint.t > 1.96 && last.setpoint.t < 2.1, "{}", last.setpoint.t);
+/// ```
+#[derive(Clone, Debug)]
+pub struct TimeScaler<const K: usize> {
+    limits: TimeLimits,
+    rate_hz: f32,
+    h: f32,
+    /// Index of the next tick.
+    tick: usize,
+    /// The window: samples `first..first + knots.len()`.
+    knots: Deque<Knot, K>,
+    first: usize,
+    clock: Clock,
+    /// The last step, `delta_(k-1)`.
+    step: f32,
+    /// Path time of the next tick.
+    tau: f32,
+    finished: Option<ScaledTick>,
+}
+
+impl<const K: usize> TimeScaler<K> {
+    /// A scaler for ticks at `rate_hz` within `limits`.
+    pub fn new(limits: &TimeLimits, rate_hz: f32) -> Result<Self, TimeScaleError> {
+        limits.check()?;
+        let h = period(rate_hz)?;
+        Ok(TimeScaler {
+            limits: *limits,
+            rate_hz,
+            h,
+            tick: 0,
+            knots: Deque::new(),
+            first: 0,
+            clock: Clock::Grid(Cursor::default()),
+            step: h,
+            tau: 0.0,
+            finished: None,
+        })
+    }
+
+    /// Starts over (a new motion, or the same one after a re-adaptation).
+    pub fn reset(&mut self) {
+        self.tick = 0;
+        self.knots.clear();
+        self.first = 0;
+        self.clock = Clock::Grid(Cursor::default());
+        self.step = self.h;
+        self.tau = 0.0;
+        self.finished = None;
+    }
+
+    /// Loads the look-ahead window and plans it: what the first [`TimeScaler::next`]
+    /// does otherwise, K samples' work at once (call it when a motion is accepted,
+    /// outside the control tick, so that every tick costs the same).
+    pub fn prime<const N: usize, const M: usize, const S: usize>(
+        &mut self,
+        program: &Program<N, M, S>,
+        adaptation: &Adaptation<M, S>,
+    ) -> Result<(), TimeScaleError> {
+        if self.tick != 0 {
+            return Ok(());
+        }
+        self.fill(program, adaptation)?;
+        // At rest before the start: the first step is the start zone's.
+        self.step = self.knot(0)?.entry_step;
+        if self.step > 0.0 {
+            Ok(())
+        } else {
+            Err(self.too_short())
+        }
+    }
+
+    /// The next tick's setpoint of `adaptation` of `program` (always the same pair
+    /// between [`TimeScaler::reset`]s).
+    pub fn next<const N: usize, const M: usize, const S: usize>(
+        &mut self,
+        program: &Program<N, M, S>,
+        adaptation: &Adaptation<M, S>,
+    ) -> Result<ScaledTick, TimeScaleError> {
+        if let Some(done) = self.finished {
+            return Ok(done);
+        }
+        let samples = program.samples();
+        let n = samples.len();
+        let t0 = samples.first().map_or(0.0, |s| s.sample.t);
+        let t_end = samples.last().map_or(t0, |s| s.sample.t);
+        if self.tick == 0 {
+            self.prime(program, adaptation)?;
+        }
+        let k = self.tick;
+        let (tick, tau, at_end) = match &mut self.clock {
+            Clock::Grid(cursor) => {
+                let ticks = adaptation.resample_len(program, self.rate_hz)?;
+                let last = k.saturating_add(1) >= ticks;
+                let tau = if last {
+                    t_end
+                } else {
+                    grid_time(t0, program.duration(), self.rate_hz, k)
+                };
+                let setpoint = adaptation.setpoint_at(program, cursor, tau)?;
+                (
+                    ScaledTick {
+                        setpoint,
+                        path_time: tau,
+                        status: ScaleStatus::Unscaled,
+                    },
+                    tau,
+                    last,
+                )
+            }
+            Clock::Path { offset } => {
+                let offset = *offset;
+                let a = self.knot(0)?.point;
+                let setpoint = match self.knots.get(1) {
+                    Some(b) => {
+                        let b = b.point;
+                        let alpha = offset / (b.t - a.t);
+                        Setpoint {
+                            t: t0 + k as f32 / self.rate_hz,
+                            pose: interpolate(&a.pose, &b.pose, alpha),
+                            gripper: a.gripper + (b.gripper - a.gripper) * alpha,
+                            segment: a.segment,
+                        }
+                    }
+                    None => Setpoint {
+                        t: t0 + k as f32 / self.rate_hz,
+                        ..a
+                    },
+                };
+                let tau = a.t + offset;
+                (
+                    ScaledTick {
+                        setpoint,
+                        path_time: tau,
+                        status: ScaleStatus::Slowed,
+                    },
+                    tau,
+                    self.first.saturating_add(1) >= n,
+                )
+            }
+        };
+        if at_end {
+            let done = ScaledTick {
+                status: ScaleStatus::Finished,
+                ..tick
+            };
+            self.finished = Some(done);
+            return Ok(done);
+        }
+        self.tick = k.saturating_add(1);
+        self.advance_window(program, adaptation, tau)?;
+        let step = self.plan(tau)?;
+        self.step = step;
+        self.tau = tau + step;
+        if let Clock::Grid(_) = self.clock {
+            if step >= self.h {
+                return Ok(tick);
+            }
+            let offset = tau - self.knot(0)?.point.t;
+            self.clock = Clock::Path { offset };
+        }
+        self.walk(program, adaptation, step)?;
+        Ok(tick)
+    }
+
+    /// Re-reads the window from `adaptation` after it changed under a running
+    /// motion (a scene update, [`Adaptation::update`] from the current segment on),
+    /// keeping the place on the path and the current speed, and replans. Refused
+    /// with [`TimeScaleError::CannotSlowInTime`] when the changed path ahead cannot
+    /// be kept within the limits from that speed: the scaler is then as before, for
+    /// the old adaptation. O(K).
+    pub fn reload<const N: usize, const M: usize, const S: usize>(
+        &mut self,
+        program: &Program<N, M, S>,
+        adaptation: &Adaptation<M, S>,
+    ) -> Result<(), TimeScaleError> {
+        if self.tick == 0 || self.finished.is_some() {
+            return Ok(());
+        }
+        let before = self.knots.clone();
+        self.knots.clear();
+        let result = self.fill(program, adaptation).and_then(|()| self.holds());
+        if result.is_err() {
+            self.knots = before;
+        }
+        result
+    }
+
+    /// Whether the plan admits the current step at the next tick's path time.
+    fn holds(&self) -> Result<(), TimeScaleError> {
+        let (h, tau, step) = (self.h, self.tau, self.step);
+        // The knot at or before `tau` (on the grid the window is still at the last
+        // tick's).
+        let i = self
+            .knots
+            .iter()
+            .skip(1)
+            .take_while(|k| k.point.t <= tau)
+            .count();
+        let a = self.knot(i)?;
+        let Some(b) = self.knots.get(i.saturating_add(1)) else {
+            return Ok(());
+        };
+        let late = |j: usize| TimeScaleError::CannotSlowInTime {
+            sample: self.first.saturating_add(i).saturating_add(j),
+        };
+        if tau - a.point.t <= REACH * h {
+            return if step <= a.entry_step * ROUNDING {
+                Ok(())
+            } else {
+                Err(late(0))
+            };
+        }
+        let target = b.entry_step;
+        if step <= target * ROUNDING {
+            return Ok(());
+        }
+        let room = b.point.t - REACH * h - tau;
+        // The true braking rate: the plan keeps a margin below it.
+        let rate = self
+            .segment_caps(&a.outgoing.ok_or_else(|| self.too_short())?)
+            .1;
+        if room > 0.0
+            && tau + (step * step - target * target) / (2.0 * rate) <= b.point.t - REACH * h
+        {
+            Ok(())
+        } else {
+            Err(late(1))
+        }
+    }
+
+    /// The scaled duration: wall time from the first to the last setpoint, running
+    /// a fresh scaler over the whole path (O(ticks)).
+    pub fn duration<const N: usize, const M: usize, const S: usize>(
+        limits: &TimeLimits,
+        rate_hz: f32,
+        program: &Program<N, M, S>,
+        adaptation: &Adaptation<M, S>,
+    ) -> Result<f32, TimeScaleError> {
+        let mut scaler = TimeScaler::<K>::new(limits, rate_hz)?;
+        let t0 = program.samples().first().map_or(0.0, |s| s.sample.t);
+        loop {
+            let tick = scaler.next(program, adaptation)?;
+            if tick.status == ScaleStatus::Finished {
+                return Ok(tick.setpoint.t - t0);
+            }
+        }
+    }
+
+    fn too_short(&self) -> TimeScaleError {
+        TimeScaleError::WindowTooShort {
+            capacity: K,
+            sample: self.first.saturating_add(1),
+        }
+    }
+
+    fn knot(&self, i: usize) -> Result<&Knot, TimeScaleError> {
+        self.knots.get(i).ok_or(TimeScaleError::WindowTooShort {
+            capacity: K,
+            sample: self.first.saturating_add(i),
+        })
+    }
+
+    /// Loads samples until the window is full or the path ends, then replans.
+    fn fill<const N: usize, const M: usize, const S: usize>(
+        &mut self,
+        program: &Program<N, M, S>,
+        adaptation: &Adaptation<M, S>,
+    ) -> Result<(), TimeScaleError> {
+        let n = program.samples().len();
+        let mut loaded = false;
+        while !self.knots.is_full() {
+            let j = self.first.saturating_add(self.knots.len());
+            if j >= n {
+                break;
+            }
+            let point = adaptation.sample(program, j)?;
+            let incoming = match self.knots.back_mut() {
+                Some(last) => {
+                    let v = segment_velocity(&last.point, &point, j.saturating_sub(1))?;
+                    last.outgoing = Some(v);
+                    v
+                }
+                // At rest before the path; reloaded mid-path, from the sample before.
+                None => match j.checked_sub(1) {
+                    Some(i) => segment_velocity(&adaptation.sample(program, i)?, &point, i)?,
+                    None => Velocity::REST,
+                },
+            };
+            let outgoing = (j.saturating_add(1) == n).then_some(Velocity::REST);
+            let knot = Knot {
+                point,
+                incoming,
+                outgoing,
+                zone: None,
+                entry_step: 0.0,
+            };
+            if self.knots.push_back(knot).is_err() {
+                break;
+            }
+            loaded = true;
+        }
+        if loaded {
+            self.replan();
+        }
+        Ok(())
+    }
+
+    /// Drops the window's first knot (the path has passed the next) and refills.
+    fn pass_knot<const N: usize, const M: usize, const S: usize>(
+        &mut self,
+        program: &Program<N, M, S>,
+        adaptation: &Adaptation<M, S>,
+    ) -> Result<(), TimeScaleError> {
+        let _ = self.knots.pop_front();
+        self.first = self.first.saturating_add(1);
+        self.fill(program, adaptation)
+    }
+
+    /// Drops the knots behind `tau` (keeping the one at or before it) and refills.
+    fn advance_window<const N: usize, const M: usize, const S: usize>(
+        &mut self,
+        program: &Program<N, M, S>,
+        adaptation: &Adaptation<M, S>,
+        tau: f32,
+    ) -> Result<(), TimeScaleError> {
+        if let Clock::Grid(_) = self.clock {
+            while self.knots.get(1).is_some_and(|k| k.point.t <= tau) {
+                self.pass_knot(program, adaptation)?;
+            }
+        }
+        Ok(())
+    }
+
+    /// Moves the path coordinates on by `step`, across knots as needed.
+    fn walk<const N: usize, const M: usize, const S: usize>(
+        &mut self,
+        program: &Program<N, M, S>,
+        adaptation: &Adaptation<M, S>,
+        step: f32,
+    ) -> Result<(), TimeScaleError> {
+        let Clock::Path { offset } = self.clock else {
+            return Ok(());
+        };
+        let mut offset = offset + step;
+        loop {
+            let a = self.knot(0)?.point.t;
+            let Some(b) = self.knots.get(1).map(|k| k.point.t) else {
+                // The path's end.
+                offset = 0.0;
+                break;
+            };
+            if offset < b - a {
+                break;
+            }
+            offset -= b - a;
+            self.pass_knot(program, adaptation)?;
+        }
+        self.clock = Clock::Path { offset };
+        Ok(())
+    }
+
+    /// The segment's speed cap (as a step) and braking rate (step change per tick).
+    fn segment_caps(&self, v: &Velocity) -> (f32, f32) {
+        let (l, h) = (&self.limits, self.h);
+        let (speed, angular) = (norm(v.linear), norm(v.angular));
+        let cap = h * ratio(l.max_speed, speed)
+            .min(ratio(l.max_angular_speed, angular))
+            .min(1.0);
+        let rate = (h * h * ratio(l.max_acceleration, speed))
+            .min(h * h * ratio(l.max_angular_acceleration, angular))
+            .min(h);
+        (cap, rate)
+    }
+
+    /// Knot `m`'s zone cap, `None` while the window does not reach `2r` past it.
+    fn zone_cap(&self, m: usize) -> Option<f32> {
+        let (l, h) = (&self.limits, self.h);
+        let knot = self.knots.get(m)?;
+        let t = knot.point.t;
+        let mut cap = h.min(self.segment_caps(&knot.incoming).0);
+        for later in self.knots.iter().skip(m) {
+            if later.point.t - t > 2.0 * REACH * h {
+                break;
+            }
+            // Unknown only for the window's last knot, not the path's end.
+            cap = cap.min(self.segment_caps(&later.outgoing?).0);
+        }
+        let jumps = junction_sum(
+            self.knots.iter().skip(m).map_while(|k| {
+                k.outgoing
+                    .map(|out| (k.point.t, Jump::between(&k.incoming, &out)))
+            }),
+            t,
+            h,
+        );
+        let junction = (h * ratio(l.max_acceleration * h, jumps.linear))
+            .min(h * ratio(l.max_angular_acceleration * h, jumps.angular));
+        Some(cap.min(junction))
+    }
+
+    /// The backward pass: every knot's entry step, from a stop at the window's end.
+    /// Entry steps only grow as the window moves on; the pass stops at the first
+    /// knot whose step (and zone) it leaves as they were: all before it follow from it.
+    fn replan(&mut self) {
+        let h = self.h;
+        // Zones become known in time order: the unknown ones are at the back.
+        let known = self.knots.iter().take_while(|k| k.zone.is_some()).count();
+        for m in known..self.knots.len() {
+            let zone = self.zone_cap(m);
+            if let Some(slot) = self.knots.get_mut(m) {
+                slot.zone = zone;
+            }
+        }
+        let mut next: Option<(f32, f32)> = None; // (entry time of the next zone, its step)
+        for m in (0..self.knots.len()).rev() {
+            let Some(knot) = self.knots.get(m) else {
+                continue;
+            };
+            let zone = knot.zone.unwrap_or(0.0);
+            let t = knot.point.t;
+            let step = match (next, knot.outgoing) {
+                (Some((entry, after)), Some(v)) => {
+                    let gap = entry - (t + 2.0 * REACH * h);
+                    if gap > 0.0 {
+                        // Brakes by `rate` a tick over the free stretch to `after`.
+                        let rate = self.segment_caps(&v).1 * PLAN;
+                        zone.min(libm::sqrtf(after * after + 2.0 * rate * gap))
+                    } else {
+                        zone.min(after)
+                    }
+                }
+                // The path's end: at rest after it.
+                (None, Some(_)) => zone,
+                // The window's last knot: stop before it.
+                _ => 0.0,
+            };
+            if let Some(slot) = self.knots.get_mut(m) {
+                if m < known && slot.entry_step.to_bits() == step.to_bits() {
+                    break;
+                }
+                slot.entry_step = step;
+            }
+            next = Some((t - REACH * h, step));
+        }
+    }
+
+    /// The step `delta_k` from path time `tau` (knot 0 at or before it).
+    fn plan(&self, tau: f32) -> Result<f32, TimeScaleError> {
+        let h = self.h;
+        let a = self.knot(0)?;
+        let Some(b) = self.knots.get(1) else {
+            return Ok(self.step);
+        };
+        let frozen = tau - a.point.t <= REACH * h || b.point.t - tau <= REACH * h;
+        if frozen {
+            return Ok(self.step);
+        }
+        let v = a.outgoing.ok_or_else(|| self.too_short())?;
+        let (cap, rate) = self.segment_caps(&v);
+        let target = b.entry_step;
+        if !(target > 0.0) {
+            return Err(self.too_short());
+        }
+        let room = b.point.t - REACH * h - tau;
+        let plan = rate * PLAN;
+        let braking = -plan + libm::sqrtf(plan * plan + target * target + 2.0 * plan * room);
+        let step = h.min(cap).min(self.step + rate).min(target.max(braking));
+        // Never brake harder than allowed (only rounding could ask for it).
+        Ok(step.max(self.step - rate))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn rates_must_be_positive_and_finite() {
+        assert_eq!(period(1000.0), Ok(0.001));
+        for bad in [0.0, -1.0, f32::NAN, f32::INFINITY] {
+            assert_eq!(period(bad), Err(TimeScaleError::BadRate), "{bad}");
+        }
+    }
+
+    #[test]
+    fn junction_sum_counts_the_knots_a_frozen_window_can_cross() {
+        let h = 0.001;
+        let jump = |linear| Jump {
+            linear,
+            angular: 0.0,
+        };
+        let knots = [(1.0, jump(1.0)), (1.0015, jump(2.0)), (1.0021, jump(4.0))];
+        // Within 2 r = 2.0078 h of the first: the first two.
+        assert_eq!(junction_sum(knots.iter().copied(), 1.0, h).linear, 3.0);
+        assert_eq!(
+            junction_sum(knots.iter().copied().skip(1), 1.0015, h).linear,
+            6.0
+        );
+    }
+}
