@@ -6,7 +6,7 @@
 use criterion::{black_box, criterion_group, criterion_main, Criterion, Throughput};
 use teachonce_core::{
     adapt, learn, AdaptConfig, Cursor, DemoSample, LearnConfig, Name, Pose, Program, SceneObject,
-    Setpoint, TimeLimits, TimeScaler, TransferModel,
+    Setpoint, TimeLimits, TimeScaler, TransferModel, LOOKAHEAD,
 };
 
 const SAMPLES: usize = 2_000;
@@ -146,7 +146,7 @@ fn benches(c: &mut Criterion) {
             max_acceleration: own.max_acceleration * 0.5,
             ..own
         };
-        let mut scaler = TimeScaler::<32>::new(&limits, 1000.0).expect("limits");
+        let mut scaler = TimeScaler::<LOOKAHEAD>::new(&limits, 1000.0).expect("limits");
         b.iter(|| {
             scaler.reset();
             let mut last = 0.0;

@@ -604,6 +604,13 @@ impl<const K: usize> TimeScaler<K> {
         let late = |j: usize| TimeScaleError::CannotSlowInTime {
             sample: self.first.saturating_add(i).saturating_add(j),
         };
+        // The segment under the tool itself may have become faster than the step.
+        let cap = self
+            .segment_caps(&a.outgoing.ok_or_else(|| self.too_short())?)
+            .0;
+        if step > cap * ROUNDING {
+            return Err(late(1));
+        }
         if tau - a.point.t <= REACH * h {
             return if step <= a.entry_step * ROUNDING {
                 Ok(())
