@@ -6,7 +6,8 @@ use std::path::{Path, PathBuf};
 
 use teachonce_core::{
     adapt, condition, learn, AdaptConfig, Adapted, ConditionConfig, ConditionReport, LearnConfig,
-    MotionMeter, MotionStats, Pose, Setpoint,
+    Limit, MotionMeter, MotionStats, Pose, ScaleStatus, Setpoint, TimeLimits, TimeScaleError,
+    TimeScaler, LOOKAHEAD,
 };
 
 use crate::convert::{demo_samples, pose_f32, scene_objects};
@@ -168,6 +169,65 @@ pub struct AdaptOptions {
     pub config: AdaptConfig,
     /// Output rate in Hz; `None`: one row per demonstrated sample.
     pub rate: Option<f64>,
+    /// Time scaling; `None`: the demonstrated timing.
+    pub scaling: Option<Scaling>,
+}
+
+/// The device's default control rate, Hz: the rate the host plans time scaling at.
+pub const DEFAULT_CONTROL_RATE_HZ: f32 = 1000.0;
+
+/// How the adapted path is retimed: planned at the control rate (as the device
+/// does), within the demonstration's own peaks capped by `caps` (the device's rule,
+/// `teachonce_core::device::device_time_limits`).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Scaling {
+    /// Caps over the demonstration's peaks ([`TimeLimits::UNLIMITED`]: the peaks).
+    pub caps: TimeLimits,
+    /// Control rate, Hz.
+    pub control_rate_hz: f32,
+}
+
+impl Default for Scaling {
+    fn default() -> Self {
+        Scaling {
+            caps: TimeLimits::UNLIMITED,
+            control_rate_hz: DEFAULT_CONTROL_RATE_HZ,
+        }
+    }
+}
+
+impl Scaling {
+    /// What a device with `limits` running at `control_rate_hz` scales to (its speed
+    /// and acceleration cap the demonstration's peaks): `adapt` with this scaling
+    /// writes what the device's telemetry sends.
+    pub fn device(limits: &teachonce_core::wire::Limits, control_rate_hz: f32) -> Self {
+        Scaling {
+            caps: TimeLimits {
+                max_speed: limits.max_speed,
+                max_acceleration: limits.max_acceleration,
+                ..TimeLimits::UNLIMITED
+            },
+            control_rate_hz,
+        }
+    }
+
+    /// The limits for `program`: its peaks at the control rate, capped.
+    pub fn limits(&self, program: &HostProgram) -> Result<TimeLimits, TimeScaleError> {
+        Ok(TimeLimits::from_demonstration(program, self.control_rate_hz)?.capped_by(&self.caps))
+    }
+}
+
+/// Control ticks per output row for `--rate` at `control_rate_hz`: the rate must
+/// divide the control rate (the device's telemetry is every n-th tick).
+pub fn ticks_per_row(control_rate_hz: f32, rate: f64) -> CliResult<usize> {
+    let every = f64::from(control_rate_hz) / rate;
+    if every >= 1.0 && every.fract() == 0.0 && every <= f64::from(u16::MAX) {
+        Ok(every as usize)
+    } else {
+        Err(CliError(format!(
+            "--rate {rate}: must divide the control rate of {control_rate_hz} Hz (time scaling plans every control tick and writes every n-th, as the device's telemetry); fix: e.g. --rate 100, or --control-rate, or --no-time-scaling"
+        )))
+    }
 }
 
 /// A scene file read and converted for the core.
@@ -212,17 +272,58 @@ pub fn adapt_to<'p>(
         .map_err(|e| explain_adapt(e, program, &scene.path, &scene.file))
 }
 
-/// The output rows of an adaptation: per demonstrated sample, or resampled.
+/// Why [`setpoints`] failed, with the fix: the adaptation's own errors as
+/// [`explain_adapt`] says them, time scaling's naming the option to change.
+pub fn explain_scaling(
+    e: TimeScaleError,
+    program: &HostProgram,
+    scene: &NewScene,
+    scaling: Option<&Scaling>,
+) -> CliError {
+    let name = |limit: Limit| match limit {
+        Limit::Speed => "--max-speed",
+        Limit::Acceleration => "--max-acceleration",
+        Limit::AngularSpeed => "--max-angular-speed",
+        Limit::AngularAcceleration => "--max-angular-acceleration",
+    };
+    let rate = scaling.map_or(DEFAULT_CONTROL_RATE_HZ, |s| s.control_rate_hz);
+    CliError(match e {
+        TimeScaleError::Path(e) => return explain_adapt(e, program, &scene.path, &scene.file),
+        TimeScaleError::BadLimit { limit, value } => {
+            format!("{} {value}: must be positive; fix: e.g. {} 1", name(limit), name(limit))
+        }
+        TimeScaleError::BadRate => format!(
+            "--control-rate {rate}: must be a positive number of Hz; fix: e.g. --control-rate 1000"
+        ),
+        TimeScaleError::WindowTooShort { sample, .. } => format!(
+            "time scaling: the samples around sample {sample} are closer than about three control periods at {rate} Hz, too dense to brake between; fix: learn with conditioning on (the default), or a higher --control-rate, or --no-time-scaling"
+        ),
+        TimeScaleError::CannotSlowInTime { sample } => {
+            format!("time scaling: cannot slow down in time for sample {sample}")
+        }
+    })
+}
+
+/// The output rows of an adaptation. Demonstrated timing: per demonstrated sample,
+/// or resampled at `rate`. Time-scaled (`scaling`): the scaled stream at the control
+/// rate, every `control / rate`-th tick and the last (what the device's telemetry
+/// sends); without `rate`, one row per demonstrated sample at the time the scaled
+/// stream passes it (interpolated between the two ticks around it; the demonstrated
+/// time itself wherever nothing was slowed before).
 pub fn setpoints(
     adapted: &Adapted<'_, MAX_SAMPLES, MAX_FRAMES, MAX_SEGMENTS>,
     rate: Option<f64>,
-) -> Result<Vec<Setpoint>, teachonce_core::Error> {
+    scaling: Option<&Scaling>,
+) -> Result<Vec<Setpoint>, TimeScaleError> {
     let blank = Setpoint {
         t: 0.0,
         pose: Pose::IDENTITY,
         gripper: 0.0,
         segment: 0,
     };
+    if let Some(scaling) = scaling {
+        return scaled_setpoints(adapted, rate, scaling);
+    }
     match rate {
         None => {
             let mut out = vec![blank; adapted.len()];
@@ -238,20 +339,76 @@ pub fn setpoints(
     }
 }
 
-/// Peaks of the demonstration and of its adaptation, both taken at the demonstrated
-/// samples so that the ratios do not depend on an output rate.
-pub fn motion_of(
-    program: &HostProgram,
+fn scaled_setpoints(
     adapted: &Adapted<'_, MAX_SAMPLES, MAX_FRAMES, MAX_SEGMENTS>,
-) -> Result<(MotionStats, MotionStats), teachonce_core::Error> {
+    rate: Option<f64>,
+    scaling: &Scaling,
+) -> Result<Vec<Setpoint>, TimeScaleError> {
+    let program = adapted.program();
+    let control = scaling.control_rate_hz;
+    let every = match rate {
+        // The caller checked the rate ([`ticks_per_row`]); 1 is a safe fallback.
+        Some(hz) => ticks_per_row(control, hz).unwrap_or(1),
+        None => 0,
+    };
+    let mut scaler = TimeScaler::<LOOKAHEAD>::new(&scaling.limits(program)?, control)?;
+    let mut out = Vec::new();
+    let mut before: Option<(f32, f32)> = None; // (wall time, path time) of the last tick
+    let mut next_sample = 0;
+    // Whether a tick so far ran behind the demonstrated clock.
+    let mut slowed = false;
+    for k in 0.. {
+        let tick = scaler.next(program, adapted.adaptation())?;
+        let done = tick.status == ScaleStatus::Finished;
+        slowed |= tick.status == ScaleStatus::Slowed;
+        if every > 0 {
+            if k % every == 0 || done {
+                out.push(tick.setpoint);
+            }
+        } else {
+            // The demonstrated samples this tick reached.
+            while let Some(s) = program.samples().get(next_sample) {
+                if s.sample.t > tick.path_time && !done {
+                    break;
+                }
+                let mut row = adapted.sample(next_sample)?;
+                row.t = match before {
+                    _ if !slowed => row.t,
+                    _ if done && next_sample + 1 == program.samples().len() => tick.setpoint.t,
+                    None => row.t,
+                    Some((t0, tau0)) => {
+                        let span = tick.path_time - tau0;
+                        let alpha = if span > 0.0 {
+                            (row.t - tau0) / span
+                        } else {
+                            1.0
+                        };
+                        t0 + alpha * (tick.setpoint.t - t0)
+                    }
+                };
+                out.push(row);
+                next_sample += 1;
+            }
+        }
+        if done {
+            break;
+        }
+        before = Some((tick.setpoint.t, tick.path_time));
+    }
+    Ok(out)
+}
+
+/// Peaks of the demonstration (at its samples) and of the result as written.
+pub fn motion_of(program: &HostProgram, rows: &[Setpoint]) -> (MotionStats, MotionStats) {
     let mut demo = MotionMeter::new();
-    let mut result = MotionMeter::new();
-    for (j, s) in program.samples().iter().enumerate() {
+    for s in program.samples() {
         demo.push(s.sample.t, &s.sample.pose);
-        let r = adapted.sample(j)?;
+    }
+    let mut result = MotionMeter::new();
+    for r in rows {
         result.push(r.t, &r.pose);
     }
-    Ok((demo.stats(), result.stats()))
+    (demo.stats(), result.stats())
 }
 
 /// One line per quantity: result, demonstration, ratio.

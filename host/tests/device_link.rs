@@ -11,7 +11,7 @@ use teachonce::convert::pose_f32;
 use teachonce::format::program_file::HostProgram;
 use teachonce::generate::pick_place::PickPlace;
 use teachonce::pipeline::{
-    adapt_to, learn_parsed, setpoints, AdaptOptions, LearnOptions, NewScene,
+    adapt_to, learn_parsed, setpoints, AdaptOptions, LearnOptions, NewScene, Scaling,
 };
 use teachonce_core::can::FrameFormat;
 use teachonce_core::checksum::crc32;
@@ -153,7 +153,8 @@ fn run_equals_adapt(link: BenchLink) {
         assert_eq!(run.status.state, RunState::Done);
         assert_eq!(run.missing, 0);
         let adapted = adapt_to(&program, &scene, &AdaptConfig::default()).unwrap();
-        let expected = setpoints(&adapted, Some(100.0)).unwrap();
+        let scaling = Scaling::device(&Limits::default(), 1000.0);
+        let expected = setpoints(&adapted, Some(100.0), Some(&scaling)).unwrap();
         assert_eq!(run.rows.len(), expected.len());
         for (got, want) in run.rows.iter().zip(&expected) {
             assert!(
@@ -468,19 +469,55 @@ fn keyed_device_accepts_only_valid_signatures() {
     assert!(ok.is_ok());
 }
 
-/// Limits: a scene that leaves the workspace or a program faster than the limit is
-/// refused before motion, with the reason in the status; nothing moves.
+/// A speed limit below the program's speed slows the motion instead of refusing it:
+/// the run ends, every control tick within the limit, and equals `adapt --rate 1000`
+/// with the device's limits.
+#[test]
+fn low_speed_limit_slows_the_motion() {
+    let (program, payload) = program_at(100.0);
+    let limits = Limits {
+        max_speed: 0.1,
+        ..Limits::default()
+    };
+    let mut s = session(
+        MemFlash::new(SIM_FLASH_SIZE),
+        limits,
+        None,
+        SERIAL,
+        Faults::NONE,
+        5,
+    );
+    upload(&mut s, 0, &plan(&program, &payload, None), |_, _| {}).unwrap();
+    let (scene, update) = new_scene(&program, 0);
+    let run = execute(&mut s, 0, update, 1, AdaptConfig::default(), 100.0).unwrap();
+    assert_eq!(run.status.state, RunState::Done);
+    let adapted = adapt_to(&program, &scene, &AdaptConfig::default()).unwrap();
+    let expected = setpoints(
+        &adapted,
+        Some(1000.0),
+        Some(&Scaling::device(&limits, 1000.0)),
+    )
+    .unwrap();
+    let unscaled = setpoints(&adapted, Some(1000.0), None).unwrap();
+    assert!(expected.len() > unscaled.len(), "not slowed");
+    assert_eq!(run.rows.len(), expected.len());
+    for (got, want) in run.rows.iter().zip(&expected) {
+        assert_eq!((got.t, got.pose), (want.t, want.pose));
+    }
+    for w in run.rows.windows(2) {
+        let d: f32 = (0..3)
+            .map(|i| (w[1].pose.position[i] - w[0].pose.position[i]).powi(2))
+            .sum();
+        assert!(d.sqrt() * 1000.0 <= 0.1 * 1.001, "{w:?}");
+    }
+}
+
+/// Limits: a scene that leaves the workspace or a gripper opening outside the
+/// limits is refused before motion, with the reason in the status; nothing moves.
 #[test]
 fn limits_refuse_before_motion() {
     let (program, payload) = program_at(100.0);
     for (limits, expect) in [
-        (
-            Limits {
-                max_speed: 0.1,
-                ..Limits::default()
-            },
-            "speed",
-        ),
         (
             Limits {
                 workspace_min: [-1.0, -0.1, -0.1],
@@ -515,7 +552,6 @@ fn limits_refuse_before_motion() {
             panic!("{e}");
         };
         let ok = match expect {
-            "speed" => matches!(violation, LimitViolation::Speed { .. }),
             "workspace" => matches!(violation, LimitViolation::Workspace { axis: 1, .. }),
             _ => matches!(violation, LimitViolation::Gripper { .. }),
         };
@@ -631,7 +667,8 @@ fn scene_update_while_running_readapts() {
     s.transport.0.run_until(end);
     assert_eq!(s.status().unwrap().state, RunState::Done);
     let adapted = adapt_to(&program, &scene2, &AdaptConfig::default()).unwrap();
-    let expected = setpoints(&adapted, Some(1000.0)).unwrap();
+    let scaling = Scaling::device(&Limits::default(), 1000.0);
+    let expected = setpoints(&adapted, Some(1000.0), Some(&scaling)).unwrap();
     let got = &s.transport.0.setpoints;
     assert_eq!(got.len(), expected.len());
     // Well after the update, every setpoint is the new scene's.
@@ -678,6 +715,7 @@ fn trajectory_upload_plays_back_inner() {
         &AdaptOptions {
             config: AdaptConfig::default(),
             rate: None,
+            scaling: None,
         },
     )
     .unwrap();
@@ -750,7 +788,8 @@ fn pause_and_resume() {
     s.transport.0.run_until(t);
     assert_eq!(s.status().unwrap().state, RunState::Done);
     let adapted = adapt_to(&program, &scene, &AdaptConfig::default()).unwrap();
-    let expected = setpoints(&adapted, Some(1000.0)).unwrap();
+    let scaling = Scaling::device(&Limits::default(), 1000.0);
+    let expected = setpoints(&adapted, Some(1000.0), Some(&scaling)).unwrap();
     let got = &s.transport.0.setpoints;
     assert_eq!(got.len(), expected.len());
     assert!(got.iter().zip(&expected).all(|(g, w)| g.pose == w.pose));

@@ -7,7 +7,7 @@ use std::path::Path;
 
 use teachonce::convert::{pose_f32, scene_objects};
 use teachonce::generate::pick_place::PickPlace;
-use teachonce::pipeline::{learn_parsed, motion_of, LearnOptions};
+use teachonce::pipeline::{learn_parsed, motion_of, setpoints, LearnOptions};
 use teachonce_core::{adapt, AdaptConfig, MotionStats};
 
 fn yaw_wxyz(q: [f64; 4]) -> f64 {
@@ -52,7 +52,9 @@ fn ratios(config: &AdaptConfig) -> MotionStats {
             .expect("a start pose"),
     );
     let adapted = adapt(&learned.program, &start, &objects, config).expect("adapts");
-    let (demo, result) = motion_of(&learned.program, &adapted).expect("samples");
+    // The path's own speeds: at the demonstrated timing (time scaling would hide them).
+    let rows = setpoints(&adapted, None, None).expect("samples");
+    let (demo, result) = motion_of(&learned.program, &rows);
     assert!(
         demo.peak_speed > 0.1 && demo.peak_angular_speed > 0.1,
         "{demo:?}"

@@ -11,7 +11,9 @@ use std::fs;
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
-use teachonce::pipeline::{adapt_to, learn_files, read_new_scene, setpoints, LearnOptions};
+use teachonce::pipeline::{
+    adapt_to, learn_files, read_new_scene, setpoints, LearnOptions, Scaling,
+};
 use teachonce_core::AdaptConfig;
 use teachonce_tests::binary::{teachonce_bin, teachonce_release_bin};
 
@@ -128,7 +130,8 @@ fn every_rail_demonstration_learns_and_adapts_to_the_next_scene_and_its_own() {
                     read_new_scene(new_scene, program).unwrap_or_else(|e| panic!("{what}: {e}"));
                 let adapted =
                     adapt_to(program, &s, &config).unwrap_or_else(|e| panic!("{what}: {e}"));
-                let points = setpoints(&adapted, None).unwrap_or_else(|e| panic!("{what}: {e}"));
+                let points =
+                    setpoints(&adapted, None, None).unwrap_or_else(|e| panic!("{what}: {e}"));
                 assert_eq!(points.len(), n, "{what}");
                 for (j, (p, demo)) in points.iter().zip(program.samples()).enumerate() {
                     assert_eq!(p.t.to_bits(), demo.sample.t.to_bits(), "{what}: sample {j}");
@@ -171,11 +174,11 @@ fn every_rail_demonstration_learns_and_adapts_to_the_next_scene_and_its_own() {
                 adaptations += 1;
             }
             // Started exactly at the first sample, the own scene gives back the
-            // demonstration bit for bit.
+            // demonstration bit for bit, time scaling on (nothing to slow).
             let mut own = read_new_scene(scene, program).expect("read again");
             own.start = program.samples()[0].sample.pose;
             let adapted = adapt_to(program, &own, &config).expect("adapt to own scene");
-            let points = setpoints(&adapted, None).expect("setpoints");
+            let points = setpoints(&adapted, None, Some(&Scaling::default())).expect("setpoints");
             for (j, (p, demo)) in points.iter().zip(program.samples()).enumerate() {
                 assert!(
                     p.pose.bits_eq(&demo.sample.pose)

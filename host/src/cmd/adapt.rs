@@ -2,13 +2,14 @@
 
 use std::path::{Path, PathBuf};
 
+use super::timing::TimingArgs;
 use super::Model;
 use crate::error::{write_error, CliError, CliResult};
-use crate::explain::explain_adapt;
 use crate::format::adapted_csv::write_trajectory;
 use crate::format::program_file::load_program;
 use crate::pipeline::{
-    adapt_to, motion_lines, motion_of, out_rows, read_new_scene, setpoints, AdaptOptions,
+    adapt_to, explain_scaling, motion_lines, motion_of, out_rows, read_new_scene, setpoints,
+    ticks_per_row, AdaptOptions,
 };
 
 /// Arguments of `teachonce adapt`.
@@ -22,11 +23,15 @@ pub struct Args {
     /// Output CSV: `t,x,y,z,qw,qx,qy,qz[,gripper],segment`.
     #[arg(short, long)]
     pub output: PathBuf,
-    /// Resample to this rate (Hz); without it, one row per demonstrated sample.
+    /// Output rate (Hz): time-scaled, every n-th control tick (the rate must divide
+    /// --control-rate), as the device's telemetry; without it, one row per
+    /// demonstrated sample at the time the scaled motion passes it.
     #[arg(long, allow_negative_numbers = true)]
     pub rate: Option<f64>,
     #[command(flatten)]
     pub model: Model,
+    #[command(flatten)]
+    pub timing: TimingArgs,
 }
 
 /// `teachonce adapt`.
@@ -38,6 +43,7 @@ pub fn run(args: &Args) -> CliResult<()> {
         &AdaptOptions {
             config: args.model.config(),
             rate: args.rate,
+            scaling: args.timing.scaling(),
         },
     )
 }
@@ -57,13 +63,15 @@ pub fn adapt(
             )));
         }
     }
+    if let (Some(rate), Some(scaling)) = (options.rate, &options.scaling) {
+        ticks_per_row(scaling.control_rate_hz, rate)?;
+    }
     let program = load_program(program_path)?;
     let scene = read_new_scene(scene_path, &program)?;
     let adapted = adapt_to(&program, &scene, &options.config)?;
-    let rows = setpoints(&adapted, options.rate)
-        .map_err(|e| explain_adapt(e, &program, scene_path, &scene.file))?;
-    let (demo_motion, result_motion) = motion_of(&program, &adapted)
-        .map_err(|e| explain_adapt(e, &program, scene_path, &scene.file))?;
+    let rows = setpoints(&adapted, options.rate, options.scaling.as_ref())
+        .map_err(|e| explain_scaling(e, &program, &scene, options.scaling.as_ref()))?;
+    let (demo_motion, result_motion) = motion_of(&program, &rows);
     write_trajectory(out, &out_rows(&program, &rows)).map_err(|e| write_error(out, &e))?;
     let report = adapted.report();
     println!(
@@ -90,6 +98,28 @@ pub fn adapt(
             report.limited_windows
         );
     }
+    let span = |rows: &[teachonce_core::Setpoint]| match (rows.first(), rows.last()) {
+        (Some(a), Some(b)) => b.t - a.t,
+        _ => 0.0,
+    };
+    println!(
+        "  duration             {:>9.3} s       (demonstration {:>8.3}, x{:.2}){}",
+        span(&rows),
+        program.duration(),
+        span(&rows) / program.duration(),
+        match &options.scaling {
+            Some(s) => format!(
+                "; time-scaled at {} Hz within the demonstration's peaks{}",
+                s.control_rate_hz,
+                if s.caps == teachonce_core::TimeLimits::UNLIMITED {
+                    ""
+                } else {
+                    " and the --max-* caps"
+                }
+            ),
+            None => "; demonstrated timing".to_string(),
+        }
+    );
     for line in motion_lines(&demo_motion, &result_motion) {
         println!("  {line}");
     }

@@ -13,7 +13,7 @@ use crate::error::{write_error, CliError, CliResult};
 use crate::format::demo_csv::format_demo;
 use crate::format::scene::format_scene;
 use crate::generate::pick_place::PickPlace;
-use crate::pipeline::{AdaptOptions, LearnOptions};
+use crate::pipeline::{AdaptOptions, LearnOptions, Scaling};
 
 /// Arguments of `teachonce demo`.
 #[derive(clap::Args, Debug)]
@@ -73,6 +73,7 @@ pub fn run(args: &Args) -> CliResult<()> {
             &AdaptOptions {
                 config: *config,
                 rate: None,
+                scaling: Some(Scaling::default()),
             },
         )?;
         scenes.push(path);

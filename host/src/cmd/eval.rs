@@ -324,7 +324,8 @@ fn compare(
     if conditioned && against_recording {
         // Merged repeats leave the stored samples unevenly spaced in time; the
         // metric pairs samples by index.
-        let out = setpoints(&adapted, Some(f64::from(a.recorder_rate))).ok()?;
+        // The path at the demonstrated timing: the metric compares positions.
+        let out = setpoints(&adapted, Some(f64::from(a.recorder_rate)), None).ok()?;
         reproduced.extend(out.iter().map(|s| s.pose.position.map(f64::from)));
     } else {
         for j in 0..adapted.len() {

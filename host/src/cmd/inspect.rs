@@ -8,11 +8,14 @@ use teachonce_core::{
     PROGRAM_OVERHEAD,
 };
 
+use super::timing::TimingArgs;
 use super::Model;
 use crate::error::{CliError, CliResult};
-use crate::explain::{explain_adapt, frame_label, segment_label};
+use crate::explain::{frame_label, segment_label};
 use crate::format::program_file::load_program_with_notes;
-use crate::pipeline::{adapt_to, motion_lines, motion_of, read_new_scene};
+use crate::pipeline::{
+    adapt_to, explain_scaling, motion_lines, motion_of, read_new_scene, setpoints,
+};
 
 /// Arguments of `teachonce inspect`.
 #[derive(clap::Args, Debug)]
@@ -27,6 +30,9 @@ pub struct Args {
     pub json: bool,
     #[command(flatten)]
     pub model: Model,
+    /// How the adaptations are timed (as `adapt`).
+    #[command(flatten)]
+    pub timing: TimingArgs,
 }
 
 /// `teachonce inspect`.
@@ -51,8 +57,10 @@ pub fn run(args: &Args) -> CliResult<()> {
     for path in scenes {
         let scene = read_new_scene(path, &program)?;
         let adapted = adapt_to(&program, &scene, config)?;
-        let (_, result) = motion_of(&program, &adapted)
-            .map_err(|e| explain_adapt(e, &program, path, &scene.file))?;
+        let scaling = args.timing.scaling();
+        let rows = setpoints(&adapted, None, scaling.as_ref())
+            .map_err(|e| explain_scaling(e, &program, &scene, scaling.as_ref()))?;
+        let (_, result) = motion_of(&program, &rows);
         adaptations.push((path.clone(), adapted.report(), result));
     }
     if json {

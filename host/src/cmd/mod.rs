@@ -11,6 +11,7 @@ pub mod plot;
 pub mod push;
 pub mod run;
 pub mod synth;
+pub mod timing;
 
 use clap::{Parser, Subcommand, ValueEnum};
 use teachonce_core::{AdaptConfig, BlendShape, TransferModel, TransferWindow};

@@ -160,7 +160,8 @@ pub fn build_plot(
     for (index, path) in scenes.iter().enumerate() {
         let scene = read_new_scene(path, program)?;
         let adapted = adapt_to(program, &scene, config)?;
-        let points = setpoints(&adapted, None)
+        // Positions only: the timing does not move them.
+        let points = setpoints(&adapted, None, None)
             .map_err(|e| CliError(format!("{}: cannot adapt: {e}", path.display())))?
             .iter()
             .map(|s| s.pose.position.map(f64::from))
