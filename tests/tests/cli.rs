@@ -370,6 +370,61 @@ fn learn_and_adapt_to_the_own_scene_reproduces_the_demonstration_bit_for_bit() {
     }
 }
 
+/// Time-scaled (the default), `--rate` rows are on the clock too and end no earlier
+/// than the demonstration.
+#[test]
+fn adapt_with_rate_time_scaled_stays_on_the_clock() {
+    let fx = Fixture::new();
+    let out = fx.dir("work").join("out-scaled.csv");
+    let run = teachonce(args![
+        "adapt",
+        fx.program(),
+        "--scene",
+        fx.new_scene("moved"),
+        "-o",
+        &out,
+        "--rate",
+        "100"
+    ]);
+    run.assert_ok("adapt --rate 100");
+    assert!(
+        run.stdout.contains("time-scaled at 1000 Hz"),
+        "{}",
+        run.stdout
+    );
+    let rows = check_trajectory(&out);
+    let (_, demo) = read_csv(&fx.demo());
+    let last_t: f64 = demo.last().expect("rows")[0].parse().expect("t");
+    for (k, r) in rows.iter().enumerate().take(rows.len() - 1) {
+        let want = k as f64 / 100.0;
+        assert!(
+            (f64::from(r[0]) - want).abs() <= 1e-6,
+            "row {k}: t = {}",
+            r[0]
+        );
+    }
+    let end = f64::from(rows.last().expect("rows")[0]);
+    assert!(
+        end >= last_t - 1e-6,
+        "ends at {end}, demonstration at {last_t}"
+    );
+    let bad = teachonce(args![
+        "adapt",
+        fx.program(),
+        "--scene",
+        fx.new_scene("moved"),
+        "-o",
+        &out,
+        "--rate",
+        "300"
+    ]);
+    assert!(
+        !bad.status.success() && bad.stderr.contains("must divide the control rate"),
+        "{}",
+        bad.stderr
+    );
+}
+
 #[test]
 fn adapt_with_rate_resamples_on_the_clock_to_the_last_demonstrated_time() {
     let fx = Fixture::new();
@@ -382,7 +437,8 @@ fn adapt_with_rate_resamples_on_the_clock_to_the_last_demonstrated_time() {
         "-o",
         &out,
         "--rate",
-        "1000"
+        "1000",
+        "--no-time-scaling"
     ]);
     run.assert_ok("adapt --rate 1000");
     assert!(run.stdout.contains("at 1000 Hz"), "{}", run.stdout);

@@ -239,11 +239,13 @@ fn rail_learn_and_adapt_through_the_binary() {
         assert_eq!(demo_header, "t,x,y,z,qw,qx,qy,qz");
         let (header, rows) = csv_rows(&out);
         assert_eq!(header, "t,x,y,z,qw,qx,qy,qz,segment");
-        // Conditioning merged the repeated samples: fewer rows, same first and last time.
+        // Conditioning merged the repeated samples: fewer rows, same first time; time
+        // scaling (on by default) may only make the motion longer.
         assert!(rows.len() < demo.len(), "{}", out.display());
+        assert!(stdout.contains("duration"), "{stdout}");
         let time = |row: &[f64]| row[0] as f32;
         assert_eq!(time(&rows[0]), time(&demo[0]), "{}", out.display());
-        assert_eq!(time(&rows[rows.len() - 1]), time(&demo[demo.len() - 1]));
+        assert!(time(&rows[rows.len() - 1]) >= time(&demo[demo.len() - 1]));
         for (j, r) in rows.iter().enumerate() {
             assert!(
                 r.iter().all(|v| v.is_finite()),

@@ -113,6 +113,26 @@ pub enum TimeScaleError {
     Path(Error),
 }
 
+impl core::fmt::Display for TimeScaleError {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        match self {
+            TimeScaleError::BadLimit { limit, value } => {
+                write!(f, "the {limit:?} limit {value} is not positive")
+            }
+            TimeScaleError::BadRate => write!(f, "the control rate is not a positive number of Hz"),
+            TimeScaleError::WindowTooShort { capacity, sample } => write!(
+                f,
+                "the look-ahead of {capacity} samples cannot pass sample {sample}: samples closer than about three control periods"
+            ),
+            TimeScaleError::CannotSlowInTime { sample } => write!(
+                f,
+                "the motion cannot slow down in time for sample {sample} within the limits"
+            ),
+            TimeScaleError::Path(e) => write!(f, "{e}"),
+        }
+    }
+}
+
 impl From<Error> for TimeScaleError {
     fn from(e: Error) -> Self {
         TimeScaleError::Path(e)
