@@ -1,7 +1,9 @@
 //! End to end, two processes: `teachonce-firmware-sim` on a real pseudo-terminal (and
 //! on its simulated CAN bus), `teachonce push` a program learnt from `teachonce demo`'s
 //! files, `teachonce run` it with a new scene: the recorded setpoints equal
-//! `teachonce adapt --rate 100`. The sim runs in its deterministic fast mode.
+//! `teachonce adapt --rate 100` with the simulator's limits (both time-scale within
+//! them). The sim runs in its deterministic fast mode. The RAIL demonstrations, when
+//! present, run in their own and another demonstration's scene.
 //!
 //! The `teachonce` binary is looked up next to the simulator's (both are built by
 //! `cargo test --workspace`).
@@ -130,6 +132,11 @@ fn push_and_run_over_a_pty_equal_adapt() {
         adapted.to_str().unwrap(),
         "--rate",
         "100",
+        // The simulator's default limits (the device scales within them).
+        "--max-speed",
+        "1.5",
+        "--max-acceleration",
+        "50",
     ]);
     assert_same_setpoints(&run, &adapted);
     drop(sim);
@@ -208,6 +215,11 @@ fn push_and_run_over_the_simulated_can_bus_equal_adapt() {
         adapted.to_str().unwrap(),
         "--rate",
         "100",
+        // The simulator's default limits (the device scales within them).
+        "--max-speed",
+        "1.5",
+        "--max-acceleration",
+        "50",
     ]);
     assert_same_setpoints(&run, &adapted);
     // Another node id on the same bus does not answer: a one-line timeout.
@@ -365,4 +377,130 @@ fn limit_options_state_their_defaults_and_refuse_bad_lists() {
             "{option} {value}: {err}"
         );
     }
+}
+
+/// The RAIL data set (`TEACHONCE_RAIL_DIR`, else `../../shared/data/rail` from this
+/// crate, as tests/tests/rail.rs looks for it); `None` says SKIPPED.
+fn rail_dir(test: &str) -> Option<PathBuf> {
+    let dir = match std::env::var_os("TEACHONCE_RAIL_DIR") {
+        Some(d) => PathBuf::from(d),
+        None => Path::new(env!("CARGO_MANIFEST_DIR")).join("../../shared/data/rail"),
+    };
+    if dir.join("REACHING").is_dir() && dir.join("PUSHING").is_dir() {
+        Some(dir)
+    } else {
+        eprintln!(
+            "SKIPPED: {test}: RAIL data set {} not found (set TEACHONCE_RAIL_DIR)",
+            dir.display()
+        );
+        None
+    }
+}
+
+/// The CSV's header and rows as text, for a comparison at f32 precision.
+fn csv_table(path: &Path) -> (String, Vec<Vec<f64>>) {
+    let text = std::fs::read_to_string(path).unwrap();
+    let mut lines = text.lines();
+    let header = lines.next().unwrap().to_string();
+    let rows = lines
+        .map(|l| l.split(',').map(|v| v.parse().unwrap()).collect())
+        .collect();
+    (header, rows)
+}
+
+/// The "Done when": RAIL demonstrations of both tasks (every 10th of each,
+/// 6 per task; `TEACHONCE_RAIL_STEP=1` for all), learned with the defaults and
+/// pushed to the simulator with its default limits, run in their own scene and in
+/// the next demonstration's; what runs equals `adapt --rate 100` with those limits.
+/// Release only.
+#[test]
+#[cfg_attr(debug_assertions, ignore = "release test: cargo test --release")]
+fn rail_demonstrations_run_on_the_simulator_equal_adapt() {
+    let Some(root) = rail_dir("rail_demonstrations_run_on_the_simulator_equal_adapt") else {
+        return;
+    };
+    let dir = tempfile::tempdir().unwrap();
+    let flash = dir.path().join("flash.img");
+    let sim = Sim::start(&["--pty", "--fast", "--flash", flash.to_str().unwrap()]);
+    let port = sim.first_line.clone();
+    let mut runs = 0;
+    for task in ["REACHING", "PUSHING"] {
+        let mut csvs: Vec<PathBuf> = std::fs::read_dir(root.join(task))
+            .unwrap()
+            .map(|e| e.unwrap().path())
+            .filter(|p| p.extension().is_some_and(|x| x == "csv"))
+            .collect();
+        csvs.sort();
+        assert!(!csvs.is_empty(), "{task}: no demonstrations");
+        let step = std::env::var("TEACHONCE_RAIL_STEP")
+            .ok()
+            .and_then(|v| v.parse().ok())
+            .unwrap_or(10);
+        for i in (0..csvs.len()).step_by(step) {
+            let csv = &csvs[i];
+            let own = csv.with_extension("scene.json");
+            let other = csvs[(i + 1) % csvs.len()].with_extension("scene.json");
+            let program = dir.path().join(format!("{task}-{i}.teach"));
+            ok(&[
+                "learn",
+                csv.to_str().unwrap(),
+                "--scene",
+                own.to_str().unwrap(),
+                "-o",
+                program.to_str().unwrap(),
+            ]);
+            let program = program.to_str().unwrap();
+            ok(&["push", program, "--port", &port, "--slot", "1"]);
+            for scene in [&own, &other] {
+                let what = format!("{} in {}", csv.display(), scene.display());
+                let scene = scene.to_str().unwrap();
+                let run = dir.path().join("run.csv");
+                let out = cli(&[
+                    "run",
+                    "--port",
+                    &port,
+                    "--slot",
+                    "1",
+                    "--scene",
+                    scene,
+                    "-o",
+                    run.to_str().unwrap(),
+                ]);
+                assert!(
+                    out.status.success(),
+                    "{what}: {}",
+                    String::from_utf8_lossy(&out.stderr)
+                );
+                let adapted = dir.path().join("adapt.csv");
+                ok(&[
+                    "adapt",
+                    program,
+                    "--scene",
+                    scene,
+                    "-o",
+                    adapted.to_str().unwrap(),
+                    "--rate",
+                    "100",
+                    "--max-speed",
+                    "1.5",
+                    "--max-acceleration",
+                    "50",
+                ]);
+                let (run_header, ran) = csv_table(&run);
+                let (header, want) = csv_table(&adapted);
+                assert_eq!(run_header, header, "{what}");
+                assert_eq!(ran.len(), want.len(), "{what}");
+                for (x, y) in ran.iter().zip(&want) {
+                    for (u, v) in x.iter().zip(y) {
+                        assert!(
+                            (u - v).abs() <= 1e-6 * v.abs().max(1.0),
+                            "{what}: {x:?} vs {y:?}"
+                        );
+                    }
+                }
+                runs += 1;
+            }
+        }
+    }
+    println!("{runs} RAIL runs on the simulator equal adapt --rate 100");
 }
