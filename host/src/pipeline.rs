@@ -296,7 +296,9 @@ pub fn explain_scaling(
             "--control-rate {rate}: must be a positive number of Hz; fix: e.g. --control-rate 1000"
         ),
         TimeScaleError::WindowTooShort { sample, .. } => format!(
-            "time scaling: the samples around sample {sample} are closer than about three control periods at {rate} Hz, too dense to brake between; fix: learn with conditioning on (the default), or a higher --control-rate, or --no-time-scaling"
+            "time scaling: the samples around sample {sample} are less than about 4 control periods apart at {rate} Hz ({:.0} ms), too dense to brake between (a robot log recorded at the control rate); fix: learn from the recording resampled to at most {:.0} Hz (e.g. every 4th row of a 1 kHz log), or --no-time-scaling",
+            4000.0 / rate,
+            rate / 4.0
         ),
         TimeScaleError::CannotSlowInTime { sample } => {
             format!("time scaling: cannot slow down in time for sample {sample}")

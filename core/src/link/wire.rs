@@ -346,8 +346,8 @@ pub enum AdaptFault {
     /// Any other core error (its `Display` on the device log).
     Other,
     /// The time scaler's look-ahead window cannot pass this sample: the samples
-    /// around it are closer than about three control periods (a recording denser
-    /// than the control rate).
+    /// around it are less than about 4 control periods apart (a recording at the
+    /// control rate).
     SamplesTooDense {
         /// Sample index.
         sample: u16,
@@ -837,7 +837,7 @@ impl core::fmt::Display for AdaptFault {
             AdaptFault::Other => write!(f, "the program cannot be adapted to the scene"),
             AdaptFault::SamplesTooDense { sample } => write!(
                 f,
-                "the samples around sample {sample} are closer than about three control periods, too dense for the time scaler to brake between them; fix: learn from the recording with conditioning on (the default of teachonce learn) or resampled to at most a third of the control rate"
+                "the samples around sample {sample} are less than about 4 control periods apart, too dense for the time scaler to brake between them (a recording at the control rate); fix: learn from the recording resampled to at most a quarter of the control rate (250 Hz at 1 kHz)"
             ),
             AdaptFault::CannotSlowInTime { sample } => write!(
                 f,
