@@ -7,10 +7,19 @@
 //! * `teachonce-perf scale N M`: the scaling workload for `scaling.py`: an
 //!   `N`-sample demonstration over `M - 1` objects, `learn`, `adapt` to two moved
 //!   scenes, 100 ticks each, through the same wrappers.
+//! * `teachonce-perf timescale`: the device workload's program adapted to its first
+//!   moved scene and streamed to its end at 1 kHz, unscaled (`measured_tick`) and
+//!   time-scaled (`measured_scaled_tick`) within its own peaks and within half its
+//!   own speed and acceleration (`timescale own`, `timescale half`: one of them);
+//!   callgrind's inclusive counts over the calls give the instructions per tick
+//!   (BENCHMARKS.md, "Time scaling").
 
 use std::process::ExitCode;
 
-use teachonce_core::{Cursor, DemoSample, Program, SceneObject};
+use teachonce_core::{
+    Adaptation, Cursor, DemoSample, Program, ScaleStatus, ScaledTick, SceneObject, TimeLimits,
+    TimeScaleError, TimeScaler, LOOKAHEAD,
+};
 use teachonce_perf_scenario as scenario;
 use teachonce_perf_scenario::{
     measured_adapt, measured_learn, measured_tick, NoMarkers, RunError, GROUPS, SEGMENTS,
@@ -63,6 +72,76 @@ fn scale<const N: usize, const M: usize>() -> Result<(), RunError> {
     Ok(())
 }
 
+/// One time-scaled control tick: the measured call.
+#[inline(never)]
+fn measured_scaled_tick<const N: usize, const M: usize, const S: usize>(
+    scaler: &mut TimeScaler<LOOKAHEAD>,
+    program: &Program<N, M, S>,
+    adaptation: &Adaptation<M, S>,
+) -> Result<ScaledTick, TimeScaleError> {
+    scaler.next(program, adaptation)
+}
+
+fn timescale(only: Option<&str>) -> Result<(), RunError> {
+    const RATE: f32 = 1000.0;
+    let k = scenario::FRAMES - 1;
+    let objects: Vec<SceneObject> = (0..k).map(|i| scenario::object(i, k, 0)).collect();
+    let n = scenario::SAMPLES;
+    let demo: Vec<DemoSample> = (0..n)
+        .map(|j| scenario::demo_sample(j, n, &objects))
+        .collect();
+    let mut program = Box::new(scenario::DeviceProgram::new());
+    measured_learn(&demo, &objects, &mut program)?;
+    let moved: Vec<SceneObject> = (0..k).map(|i| scenario::object(i, k, 1)).collect();
+    let adapted = measured_adapt(&program, &scenario::start(1), &moved, &Default::default())?;
+    let mut cursor = Cursor::default();
+    let ticks = adapted.resample_len(RATE)?;
+    let mut fnv = scenario::Fnv::default();
+    for t in 0..ticks {
+        let time = (program.samples()[0].sample.t + t as f32 / RATE).min(program.duration());
+        fnv.setpoint(&measured_tick(&adapted, &mut cursor, time)?);
+    }
+    println!("UNSCALED ticks={ticks} checksum={:08x}", fnv.0);
+    let scale = |e: TimeScaleError| {
+        RunError::Core(match e {
+            TimeScaleError::Path(e) => e,
+            _ => teachonce_core::Error::BadRate,
+        })
+    };
+    let own = TimeLimits::from_demonstration(&*program, RATE).map_err(scale)?;
+    let half = TimeLimits {
+        max_speed: own.max_speed * 0.5,
+        max_acceleration: own.max_acceleration * 0.5,
+        ..own
+    };
+    for (label, limits) in [("own", own), ("half", half)] {
+        if only.is_some_and(|o| o != label) {
+            continue;
+        }
+        let mut scaler = TimeScaler::<LOOKAHEAD>::new(&limits, RATE).map_err(scale)?;
+        scaler
+            .prime(&*program, adapted.adaptation())
+            .map_err(scale)?;
+        let (mut ticks, mut slowed) = (0usize, 0usize);
+        let mut fnv = scenario::Fnv::default();
+        loop {
+            let tick = measured_scaled_tick(&mut scaler, &*program, adapted.adaptation())
+                .map_err(scale)?;
+            fnv.setpoint(&tick.setpoint);
+            ticks += 1;
+            slowed += usize::from(tick.status == ScaleStatus::Slowed);
+            if tick.status == ScaleStatus::Finished {
+                break;
+            }
+        }
+        println!(
+            "SCALED {label} ticks={ticks} slowed={slowed} checksum={:08x}",
+            fnv.0
+        );
+    }
+    Ok(())
+}
+
 macro_rules! dispatch {
     ($n:expr, $m:expr; $(($N:literal, $M:literal)),* $(,)?) => {
         match ($n, $m) {
@@ -93,6 +172,8 @@ fn main() -> ExitCode {
         .as_slice()
     {
         ["check"] => check(),
+        ["timescale"] => timescale(None),
+        ["timescale", only] => timescale(Some(only)),
         ["scale", n, m] => match scale_command(n, m) {
             Some(r) => r,
             None => {
@@ -103,7 +184,9 @@ fn main() -> ExitCode {
             }
         },
         _ => {
-            eprintln!("usage: teachonce-perf check | teachonce-perf scale N M");
+            eprintln!(
+                "usage: teachonce-perf check | teachonce-perf scale N M | teachonce-perf timescale [own|half]"
+            );
             return ExitCode::from(2);
         }
     };
