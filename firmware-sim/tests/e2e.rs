@@ -68,22 +68,28 @@ fn ok(args: &[&str]) -> String {
     String::from_utf8_lossy(&out.stdout).into_owned()
 }
 
-fn rows(path: &Path) -> Vec<Vec<f64>> {
+/// The CSV's header and rows.
+fn csv_table(path: &Path) -> (String, Vec<Vec<f64>>) {
     let text = std::fs::read_to_string(path).unwrap();
     let mut lines = text.lines();
-    assert_eq!(lines.next().unwrap(), "t,x,y,z,qw,qx,qy,qz,gripper,segment");
-    lines
+    let header = lines.next().unwrap().to_string();
+    let rows = lines
         .map(|l| l.split(',').map(|v| v.parse().unwrap()).collect())
-        .collect()
+        .collect();
+    (header, rows)
 }
 
-fn assert_same_setpoints(run: &Path, adapt: &Path) {
-    let (a, b) = (rows(run), rows(adapt));
-    assert_eq!(a.len(), b.len());
+/// The same columns and rows, at f32 precision.
+fn assert_same_setpoints(run: &Path, adapt: &Path, what: &str) {
+    let ((run_header, a), (header, b)) = (csv_table(run), csv_table(adapt));
+    assert_eq!(run_header, header, "{what}");
+    assert_eq!(a.len(), b.len(), "{what}");
     for (x, y) in a.iter().zip(&b) {
         for (u, v) in x.iter().zip(y) {
-            // f32 precision.
-            assert!((u - v).abs() <= 1e-6 * v.abs().max(1.0), "{x:?} vs {y:?}");
+            assert!(
+                (u - v).abs() <= 1e-6 * v.abs().max(1.0),
+                "{what}: {x:?} vs {y:?}"
+            );
         }
     }
 }
@@ -138,7 +144,7 @@ fn push_and_run_over_a_pty_equal_adapt() {
         "--max-acceleration",
         "50",
     ]);
-    assert_same_setpoints(&run, &adapted);
+    assert_same_setpoints(&run, &adapted, "pick-place");
     drop(sim);
     // The flash image keeps the program across a restart of the simulator.
     let sim = Sim::start(&["--pty", "--fast", "--flash", flash.to_str().unwrap()]);
@@ -154,7 +160,7 @@ fn push_and_run_over_a_pty_equal_adapt() {
         "-o",
         again.to_str().unwrap(),
     ]);
-    assert_same_setpoints(&again, &adapted);
+    assert_same_setpoints(&again, &adapted, "pick-place after a restart");
     // An empty slot is refused in one line.
     let out = cli(&[
         "run",
@@ -221,7 +227,7 @@ fn push_and_run_over_the_simulated_can_bus_equal_adapt() {
         "--max-acceleration",
         "50",
     ]);
-    assert_same_setpoints(&run, &adapted);
+    assert_same_setpoints(&run, &adapted, "pick-place over CAN");
     // Another node id on the same bus does not answer: a one-line timeout.
     let out = cli(&[
         "push",
@@ -397,17 +403,6 @@ fn rail_dir(test: &str) -> Option<PathBuf> {
     }
 }
 
-/// The CSV's header and rows as text, for a comparison at f32 precision.
-fn csv_table(path: &Path) -> (String, Vec<Vec<f64>>) {
-    let text = std::fs::read_to_string(path).unwrap();
-    let mut lines = text.lines();
-    let header = lines.next().unwrap().to_string();
-    let rows = lines
-        .map(|l| l.split(',').map(|v| v.parse().unwrap()).collect())
-        .collect();
-    (header, rows)
-}
-
 /// The "Done when": RAIL demonstrations of both tasks (every 10th of each,
 /// 6 per task; `TEACHONCE_RAIL_STEP=1` for all), learned with the defaults and
 /// pushed to the simulator with its default limits, run in their own scene and in
@@ -486,18 +481,7 @@ fn rail_demonstrations_run_on_the_simulator_equal_adapt() {
                     "--max-acceleration",
                     "50",
                 ]);
-                let (run_header, ran) = csv_table(&run);
-                let (header, want) = csv_table(&adapted);
-                assert_eq!(run_header, header, "{what}");
-                assert_eq!(ran.len(), want.len(), "{what}");
-                for (x, y) in ran.iter().zip(&want) {
-                    for (u, v) in x.iter().zip(y) {
-                        assert!(
-                            (u - v).abs() <= 1e-6 * v.abs().max(1.0),
-                            "{what}: {x:?} vs {y:?}"
-                        );
-                    }
-                }
+                assert_same_setpoints(&run, &adapted, &what);
                 runs += 1;
             }
         }

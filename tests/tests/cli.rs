@@ -370,22 +370,40 @@ fn learn_and_adapt_to_the_own_scene_reproduces_the_demonstration_bit_for_bit() {
     }
 }
 
+/// Row `k` at `k / rate` seconds.
+fn assert_on_clock(rows: &[Vec<f32>], rate: f64) {
+    for (k, r) in rows.iter().enumerate() {
+        let want = k as f64 / rate;
+        assert!(
+            (f64::from(r[0]) - want).abs() <= 1e-6,
+            "row {k}: t = {} instead of {want}",
+            r[0]
+        );
+    }
+}
+
+/// `teachonce adapt` of the fixture's program to its `moved` scene into `out`, with
+/// `extra` options.
+fn adapt_moved(fx: &Fixture, out: &Path, extra: &[&str]) -> Run {
+    let mut args = args![
+        "adapt",
+        fx.program(),
+        "--scene",
+        fx.new_scene("moved"),
+        "-o",
+        out
+    ];
+    args.extend(extra.iter().map(OsString::from));
+    teachonce(args)
+}
+
 /// Time-scaled (the default), `--rate` rows are on the clock too and end no earlier
 /// than the demonstration.
 #[test]
 fn adapt_with_rate_time_scaled_stays_on_the_clock() {
     let fx = Fixture::new();
     let out = fx.dir("work").join("out-scaled.csv");
-    let run = teachonce(args![
-        "adapt",
-        fx.program(),
-        "--scene",
-        fx.new_scene("moved"),
-        "-o",
-        &out,
-        "--rate",
-        "100"
-    ]);
+    let run = adapt_moved(&fx, &out, &["--rate", "100"]);
     run.assert_ok("adapt --rate 100");
     assert!(
         run.stdout.contains("time-scaled at 1000 Hz"),
@@ -395,29 +413,13 @@ fn adapt_with_rate_time_scaled_stays_on_the_clock() {
     let rows = check_trajectory(&out);
     let (_, demo) = read_csv(&fx.demo());
     let last_t: f64 = demo.last().expect("rows")[0].parse().expect("t");
-    for (k, r) in rows.iter().enumerate().take(rows.len() - 1) {
-        let want = k as f64 / 100.0;
-        assert!(
-            (f64::from(r[0]) - want).abs() <= 1e-6,
-            "row {k}: t = {}",
-            r[0]
-        );
-    }
+    assert_on_clock(&rows[..rows.len() - 1], 100.0);
     let end = f64::from(rows.last().expect("rows")[0]);
     assert!(
         end >= last_t - 1e-6,
         "ends at {end}, demonstration at {last_t}"
     );
-    let bad = teachonce(args![
-        "adapt",
-        fx.program(),
-        "--scene",
-        fx.new_scene("moved"),
-        "-o",
-        &out,
-        "--rate",
-        "300"
-    ]);
+    let bad = adapt_moved(&fx, &out, &["--rate", "300"]);
     assert!(
         !bad.status.success() && bad.stderr.contains("must divide the control rate"),
         "{}",
@@ -429,30 +431,13 @@ fn adapt_with_rate_time_scaled_stays_on_the_clock() {
 fn adapt_with_rate_resamples_on_the_clock_to_the_last_demonstrated_time() {
     let fx = Fixture::new();
     let out = fx.dir("work").join("out-1khz.csv");
-    let run = teachonce(args![
-        "adapt",
-        fx.program(),
-        "--scene",
-        fx.new_scene("moved"),
-        "-o",
-        &out,
-        "--rate",
-        "1000",
-        "--no-time-scaling"
-    ]);
+    let run = adapt_moved(&fx, &out, &["--rate", "1000", "--no-time-scaling"]);
     run.assert_ok("adapt --rate 1000");
     assert!(run.stdout.contains("at 1000 Hz"), "{}", run.stdout);
     let rows = check_trajectory(&out);
     let (_, demo) = read_csv(&fx.demo());
     let last_t: f64 = demo.last().expect("rows")[0].parse().expect("t");
-    for (k, r) in rows.iter().enumerate() {
-        let want = k as f64 / 1000.0;
-        assert!(
-            (f64::from(r[0]) - want).abs() <= 1e-6,
-            "row {k}: t = {} instead of {want}",
-            r[0]
-        );
-    }
+    assert_on_clock(&rows, 1000.0);
     let end = f64::from(rows.last().expect("rows")[0]);
     assert!(
         (end - last_t).abs() <= 1e-6,
