@@ -84,7 +84,7 @@ pub fn run(args: &Args) -> CliResult<()> {
     match s.state {
         RunState::Done => {
             println!(
-                "ran slot {slot} on {place}: {} ticks ({:.3} s of program), wrote {}: {} rows at {telemetry_rate} Hz{lost}",
+                "ran slot {slot} on {place}: {} ticks ({:.3} s of motion), wrote {}: {} rows at {telemetry_rate} Hz{lost}",
                 s.tick,
                 s.t,
                 out.display(),
