@@ -413,6 +413,34 @@ pub fn motion_of(program: &HostProgram, rows: &[Setpoint]) -> (MotionStats, Moti
     (demo.stats(), result.stats())
 }
 
+/// The duration of `rows` against the demonstration's, and how they were timed.
+pub fn duration_line(
+    program: &HostProgram,
+    rows: &[Setpoint],
+    scaling: Option<&Scaling>,
+) -> String {
+    let span = match (rows.first(), rows.last()) {
+        (Some(a), Some(b)) => b.t - a.t,
+        _ => 0.0,
+    };
+    format!(
+        "duration             {span:>9.3} s       (demonstration {:>8.3}, x{:.2}); {}",
+        program.duration(),
+        span / program.duration(),
+        match scaling {
+            Some(s) if s.caps == TimeLimits::UNLIMITED => format!(
+                "time-scaled at {} Hz within the demonstration's peaks",
+                s.control_rate_hz
+            ),
+            Some(s) => format!(
+                "time-scaled at {} Hz within the demonstration's peaks and the --max-* caps",
+                s.control_rate_hz
+            ),
+            None => "demonstrated timing".to_string(),
+        }
+    )
+}
+
 /// One line per quantity: result, demonstration, ratio.
 pub fn motion_lines(demo: &MotionStats, result: &MotionStats) -> Vec<String> {
     let r = result.ratio_to(demo);

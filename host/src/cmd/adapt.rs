@@ -8,8 +8,8 @@ use crate::error::{write_error, CliError, CliResult};
 use crate::format::adapted_csv::write_trajectory;
 use crate::format::program_file::load_program;
 use crate::pipeline::{
-    adapt_to, explain_scaling, motion_lines, motion_of, out_rows, read_new_scene, setpoints,
-    ticks_per_row, AdaptOptions,
+    adapt_to, duration_line, explain_scaling, motion_lines, motion_of, out_rows, read_new_scene,
+    setpoints, ticks_per_row, AdaptOptions,
 };
 
 /// Arguments of `teachonce adapt`.
@@ -98,27 +98,9 @@ pub fn adapt(
             report.limited_windows
         );
     }
-    let span = |rows: &[teachonce_core::Setpoint]| match (rows.first(), rows.last()) {
-        (Some(a), Some(b)) => b.t - a.t,
-        _ => 0.0,
-    };
     println!(
-        "  duration             {:>9.3} s       (demonstration {:>8.3}, x{:.2}){}",
-        span(&rows),
-        program.duration(),
-        span(&rows) / program.duration(),
-        match &options.scaling {
-            Some(s) => format!(
-                "; time-scaled at {} Hz within the demonstration's peaks{}",
-                s.control_rate_hz,
-                if s.caps == teachonce_core::TimeLimits::UNLIMITED {
-                    ""
-                } else {
-                    " and the --max-* caps"
-                }
-            ),
-            None => "; demonstrated timing".to_string(),
-        }
+        "  {}",
+        duration_line(&program, &rows, options.scaling.as_ref())
     );
     for line in motion_lines(&demo_motion, &result_motion) {
         println!("  {line}");

@@ -14,7 +14,7 @@ use crate::error::{CliError, CliResult};
 use crate::explain::{frame_label, segment_label};
 use crate::format::program_file::load_program_with_notes;
 use crate::pipeline::{
-    adapt_to, explain_scaling, motion_lines, motion_of, read_new_scene, setpoints,
+    adapt_to, duration_line, explain_scaling, motion_lines, motion_of, read_new_scene, setpoints,
 };
 
 /// Arguments of `teachonce inspect`.
@@ -61,7 +61,8 @@ pub fn run(args: &Args) -> CliResult<()> {
         let rows = setpoints(&adapted, None, scaling.as_ref())
             .map_err(|e| explain_scaling(e, &program, &scene, scaling.as_ref()))?;
         let (_, result) = motion_of(&program, &rows);
-        adaptations.push((path.clone(), adapted.report(), result));
+        let duration = duration_line(&program, &rows, scaling.as_ref());
+        adaptations.push((path.clone(), adapted.report(), result, duration));
     }
     if json {
         let value = serde_json::json!({
@@ -87,7 +88,7 @@ pub fn run(args: &Args) -> CliResult<()> {
             "bytes": {"file": file_bytes, "ram_used": ram, "per_sample": BYTES_PER_SAMPLE,
                       "per_frame": BYTES_PER_FRAME, "per_segment": BYTES_PER_SEGMENT, "overhead": PROGRAM_OVERHEAD},
             "demonstration_motion": demo_motion,
-            "adaptations": adaptations.iter().map(|(p, r, m)| serde_json::json!({
+            "adaptations": adaptations.iter().map(|(p, r, m, _)| serde_json::json!({
                 "scene": p.display().to_string(), "moved_frames": r.moved_frames,
                 "squashed_transfers": r.squashed_transfers, "motion": m, "ratio": m.ratio_to(&demo_motion),
             })).collect::<Vec<_>>(),
@@ -160,12 +161,13 @@ pub fn run(args: &Args) -> CliResult<()> {
         program.segments().len()
     );
     println!("demonstration motion: peak speed {:.3} m/s, angular {:.3} rad/s, acceleration {:.3} m/s^2, angular {:.3} rad/s^2", demo_motion.peak_speed, demo_motion.peak_angular_speed, demo_motion.peak_acceleration, demo_motion.peak_angular_acceleration);
-    for (path, report, motion) in &adaptations {
+    for (path, report, motion, duration) in &adaptations {
         println!(
             "adapted to {} ({} frames moved):",
             path.display(),
             report.moved_frames
         );
+        println!("  {duration}");
         for line in motion_lines(&demo_motion, motion) {
             println!("  {line}");
         }
