@@ -427,6 +427,78 @@ fn adapt_with_rate_time_scaled_stays_on_the_clock() {
     );
 }
 
+/// A recording at the control rate (1 kHz, as a robot log) is too dense for the time
+/// scaler: `adapt` refuses it in one line with the fix; resampled to 250 Hz (every 4th
+/// row) it adapts, and `--no-time-scaling` takes the dense one as it is.
+#[test]
+fn adapt_refuses_a_recording_too_dense_to_time_scale_with_the_fix() {
+    let tmp = tempfile::tempdir().expect("temp dir");
+    let dir = tmp.path();
+    let csv = |every: usize| {
+        let mut text = String::from("t,x,y,z,qw,qx,qy,qz\n");
+        for k in (0..=3000).step_by(every) {
+            let t = k as f64 / 1000.0;
+            let s = 0.5 - 0.5 * (std::f64::consts::PI * t / 3.0).cos();
+            text += &format!("{t},{},{},0.3,0,1,0,0\n", 0.4 + 0.2 * s, -0.1 + 0.3 * s);
+        }
+        text
+    };
+    let scene = |x: f64| {
+        format!(
+            r#"{{"start": {{"position": [0.4, -0.1, 0.3], "orientation_wxyz": [0, 1, 0, 0]}}, "objects": [{{"name": "cup", "kind": "cup", "position": [{x}, 0.2, 0.3], "orientation_wxyz": [1, 0, 0, 0], "radius": 0.03}}]}}"#
+        )
+    };
+    fs::write(dir.join("scene.json"), scene(0.6)).expect("write");
+    fs::write(dir.join("far.json"), scene(0.9)).expect("write");
+    for (every, dense) in [(1, true), (4, false)] {
+        let demo = dir.join(format!("demo-{every}.csv"));
+        fs::write(&demo, csv(every)).expect("write");
+        let program = dir.join(format!("p-{every}.teach"));
+        teachonce(args![
+            "learn",
+            &demo,
+            "--scene",
+            dir.join("scene.json"),
+            "-o",
+            &program
+        ])
+        .assert_ok("learn");
+        let out = dir.join("out.csv");
+        let run = teachonce(args![
+            "adapt",
+            &program,
+            "--scene",
+            dir.join("far.json"),
+            "-o",
+            &out
+        ]);
+        if dense {
+            assert!(!run.status.success(), "{}", run.stdout);
+            assert!(
+                run.stderr.lines().count() == 1
+                    && run.stderr.contains("too dense")
+                    && run
+                        .stderr
+                        .contains("fix: learn from the recording resampled to at most 250 Hz"),
+                "{}",
+                run.stderr
+            );
+            teachonce(args![
+                "adapt",
+                &program,
+                "--scene",
+                dir.join("far.json"),
+                "-o",
+                &out,
+                "--no-time-scaling"
+            ])
+            .assert_ok("adapt --no-time-scaling");
+        } else {
+            run.assert_ok("adapt of the resampled recording");
+        }
+    }
+}
+
 #[test]
 fn adapt_with_rate_resamples_on_the_clock_to_the_last_demonstrated_time() {
     let fx = Fixture::new();
