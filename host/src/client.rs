@@ -25,8 +25,8 @@ use teachonce_core::device::program_tag;
 use teachonce_core::link::{Instant, LinkError, Received, Requester};
 use teachonce_core::serial::{encode_frame, Feed, FrameAccumulator, MAX_FRAME};
 use teachonce_core::wire::{
-    DeviceInfo, Event, ProgramInfo, ProgramKind, Refusal, Reply, Request, RunState, SceneUpdate,
-    Status, Telemetry, UploadHeader, WireObject, MAX_CHUNK, MAX_DATAGRAM, MAX_OBJECTS,
+    AdaptFault, DeviceInfo, Event, ProgramInfo, ProgramKind, Refusal, Reply, Request, RunState,
+    SceneUpdate, Status, Telemetry, UploadHeader, WireObject, MAX_CHUNK, MAX_DATAGRAM, MAX_OBJECTS,
     PROTOCOL_VERSION,
 };
 use teachonce_core::{AdaptConfig, Pose};
@@ -461,6 +461,14 @@ fn fix_for(r: &Refusal) -> &'static str {
         Refusal::Limit { .. } => {
             "move the objects into the workspace, or raise the device's limits"
         }
+        Refusal::Adapt {
+            fault: AdaptFault::SamplesTooDense { .. },
+        } => {
+            "learn from the recording resampled to at most a quarter of the device's control rate (250 Hz at 1 kHz, e.g. every 4th row of a 1 kHz log)"
+        }
+        Refusal::Adapt {
+            fault: AdaptFault::CannotSlowInTime { .. },
+        } => "send the scene update earlier in the motion, or move the object less",
         Refusal::Adapt { .. } => "check the scene file against the program (teachonce inspect)",
         Refusal::CrcMismatch { .. } | Refusal::BadProgram { .. } => {
             "push the program again; if it persists, learn it again"

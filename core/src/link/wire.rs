@@ -837,11 +837,11 @@ impl core::fmt::Display for AdaptFault {
             AdaptFault::Other => write!(f, "the program cannot be adapted to the scene"),
             AdaptFault::SamplesTooDense { sample } => write!(
                 f,
-                "the samples around sample {sample} are less than about 4 control periods apart, too dense for the time scaler to brake between them (a recording at the control rate); fix: learn from the recording resampled to at most a quarter of the control rate (250 Hz at 1 kHz)"
+                "the samples around sample {sample} are less than about 4 control periods apart, too dense for the time scaler to brake between them (a recording at the control rate)"
             ),
             AdaptFault::CannotSlowInTime { sample } => write!(
                 f,
-                "after the scene update the motion cannot slow down in time for sample {sample} within the limits; fix: update the scene earlier in the motion, or move the object less"
+                "after the scene update the motion cannot slow down in time for sample {sample} within the limits"
             ),
         }
     }
