@@ -2,13 +2,14 @@
 
 use std::path::{Path, PathBuf};
 
+use super::timing::TimingArgs;
 use super::{Model, ObjectsArgs};
 use crate::error::{write_error, CliError, CliResult};
-use crate::explain::explain_adapt;
 use crate::format::adapted_csv::write_trajectory;
 use crate::format::program_file::load_behavior;
 use crate::pipeline::{
-    adapt_to, motion_lines, motion_of, out_rows, read_new_scene, setpoints, AdaptOptions,
+    adapt_to, duration_line, explain_scaling, motion_lines, motion_of, out_rows, read_new_scene,
+    setpoints, ticks_per_row, AdaptOptions,
 };
 
 /// Arguments of `teachonce adapt`.
@@ -22,7 +23,9 @@ pub struct Args {
     /// Output CSV: `t,x,y,z,qw,qx,qy,qz[,gripper],segment`.
     #[arg(short, long)]
     pub output: PathBuf,
-    /// Resample to this rate (Hz); without it, one row per demonstrated sample.
+    /// Output rate (Hz): time-scaled, every n-th control tick (the rate must divide
+    /// --control-rate), as the device's telemetry; without it, one row per
+    /// demonstrated sample at the time the scaled motion passes it.
     #[arg(long, allow_negative_numbers = true)]
     pub rate: Option<f64>,
     /// The transfer model and the blend.
@@ -31,6 +34,9 @@ pub struct Args {
     /// How the scene's objects are matched to the program's frames.
     #[command(flatten)]
     pub objects: ObjectsArgs,
+    /// How the adapted path is timed.
+    #[command(flatten)]
+    pub timing: TimingArgs,
 }
 
 /// `teachonce adapt`.
@@ -45,6 +51,7 @@ pub fn run(args: &Args) -> CliResult<()> {
             config: args.model.config(),
             rate: args.rate,
             strict_objects: args.objects.strict_objects,
+            scaling: args.timing.scaling(),
         },
     )
 }
@@ -64,13 +71,15 @@ pub fn adapt(
             )));
         }
     }
+    if let (Some(rate), Some(scaling)) = (options.rate, &options.scaling) {
+        ticks_per_row(scaling.control_rate_hz, rate)?;
+    }
     let (program, resources) = load_behavior(program_path)?;
     let scene = read_new_scene(scene_path, &program, &resources, options.strict_objects)?;
     let adapted = adapt_to(&program, &scene, &options.config)?;
-    let rows = setpoints(&adapted, options.rate)
-        .map_err(|e| explain_adapt(e, &program, scene_path, &scene.file))?;
-    let (demo_motion, result_motion) = motion_of(&program, &adapted)
-        .map_err(|e| explain_adapt(e, &program, scene_path, &scene.file))?;
+    let rows = setpoints(&adapted, options.rate, options.scaling.as_ref())
+        .map_err(|e| explain_scaling(e, &program, &scene, options.scaling.as_ref()))?;
+    let (demo_motion, result_motion) = motion_of(&program, &rows);
     write_trajectory(out, &out_rows(&program, &rows)).map_err(|e| write_error(out, &e))?;
     let report = adapted.report();
     println!(
@@ -97,6 +106,10 @@ pub fn adapt(
             report.limited_windows
         );
     }
+    println!(
+        "  {}",
+        duration_line(&program, &rows, options.scaling.as_ref())
+    );
     for line in motion_lines(&demo_motion, &result_motion) {
         println!("  {line}");
     }

@@ -13,7 +13,7 @@ use crate::error::{write_error, CliError, CliResult};
 use crate::format::demo_csv::format_demo;
 use crate::format::scene::format_scene;
 use crate::generate::pick_place::PickPlace;
-use crate::pipeline::{AdaptOptions, LearnOptions};
+use crate::pipeline::{AdaptOptions, LearnOptions, Scaling};
 
 /// Arguments of `teachonce demo`.
 #[derive(clap::Args, Debug)]
@@ -75,6 +75,7 @@ pub fn run(args: &Args) -> CliResult<()> {
                 config: *config,
                 rate: None,
                 strict_objects: false,
+                scaling: Some(Scaling::default()),
             },
         )?;
         scenes.push(path);

@@ -12,6 +12,7 @@ pub mod push;
 pub mod run;
 pub mod select;
 pub mod synth;
+pub mod timing;
 
 use clap::{Parser, Subcommand, ValueEnum};
 use teachonce_core::{AdaptConfig, BlendShape, StartMapping, TransferModel, TransferWindow};
