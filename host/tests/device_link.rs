@@ -744,6 +744,7 @@ fn trajectory_upload_plays_back_inner() {
             strict_objects: false,
             scaling: None,
         },
+        false,
     )
     .unwrap();
     let (traj, bytes) = teachonce::client::trajectory_program(&csv).unwrap();

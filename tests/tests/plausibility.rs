@@ -243,6 +243,72 @@ fn an_object_the_demonstration_never_approaches_is_named() {
     );
 }
 
+/// `adapt` to a scene written in millimetres: warned (the scene's units, and without
+/// time scaling the peak speed far above the demonstration's), refused under
+/// `--strict` with nothing written.
+#[test]
+fn adapting_to_a_scene_in_millimetres_is_named() {
+    let q = Quickstart::new();
+    let scene = q.file("mm-new.json");
+    rewrite_scene(&q.file("scene-moved.json"), &scene, |v| {
+        for o in v["objects"].as_array_mut().expect("objects") {
+            for c in o["position"].as_array_mut().expect("position") {
+                *c = serde_json::json!(c.as_f64().expect("number") * 1000.0);
+            }
+        }
+    });
+    let program = q.file("pick-place.teach");
+    let out = q.file("mm.csv");
+    let run = teachonce(&[
+        p("adapt"),
+        &program,
+        p("--scene"),
+        &scene,
+        p("-o"),
+        &out,
+        p("--no-time-scaling"),
+    ]);
+    assert!(run.ok, "{}", run.stderr);
+    assert!(
+        run.stderr.contains("mm-new.json: cube: position"),
+        "{}",
+        run.stderr
+    );
+    assert!(run.stderr.contains("millimetres"), "{}", run.stderr);
+    assert!(
+        run.stderr.contains("the adapted peak speed"),
+        "{}",
+        run.stderr
+    );
+    let strict = q.file("strict.csv");
+    let run = teachonce(&[
+        p("adapt"),
+        &program,
+        p("--scene"),
+        &scene,
+        p("-o"),
+        &strict,
+        p("--strict"),
+    ]);
+    assert!(!run.ok);
+    assert!(
+        run.stderr.contains("refused under --strict"),
+        "{}",
+        run.stderr
+    );
+    assert!(!strict.exists());
+    // The quickstart's own new scenes adapt without a warning.
+    for name in ["moved", "cube-turned", "swapped-sides", "robot-moved"] {
+        let scene = q.file(&format!("scene-{name}.json"));
+        let run = teachonce(&[p("adapt"), &program, p("--scene"), &scene, p("-o"), &out]);
+        assert!(
+            run.ok && !run.stderr.contains("warning"),
+            "{name}: {}",
+            run.stderr
+        );
+    }
+}
+
 #[test]
 fn a_program_or_a_scene_passed_as_the_demonstration_is_named() {
     let q = Quickstart::new();

@@ -3,14 +3,15 @@
 use std::path::{Path, PathBuf};
 
 use super::timing::TimingArgs;
-use super::{Model, ObjectsArgs};
+use super::{report_warnings, Model, ObjectsArgs};
 use crate::error::{write_error, CliError, CliResult};
 use crate::format::adapted_csv::write_trajectory;
 use crate::format::program_file::load_behavior;
 use crate::pipeline::{
     adapt_to, duration_line, explain_scaling, motion_lines, motion_of, out_rows, read_new_scene,
-    setpoints, ticks_per_row, AdaptOptions,
+    scene_warnings, setpoints, ticks_per_row, AdaptOptions,
 };
+use crate::plausibility::{check_adapted_speed, located};
 
 /// Arguments of `teachonce adapt`.
 #[derive(clap::Args, Debug)]
@@ -37,6 +38,10 @@ pub struct Args {
     /// How the adapted path is timed.
     #[command(flatten)]
     pub timing: TimingArgs,
+    /// Refuse (exit 1, nothing written) when a plausibility check warns (a scene in
+    /// millimetres, an adapted peak speed far above the demonstration's).
+    #[arg(long)]
+    pub strict: bool,
 }
 
 /// `teachonce adapt`.
@@ -53,6 +58,7 @@ pub fn run(args: &Args) -> CliResult<()> {
             strict_objects: args.objects.strict_objects,
             scaling: args.timing.scaling(),
         },
+        args.strict,
     )
 }
 
@@ -63,6 +69,7 @@ pub fn adapt(
     scene_path: &Path,
     out: &Path,
     options: &AdaptOptions,
+    strict: bool,
 ) -> CliResult<()> {
     if let Some(rate) = options.rate {
         if !(rate.is_finite() && rate > 0.0) {
@@ -80,6 +87,12 @@ pub fn adapt(
     let rows = setpoints(&adapted, options.rate, options.scaling.as_ref())
         .map_err(|e| explain_scaling(e, &program, &scene, options.scaling.as_ref()))?;
     let (demo_motion, result_motion) = motion_of(&program, &rows);
+    let mut warnings = scene_warnings(scene_path, &scene.file);
+    warnings.extend(located(
+        scene_path,
+        check_adapted_speed(&demo_motion, &result_motion),
+    ));
+    report_warnings(&warnings, strict)?;
     write_trajectory(out, &out_rows(&program, &rows)).map_err(|e| write_error(out, &e))?;
     let report = adapted.report();
     println!(

@@ -77,6 +77,7 @@ pub fn run(args: &Args) -> CliResult<()> {
                 strict_objects: false,
                 scaling: Some(Scaling::default()),
             },
+            false,
         )?;
         scenes.push(path);
     }
