@@ -168,3 +168,38 @@ fn clocks_that_step_too_little_or_jump_too_far_are_refused_naming_the_line() {
         assert!(!out.exists());
     }
 }
+
+/// A reader that closes the pipe (`teachonce inspect p.teach | head -1`) ends the
+/// tool quietly: no panic, no backtrace, the shell's status for SIGPIPE (141).
+#[test]
+fn a_closed_stdout_ends_the_tool_quietly() {
+    use std::io::{BufRead, BufReader};
+    use std::process::Stdio;
+    let f = Files::new();
+    // 200 adaptations print about 96 KB: more than a pipe holds, so the tool is
+    // still printing when the reader goes.
+    let scene = f.at("scene-moved.json");
+    let mut args = vec![p("inspect"), &f.at("pick-place.teach")]
+        .into_iter()
+        .map(Path::to_path_buf)
+        .collect::<Vec<_>>();
+    for _ in 0..200 {
+        args.push(PathBuf::from("--scene"));
+        args.push(scene.clone());
+    }
+    let mut child = Command::new(teachonce_bin())
+        .args(&args)
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("start teachonce");
+    let mut first = String::new();
+    BufReader::new(child.stdout.take().expect("stdout"))
+        .read_line(&mut first)
+        .expect("first line");
+    assert!(first.contains("pick-place.teach"), "{first}");
+    let out = child.wait_with_output().expect("wait");
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(!stderr.contains("panicked"), "{stderr}");
+    assert_eq!(out.status.code(), Some(141), "{stderr}");
+}
