@@ -38,7 +38,7 @@ pub use method::condition::{
     condition, ConditionConfig, ConditionReport, MAX_SMOOTHING_ITERATIONS,
 };
 pub use method::learn::{learn, learn_with, MAX_SAMPLE_STEP, MIN_SAMPLE_STEP};
-pub use method::motion::{MotionMeter, MotionStats};
+pub use method::motion::{MotionMeter, MotionStats, Speeds};
 pub use method::pose::{
     interpolate, rotation_between, slerp_short, Pose, PoseFault, MAX_COORDINATE, UNIT_TOLERANCE,
 };

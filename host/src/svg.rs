@@ -2,11 +2,11 @@
 //!
 //! Two panels side by side: the top view (x right, y up) and the side view
 //! (x right, z up), both at the same metre scale with equal aspect, so
-//! distances can be compared by eye across panels and axes. Segment classes
-//! use the colours of the paper's Fig. 1 (object red, transfer blue, blend
-//! green); the demonstration is drawn thick and solid underneath, the
-//! reproductions thinner, dashed and lighter per index on top, so both stay
-//! visible where they coincide.
+//! distances can be compared by eye across panels and axes; below them the
+//! linear and the angular speed against time. Each trajectory has one colour
+//! (the demonstration black and thick, underneath; the reproductions thinner on
+//! top, one Okabe-Ito colour each, colour-blind safe), the segment class is the
+//! line style (object solid, transfer dashed, two frames / blend dotted).
 //!
 //! Points or frames with non-finite or absurd coordinates (beyond
 //! ±[`MAX_COORD`] m) are skipped (a skipped point breaks its line), so the
@@ -15,6 +15,8 @@
 use std::fmt::Write as _;
 use std::io;
 use std::path::Path;
+
+use teachonce_core::Speeds;
 
 use crate::atomic::write_atomic;
 
@@ -41,6 +43,8 @@ pub struct Series {
     /// point of a new class. Missing entries count as
     /// [`SegmentClass::Transfer`], extra ones are ignored.
     pub classes: Vec<SegmentClass>,
+    /// Speeds between consecutive points against time, for the speed panels.
+    pub speeds: Vec<Speeds>,
     /// How the line is drawn.
     pub style: LineStyle,
 }
@@ -56,8 +60,8 @@ pub enum SegmentClass {
     Blend,
 }
 
-/// Demonstration (thick, solid) or the n-th reproduction (thinner, dashed,
-/// lighter with growing n).
+/// Demonstration (thick, black) or the n-th reproduction (thinner, the n-th
+/// palette colour; past the palette the colours repeat with other dashes).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum LineStyle {
     /// The demonstration.
@@ -76,8 +80,10 @@ pub struct FrameGlyph {
     /// Columns are the frame's x, y, z axes in world coordinates
     /// (`rotation[row][column]`).
     pub rotation: [[f64; 3]; 3],
-    /// Hull radius in metres, drawn as a dashed circle.
-    pub radius: Option<f64>,
+    /// The object's radius in metres, drawn as a solid circle.
+    pub object_radius: Option<f64>,
+    /// The hull radius `d_max` in metres, drawn as a dashed circle.
+    pub d_max: Option<f64>,
     /// How the line is drawn.
     pub style: LineStyle,
 }
@@ -86,9 +92,13 @@ pub struct FrameGlyph {
 /// would squash everything else into a dot.
 pub const MAX_COORD: f64 = 1e6;
 
-const OBJECT_COLOUR: &str = "#d62728";
-const TRANSFER_COLOUR: &str = "#1f77b4";
-const BLEND_COLOUR: &str = "#2ca02c";
+/// The demonstration's colour: the black of the Okabe-Ito palette.
+const DEMO_COLOUR: &str = "#000000";
+/// The other seven Okabe-Ito colours (Okabe & Ito 2008, colour-blind safe), for
+/// the reproductions; yellow last, it is the faintest on white.
+const PALETTE: [&str; 7] = [
+    "#0072B2", "#D55E00", "#009E73", "#CC79A7", "#E69F00", "#56B4E9", "#F0E442",
+];
 /// Triad axes: plain RGB, slightly darker than the segment colours so the
 /// two do not read as the same thing.
 const AXIS_COLOURS: [&str; 3] = ["#e00000", "#00a000", "#0000e0"];
@@ -106,6 +116,7 @@ const GAP: f64 = 24.0;
 const PANEL_W: f64 = (WIDTH - 2.0 * OUTER - 2.0 * AXIS_LEFT - GAP) / 2.0;
 const MIN_PANEL_H: f64 = 240.0;
 const MAX_PANEL_H: f64 = 560.0;
+const SPEED_PANEL_H: f64 = 200.0;
 /// Data keep this distance from the panel border, so triads and labels at
 /// the extremes stay inside.
 const INNER_PAD: f64 = 36.0;
@@ -151,6 +162,8 @@ struct Layout {
     /// Left edge of each panel.
     panel_left: [f64; 2],
     panel_top: f64,
+    /// Top of the speed panels.
+    speed_top: f64,
     legend_top: f64,
     height: f64,
 }
@@ -188,7 +201,11 @@ fn layout(plot: &Plot, legend_rows: usize) -> Layout {
         }
     }
     for f in plot.frames.iter().filter(|f| usable(&f.origin)) {
-        include(f.origin, usable_radius(f.radius).unwrap_or(0.0));
+        let r = [f.object_radius, f.d_max]
+            .into_iter()
+            .filter_map(usable_radius)
+            .fold(0.0, f64::max);
+        include(f.origin, r);
     }
 
     // Nothing usable: an arbitrary metre cube around the origin.
@@ -218,7 +235,8 @@ fn layout(plot: &Plot, legend_rows: usize) -> Layout {
         centre[2] - 0.5 * panel_h / scale,
     ];
     let panel_top = TITLE_H + PANEL_TITLE_H;
-    let legend_top = panel_top + panel_h + AXIS_BOTTOM + 8.0;
+    let speed_top = panel_top + panel_h + AXIS_BOTTOM + PANEL_TITLE_H + 8.0;
+    let legend_top = speed_top + SPEED_PANEL_H + AXIS_BOTTOM + 8.0;
     Layout {
         scale,
         lo,
@@ -228,6 +246,7 @@ fn layout(plot: &Plot, legend_rows: usize) -> Layout {
             OUTER + AXIS_LEFT + PANEL_W + GAP + AXIS_LEFT,
         ],
         panel_top,
+        speed_top,
         legend_top,
         height: legend_top + legend_rows as f64 * LEGEND_ROW_H + OUTER,
     }
@@ -260,43 +279,43 @@ fn escape(text: &str) -> String {
     s
 }
 
-fn class_colour(c: SegmentClass) -> &'static str {
-    match c {
-        SegmentClass::Object => OBJECT_COLOUR,
-        SegmentClass::Transfer => TRANSFER_COLOUR,
-        SegmentClass::Blend => BLEND_COLOUR,
-    }
-}
-
-/// Stroke attributes of a line style.
-struct Stroke {
-    width: f64,
-    opacity: f64,
-    dash: Option<&'static str>,
-}
-
-fn stroke(style: LineStyle) -> Stroke {
+/// The colour of a line style.
+fn colour(style: LineStyle) -> &'static str {
     match style {
-        LineStyle::Demonstration => Stroke {
-            width: 3.2,
-            opacity: 1.0,
-            dash: None,
-        },
-        LineStyle::Reproduction(i) => Stroke {
-            width: 1.8,
-            opacity: (0.9 - 0.15 * i as f64).max(0.35),
-            dash: Some("7 4"),
-        },
+        LineStyle::Demonstration => DEMO_COLOUR,
+        LineStyle::Reproduction(i) => PALETTE[i % PALETTE.len()],
     }
 }
 
-fn stroke_attrs(s: &Stroke) -> String {
+/// The dash pattern of a segment class; reproductions past the palette (whose
+/// colours repeat) use a second set of patterns.
+fn dash(class: SegmentClass, style: LineStyle) -> Option<&'static str> {
+    let second = matches!(style, LineStyle::Reproduction(i) if (i / PALETTE.len()) % 2 == 1);
+    match (class, second) {
+        (SegmentClass::Object, false) => None,
+        (SegmentClass::Transfer, false) => Some("8 4"),
+        (SegmentClass::Blend, false) => Some("2 3"),
+        (SegmentClass::Object, true) => Some("14 3 2 3"),
+        (SegmentClass::Transfer, true) => Some("6 3 2 3 2 3"),
+        (SegmentClass::Blend, true) => Some("1 5"),
+    }
+}
+
+fn width(style: LineStyle) -> f64 {
+    match style {
+        LineStyle::Demonstration => 3.2,
+        LineStyle::Reproduction(_) => 1.8,
+    }
+}
+
+/// Stroke attributes of a line of `class` in `style`.
+fn stroke_attrs(class: SegmentClass, style: LineStyle) -> String {
     let mut a = format!(
-        "stroke-width=\"{}\" stroke-opacity=\"{:.2}\"",
-        n(s.width),
-        s.opacity
+        "stroke=\"{}\" stroke-width=\"{}\"",
+        colour(style),
+        n(width(style))
     );
-    if let Some(d) = s.dash {
+    if let Some(d) = dash(class, style) {
         let _ = write!(a, " stroke-dasharray=\"{d}\"");
     }
     a
@@ -415,6 +434,9 @@ pub fn render(plot: &Plot) -> String {
     for view in [View::Top, View::Side] {
         panel(&mut s, plot, &l, view);
     }
+    for quantity in [Quantity::Linear, Quantity::Angular] {
+        speed_panel(&mut s, plot, &l, quantity);
+    }
     draw_legend(&mut s, &legend, &placed, l.legend_top);
     s.push_str("</svg>\n");
     s
@@ -423,6 +445,111 @@ pub fn render(plot: &Plot) -> String {
 /// Writes [`render`] output atomically.
 pub fn write_svg(path: &Path, plot: &Plot) -> io::Result<()> {
     write_atomic(path, render(plot).as_bytes())
+}
+
+/// A panel's frame: title, clip path, grid, tick labels, border and axis names.
+struct Axes {
+    /// Left, top, width, height in pixels.
+    area: (f64, f64, f64, f64),
+    id: &'static str,
+    grid: String,
+    labels: String,
+}
+
+impl Axes {
+    /// Writes the title and the clip path `id`.
+    fn open(s: &mut String, area: (f64, f64, f64, f64), name: &str, id: &'static str) -> Self {
+        let (left, top, w, h) = area;
+        let _ = writeln!(
+            s,
+            "<text x=\"{}\" y=\"{}\" text-anchor=\"middle\" font-size=\"14\">{name}</text>",
+            n(left + w / 2.0),
+            n(top - 8.0)
+        );
+        let _ = writeln!(
+            s,
+            "<clipPath id=\"{id}\"><rect x=\"{}\" y=\"{}\" width=\"{}\" height=\"{}\"/></clipPath>",
+            n(left),
+            n(top),
+            n(w),
+            n(h)
+        );
+        Axes {
+            area,
+            id,
+            grid: String::new(),
+            labels: String::new(),
+        }
+    }
+
+    /// A vertical grid line at `px` and its label below the panel.
+    fn x_tick(&mut self, px: f64, text: &str) {
+        let (_, top, _, h) = self.area;
+        let _ = writeln!(
+            self.grid,
+            "<line x1=\"{0}\" y1=\"{1}\" x2=\"{0}\" y2=\"{2}\"/>",
+            n(px),
+            n(top),
+            n(top + h)
+        );
+        let _ = writeln!(
+            self.labels,
+            "<text x=\"{}\" y=\"{}\" text-anchor=\"middle\">{text}</text>",
+            n(px),
+            n(top + h + 16.0)
+        );
+    }
+
+    /// A horizontal grid line at `py` and its label left of the panel.
+    fn y_tick(&mut self, py: f64, text: &str) {
+        let (left, _, w, _) = self.area;
+        let _ = writeln!(
+            self.grid,
+            "<line x1=\"{0}\" y1=\"{1}\" x2=\"{2}\" y2=\"{1}\"/>",
+            n(left),
+            n(py),
+            n(left + w)
+        );
+        let _ = writeln!(
+            self.labels,
+            "<text x=\"{}\" y=\"{}\" text-anchor=\"end\">{text}</text>",
+            n(left - 6.0),
+            n(py + 4.0)
+        );
+    }
+
+    /// Writes the grid, the labels, the border and the axis names, then opens
+    /// the clipped group the data go in (the caller closes it).
+    fn close(self, s: &mut String, xname: &str, vname: &str) {
+        let (left, top, w, h) = self.area;
+        let (grid, labels, id) = (self.grid, self.labels, self.id);
+        let _ = writeln!(
+            s,
+            "<g stroke=\"#e3e3e3\" stroke-width=\"1\">\n{grid}</g>\n<g fill=\"{NEUTRAL}\" font-size=\"11\">\n{labels}</g>"
+        );
+        let _ = writeln!(
+            s,
+            "<rect x=\"{}\" y=\"{}\" width=\"{}\" height=\"{}\" fill=\"none\" stroke=\"{NEUTRAL}\" stroke-width=\"1\"/>",
+            n(left),
+            n(top),
+            n(w),
+            n(h)
+        );
+        let _ = writeln!(
+            s,
+            "<text x=\"{}\" y=\"{}\" text-anchor=\"middle\" font-size=\"13\">{xname}</text>",
+            n(left + w / 2.0),
+            n(top + h + 36.0)
+        );
+        let (vx, vy) = (left - 50.0, top + h / 2.0);
+        let _ = writeln!(
+            s,
+            "<text x=\"{0}\" y=\"{1}\" text-anchor=\"middle\" font-size=\"13\" transform=\"rotate(-90 {0} {1})\">{vname}</text>",
+            n(vx),
+            n(vy)
+        );
+        let _ = writeln!(s, "<g clip-path=\"url(#{id})\">");
+    }
 }
 
 fn panel(s: &mut String, plot: &Plot, l: &Layout, view: View) {
@@ -439,102 +566,29 @@ fn panel(s: &mut String, plot: &Plot, l: &Layout, view: View) {
         View::Side => "clip-side",
     };
 
-    let _ = writeln!(
-        s,
-        "<text x=\"{}\" y=\"{}\" text-anchor=\"middle\" font-size=\"14\">{name}</text>",
-        n(left + w / 2.0),
-        n(top - 8.0)
-    );
-    let _ = writeln!(
-        s,
-        "<clipPath id=\"{id}\"><rect x=\"{}\" y=\"{}\" width=\"{}\" height=\"{}\"/></clipPath>",
-        n(left),
-        n(top),
-        n(w),
-        n(h)
-    );
+    let mut axes = Axes::open(s, (left, top, w, h), name, id);
 
     // Grid and tick labels; one step for both axes (equal scale gives
     // square grid cells), fine enough for a few labels on the short axis.
     let step = nice_step((TICK_PX / l.scale).min(h / l.scale / 5.0));
-    let mut grid = String::new();
-    let mut labels = String::new();
     for x in ticks(l.lo[0], l.lo[0] + w / l.scale, step) {
         let (px, _) = l.map(view, [x, l.lo[1], l.lo[2]]);
-        let _ = writeln!(
-            grid,
-            "<line x1=\"{0}\" y1=\"{1}\" x2=\"{0}\" y2=\"{2}\"/>",
-            n(px),
-            n(top),
-            n(top + h)
-        );
-        let _ = writeln!(
-            labels,
-            "<text x=\"{}\" y=\"{}\" text-anchor=\"middle\">{}</text>",
-            n(px),
-            n(top + h + 16.0),
-            tick_label(x, step)
-        );
+        axes.x_tick(px, &tick_label(x, step));
     }
     for y in ticks(l.lo[v], l.lo[v] + h / l.scale, step) {
         let mut p = l.lo;
         p[v] = y;
         let (_, py) = l.map(view, p);
-        let _ = writeln!(
-            grid,
-            "<line x1=\"{0}\" y1=\"{1}\" x2=\"{2}\" y2=\"{1}\"/>",
-            n(left),
-            n(py),
-            n(left + w)
-        );
-        let _ = writeln!(
-            labels,
-            "<text x=\"{}\" y=\"{}\" text-anchor=\"end\">{}</text>",
-            n(left - 6.0),
-            n(py + 4.0),
-            tick_label(y, step)
-        );
+        axes.y_tick(py, &tick_label(y, step));
     }
-    let _ = writeln!(
-        s,
-        "<g stroke=\"#e3e3e3\" stroke-width=\"1\">\n{grid}</g>\n<g fill=\"{NEUTRAL}\" font-size=\"11\">\n{labels}</g>"
-    );
-    let _ = writeln!(
-        s,
-        "<rect x=\"{}\" y=\"{}\" width=\"{}\" height=\"{}\" fill=\"none\" stroke=\"{NEUTRAL}\" stroke-width=\"1\"/>",
-        n(left),
-        n(top),
-        n(w),
-        n(h)
-    );
-    let _ = writeln!(
-        s,
-        "<text x=\"{}\" y=\"{}\" text-anchor=\"middle\" font-size=\"13\">x [m]</text>",
-        n(left + w / 2.0),
-        n(top + h + 36.0)
-    );
-    let (vx, vy) = (left - 50.0, top + h / 2.0);
-    let _ = writeln!(
-        s,
-        "<text x=\"{0}\" y=\"{1}\" text-anchor=\"middle\" font-size=\"13\" transform=\"rotate(-90 {0} {1})\">{vname}</text>",
-        n(vx),
-        n(vy)
-    );
-
-    let _ = writeln!(s, "<g clip-path=\"url(#{id})\">");
+    axes.close(s, "x [m]", vname);
     let frames: Vec<&FrameGlyph> = plot.frames.iter().filter(|f| usable(&f.origin)).collect();
     // Hulls under the lines, triads and labels above them (they are small
     // and would otherwise vanish under a thick demonstration).
     for f in &frames {
         hull(s, f, l, view);
     }
-    // Demonstrations first, so the thin reproductions stay visible on top.
-    let mut order: Vec<&Series> = plot.series.iter().collect();
-    order.sort_by_key(|s| match s.style {
-        LineStyle::Demonstration => 0,
-        LineStyle::Reproduction(i) => i.saturating_add(1),
-    });
-    for series in order {
+    for series in drawing_order(plot) {
         draw_series(s, series, l, view);
     }
     let mut label_boxes = Vec::new();
@@ -544,24 +598,128 @@ fn panel(s: &mut String, plot: &Plot, l: &Layout, view: View) {
     s.push_str("</g>\n");
 }
 
+/// ` data-scene="NAME"` on a reproduction's lines, so tools and tests find them.
+fn scene_attr(series: &Series) -> String {
+    match series.style {
+        LineStyle::Demonstration => String::new(),
+        LineStyle::Reproduction(_) => format!(" data-scene=\"{}\"", escape(&series.label)),
+    }
+}
+
+/// What a speed panel shows.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Quantity {
+    Linear,
+    Angular,
+}
+
+impl Quantity {
+    fn of(self, v: &Speeds) -> f64 {
+        f64::from(match self {
+            Quantity::Linear => v.linear,
+            Quantity::Angular => v.angular,
+        })
+    }
+}
+
+fn usable_speed(v: &Speeds) -> bool {
+    [v.t, v.linear, v.angular]
+        .iter()
+        .all(|x| x.is_finite() && f64::from(x.abs()) <= MAX_COORD)
+}
+
+/// The speed against time of every series: the left panel linear (m/s), the
+/// right angular (rad/s), each scaled to its largest value.
+fn speed_panel(s: &mut String, plot: &Plot, l: &Layout, quantity: Quantity) {
+    let (left, top, w, h) = match quantity {
+        Quantity::Linear => (l.panel_left[0], l.speed_top, PANEL_W, SPEED_PANEL_H),
+        Quantity::Angular => (l.panel_left[1], l.speed_top, PANEL_W, SPEED_PANEL_H),
+    };
+    let (name, vname, id) = match quantity {
+        Quantity::Linear => ("linear speed against time", "speed [m/s]", "clip-speed"),
+        Quantity::Angular => (
+            "angular speed against time",
+            "angular speed [rad/s]",
+            "clip-angular-speed",
+        ),
+    };
+    let all = || {
+        plot.series
+            .iter()
+            .flat_map(|s| s.speeds.iter().filter(|v| usable_speed(v)))
+    };
+    let t_lo = all().map(|v| f64::from(v.t)).fold(f64::INFINITY, f64::min);
+    let t_hi = all()
+        .map(|v| f64::from(v.t))
+        .fold(f64::NEG_INFINITY, f64::max);
+    let (t_lo, t_hi) = if t_lo < t_hi {
+        (t_lo.min(0.0), t_hi)
+    } else {
+        (0.0, 1.0)
+    };
+    let y_hi = all().map(|v| quantity.of(v)).fold(0.0, f64::max);
+    let y_hi = if y_hi > 0.0 { y_hi * 1.08 } else { 1.0 };
+    let px = |t: f64| left + (t - t_lo) / (t_hi - t_lo) * w;
+    let py = |y: f64| top + h - y / y_hi * h;
+
+    let mut axes = Axes::open(s, (left, top, w, h), name, id);
+    let t_step = nice_step((t_hi - t_lo) / 8.0);
+    for t in ticks(t_lo, t_hi, t_step) {
+        axes.x_tick(px(t), &tick_label(t, t_step));
+    }
+    let y_step = nice_step(y_hi / 4.0);
+    for y in ticks(0.0, y_hi, y_step) {
+        axes.y_tick(py(y), &tick_label(y, y_step));
+    }
+    axes.close(s, "t [s]", vname);
+    for series in drawing_order(plot) {
+        let pts: Vec<(f64, f64)> = series
+            .speeds
+            .iter()
+            .filter(|v| usable_speed(v))
+            .map(|v| (px(f64::from(v.t)), py(quantity.of(v))))
+            .collect();
+        if pts.len() >= 2 {
+            let _ = writeln!(
+                s,
+                "<polyline{} points=\"{}\" fill=\"none\" stroke=\"{}\" stroke-width=\"{}\" stroke-linejoin=\"round\"/>",
+                scene_attr(series),
+                polyline(&pts),
+                colour(series.style),
+                n(width(series.style) * 0.7)
+            );
+        }
+    }
+    s.push_str("</g>\n");
+}
+
+/// Demonstrations first, so the thin reproductions stay visible on top.
+fn drawing_order(plot: &Plot) -> Vec<&Series> {
+    let mut order: Vec<&Series> = plot.series.iter().collect();
+    order.sort_by_key(|s| match s.style {
+        LineStyle::Demonstration => 0,
+        LineStyle::Reproduction(i) => i.saturating_add(1),
+    });
+    order
+}
+
 fn draw_series(s: &mut String, series: &Series, l: &Layout, view: View) {
-    let st = stroke(series.style);
+    let scene = scene_attr(series);
     for (class, pts) in runs(series, view, l) {
         let pts = polyline(&pts);
         if class == SegmentClass::Blend {
-            // The translucent band marks the blend region beyond the line.
+            // A translucent band makes the dotted blend stretch easy to spot.
             let _ = writeln!(
                 s,
-                "<polyline points=\"{pts}\" fill=\"none\" stroke=\"{BLEND_COLOUR}\" stroke-width=\"{}\" stroke-opacity=\"{:.2}\" stroke-linecap=\"round\" stroke-linejoin=\"round\"/>",
-                n(st.width + 7.0),
-                0.22 * st.opacity
+                "<polyline points=\"{pts}\" fill=\"none\" stroke=\"{}\" stroke-width=\"{}\" stroke-opacity=\"0.12\" stroke-linecap=\"round\" stroke-linejoin=\"round\"/>",
+                colour(series.style),
+                n(width(series.style) + 4.0),
             );
         }
         let _ = writeln!(
             s,
-            "<polyline points=\"{pts}\" fill=\"none\" stroke=\"{}\" {} stroke-linejoin=\"round\"/>",
-            class_colour(class),
-            stroke_attrs(&st)
+            "<polyline{scene} points=\"{pts}\" fill=\"none\" {} stroke-linejoin=\"round\"/>",
+            stroke_attrs(class, series.style)
         );
     }
     // Start marker: shows direction and keeps a single point visible.
@@ -569,10 +727,10 @@ fn draw_series(s: &mut String, series: &Series, l: &Layout, view: View) {
         let (x, y) = l.map(view, *p);
         let _ = writeln!(
             s,
-            "<circle cx=\"{}\" cy=\"{}\" r=\"4\" fill=\"white\" stroke=\"{NEUTRAL}\" stroke-width=\"1.5\" stroke-opacity=\"{:.2}\"/>",
+            "<circle cx=\"{}\" cy=\"{}\" r=\"4\" fill=\"white\" stroke=\"{}\" stroke-width=\"1.5\"/>",
             n(x),
             n(y),
-            st.opacity
+            colour(series.style)
         );
     }
 }
@@ -599,26 +757,55 @@ fn place_label(x: f64, y: f64, text: &str, placed: &mut Vec<LabelBox>) -> (f64, 
     (x, y)
 }
 
-/// Dashed hull circle: a sphere projects to a circle of the same radius in
-/// every orthographic view.
+/// The object's radius (solid) and the hull radius `d_max` (dashed): a sphere
+/// projects to a circle of the same radius in every orthographic view.
 fn hull(s: &mut String, f: &FrameGlyph, l: &Layout, view: View) {
-    if let Some(r) = usable_radius(f.radius) {
-        let (ox, oy) = l.map(view, f.origin);
-        let _ = writeln!(
-            s,
-            "<circle cx=\"{}\" cy=\"{}\" r=\"{}\" fill=\"none\" stroke=\"#666666\" stroke-width=\"1.2\" stroke-dasharray=\"5 3\" stroke-opacity=\"{:.2}\"/>",
-            n(ox),
-            n(oy),
-            n(r * l.scale),
-            stroke(f.style).opacity
-        );
+    let (ox, oy) = l.map(view, f.origin);
+    for (r, dash) in [
+        (f.object_radius, ""),
+        (f.d_max, " stroke-dasharray=\"5 3\""),
+    ] {
+        if let Some(r) = usable_radius(r) {
+            let _ = writeln!(
+                s,
+                "<circle cx=\"{}\" cy=\"{}\" r=\"{}\" fill=\"none\" stroke=\"#666666\" stroke-width=\"1.2\"{dash} opacity=\"{:.2}\"/>",
+                n(ox),
+                n(oy),
+                n(r * l.scale),
+                frame_opacity(f.style)
+            );
+        }
     }
+}
+
+/// New frames of the reproductions are drawn lighter than the demonstration's.
+fn frame_opacity(style: LineStyle) -> f64 {
+    match style {
+        LineStyle::Demonstration => 1.0,
+        LineStyle::Reproduction(_) => 0.75,
+    }
+}
+
+/// A label on a white box, so it stays readable over lines (no `paint-order`
+/// halo: converters render that as white blobs).
+fn label(s: &mut String, x: f64, y: f64, text: &str) {
+    let w = text.chars().count() as f64 * CHAR_W * 0.92;
+    let _ = writeln!(
+        s,
+        "<rect x=\"{}\" y=\"{}\" width=\"{}\" height=\"14\" fill=\"white\" fill-opacity=\"0.85\"/>\n<text x=\"{}\" y=\"{}\" font-size=\"11\" fill=\"{NEUTRAL}\">{}</text>",
+        n(x - 2.0),
+        n(y - 11.0),
+        n(w + 4.0),
+        n(x),
+        n(y),
+        escape(text)
+    );
 }
 
 /// Axis triad, origin dot and label.
 fn triad(s: &mut String, f: &FrameGlyph, l: &Layout, view: View, labels: &mut Vec<LabelBox>) {
     let (ox, oy) = l.map(view, f.origin);
-    let opacity = stroke(f.style).opacity;
+    let opacity = frame_opacity(f.style);
     let v = view.vertical();
     let _ = writeln!(s, "<g opacity=\"{opacity:.2}\">");
     let rot_ok = f.rotation.iter().flatten().all(|c| c.is_finite());
@@ -666,13 +853,12 @@ fn triad(s: &mut String, f: &FrameGlyph, l: &Layout, view: View, labels: &mut Ve
     let (lx, ly) = place_label(ox + 6.0, oy - 7.0, &f.label, labels);
     let _ = writeln!(
         s,
-        "<circle cx=\"{}\" cy=\"{}\" r=\"2\" fill=\"{NEUTRAL}\"/>\n<text x=\"{}\" y=\"{}\" font-size=\"11\" fill=\"{NEUTRAL}\" stroke=\"white\" stroke-width=\"3\" paint-order=\"stroke\">{}</text>\n</g>",
+        "<circle cx=\"{}\" cy=\"{}\" r=\"2\" fill=\"{NEUTRAL}\"/>",
         n(ox),
-        n(oy),
-        n(lx),
-        n(ly),
-        escape(&f.label)
+        n(oy)
     );
+    label(s, lx, ly, &f.label);
+    s.push_str("</g>\n");
 }
 
 #[derive(Debug, Clone, PartialEq)]
@@ -681,19 +867,21 @@ enum LegendEntry {
     Series(String, LineStyle),
     Start,
     Triad,
-    Hull,
+    ObjectRadius,
+    DMax,
 }
 
 impl LegendEntry {
     fn text(&self) -> &str {
         match self {
-            LegendEntry::Class(SegmentClass::Object) => "object segment",
-            LegendEntry::Class(SegmentClass::Transfer) => "transfer segment",
-            LegendEntry::Class(SegmentClass::Blend) => "two frames / blend",
+            LegendEntry::Class(SegmentClass::Object) => "object segment (solid)",
+            LegendEntry::Class(SegmentClass::Transfer) => "transfer segment (dashed)",
+            LegendEntry::Class(SegmentClass::Blend) => "two frames / blend (dotted)",
             LegendEntry::Series(label, _) => label,
             LegendEntry::Start => "start",
             LegendEntry::Triad => "frame axes x, y, z",
-            LegendEntry::Hull => "hull radius",
+            LegendEntry::ObjectRadius => "object radius",
+            LegendEntry::DMax => "d_max (hull)",
         }
     }
 }
@@ -720,12 +908,16 @@ fn legend_entries(plot: &Plot) -> Vec<LegendEntry> {
     if !plot.frames.is_empty() {
         v.push(LegendEntry::Triad);
     }
-    if plot
-        .frames
-        .iter()
-        .any(|f| usable_radius(f.radius).is_some())
-    {
-        v.push(LegendEntry::Hull);
+    let any = |radius: fn(&FrameGlyph) -> Option<f64>| {
+        plot.frames
+            .iter()
+            .any(|f| usable(&f.origin) && usable_radius(radius(f)).is_some())
+    };
+    if any(|f| f.object_radius) {
+        v.push(LegendEntry::ObjectRadius);
+    }
+    if any(|f| f.d_max) {
+        v.push(LegendEntry::DMax);
     }
     v
 }
@@ -764,16 +956,15 @@ fn draw_legend(s: &mut String, entries: &[LegendEntry], placed: &[(f64, usize)],
         };
         match e {
             LegendEntry::Class(c) => {
-                if *c == SegmentClass::Blend {
-                    s.push_str(&line(
-                        BLEND_COLOUR,
-                        "stroke-width=\"10\" stroke-opacity=\"0.22\" stroke-linecap=\"round\"",
-                    ));
+                let style = LineStyle::Reproduction(0);
+                let mut attrs = format!("stroke-width=\"{}\"", n(width(style)));
+                if let Some(d) = dash(*c, style) {
+                    let _ = write!(attrs, " stroke-dasharray=\"{d}\"");
                 }
-                s.push_str(&line(class_colour(*c), "stroke-width=\"3.2\""));
+                s.push_str(&line(NEUTRAL, &attrs));
             }
             LegendEntry::Series(_, style) => {
-                s.push_str(&line(NEUTRAL, &stroke_attrs(&stroke(*style))));
+                s.push_str(&line(colour(*style), "stroke-width=\"3.2\""));
             }
             LegendEntry::Start => {
                 let _ = writeln!(
@@ -795,10 +986,15 @@ fn draw_legend(s: &mut String, entries: &[LegendEntry], placed: &[(f64, usize)],
                     );
                 }
             }
-            LegendEntry::Hull => {
+            LegendEntry::ObjectRadius | LegendEntry::DMax => {
+                let dash = if *e == LegendEntry::DMax {
+                    " stroke-dasharray=\"5 3\""
+                } else {
+                    ""
+                };
                 let _ = writeln!(
                     s,
-                    "<circle cx=\"{}\" cy=\"{}\" r=\"7\" fill=\"none\" stroke=\"#666666\" stroke-width=\"1.2\" stroke-dasharray=\"5 3\"/>",
+                    "<circle cx=\"{}\" cy=\"{}\" r=\"7\" fill=\"none\" stroke=\"#666666\" stroke-width=\"1.2\"{dash}/>",
                     n((x0 + x1) / 2.0),
                     n(y)
                 );
@@ -837,6 +1033,7 @@ mod tests {
             label: "demo".into(),
             points,
             classes,
+            speeds: vec![],
             style,
         }
     }
@@ -926,13 +1123,13 @@ mod tests {
         }
         let svg = render(&plot);
         assert_good(&svg);
-        // Three runs per panel, plus the blend band underlay in each.
+        // Three runs per panel, plus the blend band underlay in each; one colour,
+        // the class as the dash pattern.
         assert_eq!(svg.matches("<polyline points=").count(), 2 * (3 + 1));
-        for c in [OBJECT_COLOUR, TRANSFER_COLOUR, BLEND_COLOUR] {
-            assert!(
-                svg.contains(&format!("fill=\"none\" stroke=\"{c}\"")),
-                "{c}"
-            );
+        for class in [Object, Transfer, Blend] {
+            let attrs = stroke_attrs(class, LineStyle::Demonstration);
+            let line = format!("{attrs} stroke-linejoin");
+            assert_eq!(svg.matches(&line).count(), 2, "{line}");
         }
     }
 
@@ -1002,7 +1199,8 @@ mod tests {
                     label: "f".into(),
                     origin: p,
                     rotation: identity(),
-                    radius: Some(0.0),
+                    object_radius: Some(0.0),
+                    d_max: Some(0.0),
                     style: LineStyle::Demonstration,
                 }],
             },
@@ -1017,7 +1215,8 @@ mod tests {
                     label: "bad".into(),
                     origin: [0.0, f64::NAN, 0.0],
                     rotation: [[f64::NAN; 3]; 3],
-                    radius: Some(f64::NAN),
+                    object_radius: Some(f64::NAN),
+                    d_max: Some(f64::NAN),
                     style: LineStyle::Reproduction(usize::MAX),
                 }],
             },
@@ -1028,7 +1227,8 @@ mod tests {
                     label: "r".into(),
                     origin: [1e5, -1e5, 3.0],
                     rotation: [[f64::NAN, 0.0, 0.0], [0.0; 3], [0.0; 3]],
-                    radius: Some(f64::INFINITY),
+                    object_radius: None,
+                    d_max: Some(f64::INFINITY),
                     style: LineStyle::Demonstration,
                 }],
             },
@@ -1056,7 +1256,8 @@ mod tests {
                 label: "o'k\u{1}".into(),
                 origin: [0.5; 3],
                 rotation: identity(),
-                radius: Some(0.1),
+                object_radius: Some(0.1),
+                d_max: None,
                 style: LineStyle::Demonstration,
             }],
         };
@@ -1076,16 +1277,24 @@ mod tests {
                 label: "cup".into(),
                 origin: [0.0; 3],
                 rotation: identity(),
-                radius: Some(0.05),
+                object_radius: Some(0.02),
+                d_max: Some(0.05),
                 style: LineStyle::Demonstration,
             }],
         };
         let svg = render(&plot);
         assert_good(&svg);
         let l = layout(&plot, 1);
-        // Hull: 0.05 m at the common scale, in both panels.
-        let r = format!("r=\"{}\"", n(0.05 * l.scale));
-        assert_eq!(svg.matches(&r).count(), 2, "{svg}");
+        // Object radius (solid) and hull (dashed), at the common scale, in both panels.
+        for (radius, dashed) in [(0.02, false), (0.05, true)] {
+            let r = format!(
+                "r=\"{}\" fill=\"none\" stroke=\"#666666\" stroke-width=\"1.2\"",
+                n(radius * l.scale)
+            );
+            assert_eq!(svg.matches(&r).count(), 2, "{svg}");
+            let with_dash = format!("{r} stroke-dasharray");
+            assert_eq!(svg.matches(&with_dash).count(), if dashed { 2 } else { 0 });
+        }
         // Top view: x and y are lines, z points at the viewer (ring);
         // side view: x and z are lines, y is a ring.
         for c in AXIS_COLOURS {
@@ -1093,7 +1302,9 @@ mod tests {
         }
         assert_eq!(svg.matches("r=\"4.5\"").count(), 2);
         assert!(svg.contains(">cup</text>"));
-        assert!(svg.contains("hull radius"));
+        assert!(svg.contains(">object radius</text>"));
+        assert!(svg.contains(">d_max (hull)</text>"));
+        assert!(!svg.contains("paint-order"));
         assert!(svg.contains("frame axes x, y, z"));
     }
 
@@ -1115,18 +1326,21 @@ mod tests {
         };
         let svg = render(&plot);
         assert_good(&svg);
-        // Demonstration drawn first (underneath) although listed second.
+        // Demonstration drawn first (underneath) although listed second; the
+        // missing classes are transfers, dashed.
         let demo = svg
-            .find("stroke-width=\"3.2\" stroke-opacity=\"1.00\"")
+            .find("stroke=\"#000000\" stroke-width=\"3.2\" stroke-dasharray=\"8 4\"")
             .unwrap();
-        let repro = svg
-            .find("stroke-width=\"1.8\" stroke-opacity=\"0.60\" stroke-dasharray=\"7 4\"")
-            .unwrap();
+        let repro = svg.find("data-scene=\"reproduction 2\" points=").unwrap();
         assert!(demo < repro);
+        assert!(svg.contains(&format!(
+            "stroke=\"{}\" stroke-width=\"1.8\" stroke-dasharray=\"8 4\"",
+            PALETTE[2]
+        )));
         for t in [
-            "object segment",
-            "transfer segment",
-            "two frames / blend",
+            "object segment (solid)",
+            "transfer segment (dashed)",
+            "two frames / blend (dotted)",
             "reproduction 2",
             "demonstration",
             "start",
@@ -1134,6 +1348,86 @@ mod tests {
             assert!(svg.contains(&format!(">{t}</text>")), "{t}");
         }
         assert!(!svg.contains("frame axes"));
+    }
+
+    #[test]
+    fn one_colour_per_reproduction_then_other_dashes() {
+        let n = PALETTE.len();
+        let colours: std::collections::BTreeSet<&str> =
+            (0..n).map(|i| colour(LineStyle::Reproduction(i))).collect();
+        assert_eq!(colours.len(), n);
+        assert!(!colours.contains(DEMO_COLOUR));
+        for i in 0..n {
+            let (a, b) = (LineStyle::Reproduction(i), LineStyle::Reproduction(i + n));
+            assert_eq!(colour(a), colour(b));
+            for class in [
+                SegmentClass::Object,
+                SegmentClass::Transfer,
+                SegmentClass::Blend,
+            ] {
+                assert_ne!(dash(class, a), dash(class, b), "{i} {class:?}");
+            }
+        }
+        // Within one style the three classes differ.
+        let d = |c| dash(c, LineStyle::Demonstration);
+        assert!(d(SegmentClass::Object).is_none());
+        assert_ne!(d(SegmentClass::Transfer), d(SegmentClass::Blend));
+    }
+
+    #[test]
+    fn speed_panels_draw_every_series_against_time() {
+        let speeds = |k: f32| {
+            (0..10)
+                .map(|i| Speeds {
+                    t: i as f32 * 0.1,
+                    linear: k * i as f32,
+                    angular: k * 0.5,
+                })
+                .collect::<Vec<_>>()
+        };
+        let plot = Plot {
+            title: "speeds".into(),
+            series: vec![
+                Series {
+                    speeds: speeds(0.1),
+                    ..series(vec![[0.0; 3], [1.0; 3]], vec![], LineStyle::Demonstration)
+                },
+                Series {
+                    label: "cube-moved".into(),
+                    speeds: speeds(0.2),
+                    ..series(vec![[0.0; 3], [1.0; 3]], vec![], LineStyle::Reproduction(0))
+                },
+            ],
+            frames: vec![],
+        };
+        let svg = render(&plot);
+        assert_good(&svg);
+        for t in ["speed [m/s]", "angular speed [rad/s]", "t [s]"] {
+            assert!(svg.contains(&format!(">{t}</text>")), "{t}");
+        }
+        // Two position panels and two speed panels for the reproduction.
+        assert_eq!(svg.matches("data-scene=\"cube-moved\"").count(), 4);
+        let doc = roxmltree::Document::parse(&svg).unwrap();
+        let speed_lines: Vec<_> = doc
+            .descendants()
+            .filter(|e| e.has_tag_name("polyline"))
+            .filter(|e| {
+                e.attribute("stroke-width") == Some("2.2")
+                    || e.attribute("stroke-width") == Some("1.3")
+            })
+            .collect();
+        assert_eq!(speed_lines.len(), 4, "{svg}");
+        // The largest speed (0.2 * 9 m/s) sits below the panel top, inside it.
+        let l = layout(&plot, 1);
+        for e in speed_lines {
+            for p in e.attribute("points").unwrap().split(' ') {
+                let y: f64 = p.split(',').nth(1).unwrap().parse().unwrap();
+                assert!(
+                    y > l.speed_top && y <= l.speed_top + SPEED_PANEL_H + 1e-9,
+                    "{y}"
+                );
+            }
+        }
     }
 
     #[test]

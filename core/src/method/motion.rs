@@ -36,6 +36,18 @@ impl MotionStats {
     }
 }
 
+/// Speeds between two consecutive samples, at their midpoint in time.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+pub struct Speeds {
+    /// Midpoint of the two samples' times, s.
+    pub t: f32,
+    /// Tool speed, m/s.
+    pub linear: f32,
+    /// Angular speed, rad/s.
+    pub angular: f32,
+}
+
 /// Feed it `(t, pose)` in time order; [`MotionMeter::stats`] gives the peaks so far.
 /// Velocities are taken between consecutive samples, accelerations between
 /// consecutive velocities. Samples that do not advance time, or whose pose is not
@@ -53,15 +65,17 @@ impl MotionMeter {
         Self::default()
     }
 
-    /// Adds one sample.
-    pub fn push(&mut self, t: f32, pose: &Pose) {
+    /// Adds one sample; the speeds since the previous one, unless it was skipped
+    /// or is the first.
+    pub fn push(&mut self, t: f32, pose: &Pose) -> Option<Speeds> {
         let Ok(rotation) = pose.try_rotation() else {
-            return;
+            return None;
         };
+        let mut speeds = None;
         if let Some((t0, p0, q0)) = self.last {
             let dt = t - t0;
             if !(dt > 0.0) || !dt.is_finite() {
-                return;
+                return None;
             }
             let v = (pose.point() - p0.point()) / dt;
             let w = rotation_between(&q0, &rotation) / dt;
@@ -78,8 +92,14 @@ impl MotionMeter {
                 }
             }
             self.last_velocity = Some((t_mid, v, w));
+            speeds = Some(Speeds {
+                t: t_mid,
+                linear: v.norm(),
+                angular: w.norm(),
+            });
         }
         self.last = Some((t, *pose, rotation));
+        speeds
     }
 
     /// The peaks so far.

@@ -82,7 +82,14 @@ pub fn run(args: &Args) -> CliResult<()> {
         scenes.push(path);
     }
     let plot_path = out.join("plot.svg");
-    plot(&program_path, &scenes, &plot_path, config, false)?;
+    plot(
+        &program_path,
+        &scenes,
+        &plot_path,
+        config,
+        Some(&Scaling::default()),
+        false,
+    )?;
     println!(
         "next: open {} in a browser; try `teachonce inspect {}`",
         plot_path.display(),

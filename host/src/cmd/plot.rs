@@ -1,19 +1,21 @@
-//! `teachonce plot`: demonstration and reproductions in a top and a side view,
-//! segments coloured object / transfer / blend as in the paper's Fig. 1, frames
-//! and hulls drawn.
+//! `teachonce plot`: demonstration and reproductions in a top and a side view and
+//! their speeds against time; one colour per trajectory, the segment class (object /
+//! transfer / blend, as in the paper's Fig. 1) as the line style; frames, object
+//! radii and hulls drawn.
 
 use std::path::{Path, PathBuf};
 
 use nalgebra::{Point3, Vector3};
 use teachonce_core::{
-    transfer_frame, AdaptConfig, BlendShape, Frame, Mapping, Pose, SegmentKind, TransferModel,
-    NO_FRAME,
+    transfer_frame, AdaptConfig, BlendShape, Frame, Mapping, MotionMeter, Pose, SegmentKind,
+    Speeds, TransferModel, NO_FRAME,
 };
 
+use super::timing::TimingArgs;
 use super::{Model, ObjectsArgs};
 use crate::error::{write_error, CliError, CliResult};
 use crate::format::program_file::{load_behavior, HostProgram, HostResources};
-use crate::pipeline::{adapt_to, read_new_scene, setpoints};
+use crate::pipeline::{adapt_to, explain_scaling, read_new_scene, setpoints, Scaling};
 use crate::svg::{FrameGlyph, LineStyle, Plot, SegmentClass, Series};
 
 /// Arguments of `teachonce plot`.
@@ -33,6 +35,9 @@ pub struct Args {
     /// How the scene's objects are matched to the program's frames.
     #[command(flatten)]
     pub objects: ObjectsArgs,
+    /// How the reproductions are timed (the speed panels), as in `adapt`.
+    #[command(flatten)]
+    pub timing: TimingArgs,
 }
 
 /// `teachonce plot`.
@@ -45,6 +50,7 @@ pub fn run(args: &Args) -> CliResult<()> {
         &args.scene,
         &args.output,
         &args.model.config(),
+        args.timing.scaling().as_ref(),
         args.objects.strict_objects,
     )
 }
@@ -69,7 +75,8 @@ fn frame_glyph(f: &Frame, index: usize, style: LineStyle, moved: bool) -> FrameG
         },
         origin: f.pose.position.map(f64::from),
         rotation: rotation_columns(&f.pose),
-        radius: (!moved && f.d_max > 0.0).then_some(f64::from(f.d_max)),
+        object_radius: (f.radius > 0.0).then_some(f64::from(f.radius)),
+        d_max: (!moved && f.d_max > 0.0).then_some(f64::from(f.d_max)),
         style,
     }
 }
@@ -100,7 +107,8 @@ fn transfer_glyphs(program: &HostProgram) -> Vec<FrameGlyph> {
                 label: format!("V{k}"),
                 origin: pose.position.map(f64::from),
                 rotation: rotation_columns(&pose),
-                radius: None,
+                object_radius: None,
+                d_max: None,
                 style: LineStyle::Demonstration,
             })
         })
@@ -141,13 +149,21 @@ fn demo_classes(program: &HostProgram, config: &AdaptConfig) -> Vec<SegmentClass
         .collect()
 }
 
-/// Builds the plot of `program` and its reproductions in `scenes`.
+/// The speeds between consecutive poses, for the speed panels.
+fn speeds<'a>(poses: impl Iterator<Item = (f32, &'a Pose)>) -> Vec<Speeds> {
+    let mut meter = MotionMeter::new();
+    poses.filter_map(|(t, pose)| meter.push(t, pose)).collect()
+}
+
+/// Builds the plot of `program` and its reproductions in `scenes`, timed by
+/// `scaling` (`None`: the demonstrated timing).
 pub fn build_plot(
     program_path: &Path,
     program: &HostProgram,
     resources: &HostResources,
     scenes: &[PathBuf],
     config: &AdaptConfig,
+    scaling: Option<&Scaling>,
     strict_objects: bool,
 ) -> CliResult<Plot> {
     let mut series = vec![Series {
@@ -158,6 +174,12 @@ pub fn build_plot(
             .map(|s| s.sample.pose.position.map(f64::from))
             .collect(),
         classes: demo_classes(program, config),
+        speeds: speeds(
+            program
+                .samples()
+                .iter()
+                .map(|s| (s.sample.t, &s.sample.pose)),
+        ),
         style: LineStyle::Demonstration,
     }];
     let mut frames: Vec<FrameGlyph> = program
@@ -170,9 +192,11 @@ pub fn build_plot(
     for (index, path) in scenes.iter().enumerate() {
         let scene = read_new_scene(path, program, resources, strict_objects)?;
         let adapted = adapt_to(program, &scene, config)?;
-        // Positions only: the timing does not move them.
-        let points = setpoints(&adapted, None, None)
-            .map_err(|e| CliError(format!("{}: cannot adapt: {e}", path.display())))?
+        // One row per demonstrated sample (the classes are per sample), timed as
+        // `adapt` times them.
+        let rows = setpoints(&adapted, None, scaling)
+            .map_err(|e| explain_scaling(e, program, &scene, scaling))?;
+        let points = rows
             .iter()
             .map(|s| s.pose.position.map(f64::from))
             .collect();
@@ -187,6 +211,7 @@ pub fn build_plot(
             label,
             points,
             classes,
+            speeds: speeds(rows.iter().map(|r| (r.t, &r.pose))),
             style: LineStyle::Reproduction(index),
         });
         // The new frames: f_0 is the new start, objects as matched (named by frame).
@@ -209,7 +234,10 @@ pub fn build_plot(
         }
     }
     Ok(Plot {
-        title: format!("{}: demonstration (solid) and reproductions (dashed); green = mapped by two frames or blended", program_path.display()),
+        title: format!(
+            "{}: the demonstration (black) and its reproductions",
+            program_path.display()
+        ),
         series,
         frames,
     })
@@ -221,6 +249,7 @@ pub fn plot(
     scenes: &[PathBuf],
     out: &Path,
     config: &AdaptConfig,
+    scaling: Option<&Scaling>,
     strict_objects: bool,
 ) -> CliResult<()> {
     let (program, resources) = load_behavior(program_path)?;
@@ -230,11 +259,12 @@ pub fn plot(
         &resources,
         scenes,
         config,
+        scaling,
         strict_objects,
     )?;
     crate::svg::write_svg(out, &plot).map_err(|e| write_error(out, &e))?;
     println!(
-        "wrote {}: top and side view, {} trajectories; red = rigid with an object, blue = transfer, green = mapped by two frames or blended",
+        "wrote {}: top and side view and speeds against time, {} trajectories, one colour each; solid = rigid with an object, dashed = transfer, dotted = mapped by two frames or blended",
         out.display(),
         plot.series.len()
     );
