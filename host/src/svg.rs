@@ -591,10 +591,13 @@ fn panel(s: &mut String, plot: &Plot, l: &Layout, view: View) {
     for series in drawing_order(plot) {
         draw_series(s, series, l, view);
     }
+    // Labels after all triads, so no triad covers a label.
     let mut label_boxes = Vec::new();
+    let mut labels = String::new();
     for f in &frames {
-        triad(s, f, l, view, &mut label_boxes);
+        triad(s, f, l, view, &mut label_boxes, &mut labels);
     }
+    s.push_str(&labels);
     s.push_str("</g>\n");
 }
 
@@ -802,8 +805,15 @@ fn label(s: &mut String, x: f64, y: f64, text: &str) {
     );
 }
 
-/// Axis triad, origin dot and label.
-fn triad(s: &mut String, f: &FrameGlyph, l: &Layout, view: View, labels: &mut Vec<LabelBox>) {
+/// Axis triad and origin dot into `s`, the label into `labels`.
+fn triad(
+    s: &mut String,
+    f: &FrameGlyph,
+    l: &Layout,
+    view: View,
+    boxes: &mut Vec<LabelBox>,
+    labels: &mut String,
+) {
     let (ox, oy) = l.map(view, f.origin);
     let opacity = frame_opacity(f.style);
     let v = view.vertical();
@@ -850,15 +860,17 @@ fn triad(s: &mut String, f: &FrameGlyph, l: &Layout, view: View, labels: &mut Ve
             );
         }
     }
-    let (lx, ly) = place_label(ox + 6.0, oy - 7.0, &f.label, labels);
+    let (lx, ly) = place_label(ox + 6.0, oy - 7.0, &f.label, boxes);
     let _ = writeln!(
         s,
         "<circle cx=\"{}\" cy=\"{}\" r=\"2\" fill=\"{NEUTRAL}\"/>",
         n(ox),
         n(oy)
     );
-    label(s, lx, ly, &f.label);
     s.push_str("</g>\n");
+    let _ = writeln!(labels, "<g opacity=\"{opacity:.2}\">");
+    label(labels, lx, ly, &f.label);
+    labels.push_str("</g>\n");
 }
 
 #[derive(Debug, Clone, PartialEq)]

@@ -272,6 +272,144 @@ fn demo_writes_consistent_files() {
     check_svg(&dir.join("plot.svg"));
 }
 
+/// A Python with cairosvg: the CI's baselines venv (`.ci/run` installs
+/// tests/baselines/requirements.txt there), else a fresh venv in `scratch` with
+/// cairosvg from pip; `None` when neither works (no network, no venv module).
+fn python_with_cairosvg(scratch: &Path) -> Option<PathBuf> {
+    let has_cairosvg = |python: &Path| {
+        Command::new(python)
+            .args(["-c", "import cairosvg"])
+            .output()
+            .is_ok_and(|o| o.status.success())
+    };
+    let ci = Path::new(env!("CARGO_MANIFEST_DIR")).join("baselines/.venv/bin/python");
+    if has_cairosvg(&ci) {
+        return Some(ci);
+    }
+    let venv = scratch.join("venv");
+    let made = Command::new("python3")
+        .arg("-m")
+        .arg("venv")
+        .arg(&venv)
+        .output()
+        .is_ok_and(|o| o.status.success());
+    let python = venv.join("bin/python");
+    let installed = made
+        && Command::new(&python)
+            .args(["-m", "pip", "install", "-q", "cairosvg"])
+            .output()
+            .is_ok_and(|o| o.status.success());
+    (installed && has_cairosvg(&python)).then_some(python)
+}
+
+/// Renders `svg` to `png` with cairosvg and counts, per colour `#RRGGBB`, the
+/// pixels near it (anti-aliased lines are not exactly their colour); prints
+/// `width height count...`.
+const RENDER_AND_COUNT: &str = r#"
+import sys, cairosvg
+from PIL import Image
+svg, png, colours = sys.argv[1], sys.argv[2], sys.argv[3:]
+cairosvg.svg2png(url=svg, write_to=png)
+img = Image.open(png).convert("RGB")
+targets = [tuple(int(c[i:i + 2], 16) for i in (1, 3, 5)) for c in colours]
+counts = [0] * len(targets)
+for p in img.getdata():
+    for k, t in enumerate(targets):
+        if sum(abs(a - b) for a, b in zip(p, t)) < 60:
+            counts[k] += 1
+print(img.width, img.height, *counts)
+"#;
+
+#[test]
+fn demo_plot_has_a_colour_per_scene_and_renders_with_cairosvg() {
+    let fx = Fixture::new();
+    let svg_path = fx.demo_dir.join("plot.svg");
+    let svg = check_svg(&svg_path);
+    let doc = roxmltree::Document::parse(&svg).expect("plot.svg is XML");
+    let scenes: BTreeSet<String> = entries(&fx.demo_dir)
+        .iter()
+        .filter_map(|n| n.strip_prefix("scene-")?.strip_suffix(".json"))
+        .map(|n| format!("scene-{n}"))
+        .collect();
+    assert!(scenes.len() >= 4, "{scenes:?}");
+    // Every scene's lines carry its name and one stroke colour, its own.
+    let mut colour_of: std::collections::BTreeMap<String, BTreeSet<String>> = Default::default();
+    for e in doc.descendants().filter(|e| e.has_tag_name("polyline")) {
+        if let Some(scene) = e.attribute("data-scene") {
+            let stroke = e.attribute("stroke").expect("a stroke").to_string();
+            colour_of
+                .entry(scene.to_string())
+                .or_default()
+                .insert(stroke);
+        }
+    }
+    assert_eq!(colour_of.keys().cloned().collect::<BTreeSet<_>>(), scenes);
+    let colours: BTreeSet<String> = colour_of
+        .values()
+        .map(|c| {
+            assert_eq!(c.len(), 1, "{colour_of:?}");
+            c.iter().next().cloned().unwrap_or_default()
+        })
+        .collect();
+    assert_eq!(colours.len(), scenes.len(), "{colour_of:?}");
+    // The demonstration (lines without a scene) is black, a colour no scene has.
+    let demo: BTreeSet<&str> = doc
+        .descendants()
+        .filter(|e| e.has_tag_name("polyline") && e.attribute("data-scene").is_none())
+        .filter(|e| e.attribute("stroke-opacity").is_none())
+        .filter_map(|e| e.attribute("stroke"))
+        .collect();
+    assert_eq!(demo, BTreeSet::from(["#000000"]));
+    assert!(!colours.contains("#000000"));
+    // Labels: no stroked text or paint-order halo (converters draw it as blobs).
+    for e in doc.descendants().filter(|e| e.has_tag_name("text")) {
+        assert!(e.attribute("stroke").is_none(), "{:?}", e.text());
+        assert!(e.attribute("paint-order").is_none(), "{:?}", e.text());
+    }
+    for text in [
+        "object radius",
+        "d_max (hull)",
+        "speed [m/s]",
+        "angular speed [rad/s]",
+    ] {
+        assert!(svg.contains(&format!(">{text}</text>")), "{text}");
+    }
+
+    let Some(python) = python_with_cairosvg(&fx.root) else {
+        println!("SKIPPED: cairosvg rendering: no python with cairosvg (pip install failed)");
+        eprintln!("SKIPPED: cairosvg rendering: no python with cairosvg (pip install failed)");
+        return;
+    };
+    let png = fx.root.join("plot.png");
+    let out = Command::new(&python)
+        .args(["-c", RENDER_AND_COUNT])
+        .arg(&svg_path)
+        .arg(&png)
+        .args(&colours)
+        .output()
+        .expect("run python");
+    assert!(
+        out.status.success(),
+        "cairosvg: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let numbers: Vec<f64> = String::from_utf8_lossy(&out.stdout)
+        .split_whitespace()
+        .map(|v| v.parse().expect("a number"))
+        .collect();
+    let root = doc.root_element();
+    let size = |a: &str| root.attribute(a).and_then(|v| v.parse::<f64>().ok());
+    assert_eq!(numbers.first().copied(), size("width"), "{numbers:?}");
+    assert_eq!(numbers.get(1).copied(), size("height"), "{numbers:?}");
+    // Every scene's colour is visible in the picture, not just named in the SVG.
+    for (colour, count) in colours.iter().zip(numbers.iter().skip(2)) {
+        assert!(*count > 200.0, "{colour}: {count} pixels");
+    }
+    if let Some(keep) = std::env::var_os("TEACHONCE_KEEP_PNG") {
+        fs::copy(&png, keep).expect("copy the PNG");
+    }
+}
+
 // ---------------------------------------------------------------------------
 // 2. + 3. learn and adapt.
 
