@@ -601,16 +601,21 @@ pub fn motion_of(program: &HostProgram, rows: &[Setpoint]) -> (MotionStats, Moti
     (demo.stats(), result.stats())
 }
 
+/// The time from the first row to the last, s.
+pub fn duration_of(rows: &[Setpoint]) -> f32 {
+    match (rows.first(), rows.last()) {
+        (Some(a), Some(b)) => b.t - a.t,
+        _ => 0.0,
+    }
+}
+
 /// The duration of `rows` against the demonstration's, and how they were timed.
 pub fn duration_line(
     program: &HostProgram,
     rows: &[Setpoint],
     scaling: Option<&Scaling>,
 ) -> String {
-    let span = match (rows.first(), rows.last()) {
-        (Some(a), Some(b)) => b.t - a.t,
-        _ => 0.0,
-    };
+    let span = duration_of(rows);
     format!(
         "duration             {span:>9.3} s       (demonstration {:>8.3}, x{:.2}); {}",
         program.duration(),

@@ -729,7 +729,15 @@ fn trajectory_upload_plays_back_inner() {
     .unwrap();
     std::fs::write(&scene, teachonce::format::scene::format_scene(&g.scene())).unwrap();
     let program = dir.path().join("p.teach");
-    teachonce::cmd::learn::learn(&demo, &scene, &program, &LearnOptions::default(), false).unwrap();
+    teachonce::cmd::learn::learn(
+        &demo,
+        &scene,
+        &program,
+        &LearnOptions::default(),
+        false,
+        false,
+    )
+    .unwrap();
     let (name, new) = g.new_scenes().into_iter().next().unwrap();
     let new_path = dir.path().join(format!("{name}.json"));
     std::fs::write(&new_path, teachonce::format::scene::format_scene(&new)).unwrap();
@@ -744,6 +752,7 @@ fn trajectory_upload_plays_back_inner() {
             strict_objects: false,
             scaling: None,
         },
+        false,
         false,
     )
     .unwrap();

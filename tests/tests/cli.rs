@@ -846,6 +846,125 @@ fn eval_on_generated_task_reports_exact_self_mappings() {
     assert_eq!(results[0]["pairs"], 12);
     assert_eq!(results[0]["failed"], 0);
     assert_eq!(results[0]["self_mappings_exact"], true);
+    // One row per ordered pair A != B, each once; their MSD and R^2 give the means.
+    let pair_rows = results[0]["pair_rows"].as_array().expect("pair_rows");
+    let pairs: BTreeSet<(String, String)> = pair_rows
+        .iter()
+        .map(|r| {
+            assert_eq!(r["task"], "pick", "{r}");
+            assert_eq!(r["model"], "two-frame", "{r}");
+            let name = |k: &str| r[k].as_str().expect("a file name").to_string();
+            (name("demonstration_a"), name("demonstration_b"))
+        })
+        .collect();
+    let files: Vec<String> = (0..4).map(|k| format!("s{k}.csv")).collect();
+    let expected: BTreeSet<(String, String)> = files
+        .iter()
+        .flat_map(|a| {
+            files
+                .iter()
+                .filter(move |b| *b != a)
+                .map(move |b| (a.clone(), b.clone()))
+        })
+        .collect();
+    assert_eq!(pair_rows.len(), 12);
+    assert_eq!(pairs, expected);
+    let mean = |k: &str| {
+        pair_rows
+            .iter()
+            .map(|r| r[k].as_f64().expect("a number"))
+            .sum::<f64>()
+            / 12.0
+    };
+    let close = |a: f64, b: &serde_json::Value| (a - b.as_f64().expect("a number")).abs() < 1e-9;
+    assert!(close(mean("msd"), &results[0]["mean_msd"]), "{v}");
+    assert!(close(mean("r2"), &results[0]["mean_r2"]), "{v}");
+}
+
+#[test]
+fn learn_and_adapt_json_report_what_they_wrote() {
+    let fx = Fixture::new();
+    let out = fx.dir("json");
+    let program = out.join("p.teach");
+    let run = teachonce(args![
+        "learn",
+        fx.demo(),
+        "--scene",
+        fx.scene(),
+        "-o",
+        &program,
+        "--json"
+    ]);
+    run.assert_ok("learn --json");
+    let v: serde_json::Value = serde_json::from_str(&run.stdout).expect("one JSON object");
+    assert_eq!(v["output"], program.display().to_string());
+    assert_eq!(v["bytes"], fs::metadata(&program).expect("program").len());
+    assert_eq!(v["samples"], data_rows(&fx.demo()));
+    assert_eq!(v["conditioned"], true);
+    assert_eq!(v["conditioning"]["samples_in"], data_rows(&fx.demo()));
+    assert_eq!(v["warnings"].as_array().map(Vec::len), Some(0));
+    // The segments tile the samples, as `inspect --json` gives them.
+    let inspect = teachonce(args!["inspect", &program, "--json"]);
+    inspect.assert_ok("inspect --json");
+    let i: serde_json::Value = serde_json::from_str(&inspect.stdout).expect("JSON");
+    assert_eq!(v["segments"], i["segments"]);
+    assert_eq!(
+        v["frames"].as_u64(),
+        i["frames"].as_array().map(|f| f.len() as u64)
+    );
+    let segments = v["segments"].as_array().expect("segments");
+    assert!(segments.len() >= 3, "{v}");
+    assert_eq!(segments[0]["first_sample"], 0);
+    assert_eq!(
+        segments.last().expect("one")["last_sample"].as_u64(),
+        v["samples"].as_u64().map(|n| n - 1)
+    );
+
+    let csv = out.join("moved.csv");
+    let run = teachonce(args![
+        "adapt",
+        &program,
+        "--scene",
+        fx.new_scene("moved"),
+        "-o",
+        &csv,
+        "--json"
+    ]);
+    run.assert_ok("adapt --json");
+    let a: serde_json::Value = serde_json::from_str(&run.stdout).expect("one JSON object");
+    let (_, rows) = read_csv(&csv);
+    assert_eq!(a["rows"], rows.len());
+    assert_eq!(a["time_scaled"], true);
+    assert!(a["moved_frames"].as_u64().is_some_and(|m| m >= 1), "{a}");
+    assert_eq!(a["frames"], v["frames"]);
+    let t = |row: &Vec<String>| row[0].parse::<f64>().expect("t");
+    let span = t(rows.last().expect("rows")) - t(&rows[0]);
+    let f = |k: &str| a[k].as_f64().expect("a number");
+    assert!((f("duration_s") - span).abs() < 1e-3, "{a}");
+    assert!((f("duration_ratio") - f("duration_s") / f("demonstration_duration_s")).abs() < 1e-6);
+    for peak in [
+        "peak_speed",
+        "peak_angular_speed",
+        "peak_acceleration",
+        "peak_angular_acceleration",
+    ] {
+        let (r, d) = (
+            a["peaks"][peak].as_f64(),
+            a["demonstration_peaks"][peak].as_f64(),
+        );
+        let (r, d) = (r.expect("peak"), d.expect("peak"));
+        assert!(r > 0.0 && d > 0.0, "{peak}: {a}");
+        assert!(
+            (a["peak_ratios"][peak].as_f64().expect("ratio") - r / d).abs() < 1e-4,
+            "{peak}"
+        );
+    }
+    // Time scaling keeps the speed within the demonstration's.
+    assert!(
+        a["peak_ratios"]["peak_speed"].as_f64().expect("ratio") <= 1.01,
+        "{a}"
+    );
+    assert_eq!(a["warnings"].as_array().map(Vec::len), Some(0));
 }
 
 // ---------------------------------------------------------------------------

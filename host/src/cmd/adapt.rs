@@ -8,8 +8,8 @@ use crate::error::{write_error, CliError, CliResult};
 use crate::format::adapted_csv::write_trajectory;
 use crate::format::program_file::load_behavior;
 use crate::pipeline::{
-    adapt_to, duration_line, explain_scaling, motion_lines, motion_of, out_rows, read_new_scene,
-    scene_warnings, setpoints, ticks_per_row, AdaptOptions,
+    adapt_to, duration_line, duration_of, explain_scaling, motion_lines, motion_of, out_rows,
+    read_new_scene, scene_warnings, setpoints, ticks_per_row, AdaptOptions,
 };
 use crate::plausibility::{check_adapted_speed, located};
 
@@ -42,6 +42,10 @@ pub struct Args {
     /// millimetres, an adapted peak speed far above the demonstration's).
     #[arg(long)]
     pub strict: bool,
+    /// Print one JSON object (rows, moved frames, the durations, the peaks against the
+    /// demonstration's, the warnings) instead of the text lines.
+    #[arg(long)]
+    pub json: bool,
 }
 
 /// `teachonce adapt`.
@@ -59,17 +63,20 @@ pub fn run(args: &Args) -> CliResult<()> {
             scaling: args.timing.scaling(),
         },
         args.strict,
+        args.json,
     )
 }
 
 /// Adapts the program in `program_path` to the scene in `scene_path`, writes the
-/// trajectory to `out` and prints its peaks against the demonstration's.
+/// trajectory to `out` and prints its peaks against the demonstration's (as one
+/// JSON object with `json`).
 pub fn adapt(
     program_path: &Path,
     scene_path: &Path,
     out: &Path,
     options: &AdaptOptions,
     strict: bool,
+    json: bool,
 ) -> CliResult<()> {
     if let Some(rate) = options.rate {
         if !(rate.is_finite() && rate > 0.0) {
@@ -95,6 +102,31 @@ pub fn adapt(
     report_warnings(&warnings, strict)?;
     write_trajectory(out, &out_rows(&program, &rows)).map_err(|e| write_error(out, &e))?;
     let report = adapted.report();
+    if json {
+        let duration = duration_of(&rows);
+        let value = serde_json::json!({
+            "output": out.display().to_string(),
+            "rows": rows.len(),
+            "rate_hz": options.rate,
+            "time_scaled": options.scaling.is_some(),
+            "frames": program.frames().len(),
+            "moved_frames": report.moved_frames,
+            "squashed_transfers": report.squashed_transfers,
+            "limited_windows": report.limited_windows,
+            "demonstration_duration_s": program.duration(),
+            "duration_s": duration,
+            "duration_ratio": duration / program.duration(),
+            "peaks": result_motion,
+            "demonstration_peaks": demo_motion,
+            "peak_ratios": result_motion.ratio_to(&demo_motion),
+            "warnings": warnings.iter().map(ToString::to_string).collect::<Vec<_>>(),
+        });
+        println!(
+            "{}",
+            serde_json::to_string_pretty(&value).map_err(CliError::from_display)?
+        );
+        return Ok(());
+    }
     println!(
         "wrote {}: {} rows{}; {} of {} frames moved{}",
         out.display(),

@@ -59,6 +59,7 @@ pub fn run(args: &Args) -> CliResult<()> {
         &program_path,
         &LearnOptions::default(),
         false,
+        false,
     )?;
 
     let mut scenes: Vec<PathBuf> = Vec::new();
@@ -77,6 +78,7 @@ pub fn run(args: &Args) -> CliResult<()> {
                 strict_objects: false,
                 scaling: Some(Scaling::default()),
             },
+            false,
             false,
         )?;
         scenes.push(path);

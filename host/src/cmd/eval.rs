@@ -83,6 +83,8 @@ pub fn run(args: &Args) -> CliResult<()> {
 
 /// One demonstration of a task, learned.
 struct Case {
+    /// The demonstration's file name.
+    name: String,
     series: String,
     demo: Demo,
     objects: Vec<teachonce_core::SceneObject>,
@@ -117,6 +119,26 @@ pub struct TaskResult {
     /// Means per (output, input) series group; `None` unless the task has at least
     /// two series with more than one file each.
     pub series_matrix: Option<SeriesMatrix>,
+    /// Every ordered pair compared.
+    pub pair_rows: Vec<PairRow>,
+}
+
+/// One ordered pair of a task under one model: learned from A, adapted to B's
+/// start and objects, compared with B's recording.
+#[derive(Clone, Debug, PartialEq, serde::Serialize)]
+pub struct PairRow {
+    /// Directory name.
+    pub task: String,
+    /// Model label.
+    pub model: String,
+    /// The demonstration learned from (file name).
+    pub demonstration_a: String,
+    /// The demonstration adapted to and compared with (file name).
+    pub demonstration_b: String,
+    /// MSD, metres; `None` when the adaptation failed.
+    pub msd: Option<f64>,
+    /// R^2; `None` when the adaptation failed.
+    pub r2: Option<f64>,
 }
 
 /// Means over the pairs of each (output, input) series group, like the paper's
@@ -296,6 +318,9 @@ fn load_task(dir: &Path, learn: &LearnOptions) -> CliResult<Vec<Case>> {
         let duration = learned.program.duration();
         let steps = learned.condition.samples_in.saturating_sub(1) as f32;
         cases.push(Case {
+            name: demo_path
+                .file_name()
+                .map_or_else(String::new, |n| n.to_string_lossy().into_owned()),
             series: series_tag(&demo_path),
             demo,
             objects,
@@ -427,6 +452,17 @@ pub fn eval_task(
             share_r2_ge_07: ok.iter().filter(|s| s.r2 >= 0.7).count() as f64 / count,
             self_mappings_exact: self_exact,
             series_matrix: series_matrix(&tags, &all),
+            pair_rows: all
+                .iter()
+                .map(|&(i, k, s)| PairRow {
+                    task: task.clone(),
+                    model: label.clone(),
+                    demonstration_a: cases[i].name.clone(),
+                    demonstration_b: cases[k].name.clone(),
+                    msd: s.map(|s| s.msd),
+                    r2: s.map(|s| s.r2),
+                })
+                .collect(),
         });
     }
     Ok(results)

@@ -12,7 +12,7 @@ use super::timing::TimingArgs;
 use super::{Model, ObjectsArgs};
 use crate::error::{CliError, CliResult};
 use crate::explain::{frame_label, segment_label};
-use crate::format::program_file::{load_program_with_notes, HostDescriptor};
+use crate::format::program_file::{load_program_with_notes, HostDescriptor, HostProgram};
 use crate::pipeline::{
     adapt_to, behavior_of, duration_line, explain_scaling, motion_lines, motion_of, read_new_scene,
     setpoints,
@@ -88,15 +88,7 @@ pub fn run(args: &Args) -> CliResult<()> {
                 "position": f.pose.position, "orientation_wxyz": f.pose.orientation,
                 "radius": f.radius, "d_max": f.d_max, "d_blend": f.d_blend,
             })).collect::<Vec<_>>(),
-            "segments": program.segments().iter().enumerate().map(|(k, s)| {
-                let (kind, from, to) = match s.kind {
-                    SegmentKind::Object { frame } => ("object", frame, frame),
-                    SegmentKind::Transfer { from, to } => ("transfer", from, to),
-                };
-                serde_json::json!({"index": k, "kind": kind, "from_frame": from, "to_frame": to,
-                    "first_sample": s.first, "last_sample": s.last,
-                    "blend_samples": (s.first..=s.last).filter(|&j| program.samples().get(j as usize).is_some_and(|x| x.blend_frame != NO_FRAME)).count()})
-            }).collect::<Vec<_>>(),
+            "segments": segments_json(&program),
             "behavior": behavior_json(&behavior, stored),
             "bytes": {"file": file_bytes, "ram_used": ram, "per_sample": BYTES_PER_SAMPLE,
                       "per_frame": BYTES_PER_FRAME, "per_segment": BYTES_PER_SEGMENT, "overhead": PROGRAM_OVERHEAD},
@@ -195,6 +187,31 @@ pub fn run(args: &Args) -> CliResult<()> {
         }
     }
     Ok(())
+}
+
+/// The segments of `program` as JSON (`inspect --json`, `learn --json`).
+pub fn segments_json(program: &HostProgram) -> serde_json::Value {
+    program
+        .segments()
+        .iter()
+        .enumerate()
+        .map(|(k, s)| {
+            let (kind, from, to) = match s.kind {
+                SegmentKind::Object { frame } => ("object", frame, frame),
+                SegmentKind::Transfer { from, to } => ("transfer", from, to),
+            };
+            let blend_samples = (s.first..=s.last)
+                .filter(|&j| {
+                    program
+                        .samples()
+                        .get(j as usize)
+                        .is_some_and(|x| x.blend_frame != NO_FRAME)
+                })
+                .count();
+            serde_json::json!({"index": k, "kind": kind, "from_frame": from, "to_frame": to,
+                "first_sample": s.first, "last_sample": s.last, "blend_samples": blend_samples})
+        })
+        .collect()
 }
 
 /// The behavior in `inspect --json`: resources and the Mealy machine.

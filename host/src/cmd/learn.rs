@@ -2,9 +2,10 @@
 
 use std::path::{Path, PathBuf};
 
+use super::inspect::segments_json;
 use super::{report_warnings, Thresholds};
 use crate::atomic::write_atomic;
-use crate::error::{write_error, CliResult};
+use crate::error::{write_error, CliError, CliResult};
 use crate::explain::segment_label;
 use crate::pipeline::{learn_files, LearnOptions};
 
@@ -30,12 +31,16 @@ pub struct Args {
     /// Repeatable.
     #[arg(long, value_name = "FRAME_NAME")]
     pub require_name: Vec<String>,
+    /// Print one JSON object (what was written, the conditioning, the segments, the
+    /// warnings) instead of the text lines.
+    #[arg(long)]
+    pub json: bool,
 }
 
 /// `teachonce learn`.
 pub fn run(args: &Args) -> CliResult<()> {
     crate::atomic::check_output(&args.output, &[&args.demo, &args.scene])
-        .map_err(|e| crate::error::CliError(e.to_string()))?;
+        .map_err(|e| CliError(e.to_string()))?;
     learn(
         &args.demo,
         &args.scene,
@@ -45,22 +50,41 @@ pub fn run(args: &Args) -> CliResult<()> {
             ..args.thresholds.options()
         },
         args.strict,
+        args.json,
     )
 }
 
 /// Learns from `demo_path` and `scene_path`, writes the program to `out` and
-/// prints its segments.
+/// prints its segments (as one JSON object with `json`).
 pub fn learn(
     demo_path: &Path,
     scene_path: &Path,
     out: &Path,
     options: &LearnOptions,
     strict: bool,
+    json: bool,
 ) -> CliResult<()> {
     let learned = learn_files(demo_path, scene_path, options)?;
     report_warnings(&learned.warnings, strict)?;
     write_atomic(out, &learned.bytes).map_err(|e| write_error(out, &e))?;
     let p = &learned.program;
+    if json {
+        let value = serde_json::json!({
+            "output": out.display().to_string(),
+            "samples": p.samples().len(),
+            "frames": p.frames().len(),
+            "segments": segments_json(p),
+            "bytes": learned.bytes.len(),
+            "conditioned": !options.no_condition,
+            "conditioning": learned.condition,
+            "warnings": learned.warnings.iter().map(ToString::to_string).collect::<Vec<_>>(),
+        });
+        println!(
+            "{}",
+            serde_json::to_string_pretty(&value).map_err(CliError::from_display)?
+        );
+        return Ok(());
+    }
     println!(
         "wrote {}: {} samples, {} frames, {} segments, {} bytes",
         out.display(),
