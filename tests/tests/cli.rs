@@ -272,6 +272,144 @@ fn demo_writes_consistent_files() {
     check_svg(&dir.join("plot.svg"));
 }
 
+/// A Python with cairosvg: the CI's baselines venv (`.ci/run` installs
+/// tests/baselines/requirements.txt there), else a fresh venv in `scratch` with
+/// cairosvg from pip; `None` when neither works (no network, no venv module).
+fn python_with_cairosvg(scratch: &Path) -> Option<PathBuf> {
+    let has_cairosvg = |python: &Path| {
+        Command::new(python)
+            .args(["-c", "import cairosvg"])
+            .output()
+            .is_ok_and(|o| o.status.success())
+    };
+    let ci = Path::new(env!("CARGO_MANIFEST_DIR")).join("baselines/.venv/bin/python");
+    if has_cairosvg(&ci) {
+        return Some(ci);
+    }
+    let venv = scratch.join("venv");
+    let made = Command::new("python3")
+        .arg("-m")
+        .arg("venv")
+        .arg(&venv)
+        .output()
+        .is_ok_and(|o| o.status.success());
+    let python = venv.join("bin/python");
+    let installed = made
+        && Command::new(&python)
+            .args(["-m", "pip", "install", "-q", "cairosvg"])
+            .output()
+            .is_ok_and(|o| o.status.success());
+    (installed && has_cairosvg(&python)).then_some(python)
+}
+
+/// Renders `svg` to `png` with cairosvg and counts, per colour `#RRGGBB`, the
+/// pixels near it (anti-aliased lines are not exactly their colour); prints
+/// `width height count...`.
+const RENDER_AND_COUNT: &str = r#"
+import sys, cairosvg
+from PIL import Image
+svg, png, colours = sys.argv[1], sys.argv[2], sys.argv[3:]
+cairosvg.svg2png(url=svg, write_to=png)
+img = Image.open(png).convert("RGB")
+targets = [tuple(int(c[i:i + 2], 16) for i in (1, 3, 5)) for c in colours]
+counts = [0] * len(targets)
+for p in img.getdata():
+    for k, t in enumerate(targets):
+        if sum(abs(a - b) for a, b in zip(p, t)) < 60:
+            counts[k] += 1
+print(img.width, img.height, *counts)
+"#;
+
+#[test]
+fn demo_plot_has_a_colour_per_scene_and_renders_with_cairosvg() {
+    let fx = Fixture::new();
+    let svg_path = fx.demo_dir.join("plot.svg");
+    let svg = check_svg(&svg_path);
+    let doc = roxmltree::Document::parse(&svg).expect("plot.svg is XML");
+    let scenes: BTreeSet<String> = entries(&fx.demo_dir)
+        .iter()
+        .filter_map(|n| n.strip_prefix("scene-")?.strip_suffix(".json"))
+        .map(|n| format!("scene-{n}"))
+        .collect();
+    assert!(scenes.len() >= 4, "{scenes:?}");
+    // Every scene's lines carry its name and one stroke colour, its own.
+    let mut colour_of: std::collections::BTreeMap<String, BTreeSet<String>> = Default::default();
+    for e in doc.descendants().filter(|e| e.has_tag_name("polyline")) {
+        if let Some(scene) = e.attribute("data-scene") {
+            let stroke = e.attribute("stroke").expect("a stroke").to_string();
+            colour_of
+                .entry(scene.to_string())
+                .or_default()
+                .insert(stroke);
+        }
+    }
+    assert_eq!(colour_of.keys().cloned().collect::<BTreeSet<_>>(), scenes);
+    let colours: BTreeSet<String> = colour_of
+        .values()
+        .map(|c| {
+            assert_eq!(c.len(), 1, "{colour_of:?}");
+            c.iter().next().cloned().unwrap_or_default()
+        })
+        .collect();
+    assert_eq!(colours.len(), scenes.len(), "{colour_of:?}");
+    // The demonstration (lines without a scene) is black, a colour no scene has.
+    let demo: BTreeSet<&str> = doc
+        .descendants()
+        .filter(|e| e.has_tag_name("polyline") && e.attribute("data-scene").is_none())
+        .filter(|e| e.attribute("stroke-opacity").is_none())
+        .filter_map(|e| e.attribute("stroke"))
+        .collect();
+    assert_eq!(demo, BTreeSet::from(["#000000"]));
+    assert!(!colours.contains("#000000"));
+    // Labels: no stroked text or paint-order halo (converters draw it as blobs).
+    for e in doc.descendants().filter(|e| e.has_tag_name("text")) {
+        assert!(e.attribute("stroke").is_none(), "{:?}", e.text());
+        assert!(e.attribute("paint-order").is_none(), "{:?}", e.text());
+    }
+    for text in [
+        "object radius",
+        "d_max (hull)",
+        "speed [m/s]",
+        "angular speed [rad/s]",
+    ] {
+        assert!(svg.contains(&format!(">{text}</text>")), "{text}");
+    }
+
+    let Some(python) = python_with_cairosvg(&fx.root) else {
+        println!("SKIPPED: cairosvg rendering: no python with cairosvg (pip install failed)");
+        eprintln!("SKIPPED: cairosvg rendering: no python with cairosvg (pip install failed)");
+        return;
+    };
+    let png = fx.root.join("plot.png");
+    let out = Command::new(&python)
+        .args(["-c", RENDER_AND_COUNT])
+        .arg(&svg_path)
+        .arg(&png)
+        .args(&colours)
+        .output()
+        .expect("run python");
+    assert!(
+        out.status.success(),
+        "cairosvg: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let numbers: Vec<f64> = String::from_utf8_lossy(&out.stdout)
+        .split_whitespace()
+        .map(|v| v.parse().expect("a number"))
+        .collect();
+    let root = doc.root_element();
+    let size = |a: &str| root.attribute(a).and_then(|v| v.parse::<f64>().ok());
+    assert_eq!(numbers.first().copied(), size("width"), "{numbers:?}");
+    assert_eq!(numbers.get(1).copied(), size("height"), "{numbers:?}");
+    // Every scene's colour is visible in the picture, not just named in the SVG.
+    for (colour, count) in colours.iter().zip(numbers.iter().skip(2)) {
+        assert!(*count > 200.0, "{colour}: {count} pixels");
+    }
+    if let Some(keep) = std::env::var_os("TEACHONCE_KEEP_PNG") {
+        fs::copy(&png, keep).expect("copy the PNG");
+    }
+}
+
 // ---------------------------------------------------------------------------
 // 2. + 3. learn and adapt.
 
@@ -708,6 +846,125 @@ fn eval_on_generated_task_reports_exact_self_mappings() {
     assert_eq!(results[0]["pairs"], 12);
     assert_eq!(results[0]["failed"], 0);
     assert_eq!(results[0]["self_mappings_exact"], true);
+    // One row per ordered pair A != B, each once; their MSD and R^2 give the means.
+    let pair_rows = results[0]["pair_rows"].as_array().expect("pair_rows");
+    let pairs: BTreeSet<(String, String)> = pair_rows
+        .iter()
+        .map(|r| {
+            assert_eq!(r["task"], "pick", "{r}");
+            assert_eq!(r["model"], "two-frame", "{r}");
+            let name = |k: &str| r[k].as_str().expect("a file name").to_string();
+            (name("demonstration_a"), name("demonstration_b"))
+        })
+        .collect();
+    let files: Vec<String> = (0..4).map(|k| format!("s{k}.csv")).collect();
+    let expected: BTreeSet<(String, String)> = files
+        .iter()
+        .flat_map(|a| {
+            files
+                .iter()
+                .filter(move |b| *b != a)
+                .map(move |b| (a.clone(), b.clone()))
+        })
+        .collect();
+    assert_eq!(pair_rows.len(), 12);
+    assert_eq!(pairs, expected);
+    let mean = |k: &str| {
+        pair_rows
+            .iter()
+            .map(|r| r[k].as_f64().expect("a number"))
+            .sum::<f64>()
+            / 12.0
+    };
+    let close = |a: f64, b: &serde_json::Value| (a - b.as_f64().expect("a number")).abs() < 1e-9;
+    assert!(close(mean("msd"), &results[0]["mean_msd"]), "{v}");
+    assert!(close(mean("r2"), &results[0]["mean_r2"]), "{v}");
+}
+
+#[test]
+fn learn_and_adapt_json_report_what_they_wrote() {
+    let fx = Fixture::new();
+    let out = fx.dir("json");
+    let program = out.join("p.teach");
+    let run = teachonce(args![
+        "learn",
+        fx.demo(),
+        "--scene",
+        fx.scene(),
+        "-o",
+        &program,
+        "--json"
+    ]);
+    run.assert_ok("learn --json");
+    let v: serde_json::Value = serde_json::from_str(&run.stdout).expect("one JSON object");
+    assert_eq!(v["output"], program.display().to_string());
+    assert_eq!(v["bytes"], fs::metadata(&program).expect("program").len());
+    assert_eq!(v["samples"], data_rows(&fx.demo()));
+    assert_eq!(v["conditioned"], true);
+    assert_eq!(v["conditioning"]["samples_in"], data_rows(&fx.demo()));
+    assert_eq!(v["warnings"].as_array().map(Vec::len), Some(0));
+    // The segments tile the samples, as `inspect --json` gives them.
+    let inspect = teachonce(args!["inspect", &program, "--json"]);
+    inspect.assert_ok("inspect --json");
+    let i: serde_json::Value = serde_json::from_str(&inspect.stdout).expect("JSON");
+    assert_eq!(v["segments"], i["segments"]);
+    assert_eq!(
+        v["frames"].as_u64(),
+        i["frames"].as_array().map(|f| f.len() as u64)
+    );
+    let segments = v["segments"].as_array().expect("segments");
+    assert!(segments.len() >= 3, "{v}");
+    assert_eq!(segments[0]["first_sample"], 0);
+    assert_eq!(
+        segments.last().expect("one")["last_sample"].as_u64(),
+        v["samples"].as_u64().map(|n| n - 1)
+    );
+
+    let csv = out.join("moved.csv");
+    let run = teachonce(args![
+        "adapt",
+        &program,
+        "--scene",
+        fx.new_scene("moved"),
+        "-o",
+        &csv,
+        "--json"
+    ]);
+    run.assert_ok("adapt --json");
+    let a: serde_json::Value = serde_json::from_str(&run.stdout).expect("one JSON object");
+    let (_, rows) = read_csv(&csv);
+    assert_eq!(a["rows"], rows.len());
+    assert_eq!(a["time_scaled"], true);
+    assert!(a["moved_frames"].as_u64().is_some_and(|m| m >= 1), "{a}");
+    assert_eq!(a["frames"], v["frames"]);
+    let t = |row: &Vec<String>| row[0].parse::<f64>().expect("t");
+    let span = t(rows.last().expect("rows")) - t(&rows[0]);
+    let f = |k: &str| a[k].as_f64().expect("a number");
+    assert!((f("duration_s") - span).abs() < 1e-3, "{a}");
+    assert!((f("duration_ratio") - f("duration_s") / f("demonstration_duration_s")).abs() < 1e-6);
+    for peak in [
+        "peak_speed",
+        "peak_angular_speed",
+        "peak_acceleration",
+        "peak_angular_acceleration",
+    ] {
+        let (r, d) = (
+            a["peaks"][peak].as_f64(),
+            a["demonstration_peaks"][peak].as_f64(),
+        );
+        let (r, d) = (r.expect("peak"), d.expect("peak"));
+        assert!(r > 0.0 && d > 0.0, "{peak}: {a}");
+        assert!(
+            (a["peak_ratios"][peak].as_f64().expect("ratio") - r / d).abs() < 1e-4,
+            "{peak}"
+        );
+    }
+    // Time scaling keeps the speed within the demonstration's.
+    assert!(
+        a["peak_ratios"]["peak_speed"].as_f64().expect("ratio") <= 1.01,
+        "{a}"
+    );
+    assert_eq!(a["warnings"].as_array().map(Vec::len), Some(0));
 }
 
 // ---------------------------------------------------------------------------

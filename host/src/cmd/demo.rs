@@ -59,6 +59,7 @@ pub fn run(args: &Args) -> CliResult<()> {
         &program_path,
         &LearnOptions::default(),
         false,
+        false,
     )?;
 
     let mut scenes: Vec<PathBuf> = Vec::new();
@@ -78,11 +79,19 @@ pub fn run(args: &Args) -> CliResult<()> {
                 scaling: Some(Scaling::default()),
             },
             false,
+            false,
         )?;
         scenes.push(path);
     }
     let plot_path = out.join("plot.svg");
-    plot(&program_path, &scenes, &plot_path, config, false)?;
+    plot(
+        &program_path,
+        &scenes,
+        &plot_path,
+        config,
+        Some(&Scaling::default()),
+        false,
+    )?;
     println!(
         "next: open {} in a browser; try `teachonce inspect {}`",
         plot_path.display(),
