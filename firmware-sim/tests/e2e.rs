@@ -250,6 +250,60 @@ fn push_and_run_over_the_simulated_can_bus_equal_adapt() {
     );
 }
 
+/// `push --name --priority` over the pty: the slot holds the behavior, the same
+/// demonstration under a second name is reported as contradictory, a name already in
+/// another slot and a name too long are refused.
+#[test]
+fn behaviors_pushed_over_a_pty_with_names_and_contradictions() {
+    let dir = tempfile::tempdir().unwrap();
+    let (program, _) = demo(dir.path());
+    let flash = dir.path().join("flash.img");
+    let sim = Sim::start(&["--pty", "--fast", "--flash", flash.to_str().unwrap()]);
+    let port = sim.first_line.clone();
+    let push = |slot: &str, name: &str| {
+        cli(&[
+            "push",
+            &program,
+            "--port",
+            &port,
+            "--slot",
+            slot,
+            "--name",
+            name,
+            "--priority",
+            "3",
+        ])
+    };
+    let first = push("0", "pick");
+    let text = String::from_utf8_lossy(&first.stdout);
+    assert!(first.status.success(), "{first:?}");
+    assert!(
+        text.contains("slot 0 holds behavior `pick`, priority 3"),
+        "{text}"
+    );
+    assert!(!String::from_utf8_lossy(&first.stderr).contains("contradictory"));
+    let twin = push("1", "pick-twin");
+    let err = String::from_utf8_lossy(&twin.stderr);
+    assert!(twin.status.success(), "{err}");
+    assert!(
+        err.contains("slot 1 and `pick` in slot 0 are contradictory demonstrations"),
+        "{err}"
+    );
+    let taken = push("2", "pick");
+    let err = String::from_utf8_lossy(&taken.stderr);
+    assert!(!taken.status.success());
+    assert!(
+        err.contains("slot 0 holds a behavior of that name already; fix: choose another --name"),
+        "{err}"
+    );
+    let long = push("2", "a-name-of-sixteen");
+    let err = String::from_utf8_lossy(&long.stderr);
+    assert!(
+        !long.status.success() && err.contains("1 to 15 bytes"),
+        "{err}"
+    );
+}
+
 #[test]
 fn keyed_sim_over_tcp_refuses_unsigned_uploads() {
     let dir = tempfile::tempdir().unwrap();

@@ -25,9 +25,9 @@ use teachonce_core::device::program_tag;
 use teachonce_core::link::{Instant, LinkError, Received, Requester};
 use teachonce_core::serial::{encode_frame, FrameAccumulator, MAX_FRAME};
 use teachonce_core::wire::{
-    AdaptFault, DeviceInfo, Event, ProgramInfo, ProgramKind, Refusal, Reply, Request, RunState,
-    SceneUpdate, Status, Telemetry, UploadHeader, WireObject, MAX_CHUNK, MAX_DATAGRAM, MAX_OBJECTS,
-    PROTOCOL_VERSION,
+    AdaptFault, BehaviorTag, DeviceInfo, Event, ProgramInfo, ProgramKind, Refusal, Reply, Request,
+    RunState, SceneUpdate, Status, Telemetry, UploadHeader, WireObject, MAX_CHUNK, MAX_DATAGRAM,
+    MAX_OBJECTS, PROTOCOL_VERSION,
 };
 use teachonce_core::{AdaptConfig, Pose};
 
@@ -449,6 +449,9 @@ fn fix_for(r: &Refusal) -> &'static str {
             "sign with the device's key: --key FILE"
         }
         Refusal::EmptySlot { .. } => "push a program into that slot first (teachonce push)",
+        Refusal::NameTaken { .. } => {
+            "choose another --name, or push into the slot that holds the name"
+        }
         Refusal::Busy { .. } => "stop the motion first, or wait for it to end",
         Refusal::Limit { .. } => {
             "move the objects into the workspace, or raise the device's limits"
@@ -688,6 +691,8 @@ pub struct UploadPlan {
     pub segments: u16,
     /// HMAC-SHA256 tag, when signing.
     pub tag: Option<[u8; 32]>,
+    /// The behavior's name and priority (`None`: a plain program).
+    pub behavior: Option<BehaviorTag>,
 }
 
 impl UploadPlan {
@@ -709,12 +714,13 @@ impl UploadPlan {
             segments: program.segments().len() as u16,
             payload,
             tag,
+            behavior: None,
         })
     }
 }
 
 /// What an upload did.
-#[derive(Clone, Copy, Debug, PartialEq)]
+#[derive(Clone, Debug, PartialEq)]
 pub struct UploadReport {
     /// Program bytes.
     pub bytes: usize,
@@ -726,6 +732,8 @@ pub struct UploadReport {
     pub sequence: u32,
     /// CRC-32 of the bytes.
     pub crc: u32,
+    /// Slots whose behaviors the device found contradictory with the one pushed.
+    pub contradicts: Vec<u8>,
 }
 
 /// Uploads `plan` into `slot` and commits it. The chunk size halves after a
@@ -749,6 +757,7 @@ pub fn upload<T: Transport>(
         frames: plan.frames,
         segments: plan.segments,
         tag: plan.tag,
+        behavior: plan.behavior.clone(),
     };
     session.call(Request::BeginUpload(header))?;
     let max = usize::from(session.info.max_chunk).clamp(16, MAX_CHUNK);
@@ -807,10 +816,15 @@ pub fn upload<T: Transport>(
     session.requester.set_max_tries(tries);
     result?;
     let commit_timeout = session.timeout * 4;
-    let sequence = match session.call_with_timeout(Request::Commit, commit_timeout)? {
-        Reply::Committed { sequence, .. } => sequence,
-        other => return Err(session.unexpected("the commit", &other)),
-    };
+    let (sequence, contradicts) =
+        match session.call_with_timeout(Request::Commit, commit_timeout)? {
+            Reply::Committed {
+                sequence,
+                contradicts,
+                ..
+            } => (sequence, contradicts.to_vec()),
+            other => return Err(session.unexpected("the commit", &other)),
+        };
     let seconds = session.transport.now().since(start).as_secs_f64();
     Ok(UploadReport {
         bytes: len,
@@ -818,6 +832,7 @@ pub fn upload<T: Transport>(
         retries: session.retries() - retries0,
         sequence,
         crc,
+        contradicts,
     })
 }
 

@@ -18,8 +18,8 @@ use teachonce_core::checksum::crc32;
 use teachonce_core::device::program_tag;
 use teachonce_core::link::Instant;
 use teachonce_core::wire::{
-    encode_datagram, LimitViolation, Limits, ProgramKind, Refusal, Reply, Request, RunState,
-    SceneUpdate, StopReason, ToDevice, WireObject, PROTOCOL_VERSION,
+    encode_datagram, BehaviorTag, LimitViolation, Limits, ProgramKind, Refusal, Reply, Request,
+    RunState, SceneUpdate, StopReason, ToDevice, WireObject, PROTOCOL_VERSION,
 };
 use teachonce_core::AdaptConfig;
 use teachonce_firmware_sim::bench::{Bench, BenchLink};
@@ -53,19 +53,21 @@ const CAN: BenchLink = BenchLink::Can {
 };
 
 fn program_at(rate_hz: f64) -> (Box<HostProgram>, Vec<u8>) {
+    program_with(rate_hz, None)
+}
+
+/// The pick-and-place program at `rate_hz`, its first object of kind `kind` if given.
+fn program_with(rate_hz: f64, kind: Option<&str>) -> (Box<HostProgram>, Vec<u8>) {
     let g = PickPlace {
         rate_hz,
         ..PickPlace::default()
     };
+    let mut scene = g.scene();
+    if let Some(kind) = kind {
+        scene.objects[0].kind = kind.into();
+    }
     let p = Path::new("demo.csv");
-    let learned = learn_parsed(
-        &g.demonstration(),
-        p,
-        &g.scene(),
-        p,
-        &LearnOptions::default(),
-    )
-    .unwrap();
+    let learned = learn_parsed(&g.demonstration(), p, &scene, p, &LearnOptions::default()).unwrap();
     let payload = teachonce::format::program_file::decode(&learned.bytes)
         .unwrap()
         .program
@@ -308,6 +310,17 @@ fn upload_direct<F: NorFlash>(
     payload: &[u8],
     tag: Option<[u8; 32]>,
 ) -> Reply {
+    upload_behavior(c, slot, program, payload, tag, None)
+}
+
+fn upload_behavior<F: NorFlash>(
+    c: &mut teachonce_core::device::Controller<F, Vec<u8>, 4096, 8, 64>,
+    slot: u8,
+    program: &HostProgram,
+    payload: &[u8],
+    tag: Option<[u8; 32]>,
+    behavior: Option<(&str, u8)>,
+) -> Reply {
     let header = teachonce_core::wire::UploadHeader {
         slot,
         kind: ProgramKind::Program,
@@ -317,6 +330,10 @@ fn upload_direct<F: NorFlash>(
         frames: program.frames().len() as u16,
         segments: program.segments().len() as u16,
         tag,
+        behavior: behavior.map(|(name, priority)| BehaviorTag {
+            name: name.try_into().unwrap(),
+            priority,
+        }),
     };
     let r = handle(c, Request::BeginUpload(header));
     if r != Reply::Ack {
@@ -415,6 +432,54 @@ fn power_cut_at_every_write_keeps_old_or_new() {
     // header's data lies in the first half of its page) or after it gives the new one.
     assert!((1..=2).contains(&new), "old {old} new {new}");
     assert_eq!(old + new, ops + 1);
+}
+
+fn contradicts(reply: Reply) -> Vec<u8> {
+    match reply {
+        Reply::Committed { contradicts, .. } => contradicts.to_vec(),
+        other => panic!("not committed: {other:?}"),
+    }
+}
+
+/// Slots keep their behaviors' names and priorities across a reboot, a name lives in
+/// one slot only, and the commit names the slots whose behaviors no scene tells apart
+/// from the new one (same object kinds and conditions), not those that differ.
+#[test]
+fn behaviors_keep_names_and_contradictions_are_reported() {
+    let (a, pa) = program_at(20.0);
+    let (b, pb) = program_at(25.0);
+    let (other, po) = program_with(20.0, Some("crate"));
+    let mut c = controller(MemFlash::new(SIM_FLASH_SIZE), None);
+    let first = upload_behavior(&mut c, 0, &a, &pa, None, Some(("pick", 2)));
+    assert_eq!(contradicts(first), Vec::<u8>::new());
+    assert_eq!(
+        upload_behavior(&mut c, 1, &b, &pb, None, Some(("pick", 1))),
+        Reply::Nak(Refusal::NameTaken { slot: 0 })
+    );
+    let other_kind = upload_behavior(&mut c, 2, &other, &po, None, Some(("crate", 1)));
+    assert_eq!(contradicts(other_kind), Vec::<u8>::new());
+    assert_eq!(
+        contradicts(upload_behavior(&mut c, 3, &b, &pb, None, None)),
+        Vec::<u8>::new(),
+        "a plain program is no behavior"
+    );
+    let twin = upload_behavior(&mut c, 1, &b, &pb, None, Some(("pick-again", 1)));
+    assert_eq!(contradicts(twin), vec![0]);
+    // The same name again into its own slot replaces it.
+    let again = upload_behavior(&mut c, 0, &a, &pa, None, Some(("pick", 5)));
+    assert_eq!(contradicts(again), vec![1]);
+    let mut after = controller(c.into_flash().reboot(), None);
+    let tag = |c: &mut teachonce_core::device::Controller<MemFlash, Vec<u8>, 4096, 8, 64>, slot| {
+        c.slot_info(slot)
+            .unwrap()
+            .unwrap()
+            .behavior
+            .map(|b| (b.name.to_string(), b.priority))
+    };
+    assert_eq!(tag(&mut after, 0), Some(("pick".into(), 5)));
+    assert_eq!(tag(&mut after, 1), Some(("pick-again".into(), 1)));
+    assert_eq!(tag(&mut after, 2), Some(("crate".into(), 1)));
+    assert_eq!(tag(&mut after, 3), None);
 }
 
 /// A keyed device refuses unsigned and wrongly signed uploads and keeps its program.

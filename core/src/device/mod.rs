@@ -15,9 +15,9 @@
 //! look-ahead of [`crate::LOOKAHEAD`] samples) and the tick monitor, the reply cache.
 //! [`SerialDevice`] adds [`SERIAL_PORT_BYTES`], [`CanDevice`] [`CAN_PORT_BYTES`]. For
 //! the simulator's `<4096, 8, 64>` on x86-64 (the test `ram_of_the_simulated_device`
-//! asserts these exactly): controller 194,536 bytes (program 182,136, adaptation
-//! 5,152, scene 1,200, time scaler 3,464, the rest 2,584), on a serial link 199,696,
-//! on CAN 200,792.
+//! asserts these exactly): controller 194,552 bytes (program 182,136, adaptation
+//! 5,152, scene 1,200, time scaler 3,464, the rest 2,600), on a serial link 199,712,
+//! on CAN 200,808.
 //! The caller also provides the load buffer `B` (at least the largest program
 //! encoding: the program is read back from flash into it to be decoded in place, so
 //! no program-sized temporary goes on the stack).
@@ -384,9 +384,9 @@ mod tests {
         if cfg!(target_arch = "x86_64") {
             assert_eq!(
                 (controller, program, adaptation, scene, scaler, rest),
-                (194_536, 182_136, 5_152, 1_200, 3_464, 2_584)
+                (194_552, 182_136, 5_152, 1_200, 3_464, 2_600)
             );
-            assert_eq!((serial, can), (199_696, 200_792));
+            assert_eq!((serial, can), (199_712, 200_808));
         }
     }
 }

@@ -14,7 +14,8 @@
 use embedded_storage::nor_flash::NorFlash;
 
 use crate::link::checksum::crc32;
-use crate::link::wire::{FlashOp, ProgramInfo, ProgramKind, Refusal};
+use crate::link::wire::{BehaviorTag, FlashOp, ProgramInfo, ProgramKind, Refusal};
+use crate::method::program::{Name, NAME_CAPACITY};
 use crate::Pose;
 
 /// Bytes of a header page and of every payload write.
@@ -23,6 +24,9 @@ pub const PAGE: usize = 256;
 pub const HEADER_LEN: usize = 128;
 const MAGIC: [u8; 4] = *b"TOP1";
 const CRC_AT: usize = HEADER_LEN - 4;
+/// Flag bit: the header carries a behavior (name and priority after the start pose;
+/// headers written before behaviors have the bit clear and erased bytes there).
+const FLAG_BEHAVIOR: u8 = 4;
 
 /// Where the slots lie in flash.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -91,7 +95,7 @@ impl SlotLayout {
 }
 
 /// A committed bank's header.
-#[derive(Clone, Copy, Debug, PartialEq)]
+#[derive(Clone, Debug, PartialEq)]
 #[cfg_attr(feature = "defmt", derive(defmt::Format))]
 pub struct Header {
     /// What the slot holds.
@@ -116,7 +120,13 @@ impl Header {
                 ProgramKind::Program => 0,
                 ProgramKind::Trajectory => 1,
             },
-            u8::from(i.has_gripper) | (u8::from(i.signed) << 1),
+            u8::from(i.has_gripper)
+                | (u8::from(i.signed) << 1)
+                | if i.behavior.is_some() {
+                    FLAG_BEHAVIOR
+                } else {
+                    0
+                },
         ]);
         w.put(&i.frames.to_le_bytes());
         w.put(&i.samples.to_le_bytes());
@@ -125,6 +135,16 @@ impl Header {
         w.put(&i.duration.to_le_bytes());
         for v in i.start.position.iter().chain(i.start.orientation.iter()) {
             w.put(&v.to_le_bytes());
+        }
+        if let Some(b) = &i.behavior {
+            let mut name = [0u8; NAME_CAPACITY];
+            let bytes = b.name.as_bytes();
+            if let Some(dst) = name.get_mut(..bytes.len()) {
+                dst.copy_from_slice(bytes);
+            }
+            w.put(&[u8::try_from(bytes.len()).unwrap_or(0)]);
+            w.put(&name);
+            w.put(&[b.priority]);
         }
         let crc = crc32(out.get(..CRC_AT).unwrap_or_default());
         if let Some(dst) = out.get_mut(CRC_AT..HEADER_LEN) {
@@ -160,6 +180,17 @@ impl Header {
             *x = f32::from_bits(r.u32()?);
         }
         let [px, py, pz, qw, qx, qy, qz] = v;
+        let behavior = if flags & FLAG_BEHAVIOR != 0 {
+            let len = usize::from(r.u8()?);
+            let name: [u8; NAME_CAPACITY] = r.take()?;
+            let text = core::str::from_utf8(name.get(..len)?).ok()?;
+            Some(BehaviorTag {
+                name: Name::try_from(text).ok()?,
+                priority: r.u8()?,
+            })
+        } else {
+            None
+        };
         Some(Header {
             info: ProgramInfo {
                 kind,
@@ -176,6 +207,7 @@ impl Header {
                     orientation: [qw, qx, qy, qz],
                 },
                 signed: flags & 2 != 0,
+                behavior,
             },
         })
     }
@@ -272,7 +304,7 @@ pub fn write_header<F: NorFlash>(
     flash
         .read(bank_address, &mut back)
         .map_err(|_| flash_error(FlashOp::Read, bank_address))?;
-    if Header::decode(&back) != Some(*header) {
+    if Header::decode(&back).as_ref() != Some(header) {
         return Err(flash_error(FlashOp::Verify, bank_address));
     }
     Ok(())
@@ -297,14 +329,22 @@ mod tests {
                 has_gripper: true,
                 start: Pose::IDENTITY,
                 signed: true,
+                behavior: None,
             },
         };
-        let bytes = h.encode();
-        assert_eq!(Header::decode(&bytes), Some(h));
-        for k in 0..HEADER_LEN {
-            let mut b = bytes;
-            b[k] ^= 0x10;
-            assert_eq!(Header::decode(&b), None, "byte {k}");
+        let mut named = h.clone();
+        named.info.behavior = Some(BehaviorTag {
+            name: Name::try_from("fifteen-bytes-n").unwrap(),
+            priority: 7,
+        });
+        for h in [h, named] {
+            let bytes = h.encode();
+            assert_eq!(Header::decode(&bytes), Some(h.clone()));
+            for k in 0..HEADER_LEN {
+                let mut b = bytes;
+                b[k] ^= 0x10;
+                assert_eq!(Header::decode(&b), None, "byte {k}");
+            }
         }
         assert_eq!(Header::decode(&[0xff; HEADER_LEN]), None);
     }

@@ -6,8 +6,12 @@
 use embedded_storage::nor_flash::NorFlash;
 
 use crate::link::checksum::Crc32;
+use heapless::Vec;
+
+use crate::behavior::{contradictory, Descriptor, GraspConfig};
 use crate::link::wire::{
-    FlashOp, ProgramFault, ProgramInfo, ProgramKind, Refusal, Reply, UploadHeader,
+    BehaviorTag, FlashOp, ProgramFault, ProgramInfo, ProgramKind, Refusal, Reply, UploadHeader,
+    MAX_CONTRADICTIONS,
 };
 use crate::Pose;
 
@@ -66,6 +70,11 @@ impl<F: NorFlash, B: AsMut<[u8]>, const N: usize, const M: usize, const S: usize
             return Err(Refusal::SignatureRequired);
         }
         let layout = self.config.layout;
+        if let Some(tag) = &header.behavior {
+            if let Some(slot) = self.slot_named(&tag.name, header.slot) {
+                return Err(Refusal::NameTaken { slot });
+            }
+        }
         let bank = match slots::active(&mut self.flash, &layout, header.slot) {
             Some((active, _)) => 1 - active,
             None => 0,
@@ -159,7 +168,7 @@ impl<F: NorFlash, B: AsMut<[u8]>, const N: usize, const M: usize, const S: usize
 
     pub(super) fn commit(&mut self) -> Result<Reply, Refusal> {
         let mut upload = self.upload.take().ok_or(Refusal::NoUpload)?;
-        let h = upload.header;
+        let h = upload.header.clone();
         if upload.received != h.len {
             let received = upload.received;
             self.upload = Some(upload);
@@ -209,15 +218,57 @@ impl<F: NorFlash, B: AsMut<[u8]>, const N: usize, const M: usize, const S: usize
                 has_gripper: self.program.has_gripper(),
                 start,
                 signed: h.tag.is_some() && self.config.key.is_some(),
+                behavior: h.behavior.clone(),
             },
         };
         slots::write_header(&mut self.flash, upload.bank_address, &header)?;
         self.loaded = Some((h.slot, sequence));
+        let contradicts = match &h.behavior {
+            Some(tag) => self.contradictions(h.slot, tag),
+            None => Vec::new(),
+        };
         Ok(Reply::Committed {
             slot: h.slot,
             sequence,
             len: h.len,
+            contradicts,
         })
+    }
+
+    /// The slot other than `except` whose behavior is called `name`.
+    fn slot_named(&mut self, name: &str, except: u8) -> Option<u8> {
+        let layout = self.config.layout;
+        (0..layout.slots).filter(|s| *s != except).find(|s| {
+            slots::active(&mut self.flash, &layout, *s)
+                .and_then(|(_, h)| h.info.behavior)
+                .is_some_and(|b| b.name == name)
+        })
+    }
+
+    /// The other slots whose behaviors are contradictory with the one of `slot` (in
+    /// RAM, just committed). Their programs are loaded one after the other to build
+    /// their descriptors; a slot that does not load is left out (starting it is
+    /// refused with the reason).
+    fn contradictions(&mut self, slot: u8, tag: &BehaviorTag) -> Vec<u8, MAX_CONTRADICTIONS> {
+        let mut found = Vec::new();
+        let grasp = GraspConfig::default();
+        let Ok(new) = Descriptor::<M, S>::of(tag.name.clone(), &self.program, &grasp) else {
+            return found;
+        };
+        for other in (0..self.config.layout.slots).filter(|s| *s != slot) {
+            let Ok(ProgramInfo {
+                behavior: Some(b), ..
+            }) = self.load(other)
+            else {
+                continue;
+            };
+            let same = Descriptor::<M, S>::of(b.name, &self.program, &grasp)
+                .is_ok_and(|d| contradictory(&new, &d));
+            if same && found.push(other).is_err() {
+                break;
+            }
+        }
+        found
     }
 
     /// Decodes and validates `len` bytes of the load buffer into the RAM program.
@@ -324,6 +375,7 @@ impl<F: NorFlash, B: AsMut<[u8]>, const N: usize, const M: usize, const S: usize
             frames: info.frames,
             segments: info.segments,
             tag: None,
+            behavior: info.behavior.clone(),
         };
         self.decode(len, &h)?;
         self.loaded = Some((slot, info.sequence));

@@ -6,7 +6,7 @@
 //!
 //! Everything on the wire is plain data: `[f32; 3]` positions, `[f32; 4]` unit
 //! quaternions scalar first (the core's [`Pose`]), small integers, enums and short
-//! strings; no nalgebra type. The layout of these types *is* protocol version 2: a test
+//! strings; no nalgebra type. The layout of these types *is* protocol version 3: a test
 //! pins the bytes of sample messages, so any change to them (or to [`Pose`],
 //! [`AdaptConfig`]) must bump [`PROTOCOL_VERSION`].
 //!
@@ -24,7 +24,7 @@ use crate::method::program::Name;
 use crate::{AdaptConfig, Pose};
 
 /// The protocol version this build speaks.
-pub const PROTOCOL_VERSION: u16 = 2;
+pub const PROTOCOL_VERSION: u16 = 3;
 /// Largest program bytes carried by one [`Request::Chunk`].
 pub const MAX_CHUNK: usize = 256;
 /// Most objects in one [`SceneUpdate`] (a host program's 16 frames less the start).
@@ -47,8 +47,21 @@ pub enum ProgramKind {
     Trajectory,
 }
 
+/// The behavior a slot holds: its name and its priority in the executive.
+#[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+pub struct BehaviorTag {
+    /// Name (at most 15 bytes), e.g. `stir`; unique among the device's slots.
+    pub name: Name,
+    /// Priority (higher first).
+    pub priority: u8,
+}
+
+/// Most slots a [`Reply::Committed`] names as contradictory with the new behavior.
+pub const MAX_CONTRADICTIONS: usize = 8;
+
 /// Opens an upload into `slot` (into its inactive copy; see the `device` module, feature `device`).
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
 #[cfg_attr(feature = "defmt", derive(defmt::Format))]
 pub struct UploadHeader {
     /// Program slot, `0..DeviceInfo::slots`.
@@ -67,6 +80,8 @@ pub struct UploadHeader {
     pub segments: u16,
     /// HMAC-SHA256 tag (`device::program_tag`); a keyed device requires it.
     pub tag: Option<[u8; TAG_LEN]>,
+    /// The behavior the slot holds (`None`: a plain program, run with `Start`).
+    pub behavior: Option<BehaviorTag>,
 }
 
 /// An object of a scene update: matched to the program's frames like `adapt` does
@@ -222,7 +237,7 @@ pub struct DeviceInfo {
 }
 
 /// What a slot holds (from its committed header; nothing is decoded to answer).
-#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[cfg_attr(feature = "defmt", derive(defmt::Format))]
 pub struct ProgramInfo {
     /// Kind.
@@ -247,6 +262,8 @@ pub struct ProgramInfo {
     pub start: Pose,
     /// Whether the upload carried a signature the device verified.
     pub signed: bool,
+    /// The behavior the slot holds, if it was pushed as one.
+    pub behavior: Option<BehaviorTag>,
 }
 
 /// Execution state.
@@ -557,6 +574,11 @@ pub enum Refusal {
     BadLimits,
     /// The request did not decode (its CRC was fine: another protocol?).
     Undecodable,
+    /// Another slot holds a behavior of the name pushed.
+    NameTaken {
+        /// That slot.
+        slot: u8,
+    },
 }
 
 /// Why a motion stopped.
@@ -623,6 +645,9 @@ pub enum Reply {
         sequence: u32,
         /// Bytes.
         len: u32,
+        /// Slots holding behaviors contradictory with this one (same conditions and
+        /// resources: no scene tells them apart), lowest first.
+        contradicts: Vec<u8, MAX_CONTRADICTIONS>,
     },
     /// The limits.
     Limits(Limits),
@@ -885,6 +910,9 @@ impl core::fmt::Display for Refusal {
                 "the program's signature does not match (wrong key?); the active program is unchanged"
             ),
             Refusal::NoUpload => write!(f, "no upload in progress"),
+            Refusal::NameTaken { slot } => {
+                write!(f, "slot {slot} holds a behavior of that name already")
+            }
             Refusal::WrongOffset { expected, got } => {
                 write!(f, "chunk at offset {got}, expected {expected}")
             }
@@ -989,11 +1017,11 @@ mod tests {
         ));
     }
 
-    /// The bytes of protocol version 2 (1 had no start mapping in [`AdaptConfig`]): a
-    /// change here breaks compatibility with deployed devices and must bump
-    /// `PROTOCOL_VERSION`.
+    /// The bytes of protocol version 3 (2 had no behaviors in uploads, slots and
+    /// commits; 1 had no start mapping in [`AdaptConfig`]): a change here breaks
+    /// compatibility with deployed devices and must bump `PROTOCOL_VERSION`.
     #[test]
-    fn version_2_bytes_are_pinned() {
+    fn version_3_bytes_are_pinned() {
         let mut buf = [0u8; 128];
         let hello = ToDevice {
             seq: 0x1234,
@@ -1025,6 +1053,35 @@ mod tests {
         let n = postcard::to_slice(&start, &mut buf).unwrap().len();
         // ... then the start mapping: variant 1 (heading), share 0.5 as f32 LE.
         assert_eq!(&buf[..n], &[8, 1, 10, 1, 0, 2, 1, 0, 0, 0, 0x3f]);
+        let begin = Request::BeginUpload(UploadHeader {
+            slot: 1,
+            kind: ProgramKind::Program,
+            len: 2,
+            crc: 3,
+            samples: 4,
+            frames: 2,
+            segments: 1,
+            tag: None,
+            behavior: Some(BehaviorTag {
+                name: Name::try_from("stir").unwrap(),
+                priority: 7,
+            }),
+        });
+        let n = postcard::to_slice(&begin, &mut buf).unwrap().len();
+        // Variant 3, the counts as varints, no tag, then the behavior: some, the name
+        // (length, UTF-8), the priority.
+        assert_eq!(
+            &buf[..n],
+            &[3, 1, 0, 2, 3, 4, 2, 1, 0, 1, 4, b's', b't', b'i', b'r', 7]
+        );
+        let committed = Reply::Committed {
+            slot: 1,
+            sequence: 2,
+            len: 3,
+            contradicts: Vec::from_slice(&[0, 4]).unwrap(),
+        };
+        let n = postcard::to_slice(&committed, &mut buf).unwrap().len();
+        assert_eq!(&buf[..n], &[5, 1, 2, 3, 2, 0, 4]);
     }
 
     #[test]

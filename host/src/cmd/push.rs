@@ -2,9 +2,11 @@
 
 use std::path::PathBuf;
 
-use teachonce_core::wire::ProgramKind;
+use teachonce_core::method::program::Name;
+use teachonce_core::wire::{BehaviorTag, ProgramKind, Reply, Request};
 
 use crate::client::{connect, read_key, trajectory_program, upload, LinkArgs, UploadPlan};
+use crate::convert::MAX_NAME_BYTES;
 use crate::error::{CliError, CliResult};
 use crate::format::program_file::{load_program, read_program_bytes};
 
@@ -25,6 +27,33 @@ pub struct Args {
     /// PROGRAM is an adapted trajectory CSV for plain playback.
     #[arg(long)]
     pub trajectory: bool,
+    /// Keep the program as a behavior of this name (1 to 15 bytes, unique on the
+    /// device), for `teachonce run --behaviors`. The device builds its Mealy machine
+    /// and resources and warns of behaviors no scene tells apart from it.
+    #[arg(long, conflicts_with = "trajectory")]
+    pub name: Option<String>,
+    /// The behavior's priority in the device's executive (higher first; a higher one
+    /// takes the arm at the next safe point).
+    #[arg(long, requires = "name", default_value_t = 0)]
+    pub priority: u8,
+}
+
+fn behavior_tag(args: &Args) -> CliResult<Option<BehaviorTag>> {
+    let Some(text) = &args.name else {
+        return Ok(None);
+    };
+    let name = Name::try_from(text.as_str())
+        .ok()
+        .filter(|n| !n.is_empty())
+        .ok_or_else(|| {
+            CliError(format!(
+                "--name `{text}`: a behavior's name has 1 to {MAX_NAME_BYTES} bytes; fix: use a shorter name"
+            ))
+        })?;
+    Ok(Some(BehaviorTag {
+        name,
+        priority: args.priority,
+    }))
 }
 
 /// `teachonce push`.
@@ -32,6 +61,7 @@ pub fn run(args: &Args) -> CliResult<()> {
     let (program_path, link, slot, trajectory) =
         (&args.program, &args.link, args.slot, args.trajectory);
     let key = args.key.as_deref().map(read_key).transpose()?;
+    let behavior = behavior_tag(args)?;
     let (program, payload, kind) = if trajectory {
         let (p, bytes) = trajectory_program(program_path)?;
         (p, bytes, ProgramKind::Trajectory)
@@ -40,8 +70,9 @@ pub fn run(args: &Args) -> CliResult<()> {
         let (payload, _notes) = read_program_bytes(program_path).map_err(CliError::from_display)?;
         (program, payload, ProgramKind::Program)
     };
-    let plan = UploadPlan::new(&program, payload, kind, key.as_deref())
+    let mut plan = UploadPlan::new(&program, payload, kind, key.as_deref())
         .ok_or_else(|| CliError("the key must be 16 to 64 bytes".into()))?;
+    plan.behavior = behavior.clone();
     let mut session = connect(link)?;
     let place = session.transport.describe();
     if usize::from(slot) >= usize::from(session.info.slots) {
@@ -73,5 +104,21 @@ pub fn run(args: &Args) -> CliResult<()> {
         report.crc,
         if plan.tag.is_some() { ", signed" } else { "" }
     );
+    if let Some(tag) = &behavior {
+        println!(
+            "slot {slot} holds behavior `{}`, priority {}",
+            tag.name, tag.priority
+        );
+    }
+    for other in &report.contradicts {
+        let name = match session.call(Request::SlotInfo { slot: *other }) {
+            Ok(Reply::SlotInfo(Some(info))) => info.behavior.map(|b| b.name),
+            _ => None,
+        };
+        eprintln!(
+            "warning: {place}: the behavior in slot {slot} and `{}` in slot {other} are contradictory demonstrations: the same conditions and resources, so no scene tells them apart; fix: demonstrate one of them with another object, or remove one (push another program into its slot)",
+            name.as_deref().unwrap_or("?")
+        );
+    }
     Ok(())
 }
