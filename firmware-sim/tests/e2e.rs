@@ -250,6 +250,94 @@ fn push_and_run_over_the_simulated_can_bus_equal_adapt() {
     );
 }
 
+/// `run --timeline` over the pty: the demo's scene at t = 0, the pad moved by 7 cm
+/// at t = 1 s (while the arm is still in the start frame's segment). The device applies the second scene at the tick that reaches 1 s: the
+/// rows before it are those of the run in the first scene alone, the motion changes
+/// after it, never faster than the simulator's speed limit between two rows, and
+/// runs again to the same rows (the device's clock, not the link's timing). A
+/// timeline out of order is refused.
+#[test]
+fn timeline_scenes_take_effect_at_their_run_time() {
+    let dir = tempfile::tempdir().unwrap();
+    let (program, _) = demo(dir.path());
+    let first = dir.path().join("scene.json").display().to_string();
+    let flash = dir.path().join("flash.img");
+    let sim = Sim::start(&["--pty", "--fast", "--flash", flash.to_str().unwrap()]);
+    let port = sim.first_line.clone();
+    ok(&["push", &program, "--port", &port]);
+    let json = |p: &str| std::fs::read_to_string(p).unwrap();
+    let pad = "\"position\": [0.45, 0.25, 0.005]";
+    assert!(json(&first).contains(pad));
+    let moved_pad = json(&first).replace(pad, "\"position\": [0.40, 0.30, 0.005]");
+    let timeline = dir.path().join("timeline.json");
+    std::fs::write(
+        &timeline,
+        format!(
+            "[{{\"t\": 0, \"scene\": {}}}, {{\"t\": 1.0, \"scene\": {}}}]",
+            json(&first),
+            moved_pad
+        ),
+    )
+    .unwrap();
+    let run = |args: &[&str], out: &Path| {
+        let mut all = vec!["run", "--port", &port, "-o", out.to_str().unwrap()];
+        all.extend_from_slice(args);
+        ok(&all)
+    };
+    let plain = dir.path().join("plain.csv");
+    run(&["--scene", &first], &plain);
+    let timed = dir.path().join("timed.csv");
+    let out = run(&["--timeline", timeline.to_str().unwrap()], &timed);
+    assert!(out.contains("rows at 100 Hz"), "{out}");
+    let again = dir.path().join("again.csv");
+    run(&["--timeline", timeline.to_str().unwrap()], &again);
+    assert_same_setpoints(&again, &timed, "the same timeline twice");
+    let ((_, a), (_, b)) = (csv_table(&plain), csv_table(&timed));
+    // Row i is tick 10 i: rows 0..100 come before the tick of 1 s.
+    for (x, y) in a.iter().zip(&b).take(100) {
+        assert_eq!(x, y);
+    }
+    let moved = a
+        .iter()
+        .zip(&b)
+        .skip(100)
+        .any(|(x, y)| (1..4).any(|c| (x[c] - y[c]).abs() > 1e-3));
+    assert!(moved, "the moved pad changed nothing");
+    for w in b.windows(2) {
+        let step = (1..4)
+            .map(|c| (w[1][c] - w[0][c]).powi(2))
+            .sum::<f64>()
+            .sqrt();
+        assert!(
+            step <= 1.5 * 0.01 * 1.001 + 1e-6,
+            "{step} m in 10 ms: {w:?}"
+        );
+    }
+    let bad = dir.path().join("bad.json");
+    std::fs::write(
+        &bad,
+        format!(
+            "[{{\"t\": 0, \"scene\": {0}}}, {{\"t\": 2, \"scene\": {0}}}, {{\"t\": 1, \"scene\": {0}}}]",
+            json(&first)
+        ),
+    )
+    .unwrap();
+    let out = cli(&[
+        "run",
+        "--port",
+        &port,
+        "--timeline",
+        bad.to_str().unwrap(),
+        "-o",
+        again.to_str().unwrap(),
+    ]);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        !out.status.success() && err.contains("[2].t = 1: times increase: after 2 s"),
+        "{err}"
+    );
+}
+
 /// `push --name --priority` over the pty: the slot holds the behavior, the same
 /// demonstration under a second name is reported as contradictory, a name already in
 /// another slot and a name too long are refused.

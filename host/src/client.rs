@@ -35,7 +35,7 @@ use crate::convert::{demo_samples, pose_f32, scene_objects};
 use crate::error::{CliError, CliResult};
 use crate::format::demo_csv::read_demo;
 use crate::format::program_file::{empty_program, HostProgram};
-use crate::format::scene::read_scene;
+use crate::format::scene::{read_scene, SceneFile};
 
 /// A datagram link to a device, with its clock.
 pub trait Transport {
@@ -469,6 +469,9 @@ fn fix_for(r: &Refusal) -> &'static str {
             "push the program again; if it persists, learn it again"
         }
         Refusal::Flash { .. } => "the device's flash failed: retry, then service the device",
+        Refusal::TimelineOrder { .. } | Refusal::TimelineFull { .. } => {
+            "sort the timeline by time and keep at most 4 entries after t = 0"
+        }
         _ => "retry; if it persists, power-cycle the device",
     }
 }
@@ -484,6 +487,7 @@ fn request_name(r: &Request) -> &'static str {
         Request::Commit => "the commit",
         Request::AbortUpload => "abort",
         Request::Scene(_) => "the scene",
+        Request::SceneAt { .. } => "a scheduled scene",
         Request::Start { .. } => "the start",
         Request::Pause => "pause",
         Request::Resume => "resume",
@@ -856,7 +860,35 @@ pub fn execute<T: Transport>(
     config: AdaptConfig,
     max_seconds: f64,
 ) -> Result<RunReport, DeviceError> {
+    execute_timeline(
+        session,
+        slot,
+        scene,
+        &[],
+        telemetry_every,
+        config,
+        max_seconds,
+    )
+}
+
+/// As [`execute`], with the scenes of `later` scheduled on the device at their run
+/// times (seconds, increasing): the device applies each at the tick that reaches it.
+pub fn execute_timeline<T: Transport>(
+    session: &mut Session<T>,
+    slot: u8,
+    scene: SceneUpdate,
+    later: &[(f32, SceneUpdate)],
+    telemetry_every: u16,
+    config: AdaptConfig,
+    max_seconds: f64,
+) -> Result<RunReport, DeviceError> {
     session.call(Request::Scene(scene))?;
+    for (at, scene) in later {
+        session.call(Request::SceneAt {
+            at: *at,
+            scene: scene.clone(),
+        })?;
+    }
     session.call(Request::Start {
         slot,
         telemetry_every,
@@ -1094,7 +1126,13 @@ pub fn trajectory_program(path: &Path) -> CliResult<(Box<HostProgram>, Vec<u8>)>
 /// The scene file as a wire scene update; `start` of the program if the file has none.
 pub fn scene_update(path: &Path, program_start: Pose) -> CliResult<SceneUpdate> {
     let file = read_scene(path).map_err(CliError::from_display)?;
-    let objects = scene_objects(path, &file)?;
+    wire_scene(path, &file, program_start)
+}
+
+/// `file` (read from `path`) as a wire scene update; `start` of the program if the
+/// scene has none.
+pub fn wire_scene(path: &Path, file: &SceneFile, program_start: Pose) -> CliResult<SceneUpdate> {
+    let objects = scene_objects(path, file)?;
     if objects.len() > MAX_OBJECTS {
         return Err(CliError(format!(
             "{}: {} objects; a scene update carries at most {MAX_OBJECTS}; fix: remove objects the task does not use",

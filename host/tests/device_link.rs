@@ -19,7 +19,7 @@ use teachonce_core::device::program_tag;
 use teachonce_core::link::Instant;
 use teachonce_core::wire::{
     encode_datagram, BehaviorTag, LimitViolation, Limits, ProgramKind, Refusal, Reply, Request,
-    RunState, SceneUpdate, StopReason, ToDevice, WireObject, PROTOCOL_VERSION,
+    RunState, SceneUpdate, StopReason, ToDevice, WireObject, MAX_TIMED_SCENES, PROTOCOL_VERSION,
 };
 use teachonce_core::AdaptConfig;
 use teachonce_firmware_sim::bench::{Bench, BenchLink};
@@ -480,6 +480,47 @@ fn behaviors_keep_names_and_contradictions_are_reported() {
     assert_eq!(tag(&mut after, 1), Some(("pick-again".into(), 1)));
     assert_eq!(tag(&mut after, 2), Some(("crate".into(), 1)));
     assert_eq!(tag(&mut after, 3), None);
+}
+
+/// Scheduled scenes: in increasing time, at most `MAX_TIMED_SCENES`; an untimed
+/// scene drops the schedule.
+#[test]
+fn scheduled_scenes_are_ordered_bounded_and_dropped_by_a_scene() {
+    let mut c = controller(MemFlash::new(SIM_FLASH_SIZE), None);
+    let empty = SceneUpdate {
+        tool: teachonce_core::Pose::IDENTITY,
+        objects: heapless::Vec::new(),
+    };
+    let at = |c: &mut teachonce_core::device::Controller<MemFlash, Vec<u8>, 4096, 8, 64>,
+              at: f32| {
+        handle(
+            c,
+            Request::SceneAt {
+                at,
+                scene: empty.clone(),
+            },
+        )
+    };
+    assert_eq!(at(&mut c, 1.0), Reply::Ack);
+    assert_eq!(
+        at(&mut c, 0.5),
+        Reply::Nak(Refusal::TimelineOrder { at: 0.5, last: 1.0 })
+    );
+    assert!(matches!(
+        at(&mut c, f32::NAN),
+        Reply::Nak(Refusal::TimelineOrder { .. })
+    ));
+    for k in 2..=MAX_TIMED_SCENES {
+        assert_eq!(at(&mut c, k as f32), Reply::Ack);
+    }
+    assert_eq!(
+        at(&mut c, 10.0),
+        Reply::Nak(Refusal::TimelineFull {
+            capacity: MAX_TIMED_SCENES as u8
+        })
+    );
+    assert_eq!(handle(&mut c, Request::Scene(empty.clone())), Reply::Ack);
+    assert_eq!(at(&mut c, 0.5), Reply::Ack);
 }
 
 /// A keyed device refuses unsigned and wrongly signed uploads and keeps its program.

@@ -10,14 +10,14 @@
 //! RAM (x86-64 host; thumbv7em is equal or smaller), asserted below:
 //! `size_of::<Controller<F, B, N, M, S>>() <= size_of::<F>() + size_of::<B>() +
 //! size_of::<Program<N, M, S>>() + size_of::<Adaptation<M, S>>() + 15 * 88 +
-//! CONTROLLER_OVERHEAD`: the program, its adaptation, the scene (15 objects of at most
-//! 88 bytes), the upload page, the limits, the run state with its time scaler (a
+//! TIMELINE_BYTES + CONTROLLER_OVERHEAD`: the program, its adaptation, the scene (15
+//! objects of at most 88 bytes), the scheduled scenes ([`TIMELINE_BYTES`]), the upload page, the limits, the run state with its time scaler (a
 //! look-ahead of [`crate::LOOKAHEAD`] samples) and the tick monitor, the reply cache.
 //! [`SerialDevice`] adds [`SERIAL_PORT_BYTES`], [`CanDevice`] [`CAN_PORT_BYTES`]. For
 //! the simulator's `<4096, 8, 64>` on x86-64 (the test `ram_of_the_simulated_device`
-//! asserts these exactly): controller 194,552 bytes (program 182,136, adaptation
-//! 5,152, scene 1,200, time scaler 3,464, the rest 2,600), on a serial link 199,712,
-//! on CAN 200,808.
+//! asserts these exactly): controller 198,384 bytes (program 182,136, adaptation
+//! 5,152, scene 1,200, time scaler 3,464, scheduled scenes 3,832, the rest 2,600), on
+//! a serial link 203,544, on CAN 204,640.
 //! The caller also provides the load buffer `B` (at least the largest program
 //! encoding: the program is read back from flash into it to be decoded in place, so
 //! no program-sized temporary goes on the stack).
@@ -34,12 +34,13 @@ pub mod slots;
 mod upload;
 
 use embedded_storage::nor_flash::NorFlash;
-use heapless::Vec;
+use heapless::{Deque, Vec};
 
 use crate::link::delivery::{Instant, ReplyCache, MAX_REPLY};
 use crate::link::wire::{
     encode_datagram, DeviceInfo, Event, FromDevice, Limits, ProgramInfo, Refusal, Reply, Request,
-    RunState, Status, StopReason, ToDevice, MAX_CHUNK, MAX_OBJECTS, PROTOCOL_VERSION,
+    RunState, SceneUpdate, Status, StopReason, ToDevice, MAX_CHUNK, MAX_OBJECTS, MAX_TIMED_SCENES,
+    PROTOCOL_VERSION,
 };
 use crate::method::adapt::Adaptation;
 use crate::method::program::SceneObject;
@@ -104,6 +105,8 @@ pub struct Controller<F: NorFlash, B: AsMut<[u8]>, const N: usize, const M: usiz
     loaded: Option<(u8, u32)>,
     adaptation: Option<Adaptation<M, S>>,
     scene: Option<Scene>,
+    /// Scenes scheduled by run time ([`Request::SceneAt`]), earliest first.
+    timeline: Deque<(f32, SceneUpdate), MAX_TIMED_SCENES>,
     upload: Option<Upload>,
     run: Option<Run>,
     state: RunState,
@@ -118,6 +121,8 @@ pub struct Controller<F: NorFlash, B: AsMut<[u8]>, const N: usize, const M: usiz
 /// adaptation and scene (upload page, run state with its time scaler, tick monitor,
 /// reply cache, limits).
 pub const CONTROLLER_OVERHEAD: usize = 3072 + size_of::<crate::TimeScaler<{ crate::LOOKAHEAD }>>();
+/// Bytes of the scheduled scenes ([`MAX_TIMED_SCENES`] of them, in wire form).
+pub const TIMELINE_BYTES: usize = size_of::<Deque<(f32, SceneUpdate), MAX_TIMED_SCENES>>();
 /// Bytes of one scene object in RAM.
 pub const BYTES_PER_SCENE_OBJECT: usize = size_of::<SceneObject>();
 
@@ -155,6 +160,7 @@ const _: () = assert!(
             + size_of::<Program<4096, 8, 64>>()
             + size_of::<Adaptation<8, 64>>()
             + MAX_OBJECTS * BYTES_PER_SCENE_OBJECT
+            + TIMELINE_BYTES
             + CONTROLLER_OVERHEAD
 );
 
@@ -189,6 +195,7 @@ impl<F: NorFlash, B: AsMut<[u8]>, const N: usize, const M: usize, const S: usize
             loaded: None,
             adaptation: None,
             scene: None,
+            timeline: Deque::new(),
             upload: None,
             run: None,
             state: RunState::Idle,
@@ -330,7 +337,11 @@ impl<F: NorFlash, B: AsMut<[u8]>, const N: usize, const M: usize, const S: usize
                 self.upload = None;
                 Ok(Reply::Ack)
             }
-            Request::Scene(scene) => self.scene(now, scene).map(|()| Reply::Ack),
+            Request::Scene(scene) => {
+                self.timeline.clear();
+                self.scene(now, scene).map(|()| Reply::Ack)
+            }
+            Request::SceneAt { at, scene } => self.schedule(at, scene).map(|()| Reply::Ack),
             Request::Start {
                 slot,
                 telemetry_every,
@@ -373,20 +384,21 @@ mod tests {
         let adaptation = size_of::<Adaptation<8, 64>>();
         let scene = MAX_OBJECTS * BYTES_PER_SCENE_OBJECT;
         let scaler = size_of::<crate::TimeScaler<{ crate::LOOKAHEAD }>>();
-        let rest = controller - program - adaptation - scene - scaler;
+        let timeline = TIMELINE_BYTES;
+        let rest = controller - program - adaptation - scene - scaler - timeline;
         let serial = size_of::<SerialDevice<NoFlash, &'static mut [u8], 4096, 8, 64>>();
         let can = size_of::<CanDevice<NoFlash, &'static mut [u8], 4096, 8, 64>>();
         std::println!(
-            "controller {controller} = program {program} + adaptation {adaptation} + scene {scene} + time scaler {scaler} + rest {rest}; serial device {serial}; CAN device {can}"
+            "controller {controller} = program {program} + adaptation {adaptation} + scene {scene} + time scaler {scaler} + timeline {timeline} + rest {rest}; serial device {serial}; CAN device {can}"
         );
         assert!(serial - controller <= SERIAL_PORT_BYTES);
         assert!(can - controller <= CAN_PORT_BYTES);
         if cfg!(target_arch = "x86_64") {
             assert_eq!(
-                (controller, program, adaptation, scene, scaler, rest),
-                (194_552, 182_136, 5_152, 1_200, 3_464, 2_600)
+                (controller, program, adaptation, scene, scaler, timeline, rest),
+                (198_384, 182_136, 5_152, 1_200, 3_464, 3_832, 2_600)
             );
-            assert_eq!((serial, can), (199_712, 200_808));
+            assert_eq!((serial, can), (203_544, 204_640));
         }
     }
 }

@@ -10,7 +10,7 @@ use heapless::Vec;
 use crate::link::delivery::Instant;
 use crate::link::wire::{
     AdaptFault, Event, Limits, ProgramKind, Refusal, RunState, SceneUpdate, StopReason, Telemetry,
-    MAX_OBJECTS,
+    MAX_OBJECTS, MAX_TIMED_SCENES,
 };
 use crate::method::adapt::{adapt, Adaptation};
 use crate::method::program::{Program, SceneObject};
@@ -237,6 +237,20 @@ impl<F: NorFlash, B: AsMut<[u8]>, const N: usize, const M: usize, const S: usize
         }
     }
 
+    /// Schedules `scene` for run time `at` (applied by the tick that reaches it).
+    pub(super) fn schedule(&mut self, at: f32, scene: SceneUpdate) -> Result<(), Refusal> {
+        let last = self.timeline.back().map_or(0.0, |(t, _)| *t);
+        let after = self.timeline.back().is_none_or(|(t, _)| at > *t);
+        if !(at.is_finite() && at >= 0.0 && after) {
+            return Err(Refusal::TimelineOrder { at, last });
+        }
+        self.timeline
+            .push_back((at, scene))
+            .map_err(|_| Refusal::TimelineFull {
+                capacity: u8::try_from(MAX_TIMED_SCENES).unwrap_or(u8::MAX),
+            })
+    }
+
     pub(super) fn pause(&mut self, now: Instant) -> Result<(), Refusal> {
         match (self.state, self.run.as_mut()) {
             (RunState::Running, Some(run)) => {
@@ -294,6 +308,22 @@ impl<F: NorFlash, B: AsMut<[u8]>, const N: usize, const M: usize, const S: usize
         };
         if now < due {
             return out;
+        }
+        // A scheduled scene due at this tick takes effect before its setpoint; one
+        // the motion cannot follow stops it, as the same `Scene` request would.
+        let run_time = self
+            .run
+            .as_ref()
+            .map_or(0.0, |r| r.tick as f32 / self.config.control_rate_hz as f32);
+        while self.timeline.front().is_some_and(|(at, _)| *at <= run_time) {
+            let Some((_, scene)) = self.timeline.pop_front() else {
+                break;
+            };
+            if self.scene(now, scene).is_err() {
+                self.timeline.clear();
+                let _ = out.events.push(Event::Finished(self.status()));
+                return out;
+            }
         }
         let (Some(run), Some(adaptation)) = (self.run.as_mut(), self.adaptation.as_ref()) else {
             return out;

@@ -191,7 +191,8 @@ pub enum Request {
     Commit,
     /// Drop the upload in progress (the active program stays).
     AbortUpload,
-    /// The scene to adapt to; while running, the motion is re-adapted.
+    /// The scene to adapt to; while running, the motion is re-adapted. It also drops
+    /// the scenes scheduled with [`Request::SceneAt`] (the scene from now on).
     Scene(SceneUpdate),
     /// Adapt the program in `slot` to the last scene and execute it.
     Start {
@@ -212,7 +213,21 @@ pub enum Request {
     SetLimits(Limits),
     /// Ask for the device's limits.
     GetLimits,
+    /// A complete scene that replaces the current one when the run's clock (seconds
+    /// of control ticks since `Start`, pauses excluded) reaches `at`, as a
+    /// [`Request::Scene`] at that tick would: on the device's clock, so a timeline
+    /// sent before `Start` plays the same way every time. Up to
+    /// [`MAX_TIMED_SCENES`], in increasing `at`.
+    SceneAt {
+        /// Run time, s.
+        at: f32,
+        /// The scene from then on.
+        scene: SceneUpdate,
+    },
 }
+
+/// Most scenes scheduled with [`Request::SceneAt`] at once.
+pub const MAX_TIMED_SCENES: usize = 4;
 
 /// Capacities and settings of a device, in the hello reply.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
@@ -579,6 +594,18 @@ pub enum Refusal {
         /// That slot.
         slot: u8,
     },
+    /// A scheduled scene's time is not finite, negative or not after the last one's.
+    TimelineOrder {
+        /// Its time.
+        at: f32,
+        /// The last scheduled scene's time (0 if none).
+        last: f32,
+    },
+    /// [`MAX_TIMED_SCENES`] scenes are scheduled already.
+    TimelineFull {
+        /// How many the device keeps.
+        capacity: u8,
+    },
 }
 
 /// Why a motion stopped.
@@ -910,6 +937,13 @@ impl core::fmt::Display for Refusal {
                 "the program's signature does not match (wrong key?); the active program is unchanged"
             ),
             Refusal::NoUpload => write!(f, "no upload in progress"),
+            Refusal::TimelineOrder { at, last } => write!(
+                f,
+                "a scene scheduled at {at} s, not after the last one at {last} s"
+            ),
+            Refusal::TimelineFull { capacity } => {
+                write!(f, "{capacity} scenes are scheduled already")
+            }
             Refusal::NameTaken { slot } => {
                 write!(f, "slot {slot} holds a behavior of that name already")
             }

@@ -1,15 +1,16 @@
-//! `teachonce run`: start a slot's program on a device with a new scene and
-//! record the setpoints it streams.
+//! `teachonce run`: start a slot's program on a device with a new scene (or a
+//! timeline of scenes) and record the setpoints it streams.
 
 use std::path::PathBuf;
 
-use teachonce_core::wire::{state_text, RunState};
+use teachonce_core::wire::{state_text, RunState, MAX_TIMED_SCENES};
 
 use super::Model;
 use crate::atomic::write_atomic;
-use crate::client::{connect, execute, scene_update, LinkArgs};
+use crate::client::{connect, execute_timeline, scene_update, wire_scene, LinkArgs};
 use crate::error::{write_error, CliError, CliResult};
 use crate::format::adapted_csv::{format_trajectory, OutRow};
+use crate::format::timeline::read_timeline;
 
 /// Arguments of `teachonce run`.
 #[derive(clap::Args, Debug)]
@@ -20,9 +21,21 @@ pub struct Args {
     /// Program slot on the device.
     #[arg(long, default_value_t = 0)]
     pub slot: u8,
-    /// New scene JSON (`start` = the robot's current tool pose; optional).
+    /// New scene JSON (`start` = the robot's current tool pose; optional): the
+    /// one-entry shorthand of --timeline.
+    #[arg(
+        long,
+        required_unless_present = "timeline",
+        conflicts_with = "timeline"
+    )]
+    pub scene: Option<PathBuf>,
+    /// Timeline JSON: `[{"t": seconds, "scene": <scene JSON>}, ...]`, each entry the
+    /// complete scene from that time of the run on (the first at t = 0, times
+    /// increasing, at most 4 after it). The device applies each at the control tick
+    /// that reaches its time (re-adapting from the segment it is in), so the run is
+    /// the same every time.
     #[arg(long)]
-    pub scene: PathBuf,
+    pub timeline: Option<PathBuf>,
     /// Output CSV: `t,x,y,z,qw,qx,qy,qz[,gripper],segment`.
     #[arg(short, long)]
     pub output: PathBuf,
@@ -36,15 +49,25 @@ pub struct Args {
 
 /// `teachonce run`.
 pub fn run(args: &Args) -> CliResult<()> {
-    crate::atomic::check_output(&args.output, &[&args.scene])
-        .map_err(|e| CliError(e.to_string()))?;
-    let (link, slot, scene_path, out, telemetry_rate) = (
-        &args.link,
-        args.slot,
-        &args.scene,
-        &args.output,
-        args.telemetry_rate,
-    );
+    let inputs: Vec<&std::path::Path> = args
+        .scene
+        .iter()
+        .chain(&args.timeline)
+        .map(PathBuf::as_path)
+        .collect();
+    crate::atomic::check_output(&args.output, &inputs).map_err(|e| CliError(e.to_string()))?;
+    let (link, slot, out, telemetry_rate) =
+        (&args.link, args.slot, &args.output, args.telemetry_rate);
+    let timeline = args.timeline.as_deref().map(read_timeline).transpose()?;
+    if let (Some(entries), Some(path)) = (&timeline, &args.timeline) {
+        if entries.len() > MAX_TIMED_SCENES + 1 {
+            return Err(CliError(format!(
+                "{}: {} entries; the device schedules at most {MAX_TIMED_SCENES} after the one at t = 0; fix: merge entries",
+                path.display(),
+                entries.len()
+            )));
+        }
+    }
     let config = args.model.config();
     let mut session = connect(link)?;
     let place = session.transport.describe();
@@ -52,7 +75,18 @@ pub fn run(args: &Args) -> CliResult<()> {
         .slot_info(slot)
         .map_err(CliError::from_display)?
         .ok_or_else(|| CliError(format!("{place}: slot {slot} holds no program; fix: teachonce push PROGRAM --slot {slot} first")))?;
-    let scene = scene_update(scene_path, info.start)?;
+    let (scene, later) = match (&timeline, &args.timeline, &args.scene) {
+        (Some(entries), Some(path), _) => {
+            let mut wire = Vec::with_capacity(entries.len());
+            for e in entries {
+                wire.push((e.t as f32, wire_scene(path, &e.scene, info.start)?));
+            }
+            let first = wire.remove(0).1;
+            (first, wire)
+        }
+        (_, _, Some(path)) => (scene_update(path, info.start)?, Vec::new()),
+        _ => return Err(CliError("give --scene or --timeline".into())),
+    };
     let rate = session.info.control_rate_hz;
     let every = f64::from(rate) / telemetry_rate;
     if !(telemetry_rate.is_finite() && telemetry_rate > 0.0)
@@ -65,8 +99,16 @@ pub fn run(args: &Args) -> CliResult<()> {
         )));
     }
     let max_seconds = f64::from(info.duration) * 2.0 + 30.0;
-    let report = execute(&mut session, slot, scene, every as u16, config, max_seconds)
-        .map_err(CliError::from_display)?;
+    let report = execute_timeline(
+        &mut session,
+        slot,
+        scene,
+        &later,
+        every as u16,
+        config,
+        max_seconds,
+    )
+    .map_err(CliError::from_display)?;
     let rows: Vec<OutRow> = report
         .rows
         .iter()
