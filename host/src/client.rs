@@ -905,6 +905,12 @@ pub fn execute_timeline<T: Transport>(
             });
         }
         match session.next_event(now.plus(Duration::from_millis(500)))? {
+            Some(Event::Telemetry(t)) if t.slot != slot => {
+                return Err(DeviceError::Protocol {
+                    place: session.transport.describe(),
+                    what: format!("telemetry of slot {} while running slot {slot}", t.slot),
+                });
+            }
             Some(Event::Telemetry(t)) => {
                 rows.insert(t.tick, t);
             }

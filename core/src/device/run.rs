@@ -355,6 +355,7 @@ impl<F: NorFlash, B: AsMut<[u8]>, const N: usize, const M: usize, const S: usize
                 pose: setpoint.pose,
                 gripper: setpoint.gripper,
                 segment: setpoint.segment,
+                slot: run.slot,
             }));
         }
         run.tick = k.saturating_add(1);

@@ -694,6 +694,8 @@ pub struct Telemetry {
     pub gripper: f32,
     /// Program segment.
     pub segment: u16,
+    /// The slot whose program (behavior) the setpoint belongs to.
+    pub slot: u8,
 }
 
 /// Device to host, unsolicited (not acknowledged, not retransmitted).
@@ -1075,9 +1077,11 @@ mod tests {
             pose: Pose::IDENTITY,
             gripper: 0.5,
             segment: 2,
+            slot: 4,
         }));
         let n = postcard::to_slice(&tele, &mut buf).unwrap().len();
-        assert_eq!(n, 1 + 1 + 1 + 4 + 28 + 4 + 1);
+        assert_eq!(n, 1 + 1 + 1 + 4 + 28 + 4 + 1 + 1);
+        assert_eq!(&buf[n - 2..n], &[2, 4]);
         assert_eq!(&buf[..3], &[1, 0, 3]);
         let start = Request::Start {
             slot: 1,
