@@ -365,6 +365,7 @@ where
     let mut clock = Clock::new(fast);
     let mut parser = <P::Item as StreamItem>::Parser::default();
     let mut last_state = sim.port.controller().status().state;
+    let mut grips_logged = 0;
     let mut buf = vec![0u8; 8192];
     loop {
         let wait = clock.wait(sim.next_event());
@@ -392,6 +393,19 @@ where
             );
             last_state = status.state;
         }
+        for grip in sim.arm.grips.iter().skip(grips_logged) {
+            let what = if grip.grasped { "grasped" } else { "released" };
+            let p = grip.pose.position;
+            log::info!(
+                "gripper {what} `{}` at [{:.3}, {:.3}, {:.3}], setpoint {}",
+                grip.object,
+                p[0],
+                p[1],
+                p[2],
+                grip.commanded
+            );
+        }
+        grips_logged = sim.arm.grips.len();
     }
 }
 

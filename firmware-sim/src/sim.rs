@@ -199,7 +199,8 @@ impl<P: Port> Simulator<P> {
         }
         while self.port.poll_at().is_some_and(|t| t <= now) {
             if let Some(sp) = self.port.poll(now) {
-                self.arm.follow(&sp, self.dt);
+                let scene = self.port.controller().scene_objects();
+                self.arm.follow(&sp, self.dt, scene);
                 on_setpoint(sp);
             }
         }

@@ -1153,6 +1153,7 @@ pub fn wire_scene(path: &Path, file: &SceneFile, program_start: Pose) -> CliResu
             name: o.name,
             kind: o.kind,
             pose: o.pose,
+            radius: o.radius,
         });
     }
     Ok(SceneUpdate {

@@ -120,6 +120,7 @@ fn new_scene(program: &HostProgram, which: usize) -> (NewScene, SceneUpdate) {
                 name: o.name.clone(),
                 kind: o.kind.clone(),
                 pose: o.pose,
+                radius: o.radius,
             })
             .collect(),
     };
@@ -177,6 +178,44 @@ fn run_equals_adapt(link: BenchLink) {
             assert_eq!(got.gripper, want.gripper);
             assert_eq!(got.segment, want.segment);
         }
+    }
+}
+
+/// The simulated gripper holds what it closed on: in every new scene of the demo the
+/// arm grasps the cube where the scene has it, carries it and puts it down on the pad
+/// (within the pad's radius, horizontally), and ends with the gripper empty.
+#[test]
+fn simulated_gripper_carries_the_cube_to_the_pad() {
+    let (program, payload) = program_at(100.0);
+    let mut s = session(
+        MemFlash::new(SIM_FLASH_SIZE),
+        Limits::default(),
+        None,
+        SERIAL,
+        Faults::NONE,
+        1,
+    );
+    upload(&mut s, 0, &plan(&program, &payload, None), |_, _| {}).unwrap();
+    let scenes = PickPlace::default().new_scenes().len();
+    for which in 0..scenes {
+        let (scene, update) = new_scene(&program, which);
+        let before = s.transport.0.arm().grips.len();
+        let run = execute(&mut s, 0, update, 10, AdaptConfig::default(), 100.0).unwrap();
+        assert_eq!(run.status.state, RunState::Done);
+        let arm = s.transport.0.arm();
+        let grips = &arm.grips[before..];
+        let of = |name: &str| scene.objects.iter().find(|o| o.name == name).unwrap();
+        let (cube, pad) = (of("cube"), of("pad"));
+        assert_eq!(grips.len(), 2, "scene {which}: {grips:?}");
+        assert!(grips[0].grasped && grips[0].object == "cube");
+        assert_eq!(grips[0].pose, cube.pose);
+        assert!(!grips[1].grasped && grips[1].object == "cube");
+        let put = grips[1].pose.position;
+        let off = ((put[0] - pad.pose.position[0]).powi(2)
+            + (put[1] - pad.pose.position[1]).powi(2))
+        .sqrt();
+        assert!(off <= pad.radius, "scene {which}: {off} m from the pad");
+        assert!(arm.held.is_none());
     }
 }
 

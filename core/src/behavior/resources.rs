@@ -94,15 +94,57 @@ pub struct Resources<const M: usize, const S: usize> {
     pub holds: Vec<Hold, S>,
 }
 
-/// The gripper as the demonstration leaves it, while scanning the samples.
-#[derive(Clone, Copy)]
-enum Grip {
-    /// Open; the widest opening since it opened.
-    Open { widest: f32 },
-    /// Closed on the object of the hold being recorded; the narrowest opening since.
-    Holding { narrowest: f32 },
-    /// Closed outside an object segment (on nothing the program knows).
-    Empty { narrowest: f32 },
+/// A closing or an opening of the gripper, as [`GripTracker`] reads it.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+pub enum GripEdge {
+    /// The opening fell by more than the threshold below the widest since it opened.
+    Closed,
+    /// The opening rose by more than the threshold above the narrowest since it closed.
+    Opened,
+}
+
+/// The gripper's opening read one value at a time with the hysteresis of
+/// [`GraspConfig`]: what the program's grasps are extracted with, and what a
+/// simulated gripper closes with.
+#[derive(Clone, Copy, Debug, PartialEq)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+pub struct GripTracker {
+    threshold: f32,
+    closed: bool,
+    /// The widest opening since it opened, or the narrowest since it closed.
+    extreme: f32,
+}
+
+impl GripTracker {
+    /// Open at `opening`.
+    pub fn new(config: &GraspConfig, opening: f32) -> Self {
+        GripTracker {
+            threshold: config.threshold,
+            closed: false,
+            extreme: opening,
+        }
+    }
+
+    /// Whether it is closed.
+    pub fn is_closed(&self) -> bool {
+        self.closed
+    }
+
+    /// Takes the next opening; the edge it makes, if any.
+    pub fn step(&mut self, opening: f32) -> Option<GripEdge> {
+        let (edge, extreme) = match self.closed {
+            false if opening < self.extreme - self.threshold => (Some(GripEdge::Closed), opening),
+            false => (None, self.extreme.max(opening)),
+            true if opening > self.extreme + self.threshold => (Some(GripEdge::Opened), opening),
+            true => (None, self.extreme.min(opening)),
+        };
+        if edge.is_some() {
+            self.closed = !self.closed;
+        }
+        self.extreme = extreme;
+        edge
+    }
 }
 
 impl<const M: usize, const S: usize> Resources<M, S> {
@@ -155,7 +197,9 @@ impl<const M: usize, const S: usize> Resources<M, S> {
         threshold: f32,
     ) -> Result<(), Error> {
         let first = program.samples().first().map_or(0.0, |s| s.sample.gripper);
-        let mut grip = Grip::Open { widest: first };
+        let mut grip = GripTracker::new(&GraspConfig { threshold }, first);
+        // Whether the closing being recorded is on an object of the program.
+        let mut holding = false;
         let mut lowest = first;
         let mut highest = first;
         for (j, stored) in program.samples().iter().enumerate() {
@@ -168,41 +212,32 @@ impl<const M: usize, const S: usize> Resources<M, S> {
                 .segments()
                 .get(usize::from(segment))
                 .ok_or(Error::CorruptProgram { at: j })?;
-            grip = match grip {
-                Grip::Open { widest } if g < widest - threshold => match seg.kind {
-                    SegmentKind::Object { frame } if frame >= 1 => {
-                        self.holds
-                            .push(Hold {
-                                frame,
-                                grasp: segment,
-                                release: None,
-                                grasp_sample: sample,
-                                release_sample: None,
-                            })
-                            .map_err(|_| Error::TooManySegments { capacity: S })?;
-                        Grip::Holding { narrowest: g }
+            match grip.step(g) {
+                Some(GripEdge::Closed) => {
+                    if let SegmentKind::Object { frame } = seg.kind {
+                        if frame >= 1 {
+                            self.holds
+                                .push(Hold {
+                                    frame,
+                                    grasp: segment,
+                                    release: None,
+                                    grasp_sample: sample,
+                                    release_sample: None,
+                                })
+                                .map_err(|_| Error::TooManySegments { capacity: S })?;
+                            holding = true;
+                        }
                     }
-                    _ => Grip::Empty { narrowest: g },
-                },
-                Grip::Open { widest } => Grip::Open {
-                    widest: widest.max(g),
-                },
-                Grip::Holding { narrowest } | Grip::Empty { narrowest }
-                    if g > narrowest + threshold =>
-                {
-                    if let (Grip::Holding { .. }, Some(hold)) = (grip, self.holds.last_mut()) {
+                }
+                Some(GripEdge::Opened) => {
+                    if let (true, Some(hold)) = (holding, self.holds.last_mut()) {
                         hold.release = Some(segment);
                         hold.release_sample = Some(sample);
                     }
-                    Grip::Open { widest: g }
+                    holding = false;
                 }
-                Grip::Holding { narrowest } => Grip::Holding {
-                    narrowest: narrowest.min(g),
-                },
-                Grip::Empty { narrowest } => Grip::Empty {
-                    narrowest: narrowest.min(g),
-                },
-            };
+                None => {}
+            }
         }
         self.gripper = highest - lowest > threshold;
         Ok(())

@@ -15,9 +15,9 @@
 //! look-ahead of [`crate::LOOKAHEAD`] samples) and the tick monitor, the reply cache.
 //! [`SerialDevice`] adds [`SERIAL_PORT_BYTES`], [`CanDevice`] [`CAN_PORT_BYTES`]. For
 //! the simulator's `<4096, 8, 64>` on x86-64 (the test `ram_of_the_simulated_device`
-//! asserts these exactly): controller 198,384 bytes (program 182,136, adaptation
-//! 5,152, scene 1,200, time scaler 3,464, scheduled scenes 3,832, the rest 2,600), on
-//! a serial link 203,544, on CAN 204,640.
+//! asserts these exactly): controller 198,608 bytes (program 182,136, adaptation
+//! 5,152, scene 1,200, time scaler 3,464, scheduled scenes 4,056, the rest 2,600), on
+//! a serial link 203,768, on CAN 204,864.
 //! The caller also provides the load buffer `B` (at least the largest program
 //! encoding: the program is read back from flash into it to be decoded in place, so
 //! no program-sized temporary goes on the stack).
@@ -396,9 +396,9 @@ mod tests {
         if cfg!(target_arch = "x86_64") {
             assert_eq!(
                 (controller, program, adaptation, scene, scaler, timeline, rest),
-                (198_384, 182_136, 5_152, 1_200, 3_464, 3_832, 2_600)
+                (198_608, 182_136, 5_152, 1_200, 3_464, 4_056, 2_600)
             );
-            assert_eq!((serial, can), (203_544, 204_640));
+            assert_eq!((serial, can), (203_768, 204_864));
         }
     }
 }

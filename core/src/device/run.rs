@@ -171,7 +171,7 @@ impl<F: NorFlash, B: AsMut<[u8]>, const N: usize, const M: usize, const S: usize
                 name: o.name.clone(),
                 kind: o.kind.clone(),
                 pose: o.pose,
-                radius: 0.0,
+                radius: o.radius,
                 d_max: None,
                 d_blend: None,
             };
@@ -366,6 +366,11 @@ impl<F: NorFlash, B: AsMut<[u8]>, const N: usize, const M: usize, const S: usize
         }
         out.setpoint = Some(setpoint);
         out
+    }
+
+    /// The objects of the current scene (empty before the first).
+    pub fn scene_objects(&self) -> &[SceneObject] {
+        self.scene.as_ref().map_or(&[], |s| s.objects.as_slice())
     }
 
     /// Why the last motion stopped, if it did.

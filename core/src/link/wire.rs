@@ -95,6 +95,8 @@ pub struct WireObject {
     pub kind: Name,
     /// `object2world`.
     pub pose: Pose,
+    /// Its radius, m (a gripper closing within it grasps it).
+    pub radius: f32,
 }
 
 /// The scene the device adapts to: the robot's current tool pose and the objects.
