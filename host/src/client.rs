@@ -25,9 +25,9 @@ use teachonce_core::device::program_tag;
 use teachonce_core::link::{Instant, LinkError, Received, Requester};
 use teachonce_core::serial::{encode_frame, FrameAccumulator, MAX_FRAME};
 use teachonce_core::wire::{
-    AdaptFault, DeviceInfo, Event, ProgramInfo, ProgramKind, Refusal, Reply, Request, RunState,
-    SceneUpdate, Status, Telemetry, UploadHeader, WireObject, MAX_CHUNK, MAX_DATAGRAM, MAX_OBJECTS,
-    PROTOCOL_VERSION,
+    AdaptFault, BehaviorTag, DeviceInfo, Event, ProgramInfo, ProgramKind, Refusal, Reply, Request,
+    RunState, SceneUpdate, Status, Telemetry, UploadHeader, WireObject, MAX_CHUNK, MAX_DATAGRAM,
+    MAX_OBJECTS, PROTOCOL_VERSION,
 };
 use teachonce_core::{AdaptConfig, Pose};
 
@@ -35,7 +35,7 @@ use crate::convert::{demo_samples, pose_f32, scene_objects};
 use crate::error::{CliError, CliResult};
 use crate::format::demo_csv::read_demo;
 use crate::format::program_file::{empty_program, HostProgram};
-use crate::format::scene::read_scene;
+use crate::format::scene::{read_scene, SceneFile};
 
 /// A datagram link to a device, with its clock.
 pub trait Transport {
@@ -449,6 +449,9 @@ fn fix_for(r: &Refusal) -> &'static str {
             "sign with the device's key: --key FILE"
         }
         Refusal::EmptySlot { .. } => "push a program into that slot first (teachonce push)",
+        Refusal::NameTaken { .. } => {
+            "choose another --name, or push into the slot that holds the name"
+        }
         Refusal::Busy { .. } => "stop the motion first, or wait for it to end",
         Refusal::Limit { .. } => {
             "move the objects into the workspace, or raise the device's limits"
@@ -466,6 +469,9 @@ fn fix_for(r: &Refusal) -> &'static str {
             "push the program again; if it persists, learn it again"
         }
         Refusal::Flash { .. } => "the device's flash failed: retry, then service the device",
+        Refusal::TimelineOrder { .. } | Refusal::TimelineFull { .. } => {
+            "sort the timeline by time and keep at most 4 entries after t = 0"
+        }
         _ => "retry; if it persists, power-cycle the device",
     }
 }
@@ -481,6 +487,7 @@ fn request_name(r: &Request) -> &'static str {
         Request::Commit => "the commit",
         Request::AbortUpload => "abort",
         Request::Scene(_) => "the scene",
+        Request::SceneAt { .. } => "a scheduled scene",
         Request::Start { .. } => "the start",
         Request::Pause => "pause",
         Request::Resume => "resume",
@@ -688,6 +695,8 @@ pub struct UploadPlan {
     pub segments: u16,
     /// HMAC-SHA256 tag, when signing.
     pub tag: Option<[u8; 32]>,
+    /// The behavior's name and priority (`None`: a plain program).
+    pub behavior: Option<BehaviorTag>,
 }
 
 impl UploadPlan {
@@ -709,12 +718,13 @@ impl UploadPlan {
             segments: program.segments().len() as u16,
             payload,
             tag,
+            behavior: None,
         })
     }
 }
 
 /// What an upload did.
-#[derive(Clone, Copy, Debug, PartialEq)]
+#[derive(Clone, Debug, PartialEq)]
 pub struct UploadReport {
     /// Program bytes.
     pub bytes: usize,
@@ -726,6 +736,8 @@ pub struct UploadReport {
     pub sequence: u32,
     /// CRC-32 of the bytes.
     pub crc: u32,
+    /// Slots whose behaviors the device found contradictory with the one pushed.
+    pub contradicts: Vec<u8>,
 }
 
 /// Uploads `plan` into `slot` and commits it. The chunk size halves after a
@@ -749,6 +761,7 @@ pub fn upload<T: Transport>(
         frames: plan.frames,
         segments: plan.segments,
         tag: plan.tag,
+        behavior: plan.behavior.clone(),
     };
     session.call(Request::BeginUpload(header))?;
     let max = usize::from(session.info.max_chunk).clamp(16, MAX_CHUNK);
@@ -807,10 +820,15 @@ pub fn upload<T: Transport>(
     session.requester.set_max_tries(tries);
     result?;
     let commit_timeout = session.timeout * 4;
-    let sequence = match session.call_with_timeout(Request::Commit, commit_timeout)? {
-        Reply::Committed { sequence, .. } => sequence,
-        other => return Err(session.unexpected("the commit", &other)),
-    };
+    let (sequence, contradicts) =
+        match session.call_with_timeout(Request::Commit, commit_timeout)? {
+            Reply::Committed {
+                sequence,
+                contradicts,
+                ..
+            } => (sequence, contradicts.to_vec()),
+            other => return Err(session.unexpected("the commit", &other)),
+        };
     let seconds = session.transport.now().since(start).as_secs_f64();
     Ok(UploadReport {
         bytes: len,
@@ -818,6 +836,7 @@ pub fn upload<T: Transport>(
         retries: session.retries() - retries0,
         sequence,
         crc,
+        contradicts,
     })
 }
 
@@ -841,7 +860,35 @@ pub fn execute<T: Transport>(
     config: AdaptConfig,
     max_seconds: f64,
 ) -> Result<RunReport, DeviceError> {
+    execute_timeline(
+        session,
+        slot,
+        scene,
+        &[],
+        telemetry_every,
+        config,
+        max_seconds,
+    )
+}
+
+/// As [`execute`], with the scenes of `later` scheduled on the device at their run
+/// times (seconds, increasing): the device applies each at the tick that reaches it.
+pub fn execute_timeline<T: Transport>(
+    session: &mut Session<T>,
+    slot: u8,
+    scene: SceneUpdate,
+    later: &[(f32, SceneUpdate)],
+    telemetry_every: u16,
+    config: AdaptConfig,
+    max_seconds: f64,
+) -> Result<RunReport, DeviceError> {
     session.call(Request::Scene(scene))?;
+    for (at, scene) in later {
+        session.call(Request::SceneAt {
+            at: *at,
+            scene: scene.clone(),
+        })?;
+    }
     session.call(Request::Start {
         slot,
         telemetry_every,
@@ -858,6 +905,12 @@ pub fn execute<T: Transport>(
             });
         }
         match session.next_event(now.plus(Duration::from_millis(500)))? {
+            Some(Event::Telemetry(t)) if t.slot != slot => {
+                return Err(DeviceError::Protocol {
+                    place: session.transport.describe(),
+                    what: format!("telemetry of slot {} while running slot {slot}", t.slot),
+                });
+            }
             Some(Event::Telemetry(t)) => {
                 rows.insert(t.tick, t);
             }
@@ -1079,7 +1132,13 @@ pub fn trajectory_program(path: &Path) -> CliResult<(Box<HostProgram>, Vec<u8>)>
 /// The scene file as a wire scene update; `start` of the program if the file has none.
 pub fn scene_update(path: &Path, program_start: Pose) -> CliResult<SceneUpdate> {
     let file = read_scene(path).map_err(CliError::from_display)?;
-    let objects = scene_objects(path, &file)?;
+    wire_scene(path, &file, program_start)
+}
+
+/// `file` (read from `path`) as a wire scene update; `start` of the program if the
+/// scene has none.
+pub fn wire_scene(path: &Path, file: &SceneFile, program_start: Pose) -> CliResult<SceneUpdate> {
+    let objects = scene_objects(path, file)?;
     if objects.len() > MAX_OBJECTS {
         return Err(CliError(format!(
             "{}: {} objects; a scene update carries at most {MAX_OBJECTS}; fix: remove objects the task does not use",
@@ -1094,6 +1153,7 @@ pub fn scene_update(path: &Path, program_start: Pose) -> CliResult<SceneUpdate> 
             name: o.name,
             kind: o.kind,
             pose: o.pose,
+            radius: o.radius,
         });
     }
     Ok(SceneUpdate {
