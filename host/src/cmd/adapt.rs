@@ -121,11 +121,7 @@ pub fn adapt(
             "peak_ratios": result_motion.ratio_to(&demo_motion),
             "warnings": warnings.iter().map(ToString::to_string).collect::<Vec<_>>(),
         });
-        println!(
-            "{}",
-            serde_json::to_string_pretty(&value).map_err(CliError::from_display)?
-        );
-        return Ok(());
+        return super::print_json(&value);
     }
     println!(
         "wrote {}: {} rows{}; {} of {} frames moved{}",

@@ -497,11 +497,7 @@ pub fn evaluate(
     }
     progress.finish_and_clear();
     if json {
-        println!(
-            "{}",
-            serde_json::to_string_pretty(&results).map_err(CliError::from_display)?
-        );
-        return Ok(());
+        return super::print_json(&results);
     }
     println!(
         "{:<12} {:<22} {:>6} {:>6} {:>10} {:>10} {:>8} {:>9} {:>10}",

@@ -10,7 +10,7 @@ use teachonce_core::{
 
 use super::timing::TimingArgs;
 use super::{Model, ObjectsArgs};
-use crate::error::{CliError, CliResult};
+use crate::error::CliResult;
 use crate::explain::{frame_label, segment_label};
 use crate::format::program_file::{load_program_with_notes, HostDescriptor, HostProgram};
 use crate::pipeline::{
@@ -98,11 +98,7 @@ pub fn run(args: &Args) -> CliResult<()> {
                 "squashed_transfers": r.squashed_transfers, "motion": m, "ratio": m.ratio_to(&demo_motion),
             })).collect::<Vec<_>>(),
         });
-        println!(
-            "{}",
-            serde_json::to_string_pretty(&value).map_err(CliError::from_display)?
-        );
-        return Ok(());
+        return super::print_json(&value);
     }
     println!(
         "{}: {} samples over {:.3} s{}",

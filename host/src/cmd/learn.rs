@@ -79,11 +79,7 @@ pub fn learn(
             "conditioning": learned.condition,
             "warnings": learned.warnings.iter().map(ToString::to_string).collect::<Vec<_>>(),
         });
-        println!(
-            "{}",
-            serde_json::to_string_pretty(&value).map_err(CliError::from_display)?
-        );
-        return Ok(());
+        return super::print_json(&value);
     }
     println!(
         "wrote {}: {} samples, {} frames, {} segments, {} bytes",

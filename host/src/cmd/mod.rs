@@ -137,6 +137,13 @@ impl Thresholds {
     }
 }
 
+/// The `--json` output of a command: one pretty-printed JSON value on stdout.
+pub fn print_json(value: &impl serde::Serialize) -> CliResult<()> {
+    let text = serde_json::to_string_pretty(value).map_err(crate::error::CliError::from_display)?;
+    println!("{text}");
+    Ok(())
+}
+
 /// Prints each warning on stderr, or, under `strict`, refuses with the first
 /// (after printing all), so that nothing is written.
 pub fn report_warnings(warnings: &[crate::plausibility::Warning], strict: bool) -> CliResult<()> {

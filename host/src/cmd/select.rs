@@ -163,11 +163,7 @@ pub fn run(args: &Args) -> CliResult<()> {
             })).collect::<Vec<_>>(),
             "contradictory": contradictions,
         });
-        println!(
-            "{}",
-            serde_json::to_string_pretty(&value).map_err(CliError::from_display)?
-        );
-        return Ok(());
+        return super::print_json(&value);
     }
     println!(
         "{}: {} program{} ranked",
