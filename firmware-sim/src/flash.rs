@@ -45,6 +45,8 @@ pub struct MemFlash {
     pub bytes: Vec<u8>,
     /// Writes and erases done.
     pub operations: usize,
+    /// Sectors erased.
+    pub erases: usize,
     /// Power is cut at this write or erase (0-based count of operations); it is torn.
     pub cut_at: Option<usize>,
     /// Whether the power is gone.
@@ -57,6 +59,7 @@ impl MemFlash {
         MemFlash {
             bytes: vec![0xff; size],
             operations: 0,
+            erases: 0,
             cut_at: None,
             dead: false,
         }
@@ -67,6 +70,7 @@ impl MemFlash {
         MemFlash {
             bytes: self.bytes.clone(),
             operations: 0,
+            erases: 0,
             cut_at: None,
             dead: false,
         }
@@ -133,6 +137,7 @@ impl NorFlash for MemFlash {
         }
         let r = self.range(from, (to - from) as usize, SECTOR)?;
         let torn = self.power()?;
+        self.erases += r.len() / SECTOR;
         let r = if torn {
             r.start..r.start + r.len() / 2
         } else {
@@ -222,6 +227,8 @@ impl NorFlash for FileFlash {
 
     fn erase(&mut self, from: u32, to: u32) -> Result<(), FlashError> {
         self.mem.erase(from, to)?;
+        // Tests count these (flash wear) with RUST_LOG=teachonce_firmware_sim::flash=debug.
+        log::debug!("flash: erased {from:#x}..{to:#x}, {} sectors erased since start", self.mem.erases);
         self.sync(from as usize, to.saturating_sub(from) as usize)
     }
 

@@ -15,7 +15,9 @@ pub mod flash;
 pub mod sim;
 
 use teachonce_core::behavior::{GraspConfig, GripEdge, GripTracker};
-use teachonce_core::device::{CanDevice, ConfigError, DeviceConfig, SerialDevice, SlotLayout};
+use teachonce_core::device::{
+    CanDevice, ConfigError, DeviceConfig, SerialDevice, SlotLayout, TripCounter,
+};
 use teachonce_core::wire::Limits;
 use teachonce_core::{Name, Pose, SceneObject, Setpoint};
 
@@ -29,15 +31,22 @@ pub const SIM_SEGMENTS: usize = 64;
 pub const SIM_BANK_SIZE: u32 = 256 * 1024;
 /// Program slots.
 pub const SIM_SLOTS: u8 = 4;
-/// Flash size: two banks per slot.
-pub const SIM_FLASH_SIZE: usize = 2 * SIM_SLOTS as usize * SIM_BANK_SIZE as usize;
+/// Where the boot counter (the session nonce of a keyed device) is: two sectors
+/// after the slots.
+pub const SIM_TRIP_COUNTER: u32 = 2 * SIM_SLOTS as u32 * SIM_BANK_SIZE;
+/// Flash size: two banks per slot, then the boot counter's two sectors.
+pub const SIM_FLASH_SIZE: usize = SIM_TRIP_COUNTER as usize + 2 * flash::SECTOR;
+/// The watchdog's timeout on a real-time clock.
+pub const SIM_WATCHDOG: std::time::Duration = std::time::Duration::from_millis(500);
 
 /// The simulated device on a byte stream.
 pub type SimSerialDevice<F> = SerialDevice<F, Vec<u8>, SIM_SAMPLES, SIM_FRAMES, SIM_SEGMENTS>;
 /// The simulated device on a CAN bus.
 pub type SimCanDevice<F> = CanDevice<F, Vec<u8>, SIM_SAMPLES, SIM_FRAMES, SIM_SEGMENTS>;
 
-/// The simulated device's configuration with these limits and key.
+/// The simulated device's configuration with these limits and key and the boot
+/// counter at [`SIM_TRIP_COUNTER`]; no watchdog (the binary sets [`SIM_WATCHDOG`] on
+/// a real-time clock; a virtual one cannot be compared with the host's).
 ///
 /// A key outside 16..=64 bytes is refused ([`ConfigError::BadKey`]), never dropped.
 pub fn sim_config(
@@ -57,6 +66,10 @@ pub fn sim_config(
         },
         limits,
         key,
+        trip_counter: Some(TripCounter {
+            address: SIM_TRIP_COUNTER,
+        }),
+        watchdog: None,
     })
 }
 

@@ -88,6 +88,12 @@ struct Args {
     /// Largest tool acceleration, m/s^2.
     #[arg(long, default_value_t = Limits::default().max_acceleration)]
     max_acceleration: f32,
+    /// Largest angular tool speed, rad/s.
+    #[arg(long, default_value_t = Limits::default().max_angular_speed)]
+    max_angular_speed: f32,
+    /// Largest angular tool acceleration, rad/s^2.
+    #[arg(long, default_value_t = Limits::default().max_angular_acceleration)]
+    max_angular_acceleration: f32,
     /// Gripper range `min,max` (m).
     #[arg(
         long,
@@ -309,6 +315,8 @@ fn limits(args: &Args) -> Limits {
         workspace_max: [x1, y1, z1],
         max_speed: args.max_speed,
         max_acceleration: args.max_acceleration,
+        max_angular_speed: args.max_angular_speed,
+        max_angular_acceleration: args.max_angular_acceleration,
         gripper_min: g0,
         gripper_max: g1,
     }
@@ -427,7 +435,7 @@ fn device_config(args: &Args) -> Result<(FileFlash, DeviceConfig), String> {
         None => None,
     };
     let flash = FileFlash::open(&args.flash, SIM_FLASH_SIZE).map_err(|e| e.to_string())?;
-    let config = sim_config(limits(args), key.as_deref(), args.rate).map_err(|_| {
+    let mut config = sim_config(limits(args), key.as_deref(), args.rate).map_err(|_| {
         let (path, len) = (
             args.key.as_deref().unwrap_or(Path::new("")),
             key.as_ref().map_or(0, Vec::len),
@@ -439,6 +447,10 @@ fn device_config(args: &Args) -> Result<(FileFlash, DeviceConfig), String> {
             teachonce_core::device::sign::MAX_KEY
         )
     })?;
+    if !args.fast {
+        // (The virtual clock jumps ahead of the host's: heartbeats cannot keep up.)
+        config.watchdog = Some(teachonce_firmware_sim::SIM_WATCHDOG);
+    }
     Ok((flash, config))
 }
 

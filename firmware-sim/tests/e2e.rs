@@ -143,6 +143,10 @@ fn push_and_run_over_a_pty_equal_adapt() {
         "1.5",
         "--max-acceleration",
         "50",
+        "--max-angular-speed",
+        "6",
+        "--max-angular-acceleration",
+        "200",
     ]);
     assert_same_setpoints(&run, &adapted, "pick-place");
     drop(sim);
@@ -226,6 +230,10 @@ fn push_and_run_over_the_simulated_can_bus_equal_adapt() {
         "1.5",
         "--max-acceleration",
         "50",
+        "--max-angular-speed",
+        "6",
+        "--max-angular-acceleration",
+        "200",
     ]);
     assert_same_setpoints(&run, &adapted, "pick-place over CAN");
     // Another node id on the same bus does not answer: a one-line timeout.
@@ -413,8 +421,9 @@ fn keyed_sim_over_tcp_refuses_unsigned_uploads() {
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(!out.status.success(), "{err}");
     assert!(
-        err.contains("accepts signed programs only; fix: sign with the device's key: --key FILE")
-            && err.lines().count() == 1,
+        err.contains(
+            "takes this request only authenticated; fix: pass the device's key: --key FILE"
+        ) && err.lines().count() == 1,
         "{err}"
     );
     let out = ok(&[
@@ -437,8 +446,9 @@ fn keyed_sim_over_tcp_refuses_unsigned_uploads() {
         wrong.to_str().unwrap(),
     ]);
     let err = String::from_utf8_lossy(&out.stderr);
+    // The session refuses the wrong key's tags before the program's is looked at.
     assert!(
-        !out.status.success() && err.contains("signature does not match"),
+        !out.status.success() && err.contains("the request's tag does not match"),
         "{err}"
     );
 }
@@ -661,6 +671,10 @@ fn rail_demonstrations_run_on_the_simulator_equal_adapt() {
                     "1.5",
                     "--max-acceleration",
                     "50",
+                    "--max-angular-speed",
+                    "6",
+                    "--max-angular-acceleration",
+                    "200",
                 ]);
                 assert_same_setpoints(&run, &adapted, &what);
                 runs += 1;

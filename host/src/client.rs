@@ -13,6 +13,8 @@ use std::net::TcpStream;
 use std::os::fd::{AsFd, AsRawFd};
 use std::os::unix::fs::OpenOptionsExt;
 use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
 use std::time::Duration;
 
 use embedded_can::Frame;
@@ -22,6 +24,7 @@ use teachonce_core::can::{
 };
 use teachonce_core::checksum::crc32;
 use teachonce_core::device::program_tag;
+use teachonce_core::device::session::{open_to_anyone, seal};
 use teachonce_core::link::{Instant, LinkError, Received, Requester};
 use teachonce_core::serial::{encode_frame, FrameAccumulator, MAX_FRAME};
 use teachonce_core::wire::{
@@ -448,6 +451,14 @@ fn fix_for(r: &Refusal) -> &'static str {
         Refusal::SignatureRequired | Refusal::BadSignature => {
             "sign with the device's key: --key FILE"
         }
+        Refusal::Unauthenticated | Refusal::BadTag | Refusal::NoSession => {
+            "pass the device's key: --key FILE"
+        }
+        Refusal::Replayed { .. } => "retry (another client may be using the session)",
+        Refusal::Rollback { .. } => {
+            "push with a higher --version, or pass --allow-rollback to install an older one on purpose"
+        }
+        Refusal::TooSoon { .. } => "wait a moment and push again",
         Refusal::EmptySlot { .. } => "push a program into that slot first (teachonce push)",
         Refusal::NameTaken { .. } => {
             "choose another --name, or push into the slot that holds the name"
@@ -494,6 +505,9 @@ fn request_name(r: &Request) -> &'static str {
         Request::Stop => "stop",
         Request::SetLimits(_) => "set-limits",
         Request::GetLimits => "get-limits",
+        Request::OpenSession => "open-session",
+        Request::Authenticated { .. } => "an authenticated request",
+        Request::Heartbeat => "the heartbeat",
     }
 }
 
@@ -506,6 +520,17 @@ pub struct Session<T: Transport> {
     pub info: DeviceInfo,
     events: VecDeque<Event>,
     timeout: Duration,
+    auth: Option<Auth>,
+    /// Set (by a signal handler) to stop a motion [`execute`] is following: it sends
+    /// `Stop` and returns an error.
+    pub interrupt: Option<Arc<AtomicBool>>,
+}
+
+/// The key and the freshness values of an authenticated session.
+struct Auth {
+    key: Vec<u8>,
+    nonce: u32,
+    counter: u32,
 }
 
 impl<T: Transport> Session<T> {
@@ -531,6 +556,8 @@ impl<T: Transport> Session<T> {
             },
             events: VecDeque::new(),
             timeout,
+            auth: None,
+            interrupt: None,
         };
         match s.call(Request::Hello {
             version: PROTOCOL_VERSION,
@@ -554,6 +581,43 @@ impl<T: Transport> Session<T> {
         }
     }
 
+    /// From now on sends every request a keyed device takes only authenticated with
+    /// `key`, in the device's session (its nonce and next counter, asked for here).
+    pub fn authenticate(&mut self, key: &[u8]) -> Result<(), DeviceError> {
+        match self.call(Request::OpenSession)? {
+            Reply::Session { nonce, counter } => {
+                self.auth = Some(Auth {
+                    key: key.to_vec(),
+                    nonce,
+                    counter,
+                });
+                Ok(())
+            }
+            other => Err(self.unexpected("open-session", &other)),
+        }
+    }
+
+    /// Whether requests are authenticated.
+    pub fn authenticated(&self) -> bool {
+        self.auth.is_some()
+    }
+
+    /// `request` as it goes out: sealed with the next counter when authenticated.
+    fn outgoing(&mut self, request: Request) -> Result<Request, DeviceError> {
+        let Some(auth) = self.auth.as_mut() else {
+            return Ok(request);
+        };
+        if open_to_anyone(&request) {
+            return Ok(request);
+        }
+        auth.counter = auth.counter.wrapping_add(1);
+        let what = request_name(&request);
+        seal(&auth.key, auth.nonce, auth.counter, &request).ok_or_else(|| DeviceError::Protocol {
+            place: self.transport.describe(),
+            what: format!("{what} is too large to authenticate"),
+        })
+    }
+
     /// Retransmissions so far.
     pub fn retries(&self) -> u32 {
         self.requester.retransmissions()
@@ -572,6 +636,7 @@ impl<T: Transport> Session<T> {
         timeout: Duration,
     ) -> Result<Reply, DeviceError> {
         let what = request_name(&request).to_string();
+        let request = self.outgoing(request)?;
         let place = self.transport.describe();
         let io_err = |error: io::Error, what: &str| DeviceError::Io {
             place: place.clone(),
@@ -693,32 +758,39 @@ pub struct UploadPlan {
     pub frames: u16,
     /// Segments.
     pub segments: u16,
-    /// HMAC-SHA256 tag, when signing.
-    pub tag: Option<[u8; 32]>,
+    /// The key to sign with (the tag binds the slot and the version, so it is made
+    /// by [`upload`]).
+    pub key: Option<Vec<u8>>,
     /// The behavior's name and priority (`None`: a plain program).
     pub behavior: Option<BehaviorTag>,
+    /// The program's version (`None`: one above the slot's).
+    pub version: Option<u32>,
+    /// Install an older version on purpose.
+    pub rollback: bool,
 }
 
 impl UploadPlan {
-    /// The plan for `program` with its postcard bytes, signed with `key` if given.
+    /// The plan for `program` with its postcard bytes, signed with `key` if given
+    /// (`None` for a key outside 16..=64 bytes).
     pub fn new(
         program: &HostProgram,
         payload: Vec<u8>,
         kind: ProgramKind,
         key: Option<&[u8]>,
     ) -> Option<Self> {
-        let tag = match key {
-            Some(k) => Some(program_tag(k, kind, &payload)?),
-            None => None,
-        };
+        if let Some(k) = key {
+            teachonce_core::device::sign::key_from(k).ok()?;
+        }
         Some(UploadPlan {
             kind,
             samples: program.samples().len() as u32,
             frames: program.frames().len() as u16,
             segments: program.segments().len() as u16,
             payload,
-            tag,
+            key: key.map(<[u8]>::to_vec),
             behavior: None,
+            version: None,
+            rollback: false,
         })
     }
 }
@@ -736,6 +808,8 @@ pub struct UploadReport {
     pub sequence: u32,
     /// CRC-32 of the bytes.
     pub crc: u32,
+    /// The program's version.
+    pub version: u32,
     /// Slots whose behaviors the device found contradictory with the one pushed.
     pub contradicts: Vec<u8>,
 }
@@ -752,6 +826,27 @@ pub fn upload<T: Transport>(
     let retries0 = session.retries();
     let crc = crc32(&plan.payload);
     let len = plan.payload.len();
+    if let (Some(key), false) = (&plan.key, session.authenticated()) {
+        session.authenticate(key)?;
+    }
+    let version = match plan.version {
+        Some(v) => v,
+        None => session
+            .slot_info(slot)?
+            .map_or(1, |info| info.version.saturating_add(1)),
+    };
+    let place = session.transport.describe();
+    let tag = match &plan.key {
+        Some(key) => Some(
+            program_tag(key, plan.kind, slot, version, plan.rollback, &plan.payload).ok_or_else(
+                || DeviceError::Protocol {
+                    place: place.clone(),
+                    what: "the key must be 16 to 64 bytes".into(),
+                },
+            )?,
+        ),
+        None => None,
+    };
     let header = UploadHeader {
         slot,
         kind: plan.kind,
@@ -760,10 +855,24 @@ pub fn upload<T: Transport>(
         samples: plan.samples,
         frames: plan.frames,
         segments: plan.segments,
-        tag: plan.tag,
+        tag,
         behavior: plan.behavior.clone(),
+        version,
+        rollback: plan.rollback,
     };
-    session.call(Request::BeginUpload(header))?;
+    // Upload attempts are rate-limited on the device: wait as long as it says.
+    loop {
+        match session.call(Request::BeginUpload(header.clone())) {
+            Err(DeviceError::Refused {
+                refusal: Refusal::TooSoon { retry_ms },
+                ..
+            }) => std::thread::sleep(Duration::from_millis(u64::from(retry_ms.max(1)))),
+            other => {
+                other?;
+                break;
+            }
+        }
+    }
     let max = usize::from(session.info.max_chunk).clamp(16, MAX_CHUNK);
     let min = 16.min(max);
     let tries = session.requester.max_tries();
@@ -836,6 +945,7 @@ pub fn upload<T: Transport>(
         retries: session.retries() - retries0,
         sequence,
         crc,
+        version,
         contradicts,
     })
 }
@@ -896,6 +1006,8 @@ pub fn execute_timeline<T: Transport>(
     })?;
     let mut rows: BTreeMap<u32, Telemetry> = BTreeMap::new();
     let begun = session.transport.now();
+    let mut heartbeat = Heartbeat::arm(session)?;
+    let mut interrupted = false;
     let status = loop {
         let now = session.transport.now();
         if now.since(begun).as_secs_f64() > max_seconds {
@@ -904,7 +1016,17 @@ pub fn execute_timeline<T: Transport>(
                 what: format!("the motion did not end within {max_seconds:.0} s"),
             });
         }
-        match session.next_event(now.plus(Duration::from_millis(500)))? {
+        let stop = session
+            .interrupt
+            .as_ref()
+            .is_some_and(|flag| flag.load(Ordering::SeqCst));
+        if stop && !interrupted {
+            interrupted = true;
+            // Refused only if the motion has ended already: the status says.
+            let _ = session.call(Request::Stop);
+        }
+        let wait = heartbeat.due(session, now)?;
+        match session.next_event(now.plus(wait))? {
             Some(Event::Telemetry(t)) if t.slot != slot => {
                 return Err(DeviceError::Protocol {
                     place: session.transport.describe(),
@@ -931,6 +1053,16 @@ pub fn execute_timeline<T: Transport>(
             rows.insert(t.tick, t);
         }
     }
+    if interrupted {
+        return Err(DeviceError::Protocol {
+            place: session.transport.describe(),
+            what: format!(
+                "interrupted: the motion {} at t = {:.3} s",
+                teachonce_core::wire::state_text(status.state),
+                status.t
+            ),
+        });
+    }
     let every = u32::from(telemetry_every.max(1));
     let ticks = status.tick;
     let expected = if ticks == 0 {
@@ -945,6 +1077,47 @@ pub fn execute_timeline<T: Transport>(
         status,
         missing,
     })
+}
+
+/// The host's heartbeats during a motion: every quarter of the device's watchdog
+/// timeout (none if the device has no watchdog).
+struct Heartbeat {
+    period: Option<Duration>,
+    next: Instant,
+}
+
+impl Heartbeat {
+    /// The first heartbeat (it arms the device's watchdog).
+    fn arm<T: Transport>(session: &mut Session<T>) -> Result<Self, DeviceError> {
+        let period = match session.call(Request::Heartbeat)? {
+            Reply::Watchdog { timeout_ms } if timeout_ms > 0 => {
+                Some(Duration::from_millis(u64::from(timeout_ms / 4).max(1)))
+            }
+            _ => None,
+        };
+        let now = session.transport.now();
+        Ok(Heartbeat {
+            period,
+            next: now.plus(period.unwrap_or_default()),
+        })
+    }
+
+    /// Sends the heartbeat if it is due at `now`; how long to wait for events.
+    fn due<T: Transport>(
+        &mut self,
+        session: &mut Session<T>,
+        now: Instant,
+    ) -> Result<Duration, DeviceError> {
+        let poll = Duration::from_millis(500);
+        let Some(period) = self.period else {
+            return Ok(poll);
+        };
+        if now >= self.next {
+            session.call(Request::Heartbeat)?;
+            self.next = now.plus(period);
+        }
+        Ok(self.next.since(now).min(poll))
+    }
 }
 
 /// How to reach the device: the link flags of `push` and `run`.
@@ -976,6 +1149,10 @@ pub struct LinkArgs {
     /// Transmissions per request before giving up.
     #[arg(long, default_value_t = 8)]
     pub tries: u8,
+    /// The device's pre-shared key (a file of 16 to 64 raw bytes): signs programs
+    /// and authenticates every request that changes anything on a keyed device.
+    #[arg(long)]
+    pub key: Option<PathBuf>,
 }
 
 /// A CAN bus address: `sim:HOST:PORT` or `socketcan:IFACE`.
@@ -1075,14 +1252,20 @@ pub fn open_link(link: &LinkArgs) -> CliResult<Box<dyn Transport>> {
     }
 }
 
+/// Opens the link, says hello, and authenticates with `--key` if given.
 pub(crate) fn connect(link: &LinkArgs) -> CliResult<Session<Box<dyn Transport>>> {
+    let key = link.key.as_deref().map(read_key).transpose()?;
     let transport = open_link(link)?;
-    Session::connect(
+    let mut session = Session::connect(
         transport,
         Duration::from_millis(link.timeout_ms.max(1)),
         link.tries.max(1),
     )
-    .map_err(CliError::from_display)
+    .map_err(CliError::from_display)?;
+    if let Some(key) = key {
+        session.authenticate(&key).map_err(CliError::from_display)?;
+    }
+    Ok(session)
 }
 
 /// Reads a key file: its raw bytes, 16 to 64 of them.

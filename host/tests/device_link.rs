@@ -360,7 +360,20 @@ fn upload_behavior<F: NorFlash>(
     tag: Option<[u8; 32]>,
     behavior: Option<(&str, u8)>,
 ) -> Reply {
-    let header = teachonce_core::wire::UploadHeader {
+    let version = c.slot_info(slot).unwrap().map_or(1, |i| i.version + 1);
+    let header = header_of(slot, program, payload, tag, behavior, version);
+    upload_with(|r| handle(c, r), header, payload)
+}
+
+fn header_of(
+    slot: u8,
+    program: &HostProgram,
+    payload: &[u8],
+    tag: Option<[u8; 32]>,
+    behavior: Option<(&str, u8)>,
+    version: u32,
+) -> teachonce_core::wire::UploadHeader {
+    teachonce_core::wire::UploadHeader {
         slot,
         kind: ProgramKind::Program,
         len: payload.len() as u32,
@@ -373,24 +386,44 @@ fn upload_behavior<F: NorFlash>(
             name: name.try_into().unwrap(),
             priority,
         }),
-    };
-    let r = handle(c, Request::BeginUpload(header));
+        version,
+        rollback: false,
+    }
+}
+
+/// Begin, chunks and commit through `send`; the first refusal.
+fn upload_with(
+    mut send: impl FnMut(Request) -> Reply,
+    header: teachonce_core::wire::UploadHeader,
+    payload: &[u8],
+) -> Reply {
+    let r = send(Request::BeginUpload(header));
     if r != Reply::Ack {
         return r;
     }
     for (k, chunk) in payload.chunks(200).enumerate() {
-        let r = handle(
-            c,
-            Request::Chunk {
-                offset: (k * 200) as u32,
-                data: heapless::Vec::from_slice(chunk).unwrap(),
-            },
-        );
+        let r = send(Request::Chunk {
+            offset: (k * 200) as u32,
+            data: heapless::Vec::from_slice(chunk).unwrap(),
+        });
         if r != Reply::Ack {
             return r;
         }
     }
-    handle(c, Request::Commit)
+    send(Request::Commit)
+}
+
+/// Sends `r` authenticated with `key` in the controller's session.
+fn sealed<F: NorFlash>(
+    c: &mut teachonce_core::device::Controller<F, Vec<u8>, 4096, 8, 64>,
+    key: &[u8],
+    r: Request,
+) -> Reply {
+    let Reply::Session { nonce, counter } = handle(c, Request::OpenSession) else {
+        panic!("no session");
+    };
+    let r = teachonce_core::device::session::seal(key, nonce, counter + 1, &r).unwrap();
+    handle(c, r)
 }
 
 fn controller(
@@ -569,27 +602,40 @@ fn keyed_device_accepts_only_valid_signatures() {
     let (a, pa) = program_at(20.0);
     let (b, pb) = program_at(25.0);
     let mut c = controller(MemFlash::new(SIM_FLASH_SIZE), Some(&key));
-    let tag_a = program_tag(&key, ProgramKind::Program, &pa).unwrap();
+    let keyed = |c: &mut Box<_>, p: &HostProgram, bytes: &[u8], tag, version| {
+        let header = header_of(0, p, bytes, tag, None, version);
+        upload_with(|r| sealed(c, &key, r), header, bytes)
+    };
+    let tag_a = program_tag(&key, ProgramKind::Program, 0, 1, false, &pa).unwrap();
     assert!(matches!(
-        upload_direct(&mut c, 0, &a, &pa, Some(tag_a)),
+        keyed(&mut c, &a, &pa, Some(tag_a), 1),
         Reply::Committed { .. }
     ));
     let before = c.slot_info(0).unwrap().unwrap();
     assert!(before.signed);
+    // Unauthenticated, even with a valid program tag: refused before anything.
+    let tag_b = program_tag(&key, ProgramKind::Program, 0, 2, false, &pb).unwrap();
     assert_eq!(
-        upload_direct(&mut c, 0, &b, &pb, None),
+        upload_direct(&mut c, 0, &b, &pb, Some(tag_b)),
+        Reply::Nak(Refusal::Unauthenticated)
+    );
+    assert_eq!(
+        keyed(&mut c, &b, &pb, None, 2),
         Reply::Nak(Refusal::SignatureRequired)
     );
-    let wrong = program_tag(&[0x5bu8; 32], ProgramKind::Program, &pb).unwrap();
+    let wrong = program_tag(&[0x5bu8; 32], ProgramKind::Program, 0, 2, false, &pb).unwrap();
     assert_eq!(
-        upload_direct(&mut c, 0, &b, &pb, Some(wrong)),
+        keyed(&mut c, &b, &pb, Some(wrong), 2),
         Reply::Nak(Refusal::BadSignature)
     );
-    // A tag of A's bytes does not sign B's.
-    assert_eq!(
-        upload_direct(&mut c, 0, &b, &pb, Some(tag_a)),
-        Reply::Nak(Refusal::BadSignature)
-    );
+    // A tag of A's bytes does not sign B's, nor one for another slot or version.
+    let other_slot = program_tag(&key, ProgramKind::Program, 1, 2, false, &pb).unwrap();
+    for tag in [tag_a, other_slot] {
+        assert_eq!(
+            keyed(&mut c, &b, &pb, Some(tag), 2),
+            Reply::Nak(Refusal::BadSignature)
+        );
+    }
     assert_eq!(c.slot_info(0).unwrap().unwrap(), before);
     let mut rebooted = controller(c.into_flash().reboot(), Some(&key));
     assert_eq!(rebooted.slot_info(0).unwrap().unwrap(), before);
@@ -606,13 +652,13 @@ fn keyed_device_accepts_only_valid_signatures() {
     assert!(matches!(
         e,
         DeviceError::Refused {
-            refusal: Refusal::SignatureRequired,
+            refusal: Refusal::Unauthenticated,
             ..
         }
     ));
     assert!(
         e.to_string()
-            .contains("accepts signed programs only; fix: sign with the device's key: --key FILE"),
+            .contains("takes this request only authenticated; fix: pass the device's key: --key FILE"),
         "{e}"
     );
     let ok = upload(&mut s, 0, &plan(&b, &pb, Some(&key)), |_, _| {});

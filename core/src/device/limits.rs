@@ -95,6 +95,8 @@ pub struct TickMonitor {
     window: usize,
     dt: f32,
     history: Deque<[f32; 3], { 2 * MAX_WINDOW + 1 }>,
+    /// The orientation of the last setpoint (for the angular speed).
+    turned_from: Option<crate::Pose>,
 }
 
 impl TickMonitor {
@@ -105,6 +107,7 @@ impl TickMonitor {
             window: window.clamp(1, MAX_WINDOW),
             dt,
             history: Deque::new(),
+            turned_from: None,
         }
     }
 
@@ -121,11 +124,25 @@ impl TickMonitor {
     /// Forgets the history (a new motion).
     pub fn reset(&mut self) {
         self.history.clear();
+        self.turned_from = None;
     }
 
     /// Checks one tick's setpoint and remembers it.
     pub fn check(&mut self, sp: &Setpoint, limits: &Limits) -> Result<(), LimitViolation> {
         check_point(sp, limits)?;
+        if let (Some(prev), Ok(q1)) = (self.turned_from, sp.pose.try_rotation()) {
+            if let Ok(q0) = prev.try_rotation() {
+                let rate = crate::method::pose::rotation_between(&q0, &q1).norm() / self.dt;
+                if !(rate <= limits.max_angular_speed * (1.0 + TICK_SPEED_SLACK)) {
+                    return Err(LimitViolation::AngularSpeed {
+                        t: sp.t,
+                        value: rate,
+                        limit: limits.max_angular_speed,
+                    });
+                }
+            }
+        }
+        self.turned_from = Some(sp.pose);
         let p = sp.pose.position;
         if let Some(&prev) = self.history.back() {
             let speed = norm(p, prev) / self.dt;

@@ -15,9 +15,9 @@
 //! look-ahead of [`crate::LOOKAHEAD`] samples) and the tick monitor, the reply cache.
 //! [`SerialDevice`] adds [`SERIAL_PORT_BYTES`], [`CanDevice`] [`CAN_PORT_BYTES`]. For
 //! the simulator's `<4096, 8, 64>` on x86-64 (the test `ram_of_the_simulated_device`
-//! asserts these exactly): controller 198,608 bytes (program 182,136, adaptation
-//! 5,152, scene 1,200, time scaler 3,464, scheduled scenes 4,056, the rest 2,600), on
-//! a serial link 203,768, on CAN 204,864.
+//! asserts these exactly): controller 198,936 bytes (program 182,136, adaptation
+//! 5,152, scene 1,200, time scaler 3,464, scheduled scenes 4,056, the rest 2,928), on
+//! a serial link 204,096, on CAN 205,192.
 //! The caller also provides the load buffer `B` (at least the largest program
 //! encoding: the program is read back from flash into it to be decoded in place, so
 //! no program-sized temporary goes on the stack).
@@ -29,9 +29,11 @@
 pub mod limits;
 pub mod port;
 mod run;
+pub mod session;
 pub mod sign;
 pub mod slots;
 mod upload;
+mod watchdog;
 
 use embedded_storage::nor_flash::NorFlash;
 use heapless::{Deque, Vec};
@@ -53,6 +55,7 @@ use upload::Upload;
 
 pub use limits::TickMonitor;
 pub use port::{CanDevice, SerialDevice, CAN_PORT_BYTES, SERIAL_PORT_BYTES};
+pub use session::TripCounter;
 pub use sign::{program_tag, Key, Signer};
 pub use slots::{Header, LayoutError, SlotLayout, PAGE};
 
@@ -65,8 +68,14 @@ pub struct DeviceConfig {
     pub layout: SlotLayout,
     /// Limits at power-up.
     pub limits: Limits,
-    /// Pre-shared key: when set, only programs signed with it are accepted.
+    /// Pre-shared key: when set, only programs signed with it are accepted and
+    /// only authenticated requests change anything ([`session`]).
     pub key: Option<Key>,
+    /// Where the boot counter (the session nonce) is kept: required with a key.
+    pub trip_counter: Option<TripCounter>,
+    /// The host watchdog's timeout (`None`: heartbeats are acknowledged and ignored,
+    /// e.g. on a virtual clock that cannot be compared with the host's).
+    pub watchdog: Option<core::time::Duration>,
 }
 
 /// Why a device could not be set up.
@@ -82,6 +91,8 @@ pub enum ConfigError {
     BadKey,
     /// The limits are not valid.
     BadLimits,
+    /// A key without a trip counter, or a trip counter that does not fit the flash.
+    TripCounter,
 }
 
 /// What one control tick produced.
@@ -108,6 +119,9 @@ pub struct Controller<F: NorFlash, B: AsMut<[u8]>, const N: usize, const M: usiz
     /// Scenes scheduled by run time ([`Request::SceneAt`]), earliest first.
     timeline: Deque<(f32, SceneUpdate), MAX_TIMED_SCENES>,
     upload: Option<Upload>,
+    freshness: session::Freshness,
+    budget: session::UploadBudget,
+    watchdog: watchdog::Watchdog,
     run: Option<Run>,
     state: RunState,
     reason: Option<StopReason>,
@@ -186,6 +200,10 @@ impl<F: NorFlash, B: AsMut<[u8]>, const N: usize, const M: usize, const S: usize
         if !config.limits.is_valid() {
             return Err(ConfigError::BadLimits);
         }
+        let counter_fits = config.trip_counter.is_none_or(|c| c.fits(&flash));
+        if !counter_fits || (config.key.is_some() && config.trip_counter.is_none()) {
+            return Err(ConfigError::TripCounter);
+        }
         Ok(Controller {
             flash,
             buffer,
@@ -197,6 +215,9 @@ impl<F: NorFlash, B: AsMut<[u8]>, const N: usize, const M: usize, const S: usize
             scene: None,
             timeline: Deque::new(),
             upload: None,
+            freshness: session::Freshness::default(),
+            budget: session::UploadBudget::default(),
+            watchdog: watchdog::Watchdog::default(),
             run: None,
             state: RunState::Idle,
             reason: None,
@@ -326,12 +347,29 @@ impl<F: NorFlash, B: AsMut<[u8]>, const N: usize, const M: usize, const S: usize
         if !self.hello {
             return refuse(Refusal::HelloFirst);
         }
+        self.drop_abandoned_upload(now);
+        let request = match request {
+            Request::Authenticated {
+                counter,
+                tag,
+                request,
+            } => match self.unseal(counter, &tag, &request) {
+                Ok(inner) => inner,
+                Err(r) => return refuse(r),
+            },
+            r if self.config.key.is_some() && !session::open_to_anyone(&r) => {
+                return refuse(Refusal::Unauthenticated)
+            }
+            r => r,
+        };
         let result = match request {
             Request::Hello { .. } => Ok(Reply::Ack),
             Request::Status => Ok(Reply::Status(self.status())),
             Request::SlotInfo { slot } => self.slot_info(slot).map(Reply::SlotInfo),
-            Request::BeginUpload(header) => self.begin(header).map(|()| Reply::Ack),
-            Request::Chunk { offset, data } => self.chunk(offset, &data).map(|()| Reply::Ack),
+            Request::BeginUpload(header) => self.begin(now, header).map(|()| Reply::Ack),
+            Request::Chunk { offset, data } => {
+                self.chunk(now, offset, &data).map(|()| Reply::Ack)
+            }
             Request::Commit => self.commit(),
             Request::AbortUpload => {
                 self.upload = None;
@@ -361,6 +399,12 @@ impl<F: NorFlash, B: AsMut<[u8]>, const N: usize, const M: usize, const S: usize
                 }
             }
             Request::GetLimits => Ok(Reply::Limits(self.limits)),
+            Request::OpenSession => self.open_session(),
+            Request::Heartbeat => Ok(Reply::Watchdog {
+                timeout_ms: self.heartbeat(now),
+            }),
+            // Unwrapped above; one inside another is refused by `unseal`.
+            Request::Authenticated { .. } => Err(Refusal::Undecodable),
         };
         result.unwrap_or_else(refuse)
     }
@@ -396,9 +440,9 @@ mod tests {
         if cfg!(target_arch = "x86_64") {
             assert_eq!(
                 (controller, program, adaptation, scene, scaler, timeline, rest),
-                (198_608, 182_136, 5_152, 1_200, 3_464, 4_056, 2_600)
+                (198_936, 182_136, 5_152, 1_200, 3_464, 4_056, 2_928)
             );
-            assert_eq!((serial, can), (203_768, 204_864));
+            assert_eq!((serial, can), (204_096, 205_192));
         }
     }
 }

@@ -52,7 +52,8 @@ pub fn device_time_limits<const N: usize, const M: usize, const S: usize>(
     let device = TimeLimits {
         max_speed: limits.max_speed,
         max_acceleration: limits.max_acceleration,
-        ..TimeLimits::UNLIMITED
+        max_angular_speed: limits.max_angular_speed,
+        max_angular_acceleration: limits.max_angular_acceleration,
     };
     Ok(TimeLimits::from_demonstration(program, rate_hz)?.capped_by(&device))
 }
@@ -96,7 +97,7 @@ impl<F: NorFlash, B: AsMut<[u8]>, const N: usize, const M: usize, const S: usize
         every: u16,
         config: AdaptConfig,
     ) -> Result<(), Refusal> {
-        if self.moving() {
+        if self.moving() || self.watchdog.braking() {
             return Err(Refusal::Busy { state: self.state });
         }
         if self.upload.is_some() {
@@ -157,6 +158,7 @@ impl<F: NorFlash, B: AsMut<[u8]>, const N: usize, const M: usize, const S: usize
             monitor: TickMonitor::new(1.0 / rate, TickMonitor::window_for(period, rate)),
         });
         self.adaptation = Some(adaptation);
+        self.watchdog.reset();
         self.state = RunState::Running;
         self.reason = None;
         self.last = None;
@@ -294,7 +296,7 @@ impl<F: NorFlash, B: AsMut<[u8]>, const N: usize, const M: usize, const S: usize
     /// When [`Controller::tick`] is due next (`None`: nothing is running).
     pub fn poll_at(&self) -> Option<Instant> {
         if self.state != RunState::Running {
-            return None;
+            return self.brake_at();
         }
         self.run.as_ref().map(|run| self.tick_at(run, run.tick))
     }
@@ -308,6 +310,12 @@ impl<F: NorFlash, B: AsMut<[u8]>, const N: usize, const M: usize, const S: usize
         };
         if now < due {
             return out;
+        }
+        if self.host_silent(now) {
+            self.trip_watchdog(now);
+        }
+        if self.watchdog.braking() {
+            return self.brake_tick();
         }
         // A scheduled scene due at this tick takes effect before its setpoint; one
         // the motion cannot follow stops it, as the same `Scene` request would.
@@ -360,6 +368,7 @@ impl<F: NorFlash, B: AsMut<[u8]>, const N: usize, const M: usize, const S: usize
         }
         run.tick = k.saturating_add(1);
         self.last = Some(setpoint);
+        self.watchdog.observe(&setpoint);
         if last_tick {
             self.state = RunState::Done;
             let _ = out.events.push(Event::Finished(self.status()));

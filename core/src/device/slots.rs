@@ -14,7 +14,7 @@
 use embedded_storage::nor_flash::NorFlash;
 
 use crate::link::checksum::crc32;
-use crate::link::wire::{BehaviorTag, FlashOp, ProgramInfo, ProgramKind, Refusal};
+use crate::link::wire::{BehaviorTag, FlashOp, ProgramInfo, ProgramKind, Refusal, TAG_LEN};
 use crate::method::program::{Name, NAME_CAPACITY};
 use crate::Pose;
 
@@ -27,6 +27,13 @@ const CRC_AT: usize = HEADER_LEN - 4;
 /// Flag bit: the header carries a behavior (name and priority after the start pose;
 /// headers written before behaviors have the bit clear and erased bytes there).
 const FLAG_BEHAVIOR: u8 = 4;
+/// Flag bit: the header carries the program's version and its tag at [`SIGNED_AT`]
+/// (headers written before versions have the bit clear: version 0, no tag).
+const FLAG_VERSION: u8 = 8;
+/// Flag bit: the upload was signed as a rollback.
+const FLAG_ROLLBACK: u8 = 16;
+/// Where the version (u32) and the tag (32 bytes) are, after the behavior's place.
+const SIGNED_AT: usize = 80;
 
 /// Where the slots lie in flash.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -100,6 +107,10 @@ impl SlotLayout {
 pub struct Header {
     /// What the slot holds.
     pub info: ProgramInfo,
+    /// The program's tag, kept so that a keyed device verifies it at every load.
+    pub tag: Option<[u8; TAG_LEN]>,
+    /// Whether the tag was made for a rollback (part of what it binds).
+    pub rollback: bool,
 }
 
 impl Header {
@@ -126,7 +137,9 @@ impl Header {
                     FLAG_BEHAVIOR
                 } else {
                     0
-                },
+                }
+                | FLAG_VERSION
+                | if self.rollback { FLAG_ROLLBACK } else { 0 },
         ]);
         w.put(&i.frames.to_le_bytes());
         w.put(&i.samples.to_le_bytes());
@@ -145,6 +158,11 @@ impl Header {
             w.put(&[u8::try_from(bytes.len()).unwrap_or(0)]);
             w.put(&name);
             w.put(&[b.priority]);
+        }
+        w.at = SIGNED_AT;
+        w.put(&i.version.to_le_bytes());
+        if let Some(tag) = &self.tag {
+            w.put(tag);
         }
         let crc = crc32(out.get(..CRC_AT).unwrap_or_default());
         if let Some(dst) = out.get_mut(CRC_AT..HEADER_LEN) {
@@ -191,6 +209,15 @@ impl Header {
         } else {
             None
         };
+        let (version, tag) = if flags & FLAG_VERSION != 0 {
+            r.at = SIGNED_AT;
+            let version = r.u32()?;
+            let tag: [u8; TAG_LEN] = r.take()?;
+            // A header without a tag keeps the bytes erased.
+            (version, (tag != [0xff; TAG_LEN]).then_some(tag))
+        } else {
+            (0, None)
+        };
         Some(Header {
             info: ProgramInfo {
                 kind,
@@ -208,7 +235,10 @@ impl Header {
                 },
                 signed: flags & 2 != 0,
                 behavior,
+                version,
             },
+            tag,
+            rollback: flags & FLAG_ROLLBACK != 0,
         })
     }
 }
@@ -330,7 +360,10 @@ mod tests {
                 start: Pose::IDENTITY,
                 signed: true,
                 behavior: None,
+                version: 3,
             },
+            tag: Some([0x5a; TAG_LEN]),
+            rollback: true,
         };
         let mut named = h.clone();
         named.info.behavior = Some(BehaviorTag {

@@ -13,9 +13,11 @@ use crate::link::wire::{
     BehaviorTag, FlashOp, ProgramFault, ProgramInfo, ProgramKind, Refusal, Reply, UploadHeader,
     MAX_CONTRADICTIONS,
 };
+use crate::link::delivery::Instant;
 use crate::Pose;
+use core::time::Duration;
 
-use super::sign::Signer;
+use super::sign::{Binding, Signer};
 use super::slots::{self, Header, PAGE};
 use super::Controller;
 
@@ -29,12 +31,29 @@ pub(super) struct Upload {
     pub(super) written: u32,
     /// Flash erased from the bank's start up to here.
     pub(super) erased_to: u32,
+    /// When the host last sent a part of it.
+    pub(super) touched: Instant,
 }
+
+/// An upload the host has not continued for this long is dropped (the active
+/// program stays), so that an abandoned one never locks the device.
+pub const UPLOAD_IDLE: Duration = Duration::from_secs(10);
 
 impl<F: NorFlash, B: AsMut<[u8]>, const N: usize, const M: usize, const S: usize>
     Controller<F, B, N, M, S>
 {
-    pub(super) fn begin(&mut self, header: UploadHeader) -> Result<(), Refusal> {
+    /// Drops an upload abandoned for longer than [`UPLOAD_IDLE`].
+    pub(super) fn drop_abandoned_upload(&mut self, now: Instant) {
+        if self
+            .upload
+            .as_ref()
+            .is_some_and(|u| now.since(u.touched) > UPLOAD_IDLE)
+        {
+            self.upload = None;
+        }
+    }
+
+    pub(super) fn begin(&mut self, now: Instant, header: UploadHeader) -> Result<(), Refusal> {
         self.check_slot(header.slot)?;
         if self.moving() {
             return Err(Refusal::Busy { state: self.state });
@@ -70,15 +89,27 @@ impl<F: NorFlash, B: AsMut<[u8]>, const N: usize, const M: usize, const S: usize
             return Err(Refusal::SignatureRequired);
         }
         let layout = self.config.layout;
+        let current = slots::active(&mut self.flash, &layout, header.slot);
+        if let Some((_, h)) = &current {
+            if self.config.key.is_some() && !header.rollback && header.version <= h.info.version
+            {
+                return Err(Refusal::Rollback {
+                    version: header.version,
+                    current: h.info.version,
+                });
+            }
+        }
         if let Some(tag) = &header.behavior {
             if let Some(slot) = self.slot_named(&tag.name, header.slot) {
                 return Err(Refusal::NameTaken { slot });
             }
         }
-        let bank = match slots::active(&mut self.flash, &layout, header.slot) {
+        let bank = match current {
             Some((active, _)) => 1 - active,
             None => 0,
         };
+        // The last check: every attempt that gets here may erase a sector.
+        self.budget.take(now)?;
         let bank_address = layout.bank_address(header.slot, bank);
         self.upload = None;
         let mut upload = Upload {
@@ -89,6 +120,7 @@ impl<F: NorFlash, B: AsMut<[u8]>, const N: usize, const M: usize, const S: usize
             fill: 0,
             written: 0,
             erased_to: bank_address,
+            touched: now,
         };
         // The header's sector goes first: from here on this bank is invalid.
         self.erase_to(&mut upload, bank_address.saturating_add(PAGE as u32))?;
@@ -124,8 +156,9 @@ impl<F: NorFlash, B: AsMut<[u8]>, const N: usize, const M: usize, const S: usize
         Ok(())
     }
 
-    pub(super) fn chunk(&mut self, offset: u32, data: &[u8]) -> Result<(), Refusal> {
+    pub(super) fn chunk(&mut self, now: Instant, offset: u32, data: &[u8]) -> Result<(), Refusal> {
         let mut upload = self.upload.take().ok_or(Refusal::NoUpload)?;
+        upload.touched = now;
         let result = self.chunk_into(&mut upload, offset, data);
         // A refused chunk (wrong offset, past the end) keeps the upload open: the
         // host may go on from the right offset. A flash failure ends it.
@@ -183,7 +216,7 @@ impl<F: NorFlash, B: AsMut<[u8]>, const N: usize, const M: usize, const S: usize
         // Read back what flash holds: CRC, signature, and the bytes to decode.
         let payload = upload.bank_address.saturating_add(PAGE as u32);
         let mut signer = match &self.config.key {
-            Some(key) => Some(Signer::new(key, h.kind, h.len).ok_or(Refusal::BadSignature)?),
+            Some(key) => Some(Signer::new(key, &Binding::of(&h)).ok_or(Refusal::BadSignature)?),
             None => None,
         };
         let len = h.len as usize;
@@ -219,7 +252,10 @@ impl<F: NorFlash, B: AsMut<[u8]>, const N: usize, const M: usize, const S: usize
                 start,
                 signed: h.tag.is_some() && self.config.key.is_some(),
                 behavior: h.behavior.clone(),
+                version: h.version,
             },
+            tag: if self.config.key.is_some() { h.tag } else { None },
+            rollback: h.rollback,
         };
         slots::write_header(&mut self.flash, upload.bank_address, &header)?;
         self.loaded = Some((h.slot, sequence));
@@ -365,7 +401,7 @@ impl<F: NorFlash, B: AsMut<[u8]>, const N: usize, const M: usize, const S: usize
         }
         let payload = layout.bank_address(slot, bank).saturating_add(PAGE as u32);
         let len = info.len as usize;
-        self.read_back(payload, len, info.crc, None)?;
+        let stored = header.tag;
         let h = UploadHeader {
             slot,
             kind: info.kind,
@@ -374,9 +410,26 @@ impl<F: NorFlash, B: AsMut<[u8]>, const N: usize, const M: usize, const S: usize
             samples: info.samples,
             frames: info.frames,
             segments: info.segments,
-            tag: None,
+            tag: stored,
             behavior: info.behavior.clone(),
+            version: info.version,
+            rollback: header.rollback,
         };
+        // A keyed device loads only what its key signed, checked again on the bytes
+        // in flash now (the tag kept in the header binds slot and version).
+        let mut signer = match &self.config.key {
+            Some(key) => {
+                let tag = stored.ok_or(Refusal::SignatureRequired)?;
+                Some((Signer::new(key, &Binding::of(&h)).ok_or(Refusal::BadSignature)?, tag))
+            }
+            None => None,
+        };
+        self.read_back(payload, len, info.crc, signer.as_mut().map(|(s, _)| s))?;
+        if let Some((s, tag)) = signer {
+            if !s.verify(&tag) {
+                return Err(Refusal::BadSignature);
+            }
+        }
         self.decode(len, &h)?;
         self.loaded = Some((slot, info.sequence));
         Ok(info)

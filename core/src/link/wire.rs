@@ -6,7 +6,7 @@
 //!
 //! Everything on the wire is plain data: `[f32; 3]` positions, `[f32; 4]` unit
 //! quaternions scalar first (the core's [`Pose`]), small integers, enums and short
-//! strings; no nalgebra type. The layout of these types *is* protocol version 3: a test
+//! strings; no nalgebra type. The layout of these types *is* protocol version 4: a test
 //! pins the bytes of sample messages, so any change to them (or to [`Pose`],
 //! [`AdaptConfig`]) must bump [`PROTOCOL_VERSION`].
 //!
@@ -24,7 +24,7 @@ use crate::method::program::Name;
 use crate::{AdaptConfig, Pose};
 
 /// The protocol version this build speaks.
-pub const PROTOCOL_VERSION: u16 = 3;
+pub const PROTOCOL_VERSION: u16 = 4;
 /// Largest program bytes carried by one [`Request::Chunk`].
 pub const MAX_CHUNK: usize = 256;
 /// Most objects in one [`SceneUpdate`] (a host program's 16 frames less the start).
@@ -82,6 +82,11 @@ pub struct UploadHeader {
     pub tag: Option<[u8; TAG_LEN]>,
     /// The behavior the slot holds (`None`: a plain program, run with `Start`).
     pub behavior: Option<BehaviorTag>,
+    /// The program's version (its security counter, as in MCUboot): bound by the
+    /// tag; a keyed device refuses one not above the slot's unless `rollback`.
+    pub version: u32,
+    /// Install an older version on purpose (bound by the tag).
+    pub rollback: bool,
 }
 
 /// An object of a scene update: matched to the program's frames like `adapt` does
@@ -126,6 +131,10 @@ pub struct Limits {
     pub gripper_min: f32,
     /// Largest gripper opening, metres.
     pub gripper_max: f32,
+    /// Largest angular tool speed, rad/s.
+    pub max_angular_speed: f32,
+    /// Largest angular tool acceleration, rad/s².
+    pub max_angular_acceleration: f32,
 }
 
 impl Limits {
@@ -145,11 +154,16 @@ impl Limits {
             && self.gripper_min.is_finite()
             && self.gripper_max.is_finite()
             && self.gripper_min <= self.gripper_max
+            && self.max_angular_speed.is_finite()
+            && self.max_angular_speed > 0.0
+            && self.max_angular_acceleration.is_finite()
+            && self.max_angular_acceleration > 0.0
     }
 }
 
 impl Default for Limits {
-    /// A 2 m box around the base, 1.5 m/s, 50 m/s², gripper 0..0.2 m.
+    /// A 2 m box around the base, 1.5 m/s, 50 m/s², gripper 0..0.2 m, 6 rad/s,
+    /// 200 rad/s².
     fn default() -> Self {
         Limits {
             workspace_min: [-1.0, -1.0, -0.1],
@@ -158,6 +172,8 @@ impl Default for Limits {
             max_acceleration: 50.0,
             gripper_min: 0.0,
             gripper_max: 0.2,
+            max_angular_speed: 6.0,
+            max_angular_acceleration: 200.0,
         }
     }
 }
@@ -226,7 +242,28 @@ pub enum Request {
         /// The scene from then on.
         scene: SceneUpdate,
     },
+    /// Ask for the session's freshness values ([`Reply::Session`]): what a keyed
+    /// device's authenticated requests must carry.
+    OpenSession,
+    /// A request with its tag (keyed devices; see `device::session`): `request` is
+    /// the postcard encoding of the inner [`Request`], `tag` the HMAC-SHA256 over the
+    /// device's session nonce, `counter` and those bytes.
+    Authenticated {
+        /// Message counter, above every one accepted in this session (or within the
+        /// replay window below the highest, and not seen).
+        counter: u32,
+        /// HMAC-SHA256 tag.
+        tag: [u8; TAG_LEN],
+        /// The inner request's bytes.
+        request: Vec<u8, MAX_AUTHENTICATED>,
+    },
+    /// The host is alive: (re)arms the device's watchdog for the running motion
+    /// ([`Reply::Watchdog`] says its timeout).
+    Heartbeat,
 }
+
+/// Largest inner request an [`Request::Authenticated`] carries, bytes.
+pub const MAX_AUTHENTICATED: usize = MAX_DATAGRAM - 64;
 
 /// Most scenes scheduled with [`Request::SceneAt`] at once.
 pub const MAX_TIMED_SCENES: usize = 4;
@@ -281,6 +318,8 @@ pub struct ProgramInfo {
     pub signed: bool,
     /// The behavior the slot holds, if it was pushed as one.
     pub behavior: Option<BehaviorTag>,
+    /// The program's version ([`UploadHeader::version`]).
+    pub version: u32,
 }
 
 /// Execution state.
@@ -345,6 +384,15 @@ pub enum LimitViolation {
         min: f32,
         /// m.
         max: f32,
+    },
+    /// Angular tool speed above the limit.
+    AngularSpeed {
+        /// Program time, s.
+        t: f32,
+        /// rad/s.
+        value: f32,
+        /// rad/s.
+        limit: f32,
     },
 }
 
@@ -608,6 +656,32 @@ pub enum Refusal {
         /// How many the device keeps.
         capacity: u8,
     },
+    /// A keyed device takes this request only authenticated ([`Request::Authenticated`]).
+    Unauthenticated,
+    /// The request's tag does not match (wrong key, altered bytes, or the freshness
+    /// values of another session).
+    BadTag,
+    /// The counter was accepted before or is below the replay window.
+    Replayed {
+        /// The request's counter.
+        counter: u32,
+        /// The highest accepted in this session.
+        highest: u32,
+    },
+    /// An authenticated request before [`Request::OpenSession`].
+    NoSession,
+    /// The upload's version is not above the slot's (and no rollback was asked for).
+    Rollback {
+        /// Version of the upload.
+        version: u32,
+        /// Version in the slot.
+        current: u32,
+    },
+    /// Too many upload attempts: try again after this long.
+    TooSoon {
+        /// Milliseconds.
+        retry_ms: u32,
+    },
 }
 
 /// Why a motion stopped.
@@ -623,6 +697,15 @@ pub enum StopReason {
     Adapt(AdaptFault),
     /// The core failed while streaming.
     Fault,
+    /// The host's heartbeats stopped: the device braked to a stop within its limits.
+    Watchdog {
+        /// How long the host had been silent when the device began to brake, ms.
+        silent_ms: u32,
+        /// How long the braking took, ms (0 while braking).
+        braking_ms: u32,
+        /// How far the tool moved while braking, mm.
+        braking_mm: u32,
+    },
 }
 
 /// The device's state, in reply to [`Request::Status`] and in [`Event::Finished`].
@@ -680,6 +763,19 @@ pub enum Reply {
     },
     /// The limits.
     Limits(Limits),
+    /// The freshness values of the session: the nonce (the device's boot counter,
+    /// kept in flash) and the highest counter accepted so far.
+    Session {
+        /// Session nonce.
+        nonce: u32,
+        /// Highest counter accepted (the next request uses a higher one).
+        counter: u32,
+    },
+    /// The watchdog's timeout (0: this device has none).
+    Watchdog {
+        /// Milliseconds.
+        timeout_ms: u32,
+    },
 }
 
 /// One executed setpoint.
@@ -863,6 +959,10 @@ impl core::fmt::Display for LimitViolation {
                 f,
                 "at t = {t:.3} s the gripper opening would be {value:.4} m, outside [{min}, {max}]"
             ),
+            LimitViolation::AngularSpeed { t, value, limit } => write!(
+                f,
+                "at t = {t:.3} s the tool would turn at {value:.3} rad/s, above the limit of {limit} rad/s"
+            ),
         }
     }
 }
@@ -997,6 +1097,26 @@ impl core::fmt::Display for Refusal {
                 "limits must be finite with min <= max and positive speed and acceleration"
             ),
             Refusal::Undecodable => write!(f, "the request does not decode"),
+            Refusal::Unauthenticated => write!(
+                f,
+                "the device holds a key and takes this request only authenticated"
+            ),
+            Refusal::BadTag => write!(
+                f,
+                "the request's tag does not match (wrong key, altered bytes or another session)"
+            ),
+            Refusal::Replayed { counter, highest } => write!(
+                f,
+                "request counter {counter} was used before (highest accepted {highest}): a replay"
+            ),
+            Refusal::NoSession => write!(f, "no session opened"),
+            Refusal::Rollback { version, current } => write!(
+                f,
+                "version {version} is not above the slot's version {current} (a rollback)"
+            ),
+            Refusal::TooSoon { retry_ms } => {
+                write!(f, "too many uploads; try again in {retry_ms} ms")
+            }
         }
     }
 }
@@ -1019,6 +1139,14 @@ impl core::fmt::Display for StopReason {
             StopReason::Limit(v) => write!(f, "{v}"),
             StopReason::Adapt(a) => write!(f, "{a}"),
             StopReason::Fault => write!(f, "internal fault while streaming"),
+            StopReason::Watchdog {
+                silent_ms,
+                braking_ms,
+                braking_mm,
+            } => write!(
+                f,
+                "the host was silent for {silent_ms} ms: the watchdog braked to a stop in {braking_ms} ms over {braking_mm} mm"
+            ),
         }
     }
 }
@@ -1055,11 +1183,12 @@ mod tests {
         ));
     }
 
-    /// The bytes of protocol version 3 (2 had no behaviors in uploads, slots and
-    /// commits; 1 had no start mapping in [`AdaptConfig`]): a change here breaks
-    /// compatibility with deployed devices and must bump `PROTOCOL_VERSION`.
+    /// The bytes of protocol version 4 (3 had no program versions in uploads and no
+    /// angular limits; 2 had no behaviors in uploads, slots and commits; 1 had no
+    /// start mapping in [`AdaptConfig`]): a change here breaks compatibility with
+    /// deployed devices and must bump `PROTOCOL_VERSION`.
     #[test]
-    fn version_3_bytes_are_pinned() {
+    fn version_4_bytes_are_pinned() {
         let mut buf = [0u8; 128];
         let hello = ToDevice {
             seq: 0x1234,
@@ -1106,14 +1235,24 @@ mod tests {
                 name: Name::try_from("stir").unwrap(),
                 priority: 7,
             }),
+            version: 9,
+            rollback: true,
         });
         let n = postcard::to_slice(&begin, &mut buf).unwrap().len();
         // Variant 3, the counts as varints, no tag, then the behavior: some, the name
-        // (length, UTF-8), the priority.
+        // (length, UTF-8), the priority; the version (varint), rollback.
         assert_eq!(
             &buf[..n],
-            &[3, 1, 0, 2, 3, 4, 2, 1, 0, 1, 4, b's', b't', b'i', b'r', 7]
+            &[3, 1, 0, 2, 3, 4, 2, 1, 0, 1, 4, b's', b't', b'i', b'r', 7, 9, 1]
         );
+        let sealed = Request::Authenticated {
+            counter: 2,
+            tag: [0xaa; TAG_LEN],
+            request: Vec::from_slice(&[10]).unwrap(),
+        };
+        let n = postcard::to_slice(&sealed, &mut buf).unwrap().len();
+        // Variant 16, the counter, the tag's 32 bytes (no length), the inner bytes.
+        assert_eq!((&buf[..2], &buf[n - 2..n], n), (&[16u8, 2][..], &[1u8, 10][..], 36));
         let committed = Reply::Committed {
             slot: 1,
             sequence: 2,

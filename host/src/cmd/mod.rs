@@ -3,14 +3,17 @@
 //! last, atomically, so an error never leaves a partial file.
 
 pub mod adapt;
+pub mod control;
 pub mod demo;
 pub mod eval;
 pub mod inspect;
 pub mod learn;
+pub mod limits;
 pub mod plot;
 pub mod push;
 pub mod run;
 pub mod select;
+pub mod status;
 pub mod synth;
 pub mod timing;
 
@@ -67,6 +70,16 @@ enum Command {
     ///
     /// Writes the setpoint telemetry as CSV with the columns of `adapt`.
     Run(run::Args),
+    /// Stop a device's motion (taken from any client, keyed or not).
+    Stop(control::Args),
+    /// Pause a device's motion (it holds its setpoint).
+    Pause(control::Args),
+    /// Resume a paused motion.
+    Resume(control::Args),
+    /// A device's state, stop reason, run time and what each slot holds.
+    Status(status::Args),
+    /// Show a device's limits, or set those given.
+    Limits(limits::Args),
     /// Rank programs (behaviors) for a scene: which can run, which cannot and why.
     ///
     /// Each program is ready (every state's condition holds), partial (it can start,
@@ -92,6 +105,11 @@ impl Cli {
             Command::Demo(args) => demo::run(args),
             Command::Push(args) => push::run(args),
             Command::Run(args) => run::run(args),
+            Command::Stop(args) => control::run(args, teachonce_core::wire::Request::Stop),
+            Command::Pause(args) => control::run(args, teachonce_core::wire::Request::Pause),
+            Command::Resume(args) => control::run(args, teachonce_core::wire::Request::Resume),
+            Command::Status(args) => status::run(args),
+            Command::Limits(args) => limits::run(args),
             Command::Select(args) => select::run(args),
             Command::Eval(args) => eval::run(args),
             Command::Synth(args) => synth::run(args),

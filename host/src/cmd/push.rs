@@ -21,9 +21,13 @@ pub struct Args {
     /// Program slot on the device.
     #[arg(long, default_value_t = 0)]
     pub slot: u8,
-    /// Sign with this pre-shared key (a file of 16 to 64 raw bytes).
+    /// The program's version (default: one above the slot's); a keyed device
+    /// refuses one not above the slot's, unless --allow-rollback.
     #[arg(long)]
-    pub key: Option<PathBuf>,
+    pub version: Option<u32>,
+    /// Install a version not above the slot's on purpose (signed as such).
+    #[arg(long)]
+    pub allow_rollback: bool,
     /// PROGRAM is an adapted trajectory CSV for plain playback.
     #[arg(long)]
     pub trajectory: bool,
@@ -60,7 +64,7 @@ fn behavior_tag(args: &Args) -> CliResult<Option<BehaviorTag>> {
 pub fn run(args: &Args) -> CliResult<()> {
     let (program_path, link, slot, trajectory) =
         (&args.program, &args.link, args.slot, args.trajectory);
-    let key = args.key.as_deref().map(read_key).transpose()?;
+    let key = args.link.key.as_deref().map(read_key).transpose()?;
     let behavior = behavior_tag(args)?;
     let (program, payload, kind) = if trajectory {
         let (p, bytes) = trajectory_program(program_path)?;
@@ -73,6 +77,8 @@ pub fn run(args: &Args) -> CliResult<()> {
     let mut plan = UploadPlan::new(&program, payload, kind, key.as_deref())
         .ok_or_else(|| CliError("the key must be 16 to 64 bytes".into()))?;
     plan.behavior = behavior.clone();
+    plan.version = args.version;
+    plan.rollback = args.allow_rollback;
     let mut session = connect(link)?;
     let place = session.transport.describe();
     if usize::from(slot) >= usize::from(session.info.slots) {
@@ -94,15 +100,16 @@ pub fn run(args: &Args) -> CliResult<()> {
     bar.finish_and_clear();
     let report = report.map_err(CliError::from_display)?;
     println!(
-        "pushed {} to slot {slot} on {place}: {} bytes in {:.2} s ({:.1} kB/s), {} retries; slot sequence {}, CRC {:#010x}{}",
+        "pushed {} to slot {slot} on {place}: {} bytes in {:.2} s ({:.1} kB/s), {} retries; slot sequence {}, version {}, CRC {:#010x}{}",
         program_path.display(),
         report.bytes,
         report.seconds,
         report.bytes as f64 / report.seconds.max(1e-9) / 1000.0,
         report.retries,
         report.sequence,
+        report.version,
         report.crc,
-        if plan.tag.is_some() { ", signed" } else { "" }
+        if plan.key.is_some() { ", signed" } else { "" }
     );
     if let Some(tag) = &behavior {
         println!(

@@ -70,6 +70,13 @@ pub fn run(args: &Args) -> CliResult<()> {
     }
     let config = args.model.config();
     let mut session = connect(link)?;
+    // Ctrl-C, SIGTERM, SIGHUP: stop the arm, then exit with an error. (A `kill -9`
+    // cannot be caught: the device's watchdog stops the arm when heartbeats stop.)
+    let interrupt = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+    let flag = interrupt.clone();
+    ctrlc::set_handler(move || flag.store(true, std::sync::atomic::Ordering::SeqCst))
+        .map_err(|e| CliError(format!("cannot handle Ctrl-C: {e}")))?;
+    session.interrupt = Some(interrupt);
     let place = session.transport.describe();
     let info = session
         .slot_info(slot)
