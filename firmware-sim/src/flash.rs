@@ -228,7 +228,10 @@ impl NorFlash for FileFlash {
     fn erase(&mut self, from: u32, to: u32) -> Result<(), FlashError> {
         self.mem.erase(from, to)?;
         // Tests count these (flash wear) with RUST_LOG=teachonce_firmware_sim::flash=debug.
-        log::debug!("flash: erased {from:#x}..{to:#x}, {} sectors erased since start", self.mem.erases);
+        log::debug!(
+            "flash: erased {from:#x}..{to:#x}, {} sectors erased since start",
+            self.mem.erases
+        );
         self.sync(from as usize, to.saturating_sub(from) as usize)
     }
 

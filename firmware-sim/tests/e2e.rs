@@ -19,10 +19,20 @@ struct Sim {
 
 impl Sim {
     fn start(args: &[&str]) -> Sim {
+        Sim::start_logging(args, None)
+    }
+
+    /// With its log (`RUST_LOG=debug`: state changes, flash erases) in `log`.
+    fn start_logging(args: &[&str], log: Option<&Path>) -> Sim {
+        let stderr = match log {
+            Some(path) => Stdio::from(std::fs::File::create(path).unwrap()),
+            None => Stdio::null(),
+        };
         let mut child = Command::new(env!("CARGO_BIN_EXE_teachonce-firmware-sim"))
             .args(args)
+            .env("RUST_LOG", "debug")
             .stdout(Stdio::piped())
-            .stderr(Stdio::null())
+            .stderr(stderr)
             .spawn()
             .expect("start the simulator");
         let mut line = String::new();
@@ -682,4 +692,467 @@ fn rail_demonstrations_run_on_the_simulator_equal_adapt() {
         }
     }
     println!("{runs} RAIL runs on the simulator equal adapt --rate 100");
+}
+
+/// A raw client of the device over TCP: COBS frames of request datagrams, as the
+/// host's client sends them, to send what the CLI never would.
+struct Raw {
+    stream: std::net::TcpStream,
+    seq: u16,
+    frames: teachonce_core::serial::FrameAccumulator<{ teachonce_core::serial::MAX_FRAME }>,
+}
+
+impl Raw {
+    fn connect(addr: &str) -> Raw {
+        let stream = std::net::TcpStream::connect(addr).unwrap();
+        stream
+            .set_read_timeout(Some(std::time::Duration::from_millis(100)))
+            .unwrap();
+        let mut raw = Raw {
+            stream,
+            seq: 100,
+            frames: teachonce_core::serial::FrameAccumulator::new(),
+        };
+        let hello = raw.call(Request::Hello {
+            version: teachonce_core::wire::PROTOCOL_VERSION,
+        });
+        assert!(matches!(hello, Reply::Hello { .. }), "{hello:?}");
+        raw
+    }
+
+    /// Sends `request`, returns its reply (events are skipped).
+    fn call(&mut self, request: Request) -> Reply {
+        use std::io::{Read, Write};
+        use teachonce_core::wire::{FromDevice, ToDevice};
+        self.seq = self.seq.wrapping_add(1);
+        let mut datagram = [0u8; teachonce_core::wire::MAX_DATAGRAM];
+        let n = teachonce_core::wire::encode_datagram(
+            &ToDevice {
+                seq: self.seq,
+                request,
+            },
+            &mut datagram,
+        )
+        .unwrap();
+        let mut frame = [0u8; teachonce_core::serial::MAX_FRAME];
+        let m = teachonce_core::serial::encode_frame(&datagram[..n], &mut frame).unwrap();
+        self.stream.write_all(&frame[..m]).unwrap();
+        let deadline = std::time::Instant::now() + std::time::Duration::from_secs(10);
+        let mut buf = [0u8; 4096];
+        while std::time::Instant::now() < deadline {
+            let got = match self.stream.read(&mut buf) {
+                Ok(0) => panic!("the device closed the link"),
+                Ok(k) => k,
+                Err(_) => continue,
+            };
+            let mut replies = Vec::new();
+            self.frames.feed_datagrams(&buf[..got], |d| {
+                if let Some(Ok(FromDevice::Reply { seq, reply })) = d
+                    .ok()
+                    .map(teachonce_core::wire::decode_datagram::<FromDevice>)
+                {
+                    replies.push((seq, reply));
+                }
+            });
+            if let Some((_, reply)) = replies.into_iter().find(|(s, _)| *s == self.seq) {
+                return reply;
+            }
+        }
+        panic!("no reply");
+    }
+}
+
+use teachonce_core::wire::{Refusal, Reply, Request};
+
+/// A TCP proxy between one client and `target` that records what the client sent.
+fn recording_proxy(target: String) -> (String, std::thread::JoinHandle<Vec<u8>>) {
+    use std::io::{Read, Write};
+    let listener = std::net::TcpListener::bind("127.0.0.1:0").unwrap();
+    let addr = listener.local_addr().unwrap().to_string();
+    let handle = std::thread::spawn(move || {
+        let (mut client, _) = listener.accept().unwrap();
+        let mut device = std::net::TcpStream::connect(&target).unwrap();
+        let mut back = device.try_clone().unwrap();
+        let mut to_client = client.try_clone().unwrap();
+        std::thread::spawn(move || {
+            let mut buf = [0u8; 4096];
+            while let Ok(n) = back.read(&mut buf) {
+                if n == 0 || to_client.write_all(&buf[..n]).is_err() {
+                    break;
+                }
+            }
+        });
+        let mut recorded = Vec::new();
+        let mut buf = [0u8; 4096];
+        while let Ok(n) = client.read(&mut buf) {
+            if n == 0 {
+                break;
+            }
+            recorded.extend_from_slice(&buf[..n]);
+            device.write_all(&buf[..n]).unwrap();
+        }
+        let _ = device.shutdown(std::net::Shutdown::Both);
+        recorded
+    });
+    (addr, handle)
+}
+
+/// Sectors the simulator has erased so far, from its log.
+fn erases(log: &Path) -> usize {
+    std::fs::read_to_string(log)
+        .unwrap()
+        .lines()
+        .filter_map(|l| {
+            l.split(", ")
+                .nth(1)?
+                .strip_suffix(" sectors erased since start")
+        })
+        .filter_map(|n| n.parse().ok())
+        .next_back()
+        .unwrap_or(0)
+}
+
+/// What a slot holds, from `teachonce status --json`.
+fn status_json(addr: &str, key: Option<&Path>) -> serde_json::Value {
+    let mut args = vec!["status", "--tcp", addr, "--json"];
+    if let Some(k) = key {
+        args.extend(["--key", k.to_str().unwrap()]);
+    }
+    serde_json::from_str(&ok(&args)).unwrap()
+}
+
+/// On a keyed device every state-changing request without a valid tag is refused
+/// (the CLI's and raw ones, `Stop` excepted); fake uploads erase nothing; a verbatim
+/// replay of a signed push captured by a proxy changes nothing, in the same power-up
+/// and after a restart; a rollback to an older signed version is refused unless
+/// asked for.
+#[test]
+fn keyed_device_refuses_untagged_requests_replays_and_rollbacks() {
+    let dir = tempfile::tempdir().unwrap();
+    let (program, scene) = demo(dir.path());
+    let key = dir.path().join("device.key");
+    std::fs::write(&key, [0x42u8; 32]).unwrap();
+    let k = key.to_str().unwrap();
+    let flash = dir.path().join("flash.img");
+    let log = dir.path().join("sim.log");
+    let args = [
+        "--tcp",
+        "127.0.0.1:0",
+        "--fast",
+        "--key",
+        k,
+        "--flash",
+        flash.to_str().unwrap(),
+    ];
+    let sim = Sim::start_logging(&args, Some(&log));
+    let addr = sim.first_line.clone();
+    // The first push (version 1) through a proxy that records it.
+    let (proxy, recorded) = recording_proxy(addr.clone());
+    let out = ok(&["push", &program, "--tcp", &proxy, "--key", k]);
+    assert!(
+        out.contains("version 1, CRC") && out.contains(", signed"),
+        "{out}"
+    );
+    let capture = recorded.join().unwrap();
+    assert!(capture.len() > 1000);
+    let out = ok(&["push", &program, "--tcp", &addr, "--key", k]);
+    assert!(out.contains("slot sequence 2, version 2"), "{out}");
+    let before = status_json(&addr, None)["slots"][0].clone();
+    assert_eq!(
+        (before["sequence"].as_u64(), before["signed"].as_bool()),
+        (Some(2), Some(true))
+    );
+    // Without the key: refused, one line naming the fix.
+    for cmd in [
+        vec!["limits", "--tcp", &addr, "--max-speed", "100"],
+        vec!["pause", "--tcp", &addr],
+        vec!["resume", "--tcp", &addr],
+        vec!["push", &program, "--tcp", &addr],
+    ] {
+        let out = cli(&cmd);
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(
+            !out.status.success() && err.contains("takes this request only authenticated"),
+            "{cmd:?}: {err}"
+        );
+    }
+    let untagged_run = dir.path().join("untagged.csv");
+    let out = cli(&[
+        "run",
+        "--tcp",
+        &addr,
+        "--scene",
+        &scene,
+        "-o",
+        untagged_run.to_str().unwrap(),
+    ]);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        !out.status.success() && err.contains("refused the scene") && !untagged_run.exists(),
+        "{err}"
+    );
+    // Raw requests: every state-changing one refused untagged or with a bad tag.
+    let erased = erases(&log);
+    assert!(erased > 0, "the pushes erased nothing?");
+    let mut raw = Raw::connect(&addr);
+    let limits = teachonce_core::wire::Limits {
+        max_speed: 1e38,
+        ..Default::default()
+    };
+    let scene_update = teachonce_core::wire::SceneUpdate {
+        tool: teachonce_core::Pose::IDENTITY,
+        objects: heapless::Vec::new(),
+    };
+    let Reply::SlotInfo(Some(info)) = raw.call(Request::SlotInfo { slot: 0 }) else {
+        panic!("slot 0 is empty")
+    };
+    let header = |version| teachonce_core::wire::UploadHeader {
+        slot: 0,
+        kind: teachonce_core::wire::ProgramKind::Program,
+        len: info.len,
+        crc: info.crc,
+        samples: info.samples,
+        frames: info.frames,
+        segments: info.segments,
+        tag: Some([7; 32]),
+        behavior: None,
+        version,
+        rollback: true,
+    };
+    let state_changing = [
+        Request::SetLimits(limits),
+        Request::Scene(scene_update.clone()),
+        Request::SceneAt {
+            at: 1.0,
+            scene: scene_update,
+        },
+        Request::Start {
+            slot: 0,
+            telemetry_every: 1,
+            config: teachonce_core::AdaptConfig::default(),
+        },
+        Request::Pause,
+        Request::Resume,
+        Request::BeginUpload(header(9)),
+        Request::Chunk {
+            offset: 0,
+            data: heapless::Vec::from_slice(&[1, 2, 3]).unwrap(),
+        },
+        Request::Commit,
+        Request::AbortUpload,
+        Request::Heartbeat,
+    ];
+    let Reply::Session { nonce, counter } = raw.call(Request::OpenSession) else {
+        panic!("no session")
+    };
+    for (i, r) in state_changing.iter().enumerate() {
+        assert_eq!(
+            raw.call(r.clone()),
+            Reply::Nak(Refusal::Unauthenticated),
+            "{r:?}"
+        );
+        let forged =
+            teachonce_core::device::session::seal(&[0x43; 32], nonce, counter + 1 + i as u32, r)
+                .unwrap();
+        assert_eq!(raw.call(forged), Reply::Nak(Refusal::BadTag), "{r:?}");
+    }
+    // Stop is taken from anyone (nothing runs: refused for that reason only).
+    assert!(matches!(
+        raw.call(Request::Stop),
+        Reply::Nak(Refusal::NotRunning { .. })
+    ));
+    // A flood of fake uploads erases nothing.
+    for v in 0..200 {
+        assert_eq!(
+            raw.call(Request::BeginUpload(header(10 + v))),
+            Reply::Nak(Refusal::Unauthenticated)
+        );
+    }
+    assert_eq!(
+        raw.call(Request::GetLimits),
+        Reply::Limits(Default::default())
+    );
+    drop(raw);
+    // The captured push, replayed verbatim: nothing changes, nothing is erased.
+    let replay = |addr: &str| {
+        use std::io::{Read, Write};
+        let mut s = std::net::TcpStream::connect(addr).unwrap();
+        s.write_all(&capture).unwrap();
+        s.set_read_timeout(Some(std::time::Duration::from_millis(1500)))
+            .unwrap();
+        let mut sink = [0u8; 4096];
+        while matches!(s.read(&mut sink), Ok(n) if n > 0) {}
+    };
+    replay(&addr);
+    assert_eq!(status_json(&addr, None)["slots"][0], before);
+    assert_eq!(erases(&log), erased, "the replay erased flash");
+    drop(sim);
+    // After a restart (a new session nonce from the boot counter in flash) too.
+    let log2 = dir.path().join("sim2.log");
+    let sim = Sim::start_logging(&args, Some(&log2));
+    let addr = sim.first_line.clone();
+    replay(&addr);
+    assert_eq!(status_json(&addr, None)["slots"][0], before);
+    assert_eq!(erases(&log2), 0, "the replay after a restart erased flash");
+    // Rollback: an older signed version is refused, unless asked for.
+    let out = cli(&[
+        "push",
+        &program,
+        "--tcp",
+        &addr,
+        "--key",
+        k,
+        "--version",
+        "1",
+    ]);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        !out.status.success() && err.contains("version 1 is not above the slot's version 2"),
+        "{err}"
+    );
+    assert_eq!(status_json(&addr, None)["slots"][0], before);
+    let out = ok(&[
+        "push",
+        &program,
+        "--tcp",
+        &addr,
+        "--key",
+        k,
+        "--version",
+        "1",
+        "--allow-rollback",
+    ]);
+    assert!(out.contains("slot sequence 3, version 1"), "{out}");
+    // The rolled-back program is signed and loads on the keyed device.
+    let run = dir.path().join("run.csv");
+    ok(&[
+        "run",
+        "--tcp",
+        &addr,
+        "--key",
+        k,
+        "--scene",
+        &scene,
+        "-o",
+        run.to_str().unwrap(),
+    ]);
+}
+
+/// Waits until the simulator's log has `count` lines containing `text`.
+fn wait_for_log(log: &Path, text: &str, count: usize) {
+    let deadline = std::time::Instant::now() + std::time::Duration::from_secs(20);
+    while std::time::Instant::now() < deadline {
+        let n = std::fs::read_to_string(log)
+            .unwrap_or_default()
+            .matches(text)
+            .count();
+        if n >= count {
+            return;
+        }
+        std::thread::sleep(std::time::Duration::from_millis(20));
+    }
+    panic!("`{text}` not logged {count} times");
+}
+
+/// `teachonce run` started in the background on `addr`.
+fn background_run(addr: &str, key: &str, scene: &str, out: &Path) -> Child {
+    Command::new(teachonce())
+        .args(["run", "--tcp", addr, "--key", key, "--scene", scene, "-o"])
+        .arg(out)
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap()
+}
+
+/// On a real-time keyed simulator: `kill -9` of `teachonce run` mid-motion stops the
+/// arm by the device's watchdog within its stated time and distance (500 ms of
+/// silence, then braking at the acceleration limits: at most 1.5 m/s / 50 m/s^2 =
+/// 30 ms and 22.5 mm); Ctrl-C (SIGINT) of `teachonce run` stops it at once.
+#[test]
+fn the_arm_stops_when_the_host_is_killed_or_interrupted() {
+    let dir = tempfile::tempdir().unwrap();
+    let (program, scene) = demo(dir.path());
+    let key = dir.path().join("device.key");
+    std::fs::write(&key, [0x42u8; 32]).unwrap();
+    let k = key.to_str().unwrap();
+    let flash = dir.path().join("flash.img");
+    let log = dir.path().join("sim.log");
+    let sim = Sim::start_logging(
+        &[
+            "--tcp",
+            "127.0.0.1:0",
+            "--key",
+            k,
+            "--flash",
+            flash.to_str().unwrap(),
+        ],
+        Some(&log),
+    );
+    let addr = sim.first_line.clone();
+    ok(&["push", &program, "--tcp", &addr, "--key", k]);
+    let out = dir.path().join("run.csv");
+    let mut run = background_run(&addr, k, &scene, &out);
+    wait_for_log(&log, "-> Running", 1);
+    std::thread::sleep(std::time::Duration::from_millis(400));
+    run.kill().unwrap();
+    run.wait().unwrap();
+    std::thread::sleep(std::time::Duration::from_millis(1000));
+    let s = status_json(&addr, Some(&key));
+    assert_eq!(
+        (s["state"].as_str(), s["reason"].as_str()),
+        (Some("stopped"), Some("watchdog")),
+        "{s}"
+    );
+    let w = &s["watchdog"];
+    let (silent, braking_ms, braking_mm) = (
+        w["silent_ms"].as_u64().unwrap(),
+        w["braking_ms"].as_u64().unwrap(),
+        w["braking_mm"].as_u64().unwrap(),
+    );
+    println!(
+        "watchdog: silent {silent} ms, braking {braking_ms} ms over {braking_mm} mm, stopped at {} s of run time",
+        s["run_time_s"]
+    );
+    assert!((500..=650).contains(&silent), "silent {silent} ms");
+    assert!(
+        braking_ms <= 31 && braking_mm <= 23,
+        "{braking_ms} ms, {braking_mm} mm"
+    );
+    let run_time = s["run_time_s"].as_f64().unwrap();
+    let duration = f64::from(s["slots"][0]["duration_s"].as_f64().unwrap() as f32);
+    assert!(
+        run_time > 0.4 && run_time < duration,
+        "{run_time} of {duration} s"
+    );
+    std::thread::sleep(std::time::Duration::from_millis(300));
+    assert_eq!(
+        status_json(&addr, None)["tick"],
+        s["tick"],
+        "moved after the stop"
+    );
+    // Ctrl-C: `run` stops the arm and fails, saying so.
+    let run = background_run(&addr, k, &scene, &out);
+    wait_for_log(&log, "-> Running", 2);
+    std::thread::sleep(std::time::Duration::from_millis(400));
+    let status = Command::new("kill")
+        .args(["-INT", &run.id().to_string()])
+        .status()
+        .unwrap();
+    assert!(status.success());
+    let finished = run.wait_with_output().unwrap();
+    let err = String::from_utf8_lossy(&finished.stderr);
+    assert!(
+        !finished.status.success() && err.contains("interrupted: the motion stopped"),
+        "{err}"
+    );
+    let s = status_json(&addr, None);
+    assert_eq!(
+        (s["state"].as_str(), s["reason"].as_str()),
+        (Some("stopped"), Some("host")),
+        "{s}"
+    );
+    let run_time = s["run_time_s"].as_f64().unwrap();
+    println!("Ctrl-C: stopped at {run_time} s of run time (SIGINT about 0.4 s after the start)");
+    assert!(run_time > 0.3 && run_time < 3.0, "{run_time} s");
 }

@@ -657,8 +657,9 @@ fn keyed_device_accepts_only_valid_signatures() {
         }
     ));
     assert!(
-        e.to_string()
-            .contains("takes this request only authenticated; fix: pass the device's key: --key FILE"),
+        e.to_string().contains(
+            "takes this request only authenticated; fix: pass the device's key: --key FILE"
+        ),
         "{e}"
     );
     let ok = upload(&mut s, 0, &plan(&b, &pb, Some(&key)), |_, _| {});

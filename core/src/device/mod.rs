@@ -367,9 +367,7 @@ impl<F: NorFlash, B: AsMut<[u8]>, const N: usize, const M: usize, const S: usize
             Request::Status => Ok(Reply::Status(self.status())),
             Request::SlotInfo { slot } => self.slot_info(slot).map(Reply::SlotInfo),
             Request::BeginUpload(header) => self.begin(now, header).map(|()| Reply::Ack),
-            Request::Chunk { offset, data } => {
-                self.chunk(now, offset, &data).map(|()| Reply::Ack)
-            }
+            Request::Chunk { offset, data } => self.chunk(now, offset, &data).map(|()| Reply::Ack),
             Request::Commit => self.commit(),
             Request::AbortUpload => {
                 self.upload = None;

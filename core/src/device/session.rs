@@ -329,7 +329,10 @@ mod tests {
         for _ in 0..UPLOAD_BURST {
             assert_eq!(b.take(t0), Ok(()));
         }
-        assert!(matches!(b.take(t0), Err(Refusal::TooSoon { retry_ms: 100 })));
+        assert!(matches!(
+            b.take(t0),
+            Err(Refusal::TooSoon { retry_ms: 100 })
+        ));
         let later = t0.plus(UPLOAD_REFILL);
         assert_eq!(b.take(later), Ok(()));
         assert!(b.take(later).is_err());

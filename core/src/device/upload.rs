@@ -9,11 +9,11 @@ use crate::link::checksum::Crc32;
 use heapless::Vec;
 
 use crate::behavior::{contradictory, Descriptor, GraspConfig};
+use crate::link::delivery::Instant;
 use crate::link::wire::{
     BehaviorTag, FlashOp, ProgramFault, ProgramInfo, ProgramKind, Refusal, Reply, UploadHeader,
     MAX_CONTRADICTIONS,
 };
-use crate::link::delivery::Instant;
 use crate::Pose;
 use core::time::Duration;
 
@@ -91,8 +91,7 @@ impl<F: NorFlash, B: AsMut<[u8]>, const N: usize, const M: usize, const S: usize
         let layout = self.config.layout;
         let current = slots::active(&mut self.flash, &layout, header.slot);
         if let Some((_, h)) = &current {
-            if self.config.key.is_some() && !header.rollback && header.version <= h.info.version
-            {
+            if self.config.key.is_some() && !header.rollback && header.version <= h.info.version {
                 return Err(Refusal::Rollback {
                     version: header.version,
                     current: h.info.version,
@@ -254,7 +253,11 @@ impl<F: NorFlash, B: AsMut<[u8]>, const N: usize, const M: usize, const S: usize
                 behavior: h.behavior.clone(),
                 version: h.version,
             },
-            tag: if self.config.key.is_some() { h.tag } else { None },
+            tag: if self.config.key.is_some() {
+                h.tag
+            } else {
+                None
+            },
             rollback: h.rollback,
         };
         slots::write_header(&mut self.flash, upload.bank_address, &header)?;
@@ -420,7 +423,10 @@ impl<F: NorFlash, B: AsMut<[u8]>, const N: usize, const M: usize, const S: usize
         let mut signer = match &self.config.key {
             Some(key) => {
                 let tag = stored.ok_or(Refusal::SignatureRequired)?;
-                Some((Signer::new(key, &Binding::of(&h)).ok_or(Refusal::BadSignature)?, tag))
+                Some((
+                    Signer::new(key, &Binding::of(&h)).ok_or(Refusal::BadSignature)?,
+                    tag,
+                ))
             }
             None => None,
         };

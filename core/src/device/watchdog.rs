@@ -131,7 +131,9 @@ impl<F: NorFlash, B: AsMut<[u8]>, const N: usize, const M: usize, const S: usize
     /// (while running with an armed watchdog).
     pub(super) fn host_silent(&self, now: Instant) -> bool {
         match (self.config.watchdog, self.watchdog.fed) {
-            (Some(timeout), Some(fed)) => self.state == RunState::Running && now.since(fed) > timeout,
+            (Some(timeout), Some(fed)) => {
+                self.state == RunState::Running && now.since(fed) > timeout
+            }
             _ => false,
         }
     }
@@ -184,7 +186,8 @@ impl<F: NorFlash, B: AsMut<[u8]>, const N: usize, const M: usize, const S: usize
             self.reason = Some(StopReason::Watchdog {
                 silent_ms: millis(silent),
                 braking_ms: millis(Duration::from_micros(
-                    u64::from(ticks).saturating_mul(1_000_000) / u64::from(self.config.control_rate_hz.max(1)),
+                    u64::from(ticks).saturating_mul(1_000_000)
+                        / u64::from(self.config.control_rate_hz.max(1)),
                 )),
                 braking_mm: (travelled * 1000.0) as u32,
             });

@@ -1252,7 +1252,10 @@ mod tests {
         };
         let n = postcard::to_slice(&sealed, &mut buf).unwrap().len();
         // Variant 16, the counter, the tag's 32 bytes (no length), the inner bytes.
-        assert_eq!((&buf[..2], &buf[n - 2..n], n), (&[16u8, 2][..], &[1u8, 10][..], 36));
+        assert_eq!(
+            (&buf[..2], &buf[n - 2..n], n),
+            (&[16u8, 2][..], &[1u8, 10][..], 36)
+        );
         let committed = Reply::Committed {
             slot: 1,
             sequence: 2,

@@ -35,6 +35,7 @@ struct SlotStatus {
     length: u32,
     crc: String,
     signed: bool,
+    duration_s: f32,
     behavior: Option<String>,
 }
 
@@ -73,6 +74,7 @@ fn slot_status(slot: u8, info: ProgramInfo) -> SlotStatus {
         length: info.len,
         crc: format!("{:#010x}", info.crc),
         signed: info.signed,
+        duration_s: info.duration,
         behavior: info.behavior.map(|b| b.name.to_string()),
     }
 }
