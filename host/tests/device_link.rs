@@ -1023,3 +1023,178 @@ fn pause_and_resume() {
     assert_eq!(got.len(), expected.len());
     assert!(got.iter().zip(&expected).all(|(g, w)| g.pose == w.pose));
 }
+
+/// The host watchdog: a motion whose heartbeats stop is stopped `T` after the last
+/// one and brakes to rest within the limits, in at most `v / a` and `v² / 2a` from the
+/// speed it had; the state says why. A motion fed all along runs to its end.
+#[test]
+fn the_watchdog_brakes_a_motion_whose_host_fell_silent() {
+    let timeout = Duration::from_millis(500);
+    let (program, payload) = program_at(100.0);
+    let (_, update) = new_scene(&program, 0);
+    let limits = Limits::default();
+    let mut config = sim_config(limits, None, 1000).unwrap();
+    config.watchdog = Some(timeout);
+    let mut c = Box::new(
+        teachonce_core::device::Controller::new(
+            MemFlash::new(SIM_FLASH_SIZE),
+            teachonce_firmware_sim::sim_buffer(),
+            config,
+        )
+        .unwrap(),
+    );
+    let hello = Request::Hello {
+        version: PROTOCOL_VERSION,
+    };
+    assert!(matches!(handle(&mut c, hello), Reply::Hello { .. }));
+    assert!(matches!(
+        upload_direct(&mut c, 0, &program, &payload, None),
+        Reply::Committed { .. }
+    ));
+    let start = |c: &mut Box<_>, at: Instant| {
+        let c: &mut teachonce_core::device::Controller<_, _, 4096, 8, 64> = c;
+        assert_eq!(c.handle(at, Request::Scene(update.clone())), Reply::Ack);
+        let go = Request::Start {
+            slot: 0,
+            telemetry_every: 0,
+            config: AdaptConfig::default(),
+        };
+        assert_eq!(c.handle(at, go), Reply::Ack);
+        assert_eq!(
+            c.handle(at, Request::Heartbeat),
+            Reply::Watchdog { timeout_ms: 500 }
+        );
+    };
+    // Silent from 1 s on: the setpoints until the device is at rest.
+    let t0 = Instant::from_millis(1000);
+    start(&mut c, t0);
+    let silent_from = t0.plus(Duration::from_secs(1));
+    let mut last_beat = t0;
+    let mut poses = Vec::new();
+    let mut tripped_at = None;
+    while let Some(due) = c.poll_at() {
+        if due < silent_from && due.since(last_beat) >= Duration::from_millis(100) {
+            assert!(matches!(
+                c.handle(due, Request::Heartbeat),
+                Reply::Watchdog { .. }
+            ));
+            last_beat = due;
+        }
+        if let Some(sp) = c.tick(due).setpoint {
+            poses.push((due, sp.pose.position));
+        }
+        if tripped_at.is_none() && c.status().state == RunState::Stopped {
+            tripped_at = Some((due, poses.len()));
+        }
+    }
+    let (tripped, index) = tripped_at.expect("the motion was not stopped");
+    let silent = tripped.since(last_beat);
+    assert!(
+        silent > timeout && silent <= timeout + Duration::from_millis(1),
+        "{silent:?}"
+    );
+    let speed = |k: usize| {
+        let (a, b) = (poses[k - 1].1, poses[k].1);
+        ((b[0] - a[0]).powi(2) + (b[1] - a[1]).powi(2) + (b[2] - a[2]).powi(2)).sqrt() * 1000.0
+    };
+    let v = speed(index - 1);
+    let braking = &poses[index - 1..];
+    let travelled: f32 = (index..poses.len()).map(|k| speed(k) / 1000.0).sum();
+    let duration = braking.last().unwrap().0.since(braking[0].0).as_secs_f32();
+    let a = limits.max_acceleration;
+    assert!(v > 0.01, "the motion was at rest already: {v} m/s");
+    assert!(duration <= v / a + 0.002, "{duration} s from {v} m/s");
+    assert!(
+        travelled <= v * v / (2.0 * a) + v * 0.002,
+        "{travelled} m from {v} m/s"
+    );
+    for k in index..poses.len() {
+        assert!(
+            speed(k) <= speed(k - 1) + 1e-3,
+            "speeding up while braking at {k}"
+        );
+    }
+    let Some(StopReason::Watchdog {
+        silent_ms,
+        braking_ms,
+        braking_mm,
+    }) = c.status().reason
+    else {
+        panic!("{:?}", c.status().reason)
+    };
+    assert_eq!(silent_ms, silent.as_millis() as u32);
+    assert!(braking_ms as f32 <= duration * 1000.0 + 1.0);
+    assert!((braking_mm as f32 - travelled * 1000.0).abs() <= 1.0);
+    println!(
+        "silent {silent_ms} ms, then braking from {v:.3} m/s: {braking_ms} ms, {braking_mm} mm"
+    );
+    // Fed all along: the motion ends on its own.
+    let t1 = Instant::from_millis(100_000);
+    start(&mut c, t1);
+    let mut beat = t1;
+    while let Some(due) = c.poll_at() {
+        if due.since(beat) >= Duration::from_millis(100) {
+            c.handle(due, Request::Heartbeat);
+            beat = due;
+        }
+        c.tick(due);
+    }
+    assert_eq!(c.status().state, RunState::Done);
+}
+
+/// An upload abandoned for longer than `UPLOAD_IDLE` is dropped: a start is no longer
+/// refused, and the slot keeps its program.
+#[test]
+fn an_abandoned_upload_is_dropped() {
+    let (program, payload) = program_at(20.0);
+    let mut c = controller(MemFlash::new(SIM_FLASH_SIZE), None);
+    assert!(matches!(
+        upload_direct(&mut c, 0, &program, &payload, None),
+        Reply::Committed { .. }
+    ));
+    let header = header_of(0, &program, &payload, None, None, 2);
+    let t0 = Instant::from_millis(1000);
+    assert_eq!(c.handle(t0, Request::BeginUpload(header)), Reply::Ack);
+    assert!(c.status().uploading);
+    let (_, update) = new_scene(&program, 0);
+    let go = Request::Start {
+        slot: 0,
+        telemetry_every: 0,
+        config: AdaptConfig::default(),
+    };
+    let soon = t0.plus(Duration::from_secs(5));
+    assert_eq!(c.handle(soon, Request::Scene(update.clone())), Reply::Ack);
+    assert!(matches!(
+        c.handle(soon, go.clone()),
+        Reply::Nak(Refusal::Busy { .. })
+    ));
+    let late = t0.plus(teachonce_core::device::UPLOAD_IDLE + Duration::from_millis(1));
+    assert_eq!(c.handle(late, go), Reply::Ack);
+    assert!(!c.status().uploading);
+    assert_eq!(c.slot_info(0).unwrap().unwrap().sequence, 1);
+}
+
+/// The boot counter survives a power cut at every one of its writes and erases: it
+/// never goes back, over enough boots to fill and switch its sectors.
+#[test]
+fn the_boot_counter_survives_power_cuts() {
+    let counter = teachonce_core::device::TripCounter {
+        address: teachonce_firmware_sim::SIM_TRIP_COUNTER,
+    };
+    let mut flash = MemFlash::new(SIM_FLASH_SIZE);
+    let mut highest = 0;
+    let per_sector = teachonce_firmware_sim::flash::SECTOR / 8;
+    for boot in 0..(2 * per_sector + 50) {
+        // Every 7th boot loses power at its first or second flash operation.
+        if boot % 7 == 3 {
+            let mut cut = flash.reboot();
+            cut.cut_at = Some(boot % 2);
+            let _ = counter.advance(&mut cut);
+            flash = cut.reboot();
+        }
+        let next = counter.advance(&mut flash).unwrap();
+        assert!(next > highest, "boot {boot}: {next} after {highest}");
+        highest = next;
+        flash = flash.reboot();
+    }
+}

@@ -52,6 +52,7 @@ use crate::Program;
 pub use run::device_time_limits;
 use run::{Run, Scene};
 use upload::Upload;
+pub use upload::UPLOAD_IDLE;
 
 pub use limits::TickMonitor;
 pub use port::{CanDevice, SerialDevice, CAN_PORT_BYTES, SERIAL_PORT_BYTES};
