@@ -25,7 +25,8 @@ use teachonce_firmware_sim::{
 #[derive(Parser, Debug)]
 #[command(name = "teachonce-firmware-sim", version)]
 struct Args {
-    /// Create a pseudo-terminal and print its path (the serial port to use).
+    /// Create a pseudo-terminal and print its path (the serial port to use); with
+    /// --tcp too, the device serves both (the TCP address is printed first).
     #[arg(long)]
     pty: bool,
     /// Listen on TCP (a byte stream like a serial line), e.g. 127.0.0.1:7400 (port 0: any).
@@ -364,29 +365,38 @@ impl StreamItem for CanFrame {
     }
 }
 
-/// Runs `sim` on `link` for ever: bytes from the host go onto the simulated link,
-/// what reaches the host is written back; state changes are logged.
-fn serve<P: Port>(mut sim: Simulator<P>, mut link: ByteLink, fast: bool) -> Result<(), String>
+/// Runs `sim` on `links` for ever: bytes from a host go onto the simulated link
+/// (each link with its own parser), what reaches the host is written back to every
+/// link (a host ignores replies to requests it did not send); state changes are
+/// logged.
+fn serve<P: Port>(mut sim: Simulator<P>, links: Vec<ByteLink>, fast: bool) -> Result<(), String>
 where
     P::Item: StreamItem,
 {
     let mut clock = Clock::new(fast);
-    let mut parser = <P::Item as StreamItem>::Parser::default();
+    let mut links: Vec<(ByteLink, <P::Item as StreamItem>::Parser)> =
+        links.into_iter().map(|l| (l, Default::default())).collect();
     let mut last_state = sim.port.controller().status().state;
     let mut grips_logged = 0;
     let mut buf = vec![0u8; 8192];
     loop {
-        let wait = clock.wait(sim.next_event());
-        let n = link.read(&mut buf, wait).map_err(|e| e.to_string())?;
-        let now = clock.now();
-        for item in P::Item::parse(&mut parser, &buf[..n]) {
-            sim.send(now, item);
+        let wait = clock.wait(sim.next_event()) / links.len().max(1) as u32;
+        let mut read = 0;
+        for (link, parser) in &mut links {
+            let n = link.read(&mut buf, wait).map_err(|e| e.to_string())?;
+            let now = clock.now();
+            for item in P::Item::parse(parser, &buf[..n]) {
+                sim.send(now, item);
+            }
+            read += n;
         }
-        clock.advance(sim.next_event().filter(|_| n == 0));
+        clock.advance(sim.next_event().filter(|_| read == 0));
         let now = clock.now();
         for item in sim.step(now, |_| {}) {
             if let Some(bytes) = item.to_stream() {
-                link.write(&bytes);
+                for (link, _) in &mut links {
+                    link.write(&bytes);
+                }
             }
         }
         let status = sim.port.controller().status();
@@ -484,17 +494,20 @@ fn run(args: &Args) -> Result<(), String> {
     if let Some(bus) = &args.can {
         return run_can(args, bus, flash, config);
     }
-    let link = match &args.tcp {
-        Some(addr) => listen("--tcp", addr)?,
-        None => {
-            let (link, path) =
-                open_pty().map_err(|e| format!("cannot create a pseudo-terminal: {e}"))?;
-            println!("{}", path.display());
-            let _ = io::stdout().flush();
-            link
-        }
-    };
-    run_serial(args, link, flash, config)
+    // Both: one device on two links (the TCP address first, then the pty's path),
+    // e.g. a second station that stops what the first one started.
+    let mut links = Vec::new();
+    if let Some(addr) = &args.tcp {
+        links.push(listen("--tcp", addr)?);
+    }
+    if args.pty {
+        let (link, path) =
+            open_pty().map_err(|e| format!("cannot create a pseudo-terminal: {e}"))?;
+        println!("{}", path.display());
+        let _ = io::stdout().flush();
+        links.push(link);
+    }
+    run_serial(args, links, flash, config)
 }
 
 /// The device as a node on the simulated CAN bus at `bus`.
@@ -521,13 +534,13 @@ fn run_can(args: &Args, bus: &str, flash: FileFlash, config: DeviceConfig) -> Re
         link_config(args, timing),
         arm(),
     );
-    serve(sim, link, args.fast)
+    serve(sim, vec![link], args.fast)
 }
 
-/// The device on a byte stream (pseudo-terminal or TCP).
+/// The device on byte streams (pseudo-terminal, TCP or both).
 fn run_serial(
     args: &Args,
-    link: ByteLink,
+    links: Vec<ByteLink>,
     flash: FileFlash,
     config: DeviceConfig,
 ) -> Result<(), String> {
@@ -555,5 +568,5 @@ fn run_serial(
         link_config(args, timing),
         arm(),
     );
-    serve(sim, link, args.fast)
+    serve(sim, links, args.fast)
 }

@@ -15,6 +15,8 @@ use std::process::{Child, Command, Output, Stdio};
 struct Sim {
     child: Child,
     first_line: String,
+    /// The line after the first (the pty's path with `--tcp ADDR --pty`).
+    second_line: Option<String>,
 }
 
 impl Sim {
@@ -36,12 +38,17 @@ impl Sim {
             .spawn()
             .expect("start the simulator");
         let mut line = String::new();
-        BufReader::new(child.stdout.take().unwrap())
-            .read_line(&mut line)
-            .unwrap();
+        let mut out = BufReader::new(child.stdout.take().unwrap());
+        out.read_line(&mut line).unwrap();
+        let mut second = String::new();
+        let both = args.contains(&"--tcp") && args.contains(&"--pty");
+        if both {
+            out.read_line(&mut second).unwrap();
+        }
         Sim {
             child,
             first_line: line.trim().to_string(),
+            second_line: both.then(|| second.trim().to_string()),
         }
     }
 }
@@ -1155,4 +1162,54 @@ fn the_arm_stops_when_the_host_is_killed_or_interrupted() {
     let run_time = s["run_time_s"].as_f64().unwrap();
     println!("Ctrl-C: stopped at {run_time} s of run time (SIGINT about 0.4 s after the start)");
     assert!(run_time > 0.3 && run_time < 3.0, "{run_time} s");
+}
+
+/// One device on two links: a run that one station started over TCP with the key is
+/// stopped by another station on the serial line, without the key.
+#[test]
+fn a_second_station_stops_a_run_another_started() {
+    let dir = tempfile::tempdir().unwrap();
+    let (program, scene) = demo(dir.path());
+    let key = dir.path().join("device.key");
+    std::fs::write(&key, [0x42u8; 32]).unwrap();
+    let k = key.to_str().unwrap();
+    let flash = dir.path().join("flash.img");
+    let log = dir.path().join("sim.log");
+    let sim = Sim::start_logging(
+        &[
+            "--tcp",
+            "127.0.0.1:0",
+            "--pty",
+            "--key",
+            k,
+            "--flash",
+            flash.to_str().unwrap(),
+        ],
+        Some(&log),
+    );
+    let (addr, port) = (sim.first_line.clone(), sim.second_line.clone().unwrap());
+    ok(&["push", &program, "--tcp", &addr, "--key", k]);
+    let out = dir.path().join("run.csv");
+    let run = background_run(&addr, k, &scene, &out);
+    wait_for_log(&log, "-> Running", 1);
+    std::thread::sleep(std::time::Duration::from_millis(300));
+    let said = ok(&["stop", "--port", &port]);
+    assert!(said.contains("stopped at t = "), "{said}");
+    let finished = run.wait_with_output().unwrap();
+    let err = String::from_utf8_lossy(&finished.stderr);
+    assert!(
+        !finished.status.success()
+            && err.contains("the motion stopped")
+            && err.contains("stopped by the host"),
+        "{err}"
+    );
+    // Pausing needs the key, over either link.
+    let out = cli(&["pause", "--port", &port]);
+    assert!(String::from_utf8_lossy(&out.stderr).contains("only authenticated"));
+    let s = status_json(&addr, None);
+    assert_eq!(
+        (s["state"].as_str(), s["reason"].as_str()),
+        (Some("stopped"), Some("host")),
+        "{s}"
+    );
 }
