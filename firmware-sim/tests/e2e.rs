@@ -1061,6 +1061,37 @@ fn wait_for_log(log: &Path, text: &str, count: usize) {
     panic!("`{text}` not logged {count} times");
 }
 
+/// A real-time keyed simulator on TCP (and `extra` links) with the demo's program
+/// pushed into slot 0 with the key.
+struct KeyedSim {
+    sim: Sim,
+    key: PathBuf,
+    log: PathBuf,
+    scene: String,
+}
+
+impl KeyedSim {
+    fn start(dir: &Path, extra: &[&str]) -> KeyedSim {
+        let (program, scene) = demo(dir);
+        let key = dir.join("device.key");
+        std::fs::write(&key, [0x42u8; 32]).unwrap();
+        let flash = dir.join("flash.img");
+        let log = dir.join("sim.log");
+        let k = key.to_str().unwrap();
+        let mut args = vec!["--tcp", "127.0.0.1:0", "--key", k, "--flash"];
+        args.push(flash.to_str().unwrap());
+        args.extend_from_slice(extra);
+        let sim = Sim::start_logging(&args, Some(&log));
+        ok(&["push", &program, "--tcp", &sim.first_line, "--key", k]);
+        KeyedSim {
+            sim,
+            key,
+            log,
+            scene,
+        }
+    }
+}
+
 /// `teachonce run` started in the background on `addr`.
 fn background_run(addr: &str, key: &str, scene: &str, out: &Path) -> Child {
     Command::new(teachonce())
@@ -1079,25 +1110,14 @@ fn background_run(addr: &str, key: &str, scene: &str, out: &Path) -> Child {
 #[test]
 fn the_arm_stops_when_the_host_is_killed_or_interrupted() {
     let dir = tempfile::tempdir().unwrap();
-    let (program, scene) = demo(dir.path());
-    let key = dir.path().join("device.key");
-    std::fs::write(&key, [0x42u8; 32]).unwrap();
+    let KeyedSim {
+        sim,
+        key,
+        log,
+        scene,
+    } = KeyedSim::start(dir.path(), &[]);
     let k = key.to_str().unwrap();
-    let flash = dir.path().join("flash.img");
-    let log = dir.path().join("sim.log");
-    let sim = Sim::start_logging(
-        &[
-            "--tcp",
-            "127.0.0.1:0",
-            "--key",
-            k,
-            "--flash",
-            flash.to_str().unwrap(),
-        ],
-        Some(&log),
-    );
     let addr = sim.first_line.clone();
-    ok(&["push", &program, "--tcp", &addr, "--key", k]);
     let out = dir.path().join("run.csv");
     let mut run = background_run(&addr, k, &scene, &out);
     wait_for_log(&log, "-> Running", 1);
@@ -1169,26 +1189,14 @@ fn the_arm_stops_when_the_host_is_killed_or_interrupted() {
 #[test]
 fn a_second_station_stops_a_run_another_started() {
     let dir = tempfile::tempdir().unwrap();
-    let (program, scene) = demo(dir.path());
-    let key = dir.path().join("device.key");
-    std::fs::write(&key, [0x42u8; 32]).unwrap();
+    let KeyedSim {
+        sim,
+        key,
+        log,
+        scene,
+    } = KeyedSim::start(dir.path(), &["--pty"]);
     let k = key.to_str().unwrap();
-    let flash = dir.path().join("flash.img");
-    let log = dir.path().join("sim.log");
-    let sim = Sim::start_logging(
-        &[
-            "--tcp",
-            "127.0.0.1:0",
-            "--pty",
-            "--key",
-            k,
-            "--flash",
-            flash.to_str().unwrap(),
-        ],
-        Some(&log),
-    );
     let (addr, port) = (sim.first_line.clone(), sim.second_line.clone().unwrap());
-    ok(&["push", &program, "--tcp", &addr, "--key", k]);
     let out = dir.path().join("run.csv");
     let run = background_run(&addr, k, &scene, &out);
     wait_for_log(&log, "-> Running", 1);
