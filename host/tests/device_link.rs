@@ -1198,3 +1198,43 @@ fn the_boot_counter_survives_power_cuts() {
         flash = flash.reboot();
     }
 }
+
+/// A keyed device runs only what its key signed: an unsigned program left in flash
+/// by an unkeyed device, or one signed with another key, is refused at the start.
+#[test]
+fn keyed_device_loads_only_signed_programs() {
+    let (program, payload) = program_at(20.0);
+    let (_, update) = new_scene(&program, 0);
+    let other = [0x77u8; 32];
+    let mut unkeyed = controller(MemFlash::new(SIM_FLASH_SIZE), None);
+    assert!(matches!(
+        upload_direct(&mut unkeyed, 0, &program, &payload, None),
+        Reply::Committed { .. }
+    ));
+    let mut signed_elsewhere = controller(MemFlash::new(SIM_FLASH_SIZE), Some(&other));
+    let tag = program_tag(&other, ProgramKind::Program, 0, 1, false, &payload).unwrap();
+    let header = header_of(0, &program, &payload, Some(tag), None, 1);
+    let c = &mut signed_elsewhere;
+    assert!(matches!(
+        upload_with(|r| sealed(c, &other, r), header, &payload),
+        Reply::Committed { .. }
+    ));
+    let key = [0x5au8; 32];
+    for (flash, refusal) in [
+        (unkeyed.into_flash(), Refusal::SignatureRequired),
+        (signed_elsewhere.into_flash(), Refusal::BadSignature),
+    ] {
+        let mut c = controller(flash.reboot(), Some(&key));
+        assert_eq!(
+            sealed(&mut c, &key, Request::Scene(update.clone())),
+            Reply::Ack
+        );
+        let go = Request::Start {
+            slot: 0,
+            telemetry_every: 0,
+            config: AdaptConfig::default(),
+        };
+        assert_eq!(sealed(&mut c, &key, go), Reply::Nak(refusal));
+        assert_eq!(c.status().state, RunState::Idle);
+    }
+}
