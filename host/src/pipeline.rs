@@ -274,15 +274,11 @@ impl Default for Scaling {
 
 impl Scaling {
     /// What a device with `limits` running at `control_rate_hz` scales to (its speed
-    /// and acceleration cap the demonstration's peaks): `adapt` with this scaling
-    /// writes what the device's telemetry sends.
+    /// and acceleration, linear and angular, cap the demonstration's peaks): `adapt`
+    /// with this scaling writes what the device's telemetry sends.
     pub fn device(limits: &teachonce_core::wire::Limits, control_rate_hz: f32) -> Self {
         Scaling {
-            caps: TimeLimits {
-                max_speed: limits.max_speed,
-                max_acceleration: limits.max_acceleration,
-                ..TimeLimits::UNLIMITED
-            },
+            caps: teachonce_core::device::device_caps(limits),
             control_rate_hz,
         }
     }

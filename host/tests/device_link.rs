@@ -1238,3 +1238,55 @@ fn keyed_device_loads_only_signed_programs() {
         assert_eq!(c.status().state, RunState::Idle);
     }
 }
+
+/// An angular speed limit below the program's slows the motion as the linear one
+/// does: the run ends, equal to the host's scaling with the device's limits, every
+/// control tick turning within the limit.
+#[test]
+fn low_angular_speed_limit_slows_the_motion() {
+    let (program, payload) = program_at(100.0);
+    let (scene, update) = new_scene(&program, 0);
+    let adapted = adapt_to(&program, &scene, &AdaptConfig::default()).unwrap();
+    let unscaled = setpoints(&adapted, Some(1000.0), None).unwrap();
+    let turn = |a: &teachonce_core::Pose, b: &teachonce_core::Pose| {
+        let (qa, qb) = (a.try_rotation().unwrap(), b.try_rotation().unwrap());
+        teachonce_core::method::pose::rotation_between(&qa, &qb).norm() * 1000.0
+    };
+    let peak = unscaled
+        .windows(2)
+        .map(|w| turn(&w[0].pose, &w[1].pose))
+        .fold(0.0f32, f32::max);
+    let limits = Limits {
+        max_angular_speed: peak / 2.0,
+        ..Limits::default()
+    };
+    let mut s = session(
+        MemFlash::new(SIM_FLASH_SIZE),
+        limits,
+        None,
+        SERIAL,
+        Faults::NONE,
+        5,
+    );
+    upload(&mut s, 0, &plan(&program, &payload, None), |_, _| {}).unwrap();
+    let run = execute(&mut s, 0, update, 1, AdaptConfig::default(), 100.0).unwrap();
+    assert_eq!(run.status.state, RunState::Done);
+    let expected = setpoints(
+        &adapted,
+        Some(1000.0),
+        Some(&Scaling::device(&limits, 1000.0)),
+    )
+    .unwrap();
+    assert!(
+        expected.len() > unscaled.len(),
+        "not slowed (peak {peak} rad/s)"
+    );
+    assert_eq!(run.rows.len(), expected.len());
+    for (got, want) in run.rows.iter().zip(&expected) {
+        assert_eq!((got.t, got.pose), (want.t, want.pose));
+    }
+    for w in run.rows.windows(2) {
+        let rate = turn(&w[0].pose, &w[1].pose);
+        assert!(rate <= limits.max_angular_speed * 1.001, "{rate} rad/s");
+    }
+}

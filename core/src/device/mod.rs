@@ -49,7 +49,7 @@ use crate::method::program::SceneObject;
 use crate::method::reproduce::Setpoint;
 use crate::Program;
 
-pub use run::device_time_limits;
+pub use run::{device_caps, device_time_limits};
 use run::{Run, Scene};
 use upload::Upload;
 pub use upload::UPLOAD_IDLE;

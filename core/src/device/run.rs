@@ -42,20 +42,26 @@ pub(super) struct Run {
 
 /// The limits the device scales a program's motion to: the program's own peaks
 /// ([`TimeLimits::from_demonstration`] at the control rate) capped by the device's
-/// speed and acceleration, the rule `teachonce adapt` applies to its options, so
+/// speed and acceleration (linear and angular, [`device_caps`]), the rule `teachonce
+/// adapt` applies to its options, so
 /// that `adapt --rate` with the device's limits writes what the device runs.
 pub fn device_time_limits<const N: usize, const M: usize, const S: usize>(
     program: &Program<N, M, S>,
     limits: &Limits,
     rate_hz: f32,
 ) -> Result<TimeLimits, TimeScaleError> {
-    let device = TimeLimits {
+    Ok(TimeLimits::from_demonstration(program, rate_hz)?.capped_by(&device_caps(limits)))
+}
+
+/// The device's speed and acceleration limits (linear and angular) as the caps of
+/// [`device_time_limits`].
+pub fn device_caps(limits: &Limits) -> TimeLimits {
+    TimeLimits {
         max_speed: limits.max_speed,
         max_acceleration: limits.max_acceleration,
         max_angular_speed: limits.max_angular_speed,
         max_angular_acceleration: limits.max_angular_acceleration,
-    };
-    Ok(TimeLimits::from_demonstration(program, rate_hz)?.capped_by(&device))
+    }
 }
 
 fn scale_refusal(e: TimeScaleError) -> Refusal {
