@@ -671,14 +671,27 @@ fn keyed_device_accepts_only_valid_signatures() {
 /// with the device's limits.
 #[test]
 fn low_speed_limit_slows_the_motion() {
-    let (program, payload) = program_at(100.0);
     let limits = Limits {
         max_speed: 0.1,
         ..Limits::default()
     };
+    let rows = run_equals_host_scaling(&limits);
+    for w in rows.windows(2) {
+        let d: f32 = (0..3)
+            .map(|i| (w[1].pose.position[i] - w[0].pose.position[i]).powi(2))
+            .sum();
+        assert!(d.sqrt() * 1000.0 <= 0.1 * 1.001, "{w:?}");
+    }
+}
+
+/// Runs the demo program at 100 Hz in new scene 0 on a device with `limits`: the run
+/// ends, slower than the unscaled motion and equal to the host's scaling with the
+/// device's limits, at every control tick; its telemetry.
+fn run_equals_host_scaling(limits: &Limits) -> Vec<teachonce_core::wire::Telemetry> {
+    let (program, payload) = program_at(100.0);
     let mut s = session(
         MemFlash::new(SIM_FLASH_SIZE),
-        limits,
+        *limits,
         None,
         SERIAL,
         Faults::NONE,
@@ -692,7 +705,7 @@ fn low_speed_limit_slows_the_motion() {
     let expected = setpoints(
         &adapted,
         Some(1000.0),
-        Some(&Scaling::device(&limits, 1000.0)),
+        Some(&Scaling::device(limits, 1000.0)),
     )
     .unwrap();
     let unscaled = setpoints(&adapted, Some(1000.0), None).unwrap();
@@ -701,12 +714,7 @@ fn low_speed_limit_slows_the_motion() {
     for (got, want) in run.rows.iter().zip(&expected) {
         assert_eq!((got.t, got.pose), (want.t, want.pose));
     }
-    for w in run.rows.windows(2) {
-        let d: f32 = (0..3)
-            .map(|i| (w[1].pose.position[i] - w[0].pose.position[i]).powi(2))
-            .sum();
-        assert!(d.sqrt() * 1000.0 <= 0.1 * 1.001, "{w:?}");
-    }
+    run.rows
 }
 
 /// Limits: a scene that leaves the workspace or a gripper opening outside the
@@ -1244,8 +1252,8 @@ fn keyed_device_loads_only_signed_programs() {
 /// control tick turning within the limit.
 #[test]
 fn low_angular_speed_limit_slows_the_motion() {
-    let (program, payload) = program_at(100.0);
-    let (scene, update) = new_scene(&program, 0);
+    let (program, _) = program_at(100.0);
+    let (scene, _) = new_scene(&program, 0);
     let adapted = adapt_to(&program, &scene, &AdaptConfig::default()).unwrap();
     let unscaled = setpoints(&adapted, Some(1000.0), None).unwrap();
     let turn = |a: &teachonce_core::Pose, b: &teachonce_core::Pose| {
@@ -1260,32 +1268,7 @@ fn low_angular_speed_limit_slows_the_motion() {
         max_angular_speed: peak / 2.0,
         ..Limits::default()
     };
-    let mut s = session(
-        MemFlash::new(SIM_FLASH_SIZE),
-        limits,
-        None,
-        SERIAL,
-        Faults::NONE,
-        5,
-    );
-    upload(&mut s, 0, &plan(&program, &payload, None), |_, _| {}).unwrap();
-    let run = execute(&mut s, 0, update, 1, AdaptConfig::default(), 100.0).unwrap();
-    assert_eq!(run.status.state, RunState::Done);
-    let expected = setpoints(
-        &adapted,
-        Some(1000.0),
-        Some(&Scaling::device(&limits, 1000.0)),
-    )
-    .unwrap();
-    assert!(
-        expected.len() > unscaled.len(),
-        "not slowed (peak {peak} rad/s)"
-    );
-    assert_eq!(run.rows.len(), expected.len());
-    for (got, want) in run.rows.iter().zip(&expected) {
-        assert_eq!((got.t, got.pose), (want.t, want.pose));
-    }
-    for w in run.rows.windows(2) {
+    for w in run_equals_host_scaling(&limits).windows(2) {
         let rate = turn(&w[0].pose, &w[1].pose);
         assert!(rate <= limits.max_angular_speed * 1.001, "{rate} rad/s");
     }
