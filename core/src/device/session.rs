@@ -8,8 +8,9 @@
 //! checked against an anti-replay window (IPsec's, RFC 4303 §3.4.3): above the
 //! highest accepted, or within [`REPLAY_WINDOW`] below it and not seen. So a replay
 //! of any earlier exchange, of this power-up or an earlier one, is refused. `Stop`
-//! and the read-only requests are taken from anyone. Uploads are also limited to a
-//! ten attempts a second ([`UploadBudget`]) before anything is erased.
+//! and the read-only requests are taken from anyone. Uploads are also limited to
+//! ten attempts a second ([`UPLOAD_BURST`], [`UPLOAD_REFILL`]) before anything is
+//! erased.
 
 use core::time::Duration;
 
