@@ -730,7 +730,7 @@ impl Raw {
     /// Sends `request`, returns its reply (events are skipped).
     fn call(&mut self, request: Request) -> Reply {
         use std::io::{Read, Write};
-        use teachonce_core::wire::{FromDevice, ToDevice};
+        use teachonce_core::wire::ToDevice;
         self.seq = self.seq.wrapping_add(1);
         let mut datagram = [0u8; teachonce_core::wire::MAX_DATAGRAM];
         let n = teachonce_core::wire::encode_datagram(
@@ -752,15 +752,7 @@ impl Raw {
                 Ok(k) => k,
                 Err(_) => continue,
             };
-            let mut replies = Vec::new();
-            self.frames.feed_datagrams(&buf[..got], |d| {
-                if let Some(Ok(FromDevice::Reply { seq, reply })) = d
-                    .ok()
-                    .map(teachonce_core::wire::decode_datagram::<FromDevice>)
-                {
-                    replies.push((seq, reply));
-                }
-            });
+            let replies = replies_in(&mut self.frames, &buf[..got]);
             if let Some((_, reply)) = replies.into_iter().find(|(s, _)| *s == self.seq) {
                 return reply;
             }
@@ -770,6 +762,24 @@ impl Raw {
 }
 
 use teachonce_core::wire::{Refusal, Reply, Request};
+
+/// The device's replies (with their sequence numbers) in `bytes` from a serial link.
+fn replies_in(
+    frames: &mut teachonce_core::serial::FrameAccumulator<{ teachonce_core::serial::MAX_FRAME }>,
+    bytes: &[u8],
+) -> Vec<(u16, Reply)> {
+    use teachonce_core::wire::FromDevice;
+    let mut replies = Vec::new();
+    frames.feed_datagrams(bytes, |d| {
+        if let Some(Ok(FromDevice::Reply { seq, reply })) = d
+            .ok()
+            .map(teachonce_core::wire::decode_datagram::<FromDevice>)
+        {
+            replies.push((seq, reply));
+        }
+    });
+    replies
+}
 
 /// A TCP proxy between one client and `target` that records what the client sent.
 fn recording_proxy(target: String) -> (String, std::thread::JoinHandle<Vec<u8>>) {
@@ -981,16 +991,33 @@ fn keyed_device_refuses_untagged_requests_replays_and_rollbacks() {
     );
     drop(raw);
     // The captured push, replayed verbatim: nothing changes, nothing is erased.
-    let replay = |addr: &str| {
+    // The device's refusals of the replayed authenticated requests.
+    let replay = |addr: &str| -> Vec<Refusal> {
         use std::io::{Read, Write};
         let mut s = std::net::TcpStream::connect(addr).unwrap();
         s.write_all(&capture).unwrap();
         s.set_read_timeout(Some(std::time::Duration::from_millis(1500)))
             .unwrap();
-        let mut sink = [0u8; 4096];
-        while matches!(s.read(&mut sink), Ok(n) if n > 0) {}
+        let mut frames = teachonce_core::serial::FrameAccumulator::new();
+        let mut refusals = Vec::new();
+        let mut buf = [0u8; 4096];
+        while let Ok(n @ 1..) = s.read(&mut buf) {
+            for (_, reply) in replies_in(&mut frames, &buf[..n]) {
+                if let Reply::Nak(r) = reply {
+                    refusals.push(r);
+                }
+            }
+        }
+        refusals
     };
-    replay(&addr);
+    let refusals = replay(&addr);
+    assert!(
+        !refusals.is_empty()
+            && refusals
+                .iter()
+                .all(|r| matches!(r, Refusal::Replayed { .. })),
+        "{refusals:?}"
+    );
     assert_eq!(status_json(&addr, None)["slots"][0], before);
     assert_eq!(erases(&log), erased, "the replay erased flash");
     drop(sim);
@@ -998,7 +1025,12 @@ fn keyed_device_refuses_untagged_requests_replays_and_rollbacks() {
     let log2 = dir.path().join("sim2.log");
     let sim = Sim::start_logging(&args, Some(&log2));
     let addr = sim.first_line.clone();
-    replay(&addr);
+    let refusals = replay(&addr);
+    // Another power-up, another nonce: the old tags do not match.
+    assert!(
+        !refusals.is_empty() && refusals.iter().all(|r| *r == Refusal::BadTag),
+        "{refusals:?}"
+    );
     assert_eq!(status_json(&addr, None)["slots"][0], before);
     assert_eq!(erases(&log2), 0, "the replay after a restart erased flash");
     // Rollback: an older signed version is refused, unless asked for.
