@@ -19,7 +19,7 @@ impl CliError {
 pub type CliResult<T> = Result<T, CliError>;
 
 /// `write_atomic` errors already name the file, the failed step and the fix.
-pub(crate) fn write_error(path: &Path, e: &std::io::Error) -> CliError {
+pub fn write_error(path: &Path, e: &std::io::Error) -> CliError {
     let text = e.to_string();
     if text.contains("fix:") {
         CliError(text)

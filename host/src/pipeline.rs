@@ -396,9 +396,7 @@ pub fn chosen_objects(
 }
 
 /// Reads a new scene for `program` and matches its objects to the frames of
-/// `resources` (the core's [`match_objects`]): objects of other kinds are ignored
-/// (a note on stderr each) or, with `strict_objects`, refused; the choice among
-/// several candidates is noted.
+/// `resources` ([`new_scene`]), the notes on stderr.
 pub fn read_new_scene(
     path: &Path,
     program: &HostProgram,
@@ -406,15 +404,31 @@ pub fn read_new_scene(
     strict_objects: bool,
 ) -> CliResult<NewScene> {
     let file = read_scene(path).map_err(CliError::from_display)?;
+    let (scene, notes) = new_scene(path, file, program, resources, strict_objects)?;
+    for note in notes {
+        eprintln!("teachonce: note: {note}");
+    }
+    Ok(scene)
+}
+
+/// Matches the objects of a scene `file` read (`path` names it in messages) to
+/// the frames of `resources` (the core's [`match_objects`]): objects of other kinds
+/// are ignored (a note each) or, with `strict_objects`, refused; the choice among
+/// several candidates is noted. Returns the scene and the notes.
+pub fn new_scene(
+    path: &Path,
+    file: SceneFile,
+    program: &HostProgram,
+    resources: &HostResources,
+    strict_objects: bool,
+) -> CliResult<(NewScene, Vec<String>)> {
     let all = scene_objects(path, &file)?;
     let (matched, objects) = chosen_objects(resources, &all, strict_objects)
         .map_err(|e| explain_adapt(e, program, path, &file))?;
-    for (_, o) in Match::ignored(resources, &all) {
-        eprintln!("teachonce: note: {}", ignored_note(path, o, "the program"));
-    }
-    for note in choice_notes(path, resources, &matched, &all) {
-        eprintln!("teachonce: note: {note}");
-    }
+    let mut notes: Vec<String> = Match::ignored(resources, &all)
+        .map(|(_, o)| ignored_note(path, o, "the program"))
+        .collect();
+    notes.extend(choice_notes(path, resources, &matched, &all));
     for (need, c) in resources.objects.iter().zip(&matched.choices) {
         let others: Vec<&str> = all
             .iter()
@@ -442,12 +456,15 @@ pub fn read_new_scene(
             .map(|f| f.pose)
             .unwrap_or(Pose::IDENTITY),
     };
-    Ok(NewScene {
-        path: path.to_path_buf(),
-        file,
-        start,
-        objects,
-    })
+    Ok((
+        NewScene {
+            path: path.to_path_buf(),
+            file,
+            start,
+            objects,
+        },
+        notes,
+    ))
 }
 
 /// Adapts `program` to `scene`.

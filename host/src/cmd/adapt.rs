@@ -6,12 +6,13 @@ use super::timing::TimingArgs;
 use super::{report_warnings, Model, ObjectsArgs};
 use crate::error::{write_error, CliError, CliResult};
 use crate::format::adapted_csv::write_trajectory;
-use crate::format::program_file::load_behavior;
+use crate::format::program_file::{load_behavior, HostProgram};
 use crate::pipeline::{
     adapt_to, duration_line, duration_of, explain_scaling, motion_lines, motion_of, out_rows,
-    read_new_scene, scene_warnings, setpoints, ticks_per_row, AdaptOptions,
+    read_new_scene, scene_warnings, setpoints, ticks_per_row, AdaptOptions, NewScene,
 };
-use crate::plausibility::{check_adapted_speed, located};
+use crate::plausibility::{check_adapted_speed, located, Warning};
+use teachonce_core::{AdaptReport, MotionStats, Setpoint};
 
 /// Arguments of `teachonce adapt`.
 #[derive(clap::Args, Debug)]
@@ -67,6 +68,62 @@ pub fn run(args: &Args) -> CliResult<()> {
     )
 }
 
+/// What [`reproduce`] made of a program in a new scene.
+pub struct Reproduction {
+    /// The setpoints, as `adapt` writes them.
+    pub rows: Vec<Setpoint>,
+    /// What the adaptation did (moved frames, squashed transfers, limited windows).
+    pub report: AdaptReport,
+    /// Peaks of the demonstration.
+    pub demo_motion: MotionStats,
+    /// Peaks of the rows.
+    pub result_motion: MotionStats,
+    /// What looks wrong (printed as warnings; errors under `--strict`).
+    pub warnings: Vec<Warning>,
+}
+
+/// Refuses an output rate that is not a positive number of Hz, or, time-scaled,
+/// does not divide the control rate.
+fn check_rate(options: &AdaptOptions) -> CliResult<()> {
+    if let Some(rate) = options.rate {
+        if !(rate.is_finite() && rate > 0.0) {
+            return Err(CliError(format!(
+                "--rate {rate}: must be a positive number of Hz; fix: e.g. --rate 1000"
+            )));
+        }
+    }
+    if let (Some(rate), Some(scaling)) = (options.rate, &options.scaling) {
+        ticks_per_row(scaling.control_rate_hz, rate)?;
+    }
+    Ok(())
+}
+
+/// Adapts `program` to `scene` with `options` (the rate checked first) and
+/// measures the result: what `adapt` writes and reports.
+pub fn reproduce(
+    program: &HostProgram,
+    scene: &NewScene,
+    options: &AdaptOptions,
+) -> CliResult<Reproduction> {
+    check_rate(options)?;
+    let adapted = adapt_to(program, scene, &options.config)?;
+    let rows = setpoints(&adapted, options.rate, options.scaling.as_ref())
+        .map_err(|e| explain_scaling(e, program, scene, options.scaling.as_ref()))?;
+    let (demo_motion, result_motion) = motion_of(program, &rows);
+    let mut warnings = scene_warnings(&scene.path, &scene.file);
+    warnings.extend(located(
+        &scene.path,
+        check_adapted_speed(&demo_motion, &result_motion),
+    ));
+    Ok(Reproduction {
+        rows,
+        report: adapted.report(),
+        demo_motion,
+        result_motion,
+        warnings,
+    })
+}
+
 /// Adapts the program in `program_path` to the scene in `scene_path`, writes the
 /// trajectory to `out` and prints its peaks against the demonstration's (as one
 /// JSON object with `json`).
@@ -78,30 +135,18 @@ pub fn adapt(
     strict: bool,
     json: bool,
 ) -> CliResult<()> {
-    if let Some(rate) = options.rate {
-        if !(rate.is_finite() && rate > 0.0) {
-            return Err(CliError(format!(
-                "--rate {rate}: must be a positive number of Hz; fix: e.g. --rate 1000"
-            )));
-        }
-    }
-    if let (Some(rate), Some(scaling)) = (options.rate, &options.scaling) {
-        ticks_per_row(scaling.control_rate_hz, rate)?;
-    }
+    check_rate(options)?;
     let (program, resources) = load_behavior(program_path)?;
     let scene = read_new_scene(scene_path, &program, &resources, options.strict_objects)?;
-    let adapted = adapt_to(&program, &scene, &options.config)?;
-    let rows = setpoints(&adapted, options.rate, options.scaling.as_ref())
-        .map_err(|e| explain_scaling(e, &program, &scene, options.scaling.as_ref()))?;
-    let (demo_motion, result_motion) = motion_of(&program, &rows);
-    let mut warnings = scene_warnings(scene_path, &scene.file);
-    warnings.extend(located(
-        scene_path,
-        check_adapted_speed(&demo_motion, &result_motion),
-    ));
+    let Reproduction {
+        rows,
+        report,
+        demo_motion,
+        result_motion,
+        warnings,
+    } = reproduce(&program, &scene, options)?;
     report_warnings(&warnings, strict)?;
     write_trajectory(out, &out_rows(&program, &rows)).map_err(|e| write_error(out, &e))?;
-    let report = adapted.report();
     if json {
         let duration = duration_of(&rows);
         let value = serde_json::json!({

@@ -150,14 +150,22 @@ pub fn report_warnings(warnings: &[crate::plausibility::Warning], strict: bool) 
     for w in warnings {
         eprintln!("teachonce: warning: {w}");
     }
-    match warnings.first() {
-        Some(first) if strict => Err(crate::error::CliError(format!(
+    match strict_refusal(warnings) {
+        Some(refusal) if strict => Err(refusal),
+        _ => Ok(()),
+    }
+}
+
+/// The error `--strict` refuses `warnings` with: the first, and how many there are
+/// (`None` without a warning).
+pub fn strict_refusal(warnings: &[crate::plausibility::Warning]) -> Option<crate::error::CliError> {
+    warnings.first().map(|first| {
+        crate::error::CliError(format!(
             "{first} (refused under --strict: {} warning{})",
             warnings.len(),
             if warnings.len() == 1 { "" } else { "s" }
-        ))),
-        _ => Ok(()),
-    }
+        ))
+    })
 }
 
 /// How the commands that adapt treat a scene's objects.
