@@ -8,7 +8,6 @@
 #![deny(unsafe_code)]
 
 use std::ffi::CString;
-use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 
 use clap::Parser;
@@ -24,7 +23,7 @@ use teachonce::cmd::inspect::segments_json;
 use teachonce::cmd::timing::TimingArgs;
 use teachonce::cmd::{strict_refusal, Model, ObjectsArgs, Thresholds};
 use teachonce::error::{write_error, CliError};
-use teachonce::format::demo_csv::parse_demo;
+use teachonce::format::demo_csv::{format_demo, parse_demo, Demo, DemoRow, QuaternionOrder};
 use teachonce::format::program_file::{load_behavior, HostProgram, HostResources};
 use teachonce::format::scene::parse_scene;
 use teachonce::pipeline::{learn_parsed, new_scene, out_rows, AdaptOptions, LearnOptions};
@@ -136,9 +135,9 @@ fn parse_options<T: Parser>(function: &str, kwargs: Option<&Bound<'_, PyDict>>) 
     })
 }
 
-/// The demonstration as the CSV text `teachonce learn` reads: every number with
-/// all its digits (Rust's shortest round-trip form), so parsing gives the arrays'
-/// values exactly.
+/// The demonstration as the CSV text `teachonce learn` reads
+/// ([`format_demo`]: every number with all its digits, so parsing it gives the
+/// arrays' values exactly).
 fn demo_csv(t: &[f64], pq: ArrayView2<'_, f64>, gripper: Option<&[f64]>) -> PyResult<String> {
     if pq.ncols() != 7 || pq.nrows() != t.len() {
         return Err(Error::new_err(format!(
@@ -156,21 +155,23 @@ fn demo_csv(t: &[f64], pq: ArrayView2<'_, f64>, gripper: Option<&[f64]>) -> PyRe
             t.len()
         )));
     }
-    let mut text = String::from("t,x,y,z,qw,qx,qy,qz");
-    if gripper.is_some() {
-        text.push_str(",gripper");
-    }
-    for (i, (time, row)) in t.iter().zip(pq.rows()).enumerate() {
-        let _ = write!(text, "\n{time}");
-        for v in row {
-            let _ = write!(text, ",{v}");
-        }
-        if let Some(g) = gripper.and_then(|g| g.get(i)) {
-            let _ = write!(text, ",{g}");
-        }
-    }
-    text.push('\n');
-    Ok(text)
+    let rows = t
+        .iter()
+        .zip(pq.rows())
+        .enumerate()
+        .map(|(i, (&t, row))| DemoRow {
+            line: i + 2,
+            t,
+            position: [row[0], row[1], row[2]],
+            orientation_wxyz: [row[3], row[4], row[5], row[6]],
+            gripper: gripper.and_then(|g| g.get(i).copied()),
+        })
+        .collect();
+    Ok(format_demo(&Demo {
+        rows,
+        has_gripper: gripper.is_some(),
+        quaternion_columns: QuaternionOrder::Wxyz,
+    }))
 }
 
 /// The scene JSON text of `start_pq` (optional) and `objects` (the scene file's
