@@ -185,7 +185,7 @@ fn scene_json(
     if let Some(pq) = start_pq {
         let (7, Some(position), Some(orientation)) = (pq.len(), pq.get(..3), pq.get(3..)) else {
             return Err(Error::new_err(format!(
-                "start: {} values, expected 7: x, y, z, qw, qx, qy, qz (pytransform3d's pq)",
+                "start_pq: {} values, expected 7: x, y, z, qw, qx, qy, qz (pytransform3d's pq)",
                 pq.len()
             )));
         };
@@ -236,20 +236,20 @@ fn python_of(py: Python<'_>, value: &serde_json::Value) -> PyResult<Py<PyAny>> {
 /// t: (n,) seconds, strictly increasing. pq: (n, 7) rows of x, y, z, qw, qx, qy, qz
 /// (pytransform3d's pq), metres. objects: the scene file's object dicts (`name`,
 /// `kind`, `position`, `orientation_wxyz`, `radius`, optional `d_max`, `d_blend`).
-/// gripper: (n,) opening, optional. start: the scene's `start` pose as pq, optional
+/// gripper: (n,) opening, optional. start_pq: the scene's `start` pose, optional
 /// (checked against the demonstration's first pose). Keyword options are `learn`'s:
 /// d_max, d_blend, core_scale, no_condition, condition_tolerance_mm,
 /// condition_tolerance_rad, require_name (a list), strict. Raises teachonce.Error
 /// with the CLI's message; the CLI's warnings are PlausibilityWarning.
 #[pyfunction]
-#[pyo3(signature = (t, pq, objects, gripper=None, start=None, **options))]
+#[pyo3(signature = (t, pq, objects, gripper=None, start_pq=None, **options))]
 fn learn<'py>(
     py: Python<'py>,
     t: PyArrayLike1<'py, f64, AllowTypeChange>,
     pq: PyArrayLike2<'py, f64, AllowTypeChange>,
     objects: &Bound<'py, PyAny>,
     gripper: Option<PyArrayLike1<'py, f64, AllowTypeChange>>,
-    start: Option<PyArrayLike1<'py, f64, AllowTypeChange>>,
+    start_pq: Option<PyArrayLike1<'py, f64, AllowTypeChange>>,
     options: Option<&Bound<'py, PyDict>>,
 ) -> PyResult<Program> {
     let kwargs: LearnKwargs = parse_options("teachonce.learn", options)?;
@@ -257,7 +257,7 @@ fn learn<'py>(
     let gripper = gripper.map(|g| g.as_array().to_vec());
     let text = demo_csv(&t, pq.as_array(), gripper.as_deref())?;
     let demo = parse_demo(DEMO_NAME, &text).map_err(error_of)?;
-    let start = start.map(|s| s.as_array().to_vec());
+    let start = start_pq.map(|s| s.as_array().to_vec());
     let scene =
         parse_scene(SCENE_NAME, &scene_json(py, start.as_deref(), objects)?).map_err(error_of)?;
     let options = LearnOptions {

@@ -104,13 +104,13 @@ def rail(relative):
 def learn_file(csv, scene_path, **options):
     t, pq, gripper = demonstration(csv)
     start, objects = scene(scene_path)
-    return teachonce.learn(t, pq, objects, gripper=gripper, start=start, **options)
+    return teachonce.learn(t, pq, objects, gripper=gripper, start_pq=start, **options)
 
 
 def test_adapted_to_its_own_scene_a_program_reproduces_its_demonstration(demo_dir):
     t, pq, gripper = demonstration(demo_dir / "demo.csv")
     start, objects = scene(demo_dir / "scene.json")
-    program = teachonce.learn(t, pq, objects, gripper=gripper, start=start, no_condition=True)
+    program = teachonce.learn(t, pq, objects, gripper=gripper, start_pq=start, no_condition=True)
     # From the demonstration's own start (None), learned as recorded and not retimed:
     # the samples, as the core's f32.
     own = program.adapt(None, objects, no_time_scaling=True)
@@ -199,7 +199,7 @@ def test_a_bad_demonstration_raises_the_clis_message(demo_dir, tmp_path, breakag
     write_scene(tmp_path / "scene.json", start, objects)
     message = cli_error("learn", tmp_path / "bad.csv", "--scene", tmp_path / "scene.json", "-o", tmp_path / "p.teach")
     with pytest.raises(teachonce.Error) as raised:
-        teachonce.learn(t, pq, objects, start=start)
+        teachonce.learn(t, pq, objects, start_pq=start)
     assert str(raised.value) == message.replace(str(tmp_path / "bad.csv"), "<demonstration>")
     assert isinstance(raised.value, ValueError)
 
@@ -237,7 +237,7 @@ def test_bad_options_raise_the_clis_messages(demo_dir, tmp_path):
     t, pq, _ = demonstration(demo_dir / "demo.csv")
     with pytest.raises(teachonce.Error, match=r"pq: shape \(\d+, 6\), expected \(\d+, 7\)"):
         teachonce.learn(t, pq[:, :6], objects)
-    with pytest.raises(teachonce.Error, match=r"start: 3 values, expected 7"):
+    with pytest.raises(teachonce.Error, match=r"start_pq: 3 values, expected 7"):
         program.adapt(start[:3], objects)
 
 
@@ -256,12 +256,12 @@ def test_warnings_are_the_clis_and_strict_refuses_as_the_cli(demo_dir, tmp_path)
     assert code == 0 and cli_warnings, err
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
-        teachonce.learn(t, pq, millimetres, gripper=gripper, start=start_mm)
+        teachonce.learn(t, pq, millimetres, gripper=gripper, start_pq=start_mm)
     assert [str(w.message) for w in caught] == cli_warnings
     assert all(issubclass(w.category, teachonce.PlausibilityWarning) for w in caught)
     strict = cli_error("learn", demo_dir / "demo.csv", "--scene", tmp_path / "mm.json", "-o", tmp_path / "p.teach", "--strict")
     with pytest.raises(teachonce.Error) as raised:
-        teachonce.learn(t, pq, millimetres, gripper=gripper, start=start_mm, strict=True)
+        teachonce.learn(t, pq, millimetres, gripper=gripper, start_pq=start_mm, strict=True)
     assert str(raised.value) == strict.replace(str(tmp_path / "mm.json"), "<scene>")
 
 
