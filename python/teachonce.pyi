@@ -17,6 +17,9 @@ class Trajectory:
     gripper: Optional[npt.NDArray[np.float64]]
     segment: npt.NDArray[np.uint32]
     notes: list[str]
+    moved_frames: int
+    squashed_transfers: int
+    limited_windows: int
 
 class Program:
     def adapt(

@@ -347,6 +347,9 @@ impl Program {
                 .then(|| column(&|r| r.gripper.map_or(f64::NAN, f64::from))),
             segment: PyArray1::from_vec(py, rows.iter().map(|r| r.segment).collect()).unbind(),
             notes,
+            moved_frames: reproduction.report.moved_frames,
+            squashed_transfers: reproduction.report.squashed_transfers,
+            limited_windows: reproduction.report.limited_windows,
         })
     }
 
@@ -404,7 +407,8 @@ impl Program {
 
 /// An adapted trajectory, the columns of `teachonce adapt`'s CSV: t (n,), pq
 /// (n, 7) rows of x, y, z, qw, qx, qy, qz, gripper (n,) or None without a gripper,
-/// segment (n,); notes: the CLI's notes on the scene (objects ignored, choices).
+/// segment (n,); notes: the CLI's notes on the scene (objects ignored, choices);
+/// moved_frames, squashed_transfers, limited_windows: what `adapt` reports.
 #[pyclass(module = "teachonce", frozen, get_all)]
 struct Trajectory {
     t: Py<PyArray1<f64>>,
@@ -412,6 +416,9 @@ struct Trajectory {
     gripper: Option<Py<PyArray1<f64>>>,
     segment: Py<PyArray1<u32>>,
     notes: Vec<String>,
+    moved_frames: u16,
+    squashed_transfers: u16,
+    limited_windows: u16,
 }
 
 /// teachonce: one-shot robot programming by demonstration.

@@ -136,8 +136,10 @@ def test_the_demo_program_and_its_adaptations_equal_the_clis(demo_dir, tmp_path)
     for name in ("scene.json", "scene-moved.json", "scene-swapped-sides.json"):
         start, objects = scene(demo_dir / name)
         out = tmp_path / f"cli-{name}.csv"
-        cli_ok("adapt", tmp_path / "cli.teach", "--scene", demo_dir / name, "-o", out, "--rate", 100)
-        assert_same_trajectory(program.adapt(start, objects, rate=100), out)
+        said = cli_ok("adapt", tmp_path / "cli.teach", "--scene", demo_dir / name, "-o", out, "--rate", 100)
+        trajectory = program.adapt(start, objects, rate=100)
+        assert_same_trajectory(trajectory, out)
+        assert f"; {trajectory.moved_frames} of " in said, said
 
 
 @pytest.mark.parametrize("task, demo, new_scene", rail_pairs())
