@@ -360,8 +360,9 @@ impl<const M: usize, const S: usize> Adaptation<M, S> {
         objects: &[SceneObject],
         reuse_from: Option<usize>,
     ) -> Result<(), Error> {
-        check_scene(program, start, objects)?;
-        let matched = match_objects(program, objects)?;
+        // Locals filled in place (a returned `Vec` is a copy of its whole capacity).
+        let mut new_frames: Vec<Option<NewFrame<'_>>, M> = Vec::new();
+        check_scene(program, start, objects, &mut new_frames)?;
         let reuse = reuse_from.is_some()
             && self.frame_maps.len() == program.frames().len()
             && self.segment_maps.len() == program.segments().len();
@@ -375,8 +376,9 @@ impl<const M: usize, const S: usize> Adaptation<M, S> {
             reuse,
             from_segment,
         };
-        let (changed, moved_frames) = self.map_frames(program, start, objects, &matched, reuse)?;
-        let windows = self.choose_windows(program, &changed, rebuild)?;
+        let (changed, moved_frames) = self.map_frames(program, &new_frames, reuse)?;
+        let mut windows: Vec<Option<(Window, bool)>, S> = Vec::new();
+        self.choose_windows(program, &changed, rebuild, &mut windows)?;
         self.map_segments(program, &windows, &changed, rebuild)?;
         let count = |f: &dyn Fn(&SegmentMap) -> bool| {
             let n = self.segment_maps.iter().filter(|m| f(m)).count();
@@ -391,23 +393,21 @@ impl<const M: usize, const S: usize> Adaptation<M, S> {
         Ok(())
     }
 
-    /// Pass 1, the frame maps: the start is `f_0` (its map turns toward the next
-    /// frame the demonstration goes to, so it is rebuilt when that frame moved),
-    /// objects as matched. Returns which frames changed since the last adaptation
-    /// and how many moved from the demonstration.
+    /// Pass 1, the frame maps from the frames' new poses (`f_0`'s map turns toward
+    /// the next frame the demonstration goes to, so it is rebuilt when that frame
+    /// moved). Returns which frames changed since the last adaptation and how many
+    /// moved from the demonstration.
     fn map_frames<const N: usize>(
         &mut self,
         program: &Program<N, M, S>,
-        start: &Pose,
-        objects: &[SceneObject],
-        matched: &[Option<usize>],
+        new_frames: &[Option<NewFrame<'_>>],
         reuse: bool,
     ) -> Result<(Vec<bool, M>, u16), Error> {
         let new_pose_of = |i: usize| {
-            let object = matched.get(i).copied().flatten();
-            object
-                .and_then(|k| objects.get(k))
-                .map(|o| o.pose)
+            new_frames
+                .get(i)
+                .copied()
+                .flatten()
                 .ok_or(Error::MissingObject { frame: i })
         };
         let up = Vector3::from(program.up());
@@ -421,7 +421,8 @@ impl<const M: usize, const S: usize> Adaptation<M, S> {
         let mut changed: Vec<bool, M> = Vec::new();
         let mut moved_frames: u16 = 0;
         for (i, frame) in frames.iter().enumerate() {
-            let new_pose = if i == 0 { *start } else { new_pose_of(i)? };
+            let new = new_pose_of(i)?;
+            let new_pose = *new.pose;
             let unmoved = new_pose.bits_eq(&frame.pose);
             if !unmoved {
                 moved_frames = moved_frames.saturating_add(1);
@@ -429,7 +430,7 @@ impl<const M: usize, const S: usize> Adaptation<M, S> {
             let same = |i: usize, new: &Pose| self.new_poses.get(i).is_some_and(|p| p.bits_eq(new));
             let same_as_last = reuse
                 && same(i, &new_pose)
-                && (i != 0 || next.is_none_or(|(k, pose)| same(k, &pose)));
+                && (i != 0 || next.is_none_or(|(k, next)| same(k, next.pose)));
             changed.push(!same_as_last).map_err(|_| full)?;
             if same_as_last {
                 continue;
@@ -437,8 +438,8 @@ impl<const M: usize, const S: usize> Adaptation<M, S> {
             let map = if i == 0 {
                 let next_poses = next
                     .as_ref()
-                    .and_then(|(k, pose)| Some((&frames.get(*k)?.pose, pose)));
-                start_map(self.config.start, &frame.pose, &new_pose, &up, next_poses)
+                    .and_then(|(k, next)| Some((&frames.get(*k)?.pose, next)));
+                start_map(self.config.start, &frame.pose, &new, &up, next_poses)
                     .ok_or(Error::CorruptProgram { at: 0 })?
             } else if unmoved {
                 PoseMap::Identity
@@ -447,10 +448,7 @@ impl<const M: usize, const S: usize> Adaptation<M, S> {
                     .pose
                     .try_isometry()
                     .map_err(|_| Error::CorruptProgram { at: i })?;
-                let new = new_pose
-                    .try_isometry()
-                    .map_err(|_| Error::CorruptProgram { at: i })?;
-                PoseMap::Rigid(new * demo.inverse())
+                PoseMap::Rigid(new.isometry * demo.inverse())
             };
             match (self.frame_maps.get_mut(i), self.new_poses.get_mut(i)) {
                 (Some(slot), Some(pose)) => {
@@ -467,15 +465,15 @@ impl<const M: usize, const S: usize> Adaptation<M, S> {
     }
 
     /// Pass 2, the transfer windows of the two-frame model, per segment (kept where
-    /// nothing they depend on changed).
+    /// nothing they depend on changed), pushed onto the empty `windows`.
     fn choose_windows<const N: usize>(
         &self,
         program: &Program<N, M, S>,
         changed: &[bool],
         rebuild: Rebuild,
-    ) -> Result<Vec<Option<(Window, bool)>, S>, Error> {
+        windows: &mut Vec<Option<(Window, bool)>, S>,
+    ) -> Result<(), Error> {
         let full = Error::TooManySegments { capacity: S };
-        let mut windows: Vec<Option<(Window, bool)>, S> = Vec::new();
         for (k, seg) in program.segments().iter().enumerate() {
             let old = match self.segment_maps.get(k) {
                 Some(SegmentMap::TwoFrame { window, limited }) => Some((*window, *limited)),
@@ -515,7 +513,7 @@ impl<const M: usize, const S: usize> Adaptation<M, S> {
             };
             windows.push(window).map_err(|_| full)?;
         }
-        Ok(windows)
+        Ok(())
     }
 
     /// Pass 3, the segment maps from the frame maps and the windows.
@@ -639,15 +637,16 @@ fn next_frame<const N: usize, const M: usize, const S: usize>(
 fn start_map(
     mapping: StartMapping,
     demo: &Pose,
-    new: &Pose,
+    new: &NewFrame<'_>,
     up: &Vector3<f32>,
-    next: Option<(&Pose, &Pose)>,
+    next: Option<(&Pose, &NewFrame<'_>)>,
 ) -> Option<PoseMap> {
-    let next_unmoved = next.is_none_or(|(a, b)| a.bits_eq(b)) || mapping == StartMapping::Rigid;
-    if new.bits_eq(demo) && next_unmoved {
+    let next_unmoved =
+        next.is_none_or(|(a, b)| a.bits_eq(b.pose)) || mapping == StartMapping::Rigid;
+    if new.pose.bits_eq(demo) && next_unmoved {
         return Some(PoseMap::Identity);
     }
-    let (d, n) = (demo.try_isometry().ok()?, new.try_isometry().ok()?);
+    let (d, n) = (demo.try_isometry().ok()?, new.isometry);
     let StartMapping::TurnWithNext { heading_share } = mapping else {
         return Some(PoseMap::Rigid(n * d.inverse()));
     };
@@ -661,7 +660,7 @@ fn start_map(
             let flat = |v: Vector3<f32>| v - up.into_inner() * up.dot(&v);
             let (a, b) = (
                 flat(o_demo.point() - demo.point()),
-                flat(o_new.point() - new.point()),
+                flat(o_new.pose.point() - new.pose.point()),
             );
             let (cos, sin) = (a.dot(&b), a.cross(&b).dot(&up));
             let norm = libm::sqrtf(cos * cos + sin * sin);
@@ -673,7 +672,7 @@ fn start_map(
             // The frame's twist about `up`, `(w^2 - u^2, 2 w u)` for its turn with
             // scalar part `w` and `u` along `up`: of length 1 for a turn about `up`,
             // shrinking to 0 toward a half turn about a horizontal axis (no twist).
-            let turn = o_new.try_rotation().ok()? * o_demo.try_rotation().ok()?.inverse();
+            let turn = o_new.isometry.rotation * o_demo.try_rotation().ok()?.inverse();
             let (w, u) = (turn.w, turn.imag().dot(&up));
             let twist = (w * w - u * u, 2.0 * w * u);
             let s = heading_share;
@@ -686,7 +685,7 @@ fn start_map(
     let turn = UnitQuaternion::from_axis_angle(&up, angle);
     Some(PoseMap::Start {
         positions: Isometry3::from_parts(
-            Translation3::from(new.point() - turn * demo.point()),
+            Translation3::from(new.pose.point() - turn * demo.point()),
             turn,
         ),
         rotation: n.rotation * d.rotation.inverse(),
@@ -706,26 +705,60 @@ fn moved(changed: &[bool], f: u8) -> bool {
     changed.get(usize::from(f)).copied().unwrap_or(true)
 }
 
+/// A frame's pose in the new scene, checked, and as a rigid transform.
+#[derive(Clone, Copy, Debug)]
+struct NewFrame<'a> {
+    pose: &'a Pose,
+    isometry: Isometry3<f32>,
+}
+
+/// Pushes each frame's pose in the new scene onto the empty `new_frames`: `start`
+/// for `f_0`, the matched object's for the others (`None` for a frame without one).
 /// Refuses a program without frames or samples, a bad start or object pose and an
-/// object of a kind the program does not use.
-fn check_scene<const N: usize, const M: usize, const S: usize>(
+/// object of a kind the program does not use. Every pose is converted once, here.
+fn check_scene<'a, const N: usize, const M: usize, const S: usize>(
     program: &Program<N, M, S>,
-    start: &Pose,
-    objects: &[SceneObject],
+    start: &'a Pose,
+    objects: &'a [SceneObject],
+    new_frames: &mut Vec<Option<NewFrame<'a>>, M>,
 ) -> Result<(), Error> {
     let frames = program.frames();
     if frames.is_empty() || program.samples().is_empty() {
         return Err(Error::CorruptProgram { at: 0 });
     }
-    start
-        .check()
+    let isometry = start
+        .try_isometry()
         .map_err(|fault| Error::BadStartPose { fault })?;
+    let matched = match_objects(program, objects)?;
+    for _ in frames {
+        new_frames
+            .push(None)
+            .map_err(|_| Error::TooManyFrames { capacity: M })?;
+    }
+    if let Some(slot) = new_frames.first_mut() {
+        *slot = Some(NewFrame {
+            pose: start,
+            isometry,
+        });
+    }
     for (object, o) in objects.iter().enumerate() {
-        o.pose
-            .check()
+        let isometry = o
+            .pose
+            .try_isometry()
             .map_err(|fault| Error::BadObjectPose { object, fault })?;
-        if !frames.iter().skip(1).any(|f| f.kind == o.kind) {
-            return Err(Error::UnknownObjectKind { object });
+        // A matched object has a kind the program uses.
+        let frame = matched.iter().position(|m| *m == Some(object));
+        match frame.and_then(|f| new_frames.get_mut(f)) {
+            Some(slot) => {
+                *slot = Some(NewFrame {
+                    pose: &o.pose,
+                    isometry,
+                });
+            }
+            None if !frames.iter().skip(1).any(|f| f.kind == o.kind) => {
+                return Err(Error::UnknownObjectKind { object });
+            }
+            None => {}
         }
     }
     Ok(())
@@ -922,10 +955,11 @@ fn match_objects<const N: usize, const M: usize, const S: usize>(
             let (Some(frame), Some(None)) = (frames.get(i), matched.get(i)) else {
                 continue;
             };
+            // The cheap test first: a used object is not compared by name and kind.
             let found = objects
                 .iter()
                 .enumerate()
-                .position(|(k, o)| fits(frame, o, by_name) && !matched.contains(&Some(k)));
+                .position(|(k, o)| !matched.contains(&Some(k)) && fits(frame, o, by_name));
             if let (Some(k), Some(slot)) = (found, matched.get_mut(i)) {
                 *slot = Some(k);
             }
