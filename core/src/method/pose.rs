@@ -74,15 +74,12 @@ impl Pose {
         if !(w.is_finite() && x.is_finite() && y.is_finite() && z.is_finite()) {
             return Err(PoseFault::NonFinite);
         }
-        let mut q = Quaternion::new(w, x, y, z);
+        let q = Quaternion::new(w, x, y, z);
         let norm = q.norm();
         if !((norm - 1.0).abs() <= UNIT_TOLERANCE) {
             return Err(PoseFault::NotUnit);
         }
-        // What `UnitQuaternion::new_normalize` does (the same bits), without taking
-        // the norm a second time.
-        q.coords.unscale_mut(norm);
-        Ok(UnitQuaternion::new_unchecked(q))
+        Ok(UnitQuaternion::new_normalize(q))
     }
 
     /// The position as a point.
