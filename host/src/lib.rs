@@ -11,6 +11,7 @@
 #![deny(unsafe_code)]
 
 pub mod atomic;
+pub mod bag;
 pub mod client;
 pub mod cmd;
 pub mod convert;
@@ -22,3 +23,4 @@ pub mod metrics;
 pub mod pipeline;
 pub mod plausibility;
 pub mod svg;
+pub mod tf;

@@ -5,6 +5,7 @@
 pub mod adapt;
 pub mod demo;
 pub mod eval;
+pub mod import;
 pub mod inspect;
 pub mod learn;
 pub mod plot;
@@ -79,6 +80,12 @@ enum Command {
     /// Generate the paper's experiment series (synthetic, not human data) for `eval`.
     #[command(long_about = crate::generate::series::HELP)]
     Synth(synth::Args),
+    /// Import a demonstration CSV and its scene JSON from a ROS 2 bag (MCAP).
+    ///
+    /// The tool pose from the tf tree (--base-frame, --tool-frame; /tf and
+    /// /tf_static chained, interpolated as tf2 does) or a PoseStamped topic, the
+    /// gripper from a JointState joint, the objects from tf frames at the start.
+    Import(import::Args),
 }
 
 impl Cli {
@@ -95,6 +102,7 @@ impl Cli {
             Command::Select(args) => select::run(args),
             Command::Eval(args) => eval::run(args),
             Command::Synth(args) => synth::run(args),
+            Command::Import(args) => import::run(args),
         }
     }
 }
