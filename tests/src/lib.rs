@@ -757,3 +757,41 @@ pub mod binary {
         })
     }
 }
+
+/// The Python tools of the tests (cairosvg, the MCAP project's ROS 2 bag writer).
+pub mod python {
+    use std::path::{Path, PathBuf};
+    use std::process::Command;
+
+    /// A Python that imports `module`: CI's venv (`.ci/run` installs
+    /// tests/baselines/requirements.txt in tests/baselines/.venv), else a fresh venv
+    /// in `scratch` with `packages` from pip; `None` when neither works (no network,
+    /// no venv module).
+    pub fn python_with(module: &str, packages: &[&str], scratch: &Path) -> Option<PathBuf> {
+        let imports = |python: &Path| {
+            Command::new(python)
+                .args(["-c", &format!("import {module}")])
+                .output()
+                .is_ok_and(|o| o.status.success())
+        };
+        let ci = Path::new(env!("CARGO_MANIFEST_DIR")).join("baselines/.venv/bin/python");
+        if imports(&ci) {
+            return Some(ci);
+        }
+        let venv = scratch.join("venv");
+        let made = Command::new("python3")
+            .arg("-m")
+            .arg("venv")
+            .arg(&venv)
+            .output()
+            .is_ok_and(|o| o.status.success());
+        let python = venv.join("bin/python");
+        let installed = made
+            && Command::new(&python)
+                .args(["-m", "pip", "install", "-q"])
+                .args(packages)
+                .output()
+                .is_ok_and(|o| o.status.success());
+        (installed && imports(&python)).then_some(python)
+    }
+}

@@ -18,6 +18,7 @@ use teachonce::format::program_file::MAX_SAMPLES;
 use teachonce::format::scene::{format_scene, SceneFile};
 use teachonce::generate::pick_place::PickPlace;
 use teachonce_tests::binary::teachonce_bin;
+use teachonce_tests::python::python_with;
 
 // ---------------------------------------------------------------------------
 // Locating and running the binary.
@@ -272,36 +273,6 @@ fn demo_writes_consistent_files() {
     check_svg(&dir.join("plot.svg"));
 }
 
-/// A Python with cairosvg: the CI's baselines venv (`.ci/run` installs
-/// tests/baselines/requirements.txt there), else a fresh venv in `scratch` with
-/// cairosvg from pip; `None` when neither works (no network, no venv module).
-fn python_with_cairosvg(scratch: &Path) -> Option<PathBuf> {
-    let has_cairosvg = |python: &Path| {
-        Command::new(python)
-            .args(["-c", "import cairosvg"])
-            .output()
-            .is_ok_and(|o| o.status.success())
-    };
-    let ci = Path::new(env!("CARGO_MANIFEST_DIR")).join("baselines/.venv/bin/python");
-    if has_cairosvg(&ci) {
-        return Some(ci);
-    }
-    let venv = scratch.join("venv");
-    let made = Command::new("python3")
-        .arg("-m")
-        .arg("venv")
-        .arg(&venv)
-        .output()
-        .is_ok_and(|o| o.status.success());
-    let python = venv.join("bin/python");
-    let installed = made
-        && Command::new(&python)
-            .args(["-m", "pip", "install", "-q", "cairosvg"])
-            .output()
-            .is_ok_and(|o| o.status.success());
-    (installed && has_cairosvg(&python)).then_some(python)
-}
-
 /// Renders `svg` to `png` with cairosvg and counts, per colour `#RRGGBB`, the
 /// pixels near it (anti-aliased lines are not exactly their colour); prints
 /// `width height count...`.
@@ -375,7 +346,7 @@ fn demo_plot_has_a_colour_per_scene_and_renders_with_cairosvg() {
         assert!(svg.contains(&format!(">{text}</text>")), "{text}");
     }
 
-    let Some(python) = python_with_cairosvg(&fx.root) else {
+    let Some(python) = python_with("cairosvg", &["cairosvg"], &fx.root) else {
         println!("SKIPPED: cairosvg rendering: no python with cairosvg (pip install failed)");
         eprintln!("SKIPPED: cairosvg rendering: no python with cairosvg (pip install failed)");
         return;
