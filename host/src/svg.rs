@@ -60,14 +60,19 @@ pub enum SegmentClass {
     Blend,
 }
 
-/// Demonstration (thick, black) or the n-th reproduction (thinner, the n-th
-/// palette colour; past the palette the colours repeat with other dashes).
+/// Demonstration (thick, black), the n-th reproduction (thinner, the n-th
+/// palette colour; past the palette the colours repeat with other dashes) or the
+/// reference trajectory of the n-th reproduction's scene (wide, translucent, in
+/// that colour, underneath).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum LineStyle {
     /// The demonstration.
     Demonstration,
     /// The reproduction with this 0-based index.
     Reproduction(usize),
+    /// A reference trajectory in the scene of the reproduction with this index
+    /// (e.g. the human demonstration there), labelled with that scene's name.
+    Reference(usize),
 }
 
 /// A coordinate frame drawn as an RGB axis triad.
@@ -283,13 +288,25 @@ fn escape(text: &str) -> String {
 fn colour(style: LineStyle) -> &'static str {
     match style {
         LineStyle::Demonstration => DEMO_COLOUR,
-        LineStyle::Reproduction(i) => PALETTE[i % PALETTE.len()],
+        LineStyle::Reproduction(i) | LineStyle::Reference(i) => PALETTE[i % PALETTE.len()],
+    }
+}
+
+/// The stroke opacity of a style's lines, when not opaque.
+fn opacity_attr(style: LineStyle) -> &'static str {
+    match style {
+        LineStyle::Reference(_) => " stroke-opacity=\"0.35\"",
+        LineStyle::Demonstration | LineStyle::Reproduction(_) => "",
     }
 }
 
 /// The dash pattern of a segment class; reproductions past the palette (whose
 /// colours repeat) use a second set of patterns.
 fn dash(class: SegmentClass, style: LineStyle) -> Option<&'static str> {
+    // A reference is a band under its reproduction: its classes are not known.
+    if matches!(style, LineStyle::Reference(_)) {
+        return None;
+    }
     let second = matches!(style, LineStyle::Reproduction(i) if (i / PALETTE.len()) % 2 == 1);
     match (class, second) {
         (SegmentClass::Object, false) => None,
@@ -305,15 +322,17 @@ fn width(style: LineStyle) -> f64 {
     match style {
         LineStyle::Demonstration => 3.2,
         LineStyle::Reproduction(_) => 1.8,
+        LineStyle::Reference(_) => 6.0,
     }
 }
 
 /// Stroke attributes of a line of `class` in `style`.
 fn stroke_attrs(class: SegmentClass, style: LineStyle) -> String {
     let mut a = format!(
-        "stroke=\"{}\" stroke-width=\"{}\"",
+        "stroke=\"{}\" stroke-width=\"{}\"{}",
         colour(style),
-        n(width(style))
+        n(width(style)),
+        opacity_attr(style)
     );
     if let Some(d) = dash(class, style) {
         let _ = write!(a, " stroke-dasharray=\"{d}\"");
@@ -406,10 +425,80 @@ fn tick_label(v: f64, step: f64) -> String {
 
 /// Renders the plot as a standalone SVG document.
 pub fn render(plot: &Plot) -> String {
+    render_rows(
+        plot,
+        &[ViewRow {
+            caption: String::new(),
+            plot: plot.clone(),
+        }],
+    )
+}
+
+/// Renders the plot with one row of views per reproduction: the demonstration,
+/// that reproduction, its reference and its frames, all rows at the same scale;
+/// the speed panels and the legend below as in [`render`].
+pub fn render_panels(plot: &Plot) -> String {
+    let rows: Vec<ViewRow> = plot
+        .series
+        .iter()
+        .filter_map(|s| match s.style {
+            LineStyle::Reproduction(i) => Some((i, &s.label)),
+            LineStyle::Demonstration | LineStyle::Reference(_) => None,
+        })
+        .map(|(i, label)| {
+            let ours = |style: LineStyle| match style {
+                LineStyle::Demonstration => true,
+                LineStyle::Reproduction(j) | LineStyle::Reference(j) => i == j,
+            };
+            ViewRow {
+                caption: format!("{label}: "),
+                plot: Plot {
+                    title: plot.title.clone(),
+                    series: plot
+                        .series
+                        .iter()
+                        .filter(|s| ours(s.style))
+                        .cloned()
+                        .collect(),
+                    frames: plot
+                        .frames
+                        .iter()
+                        .filter(|f| ours(f.style))
+                        .cloned()
+                        .collect(),
+                },
+            }
+        })
+        .collect();
+    if rows.is_empty() {
+        return render(plot);
+    }
+    render_rows(plot, &rows)
+}
+
+/// One row of a top and a side view.
+struct ViewRow {
+    /// Before each view's name.
+    caption: String,
+    /// What the row shows.
+    plot: Plot,
+}
+
+/// Renders `rows` of top and side views, then the speed panels and the legend of
+/// all of `plot`, at the one scale of all of `plot`.
+fn render_rows(plot: &Plot, view_rows: &[ViewRow]) -> String {
     let legend = legend_entries(plot);
     let placed = flow(&legend);
     let rows = placed.last().map_or(0, |(_, row)| row + 1);
-    let l = layout(plot, rows);
+    let one_row = layout(plot, rows);
+    let row_h = one_row.panel_h + AXIS_BOTTOM + PANEL_TITLE_H + 8.0;
+    let more = view_rows.len().saturating_sub(1) as f64 * row_h;
+    let l = Layout {
+        speed_top: one_row.speed_top + more,
+        legend_top: one_row.legend_top + more,
+        height: one_row.height + more,
+        ..one_row.clone()
+    };
 
     let mut s = String::new();
     let _ = writeln!(
@@ -431,8 +520,14 @@ pub fn render(plot: &Plot) -> String {
         n(TITLE_H - 12.0),
         escape(&plot.title)
     );
-    for view in [View::Top, View::Side] {
-        panel(&mut s, plot, &l, view);
+    for (r, row) in view_rows.iter().enumerate() {
+        let at = Layout {
+            panel_top: l.panel_top + r as f64 * row_h,
+            ..l.clone()
+        };
+        for view in [View::Top, View::Side] {
+            panel(&mut s, &row.plot, &at, view, &row.caption, r);
+        }
     }
     for quantity in [Quantity::Linear, Quantity::Angular] {
         speed_panel(&mut s, plot, &l, quantity);
@@ -447,18 +542,23 @@ pub fn write_svg(path: &Path, plot: &Plot) -> io::Result<()> {
     write_atomic(path, render(plot).as_bytes())
 }
 
+/// Writes [`render_panels`] output atomically.
+pub fn write_svg_panels(path: &Path, plot: &Plot) -> io::Result<()> {
+    write_atomic(path, render_panels(plot).as_bytes())
+}
+
 /// A panel's frame: title, clip path, grid, tick labels, border and axis names.
 struct Axes {
     /// Left, top, width, height in pixels.
     area: (f64, f64, f64, f64),
-    id: &'static str,
+    id: String,
     grid: String,
     labels: String,
 }
 
 impl Axes {
     /// Writes the title and the clip path `id`.
-    fn open(s: &mut String, area: (f64, f64, f64, f64), name: &str, id: &'static str) -> Self {
+    fn open(s: &mut String, area: (f64, f64, f64, f64), name: &str, id: String) -> Self {
         let (left, top, w, h) = area;
         let _ = writeln!(
             s,
@@ -552,7 +652,8 @@ impl Axes {
     }
 }
 
-fn panel(s: &mut String, plot: &Plot, l: &Layout, view: View) {
+/// A view of `plot`, its name after `caption`; `row` makes its clip path's id unique.
+fn panel(s: &mut String, plot: &Plot, l: &Layout, view: View, caption: &str, row: usize) {
     let left = l.panel_left[view.index()];
     let top = l.panel_top;
     let (w, h) = (PANEL_W, l.panel_h);
@@ -562,11 +663,16 @@ fn panel(s: &mut String, plot: &Plot, l: &Layout, view: View) {
         View::Side => ("side view (x–z)", "z [m]"),
     };
     let id = match view {
-        View::Top => "clip-top",
-        View::Side => "clip-side",
+        View::Top => format!("clip-top-{row}"),
+        View::Side => format!("clip-side-{row}"),
     };
 
-    let mut axes = Axes::open(s, (left, top, w, h), name, id);
+    let mut axes = Axes::open(
+        s,
+        (left, top, w, h),
+        &format!("{}{name}", escape(caption)),
+        id,
+    );
 
     // Grid and tick labels; one step for both axes (equal scale gives
     // square grid cells), fine enough for a few labels on the short axis.
@@ -601,11 +707,13 @@ fn panel(s: &mut String, plot: &Plot, l: &Layout, view: View) {
     s.push_str("</g>\n");
 }
 
-/// ` data-scene="NAME"` on a reproduction's lines, so tools and tests find them.
+/// ` data-scene="NAME"` on a reproduction's lines and ` data-reference="NAME"` on
+/// a reference's (NAME: the scene), so tools and tests find them.
 fn scene_attr(series: &Series) -> String {
     match series.style {
         LineStyle::Demonstration => String::new(),
         LineStyle::Reproduction(_) => format!(" data-scene=\"{}\"", escape(&series.label)),
+        LineStyle::Reference(_) => format!(" data-reference=\"{}\"", escape(&series.label)),
     }
 }
 
@@ -665,7 +773,7 @@ fn speed_panel(s: &mut String, plot: &Plot, l: &Layout, quantity: Quantity) {
     let px = |t: f64| left + (t - t_lo) / (t_hi - t_lo) * w;
     let py = |y: f64| top + h - y / y_hi * h;
 
-    let mut axes = Axes::open(s, (left, top, w, h), name, id);
+    let mut axes = Axes::open(s, (left, top, w, h), name, id.to_string());
     let t_step = nice_step((t_hi - t_lo) / 8.0);
     for t in ticks(t_lo, t_hi, t_step) {
         axes.x_tick(px(t), &tick_label(t, t_step));
@@ -685,23 +793,35 @@ fn speed_panel(s: &mut String, plot: &Plot, l: &Layout, quantity: Quantity) {
         if pts.len() >= 2 {
             let _ = writeln!(
                 s,
-                "<polyline{} points=\"{}\" fill=\"none\" stroke=\"{}\" stroke-width=\"{}\" stroke-linejoin=\"round\"/>",
+                "<polyline{} points=\"{}\" fill=\"none\" stroke=\"{}\" stroke-width=\"{}\"{} stroke-linejoin=\"round\"/>",
                 scene_attr(series),
                 polyline(&pts),
                 colour(series.style),
-                n(width(series.style) * 0.7)
+                n(speed_width(series.style)),
+                opacity_attr(series.style)
             );
         }
     }
     s.push_str("</g>\n");
 }
 
-/// Demonstrations first, so the thin reproductions stay visible on top.
+/// The width of a style's speed lines: thinner than in the views, a reference's
+/// thin too (a real recording's speed is a dense sawtooth).
+fn speed_width(style: LineStyle) -> f64 {
+    match style {
+        LineStyle::Reference(_) => 1.2,
+        LineStyle::Demonstration | LineStyle::Reproduction(_) => width(style) * 0.7,
+    }
+}
+
+/// Demonstrations first, then the references, so the thin reproductions stay
+/// visible on top.
 fn drawing_order(plot: &Plot) -> Vec<&Series> {
     let mut order: Vec<&Series> = plot.series.iter().collect();
     order.sort_by_key(|s| match s.style {
-        LineStyle::Demonstration => 0,
-        LineStyle::Reproduction(i) => i.saturating_add(1),
+        LineStyle::Demonstration => (0, 0),
+        LineStyle::Reference(i) => (1, i),
+        LineStyle::Reproduction(i) => (2, i),
     });
     order
 }
@@ -785,7 +905,7 @@ fn hull(s: &mut String, f: &FrameGlyph, l: &Layout, view: View) {
 fn frame_opacity(style: LineStyle) -> f64 {
     match style {
         LineStyle::Demonstration => 1.0,
-        LineStyle::Reproduction(_) => 0.75,
+        LineStyle::Reproduction(_) | LineStyle::Reference(_) => 0.75,
     }
 }
 
@@ -909,11 +1029,13 @@ fn legend_entries(plot: &Plot) -> Vec<LegendEntry> {
     .into_iter()
     .map(LegendEntry::Class)
     .collect();
-    v.extend(
-        plot.series
-            .iter()
-            .map(|s| LegendEntry::Series(s.label.clone(), s.style)),
-    );
+    v.extend(plot.series.iter().map(|s| {
+        let text = match s.style {
+            LineStyle::Reference(_) => format!("{} (reference)", s.label),
+            LineStyle::Demonstration | LineStyle::Reproduction(_) => s.label.clone(),
+        };
+        LegendEntry::Series(text, s.style)
+    }));
     if !plot.series.is_empty() {
         v.push(LegendEntry::Start);
     }
@@ -976,7 +1098,17 @@ fn draw_legend(s: &mut String, entries: &[LegendEntry], placed: &[(f64, usize)],
                 s.push_str(&line(NEUTRAL, &attrs));
             }
             LegendEntry::Series(_, style) => {
-                s.push_str(&line(colour(*style), "stroke-width=\"3.2\""));
+                let attrs = match style {
+                    LineStyle::Reference(_) => format!(
+                        "stroke-width=\"{}\"{}",
+                        n(width(*style)),
+                        opacity_attr(*style)
+                    ),
+                    LineStyle::Demonstration | LineStyle::Reproduction(_) => {
+                        "stroke-width=\"3.2\"".to_string()
+                    }
+                };
+                s.push_str(&line(colour(*style), &attrs));
             }
             LegendEntry::Start => {
                 let _ = writeln!(
@@ -1440,6 +1572,79 @@ mod tests {
                 );
             }
         }
+    }
+
+    #[test]
+    fn panels_give_each_scene_a_row_with_its_reference_under_its_reproduction() {
+        let line = |style, label: &str, y: f64| Series {
+            label: label.into(),
+            ..series(vec![[0.0, y, 0.0], [1.0, y, 0.5]], vec![], style)
+        };
+        let plot = Plot {
+            title: "panels".into(),
+            series: vec![
+                line(LineStyle::Demonstration, "demonstration", 0.0),
+                line(LineStyle::Reference(0), "moved", 0.1),
+                line(LineStyle::Reproduction(0), "moved", 0.2),
+                line(LineStyle::Reproduction(1), "turned", 0.3),
+            ],
+            frames: vec![],
+        };
+        let one = render(&plot);
+        let panels = render_panels(&plot);
+        assert_good(&panels);
+        let doc = roxmltree::Document::parse(&panels).unwrap();
+        let height = |svg: &str| {
+            roxmltree::Document::parse(svg)
+                .unwrap()
+                .root_element()
+                .attribute("height")
+                .and_then(|h| h.parse::<f64>().ok())
+                .unwrap()
+        };
+        // Two rows of views: one row taller than the single plot, the same scale.
+        let l = layout(&plot, 1);
+        let row_h = l.panel_h + AXIS_BOTTOM + PANEL_TITLE_H + 8.0;
+        assert!((height(&panels) - height(&one) - row_h).abs() < 1e-6);
+        for t in [
+            "moved: top view (x–y)",
+            "moved: side view (x–z)",
+            "turned: top view (x–y)",
+            "moved (reference)",
+        ] {
+            assert!(panels.contains(&format!(">{t}</text>")), "{t}");
+        }
+        let lines = |attr: &str, value: &str| {
+            doc.descendants()
+                .filter(|e| e.has_tag_name("polyline") && e.attribute(attr) == Some(value))
+                .collect::<Vec<_>>()
+        };
+        // Each scene in its row's two views (no speeds here); the reference too,
+        // translucent, in its scene's colour, drawn before it.
+        assert_eq!(lines("data-scene", "moved").len(), 2);
+        assert_eq!(lines("data-scene", "turned").len(), 2);
+        let reference = lines("data-reference", "moved");
+        assert_eq!(reference.len(), 2);
+        for e in &reference {
+            assert_eq!(e.attribute("stroke"), Some(PALETTE[0]));
+            assert_eq!(e.attribute("stroke-opacity"), Some("0.35"));
+        }
+        let first = |attr: &str| panels.find(&format!("{attr}=\"moved\"")).unwrap();
+        assert!(first("data-reference") < first("data-scene"));
+        // Clip paths are unique: one per view and row, two for the speeds.
+        let ids: std::collections::BTreeSet<&str> = doc
+            .descendants()
+            .filter(|e| e.has_tag_name("clipPath"))
+            .filter_map(|e| e.attribute("id"))
+            .collect();
+        assert_eq!(ids.len(), 2 * 2 + 2, "{ids:?}");
+        // The other scene's row has no reference and not the other reproduction.
+        let rows_of_turned = panels.split("turned: top view").nth(1).unwrap();
+        let row = rows_of_turned
+            .split("linear speed against time")
+            .next()
+            .unwrap();
+        assert!(!row.contains("data-reference") && !row.contains("data-scene=\"moved\""));
     }
 
     #[test]

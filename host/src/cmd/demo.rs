@@ -6,7 +6,7 @@ use std::path::{Path, PathBuf};
 
 use super::adapt::adapt;
 use super::learn::learn;
-use super::plot::plot;
+use super::plot::{plot, PlotOptions};
 use super::Model;
 use crate::atomic::write_atomic;
 use crate::error::{write_error, CliError, CliResult};
@@ -88,9 +88,11 @@ pub fn run(args: &Args) -> CliResult<()> {
         &program_path,
         &scenes,
         &plot_path,
-        config,
-        Some(&Scaling::default()),
-        false,
+        &PlotOptions {
+            config: *config,
+            scaling: Some(Scaling::default()),
+            ..PlotOptions::default()
+        },
     )?;
     println!(
         "next: open {} in a browser; try `teachonce inspect {}`",

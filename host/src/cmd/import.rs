@@ -318,7 +318,7 @@ fn gripper_at(bag: &Bag, args: &Args, joint: &str, stamps: &[Stamp]) -> CliResul
 
 /// A pose as written: position, and the quaternion scalar first, on the
 /// hemisphere of `previous` so that the written orientations do not flip sign.
-fn pose_f64(pose: &Isometry3<f64>, previous: Option<&[f64; 4]>) -> PoseF64 {
+fn written_pose(pose: &Isometry3<f64>, previous: Option<&[f64; 4]>) -> PoseF64 {
     let v = pose.translation.vector;
     let q = pose.rotation.into_inner();
     let mut wxyz = [q.w, q.i, q.j, q.k];
@@ -367,7 +367,7 @@ fn import(bag: &Bag, args: &Args) -> CliResult<Imported> {
     };
     let mut rows: Vec<DemoRow> = Vec::with_capacity(stamps.len());
     for (k, &t) in stamps.iter().enumerate() {
-        let pose = pose_f64(
+        let pose = written_pose(
             &lookup(bag, &tree, &chain, t)?,
             rows.last().map(|r| &r.orientation_wxyz),
         );
@@ -391,14 +391,14 @@ fn import(bag: &Bag, args: &Args) -> CliResult<Imported> {
         .map_err(|e| CliError(format!("the imported demonstration is refused: {e}")))?;
 
     let at = first + nanos(args.scene_at.unwrap_or(0.0));
-    let start = pose_f64(&lookup(bag, &tree, &chain, at)?, None);
+    let start = written_pose(&lookup(bag, &tree, &chain, at)?, None);
     let mut objects = Vec::with_capacity(args.object.len());
     for o in &args.object {
         let object_chain = tree.chain(&base, &o.frame).map_err(|e| in_bag(bag, e))?;
         objects.push(ObjectF64 {
             name: o.name.clone(),
             kind: o.kind.clone(),
-            pose: pose_f64(&lookup(bag, &tree, &object_chain, at)?, None),
+            pose: written_pose(&lookup(bag, &tree, &object_chain, at)?, None),
             radius: o.radius,
             d_max: None,
             d_blend: None,

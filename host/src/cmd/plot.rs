@@ -13,7 +13,9 @@ use teachonce_core::{
 
 use super::timing::TimingArgs;
 use super::{Model, ObjectsArgs};
+use crate::convert::demo_samples;
 use crate::error::{write_error, CliError, CliResult};
+use crate::format::demo_csv::read_demo;
 use crate::format::program_file::{load_behavior, HostProgram, HostResources};
 use crate::pipeline::{adapt_to, explain_scaling, read_new_scene, setpoints, Scaling};
 use crate::svg::{FrameGlyph, LineStyle, Plot, SegmentClass, Series};
@@ -29,6 +31,16 @@ pub struct Args {
     /// SVG file to write.
     #[arg(short, long)]
     pub output: PathBuf,
+    /// One row of views per scene (the demonstration, that scene's reproduction,
+    /// its reference and frames), all at one scale, instead of all in one.
+    #[arg(long)]
+    pub panels: bool,
+    /// A reference trajectory (demonstration or adapted CSV) drawn under the
+    /// reproduction of the scene given in the same place: the first --reference
+    /// goes with the first --scene, and so on (e.g. the human demonstration of
+    /// that scene). Repeatable.
+    #[arg(long, value_name = "CSV")]
+    pub reference: Vec<PathBuf>,
     /// The transfer model and the blend.
     #[command(flatten)]
     pub model: Model,
@@ -44,14 +56,26 @@ pub struct Args {
 pub fn run(args: &Args) -> CliResult<()> {
     let mut inputs: Vec<&Path> = vec![&args.program];
     inputs.extend(args.scene.iter().map(PathBuf::as_path));
+    inputs.extend(args.reference.iter().map(PathBuf::as_path));
     crate::atomic::check_output(&args.output, &inputs).map_err(|e| CliError(e.to_string()))?;
+    if args.reference.len() > args.scene.len() {
+        return Err(CliError(format!(
+            "{} references for {} scenes; fix: give each --reference after the --scene it belongs to, at most one per scene",
+            args.reference.len(),
+            args.scene.len()
+        )));
+    }
     plot(
         &args.program,
         &args.scene,
         &args.output,
-        &args.model.config(),
-        args.timing.scaling().as_ref(),
-        args.objects.strict_objects,
+        &PlotOptions {
+            config: args.model.config(),
+            scaling: args.timing.scaling(),
+            strict_objects: args.objects.strict_objects,
+            references: args.reference.clone(),
+            panels: args.panels,
+        },
     )
 }
 
@@ -155,17 +179,44 @@ fn speeds<'a>(poses: impl Iterator<Item = (f32, &'a Pose)>) -> Vec<Speeds> {
     poses.filter_map(|(t, pose)| meter.push(t, pose)).collect()
 }
 
-/// Builds the plot of `program` and its reproductions in `scenes`, timed by
-/// `scaling` (`None`: the demonstrated timing).
+/// How `plot` draws.
+#[derive(Debug, Clone, Default)]
+pub struct PlotOptions {
+    /// The reproduction model.
+    pub config: AdaptConfig,
+    /// How the reproductions are timed (`None`: the demonstrated timing).
+    pub scaling: Option<Scaling>,
+    /// Refuse scene objects of kinds the program does not use.
+    pub strict_objects: bool,
+    /// A reference trajectory CSV for each of the first scenes, in order.
+    pub references: Vec<PathBuf>,
+    /// One row of views per scene.
+    pub panels: bool,
+}
+
+/// A reference trajectory as the series of scene `index`, labelled `scene`.
+fn reference_series(path: &Path, index: usize, scene: &str) -> CliResult<Series> {
+    let demo = read_demo(path).map_err(CliError::from_display)?;
+    let samples = demo_samples(&demo);
+    Ok(Series {
+        label: scene.to_string(),
+        points: demo.rows.iter().map(|r| r.position).collect(),
+        classes: Vec::new(),
+        speeds: speeds(samples.iter().map(|s| (s.t, &s.pose))),
+        style: LineStyle::Reference(index),
+    })
+}
+
+/// Builds the plot of `program` and its reproductions in `scenes`, with the
+/// references of `options`.
 pub fn build_plot(
     program_path: &Path,
     program: &HostProgram,
     resources: &HostResources,
     scenes: &[PathBuf],
-    config: &AdaptConfig,
-    scaling: Option<&Scaling>,
-    strict_objects: bool,
+    options: &PlotOptions,
 ) -> CliResult<Plot> {
+    let (config, scaling) = (&options.config, options.scaling.as_ref());
     let mut series = vec![Series {
         label: "demonstration".to_string(),
         points: program
@@ -190,7 +241,7 @@ pub fn build_plot(
         .collect();
     frames.extend(transfer_glyphs(program));
     for (index, path) in scenes.iter().enumerate() {
-        let scene = read_new_scene(path, program, resources, strict_objects)?;
+        let scene = read_new_scene(path, program, resources, options.strict_objects)?;
         let adapted = adapt_to(program, &scene, config)?;
         // One row per demonstrated sample (the classes are per sample), timed as
         // `adapt` times them.
@@ -207,6 +258,9 @@ pub fn build_plot(
         let classes = (0..adapted.len())
             .map(|j| adapted.mapping(j).map_or(SegmentClass::Object, class_of))
             .collect();
+        if let Some(reference) = options.references.get(index) {
+            series.push(reference_series(reference, index, &label)?);
+        }
         series.push(Series {
             label,
             points,
@@ -248,25 +302,22 @@ pub fn plot(
     program_path: &Path,
     scenes: &[PathBuf],
     out: &Path,
-    config: &AdaptConfig,
-    scaling: Option<&Scaling>,
-    strict_objects: bool,
+    options: &PlotOptions,
 ) -> CliResult<()> {
     let (program, resources) = load_behavior(program_path)?;
-    let plot = build_plot(
-        program_path,
-        &program,
-        &resources,
-        scenes,
-        config,
-        scaling,
-        strict_objects,
-    )?;
-    crate::svg::write_svg(out, &plot).map_err(|e| write_error(out, &e))?;
+    let plot = build_plot(program_path, &program, &resources, scenes, options)?;
+    let write = if options.panels {
+        crate::svg::write_svg_panels
+    } else {
+        crate::svg::write_svg
+    };
+    write(out, &plot).map_err(|e| write_error(out, &e))?;
     println!(
-        "wrote {}: top and side view and speeds against time, {} trajectories, one colour each; solid = rigid with an object, dashed = transfer, dotted = mapped by two frames or blended",
+        "wrote {}: top and side view{} and speeds against time, {} trajectories, one colour per scene{}; solid = rigid with an object, dashed = transfer, dotted = mapped by two frames or blended",
         out.display(),
-        plot.series.len()
+        if options.panels { " per scene" } else { "" },
+        plot.series.len(),
+        if options.references.is_empty() { "" } else { ", references wide and translucent" }
     );
     Ok(())
 }
