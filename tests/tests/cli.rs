@@ -7,7 +7,7 @@
 //! is built with `cargo build -p teachonce` (same profile) when missing or older
 //! than the host and core sources.
 
-use std::collections::BTreeSet;
+use std::collections::{BTreeMap, BTreeSet};
 use std::ffi::{OsStr, OsString};
 use std::fs;
 use std::path::{Path, PathBuf};
@@ -304,16 +304,7 @@ fn demo_plot_has_a_colour_per_scene_and_renders_with_cairosvg() {
         .collect();
     assert!(scenes.len() >= 4, "{scenes:?}");
     // Every scene's lines carry its name and one stroke colour, its own.
-    let mut colour_of: std::collections::BTreeMap<String, BTreeSet<String>> = Default::default();
-    for e in doc.descendants().filter(|e| e.has_tag_name("polyline")) {
-        if let Some(scene) = e.attribute("data-scene") {
-            let stroke = e.attribute("stroke").expect("a stroke").to_string();
-            colour_of
-                .entry(scene.to_string())
-                .or_default()
-                .insert(stroke);
-        }
-    }
+    let colour_of = colours_by(&doc, "data-scene");
     assert_eq!(colour_of.keys().cloned().collect::<BTreeSet<_>>(), scenes);
     let colours: BTreeSet<String> = colour_of
         .values()
@@ -332,11 +323,7 @@ fn demo_plot_has_a_colour_per_scene_and_renders_with_cairosvg() {
         .collect();
     assert_eq!(demo, BTreeSet::from(["#000000"]));
     assert!(!colours.contains("#000000"));
-    // Labels: no stroked text or paint-order halo (converters draw it as blobs).
-    for e in doc.descendants().filter(|e| e.has_tag_name("text")) {
-        assert!(e.attribute("stroke").is_none(), "{:?}", e.text());
-        assert!(e.attribute("paint-order").is_none(), "{:?}", e.text());
-    }
+    assert_plain_labels(&doc);
     for text in [
         "object radius",
         "d_max (hull)",
@@ -346,17 +333,34 @@ fn demo_plot_has_a_colour_per_scene_and_renders_with_cairosvg() {
         assert!(svg.contains(&format!(">{text}</text>")), "{text}");
     }
 
-    let Some(python) = python_with("cairosvg", &["cairosvg"], &fx.root) else {
+    let png = fx.root.join("plot.png");
+    if render_shows_colours(&fx.root, &doc, &svg_path, &png, &colours) {
+        if let Some(keep) = std::env::var_os("TEACHONCE_KEEP_PNG") {
+            fs::copy(&png, keep).expect("copy the PNG");
+        }
+    }
+}
+
+/// Renders `svg_path` (parsed: `doc`) to `png` with cairosvg and checks the
+/// picture's size and that every one of `colours` is visible in it, not just
+/// named in the SVG; false (skipped) without a Python that has cairosvg.
+fn render_shows_colours(
+    scratch: &Path,
+    doc: &roxmltree::Document<'_>,
+    svg_path: &Path,
+    png: &Path,
+    colours: &BTreeSet<String>,
+) -> bool {
+    let Some(python) = python_with("cairosvg", &["cairosvg"], scratch) else {
         println!("SKIPPED: cairosvg rendering: no python with cairosvg (pip install failed)");
         eprintln!("SKIPPED: cairosvg rendering: no python with cairosvg (pip install failed)");
-        return;
+        return false;
     };
-    let png = fx.root.join("plot.png");
     let out = Command::new(&python)
         .args(["-c", RENDER_AND_COUNT])
-        .arg(&svg_path)
-        .arg(&png)
-        .args(&colours)
+        .arg(svg_path)
+        .arg(png)
+        .args(colours)
         .output()
         .expect("run python");
     assert!(
@@ -372,13 +376,103 @@ fn demo_plot_has_a_colour_per_scene_and_renders_with_cairosvg() {
     let size = |a: &str| root.attribute(a).and_then(|v| v.parse::<f64>().ok());
     assert_eq!(numbers.first().copied(), size("width"), "{numbers:?}");
     assert_eq!(numbers.get(1).copied(), size("height"), "{numbers:?}");
-    // Every scene's colour is visible in the picture, not just named in the SVG.
     for (colour, count) in colours.iter().zip(numbers.iter().skip(2)) {
         assert!(*count > 200.0, "{colour}: {count} pixels");
     }
-    if let Some(keep) = std::env::var_os("TEACHONCE_KEEP_PNG") {
-        fs::copy(&png, keep).expect("copy the PNG");
+    true
+}
+
+/// The stroke colours of the lines carrying `attr="NAME"`, by NAME.
+fn colours_by(doc: &roxmltree::Document<'_>, attr: &str) -> BTreeMap<String, BTreeSet<String>> {
+    let mut colour_of: BTreeMap<String, BTreeSet<String>> = BTreeMap::new();
+    for e in doc.descendants().filter(|e| e.has_tag_name("polyline")) {
+        if let Some(name) = e.attribute(attr) {
+            let stroke = e.attribute("stroke").expect("a stroke").to_string();
+            colour_of
+                .entry(name.to_string())
+                .or_default()
+                .insert(stroke);
+        }
     }
+    colour_of
+}
+
+/// Labels: no stroked text or paint-order halo (converters draw it as blobs).
+fn assert_plain_labels(doc: &roxmltree::Document<'_>) {
+    for e in doc.descendants().filter(|e| e.has_tag_name("text")) {
+        assert!(e.attribute("stroke").is_none(), "{:?}", e.text());
+        assert!(e.attribute("paint-order").is_none(), "{:?}", e.text());
+    }
+}
+
+#[test]
+fn panel_plot_with_references_has_a_row_and_a_colour_per_scene_and_renders_with_cairosvg() {
+    let fx = Fixture::new();
+    let names = ["moved", "cube-turned", "robot-moved", "swapped-sides"];
+    let mut a = args![
+        "plot",
+        fx.program(),
+        "--panels",
+        "-o",
+        fx.root.join("panels.svg")
+    ];
+    for (k, name) in names.iter().enumerate() {
+        a.extend(args!["--scene", fx.new_scene(name)]);
+        // References for the first two scenes: the quickstart's adapted CSVs.
+        if k < 2 {
+            a.extend(args![
+                "--reference",
+                fx.demo_dir.join(format!("adapted-{name}.csv"))
+            ]);
+        }
+    }
+    teachonce(&a).assert_ok("plot --panels --reference");
+    let svg_path = fx.root.join("panels.svg");
+    let svg = check_svg(&svg_path);
+    let doc = roxmltree::Document::parse(&svg).expect("panels.svg is XML");
+    let scenes = colours_by(&doc, "data-scene");
+    let labels: BTreeSet<String> = names.iter().map(|n| format!("scene-{n}")).collect();
+    assert_eq!(scenes.keys().cloned().collect::<BTreeSet<_>>(), labels);
+    let colours: BTreeSet<String> = scenes
+        .values()
+        .map(|c| {
+            assert_eq!(c.len(), 1, "{scenes:?}");
+            c.iter().next().cloned().unwrap_or_default()
+        })
+        .collect();
+    assert_eq!(colours.len(), names.len(), "{scenes:?}");
+    // Each reference in its scene's colour, translucent.
+    let references = colours_by(&doc, "data-reference");
+    assert_eq!(references.len(), 2, "{references:?}");
+    for (scene, colour) in &references {
+        assert_eq!(Some(colour), scenes.get(scene), "{scene}");
+    }
+    assert!(doc
+        .descendants()
+        .filter(|e| e.attribute("data-reference").is_some())
+        .all(|e| e.attribute("stroke-opacity") == Some("0.35")));
+    for label in &labels {
+        for view in ["top view (x–y)", "side view (x–z)"] {
+            assert!(
+                svg.contains(&format!(">{label}: {view}</text>")),
+                "{label} {view}"
+            );
+        }
+    }
+    for name in &names[..2] {
+        assert!(
+            svg.contains(&format!(">scene-{name} (reference)</text>")),
+            "{name}"
+        );
+    }
+    assert_plain_labels(&doc);
+    render_shows_colours(
+        &fx.root,
+        &doc,
+        &svg_path,
+        &fx.root.join("panels.png"),
+        &colours,
+    );
 }
 
 // ---------------------------------------------------------------------------
