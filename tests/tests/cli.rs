@@ -303,17 +303,7 @@ fn demo_plot_has_a_colour_per_scene_and_renders_with_cairosvg() {
         .map(|n| format!("scene-{n}"))
         .collect();
     assert!(scenes.len() >= 4, "{scenes:?}");
-    // Every scene's lines carry its name and one stroke colour, its own.
-    let colour_of = colours_by(&doc, "data-scene");
-    assert_eq!(colour_of.keys().cloned().collect::<BTreeSet<_>>(), scenes);
-    let colours: BTreeSet<String> = colour_of
-        .values()
-        .map(|c| {
-            assert_eq!(c.len(), 1, "{colour_of:?}");
-            c.iter().next().cloned().unwrap_or_default()
-        })
-        .collect();
-    assert_eq!(colours.len(), scenes.len(), "{colour_of:?}");
+    let colours = a_colour_per_scene(&doc, &scenes);
     // The demonstration (lines without a scene) is black, a colour no scene has.
     let demo: BTreeSet<&str> = doc
         .descendants()
@@ -397,6 +387,25 @@ fn colours_by(doc: &roxmltree::Document<'_>, attr: &str) -> BTreeMap<String, BTr
     colour_of
 }
 
+/// Checks that the lines of exactly `scenes` carry `data-scene`, one stroke
+/// colour each, its own; returns the colours.
+fn a_colour_per_scene(
+    doc: &roxmltree::Document<'_>,
+    scenes: &BTreeSet<String>,
+) -> BTreeSet<String> {
+    let colour_of = colours_by(doc, "data-scene");
+    assert_eq!(colour_of.keys().cloned().collect::<BTreeSet<_>>(), *scenes);
+    let colours: BTreeSet<String> = colour_of
+        .values()
+        .map(|c| {
+            assert_eq!(c.len(), 1, "{colour_of:?}");
+            c.iter().next().cloned().unwrap_or_default()
+        })
+        .collect();
+    assert_eq!(colours.len(), scenes.len(), "{colour_of:?}");
+    colours
+}
+
 /// Labels: no stroked text or paint-order halo (converters draw it as blobs).
 fn assert_plain_labels(doc: &roxmltree::Document<'_>) {
     for e in doc.descendants().filter(|e| e.has_tag_name("text")) {
@@ -430,17 +439,9 @@ fn panel_plot_with_references_has_a_row_and_a_colour_per_scene_and_renders_with_
     let svg_path = fx.root.join("panels.svg");
     let svg = check_svg(&svg_path);
     let doc = roxmltree::Document::parse(&svg).expect("panels.svg is XML");
-    let scenes = colours_by(&doc, "data-scene");
     let labels: BTreeSet<String> = names.iter().map(|n| format!("scene-{n}")).collect();
-    assert_eq!(scenes.keys().cloned().collect::<BTreeSet<_>>(), labels);
-    let colours: BTreeSet<String> = scenes
-        .values()
-        .map(|c| {
-            assert_eq!(c.len(), 1, "{scenes:?}");
-            c.iter().next().cloned().unwrap_or_default()
-        })
-        .collect();
-    assert_eq!(colours.len(), names.len(), "{scenes:?}");
+    let colours = a_colour_per_scene(&doc, &labels);
+    let scenes = colours_by(&doc, "data-scene");
     // Each reference in its scene's colour, translucent.
     let references = colours_by(&doc, "data-reference");
     assert_eq!(references.len(), 2, "{references:?}");
