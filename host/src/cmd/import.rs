@@ -14,6 +14,8 @@ use crate::format::scene::{format_scene, parse_scene, ObjectF64, PoseF64, SceneF
 use crate::tf::{Chain, Stamp, TfTree};
 
 /// Arguments of `teachonce import`.
+// The field docs are clap's help text, where `[:KIND]` is meant literally.
+#[allow(rustdoc::broken_intra_doc_links)]
 #[derive(clap::Args, Debug)]
 pub struct Args {
     /// ROS 2 bag in MCAP (the `.mcap` file of a `ros2 bag record -s mcap` directory).
@@ -207,7 +209,9 @@ fn in_bag(bag: &Bag, e: impl std::fmt::Display) -> CliError {
 /// named by the topic; returns it with the base and the tool frame.
 fn tree_of(bag: &Bag, args: &Args) -> CliResult<(TfTree, String, String)> {
     let mut tree = TfTree::new();
-    let tf_needed = args.tool_frame.is_some() || !args.object.is_empty();
+    // The tool frame moves on /tf; objects may be on /tf_static alone.
+    let tf_needed =
+        args.tool_frame.is_some() || (!args.object.is_empty() && !bag.has(&args.tf_static_topic));
     let needed = if args.tool_frame.is_some() {
         "--tool-frame"
     } else {
