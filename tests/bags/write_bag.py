@@ -20,8 +20,9 @@ pose in the robot base) and its scene JSON. The bag holds, at stamps
   two-finger gripper, so --gripper-scale 2);
 * /tool_pose: geometry_msgs/PoseStamped, the tool pose A P(t) in `world`.
 
-Mode json-tf writes a bag whose /tf channel is JSON-encoded instead (an
-unsupported encoding).
+The chunks are zstd-compressed (the writer's default); mode lz4 writes the same
+bag with lz4 chunks, mode json-tf a bag whose /tf channel is JSON-encoded instead
+(an unsupported encoding).
 """
 
 import csv
@@ -29,6 +30,7 @@ import json
 import math
 import sys
 
+from mcap.writer import CompressionType
 from mcap.writer import Writer as McapWriter
 from mcap_ros2.writer import Writer
 
@@ -155,7 +157,7 @@ def write_json_tf(out):
         w.finish()
 
 
-def write_good(demo, scene, out):
+def write_good(demo, scene, out, compression):
     samples = read_demo(demo)
     with open(scene) as f:
         objects = json.load(f)["objects"]
@@ -193,7 +195,7 @@ def write_good(demo, scene, out):
     tf = [msg for group in groups for msg in group]
 
     with open(out, "wb") as f:
-        w = Writer(f)
+        w = Writer(f, compression=compression)
         tf_schema = w.register_msgdef("tf2_msgs/msg/TFMessage", TF_DEF)
         pose_schema = w.register_msgdef("geometry_msgs/msg/PoseStamped", POSE_DEF)
         joint_schema = w.register_msgdef("sensor_msgs/msg/JointState", JOINT_DEF)
@@ -228,8 +230,10 @@ def main(argv):
     mode = argv[5] if len(argv) > 5 and argv[4] == "--mode" else "good"
     if mode == "json-tf":
         write_json_tf(out)
+    elif mode == "lz4":
+        write_good(demo, scene, out, CompressionType.LZ4)
     else:
-        write_good(demo, scene, out)
+        write_good(demo, scene, out, CompressionType.ZSTD)
 
 
 if __name__ == "__main__":

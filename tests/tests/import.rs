@@ -68,7 +68,11 @@ impl Bags {
             return None;
         };
         let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("bags/write_bag.py");
-        for (bag, mode) in [("bag.mcap", "good"), ("json-tf.mcap", "json-tf")] {
+        for (bag, mode) in [
+            ("bag.mcap", "good"),
+            ("lz4.mcap", "lz4"),
+            ("json-tf.mcap", "json-tf"),
+        ] {
             let out = Command::new(&python)
                 .arg(&script)
                 .arg(dir.join("truth/demo.csv"))
@@ -97,11 +101,16 @@ impl Bags {
         )
     }
 
-    /// `import bag.mcap` with the tool from tf, the gripper and both objects.
+    /// `import bag.mcap` with the gripper and both objects.
     fn import(&self, extra: &[OsString]) -> String {
+        self.import_from("bag.mcap", extra)
+    }
+
+    /// `import BAG` with the gripper and both objects.
+    fn import_from(&self, bag: &str, extra: &[OsString]) -> String {
         let mut a = args![
             "import",
-            self.path("bag.mcap"),
+            self.path(bag),
             "--base-frame",
             "base",
             "--gripper-joint",
@@ -187,6 +196,23 @@ fn a_bag_imports_to_its_ground_truth_and_learns_and_adapts_like_it() {
         assert_eq!((&a.name, &a.kind, a.radius), (&b.name, &b.kind, b.radius));
         close_pose(&a.pose, &b.pose, &a.name);
     }
+
+    // The same bag with lz4 chunks instead of zstd gives the same files.
+    let (lz4_csv, lz4_scene) = (bags.path("lz4.csv"), bags.path("lz4.json"));
+    bags.import_from(
+        "lz4.mcap",
+        &args![
+            "--tool-frame",
+            "tool",
+            "-o",
+            &lz4_csv,
+            "--scene",
+            &lz4_scene
+        ],
+    );
+    let read = |p: &Path| fs::read_to_string(p).expect("read");
+    assert_eq!(read(&lz4_csv), read(&csv));
+    assert_eq!(read(&lz4_scene), read(&scene));
 
     // The same tool pose from the PoseStamped topic (in `world`, chained to `base`).
     let from_topic = bags.path("topic.csv");
