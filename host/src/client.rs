@@ -494,6 +494,9 @@ fn request_name(r: &Request) -> &'static str {
         Request::Stop => "stop",
         Request::SetLimits(_) => "set-limits",
         Request::GetLimits => "get-limits",
+        Request::QueueBehavior { .. } => "queue-behavior",
+        Request::CancelBehavior { .. } => "cancel-behavior",
+        Request::StartBehaviors { .. } => "start-behaviors",
     }
 }
 
@@ -882,55 +885,25 @@ pub fn execute_timeline<T: Transport>(
     config: AdaptConfig,
     max_seconds: f64,
 ) -> Result<RunReport, DeviceError> {
-    session.call(Request::Scene(scene))?;
-    for (at, scene) in later {
-        session.call(Request::SceneAt {
-            at: *at,
-            scene: scene.clone(),
-        })?;
-    }
+    send_scenes(session, scene, later)?;
     session.call(Request::Start {
         slot,
         telemetry_every,
         config,
     })?;
     let mut rows: BTreeMap<u32, Telemetry> = BTreeMap::new();
-    let begun = session.transport.now();
-    let status = loop {
-        let now = session.transport.now();
-        if now.since(begun).as_secs_f64() > max_seconds {
-            return Err(DeviceError::Protocol {
-                place: session.transport.describe(),
-                what: format!("the motion did not end within {max_seconds:.0} s"),
-            });
-        }
-        match session.next_event(now.plus(Duration::from_millis(500)))? {
-            Some(Event::Telemetry(t)) if t.slot != slot => {
-                return Err(DeviceError::Protocol {
-                    place: session.transport.describe(),
-                    what: format!("telemetry of slot {} while running slot {slot}", t.slot),
-                });
-            }
-            Some(Event::Telemetry(t)) => {
-                rows.insert(t.tick, t);
-            }
-            Some(Event::Finished(s)) => break s,
-            None => {
-                // The end-of-motion event may have been lost: ask.
-                let s = session.status()?;
-                if matches!(s.state, RunState::Done | RunState::Stopped) {
-                    break s;
-                }
-            }
-        }
-    };
-    // Telemetry sent just before the end may still be in flight.
-    let settle = session.transport.now().plus(Duration::from_millis(50));
-    while let Some(e) = session.next_event(settle)? {
-        if let Event::Telemetry(t) = e {
+    let place = session.transport.describe();
+    let status = until_finished(session, max_seconds, "the motion", |e| match e {
+        Event::Telemetry(t) if t.slot != slot => Err(DeviceError::Protocol {
+            place: place.clone(),
+            what: format!("telemetry of slot {} while running slot {slot}", t.slot),
+        }),
+        Event::Telemetry(t) => {
             rows.insert(t.tick, t);
+            Ok(())
         }
-    }
+        Event::Finished(_) | Event::Behavior(_) => Ok(()),
+    })?;
     let every = u32::from(telemetry_every.max(1));
     let ticks = status.tick;
     let expected = if ticks == 0 {
@@ -1160,4 +1133,129 @@ pub fn wire_scene(path: &Path, file: &SceneFile, program_start: Pose) -> CliResu
         tool,
         objects: wire,
     })
+}
+
+/// What a behaviors run did on the device.
+#[derive(Clone, Debug)]
+pub struct BehaviorsReport {
+    /// Telemetry received, by tick.
+    pub rows: Vec<Telemetry>,
+    /// The final status.
+    pub status: Status,
+}
+
+/// What a behaviors run sends before the start.
+#[derive(Clone, Debug)]
+pub struct BehaviorsPlan<'a> {
+    /// The scene at t = 0.
+    pub scene: SceneUpdate,
+    /// The later scenes, by run time.
+    pub later: &'a [(f32, SceneUpdate)],
+    /// The requests: slot, run time.
+    pub requests: &'a [(u8, f32)],
+    /// A telemetry row every this many ticks with a setpoint.
+    pub telemetry_every: u16,
+    /// Transfer model and blend.
+    pub config: AdaptConfig,
+}
+
+/// Sends the plan's scene (and the later ones, scheduled), queues its requests,
+/// starts the executive and records the telemetry until the run ends; each
+/// executive event goes to `on_event` as it arrives.
+pub fn execute_behaviors<T: Transport>(
+    session: &mut Session<T>,
+    plan: BehaviorsPlan<'_>,
+    max_seconds: f64,
+    mut on_event: impl FnMut(teachonce_core::behavior::Event),
+) -> Result<BehaviorsReport, DeviceError> {
+    let BehaviorsPlan {
+        scene,
+        later,
+        requests,
+        telemetry_every,
+        config,
+    } = plan;
+    send_scenes(session, scene, later)?;
+    for &(slot, at) in requests {
+        session.call(Request::QueueBehavior {
+            slot,
+            priority: None,
+            at,
+        })?;
+    }
+    session.call(Request::StartBehaviors {
+        telemetry_every,
+        config,
+    })?;
+    let mut rows: BTreeMap<u32, Telemetry> = BTreeMap::new();
+    let status = until_finished(session, max_seconds, "the behaviors", |e| {
+        match e {
+            Event::Telemetry(t) => {
+                rows.insert(t.tick, t);
+            }
+            Event::Behavior(e) => on_event(e),
+            Event::Finished(_) => {}
+        }
+        Ok(())
+    })?;
+    Ok(BehaviorsReport {
+        rows: rows.into_values().collect(),
+        status,
+    })
+}
+
+/// Hands every event to `on_event` until the run ends (its [`Event::Finished`], or
+/// a status saying so when that was lost), then those still in flight (50 ms); the
+/// final status. `what` names the run in the timeout error.
+fn until_finished<T: Transport>(
+    session: &mut Session<T>,
+    max_seconds: f64,
+    what: &str,
+    mut on_event: impl FnMut(Event) -> Result<(), DeviceError>,
+) -> Result<Status, DeviceError> {
+    let begun = session.transport.now();
+    let status = loop {
+        let now = session.transport.now();
+        if now.since(begun).as_secs_f64() > max_seconds {
+            return Err(DeviceError::Protocol {
+                place: session.transport.describe(),
+                what: format!("{what} did not end within {max_seconds:.0} s"),
+            });
+        }
+        match session.next_event(now.plus(Duration::from_millis(500)))? {
+            Some(Event::Finished(s)) => break s,
+            Some(e) => on_event(e)?,
+            None => {
+                // The end-of-run event may have been lost: ask.
+                let s = session.status()?;
+                if matches!(s.state, RunState::Done | RunState::Stopped) {
+                    break s;
+                }
+            }
+        }
+    };
+    // Telemetry sent just before the end may still be in flight.
+    let settle = session.transport.now().plus(Duration::from_millis(50));
+    while let Some(e) = session.next_event(settle)? {
+        if !matches!(e, Event::Finished(_)) {
+            on_event(e)?;
+        }
+    }
+    Ok(status)
+}
+
+/// Sends `scene` (the scene from now on) and schedules `later` at their run times.
+fn send_scenes<T: Transport>(
+    session: &mut Session<T>,
+    scene: SceneUpdate,
+    later: &[(f32, SceneUpdate)],
+) -> Result<(), DeviceError> {
+    session.call(Request::Scene(scene))?;
+    for (at, scene) in later {
+        session.call(Request::SceneAt {
+            at: *at,
+            scene: scene.clone(),
+        })?;
+    }
+    Ok(())
 }

@@ -11,6 +11,7 @@
 #![deny(unsafe_code)]
 
 pub mod atomic;
+pub mod behaviors;
 pub mod client;
 pub mod cmd;
 pub mod convert;

@@ -34,12 +34,14 @@
 //! the setpoints. [`rank`] says which behaviors a scene allows and why the others
 //! cannot run; [`contradictory`] finds two behaviors no scene can tell apart.
 
+mod conductor;
 mod executive;
 mod machine;
 pub mod matching;
 mod resources;
 mod selection;
 
+pub use conductor::{run_time, Conductor, AT_POSE};
 pub use executive::{ArmStatus, Decision, Entry, Event, EventKind, Executive, Phase, Progress};
 pub use machine::{Action, Condition, Machine, State};
 pub use matching::{match_objects, Choice, Match, MatchConfig, Rule};

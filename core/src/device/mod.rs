@@ -10,22 +10,27 @@
 //! RAM (x86-64 host; thumbv7em is equal or smaller), asserted below:
 //! `size_of::<Controller<F, B, N, M, S>>() <= size_of::<F>() + size_of::<B>() +
 //! size_of::<Program<N, M, S>>() + size_of::<Adaptation<M, S>>() + 15 * 88 +
-//! TIMELINE_BYTES + CONTROLLER_OVERHEAD`: the program, its adaptation, the scene (15
-//! objects of at most 88 bytes), the scheduled scenes ([`TIMELINE_BYTES`]), the upload page, the limits, the run state with its time scaler (a
-//! look-ahead of [`crate::LOOKAHEAD`] samples) and the tick monitor, the reply cache.
+//! TIMELINE_BYTES + BEHAVIORS_BYTES + CONTROLLER_OVERHEAD`: the program, its
+//! adaptation, the scene (15 objects of at most 88 bytes), the scheduled scenes
+//! ([`TIMELINE_BYTES`]), the behaviors ([`BEHAVIORS_BYTES`]: the executive with up to
+//! [`MAX_BEHAVIORS`] descriptors, its own adaptation and time scaler), the upload
+//! page, the limits, the run state with its time scaler (a look-ahead of
+//! [`crate::LOOKAHEAD`] samples) and the tick monitor, the reply cache.
 //! [`SerialDevice`] adds [`SERIAL_PORT_BYTES`], [`CanDevice`] [`CAN_PORT_BYTES`]. For
 //! the simulator's `<4096, 8, 64>` on x86-64 (the test `ram_of_the_simulated_device`
-//! asserts these exactly): controller 198,608 bytes (program 182,136, adaptation
-//! 5,152, scene 1,200, time scaler 3,464, scheduled scenes 4,056, the rest 2,600), on
-//! a serial link 203,768, on CAN 204,864.
+//! asserts these exactly): controller 246,112 bytes (program 182,136, adaptation
+//! 5,152, scene 1,200, time scaler 3,488, scheduled scenes 4,056, behaviors 47,480,
+//! the rest 2,600), on a serial link 251,272, on CAN 252,368.
 //! The caller also provides the load buffer `B` (at least the largest program
 //! encoding: the program is read back from flash into it to be decoded in place, so
 //! no program-sized temporary goes on the stack).
 //!
 //! By concern: [`Controller`]'s requests and state here, uploads and the read-back of
-//! a program in `upload.rs`, runs and the control tick in `run.rs`, [`limits`],
+//! a program in `upload.rs`, runs and the control tick in `run.rs`, the behaviors
+//! (the executive on the slots' named programs) in `behaviors.rs`, [`limits`],
 //! [`slots`], [`sign`] and the transports in [`port`].
 
+mod behaviors;
 pub mod limits;
 pub mod port;
 mod run;
@@ -47,6 +52,7 @@ use crate::method::program::SceneObject;
 use crate::method::reproduce::Setpoint;
 use crate::Program;
 
+pub use behaviors::{DeviceConductor, EXECUTIVE_EVENTS, MAX_BEHAVIORS};
 pub use run::device_time_limits;
 use run::{Run, Scene};
 use upload::Upload;
@@ -90,7 +96,7 @@ pub struct TickOutput {
     /// The setpoint for the arm (`None`: hold the last one).
     pub setpoint: Option<Setpoint>,
     /// Events for the host.
-    pub events: Vec<Event, 2>,
+    pub events: Vec<Event, 8>,
 }
 
 /// The controller. `F` is the flash, `B` the load buffer, `N`, `M`, `S` the
@@ -115,6 +121,7 @@ pub struct Controller<F: NorFlash, B: AsMut<[u8]>, const N: usize, const M: usiz
     hello: bool,
     cache: ReplyCache,
     telemetry_dropped: u32,
+    behaviors: behaviors::Behaviors<M, S>,
 }
 
 /// Upper bound of the controller's fixed bytes beyond flash, buffer, program,
@@ -123,6 +130,9 @@ pub struct Controller<F: NorFlash, B: AsMut<[u8]>, const N: usize, const M: usiz
 pub const CONTROLLER_OVERHEAD: usize = 3072 + size_of::<crate::TimeScaler<{ crate::LOOKAHEAD }>>();
 /// Bytes of the scheduled scenes ([`MAX_TIMED_SCENES`] of them, in wire form).
 pub const TIMELINE_BYTES: usize = size_of::<Deque<(f32, SceneUpdate), MAX_TIMED_SCENES>>();
+/// Bytes of the behaviors (the executive with its descriptors, its adaptation and
+/// time scaler, the queue) of a device of 8 frames and 64 segments.
+pub const BEHAVIORS_BYTES: usize = size_of::<behaviors::Behaviors<8, 64>>();
 /// Bytes of one scene object in RAM.
 pub const BYTES_PER_SCENE_OBJECT: usize = size_of::<SceneObject>();
 
@@ -161,6 +171,7 @@ const _: () = assert!(
             + size_of::<Adaptation<8, 64>>()
             + MAX_OBJECTS * BYTES_PER_SCENE_OBJECT
             + TIMELINE_BYTES
+            + BEHAVIORS_BYTES
             + CONTROLLER_OVERHEAD
 );
 
@@ -204,6 +215,7 @@ impl<F: NorFlash, B: AsMut<[u8]>, const N: usize, const M: usize, const S: usize
             hello: false,
             cache: ReplyCache::new(),
             telemetry_dropped: 0,
+            behaviors: behaviors::Behaviors::default(),
         })
     }
 
@@ -246,10 +258,19 @@ impl<F: NorFlash, B: AsMut<[u8]>, const N: usize, const M: usize, const S: usize
     pub fn status(&self) -> Status {
         Status {
             state: self.state,
-            slot: self.run.as_ref().map(|r| r.slot),
+            slot: self.run.as_ref().map(|r| r.slot).or(self
+                .behaviors
+                .run
+                .as_ref()
+                .and_then(|r| r.slot)),
             segment: self.last.map_or(0, |s| s.segment),
             t: self.last.map_or(0.0, |s| s.t),
-            tick: self.run.as_ref().map_or(0, |r| r.tick),
+            tick: self
+                .run
+                .as_ref()
+                .map(|r| r.tick)
+                .or(self.behaviors_ticks())
+                .unwrap_or(0),
             reason: self.reason,
             telemetry_dropped: self.telemetry_dropped,
             uploading: self.upload.is_some(),
@@ -361,6 +382,16 @@ impl<F: NorFlash, B: AsMut<[u8]>, const N: usize, const M: usize, const S: usize
                 }
             }
             Request::GetLimits => Ok(Reply::Limits(self.limits)),
+            Request::QueueBehavior { slot, priority, at } => {
+                self.queue_behavior(slot, priority, at).map(|()| Reply::Ack)
+            }
+            Request::CancelBehavior { slot } => self.cancel_behavior(slot).map(|()| Reply::Ack),
+            Request::StartBehaviors {
+                telemetry_every,
+                config,
+            } => self
+                .start_behaviors(now, telemetry_every, config)
+                .map(|()| Reply::Ack),
         };
         result.unwrap_or_else(refuse)
     }
@@ -385,20 +416,21 @@ mod tests {
         let scene = MAX_OBJECTS * BYTES_PER_SCENE_OBJECT;
         let scaler = size_of::<crate::TimeScaler<{ crate::LOOKAHEAD }>>();
         let timeline = TIMELINE_BYTES;
-        let rest = controller - program - adaptation - scene - scaler - timeline;
+        let behaviors = BEHAVIORS_BYTES;
+        let rest = controller - program - adaptation - scene - scaler - timeline - behaviors;
         let serial = size_of::<SerialDevice<NoFlash, &'static mut [u8], 4096, 8, 64>>();
         let can = size_of::<CanDevice<NoFlash, &'static mut [u8], 4096, 8, 64>>();
         std::println!(
-            "controller {controller} = program {program} + adaptation {adaptation} + scene {scene} + time scaler {scaler} + timeline {timeline} + rest {rest}; serial device {serial}; CAN device {can}"
+            "controller {controller} = program {program} + adaptation {adaptation} + scene {scene} + time scaler {scaler} + timeline {timeline} + behaviors {behaviors} + rest {rest}; serial device {serial}; CAN device {can}"
         );
         assert!(serial - controller <= SERIAL_PORT_BYTES);
         assert!(can - controller <= CAN_PORT_BYTES);
         if cfg!(target_arch = "x86_64") {
             assert_eq!(
-                (controller, program, adaptation, scene, scaler, timeline, rest),
-                (198_608, 182_136, 5_152, 1_200, 3_464, 4_056, 2_600)
+                (controller, program, adaptation, scene, scaler, timeline, behaviors, rest),
+                (246_112, 182_136, 5_152, 1_200, 3_488, 4_056, 47_480, 2_600)
             );
-            assert_eq!((serial, can), (203_768, 204_864));
+            assert_eq!((serial, can), (251_272, 252_368));
         }
     }
 }

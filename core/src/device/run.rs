@@ -103,6 +103,7 @@ impl<F: NorFlash, B: AsMut<[u8]>, const N: usize, const M: usize, const S: usize
             return Err(Refusal::Busy { state: self.state });
         }
         let info = self.load(slot)?;
+        self.behaviors.run = None;
         let refused = |this: &mut Self, r: Refusal| {
             this.state = RunState::Stopped;
             this.reason = Some(match r {
@@ -167,16 +168,8 @@ impl<F: NorFlash, B: AsMut<[u8]>, const N: usize, const M: usize, const S: usize
         let _ = now;
         let mut objects: Vec<SceneObject, MAX_OBJECTS> = Vec::new();
         for o in &update.objects {
-            let object = SceneObject {
-                name: o.name.clone(),
-                kind: o.kind.clone(),
-                pose: o.pose,
-                radius: o.radius,
-                d_max: None,
-                d_blend: None,
-            };
             // Same capacity on both sides: cannot fail.
-            let _ = objects.push(object);
+            let _ = objects.push(o.scene_object());
         }
         self.scene = Some(Scene {
             tool: update.tool,
@@ -296,6 +289,9 @@ impl<F: NorFlash, B: AsMut<[u8]>, const N: usize, const M: usize, const S: usize
         if self.state != RunState::Running {
             return None;
         }
+        if self.behaviors_active() {
+            return self.behaviors_poll_at();
+        }
         self.run.as_ref().map(|run| self.tick_at(run, run.tick))
     }
 
@@ -308,6 +304,9 @@ impl<F: NorFlash, B: AsMut<[u8]>, const N: usize, const M: usize, const S: usize
         };
         if now < due {
             return out;
+        }
+        if self.behaviors_active() {
+            return self.behaviors_tick(now);
         }
         // A scheduled scene due at this tick takes effect before its setpoint; one
         // the motion cannot follow stops it, as the same `Scene` request would.

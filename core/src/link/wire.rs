@@ -99,6 +99,20 @@ pub struct WireObject {
     pub radius: f32,
 }
 
+impl WireObject {
+    /// The object as the core adapts to it (no `d_max` or `d_blend` override).
+    pub fn scene_object(&self) -> crate::SceneObject {
+        crate::SceneObject {
+            name: self.name.clone(),
+            kind: self.kind.clone(),
+            pose: self.pose,
+            radius: self.radius,
+            d_max: None,
+            d_blend: None,
+        }
+    }
+}
+
 /// The scene the device adapts to: the robot's current tool pose and the objects.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[cfg_attr(feature = "defmt", derive(defmt::Format))]
@@ -225,6 +239,36 @@ pub enum Request {
         at: f32,
         /// The scene from then on.
         scene: SceneUpdate,
+    },
+    /// Request the behavior in `slot` (pushed with a name) from the executive when
+    /// the behaviors' run clock reaches `at` seconds (before
+    /// [`Request::StartBehaviors`]: `at` of the run to come), with `priority` or
+    /// else the slot's own. Scheduled on the device's clock, so a run plays the
+    /// same way every time.
+    QueueBehavior {
+        /// The behavior's slot.
+        slot: u8,
+        /// Its priority (higher first); `None`: the one it was pushed with.
+        priority: Option<u8>,
+        /// Run time, s.
+        at: f32,
+    },
+    /// Cancel the behavior in `slot`: at once if it holds neither the arm nor an
+    /// object, else at its next safe point.
+    CancelBehavior {
+        /// The behavior's slot.
+        slot: u8,
+    },
+    /// Start the executive on the behaviors queued, in the last scene: it runs them
+    /// segment by segment until every one requested finished or waits for what no
+    /// scheduled scene brings ([`Event::Finished`]), sending [`Event::Behavior`]
+    /// for each decision.
+    StartBehaviors {
+        /// Send a [`Telemetry`] every this many control ticks (of those with a
+        /// setpoint: none while the arm holds); 0: none.
+        telemetry_every: u16,
+        /// Transfer model and blend.
+        config: AdaptConfig,
     },
 }
 
@@ -608,6 +652,16 @@ pub enum Refusal {
         /// How many the device keeps.
         capacity: u8,
     },
+    /// The slot holds a program pushed without a behavior name.
+    NotABehavior {
+        /// The slot.
+        slot: u8,
+    },
+    /// The executive holds this many behaviors (or scheduled requests) already.
+    TooManyBehaviors {
+        /// How many it keeps.
+        capacity: u8,
+    },
 }
 
 /// Why a motion stopped.
@@ -708,6 +762,9 @@ pub enum Event {
     Telemetry(Telemetry),
     /// The motion ended (done or stopped).
     Finished(Status),
+    /// A decision of the executive (started, paused: waiting for `bowl`, resumed,
+    /// preempted, refused: gripper held by `stir`, finished, ...) at its run time.
+    Behavior(crate::behavior::Event),
 }
 
 /// A request with its sequence number.
@@ -950,6 +1007,13 @@ impl core::fmt::Display for Refusal {
             }
             Refusal::NameTaken { slot } => {
                 write!(f, "slot {slot} holds a behavior of that name already")
+            }
+            Refusal::NotABehavior { slot } => write!(
+                f,
+                "slot {slot} holds a program pushed without a behavior name"
+            ),
+            Refusal::TooManyBehaviors { capacity } => {
+                write!(f, "the executive keeps at most {capacity} behaviors")
             }
             Refusal::WrongOffset { expected, got } => {
                 write!(f, "chunk at offset {got}, expected {expected}")

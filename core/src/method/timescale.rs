@@ -437,6 +437,12 @@ pub struct TimeScaler<const K: usize> {
     /// Path time of the next tick.
     tau: f32,
     finished: Option<ScaledTick>,
+    /// The samples streamed: `begin..end` (`end` clipped to the program's length).
+    begin: usize,
+    end: usize,
+    /// Streaming a part of the path ([`TimeScaler::over`]): in path coordinates
+    /// from its first tick.
+    ranged: bool,
 }
 
 impl<const K: usize> TimeScaler<K> {
@@ -455,15 +461,76 @@ impl<const K: usize> TimeScaler<K> {
             step: h,
             tau: 0.0,
             finished: None,
+            begin: 0,
+            end: usize::MAX,
+            ranged: false,
         })
+    }
+
+    /// Starts over on samples `first..=last` only, from rest at `first` to rest at
+    /// `last` (a segment run by the executive, [`crate::behavior::Conductor`]). The
+    /// ticks run in path coordinates from the start (never the unscaled grid).
+    pub fn over(&mut self, first: usize, last: usize) {
+        self.begin = first;
+        self.end = last.saturating_add(1);
+        self.ranged = true;
+        self.reset();
+    }
+
+    /// The program sample at or before the path time of the next tick.
+    pub fn sample(&self) -> usize {
+        self.first
+    }
+
+    /// Ends the stream early, at the nearest sample of the look-ahead window at which
+    /// the motion can come to rest within the limits from its current step (the
+    /// window's last sample at the latest: the plan always allows a stop there).
+    /// O(K^2) once. Only for a stream started with [`TimeScaler::over`].
+    pub fn stop_soon(&mut self) {
+        if self.finished.is_some() || !self.ranged || self.knots.len() < 2 {
+            return;
+        }
+        let window = self.knots.clone();
+        let end = self.end;
+        for keep in 2..=window.len() {
+            self.knots.clone_from(&window);
+            while self.knots.len() > keep {
+                let _ = self.knots.pop_back();
+            }
+            self.end = end.min(self.first.saturating_add(keep));
+            self.replan_to_rest();
+            if self.holds().is_ok() {
+                return;
+            }
+        }
+        // Not even at the window's end (rounding): the plan that stops there.
+        self.knots = window;
+        self.end = end.min(self.first.saturating_add(self.knots.len()));
+        self.replan_to_rest();
+    }
+
+    /// Plans the window anew to come to rest at its last knot, the stream's end.
+    fn replan_to_rest(&mut self) {
+        for knot in &mut self.knots {
+            knot.zone = None;
+            knot.entry_step = 0.0;
+        }
+        if let Some(last) = self.knots.back_mut() {
+            last.outgoing = Some(Velocity::REST);
+        }
+        self.replan();
     }
 
     /// Starts over (a new motion, or the same one after a re-adaptation).
     pub fn reset(&mut self) {
         self.tick = 0;
         self.knots.clear();
-        self.first = 0;
-        self.clock = Clock::Grid(Cursor::default());
+        self.first = self.begin;
+        self.clock = if self.ranged {
+            Clock::Path { offset: 0.0 }
+        } else {
+            Clock::Grid(Cursor::default())
+        };
         self.step = self.h;
         self.tau = 0.0;
         self.finished = None;
@@ -501,7 +568,7 @@ impl<const K: usize> TimeScaler<K> {
             return Ok(done);
         }
         let samples = program.samples();
-        let n = samples.len();
+        let n = samples.len().min(self.end);
         let t0 = samples.first().map_or(0.0, |s| s.sample.t);
         let t_end = samples.last().map_or(t0, |s| s.sample.t);
         if self.tick == 0 {
@@ -694,7 +761,7 @@ impl<const K: usize> TimeScaler<K> {
         program: &Program<N, M, S>,
         adaptation: &Adaptation<M, S>,
     ) -> Result<(), TimeScaleError> {
-        let n = program.samples().len();
+        let n = program.samples().len().min(self.end);
         let mut loaded = false;
         while !self.knots.is_full() {
             let j = self.first.saturating_add(self.knots.len());
@@ -709,7 +776,7 @@ impl<const K: usize> TimeScaler<K> {
                     v
                 }
                 // At rest before the path; reloaded mid-path, from the sample before.
-                None => match j.checked_sub(1) {
+                None => match j.checked_sub(1).filter(|_| j > self.begin) {
                     Some(i) => segment_velocity(&adaptation.sample(program, i)?, &point, i)?,
                     None => Velocity::REST,
                 },

@@ -10,6 +10,7 @@ pub mod learn;
 pub mod plot;
 pub mod push;
 pub mod run;
+mod run_behaviors;
 pub mod select;
 pub mod synth;
 pub mod timing;

@@ -3,7 +3,8 @@
 
 use std::path::PathBuf;
 
-use teachonce_core::wire::{state_text, RunState, MAX_TIMED_SCENES};
+use teachonce_core::wire::{state_text, RunState, SceneUpdate, MAX_TIMED_SCENES};
+use teachonce_core::Pose;
 
 use super::Model;
 use crate::atomic::write_atomic;
@@ -21,6 +22,31 @@ pub struct Args {
     /// Program slot on the device.
     #[arg(long, default_value_t = 0)]
     pub slot: u8,
+    /// Run behaviors instead of one slot: the names they were pushed with
+    /// (`teachonce push --name`), each `NAME` (requested at the start) or
+    /// `NAME@SECONDS` (requested at that time of the run), comma separated. The
+    /// device's executive runs them segment by segment on one arm and gripper:
+    /// a segment starts only when its objects are in the scene, a behavior waits
+    /// at a segment boundary for what is missing (holding what it holds), the arm
+    /// goes to the highest priority that can go on (preemption only at a boundary
+    /// with the gripper empty). Each decision is printed with its time. Output
+    /// columns: those of `adapt`, then `behavior`. Exit status 0 when every
+    /// requested behavior finished, 1 when one cannot go on (says which waits for
+    /// what).
+    #[arg(long, value_delimiter = ',', num_args = 1..)]
+    pub behaviors: Vec<String>,
+    /// With --behaviors: compute the run on the host with the device's executive
+    /// (the same core code) instead of on a device; needs --program for each.
+    #[arg(long, requires = "behaviors")]
+    pub dry_run: bool,
+    /// With --dry-run: a behavior's program, `NAME[:PRIORITY]=PROGRAM.json` (as
+    /// pushed with `--name NAME --priority PRIORITY`). Repeatable.
+    #[arg(long = "program", requires = "dry_run")]
+    pub programs: Vec<String>,
+    /// With --dry-run: the device's control rate, Hz (its limits are the
+    /// simulator's defaults).
+    #[arg(long, default_value_t = 1000, requires = "dry_run")]
+    pub control_rate: u32,
     /// New scene JSON (`start` = the robot's current tool pose; optional): the
     /// one-entry shorthand of --timeline.
     #[arg(
@@ -49,6 +75,9 @@ pub struct Args {
 
 /// `teachonce run`.
 pub fn run(args: &Args) -> CliResult<()> {
+    if !args.behaviors.is_empty() {
+        return super::run_behaviors::run(args);
+    }
     let inputs: Vec<&std::path::Path> = args
         .scene
         .iter()
@@ -58,16 +87,6 @@ pub fn run(args: &Args) -> CliResult<()> {
     crate::atomic::check_output(&args.output, &inputs).map_err(|e| CliError(e.to_string()))?;
     let (link, slot, out, telemetry_rate) =
         (&args.link, args.slot, &args.output, args.telemetry_rate);
-    let timeline = args.timeline.as_deref().map(read_timeline).transpose()?;
-    if let (Some(entries), Some(path)) = (&timeline, &args.timeline) {
-        if entries.len() > MAX_TIMED_SCENES + 1 {
-            return Err(CliError(format!(
-                "{}: {} entries; the device schedules at most {MAX_TIMED_SCENES} after the one at t = 0; fix: merge entries",
-                path.display(),
-                entries.len()
-            )));
-        }
-    }
     let config = args.model.config();
     let mut session = connect(link)?;
     let place = session.transport.describe();
@@ -75,36 +94,15 @@ pub fn run(args: &Args) -> CliResult<()> {
         .slot_info(slot)
         .map_err(CliError::from_display)?
         .ok_or_else(|| CliError(format!("{place}: slot {slot} holds no program; fix: teachonce push PROGRAM --slot {slot} first")))?;
-    let (scene, later) = match (&timeline, &args.timeline, &args.scene) {
-        (Some(entries), Some(path), _) => {
-            let mut wire = Vec::with_capacity(entries.len());
-            for e in entries {
-                wire.push((e.t as f32, wire_scene(path, &e.scene, info.start)?));
-            }
-            let first = wire.remove(0).1;
-            (first, wire)
-        }
-        (_, _, Some(path)) => (scene_update(path, info.start)?, Vec::new()),
-        _ => return Err(CliError("give --scene or --timeline".into())),
-    };
-    let rate = session.info.control_rate_hz;
-    let every = f64::from(rate) / telemetry_rate;
-    if !(telemetry_rate.is_finite() && telemetry_rate > 0.0)
-        || every.fract() != 0.0
-        || every < 1.0
-        || every > f64::from(u16::MAX)
-    {
-        return Err(CliError(format!(
-            "--telemetry-rate {telemetry_rate}: must divide the device's control rate of {rate} Hz; fix: e.g. --telemetry-rate 100"
-        )));
-    }
+    let (scene, later) = read_scenes(args, info.start)?;
+    let every = telemetry_every(session.info.control_rate_hz, telemetry_rate)?;
     let max_seconds = f64::from(info.duration) * 2.0 + 30.0;
     let report = execute_timeline(
         &mut session,
         slot,
         scene,
         &later,
-        every as u16,
+        every,
         config,
         max_seconds,
     )
@@ -148,4 +146,47 @@ pub fn run(args: &Args) -> CliResult<()> {
             out.display()
         ))),
     }
+}
+
+/// The scene at t = 0 and the later ones of --scene or --timeline, as wire scenes
+/// (`program_start` where a scene has no `start`).
+pub(super) fn read_scenes(
+    args: &Args,
+    program_start: Pose,
+) -> CliResult<(SceneUpdate, Vec<(f32, SceneUpdate)>)> {
+    let timeline = args.timeline.as_deref().map(read_timeline).transpose()?;
+    match (&timeline, &args.timeline, &args.scene) {
+        (Some(entries), Some(path), _) => {
+            if entries.len() > MAX_TIMED_SCENES + 1 {
+                return Err(CliError(format!(
+                    "{}: {} entries; the device schedules at most {MAX_TIMED_SCENES} after the one at t = 0; fix: merge entries",
+                    path.display(),
+                    entries.len()
+                )));
+            }
+            let mut wire = Vec::with_capacity(entries.len());
+            for e in entries {
+                wire.push((e.t as f32, wire_scene(path, &e.scene, program_start)?));
+            }
+            let first = wire.remove(0).1;
+            Ok((first, wire))
+        }
+        (_, _, Some(path)) => Ok((scene_update(path, program_start)?, Vec::new())),
+        _ => Err(CliError("give --scene or --timeline".into())),
+    }
+}
+
+/// Control ticks per telemetry row at `telemetry_rate` Hz on a device at `rate` Hz.
+pub(super) fn telemetry_every(rate: u32, telemetry_rate: f64) -> CliResult<u16> {
+    let every = f64::from(rate) / telemetry_rate;
+    if !(telemetry_rate.is_finite() && telemetry_rate > 0.0)
+        || every.fract() != 0.0
+        || every < 1.0
+        || every > f64::from(u16::MAX)
+    {
+        return Err(CliError(format!(
+            "--telemetry-rate {telemetry_rate}: must divide the device's control rate of {rate} Hz; fix: e.g. --telemetry-rate 100"
+        )));
+    }
+    Ok(every as u16)
 }
