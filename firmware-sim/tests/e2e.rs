@@ -669,3 +669,397 @@ fn rail_demonstrations_run_on_the_simulator_equal_adapt() {
     }
     println!("{runs} RAIL runs on the simulator equal adapt --rate 100");
 }
+
+// ---------------------------------------------------------------------------
+// Behaviors: the device's executive over the pty (issue 9's scenarios).
+
+/// `stir` (T5: spoon, bowl) and `place` (T4: object, destination) learned from
+/// `teachonce synth`'s first demonstrations, and their scenes' objects and start.
+struct Tasks {
+    dir: tempfile::TempDir,
+    stir: String,
+    place: String,
+    objects: Vec<serde_json::Value>,
+    start: serde_json::Value,
+}
+
+fn tasks() -> Tasks {
+    let dir = tempfile::tempdir().unwrap();
+    let synth = dir.path().join("synth");
+    ok(&["synth", "--series", "T4,T5", "-o", synth.to_str().unwrap()]);
+    let mut objects = Vec::new();
+    let mut start = serde_json::Value::Null;
+    let mut learn = |task: &str, name: &str| {
+        let base = synth.join(task).join(format!("{task}_d01"));
+        let scene = base.with_extension("scene.json");
+        let program = dir.path().join(format!("{name}.json"));
+        ok(&[
+            "learn",
+            base.with_extension("csv").to_str().unwrap(),
+            "--scene",
+            scene.to_str().unwrap(),
+            "-o",
+            program.to_str().unwrap(),
+        ]);
+        let text = std::fs::read_to_string(&scene).unwrap();
+        let mut json: serde_json::Value = serde_json::from_str(&text).unwrap();
+        for mut o in json["objects"].as_array().unwrap().clone() {
+            // The synthetic spoon's origin is its tip and the gripper takes it by the
+            // handle 12 cm above: its radius covers the handle, so that the
+            // simulated gripper holds it.
+            if o["kind"] == "spoon" {
+                o["radius"] = 0.15.into();
+            }
+            objects.push(o);
+        }
+        start = json["start"].take();
+        program.display().to_string()
+    };
+    let place = learn("T4", "place");
+    let stir = learn("T5", "stir");
+    Tasks {
+        dir,
+        stir,
+        place,
+        objects,
+        start,
+    }
+}
+
+impl Tasks {
+    /// A timeline file: per entry its time and the kinds present from then on.
+    fn timeline(&self, file: &str, entries: &[(f64, &[&str])]) -> String {
+        let json: Vec<serde_json::Value> = entries
+            .iter()
+            .map(|(t, kinds)| {
+                let objects: Vec<_> = kinds
+                    .iter()
+                    .map(|k| self.objects.iter().find(|o| o["kind"] == *k).unwrap())
+                    .collect();
+                serde_json::json!({"t": t, "scene": {"start": self.start, "objects": objects}})
+            })
+            .collect();
+        let path = self.dir.path().join(file);
+        std::fs::write(&path, serde_json::to_string_pretty(&json).unwrap()).unwrap();
+        path.display().to_string()
+    }
+
+    fn path(&self, file: &str) -> String {
+        self.dir.path().join(file).display().to_string()
+    }
+}
+
+/// One printed executive event: time, behavior, segment, what.
+#[derive(Debug, Clone, PartialEq)]
+struct Said {
+    t: f64,
+    who: String,
+    segment: u16,
+    what: String,
+}
+
+fn said(stdout: &str) -> Vec<Said> {
+    stdout
+        .lines()
+        .filter_map(|l| {
+            let (t, rest) = l.trim().split_once(" s  ")?;
+            let (who, rest) = rest.split_once("  segment ")?;
+            let (segment, what) = rest.split_once(": ")?;
+            Some(Said {
+                t: t.trim().parse().ok()?,
+                who: who.to_string(),
+                segment: segment.parse().ok()?,
+                what: what.to_string(),
+            })
+        })
+        .collect()
+}
+
+fn first_said<'a>(events: &'a [Said], who: &str, what: &str) -> &'a Said {
+    events
+        .iter()
+        .find(|e| e.who == who && e.what.starts_with(what))
+        .unwrap_or_else(|| panic!("no `{who}: {what}` in {events:#?}"))
+}
+
+/// A row of EXEC.csv: t, position, gripper, segment, behavior.
+struct Row {
+    t: f64,
+    p: [f64; 3],
+    gripper: f64,
+    segment: u16,
+    behavior: String,
+}
+
+fn exec_rows(path: &str) -> Vec<Row> {
+    let text = std::fs::read_to_string(path).unwrap();
+    let mut lines = text.lines();
+    assert_eq!(
+        lines.next().unwrap(),
+        "t,x,y,z,qw,qx,qy,qz,gripper,segment,behavior"
+    );
+    lines
+        .map(|l| {
+            let f: Vec<&str> = l.split(',').collect();
+            let n = |i: usize| f[i].parse::<f64>().unwrap();
+            Row {
+                t: n(0),
+                p: [n(1), n(2), n(3)],
+                gripper: n(8),
+                segment: f[9].parse().unwrap(),
+                behavior: f[10].to_string(),
+            }
+        })
+        .collect()
+}
+
+/// Telemetry at every tick (1 kHz): no step between consecutive setpoints faster
+/// than the device's speed limit, the held arm included (rows apart by several
+/// ticks moved at most that far).
+fn assert_within_speed(rows: &[Row], limit: f64) {
+    for w in rows.windows(2) {
+        let dt = w[1].t - w[0].t;
+        let d = (0..3)
+            .map(|i| (w[1].p[i] - w[0].p[i]).powi(2))
+            .sum::<f64>()
+            .sqrt();
+        assert!(dt > 0.0, "rows out of order at {}", w[0].t);
+        assert!(
+            d <= limit * 1.01 * dt.max(1e-3) + 1e-6,
+            "{} m in {dt} s at t = {} ({} -> {})",
+            d,
+            w[0].t,
+            w[0].behavior,
+            w[1].behavior
+        );
+    }
+}
+
+/// Runs `behaviors` over `timeline` on the device at `port` and on the host
+/// (`--dry-run`, the same core code): the two EXEC.csv are equal, byte for byte.
+/// Returns the device's events, its rows and whether it exited 0.
+fn run_both(
+    tasks: &Tasks,
+    port: &str,
+    behaviors: &str,
+    timeline: &str,
+    prio: u8,
+) -> (Vec<Said>, Vec<Row>, bool) {
+    let tag = behaviors.replace([',', '@', '.'], "_");
+    let device = tasks.path(&format!("{tag}-device.csv"));
+    let host = tasks.path(&format!("{tag}-host.csv"));
+    let common = [
+        "--behaviors",
+        behaviors,
+        "--timeline",
+        timeline,
+        "--telemetry-rate",
+        "1000",
+    ];
+    let on_device = cli(&[&["run", "--port", port, "-o", &device][..], &common].concat());
+    let stir = format!("stir:{prio}={}", tasks.stir);
+    let place = format!("place={}", tasks.place);
+    let on_host = cli(&[
+        &[
+            "run",
+            "--dry-run",
+            "--program",
+            &stir,
+            "--program",
+            &place,
+            "-o",
+            &host,
+        ][..],
+        &common,
+    ]
+    .concat());
+    let (a, b) = (
+        String::from_utf8_lossy(&on_device.stdout),
+        String::from_utf8_lossy(&on_host.stdout),
+    );
+    assert_eq!(
+        std::fs::read(&device).unwrap(),
+        std::fs::read(&host).unwrap(),
+        "device and host computation differ\n{a}\n{b}"
+    );
+    assert_eq!(said(&a), said(&b), "events differ");
+    assert_eq!(on_device.status.code(), on_host.status.code());
+    (said(&a), exec_rows(&device), on_device.status.success())
+}
+
+fn push_behavior(port: &str, program: &str, slot: &str, name: &str, priority: &str) {
+    ok(&[
+        "push",
+        program,
+        "--port",
+        port,
+        "--slot",
+        slot,
+        "--name",
+        name,
+        "--priority",
+        priority,
+    ]);
+}
+
+/// The state of `stir` whose condition first needs the bowl (the transfer to it),
+/// from `inspect`.
+fn transfer_to_bowl(tasks: &Tasks) -> u16 {
+    let text = ok(&["inspect", &tasks.stir]);
+    text.lines()
+        .find_map(|l| {
+            let l = l.trim().strip_prefix("s_")?;
+            let (k, rest) = l.split_once(": c = {")?;
+            rest.starts_with("spoon, bowl}").then(|| k.parse().unwrap())
+        })
+        .expect("a state from the spoon to the bowl")
+}
+
+/// T5 on the simulator over the pty: `stir,place`, the bowl appearing at 6 s.
+/// Stir takes the spoon, pauses before the transfer to the bowl (place refused
+/// meanwhile: the gripper holds the spoon), resumes at 6 s, stirs, puts the spoon
+/// back, finishes; then place runs and finishes. Every setpoint within the speed
+/// limit; the device's EXEC.csv equals the host's computation.
+#[test]
+fn t5_stir_waits_for_the_bowl_then_place_runs() {
+    let tasks = tasks();
+    let flash = tasks.path("flash.img");
+    let sim = Sim::start(&["--pty", "--fast", "--baud", "0", "--flash", &flash]);
+    let port = sim.first_line.clone();
+    push_behavior(&port, &tasks.stir, "0", "stir", "0");
+    push_behavior(&port, &tasks.place, "1", "place", "0");
+    let timeline = tasks.timeline(
+        "t5.json",
+        &[
+            (0.0, &["spoon", "object", "destination"]),
+            (6.0, &["spoon", "object", "destination", "bowl"]),
+        ],
+    );
+    let (events, rows, success) = run_both(&tasks, &port, "stir,place", &timeline, 0);
+    assert!(success, "{events:#?}");
+    let pause = first_said(&events, "stir", "paused");
+    assert_eq!(pause.what, "paused: waiting for `bowl`");
+    assert_eq!(pause.segment, transfer_to_bowl(&tasks));
+    assert!(pause.t < 6.0);
+    // It holds the spoon there: the gripper closed since the grasp.
+    let at_pause = rows
+        .iter()
+        .rev()
+        .find(|r| r.t <= pause.t && r.behavior == "stir")
+        .unwrap();
+    assert!(at_pause.gripper < 0.03, "gripper {}", at_pause.gripper);
+    let refused = events
+        .iter()
+        .find(|e| e.who == "place" && e.t >= pause.t && e.what.starts_with("refused"))
+        .unwrap();
+    assert_eq!(refused.what, "refused: gripper held by `stir`");
+    let resumed = first_said(&events, "stir", "resumed");
+    assert!((6.0..6.01).contains(&resumed.t), "{resumed:?}");
+    assert_eq!(resumed.segment, pause.segment);
+    let stir_done = first_said(&events, "stir", "finished");
+    assert_eq!(stir_done.what, "finished");
+    let place_start = first_said(&events, "place", "started");
+    assert!(place_start.t >= stir_done.t);
+    assert!(first_said(&events, "place", "finished").t > place_start.t);
+    // No motion while it waits; then the stirring in the bowl, the spoon back (the
+    // gripper opens again where it took the spoon), all before place moves.
+    assert!(!rows.iter().any(|r| r.t > pause.t && r.t < 6.0));
+    let spoon = tasks.objects.iter().find(|o| o["kind"] == "spoon").unwrap();
+    let spoon: Vec<f64> = (0..3)
+        .map(|i| spoon["position"][i].as_f64().unwrap())
+        .collect();
+    let release = rows
+        .windows(2)
+        .find(|w| {
+            w[0].t > 6.0 && w[0].behavior == "stir" && w[0].gripper < 0.04 && w[1].gripper >= 0.04
+        })
+        .map(|w| &w[1])
+        .expect("stir opens the gripper again");
+    let d = (0..3)
+        .map(|i| (release.p[i] - spoon[i]).powi(2))
+        .sum::<f64>()
+        .sqrt();
+    assert!(d < 0.15, "the spoon is put down {d} m from where it was");
+    assert!(rows
+        .iter()
+        .any(|r| r.behavior == "stir" && r.segment == pause.segment + 1));
+    let last_stir = rows.iter().rposition(|r| r.behavior == "stir").unwrap();
+    assert!(rows[last_stir..]
+        .iter()
+        .skip(1)
+        .all(|r| r.behavior == "place"));
+    assert_within_speed(&rows, 1.5);
+}
+
+/// The spoon absent at first: stir pauses before it (holding nothing), place runs
+/// first; stir resumes once the spoon appears and place is done.
+#[test]
+fn spoon_absent_at_first_place_runs_first_then_stir() {
+    let tasks = tasks();
+    let flash = tasks.path("flash.img");
+    let sim = Sim::start(&["--pty", "--fast", "--baud", "0", "--flash", &flash]);
+    let port = sim.first_line.clone();
+    push_behavior(&port, &tasks.stir, "0", "stir", "0");
+    push_behavior(&port, &tasks.place, "1", "place", "0");
+    let timeline = tasks.timeline(
+        "late-spoon.json",
+        &[
+            (0.0, &["bowl", "object", "destination"]),
+            (8.0, &["spoon", "bowl", "object", "destination"]),
+        ],
+    );
+    let (events, rows, success) = run_both(&tasks, &port, "stir,place", &timeline, 0);
+    assert!(success, "{events:#?}");
+    let pause = first_said(&events, "stir", "paused");
+    assert_eq!(pause.what, "paused: waiting for `spoon`");
+    let place_start = first_said(&events, "place", "started");
+    assert!(place_start.t <= pause.t + 0.01);
+    let resumed = first_said(&events, "stir", "resumed");
+    let place_done = first_said(&events, "place", "finished");
+    assert!(resumed.t >= 8.0 && resumed.t >= place_done.t, "{resumed:?}");
+    first_said(&events, "stir", "finished");
+    assert_within_speed(&rows, 1.5);
+}
+
+/// A higher-priority behavior requested mid-run takes the arm at the next safe
+/// point only: place holds the object from its grasp to its release, so stir
+/// (priority 5, requested at 3 s) starts at the boundary after the release; place
+/// resumes (with an approach move from where stir left the arm) and finishes.
+#[test]
+fn a_higher_priority_behavior_takes_over_at_the_next_safe_point() {
+    let tasks = tasks();
+    let flash = tasks.path("flash.img");
+    let sim = Sim::start(&["--pty", "--fast", "--baud", "0", "--flash", &flash]);
+    let port = sim.first_line.clone();
+    push_behavior(&port, &tasks.stir, "0", "stir", "5");
+    push_behavior(&port, &tasks.place, "1", "place", "0");
+    let all = ["spoon", "bowl", "object", "destination"];
+    let timeline = tasks.timeline("all.json", &[(0.0, &all)]);
+    let (events, rows, success) = run_both(&tasks, &port, "place,stir@3", &timeline, 5);
+    assert!(success, "{events:#?}");
+    let requested = first_said(&events, "stir", "requested");
+    assert_eq!(
+        (requested.t, requested.what.as_str()),
+        (3.0, "requested, priority 5")
+    );
+    let preempted = first_said(&events, "place", "preempted");
+    assert_eq!(preempted.what, "preempted by `stir`");
+    // Not before place let the object go: its gripper is open again at the boundary.
+    let at = rows
+        .iter()
+        .rev()
+        .find(|r| r.t <= preempted.t && r.behavior == "place")
+        .unwrap();
+    let open = rows.iter().find(|r| r.behavior == "place").unwrap().gripper;
+    assert!(at.gripper >= open - 1e-3, "place still holds the object");
+    assert!(rows
+        .iter()
+        .any(|r| r.behavior == "place" && r.gripper < open - 0.02 && r.t < preempted.t));
+    let started = first_said(&events, "stir", "started");
+    assert_eq!(started.t, preempted.t);
+    let stir_done = first_said(&events, "stir", "finished");
+    let resumed = first_said(&events, "place", "resumed");
+    assert!(resumed.t >= stir_done.t);
+    first_said(&events, "place", "finished");
+    assert_within_speed(&rows, 1.5);
+}
