@@ -915,6 +915,27 @@ fn transfer_to_bowl(tasks: &Tasks) -> u16 {
         .expect("a state from the spoon to the bowl")
 }
 
+/// `stir` (with `stir_priority`) in slot 0 and `place` in slot 1 of a fresh
+/// simulator on a pty; `behaviors` run over the timeline of kinds present (see
+/// [`run_both`]), which must end with every behavior finished.
+fn scenario(
+    stir_priority: u8,
+    behaviors: &str,
+    timeline: &[(f64, &[&str])],
+) -> (Tasks, Vec<Said>, Vec<Row>) {
+    let tasks = tasks();
+    let flash = tasks.path("flash.img");
+    let sim = Sim::start(&["--pty", "--fast", "--baud", "0", "--flash", &flash]);
+    let port = sim.first_line.clone();
+    let priority = stir_priority.to_string();
+    push_behavior(&port, &tasks.stir, "0", "stir", &priority);
+    push_behavior(&port, &tasks.place, "1", "place", "0");
+    let timeline = tasks.timeline("timeline.json", timeline);
+    let (events, rows, success) = run_both(&tasks, &port, behaviors, &timeline, stir_priority);
+    assert!(success, "{events:#?}");
+    (tasks, events, rows)
+}
+
 /// T5 on the simulator over the pty: `stir,place`, the bowl appearing at 6 s.
 /// Stir takes the spoon, pauses before the transfer to the bowl (place refused
 /// meanwhile: the gripper holds the spoon), resumes at 6 s, stirs, puts the spoon
@@ -922,21 +943,14 @@ fn transfer_to_bowl(tasks: &Tasks) -> u16 {
 /// limit; the device's EXEC.csv equals the host's computation.
 #[test]
 fn t5_stir_waits_for_the_bowl_then_place_runs() {
-    let tasks = tasks();
-    let flash = tasks.path("flash.img");
-    let sim = Sim::start(&["--pty", "--fast", "--baud", "0", "--flash", &flash]);
-    let port = sim.first_line.clone();
-    push_behavior(&port, &tasks.stir, "0", "stir", "0");
-    push_behavior(&port, &tasks.place, "1", "place", "0");
-    let timeline = tasks.timeline(
-        "t5.json",
+    let (tasks, events, rows) = scenario(
+        0,
+        "stir,place",
         &[
             (0.0, &["spoon", "object", "destination"]),
             (6.0, &["spoon", "object", "destination", "bowl"]),
         ],
     );
-    let (events, rows, success) = run_both(&tasks, &port, "stir,place", &timeline, 0);
-    assert!(success, "{events:#?}");
     let pause = first_said(&events, "stir", "paused");
     assert_eq!(pause.what, "paused: waiting for `bowl`");
     assert_eq!(pause.segment, transfer_to_bowl(&tasks));
@@ -995,21 +1009,14 @@ fn t5_stir_waits_for_the_bowl_then_place_runs() {
 /// first; stir resumes once the spoon appears and place is done.
 #[test]
 fn spoon_absent_at_first_place_runs_first_then_stir() {
-    let tasks = tasks();
-    let flash = tasks.path("flash.img");
-    let sim = Sim::start(&["--pty", "--fast", "--baud", "0", "--flash", &flash]);
-    let port = sim.first_line.clone();
-    push_behavior(&port, &tasks.stir, "0", "stir", "0");
-    push_behavior(&port, &tasks.place, "1", "place", "0");
-    let timeline = tasks.timeline(
-        "late-spoon.json",
+    let (_tasks, events, rows) = scenario(
+        0,
+        "stir,place",
         &[
             (0.0, &["bowl", "object", "destination"]),
             (8.0, &["spoon", "bowl", "object", "destination"]),
         ],
     );
-    let (events, rows, success) = run_both(&tasks, &port, "stir,place", &timeline, 0);
-    assert!(success, "{events:#?}");
     let pause = first_said(&events, "stir", "paused");
     assert_eq!(pause.what, "paused: waiting for `spoon`");
     let place_start = first_said(&events, "place", "started");
@@ -1027,16 +1034,8 @@ fn spoon_absent_at_first_place_runs_first_then_stir() {
 /// resumes (with an approach move from where stir left the arm) and finishes.
 #[test]
 fn a_higher_priority_behavior_takes_over_at_the_next_safe_point() {
-    let tasks = tasks();
-    let flash = tasks.path("flash.img");
-    let sim = Sim::start(&["--pty", "--fast", "--baud", "0", "--flash", &flash]);
-    let port = sim.first_line.clone();
-    push_behavior(&port, &tasks.stir, "0", "stir", "5");
-    push_behavior(&port, &tasks.place, "1", "place", "0");
-    let all = ["spoon", "bowl", "object", "destination"];
-    let timeline = tasks.timeline("all.json", &[(0.0, &all)]);
-    let (events, rows, success) = run_both(&tasks, &port, "place,stir@3", &timeline, 5);
-    assert!(success, "{events:#?}");
+    let all: &[&str] = &["spoon", "bowl", "object", "destination"];
+    let (_tasks, events, rows) = scenario(5, "place,stir@3", &[(0.0, all)]);
     let requested = first_said(&events, "stir", "requested");
     assert_eq!(
         (requested.t, requested.what.as_str()),
