@@ -64,9 +64,17 @@ enum Command {
     /// The upload goes to the slot's inactive copy and becomes active only when the
     /// device has verified it (length, CRC-32, signature, content).
     Push(push::Args),
-    /// Start a slot's program on a device with a new scene and record the setpoints.
+    /// Start a slot's program (or, with --behaviors, the device's executive on named
+    /// behaviors) on a device with a scene or a timeline of scenes and record the
+    /// setpoints.
     ///
-    /// Writes the setpoint telemetry as CSV with the columns of `adapt`.
+    /// Writes the setpoint telemetry as CSV with the columns of `adapt` (and
+    /// `behavior` with --behaviors). A timeline is `[{"t": seconds, "scene": <scene
+    /// JSON>}, ...]`, each entry the complete scene from that time of the run on.
+    /// Behaviors (pushed with `push --name`) run segment by segment: a segment starts
+    /// only when its objects are in the scene, a behavior waits at a boundary for what
+    /// is missing, holding what it holds (its gripper stays its own), and the arm goes
+    /// to the highest priority at safe points; see --behaviors.
     Run(run::Args),
     /// Rank programs (behaviors) for a scene: which can run, which cannot and why.
     ///
