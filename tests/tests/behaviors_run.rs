@@ -319,3 +319,91 @@ fn a_run_that_cannot_finish_says_who_waits_for_what() {
     assert!(stdout.contains(&pause), "{stdout}");
     assert!(std::fs::read_to_string(&out).unwrap().lines().count() > 1);
 }
+
+/// The bowl taken away while stir stirs in it and brought back 3 s later: the
+/// motion comes to rest within the time scaler's look-ahead window (32 samples of
+/// 10 ms at the demonstrated speed or slower), the gripper keeps its opening (no
+/// release), nothing moves while the bowl is away, and stir resumes the segment
+/// from the sample at which the bowl was lost (an approach takes the arm back
+/// there) and finishes.
+#[test]
+fn a_lost_object_stops_the_segment_gripper_unchanged_and_it_resumes_where_it_was_lost() {
+    let all = vec!["spoon", "bowl", "object", "destination"];
+    let without_bowl = vec!["spoon", "object", "destination"];
+    let (lost, back) = (11.0, 14.0);
+    let timeline = [(0.0, all.clone()), (lost, without_bowl), (back, all)];
+    let r = run(
+        &timeline,
+        &[BehaviorRequest {
+            behavior: 0,
+            priority: None,
+            at: 0.0,
+        }],
+    );
+    let stop = r
+        .events
+        .iter()
+        .find(|e| matches!(e.kind, EventKind::Stopped { .. }))
+        .expect("a stop");
+    assert_eq!(stop.kind, EventKind::Stopped { lost: name("bowl") });
+    assert_eq!(stop.t, lost);
+    let d = descriptor(&tasks()[0]);
+    let bowl = d
+        .resources
+        .objects
+        .iter()
+        .find(|n| n.kind.as_str() == "bowl")
+        .unwrap();
+    assert!(d.machine.states[usize::from(stop.segment)]
+        .condition
+        .frames
+        .contains(&bowl.frame));
+    let at_loss = r
+        .rows
+        .iter()
+        .rev()
+        .find(|row| row.setpoint.t < lost)
+        .unwrap();
+    let stopping: Vec<_> = r
+        .rows
+        .iter()
+        .filter(|row| row.setpoint.t >= lost && row.setpoint.t < back)
+        .collect();
+    let last = stopping.last().expect("a deceleration");
+    assert!(
+        last.setpoint.t - lost < 0.32,
+        "stopped after {} s",
+        last.setpoint.t - lost
+    );
+    for row in &stopping {
+        assert_eq!(row.setpoint.gripper, at_loss.setpoint.gripper);
+    }
+    let end = &stopping[stopping.len().saturating_sub(2)..];
+    let rest = (0..3)
+        .map(|i| {
+            (end[end.len() - 1].setpoint.pose.position[i] - end[0].setpoint.pose.position[i]).abs()
+        })
+        .fold(0.0f32, f32::max);
+    assert!(rest < 1e-4, "not at rest: {rest} m in the last tick");
+    let gap = |row: &teachonce::behaviors::ExecutedRow| {
+        (0..3)
+            .map(|i| (row.setpoint.pose.position[i] - at_loss.setpoint.pose.position[i]).powi(2))
+            .sum::<f32>()
+            .sqrt()
+    };
+    let back_there = r
+        .rows
+        .iter()
+        .filter(|row| row.setpoint.t >= back)
+        .map(gap)
+        .fold(f32::INFINITY, f32::min);
+    assert!(
+        back_there < 0.005,
+        "{back_there} m from where the bowl was lost"
+    );
+    assert!(r
+        .events
+        .iter()
+        .any(|e| e.t >= back && e.kind == EventKind::Resumed));
+    assert!(unfinished(&[name("stir")], &r.events).is_empty());
+}

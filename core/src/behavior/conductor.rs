@@ -78,7 +78,9 @@ struct Scheduled {
 ///   nearest sample of its look-ahead window ([`LOOKAHEAD`] samples) at which the
 ///   motion can come to rest within the limits, the gripper kept at its opening when
 ///   the object was lost (no release mid-air); then the executive hears
-///   [`Progress::Still`], and resumes there (with an approach if the arm moved).
+///   [`Progress::Still`]. It resumes the segment from the sample at which the object
+///   was lost (what it holds is what it held then), an approach taking the arm back
+///   there.
 /// - While nothing runs no setpoint is produced: the arm holds the last one.
 ///
 /// The arm's pose is taken to be the last setpoint (the simulated arm follows it; a
