@@ -469,6 +469,10 @@ fn fix_for(r: &Refusal) -> &'static str {
             "push the program again; if it persists, learn it again"
         }
         Refusal::Flash { .. } => "the device's flash failed: retry, then service the device",
+        Refusal::NotABehavior { .. } => {
+            "push the program again with --name NAME to keep it as a behavior"
+        }
+        Refusal::TooManyBehaviors { .. } => "request at most 8 behaviors in one run",
         Refusal::TimelineOrder { .. } | Refusal::TimelineFull { .. } => {
             "sort the timeline by time and keep at most 4 entries after t = 0"
         }
