@@ -976,3 +976,93 @@ fn pause_and_resume() {
     assert_eq!(got.len(), expected.len());
     assert!(got.iter().zip(&expected).all(|(g, w)| g.pose == w.pose));
 }
+
+/// Behavior requests on the controller: only a slot pushed with a name can be
+/// queued, the executive needs a scene, a behavior waiting for its object is
+/// paused at the boundary (telling which object), a cancel retires it, and the run
+/// ends once nothing more can happen (no scene left to come), every decision an
+/// event.
+#[test]
+fn behavior_requests_queue_cancel_and_the_end_of_a_run() {
+    use teachonce_core::behavior::{EventKind, Reason};
+    use teachonce_core::wire::Event;
+    let (a, pa) = program_at(20.0);
+    let mut c = controller(MemFlash::new(SIM_FLASH_SIZE), None);
+    assert!(matches!(
+        upload_behavior(&mut c, 0, &a, &pa, None, Some(("pick", 2))),
+        Reply::Committed { .. }
+    ));
+    assert!(matches!(
+        upload_direct(&mut c, 1, &a, &pa, None),
+        Reply::Committed { .. }
+    ));
+    let queue = |slot| Request::QueueBehavior {
+        slot,
+        priority: None,
+        at: 0.0,
+    };
+    assert_eq!(
+        handle(&mut c, queue(1)),
+        Reply::Nak(Refusal::NotABehavior { slot: 1 })
+    );
+    assert_eq!(
+        handle(&mut c, queue(2)),
+        Reply::Nak(Refusal::EmptySlot { slot: 2 })
+    );
+    let start = Request::StartBehaviors {
+        telemetry_every: 10,
+        config: AdaptConfig::default(),
+    };
+    assert_eq!(handle(&mut c, start.clone()), Reply::Nak(Refusal::NoScene));
+    let no_objects = SceneUpdate {
+        tool: a.frames()[0].pose,
+        objects: heapless::Vec::new(),
+    };
+    assert_eq!(
+        handle(&mut c, Request::Scene(no_objects.clone())),
+        Reply::Ack
+    );
+    // A scene still to come keeps the run going while pick waits.
+    let later = Request::SceneAt {
+        at: 20.0,
+        scene: no_objects,
+    };
+    assert_eq!(handle(&mut c, later), Reply::Ack);
+    assert_eq!(handle(&mut c, queue(0)), Reply::Ack);
+    assert_eq!(handle(&mut c, start), Reply::Ack);
+    let mut said = Vec::new();
+    let mut end = None;
+    let mut cancelled = false;
+    while let Some(now) = c.poll_at() {
+        for event in c.tick(now).events {
+            match event {
+                Event::Behavior(e) => said.push(e.kind),
+                Event::Finished(s) => end = Some(s),
+                Event::Telemetry(_) => {}
+            }
+        }
+        if !cancelled && said.iter().any(|k| matches!(k, EventKind::Paused { .. })) {
+            assert_eq!(
+                handle(&mut c, Request::CancelBehavior { slot: 0 }),
+                Reply::Ack
+            );
+            cancelled = true;
+        }
+    }
+    let object = a.frames()[1].name.clone();
+    assert_eq!(
+        said,
+        vec![
+            EventKind::Requested { priority: 2 },
+            EventKind::Started,
+            EventKind::Paused {
+                reason: Reason::Missing { object }
+            },
+            EventKind::Cancelled,
+        ]
+    );
+    let end = end.expect("the run ends");
+    assert_eq!(end.state, RunState::Done);
+    assert_eq!(end.slot, Some(0));
+    assert_eq!(end.tick, 20 * 1000 + 1, "at the last scheduled scene");
+}
