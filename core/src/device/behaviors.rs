@@ -285,7 +285,9 @@ impl<F: NorFlash, B: AsMut<[u8]>, const N: usize, const M: usize, const S: usize
             }
         };
         let slot = wanted.and_then(|b| self.behaviors.slots.get(usize::from(b)).copied());
-        if let Some(slot) = slot {
+        // Uploads are refused while running: the slot in RAM is still current.
+        let in_ram = self.loaded.map(|(s, _)| s);
+        if let Some(slot) = slot.filter(|s| Some(*s) != in_ram) {
             if self.load(slot).is_err() {
                 self.end_behaviors(Some(StopReason::Fault), &mut out);
                 return out;
