@@ -12,6 +12,7 @@
 
 pub mod atomic;
 pub mod bag;
+pub mod behaviors;
 pub mod client;
 pub mod cmd;
 pub mod convert;
