@@ -11,6 +11,8 @@
 #![deny(unsafe_code)]
 
 pub mod atomic;
+pub mod bag;
+pub mod behaviors;
 pub mod client;
 pub mod cmd;
 pub mod convert;
@@ -22,3 +24,4 @@ pub mod metrics;
 pub mod pipeline;
 pub mod plausibility;
 pub mod svg;
+pub mod tf;

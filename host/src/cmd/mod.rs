@@ -6,12 +6,14 @@ pub mod adapt;
 pub mod control;
 pub mod demo;
 pub mod eval;
+pub mod import;
 pub mod inspect;
 pub mod learn;
 pub mod limits;
 pub mod plot;
 pub mod push;
 pub mod run;
+mod run_behaviors;
 pub mod select;
 pub mod status;
 pub mod synth;
@@ -66,9 +68,17 @@ enum Command {
     /// The upload goes to the slot's inactive copy and becomes active only when the
     /// device has verified it (length, CRC-32, signature, content).
     Push(push::Args),
-    /// Start a slot's program on a device with a new scene and record the setpoints.
+    /// Start a slot's program (or, with --behaviors, the device's executive on named
+    /// behaviors) on a device with a scene or a timeline of scenes and record the
+    /// setpoints.
     ///
-    /// Writes the setpoint telemetry as CSV with the columns of `adapt`.
+    /// Writes the setpoint telemetry as CSV with the columns of `adapt` (and
+    /// `behavior` with --behaviors). A timeline is `[{"t": seconds, "scene": <scene
+    /// JSON>}, ...]`, each entry the complete scene from that time of the run on.
+    /// Behaviors (pushed with `push --name`) run segment by segment: a segment starts
+    /// only when its objects are in the scene, a behavior waits at a boundary for what
+    /// is missing, holding what it holds (its gripper stays its own), and the arm goes
+    /// to the highest priority at safe points; see --behaviors.
     Run(run::Args),
     /// Stop a device's motion (taken from any client, keyed or not).
     Stop(control::Args),
@@ -92,6 +102,12 @@ enum Command {
     /// Generate the paper's experiment series (synthetic, not human data) for `eval`.
     #[command(long_about = crate::generate::series::HELP)]
     Synth(synth::Args),
+    /// Import a demonstration CSV and its scene JSON from a ROS 2 bag (MCAP).
+    ///
+    /// The tool pose from the tf tree (--base-frame, --tool-frame; /tf and
+    /// /tf_static chained, interpolated as tf2 does) or a PoseStamped topic, the
+    /// gripper from a JointState joint, the objects from tf frames at the start.
+    Import(import::Args),
 }
 
 impl Cli {
@@ -113,6 +129,7 @@ impl Cli {
             Command::Select(args) => select::run(args),
             Command::Eval(args) => eval::run(args),
             Command::Synth(args) => synth::run(args),
+            Command::Import(args) => import::run(args),
         }
     }
 }
@@ -168,14 +185,22 @@ pub fn report_warnings(warnings: &[crate::plausibility::Warning], strict: bool) 
     for w in warnings {
         eprintln!("teachonce: warning: {w}");
     }
-    match warnings.first() {
-        Some(first) if strict => Err(crate::error::CliError(format!(
+    match strict_refusal(warnings) {
+        Some(refusal) if strict => Err(refusal),
+        _ => Ok(()),
+    }
+}
+
+/// The error `--strict` refuses `warnings` with: the first, and how many there are
+/// (`None` without a warning).
+pub fn strict_refusal(warnings: &[crate::plausibility::Warning]) -> Option<crate::error::CliError> {
+    warnings.first().map(|first| {
+        crate::error::CliError(format!(
             "{first} (refused under --strict: {} warning{})",
             warnings.len(),
             if warnings.len() == 1 { "" } else { "s" }
-        ))),
-        _ => Ok(()),
-    }
+        ))
+    })
 }
 
 /// How the commands that adapt treat a scene's objects.
