@@ -18,9 +18,9 @@
 //! [`crate::LOOKAHEAD`] samples) and the tick monitor, the reply cache.
 //! [`SerialDevice`] adds [`SERIAL_PORT_BYTES`], [`CanDevice`] [`CAN_PORT_BYTES`]. For
 //! the simulator's `<4096, 8, 64>` on x86-64 (the test `ram_of_the_simulated_device`
-//! asserts these exactly): controller 246,112 bytes (program 182,136, adaptation
-//! 5,152, scene 1,200, time scaler 3,488, scheduled scenes 4,056, behaviors 47,480,
-//! the rest 2,600), on a serial link 251,272, on CAN 252,368.
+//! asserts these exactly): controller 246,472 bytes (program 182,136, adaptation
+//! 5,152, scene 1,200, time scaler 3,488, scheduled scenes 4,056, behaviors 47,512,
+//! the rest 2,928), on a serial link 251,632, on CAN 252,728.
 //! The caller also provides the load buffer `B` (at least the largest program
 //! encoding: the program is read back from flash into it to be decoded in place, so
 //! no program-sized temporary goes on the stack).
@@ -471,9 +471,9 @@ mod tests {
         if cfg!(target_arch = "x86_64") {
             assert_eq!(
                 (controller, program, adaptation, scene, scaler, timeline, behaviors, rest),
-                (246_112, 182_136, 5_152, 1_200, 3_488, 4_056, 47_480, 2_600)
+                (246_472, 182_136, 5_152, 1_200, 3_488, 4_056, 47_512, 2_928)
             );
-            assert_eq!((serial, can), (251_272, 252_368));
+            assert_eq!((serial, can), (251_632, 252_728));
         }
     }
 }
