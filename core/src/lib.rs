@@ -18,6 +18,7 @@
 )]
 
 mod error;
+pub mod math;
 pub mod method;
 
 pub mod behavior;

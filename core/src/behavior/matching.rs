@@ -28,6 +28,7 @@ use heapless::Vec;
 use serde::{Deserialize, Serialize};
 
 use super::resources::{ObjectNeed, Resources};
+use crate::math;
 use crate::method::program::SceneObject;
 use crate::Error;
 
@@ -302,5 +303,5 @@ impl<const M: usize> Search<'_, M> {
 
 fn distance(a: [f32; 3], b: [f32; 3]) -> f32 {
     let [x, y, z] = [a[0] - b[0], a[1] - b[1], a[2] - b[2]];
-    libm::sqrtf(x * x + y * y + z * z)
+    math::sqrt(x * x + y * y + z * z)
 }

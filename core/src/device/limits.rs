@@ -13,6 +13,7 @@ use embedded_storage::nor_flash::NorFlash;
 
 use super::Controller;
 use crate::link::wire::{AdaptFault, LimitViolation, Limits, Refusal};
+use crate::math;
 use crate::method::adapt::Adaptation;
 use crate::method::reproduce::Setpoint;
 use crate::{Error, Program};
@@ -27,7 +28,7 @@ pub const MAX_WINDOW: usize = 64;
 
 fn norm(a: [f32; 3], b: [f32; 3]) -> f32 {
     let d = [a[0] - b[0], a[1] - b[1], a[2] - b[2]];
-    libm::sqrtf(d[0] * d[0] + d[1] * d[1] + d[2] * d[2])
+    math::sqrt(d[0] * d[0] + d[1] * d[1] + d[2] * d[2])
 }
 
 fn sub_scaled(a: [f32; 3], b: [f32; 3], k: f32) -> [f32; 3] {

@@ -6,6 +6,7 @@ use heapless::Vec;
 use nalgebra::{Isometry3, Translation3, Unit, UnitQuaternion, Vector3};
 use serde::{Deserialize, Serialize};
 
+use crate::math;
 use crate::method::pose::Pose;
 use crate::method::program::{Frame, Program, SceneObject, Segment, SegmentKind, StoredSample};
 use crate::method::transfer::{transfer_frame, TransferFrame, MIN_STRETCH_LENGTH};
@@ -664,7 +665,7 @@ fn start_map(
                 flat(o_new.point() - new.point()),
             );
             let (cos, sin) = (a.dot(&b), a.cross(&b).dot(&up));
-            let norm = libm::sqrtf(cos * cos + sin * sin);
+            let norm = math::sqrt(cos * cos + sin * sin);
             let heading = if norm > 0.0 {
                 (cos / norm, sin / norm)
             } else {
@@ -677,7 +678,7 @@ fn start_map(
             let (w, u) = (turn.w, turn.imag().dot(&up));
             let twist = (w * w - u * u, 2.0 * w * u);
             let s = heading_share;
-            libm::atan2f(
+            math::atan2(
                 s * heading.1 + (1.0 - s) * twist.1,
                 s * heading.0 + (1.0 - s) * twist.0,
             )
@@ -787,7 +788,7 @@ fn choose_window<const N: usize, const M: usize, const S: usize>(
             for j in [a_tight, b_tight] {
                 let pose = &samples.get(j as usize)?.sample.pose;
                 let (p, q) = (map_from.apply(pose).ok()?, map_to.apply(pose).ok()?);
-                gap = gap.max((p.point() - q.point()).norm());
+                gap = gap.max(math::norm(&(p.point() - q.point())));
                 turn = turn.max(p.try_rotation().ok()?.angle_to(&q.try_rotation().ok()?));
             }
             let t_linear = gap / (budget * motion.peak_speed);

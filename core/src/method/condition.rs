@@ -21,6 +21,7 @@ use serde::{Deserialize, Serialize};
 
 use super::learn::check_demo;
 use super::pose::{angle_between, lerp_point, slerp_short, Pose};
+use crate::math;
 use crate::{DemoSample, Error};
 
 /// Most smoothing iterations a call may ask for (the size of the ring of recorded
@@ -333,13 +334,13 @@ fn relax(
         let origin = recorded.pose.point();
         let chord = lerp_point(&before.pose.point(), &after.pose.point(), share);
         let offset = chord - origin;
-        let distance = offset.norm();
+        let distance = math::norm(&offset);
         let projected = if distance > tolerance {
             origin + offset * (PROJECTION_SHARE * tolerance / distance)
         } else {
             chord
         };
-        if (projected - origin).norm() <= tolerance {
+        if math::norm(&(projected - origin)) <= tolerance {
             out.pose.position = [projected.x, projected.y, projected.z];
         }
     }
@@ -385,7 +386,7 @@ fn relax(
 }
 
 fn note_deviation(sample: &DemoSample, recorded: &Recorded, report: &mut ConditionReport) {
-    let distance = (sample.pose.point() - recorded.pose.point()).norm();
+    let distance = math::norm(&(sample.pose.point() - recorded.pose.point()));
     report.max_position_deviation = report.max_position_deviation.max(distance);
     if let (Ok(a), Ok(b)) = (sample.pose.try_rotation(), recorded.pose.try_rotation()) {
         let angle = angle_between(&a, &b);

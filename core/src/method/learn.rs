@@ -3,6 +3,7 @@
 
 use heapless::Vec;
 
+use crate::math;
 use crate::method::motion::MotionMeter;
 use crate::method::program::{
     DemoSample, Distance, Euclidean, Frame, LearnConfig, Name, Program, SceneObject, Segment,
@@ -160,7 +161,7 @@ fn build_frames<const M: usize>(
     let mut o_min = f32::INFINITY;
     for (a, fa) in frames.iter().enumerate() {
         for (b, fb) in frames.iter().enumerate().skip(a.saturating_add(1)) {
-            let half = 0.5 * (fa.pose.point() - fb.pose.point()).norm();
+            let half = 0.5 * math::norm(&(fa.pose.point() - fb.pose.point()));
             if !(half > 0.0) {
                 return Err(Error::CoincidentFrames { a, b });
             }
@@ -397,7 +398,7 @@ fn derive_reach<const N: usize, const M: usize, const S: usize>(
                 program.samples.get(j as usize),
             ) {
                 (Some(f), Some(s)) => {
-                    (s.sample.pose.point() - f.pose.point()).norm() >= core_scale * f.radius
+                    math::norm(&(s.sample.pose.point() - f.pose.point())) >= core_scale * f.radius
                 }
                 _ => false,
             }

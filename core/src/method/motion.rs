@@ -4,6 +4,7 @@
 use nalgebra::{UnitQuaternion, Vector3};
 use serde::{Deserialize, Serialize};
 
+use crate::math;
 use crate::method::pose::{rotation_between, Pose};
 
 /// Peaks of a trajectory: m/s, rad/s, m/s², rad/s².
@@ -81,21 +82,21 @@ impl MotionMeter {
             let w = rotation_between(&q0, &rotation) / dt;
             let t_mid = t0 + 0.5 * dt;
             let s = &mut self.stats;
-            s.peak_speed = s.peak_speed.max(v.norm());
-            s.peak_angular_speed = s.peak_angular_speed.max(w.norm());
+            s.peak_speed = s.peak_speed.max(math::norm(&v));
+            s.peak_angular_speed = s.peak_angular_speed.max(math::norm(&w));
             if let Some((t_mid0, v0, w0)) = self.last_velocity {
                 let dtm = t_mid - t_mid0;
                 if dtm > 0.0 {
-                    s.peak_acceleration = s.peak_acceleration.max((v - v0).norm() / dtm);
+                    s.peak_acceleration = s.peak_acceleration.max(math::norm(&(v - v0)) / dtm);
                     s.peak_angular_acceleration =
-                        s.peak_angular_acceleration.max((w - w0).norm() / dtm);
+                        s.peak_angular_acceleration.max(math::norm(&(w - w0)) / dtm);
                 }
             }
             self.last_velocity = Some((t_mid, v, w));
             speeds = Some(Speeds {
                 t: t_mid,
-                linear: v.norm(),
-                angular: w.norm(),
+                linear: math::norm(&v),
+                angular: math::norm(&w),
             });
         }
         self.last = Some((t, *pose, rotation));

@@ -4,6 +4,8 @@
 use nalgebra::{Isometry3, Point3, Quaternion, Translation3, UnitQuaternion, Vector3};
 use serde::{Deserialize, Serialize};
 
+use crate::math;
+
 /// How far a quaternion's norm may be from 1 before it is refused (inputs are
 /// normalised internally, stored as given so that an unchanged scene reproduces the
 /// stored bits).
@@ -75,11 +77,12 @@ impl Pose {
             return Err(PoseFault::NonFinite);
         }
         let q = Quaternion::new(w, x, y, z);
-        let norm = q.norm();
+        let norm = math::norm(&q.coords);
         if !((norm - 1.0).abs() <= UNIT_TOLERANCE) {
             return Err(PoseFault::NotUnit);
         }
-        Ok(UnitQuaternion::new_normalize(q))
+        // `new_normalize` without its second square root: the same bits.
+        Ok(UnitQuaternion::new_unchecked(q / norm))
     }
 
     /// The position as a point.
@@ -138,14 +141,14 @@ pub fn slerp_short(
         qa * (sin_quarter((1.0 - t) * angle) / s) + qb * (sin_quarter(t * angle) / s)
     };
     // |qa + qb| >= sqrt(2) after the flip, so `mixed` is far from zero.
-    UnitQuaternion::new_normalize(Quaternion::from(mixed))
+    math::unit_quaternion(&Quaternion::from(mixed))
 }
 
 /// Angle between two unit quaternions as 4-vectors (`b` already on `a`'s side),
 /// in `[0, pi/2]`: half the rotation angle between them. `2 atan2(|b - a|, |b + a|)`
 /// stays accurate for nearby quaternions, where `acos` of the dot product does not.
 fn arc(a: &nalgebra::Vector4<f32>, b: &nalgebra::Vector4<f32>) -> f32 {
-    2.0 * libm::atan2f((b - a).norm(), (b + a).norm())
+    2.0 * math::atan2(math::norm(&(b - a)), math::norm(&(b + a)))
 }
 
 /// Rotation angle (radians, `[0, pi]`) between two orientations, `q` and `-q` the
@@ -200,14 +203,17 @@ pub fn interpolate(a: &Pose, b: &Pose, t: f32) -> Pose {
 
 /// The world-frame rotation vector (axis times angle, radians) that turns `a` into `b`.
 pub fn rotation_between(a: &UnitQuaternion<f32>, b: &UnitQuaternion<f32>) -> Vector3<f32> {
-    let delta = b * a.inverse();
+    let delta = (b * a.inverse()).into_inner();
     // Shorter way round: q and -q are the same rotation.
-    let delta = if delta.w < 0.0 {
-        UnitQuaternion::new_unchecked(-delta.into_inner())
-    } else {
-        delta
-    };
-    delta.scaled_axis()
+    let delta = if delta.w < 0.0 { -delta } else { delta };
+    // nalgebra's `scaled_axis` (axis times `2 atan2(|v|, |w|)`) with the core's
+    // square root and arc tangent.
+    let imag = delta.imag();
+    let sine = math::norm(&imag);
+    if !(sine > 0.0) {
+        return Vector3::zeros();
+    }
+    imag / sine * (math::atan2(sine, delta.w.abs()) * 2.0)
 }
 
 #[cfg(test)]

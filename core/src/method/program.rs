@@ -5,6 +5,7 @@
 use heapless::Vec;
 use serde::{Deserialize, Serialize};
 
+use crate::math;
 use crate::method::motion::MotionStats;
 use crate::method::pose::Pose;
 use crate::Error;
@@ -168,7 +169,7 @@ pub struct Euclidean;
 
 impl Distance for Euclidean {
     fn distance(&self, frame: &Frame, sample: &DemoSample) -> f32 {
-        (sample.pose.point() - frame.pose.point()).norm()
+        math::norm(&(sample.pose.point() - frame.pose.point()))
     }
 }
 

@@ -3,6 +3,7 @@
 
 use serde::{Deserialize, Serialize};
 
+use crate::math;
 use crate::method::adapt::{
     window_weight, Adaptation, Adapted, BlendShape, PoseMap, SegmentMap, Window,
 };
@@ -225,8 +226,8 @@ impl<const M: usize, const S: usize> Adaptation<M, S> {
             frames.get(usize::from(window.to))?,
         );
         let progress = |p: &Pose| {
-            let d_from = (p.point() - from.pose.point()).norm();
-            let d_to = (p.point() - to.pose.point()).norm();
+            let d_from = math::norm(&(p.point() - from.pose.point()));
+            let d_to = math::norm(&(p.point() - to.pose.point()));
             // d_from + d_to >= |O_from - O_to| > 0 for the distinct frames of a program.
             d_from / (d_from + d_to)
         };

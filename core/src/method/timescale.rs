@@ -47,6 +47,7 @@
 
 use heapless::Deque;
 
+use crate::math;
 use crate::method::adapt::Adaptation;
 use crate::method::pose::{interpolate, rotation_between};
 use crate::method::program::Program;
@@ -264,7 +265,7 @@ fn period(rate_hz: f32) -> Result<f32, TimeScaleError> {
 }
 
 fn norm(v: [f32; 3]) -> f32 {
-    libm::sqrtf(v[0] * v[0] + v[1] * v[1] + v[2] * v[2])
+    math::sqrt(v[0] * v[0] + v[1] * v[1] + v[2] * v[2])
 }
 
 fn difference(a: [f32; 3], b: [f32; 3]) -> [f32; 3] {
@@ -852,7 +853,7 @@ impl<const K: usize> TimeScaler<K> {
                     if gap > 0.0 {
                         // Brakes by `rate` a tick over the free stretch to `after`.
                         let rate = self.segment_caps(&v).1 * PLAN;
-                        zone.min(libm::sqrtf(after * after + 2.0 * rate * gap))
+                        zone.min(math::sqrt(after * after + 2.0 * rate * gap))
                     } else {
                         zone.min(after)
                     }
@@ -891,7 +892,7 @@ impl<const K: usize> TimeScaler<K> {
         }
         let room = b.point.t - REACH * h - tau;
         let plan = rate * PLAN;
-        let braking = -plan + libm::sqrtf(plan * plan + target * target + 2.0 * plan * room);
+        let braking = -plan + math::sqrt(plan * plan + target * target + 2.0 * plan * room);
         let step = h.min(cap).min(self.step + rate).min(target.max(braking));
         // Never brake harder than allowed (only rounding could ask for it).
         Ok(step.max(self.step - rate))

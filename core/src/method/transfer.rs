@@ -3,6 +3,8 @@
 
 use nalgebra::{Matrix3, Point3, Rotation3, UnitQuaternion, Vector3};
 
+use crate::math;
+
 /// Below this |x ⨯ up| (about 0.06 degrees) the x axis counts as vertical and the
 /// frame takes its `z` from the preceding frame's orientation instead of from up.
 const VERTICAL_SINE: f32 = 1e-3;
@@ -52,7 +54,7 @@ pub fn transfer_frame(
         return None;
     }
     let scaled = line / scale;
-    let scaled_norm = scaled.norm();
+    let scaled_norm = math::norm(&scaled);
     let distance = scale * scaled_norm;
     if !distance.is_finite() {
         return None;
@@ -67,13 +69,13 @@ pub fn transfer_frame(
     .filter_map(|reference| {
         let reference = reference.try_normalize(0.0)?;
         let z = reference - x * x.dot(&reference);
-        let norm = z.norm();
+        let norm = math::norm(&z);
         // A second Gram-Schmidt pass: near the vertical threshold the first leaves
         // z off orthogonal by up to ~1e-4.
         (norm > VERTICAL_SINE).then(|| {
             let z = z / norm;
             let z = z - x * x.dot(&z);
-            z / z.norm()
+            z / math::norm(&z)
         })
     })
     .next()?;

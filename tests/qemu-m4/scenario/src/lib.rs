@@ -518,6 +518,25 @@ fn ticks<K: Markers, W: Write, const N: usize, const M: usize, const S: usize>(
     Ok(())
 }
 
+/// Bit patterns [`write_sqrt_check`] takes: every `SQRT_STRIDE`-th of the 2^32.
+pub const SQRT_STRIDE: u32 = 196_613;
+
+/// `SQRT values checksum`: the FNV-1a checksum of `teachonce_core::math::sqrt` over
+/// every [`SQRT_STRIDE`]-th bit pattern (both signs, zeros, subnormals, infinities,
+/// NaNs), so that the device's square root (`vsqrt.f32` on the Cortex-M4F) is
+/// compared bit for bit with the host's (libm). A NaN counts as one value: its sign
+/// and payload are the target's (x86-64 makes `sqrt(-1)` negative, Arm positive).
+pub fn write_sqrt_check<W: Write>(out: &mut W) -> core::fmt::Result {
+    let mut fnv = Fnv::default();
+    let mut values = 0u32;
+    for k in 0..=u32::MAX / SQRT_STRIDE {
+        let root = teachonce_core::math::sqrt(f32::from_bits(k * SQRT_STRIDE));
+        fnv.word(if root.is_nan() { f32::NAN } else { root }.to_bits());
+        values += 1;
+    }
+    writeln!(out, "SQRT {values} {:08x}", fnv.0)
+}
+
 /// The device workload: generate the 2,000-sample, 8-frame demonstration into `demo`,
 /// learn `program` from it, adapt to scene 1, run [`TICKS`] ticks, re-adapt to
 /// scene 2, run [`TICKS`] ticks; every result goes to `out`. Returns the checksum
@@ -528,6 +547,7 @@ pub fn run<K: Markers, W: Write>(
     program: &mut DeviceProgram,
 ) -> Result<u32, RunError> {
     write_sizes(out)?;
+    write_sqrt_check(out)?;
     K::begin(Region::Empty);
     K::end(Region::Empty);
 

@@ -1,0 +1,95 @@
+//! Every square root and arc tangent of the core's own code goes through here, so that a target with a
+//! hardware square root uses it: on Arm with the hard-float ABI (an FPU, e.g. the
+//! Cortex-M4F) one `vsqrt.f32`, elsewhere `libm::sqrtf` (software on 32-bit Arm
+//! without an FPU, on RISC-V without F). Both are the correctly rounded IEEE-754
+//! square root, so the results are the same bits on every target (the QEMU run of
+//! `tests/perf/qemu_m4.sh` checks it against x86-64).
+//!
+//! [`norm`] and [`normalize`] are nalgebra's `norm` and `normalize` with this
+//! square root: the same arithmetic in the same order, so the same bits.
+
+use nalgebra::{Quaternion, SVector, UnitQuaternion};
+
+/// The correctly rounded square root of `x` (NaN below zero, `-0.0` for `-0.0`).
+#[inline(always)]
+pub fn sqrt(x: f32) -> f32 {
+    #[cfg(all(target_arch = "arm", target_abi = "eabihf"))]
+    {
+        hardware_sqrt(x)
+    }
+    #[cfg(not(all(target_arch = "arm", target_abi = "eabihf")))]
+    {
+        libm::sqrtf(x)
+    }
+}
+
+/// `vsqrt.f32` on an Arm FPU. Stable Rust has no safe square root in `core`
+/// (`f32::sqrt` is `std` only), so this is the crate's one `unsafe` block. The
+/// cfg is the hard-float ABI: Arm's FPU target features cannot be tested by `cfg`
+/// on stable, and an `eabihf` target has single-precision VFP registers by
+/// definition. The value goes through a core register and `s0` is saved and
+/// restored inside the block, because the `sreg` register class needs the `vfp2`
+/// feature, which single-precision-only FPUs (`vfp4d16sp`) do not report.
+#[cfg(all(target_arch = "arm", target_abi = "eabihf"))]
+#[allow(unsafe_code)]
+#[inline(always)]
+fn hardware_sqrt(x: f32) -> f32 {
+    let mut bits = x.to_bits();
+    // SAFETY: the block reads and writes only the two core registers it declares
+    // and `s0`, which it restores before it ends; it touches no memory, no stack
+    // and no flags (vsqrt sets FPSCR's cumulative exception bits only, as any
+    // floating-point instruction the compiler emits does).
+    unsafe {
+        core::arch::asm!(
+            "vmov {saved}, s0",
+            "vmov s0, {bits}",
+            "vsqrt.f32 s0, s0",
+            "vmov {bits}, s0",
+            "vmov s0, {saved}",
+            bits = inout(reg) bits,
+            saved = out(reg) _,
+            options(pure, nomem, nostack, preserves_flags),
+        );
+    }
+    f32::from_bits(bits)
+}
+
+/// `atan2(y, x)`, radians: libm's on every target (nalgebra's own arc tangent is
+/// the platform's with `std`, libm's without: not the same bits on host and device).
+#[inline]
+pub(crate) fn atan2(y: f32, x: f32) -> f32 {
+    libm::atan2f(y, x)
+}
+
+/// Euclidean norm of a vector: nalgebra's `v.norm()`, bit for bit.
+#[inline]
+pub(crate) fn norm<const D: usize>(v: &SVector<f32, D>) -> f32 {
+    sqrt(v.norm_squared())
+}
+
+/// `v / |v|`: nalgebra's `v.normalize()`, bit for bit (NaN for a zero vector).
+#[inline]
+pub(crate) fn normalize<const D: usize>(v: &SVector<f32, D>) -> SVector<f32, D> {
+    v / norm(v)
+}
+
+/// `q / |q|` as a unit quaternion: nalgebra's `UnitQuaternion::new_normalize`, bit
+/// for bit.
+#[inline]
+pub(crate) fn unit_quaternion(q: &Quaternion<f32>) -> UnitQuaternion<f32> {
+    UnitQuaternion::new_unchecked(Quaternion::from(normalize(&q.coords)))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn norm_and_normalize_are_nalgebras() {
+        let v = nalgebra::Vector4::new(0.3f32, -1.7, 2.9e-3, 4.1);
+        assert_eq!(norm(&v).to_bits(), v.norm().to_bits());
+        assert_eq!(normalize(&v), v.normalize());
+        let q = Quaternion::new(0.9f32, 0.1, -0.2, 0.3);
+        assert_eq!(unit_quaternion(&q), UnitQuaternion::new_normalize(q));
+    }
+}
