@@ -61,6 +61,18 @@ pub(crate) fn atan2(y: f32, x: f32) -> f32 {
     libm::atan2f(y, x)
 }
 
+/// `f32::max` (the other value where one is NaN), inline: on a target without a
+/// maximum instruction (the Cortex-M4F has none) `f32::max` is a call to
+/// compiler-builtins' `fmaxf`, this is a compare and a select with its result.
+#[inline]
+pub(crate) fn max(a: f32, b: f32) -> f32 {
+    if a.is_nan() || a < b {
+        b
+    } else {
+        a
+    }
+}
+
 /// Euclidean norm of a vector: nalgebra's `v.norm()`, bit for bit.
 #[inline]
 pub(crate) fn norm<const D: usize>(v: &SVector<f32, D>) -> f32 {
@@ -83,6 +95,25 @@ pub(crate) fn unit_quaternion(q: &Quaternion<f32>) -> UnitQuaternion<f32> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn max_is_f32_max() {
+        let values = [
+            0.0,
+            1.0,
+            -1.0,
+            3.5e-3,
+            f32::INFINITY,
+            f32::NEG_INFINITY,
+            f32::NAN,
+        ];
+        for a in values {
+            for b in values {
+                let (ours, std) = (max(a, b), a.max(b));
+                assert!(ours.to_bits() == std.to_bits() || (ours.is_nan() && std.is_nan()));
+            }
+        }
+    }
 
     #[test]
     fn norm_and_normalize_are_nalgebras() {

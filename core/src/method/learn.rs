@@ -60,7 +60,7 @@ fn fill<D: Distance, const N: usize, const M: usize, const S: usize>(
     build_frames(demo, objects, config, &mut program.frames)?;
     assign(demo, distance, program)?;
     segment(program)?;
-    derive_blend(distance, program)?;
+    derive_blend(program)?;
     derive_reach(config.core_scale, program)?;
     let mut meter = MotionMeter::new();
     for s in demo {
@@ -195,8 +195,10 @@ fn build_frames<const M: usize>(
     Ok(())
 }
 
-/// The nearest frame of a sample and its distance; ties go to the lowest index so
-/// that every run is reproducible.
+/// The nearest frame of a sample and its distance, compared by [`Distance::key`]
+/// (for [`Euclidean`](crate::Euclidean) the squared distance: one square root per
+/// sample instead of one per frame); ties go to the lowest index so that every run
+/// is reproducible.
 fn nearest<D: Distance>(
     frames: &[Frame],
     distance: &D,
@@ -205,23 +207,32 @@ fn nearest<D: Distance>(
 ) -> Result<(usize, f32), Error> {
     let mut best: Option<(usize, f32)> = None;
     for (frame, f) in frames.iter().enumerate() {
-        let d = distance.distance(f, sample);
-        if !(d.is_finite() && d >= 0.0) {
+        let key = distance.key(f, sample);
+        if !(key.is_finite() && key >= 0.0) {
             return Err(Error::BadDistance {
                 sample: sample_index,
                 frame,
             });
         }
-        if best.is_none_or(|(_, bd)| d < bd) {
-            best = Some((frame, d));
+        if best.is_none_or(|(_, best_key)| key < best_key) {
+            best = Some((frame, key));
         }
     }
-    best.ok_or(Error::CorruptProgram { at: 0 })
+    let (frame, key) = best.ok_or(Error::CorruptProgram { at: 0 })?;
+    let d = distance.distance_of_key(key);
+    if !(d.is_finite() && d >= 0.0) {
+        return Err(Error::BadDistance {
+            sample: sample_index,
+            frame,
+        });
+    }
+    Ok((frame, d))
 }
 
 /// Pass 1, the matrix `U`: pushes the samples, with `segment` temporarily holding
-/// the assigned frame (or `NO_FRAME`). `u_ij = 1` iff `f_i` is the nearest frame and
-/// `dist < d_max` of that frame.
+/// the assigned frame (or `NO_FRAME`), `blend_frame` and `blend_d_norm` the nearest
+/// frame and its distance (for [`derive_blend`]). `u_ij = 1` iff `f_i` is the
+/// nearest frame and `dist < d_max` of that frame.
 fn assign<D: Distance, const N: usize, const M: usize, const S: usize>(
     demo: &[DemoSample],
     distance: &D,
@@ -230,8 +241,11 @@ fn assign<D: Distance, const N: usize, const M: usize, const S: usize>(
     for (j, sample) in demo.iter().enumerate() {
         let (frame, d) = nearest(&program.frames, distance, j, sample)?;
         let within = program.frames.get(frame).is_some_and(|f| d < f.d_max);
+        // Below NO_FRAME: `build_frames` keeps at most 255 frames.
+        let nearest_frame =
+            u8::try_from(frame).map_err(|_| Error::TooManyFrames { capacity: M })?;
         let assigned = if within {
-            u16::try_from(frame).map_err(|_| Error::TooManyFrames { capacity: M })?
+            u16::from(nearest_frame)
         } else {
             u16::from(NO_FRAME)
         };
@@ -240,8 +254,8 @@ fn assign<D: Distance, const N: usize, const M: usize, const S: usize>(
             .push(StoredSample {
                 sample: *sample,
                 segment: assigned,
-                blend_frame: NO_FRAME,
-                blend_d_norm: 0.0,
+                blend_frame: nearest_frame,
+                blend_d_norm: d,
             })
             .map_err(|_| Error::TooManySamples { capacity: N })?;
     }
@@ -329,31 +343,25 @@ fn push_run<const N: usize, const M: usize, const S: usize>(
 }
 
 /// Pass 3, per transfer sample: its blend band, measured in the demonstration, to
-/// the nearest frame.
-fn derive_blend<D: Distance, const N: usize, const M: usize, const S: usize>(
-    distance: &D,
+/// the nearest frame (which [`assign`] left in `blend_frame` and `blend_d_norm`);
+/// every other sample gets none.
+fn derive_blend<const N: usize, const M: usize, const S: usize>(
     program: &mut Program<N, M, S>,
 ) -> Result<(), Error> {
     for seg in &program.segments {
-        if !matches!(seg.kind, SegmentKind::Transfer { .. }) {
-            continue;
-        }
+        let transfer = matches!(seg.kind, SegmentKind::Transfer { .. });
         for j in seg.first as usize..=seg.last as usize {
             let bad = Error::CorruptProgram { at: j };
-            let sample = program.samples.get(j).ok_or(bad)?.sample;
-            let (frame, d) = nearest(&program.frames, distance, j, &sample)?;
-            let f = program.frames.get(frame).ok_or(bad)?;
+            let stored = program.samples.get_mut(j).ok_or(bad)?;
+            let (frame, d) = (stored.blend_frame, stored.blend_d_norm);
+            let f = program.frames.get(usize::from(frame)).ok_or(bad)?;
             let band = f.d_blend - f.d_max;
-            let (blend_frame, blend_d_norm) = if d > f.d_max && d < f.d_blend && band > 0.0 {
-                let frame =
-                    u8::try_from(frame).map_err(|_| Error::TooManyFrames { capacity: M })?;
+            let in_band = transfer && d > f.d_max && d < f.d_blend && band > 0.0;
+            (stored.blend_frame, stored.blend_d_norm) = if in_band {
                 (frame, ((d - f.d_max) / band).clamp(0.0, 1.0))
             } else {
                 (NO_FRAME, 0.0)
             };
-            let stored = program.samples.get_mut(j).ok_or(bad)?;
-            stored.blend_frame = blend_frame;
-            stored.blend_d_norm = blend_d_norm;
         }
     }
     Ok(())

@@ -82,14 +82,15 @@ impl MotionMeter {
             let w = rotation_between(&q0, &rotation) / dt;
             let t_mid = t0 + 0.5 * dt;
             let s = &mut self.stats;
-            s.peak_speed = s.peak_speed.max(math::norm(&v));
-            s.peak_angular_speed = s.peak_angular_speed.max(math::norm(&w));
+            s.peak_speed = math::max(s.peak_speed, math::norm(&v));
+            s.peak_angular_speed = math::max(s.peak_angular_speed, math::norm(&w));
             if let Some((t_mid0, v0, w0)) = self.last_velocity {
                 let dtm = t_mid - t_mid0;
                 if dtm > 0.0 {
-                    s.peak_acceleration = s.peak_acceleration.max(math::norm(&(v - v0)) / dtm);
+                    s.peak_acceleration =
+                        math::max(s.peak_acceleration, math::norm(&(v - v0)) / dtm);
                     s.peak_angular_acceleration =
-                        s.peak_angular_acceleration.max(math::norm(&(w - w0)) / dtm);
+                        math::max(s.peak_angular_acceleration, math::norm(&(w - w0)) / dtm);
                 }
             }
             self.last_velocity = Some((t_mid, v, w));

@@ -161,6 +161,19 @@ const _: () = assert!(BYTES_PER_SAMPLE == 44);
 pub trait Distance {
     /// Distance of sample `sample` to frame `frame`, in the unit of `d_max`.
     fn distance(&self, frame: &Frame, sample: &DemoSample) -> f32;
+
+    /// What learning compares to find a sample's nearest frame: a strictly
+    /// increasing function of [`Distance::distance`] that [`Distance::distance_of_key`]
+    /// turns back into the distance, bit for bit. The default is the distance
+    /// itself; [`Euclidean`] compares squared distances (no square root per frame).
+    fn key(&self, frame: &Frame, sample: &DemoSample) -> f32 {
+        self.distance(frame, sample)
+    }
+
+    /// The distance of a [`Distance::key`].
+    fn distance_of_key(&self, key: f32) -> f32 {
+        key
+    }
 }
 
 /// The paper's spatial Euclidean distance between the tool position and the frame origin.
@@ -169,7 +182,18 @@ pub struct Euclidean;
 
 impl Distance for Euclidean {
     fn distance(&self, frame: &Frame, sample: &DemoSample) -> f32 {
-        math::norm(&(sample.pose.point() - frame.pose.point()))
+        self.distance_of_key(self.key(frame, sample))
+    }
+
+    /// The squared distance: orders frames as the distance does, except that two
+    /// distances that round to the same `f32` are told apart by their squares.
+    fn key(&self, frame: &Frame, sample: &DemoSample) -> f32 {
+        (sample.pose.point() - frame.pose.point()).norm_squared()
+    }
+
+    /// `sqrt(key)`: nalgebra's `norm`, bit for bit.
+    fn distance_of_key(&self, key: f32) -> f32 {
+        math::sqrt(key)
     }
 }
 
