@@ -9,6 +9,7 @@ use serde::{Deserialize, Serialize};
 use crate::math;
 use crate::method::pose::Pose;
 use crate::method::program::{Frame, Program, SceneObject, Segment, SegmentKind, StoredSample};
+use crate::method::reproduce::spatial_progress_ends;
 use crate::method::transfer::{transfer_frame, TransferFrame, MIN_STRETCH_LENGTH};
 use crate::Error;
 
@@ -210,6 +211,9 @@ pub(crate) struct Window {
     pub(crate) b: u32,
     pub(crate) t_a: f32,
     pub(crate) t_b: f32,
+    /// The demonstration's spatial progress at `a` and its growth to `b`
+    /// ([`spatial_progress_ends`]), computed once here instead of at every sample.
+    pub(crate) progress: Option<(f32, f32)>,
 }
 
 impl Window {
@@ -772,6 +776,7 @@ fn choose_window<const N: usize, const M: usize, const S: usize>(
             b,
             t_a: time(a)?,
             t_b: time(b)?,
+            progress: spatial_progress_ends(program, from, to, a, b),
         })
     };
     let (span_min, span_max) = (time(b_tight)? - time(a_tight)?, time(b_max)? - time(a_min)?);

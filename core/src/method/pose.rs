@@ -116,11 +116,26 @@ impl Pose {
     }
 }
 
+/// Largest rotation angle between two orientations (radians) that [`slerp_short`]
+/// interpolates linearly (normalised: nlerp) instead of spherically. nlerp's
+/// rotation angle differs from slerp's by at most `(sqrt 3 / 432) theta^3`
+/// (`0.00401 theta^3`, at `t = 1/2 -+ 1/(2 sqrt 3)`) for an angle `theta` between
+/// the ends, so by at most [`NLERP_ANGLE_ERROR`] here; neighbouring samples of a
+/// demonstration (0.05 rad at 100 Hz is 5 rad/s) take this path.
+pub const NLERP_MAX_ANGLE: f32 = 0.05;
+/// The bound on nlerp's angle error below [`NLERP_MAX_ANGLE`], radians
+/// (`0.00401 * 0.05^3`), before `f32` rounding.
+pub const NLERP_ANGLE_ERROR: f32 = 5.02e-7;
+/// `cos(NLERP_MAX_ANGLE / 2)` rounded down (0.0500013 rad): the dot product of
+/// two unit quaternions is the cosine of half the rotation angle between them.
+const NLERP_MIN_DOT: f32 = 0.999_687_5;
+
 /// Spherical interpolation on the shorter arc; `t = 0` gives `a`, `t = 1` gives `b`.
 /// Never panics. The angle is taken as `2 atan2(|b - a|, |b + a|)`, which stays
 /// accurate for nearby quaternions (an `acos` of the dot product, as nalgebra's
-/// `slerp` uses, loses up to ~4e-4 rad in `f32` there); nearly equal inputs fall
-/// back to normalised linear interpolation.
+/// `slerp` uses, loses up to ~4e-4 rad in `f32` there); inputs at most
+/// [`NLERP_MAX_ANGLE`] apart are interpolated linearly and normalised (no
+/// trigonometry; within [`NLERP_ANGLE_ERROR`] of slerp).
 pub fn slerp_short(
     a: &UnitQuaternion<f32>,
     b: &UnitQuaternion<f32>,
@@ -133,10 +148,10 @@ pub fn slerp_short(
     } else {
         b.coords
     };
-    let angle = arc(&qa, &qb);
-    let mixed = if angle < 1e-4 {
+    let mixed = if qa.dot(&qb) >= NLERP_MIN_DOT {
         qa + (qb - qa) * t
     } else {
+        let angle = arc(&qa, &qb);
         let s = sin_quarter(angle);
         qa * (sin_quarter((1.0 - t) * angle) / s) + qb * (sin_quarter(t * angle) / s)
     };
@@ -219,6 +234,63 @@ pub fn rotation_between(a: &UnitQuaternion<f32>, b: &UnitQuaternion<f32>) -> Vec
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// nlerp where slerp_short takes it: within the stated bound of an exact (f64)
+    /// slerp, plus the rounding of an `f32` unit quaternion (2.5e-7 rad).
+    #[test]
+    fn nlerp_is_within_its_bound_of_slerp() {
+        extern crate std;
+        let mut state = 0x2545_f491_4f6c_dd1du64;
+        let mut uniform = || {
+            state ^= state << 13;
+            state ^= state >> 7;
+            state ^= state << 17;
+            (state >> 11) as f64 / (1u64 << 53) as f64
+        };
+        let mut worst: f64 = 0.0;
+        for _ in 0..20_000 {
+            let axis = [uniform() - 0.5, uniform() - 0.5, uniform() - 0.5];
+            let (axis_b, theta, t) = (
+                [uniform() - 0.5, uniform() - 0.5, uniform() - 0.5],
+                f64::from(NLERP_MAX_ANGLE) * uniform(),
+                uniform(),
+            );
+            let rotation = |axis: [f64; 3], angle: f64| {
+                let n = (axis[0] * axis[0] + axis[1] * axis[1] + axis[2] * axis[2]).sqrt();
+                let (s, c) = (0.5 * angle).sin_cos();
+                [c, s * axis[0] / n, s * axis[1] / n, s * axis[2] / n]
+            };
+            let product = |p: [f64; 4], q: [f64; 4]| {
+                [
+                    p[0] * q[0] - p[1] * q[1] - p[2] * q[2] - p[3] * q[3],
+                    p[0] * q[1] + p[1] * q[0] + p[2] * q[3] - p[3] * q[2],
+                    p[0] * q[2] - p[1] * q[3] + p[2] * q[0] + p[3] * q[1],
+                    p[0] * q[3] + p[1] * q[2] - p[2] * q[1] + p[3] * q[0],
+                ]
+            };
+            let a = rotation(axis, 6.0 * uniform());
+            let b = product(rotation(axis_b, theta), a);
+            let exact = product(rotation(axis_b, t * theta), a);
+            let unit = |q: [f64; 4]| {
+                UnitQuaternion::new_normalize(Quaternion::new(
+                    q[0] as f32,
+                    q[1] as f32,
+                    q[2] as f32,
+                    q[3] as f32,
+                ))
+            };
+            let got = slerp_short(&unit(a), &unit(b), t as f32);
+            let got = [got.w, got.i, got.j, got.k].map(f64::from);
+            let norm = got.iter().map(|c| c * c).sum::<f64>().sqrt();
+            let dot = got.iter().zip(exact).map(|(g, e)| g * e).sum::<f64>() / norm;
+            worst = worst.max(2.0 * dot.abs().min(1.0).acos());
+        }
+        let bound = f64::from(NLERP_ANGLE_ERROR) + 2.5e-7;
+        assert!(
+            worst <= bound,
+            "worst angle error {worst:e} rad, bound {bound:e}"
+        );
+    }
 
     #[test]
     fn sin_quarter_matches_f64_sine() {

@@ -106,6 +106,39 @@ impl<'p, const N: usize, const M: usize, const S: usize> Adapted<'p, N, M, S> {
     }
 }
 
+/// The spatial progress of `pose` from frame `from` to frame `to`,
+/// `d_from / (d_from + d_to)`; `None` for a frame the program does not have.
+fn spatial_progress<const N: usize, const M: usize, const S: usize>(
+    program: &Program<N, M, S>,
+    from: u8,
+    to: u8,
+    pose: &Pose,
+) -> Option<f32> {
+    let frames = program.frames();
+    let (from, to) = (frames.get(usize::from(from))?, frames.get(usize::from(to))?);
+    let d_from = math::norm(&(pose.point() - from.pose.point()));
+    let d_to = math::norm(&(pose.point() - to.pose.point()));
+    // d_from + d_to >= |O_from - O_to| > 0 for the distinct frames of a program.
+    Some(d_from / (d_from + d_to))
+}
+
+/// The spatial progress at sample `a` of a window from frame `from` to `to` and its
+/// growth to sample `b`; `None` when it does not grow (by less than 1e-3: the
+/// window then goes by its time weight alone).
+pub(crate) fn spatial_progress_ends<const N: usize, const M: usize, const S: usize>(
+    program: &Program<N, M, S>,
+    from: u8,
+    to: u8,
+    a: u32,
+    b: u32,
+) -> Option<(f32, f32)> {
+    let samples = program.samples();
+    let at = |j: u32| spatial_progress(program, from, to, &samples.get(j as usize)?.sample.pose);
+    let (start, end) = (at(a)?, at(b)?);
+    let span = end - start;
+    (span > 1e-3).then_some((start, span))
+}
+
 impl<const M: usize, const S: usize> Adaptation<M, S> {
     /// Stored sample `j` of `program`, once the adaptation is checked to be of it.
     fn stored<'p, const N: usize>(
@@ -201,7 +234,12 @@ impl<const M: usize, const S: usize> Adaptation<M, S> {
             return Ok(a);
         }
         let w_time = window.weight(stored.sample.t);
-        let w_space = Self::spatial_progress(program, window, demo).map_or(w_time, window_weight);
+        let w_space = window
+            .progress
+            .zip(spatial_progress(program, window.from, window.to, demo))
+            .map_or(w_time, |((start, span), here)| {
+                window_weight(((here - start) / span).clamp(0.0, 1.0))
+            });
         let (Ok(qa), Ok(qb)) = (a.try_rotation(), b.try_rotation()) else {
             return Err(Error::CorruptProgram {
                 at: usize::from(stored.segment),
@@ -211,31 +249,6 @@ impl<const M: usize, const S: usize> Adaptation<M, S> {
             &lerp_point(&a.point(), &b.point(), w_space),
             &slerp_short(&qa, &qb, w_time),
         ))
-    }
-
-    /// The spatial progress of `pose` through `window`, `None` when the window's ends
-    /// do not progress (less than 1e-3 apart).
-    fn spatial_progress<const N: usize>(
-        program: &Program<N, M, S>,
-        window: &Window,
-        pose: &Pose,
-    ) -> Option<f32> {
-        let frames = program.frames();
-        let (from, to) = (
-            frames.get(usize::from(window.from))?,
-            frames.get(usize::from(window.to))?,
-        );
-        let progress = |p: &Pose| {
-            let d_from = math::norm(&(p.point() - from.pose.point()));
-            let d_to = math::norm(&(p.point() - to.pose.point()));
-            // d_from + d_to >= |O_from - O_to| > 0 for the distinct frames of a program.
-            d_from / (d_from + d_to)
-        };
-        let samples = program.samples();
-        let start = progress(&samples.get(window.a as usize)?.sample.pose);
-        let end = progress(&samples.get(window.b as usize)?.sample.pose);
-        let span = end - start;
-        (span > 1e-3).then(|| ((progress(pose) - start) / span).clamp(0.0, 1.0))
     }
 
     fn map_sample<const N: usize>(
