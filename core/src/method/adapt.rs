@@ -6,8 +6,10 @@ use heapless::Vec;
 use nalgebra::{Isometry3, Translation3, Unit, UnitQuaternion, Vector3};
 use serde::{Deserialize, Serialize};
 
+use crate::math;
 use crate::method::pose::Pose;
 use crate::method::program::{Frame, Program, SceneObject, Segment, SegmentKind, StoredSample};
+use crate::method::reproduce::spatial_progress_ends;
 use crate::method::transfer::{transfer_frame, TransferFrame, MIN_STRETCH_LENGTH};
 use crate::Error;
 
@@ -209,6 +211,9 @@ pub(crate) struct Window {
     pub(crate) b: u32,
     pub(crate) t_a: f32,
     pub(crate) t_b: f32,
+    /// The demonstration's spatial progress at `a` and its growth to `b`
+    /// ([`spatial_progress_ends`]), computed once here instead of at every sample.
+    pub(crate) progress: Option<(f32, f32)>,
 }
 
 impl Window {
@@ -663,7 +668,7 @@ fn start_map(
                 flat(o_new.pose.point() - new.pose.point()),
             );
             let (cos, sin) = (a.dot(&b), a.cross(&b).dot(&up));
-            let norm = libm::sqrtf(cos * cos + sin * sin);
+            let norm = math::sqrt(cos * cos + sin * sin);
             let heading = if norm > 0.0 {
                 (cos / norm, sin / norm)
             } else {
@@ -676,7 +681,7 @@ fn start_map(
             let (w, u) = (turn.w, turn.imag().dot(&up));
             let twist = (w * w - u * u, 2.0 * w * u);
             let s = heading_share;
-            libm::atan2f(
+            math::atan2(
                 s * heading.1 + (1.0 - s) * twist.1,
                 s * heading.0 + (1.0 - s) * twist.0,
             )
@@ -804,6 +809,7 @@ fn choose_window<const N: usize, const M: usize, const S: usize>(
             b,
             t_a: time(a)?,
             t_b: time(b)?,
+            progress: spatial_progress_ends(program, from, to, a, b),
         })
     };
     let (span_min, span_max) = (time(b_tight)? - time(a_tight)?, time(b_max)? - time(a_min)?);
@@ -820,7 +826,7 @@ fn choose_window<const N: usize, const M: usize, const S: usize>(
             for j in [a_tight, b_tight] {
                 let pose = &samples.get(j as usize)?.sample.pose;
                 let (p, q) = (map_from.apply(pose).ok()?, map_to.apply(pose).ok()?);
-                gap = gap.max((p.point() - q.point()).norm());
+                gap = gap.max(math::norm(&(p.point() - q.point())));
                 turn = turn.max(p.try_rotation().ok()?.angle_to(&q.try_rotation().ok()?));
             }
             let t_linear = gap / (budget * motion.peak_speed);
