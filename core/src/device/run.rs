@@ -184,7 +184,9 @@ impl<F: NorFlash, B: AsMut<[u8]>, const N: usize, const M: usize, const S: usize
         });
         // While moving, re-adapt from the current segment on, recomputing only what
         // depends on frames that moved, and check the rest of the motion before it
-        // takes effect (on a copy, so a refusal leaves the running one as it was).
+        // takes effect. In place (a copy is 5 KB and a quarter of the re-adaptation's
+        // time on a Cortex-M4F): a refusal stops the run, and a stopped run's
+        // adaptation is never read again (a start makes a new one).
         let Some(run) = self.run.as_ref() else {
             return Ok(());
         };
@@ -198,33 +200,31 @@ impl<F: NorFlash, B: AsMut<[u8]>, const N: usize, const M: usize, const S: usize
             f32::NEG_INFINITY
         };
         let from_segment = self.last.map_or(0, |s| usize::from(s.segment));
-        let updated = match (self.adaptation.clone(), self.scene.as_ref()) {
-            (Some(mut a), Some(scene)) => a
+        let updated = match (self.adaptation.as_mut(), self.scene.as_ref()) {
+            (Some(a), Some(scene)) => a
                 .update(&self.program, &scene.tool, &scene.objects, from_segment)
-                .map(|_| a)
+                .map(|_| ())
                 .map_err(|e| Refusal::Adapt {
                     fault: AdaptFault::from_error(e),
                 }),
-            _ => self.adapt_now(&config, ProgramKind::Program),
+            _ => self
+                .adapt_now(&config, ProgramKind::Program)
+                .map(|a| self.adaptation = Some(a)),
         };
         // The changed path from where the motion is: within the workspace, and
-        // reachable from the current speed within the limits (the scaler keeps the
-        // running plan when it refuses).
-        let result = updated
-            .and_then(|a| self.check_limits(&a, from_t).map(|()| a))
-            .and_then(|a| match self.run.as_mut() {
-                Some(run) => run
-                    .scaler
-                    .reload(&self.program, &a)
-                    .map(|()| a)
-                    .map_err(scale_refusal),
-                None => Ok(a),
-            });
-        match result {
-            Ok(a) => {
-                self.adaptation = Some(a);
-                Ok(())
+        // reachable from the current speed within the limits.
+        let result = updated.and_then(|()| {
+            let Some(a) = self.adaptation.as_ref() else {
+                return Ok(());
+            };
+            self.check_limits(a, from_t)?;
+            match self.run.as_mut() {
+                Some(run) => run.scaler.reload(&self.program, a).map_err(scale_refusal),
+                None => Ok(()),
             }
+        });
+        match result {
+            Ok(()) => Ok(()),
             Err(r) => {
                 self.state = RunState::Stopped;
                 self.reason = Some(match r {

@@ -274,19 +274,28 @@ pub fn adapt<'p, const N: usize, const M: usize, const S: usize>(
     objects: &[SceneObject],
     config: &AdaptConfig,
 ) -> Result<Adapted<'p, N, M, S>, Error> {
-    let mut adaptation = Adaptation {
-        frame_maps: Vec::new(),
-        segment_maps: Vec::new(),
-        new_poses: Vec::new(),
-        config: *config,
-        report: AdaptReport::default(),
-        samples: UNUSABLE,
-    };
+    let mut adaptation = Adaptation::new(*config);
     adaptation.compute(program, start, objects, None)?;
     Ok(Adapted {
         program,
         adaptation,
     })
+}
+
+impl<const N: usize, const M: usize, const S: usize> Adapted<'_, N, M, S> {
+    /// Re-adapts in place to a changed scene: [`Adaptation::update`] with this
+    /// program. Nothing of the adaptation is copied (a fresh [`adapt`] returns its
+    /// result by value, a copy of all its slots on targets where the compiler does
+    /// not build it in place).
+    pub fn update(
+        &mut self,
+        start: &Pose,
+        objects: &[SceneObject],
+        from_segment: usize,
+    ) -> Result<AdaptReport, Error> {
+        self.adaptation
+            .update(self.program, start, objects, from_segment)
+    }
 }
 
 /// An adapted program reads as its adaptation ([`Adaptation::report`],
@@ -303,6 +312,24 @@ impl<const N: usize, const M: usize, const S: usize> core::ops::Deref for Adapte
 const UNUSABLE: usize = usize::MAX;
 
 impl<const M: usize, const S: usize> Adaptation<M, S> {
+    /// Storage for an adaptation with `config`, mapping nothing yet: unusable (every
+    /// call returns [`Error::CorruptProgram`]) until [`Adaptation::update`] adapts it
+    /// in place, a fresh adaptation then.
+    pub const fn new(config: AdaptConfig) -> Self {
+        Adaptation {
+            frame_maps: Vec::new(),
+            segment_maps: Vec::new(),
+            new_poses: Vec::new(),
+            config,
+            report: AdaptReport {
+                moved_frames: 0,
+                squashed_transfers: 0,
+                limited_windows: 0,
+            },
+            samples: UNUSABLE,
+        }
+    }
+
     /// What the adaptation did.
     pub fn report(&self) -> AdaptReport {
         self.report

@@ -23,7 +23,7 @@
 use core::fmt::Write;
 
 use teachonce_core::{
-    adapt, learn, AdaptConfig, Adapted, Cursor, DemoSample, Error, LearnConfig, Name, Pose,
+    adapt, learn, AdaptConfig, AdaptReport, Adapted, Cursor, DemoSample, Error, LearnConfig, Name, Pose,
     Program, SceneObject, SegmentKind, Setpoint,
 };
 
@@ -312,6 +312,17 @@ pub fn measured_adapt<'p, const N: usize, const M: usize, const S: usize>(
     adapt(program, start, objects, config)
 }
 
+/// A re-adaptation to a changed scene, in place ([`Adapted::update`] from segment 0,
+/// as the device re-adapts): the measured call.
+#[inline(never)]
+pub fn measured_readapt<const N: usize, const M: usize, const S: usize>(
+    adapted: &mut Adapted<'_, N, M, S>,
+    start: &Pose,
+    objects: &[SceneObject],
+) -> Result<AdaptReport, Error> {
+    adapted.update(start, objects, 0)
+}
+
 /// One control tick: the measured call.
 #[inline(never)]
 pub fn measured_tick<const N: usize, const M: usize, const S: usize>(
@@ -597,7 +608,7 @@ pub fn run<K: Markers, W: Write>(
     K::begin(Region::Adapt);
     let adapted = measured_adapt(program, &start1, &objects, &config);
     K::end(Region::Adapt);
-    let adapted = adapted?;
+    let mut adapted = adapted?;
     let r = adapted.report();
     writeln!(
         out,
@@ -609,10 +620,9 @@ pub fn run<K: Markers, W: Write>(
     objects_into(2, &mut objects);
     let start2 = start(2);
     K::begin(Region::Readapt);
-    let adapted = measured_adapt(program, &start2, &objects, &config);
+    let readapted = measured_readapt(&mut adapted, &start2, &objects);
     K::end(Region::Readapt);
-    let adapted = adapted?;
-    let r = adapted.report();
+    let r = readapted?;
     writeln!(
         out,
         "ADAPT 2 moved={} squashed={} limited={}",
