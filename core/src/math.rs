@@ -8,7 +8,7 @@
 //! [`norm`] and [`normalize`] are nalgebra's `norm` and `normalize` with this
 //! square root: the same arithmetic in the same order, so the same bits.
 
-use nalgebra::{Quaternion, SVector, UnitQuaternion};
+use nalgebra::{Quaternion, SVector, Unit, UnitQuaternion, Vector3};
 
 /// The correctly rounded square root of `x` (NaN below zero, `-0.0` for `-0.0`).
 #[inline(always)]
@@ -60,6 +60,36 @@ fn hardware_sqrt(x: f32) -> f32 {
 pub(crate) fn atan2(y: f32, x: f32) -> f32 {
     libm::atan2f(y, x)
 }
+
+/// The turn about the unit axis `up` by the angle of the direction `(x, y)` (from
+/// `x` toward `y`), as `UnitQuaternion::from_axis_angle(up, atan2(y, x))` but
+/// without trigonometry (libm's `sinf`/`cosf` reduce in software `f64` on a
+/// single-precision FPU): from the half angle, `(r + x, y up) / |.|` with
+/// `r = |(x, y)|`, or the same turn as `(|y|, sign(y) (r - x) up) / |.|` for `x < 0`,
+/// where `r + x` would cancel (`(r - x)(r + x) = y^2`). The scalar part is never
+/// negative, as `from_axis_angle`'s for angles in `[-pi, pi]`. The identity for
+/// `(0, 0)`, as `atan2(0, 0) = 0`. Within [`TURN_TOWARD_BOUND`] of the
+/// trigonometric form (its test).
+pub(crate) fn turn_toward(up: &Unit<Vector3<f32>>, x: f32, y: f32) -> UnitQuaternion<f32> {
+    let r = sqrt(x * x + y * y);
+    if r == 0.0 {
+        return UnitQuaternion::identity();
+    }
+    let (w, u) = if x >= 0.0 {
+        (r + x, y)
+    } else if y < 0.0 {
+        (-y, x - r)
+    } else {
+        (y, r - x)
+    };
+    let axis = up.into_inner() * u;
+    unit_quaternion(&Quaternion::new(w, axis.x, axis.y, axis.z))
+}
+
+/// Largest angle, radians, between [`turn_toward`] and the trigonometric form
+/// `from_axis_angle(up, atan2(y, x))` it replaces (both round; measured over all
+/// directions and axes of its test: 4.1e-7, with a margin).
+pub(crate) const TURN_TOWARD_BOUND: f32 = 1e-6;
 
 /// `f32::max` (the other value where one is NaN), inline: on a target without a
 /// maximum instruction (the Cortex-M4F has none) `f32::max` is a call to
@@ -113,6 +143,40 @@ mod tests {
                 assert!(ours.to_bits() == std.to_bits() || (ours.is_nan() && std.is_nan()));
             }
         }
+    }
+
+    #[test]
+    fn turn_toward_is_the_trigonometric_turn_within_its_bound() {
+        let axes = [
+            Vector3::z(),
+            Vector3::new(0.3f32, -0.2, 0.93),
+            Vector3::new(-0.7f32, 0.7, 0.1),
+        ];
+        let mut worst: f32 = 0.0;
+        for axis in axes {
+            let up = Unit::new_normalize(axis);
+            // Every direction on a fine circle, the half turn's neighbourhood densely
+            // (where the half angle's scalar part cancels), two lengths.
+            let near_half_turn = (0..2000).map(|k| core::f32::consts::PI - 1e-6 * k as f32);
+            let circle = (0..20_000).map(|k| -3.2 + 6.4 * k as f32 / 20_000.0);
+            for angle in circle
+                .chain(near_half_turn.clone())
+                .chain(near_half_turn.map(|a| -a))
+            {
+                for length in [1.0f32, 3.7e-3] {
+                    let (x, y) = (length * libm::cosf(angle), length * libm::sinf(angle));
+                    let ours = turn_toward(&up, x, y);
+                    let trig = UnitQuaternion::from_axis_angle(&up, libm::atan2f(y, x));
+                    assert!(ours.w >= 0.0, "scalar part of {angle}");
+                    worst = worst.max(crate::method::pose::angle_between(&ours, &trig));
+                }
+            }
+        }
+        assert!(worst <= TURN_TOWARD_BOUND, "{worst}");
+        assert_eq!(
+            turn_toward(&Unit::new_normalize(Vector3::z()), 0.0, 0.0),
+            UnitQuaternion::identity()
+        );
     }
 
     #[test]
