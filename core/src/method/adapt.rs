@@ -683,8 +683,8 @@ fn start_map(
         return Some(PoseMap::Rigid(n * d.inverse()));
     };
     let up = Unit::try_new(*up, 0.0)?;
-    let angle = match next {
-        None => 0.0,
+    let turn = match next {
+        None => UnitQuaternion::identity(),
         Some((o_demo, o_new)) => {
             // Both turns as vectors (cos, sin) about `up`, mixed as vectors so that a
             // turn of the whole scene turns the mix by as much. The heading change, a
@@ -708,13 +708,13 @@ fn start_map(
             let (w, u) = (turn.w, turn.imag().dot(&up));
             let twist = (w * w - u * u, 2.0 * w * u);
             let s = heading_share;
-            math::atan2(
-                s * heading.1 + (1.0 - s) * twist.1,
+            math::turn_toward(
+                &up,
                 s * heading.0 + (1.0 - s) * twist.0,
+                s * heading.1 + (1.0 - s) * twist.1,
             )
         }
     };
-    let turn = UnitQuaternion::from_axis_angle(&up, angle);
     Some(PoseMap::Start {
         positions: Isometry3::from_parts(
             Translation3::from(new.pose.point() - turn * demo.point()),
