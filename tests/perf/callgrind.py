@@ -4,8 +4,8 @@
 Runs ``teachonce-perf check`` (the same workload as the Cortex-M4F firmware:
 2,000 samples, 8 frames, learn, adapt, 100 ticks, re-adapt, 100 ticks) under
 ``valgrind --tool=callgrind`` and reports the inclusive instruction count per call
-of the ``#[inline(never)]`` wrappers ``measured_learn``, ``measured_adapt`` and
-``measured_tick`` (tests/qemu-m4/scenario). Repeatable: callgrind counts
+of the ``#[inline(never)]`` wrappers ``measured_learn``, ``measured_adapt``,
+``measured_readapt`` (the in-place re-adaptation) and ``measured_tick`` (tests/qemu-m4/scenario). Repeatable: callgrind counts
 instructions, not time.
 
 Python 3.11 standard library only; needs valgrind.
@@ -23,7 +23,7 @@ import tempfile
 from collections import defaultdict
 from pathlib import Path
 
-WRAPPER = re.compile(r"measured_(learn|adapt|tick)\b")
+WRAPPER = re.compile(r"measured_(learn|adapt|readapt|tick)\b")
 
 
 def fail(message: str, code: int = 1) -> None:
@@ -125,11 +125,13 @@ def main() -> int:
               f"({w['learn']['per_call'] / samples:,.0f} per sample)")
     if "adapt" in w:
         print(f"  adapt (mean of {w['adapt']['calls']} adaptations)      {w['adapt']['per_call']:>12,.0f}")
+    if "readapt" in w:
+        print(f"  re-adaptation (mean of {w['readapt']['calls']})        {w['readapt']['per_call']:>12,.0f}")
     if "tick" in w:
         print(f"  control tick (mean of {w['tick']['calls']})         {w['tick']['per_call']:>12,.0f}")
     if args.json:
         args.json.write_text(json.dumps({"samples": samples, "wrappers": w}, indent=2) + "\n")
-    if set(w) != {"learn", "adapt", "tick"}:
+    if set(w) != {"learn", "adapt", "readapt", "tick"}:
         fail(f"wrappers missing from the profile: found {sorted(w)}")
     return 0
 
