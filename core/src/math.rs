@@ -68,8 +68,8 @@ pub(crate) fn atan2(y: f32, x: f32) -> f32 {
 /// `r = |(x, y)|`, or the same turn as `(|y|, sign(y) (r - x) up) / |.|` for `x < 0`,
 /// where `r + x` would cancel (`(r - x)(r + x) = y^2`). The scalar part is never
 /// negative, as `from_axis_angle`'s for angles in `[-pi, pi]`. The identity for
-/// `(0, 0)`, as `atan2(0, 0) = 0`. Within [`TURN_TOWARD_BOUND`] of the
-/// trigonometric form (its test).
+/// `(0, 0)`, as `atan2(0, 0) = 0`. Within 1e-6 rad of the trigonometric form (its
+/// test: 4.1e-7 at worst over every direction and axis tried).
 pub(crate) fn turn_toward(up: &Unit<Vector3<f32>>, x: f32, y: f32) -> UnitQuaternion<f32> {
     let r = sqrt(x * x + y * y);
     if r == 0.0 {
@@ -85,11 +85,6 @@ pub(crate) fn turn_toward(up: &Unit<Vector3<f32>>, x: f32, y: f32) -> UnitQuater
     let axis = up.into_inner() * u;
     unit_quaternion(&Quaternion::new(w, axis.x, axis.y, axis.z))
 }
-
-/// Largest angle, radians, between [`turn_toward`] and the trigonometric form
-/// `from_axis_angle(up, atan2(y, x))` it replaces (both round; measured over all
-/// directions and axes of its test: 4.1e-7, with a margin).
-pub(crate) const TURN_TOWARD_BOUND: f32 = 1e-6;
 
 /// `f32::max` (the other value where one is NaN), inline: on a target without a
 /// maximum instruction (the Cortex-M4F has none) `f32::max` is a call to
@@ -152,6 +147,8 @@ mod tests {
             Vector3::new(0.3f32, -0.2, 0.93),
             Vector3::new(-0.7f32, 0.7, 0.1),
         ];
+        // The bound stated on `turn_toward` (both forms round).
+        const BOUND: f32 = 1e-6;
         let mut worst: f32 = 0.0;
         for axis in axes {
             let up = Unit::new_normalize(axis);
@@ -172,7 +169,7 @@ mod tests {
                 }
             }
         }
-        assert!(worst <= TURN_TOWARD_BOUND, "{worst}");
+        assert!(worst <= BOUND, "{worst}");
         assert_eq!(
             turn_toward(&Unit::new_normalize(Vector3::z()), 0.0, 0.0),
             UnitQuaternion::identity()
