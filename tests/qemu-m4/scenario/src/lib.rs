@@ -23,8 +23,8 @@
 use core::fmt::Write;
 
 use teachonce_core::{
-    adapt, learn, AdaptConfig, AdaptReport, Adapted, Cursor, DemoSample, Error, LearnConfig, Name, Pose,
-    Program, SceneObject, SegmentKind, Setpoint,
+    adapt, learn, AdaptConfig, AdaptReport, Adapted, Cursor, DemoSample, Error, LearnConfig, Name,
+    Pose, Program, SceneObject, SegmentKind, Setpoint,
 };
 
 /// Samples of the device workload (the "2,000 samples").
