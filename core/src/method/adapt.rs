@@ -6,8 +6,10 @@ use heapless::Vec;
 use nalgebra::{Isometry3, Translation3, Unit, UnitQuaternion, Vector3};
 use serde::{Deserialize, Serialize};
 
+use crate::math;
 use crate::method::pose::Pose;
 use crate::method::program::{Frame, Program, SceneObject, Segment, SegmentKind, StoredSample};
+use crate::method::reproduce::spatial_progress_ends;
 use crate::method::transfer::{transfer_frame, TransferFrame, MIN_STRETCH_LENGTH};
 use crate::Error;
 
@@ -209,6 +211,9 @@ pub(crate) struct Window {
     pub(crate) b: u32,
     pub(crate) t_a: f32,
     pub(crate) t_b: f32,
+    /// The demonstration's spatial progress at `a` and its growth to `b`
+    /// ([`spatial_progress_ends`]), computed once here instead of at every sample.
+    pub(crate) progress: Option<(f32, f32)>,
 }
 
 impl Window {
@@ -269,19 +274,28 @@ pub fn adapt<'p, const N: usize, const M: usize, const S: usize>(
     objects: &[SceneObject],
     config: &AdaptConfig,
 ) -> Result<Adapted<'p, N, M, S>, Error> {
-    let mut adaptation = Adaptation {
-        frame_maps: Vec::new(),
-        segment_maps: Vec::new(),
-        new_poses: Vec::new(),
-        config: *config,
-        report: AdaptReport::default(),
-        samples: UNUSABLE,
-    };
+    let mut adaptation = Adaptation::new(*config);
     adaptation.compute(program, start, objects, None)?;
     Ok(Adapted {
         program,
         adaptation,
     })
+}
+
+impl<const N: usize, const M: usize, const S: usize> Adapted<'_, N, M, S> {
+    /// Re-adapts in place to a changed scene: [`Adaptation::update`] with this
+    /// program. Nothing of the adaptation is copied (a fresh [`adapt`] returns its
+    /// result by value, a copy of all its slots on targets where the compiler does
+    /// not build it in place).
+    pub fn update(
+        &mut self,
+        start: &Pose,
+        objects: &[SceneObject],
+        from_segment: usize,
+    ) -> Result<AdaptReport, Error> {
+        self.adaptation
+            .update(self.program, start, objects, from_segment)
+    }
 }
 
 /// An adapted program reads as its adaptation ([`Adaptation::report`],
@@ -298,6 +312,24 @@ impl<const N: usize, const M: usize, const S: usize> core::ops::Deref for Adapte
 const UNUSABLE: usize = usize::MAX;
 
 impl<const M: usize, const S: usize> Adaptation<M, S> {
+    /// Storage for an adaptation with `config`, mapping nothing yet: unusable (every
+    /// call returns [`Error::CorruptProgram`]) until [`Adaptation::update`] adapts it
+    /// in place, a fresh adaptation then.
+    pub const fn new(config: AdaptConfig) -> Self {
+        Adaptation {
+            frame_maps: Vec::new(),
+            segment_maps: Vec::new(),
+            new_poses: Vec::new(),
+            config,
+            report: AdaptReport {
+                moved_frames: 0,
+                squashed_transfers: 0,
+                limited_windows: 0,
+            },
+            samples: UNUSABLE,
+        }
+    }
+
     /// What the adaptation did.
     pub fn report(&self) -> AdaptReport {
         self.report
@@ -651,8 +683,8 @@ fn start_map(
         return Some(PoseMap::Rigid(n * d.inverse()));
     };
     let up = Unit::try_new(*up, 0.0)?;
-    let angle = match next {
-        None => 0.0,
+    let turn = match next {
+        None => UnitQuaternion::identity(),
         Some((o_demo, o_new)) => {
             // Both turns as vectors (cos, sin) about `up`, mixed as vectors so that a
             // turn of the whole scene turns the mix by as much. The heading change, a
@@ -663,7 +695,7 @@ fn start_map(
                 flat(o_new.pose.point() - new.pose.point()),
             );
             let (cos, sin) = (a.dot(&b), a.cross(&b).dot(&up));
-            let norm = libm::sqrtf(cos * cos + sin * sin);
+            let norm = math::sqrt(cos * cos + sin * sin);
             let heading = if norm > 0.0 {
                 (cos / norm, sin / norm)
             } else {
@@ -676,13 +708,13 @@ fn start_map(
             let (w, u) = (turn.w, turn.imag().dot(&up));
             let twist = (w * w - u * u, 2.0 * w * u);
             let s = heading_share;
-            libm::atan2f(
-                s * heading.1 + (1.0 - s) * twist.1,
+            math::turn_toward(
+                &up,
                 s * heading.0 + (1.0 - s) * twist.0,
+                s * heading.1 + (1.0 - s) * twist.1,
             )
         }
     };
-    let turn = UnitQuaternion::from_axis_angle(&up, angle);
     Some(PoseMap::Start {
         positions: Isometry3::from_parts(
             Translation3::from(new.pose.point() - turn * demo.point()),
@@ -804,6 +836,7 @@ fn choose_window<const N: usize, const M: usize, const S: usize>(
             b,
             t_a: time(a)?,
             t_b: time(b)?,
+            progress: spatial_progress_ends(program, from, to, a, b),
         })
     };
     let (span_min, span_max) = (time(b_tight)? - time(a_tight)?, time(b_max)? - time(a_min)?);
@@ -820,7 +853,7 @@ fn choose_window<const N: usize, const M: usize, const S: usize>(
             for j in [a_tight, b_tight] {
                 let pose = &samples.get(j as usize)?.sample.pose;
                 let (p, q) = (map_from.apply(pose).ok()?, map_to.apply(pose).ok()?);
-                gap = gap.max((p.point() - q.point()).norm());
+                gap = gap.max(math::norm(&(p.point() - q.point())));
                 turn = turn.max(p.try_rotation().ok()?.angle_to(&q.try_rotation().ok()?));
             }
             let t_linear = gap / (budget * motion.peak_speed);

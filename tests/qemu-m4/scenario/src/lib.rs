@@ -23,8 +23,8 @@
 use core::fmt::Write;
 
 use teachonce_core::{
-    adapt, learn, AdaptConfig, Adapted, Cursor, DemoSample, Error, LearnConfig, Name, Pose,
-    Program, SceneObject, SegmentKind, Setpoint,
+    adapt, learn, AdaptConfig, AdaptReport, Adapted, Cursor, DemoSample, Error, LearnConfig, Name,
+    Pose, Program, SceneObject, SegmentKind, Setpoint,
 };
 
 /// Samples of the device workload (the "2,000 samples").
@@ -312,6 +312,17 @@ pub fn measured_adapt<'p, const N: usize, const M: usize, const S: usize>(
     adapt(program, start, objects, config)
 }
 
+/// A re-adaptation to a changed scene, in place ([`Adapted::update`] from segment 0,
+/// as the device re-adapts): the measured call.
+#[inline(never)]
+pub fn measured_readapt<const N: usize, const M: usize, const S: usize>(
+    adapted: &mut Adapted<'_, N, M, S>,
+    start: &Pose,
+    objects: &[SceneObject],
+) -> Result<AdaptReport, Error> {
+    adapted.update(start, objects, 0)
+}
+
 /// One control tick: the measured call.
 #[inline(never)]
 pub fn measured_tick<const N: usize, const M: usize, const S: usize>(
@@ -518,6 +529,25 @@ fn ticks<K: Markers, W: Write, const N: usize, const M: usize, const S: usize>(
     Ok(())
 }
 
+/// Bit patterns [`write_sqrt_check`] takes: every `SQRT_STRIDE`-th of the 2^32.
+pub const SQRT_STRIDE: u32 = 196_613;
+
+/// `SQRT values checksum`: the FNV-1a checksum of `teachonce_core::math::sqrt` over
+/// every [`SQRT_STRIDE`]-th bit pattern (both signs, zeros, subnormals, infinities,
+/// NaNs), so that the device's square root (`vsqrt.f32` on the Cortex-M4F) is
+/// compared bit for bit with the host's (libm). A NaN counts as one value: its sign
+/// and payload are the target's (x86-64 makes `sqrt(-1)` negative, Arm positive).
+pub fn write_sqrt_check<W: Write>(out: &mut W) -> core::fmt::Result {
+    let mut fnv = Fnv::default();
+    let mut values = 0u32;
+    for k in 0..=u32::MAX / SQRT_STRIDE {
+        let root = teachonce_core::math::sqrt(f32::from_bits(k * SQRT_STRIDE));
+        fnv.word(if root.is_nan() { f32::NAN } else { root }.to_bits());
+        values += 1;
+    }
+    writeln!(out, "SQRT {values} {:08x}", fnv.0)
+}
+
 /// The device workload: generate the 2,000-sample, 8-frame demonstration into `demo`,
 /// learn `program` from it, adapt to scene 1, run [`TICKS`] ticks, re-adapt to
 /// scene 2, run [`TICKS`] ticks; every result goes to `out`. Returns the checksum
@@ -528,6 +558,7 @@ pub fn run<K: Markers, W: Write>(
     program: &mut DeviceProgram,
 ) -> Result<u32, RunError> {
     write_sizes(out)?;
+    write_sqrt_check(out)?;
     K::begin(Region::Empty);
     K::end(Region::Empty);
 
@@ -577,7 +608,7 @@ pub fn run<K: Markers, W: Write>(
     K::begin(Region::Adapt);
     let adapted = measured_adapt(program, &start1, &objects, &config);
     K::end(Region::Adapt);
-    let adapted = adapted?;
+    let mut adapted = adapted?;
     let r = adapted.report();
     writeln!(
         out,
@@ -589,10 +620,9 @@ pub fn run<K: Markers, W: Write>(
     objects_into(2, &mut objects);
     let start2 = start(2);
     K::begin(Region::Readapt);
-    let adapted = measured_adapt(program, &start2, &objects, &config);
+    let readapted = measured_readapt(&mut adapted, &start2, &objects);
     K::end(Region::Readapt);
-    let adapted = adapted?;
-    let r = adapted.report();
+    let r = readapted?;
     writeln!(
         out,
         "ADAPT 2 moved={} squashed={} limited={}",
