@@ -1,12 +1,12 @@
-//! Every square root and arc tangent of the core's own code goes through here, so that a target with a
-//! hardware square root uses it: on Arm with the hard-float ABI (an FPU, e.g. the
-//! Cortex-M4F) one `vsqrt.f32`, elsewhere `libm::sqrtf` (software on 32-bit Arm
+//! Every square root and arc tangent of the core's own code goes through here, so
+//! that a target with a hardware square root uses it: on Arm with the hard-float ABI
+//! (an FPU, e.g. the Cortex-M4F) one `vsqrt.f32`, elsewhere `libm::sqrtf` (software on 32-bit Arm
 //! without an FPU, on RISC-V without F). Both are the correctly rounded IEEE-754
 //! square root, so the results are the same bits on every target (the QEMU run of
 //! `tests/perf/qemu_m4.sh` checks it against x86-64).
 //!
-//! [`norm`] and [`normalize`] are nalgebra's `norm` and `normalize` with this
-//! square root: the same arithmetic in the same order, so the same bits.
+//! The crate-internal `norm` and `normalize` are nalgebra's `norm` and `normalize`
+//! with this square root: the same arithmetic in the same order, so the same bits.
 
 use nalgebra::{Quaternion, SVector, UnitQuaternion};
 
