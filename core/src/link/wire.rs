@@ -1091,8 +1091,8 @@ mod tests {
             config: AdaptConfig::default(),
         };
         let n = postcard::to_slice(&start, &mut buf).unwrap().len();
-        // ... then the start mapping: variant 1 (heading), share 0.5 as f32 LE.
-        assert_eq!(&buf[..n], &[8, 1, 10, 1, 0, 2, 1, 0, 0, 0, 0x3f]);
+        // ... then the start mapping: variant 1 (heading), share 0 as f32 LE.
+        assert_eq!(&buf[..n], &[8, 1, 10, 1, 0, 2, 1, 0, 0, 0, 0]);
         let begin = Request::BeginUpload(UploadHeader {
             slot: 1,
             kind: ProgramKind::Program,

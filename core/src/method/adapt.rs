@@ -125,7 +125,7 @@ impl Default for AdaptConfig {
             transfer: TransferModel::TwoFrame,
             blend: BlendShape::Off,
             window: TransferWindow::Widest,
-            start: StartMapping::TurnWithNext { heading_share: 0.5 },
+            start: StartMapping::TurnWithNext { heading_share: 0.0 },
         }
     }
 }

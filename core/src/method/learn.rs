@@ -359,8 +359,9 @@ fn derive_blend<D: Distance, const N: usize, const M: usize, const S: usize>(
 }
 
 /// Pass 4, per transfer: how far a widened window may reach into the neighbouring
-/// object segments: up to the frame's core (`core_scale * radius` from its origin)
-/// and, when the neighbour is shared with another transfer, up to its midpoint.
+/// object segments: up to the frame's core (`core_scale * radius` from its origin),
+/// not at all into a segment that never enters its frame's core, and, when the
+/// neighbour is shared with another transfer, up to its midpoint.
 fn derive_reach<const N: usize, const M: usize, const S: usize>(
     core_scale: f32,
     program: &mut Program<N, M, S>,
@@ -402,13 +403,28 @@ fn derive_reach<const N: usize, const M: usize, const S: usize>(
                 _ => false,
             }
         };
+        // An object whose core the segment never enters is handled from outside its
+        // radius (pushed from its side, or bigger than stated): its whole segment is
+        // the manipulation and stays rigid with it. A frame without a core (`f_0`,
+        // radius 0) may be reached into as far as the rules above allow.
+        let reachable = |frame: u8, s: &Segment| -> bool {
+            let cored = program
+                .frames
+                .get(usize::from(frame))
+                .is_some_and(|f| core_scale * f.radius > 0.0);
+            !cored || (s.first..=s.last).any(|j| !outside(frame, j))
+        };
         let mut reach_first = seg.first;
-        while reach_first > floor && outside(from, reach_first - 1) {
-            reach_first -= 1;
+        if reachable(from, &before) {
+            while reach_first > floor && outside(from, reach_first - 1) {
+                reach_first -= 1;
+            }
         }
         let mut reach_last = seg.last;
-        while reach_last < ceiling && outside(to, reach_last + 1) {
-            reach_last += 1;
+        if reachable(to, &after) {
+            while reach_last < ceiling && outside(to, reach_last + 1) {
+                reach_last += 1;
+            }
         }
         let seg = program.segments.get_mut(k).ok_or(bad)?;
         seg.reach_first = reach_first;

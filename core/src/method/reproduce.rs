@@ -3,9 +3,7 @@
 
 use serde::{Deserialize, Serialize};
 
-use crate::method::adapt::{
-    window_weight, Adaptation, Adapted, BlendShape, PoseMap, SegmentMap, Window,
-};
+use crate::method::adapt::{Adaptation, Adapted, BlendShape, PoseMap, SegmentMap, Window};
 use crate::method::pose::{interpolate, lerp_point, slerp_short, Pose};
 use crate::method::program::{Program, StoredSample, NO_FRAME};
 use crate::Error;
@@ -182,11 +180,13 @@ impl<const M: usize, const S: usize> Adaptation<M, S> {
 
     /// The two-frame map inside a window. Orientations go from one map to the other
     /// with the window's time weight, which bounds the added angular speed;
-    /// positions with the sample's spatial progress between the two frame origins,
-    /// `d_from / (d_from + d_to)` (measured in the demonstration and rescaled to run
-    /// from 0 at the window's start to 1 at its end), so that where the path is
-    /// near one frame it moves with that frame. A window over which that progress
-    /// does not grow falls back to the time weight.
+    /// positions linearly with the sample's spatial progress between the two frame
+    /// origins, `d_from / (d_from + d_to)` (measured in the demonstration and
+    /// rescaled to run from 0 at the window's start to 1 at its end), so that where
+    /// the path is near one frame it moves with that frame, and a straight path
+    /// between two frames that only translate stays the straight path between their
+    /// new origins (the blend of two translations is affine in the progress). A
+    /// window over which that progress does not grow falls back to the time weight.
     fn between<const N: usize>(
         &self,
         program: &Program<N, M, S>,
@@ -200,7 +200,7 @@ impl<const M: usize, const S: usize> Adaptation<M, S> {
             return Ok(a);
         }
         let w_time = window.weight(stored.sample.t);
-        let w_space = Self::spatial_progress(program, window, demo).map_or(w_time, window_weight);
+        let w_space = Self::spatial_progress(program, window, demo).unwrap_or(w_time);
         let (Ok(qa), Ok(qb)) = (a.try_rotation(), b.try_rotation()) else {
             return Err(Error::CorruptProgram {
                 at: usize::from(stored.segment),
