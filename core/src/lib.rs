@@ -35,7 +35,7 @@ pub use method::adapt::{
     TransferWindow, ADAPTATION_OVERHEAD, BYTES_PER_FRAME_MAP, BYTES_PER_SEGMENT_MAP,
 };
 pub use method::condition::{
-    condition, ConditionConfig, ConditionReport, MAX_SMOOTHING_ITERATIONS,
+    condition, ConditionConfig, ConditionReport, DEFAULT_MIN_STEP, MAX_SMOOTHING_ITERATIONS,
 };
 pub use method::learn::{learn, learn_with, MAX_SAMPLE_STEP, MIN_SAMPLE_STEP};
 pub use method::motion::{MotionMeter, MotionStats, Speeds};

@@ -41,6 +41,8 @@ pub struct LearnOptions {
     pub condition_tolerance_mm: Option<f64>,
     /// Overrides how far conditioning may turn an orientation (radians).
     pub condition_tolerance_rad: Option<f64>,
+    /// Overrides the spacing conditioning thins a dense recording to (milliseconds).
+    pub condition_min_step_ms: Option<f64>,
     /// Names of scene objects whose frames take only an object of that name.
     pub require_name: Vec<String>,
 }
@@ -59,6 +61,9 @@ impl LearnOptions {
             orientation_tolerance: self
                 .condition_tolerance_rad
                 .map_or(default.orientation_tolerance, |rad| rad as f32),
+            min_step: self
+                .condition_min_step_ms
+                .map_or(default.min_step, |ms| (ms * 1e-3) as f32),
             ..default
         }
     }

@@ -18,7 +18,9 @@ use teachonce_core::{
     adapt, condition, AdaptConfig, ConditionConfig, ConditionReport, Cursor, DemoSample, Error,
     LearnConfig, MotionMeter, MotionStats, Pose, Program, SceneObject,
 };
-use teachonce_tests::{angle_between, boxed, distance, q32, sample, setpoint_bits, stored_bits};
+use teachonce_tests::{
+    angle_between, boxed, distance, q32, sample, setpoint_bits, stored_bits, uq, v64,
+};
 
 /// Slack for `f32` rounding when the bound is checked in `f64`: positions (< 2 m)
 /// carry about 1e-7 m of rounding, quaternion components about 6e-8.
@@ -348,6 +350,13 @@ fn bad_settings_are_named() {
             },
             "max_gap",
         ),
+        (
+            ConditionConfig {
+                min_step: -1e-3,
+                ..ConditionConfig::default()
+            },
+            "min_step",
+        ),
     ];
     for (config, setting) in cases {
         assert_eq!(
@@ -578,4 +587,77 @@ fn every_rail_demonstration_conditions_within_its_bound_and_plays_on_the_device(
         let (m1, x1) = spread(after.iter().map(figure));
         eprintln!("  {label:<55} {m0:9.2} / {x0:9.2} -> {m1:7.2} / {x1:7.2}");
     }
+}
+
+/// A dense recording (1 kHz, curved, turning, a gripper switch): thinned to samples
+/// at least `min_step` apart, except a gripper switch and the last sample; first and
+/// last kept bit for bit, the switch at its time; every recorded sample within the
+/// tolerances of the chord through the recorded kept samples, so within twice
+/// them of the stored path; with `min_step` 0 nothing is thinned.
+#[test]
+fn a_dense_recording_is_thinned_within_the_tolerances() {
+    let config = ConditionConfig::default();
+    let switch_at = 1234;
+    let recorded: Vec<DemoSample> = (0..3000)
+        .map(|j| {
+            let s = j as f64 * 1e-3;
+            let p = [
+                (0.4 + 0.1 * (2.0 * s).sin()) as f32,
+                (-0.2 + 0.15 * s * s) as f32,
+                (0.3 + 0.05 * (5.0 * s).cos()) as f32,
+            ];
+            let q = UnitQuaternion::from_scaled_axis(Vector3::new(0.2, 0.1, 1.0) * (0.6 * s));
+            let gripper = if j < switch_at { 0.08 } else { 0.0 };
+            sample(s as f32, p, q32(&q), gripper)
+        })
+        .collect();
+    let mut demo = recorded.clone();
+    let report = condition(&mut demo, &config).unwrap();
+    let stored = &demo[..report.samples_out as usize];
+    assert_eq!(report.merged, 0);
+    // 5 ms apart from 1 ms: about four of five samples go.
+    assert!(report.thinned() > 2000, "{report:?}");
+    assert_eq!(stored.first(), recorded.first());
+    assert_eq!(stored.last(), recorded.last());
+    // Smoothing moves the switch's pose (within the tolerances), not its time.
+    let switch = &recorded[switch_at];
+    let is_switch = |s: &DemoSample| s.t == switch.t && s.gripper == switch.gripper;
+    assert!(stored.iter().any(is_switch), "switch not kept");
+    for w in stored.windows(2) {
+        let end = is_switch(&w[1]) || w[1] == recorded[recorded.len() - 1];
+        assert!(
+            w[1].t - w[0].t >= config.min_step || end,
+            "{} -> {}",
+            w[0].t,
+            w[1].t
+        );
+    }
+    // Every recorded sample against the stored path at its time.
+    let tol_p = 2.0 * f64::from(config.position_tolerance) + POSITION_SLACK;
+    let tol_a = 2.0 * f64::from(config.orientation_tolerance) + ANGLE_SLACK;
+    for r in &recorded {
+        let k = stored
+            .partition_point(|s| s.t <= r.t)
+            .clamp(1, stored.len() - 1);
+        let (a, b) = (&stored[k - 1], &stored[k]);
+        let share = f64::from((r.t - a.t) / (b.t - a.t)).clamp(0.0, 1.0);
+        let chord = v64(a.pose.position).lerp(&v64(b.pose.position), share);
+        let turn = uq(a.pose.orientation).slerp(&uq(b.pose.orientation), share);
+        let d = (v64(r.pose.position) - chord).norm();
+        let angle = uq(r.pose.orientation).angle_to(&turn);
+        assert!(
+            d <= tol_p && angle <= tol_a,
+            "t {}: {d} m, {angle} rad",
+            r.t
+        );
+    }
+
+    let mut demo = recorded.clone();
+    let unthinned = ConditionConfig {
+        min_step: 0.0,
+        ..config
+    };
+    let report = condition(&mut demo, &unthinned).unwrap();
+    assert_eq!(report.thinned(), 0);
+    assert_eq!(report.samples_out as usize, recorded.len());
 }

@@ -732,3 +732,132 @@ fn rail_scene_update_while_moving() {
         outcomes.0, outcomes.1
     );
 }
+
+/// A 1 kHz robot log of REACHING u01_d01 (its distinct poses, linearly interpolated
+/// at 1 ms: positions lerped, orientations slerped), written as a CSV.
+fn reaching_u01_d01_at_1khz(dir: &Path, out: &Path) {
+    let recorded = teachonce::format::demo_csv::read_demo(&dir.join("u01_d01.csv")).expect("csv");
+    let samples = teachonce::convert::demo_samples(&recorded);
+    let mut knots: Vec<DemoSample> = Vec::new();
+    for (j, s) in samples.iter().enumerate() {
+        if knots.last().is_none_or(|k| k.pose != s.pose) || j + 1 == samples.len() {
+            knots.push(*s);
+        }
+    }
+    let end = knots.last().expect("samples").t;
+    let mut csv = String::from("t,x,y,z,qw,qx,qy,qz\n");
+    let mut k = 0;
+    for i in 0.. {
+        let t = f64::from(knots[0].t) + f64::from(i) * 1e-3;
+        // The last row is the recording's last sample, at least half a step later.
+        let t = if f64::from(end) - t < 0.5e-3 {
+            f64::from(end)
+        } else {
+            t
+        };
+        while k + 2 < knots.len() && f64::from(knots[k + 1].t) <= t {
+            k += 1;
+        }
+        let (a, b) = (&knots[k], &knots[k + 1]);
+        let s = ((t - f64::from(a.t)) / f64::from(b.t - a.t)).clamp(0.0, 1.0);
+        let p = v64(a.pose.position).lerp(&v64(b.pose.position), s);
+        let q = uq(a.pose.orientation).slerp(&uq(b.pose.orientation), s);
+        csv.push_str(&format!(
+            "{t:.6},{:.7},{:.7},{:.7},{:.7},{:.7},{:.7},{:.7}\n",
+            p.x, p.y, p.z, q.w, q.i, q.j, q.k
+        ));
+        if t >= f64::from(end) {
+            break;
+        }
+    }
+    std::fs::write(out, csv).expect("write");
+}
+
+/// A recording at the control rate (1 kHz) is too dense for the time scaler, which
+/// needs about 4 control periods between samples: conditioning thins it (default
+/// 5 ms) within its tolerances, and the program learned from it adapts to
+/// u01_d02's scene and streams at 1 kHz within its own peaks, close to the program
+/// learned from the 100 Hz recording. Without thinning the scaler refuses it.
+#[test]
+fn a_1khz_recording_is_thinned_and_time_scales() {
+    let Some(dir) = rail_dir().map(|root| root.join("REACHING")) else {
+        return;
+    };
+    let tmp = tempfile::tempdir().expect("tempdir");
+    let dense = tmp.path().join("u01_d01_1khz.csv");
+    reaching_u01_d01_at_1khz(&dir, &dense);
+    let scene = dir.join("u01_d01.scene.json");
+    let rate = 1000.0f32;
+
+    let learned = learn_files(&dense, &scene, &LearnOptions::default()).expect("learn");
+    let c = learned.condition;
+    let program = &learned.program;
+    println!(
+        "1 kHz REACHING u01_d01: {} samples recorded, {} merged, {} thinned, {} kept; deviation {:.3} mm, {:.4} rad",
+        c.samples_in,
+        c.merged,
+        c.thinned(),
+        c.samples_out,
+        c.max_position_deviation * 1e3,
+        c.max_orientation_deviation
+    );
+    assert!(learned.warnings.is_empty(), "{:?}", learned.warnings);
+    assert!(c.thinned() > c.samples_in / 2, "{c:?}");
+    assert!(c.max_position_deviation <= 1e-3 && c.max_orientation_deviation <= 0.01);
+    let steps: Vec<f32> = program
+        .samples()
+        .windows(2)
+        .map(|w| w[1].sample.t - w[0].sample.t)
+        .collect();
+    let min_step = steps.iter().copied().fold(f32::INFINITY, f32::min);
+    println!("  closest stored samples {:.2} ms apart", min_step * 1e3);
+
+    let limits = TimeLimits::from_demonstration(program, rate).expect("limits");
+    let next = read_new_scene(
+        &dir.join("u01_d02.scene.json"),
+        program,
+        &learned.resources,
+        false,
+    )
+    .expect("scene");
+    let adapted = adapt_to(program, &next, &AdaptConfig::default()).expect("adapt");
+    let ticks = run(&limits, rate, program, adapted.adaptation(), 100_000_000).expect("scale");
+    check_stream(&ticks, &limits, rate, program, adapted.adaptation()).expect("properties");
+
+    // The same motion learned from the 100 Hz recording, unscaled, at 100 Hz.
+    let (sparse, _) = reaching_u01_d01(&dir, rate);
+    let adapted_sparse = adapt_to(&sparse.program, &next, &AdaptConfig::default()).expect("adapt");
+    let a = unscaled(program, adapted.adaptation(), 100.0);
+    let b = unscaled(&sparse.program, adapted_sparse.adaptation(), 100.0);
+    let n = a.len().min(b.len());
+    let gap = |k: usize| (v64(a[k].pose.position) - v64(b[k].pose.position)).norm();
+    let mean = (0..n).map(gap).sum::<f64>() / n as f64;
+    let worst = (0..n).map(gap).fold(0.0, f64::max);
+    println!(
+        "  against the 100 Hz recording's program in u01_d02's scene: mean {:.2} mm, max {:.2} mm",
+        mean * 1e3,
+        worst * 1e3
+    );
+    assert!(
+        a.len().abs_diff(b.len()) <= 1,
+        "{} against {}",
+        a.len(),
+        b.len()
+    );
+    assert!(mean < 1e-3 && worst < 3e-3, "mean {mean} m, max {worst} m");
+
+    // Not thinned: too dense for the scaler at 1 kHz.
+    let unthinned = LearnOptions {
+        condition_min_step_ms: Some(0.0),
+        ..LearnOptions::default()
+    };
+    let learned = learn_files(&dense, &scene, &unthinned).expect("learn");
+    assert_eq!(learned.condition.thinned(), 0);
+    let program = &learned.program;
+    let limits = TimeLimits::from_demonstration(program, rate).expect("limits");
+    let adapted = adapt_to(program, &next, &AdaptConfig::default()).expect("adapt");
+    assert!(matches!(
+        run(&limits, rate, program, adapted.adaptation(), 100_000_000),
+        Err(TimeScaleError::WindowTooShort { .. })
+    ));
+}

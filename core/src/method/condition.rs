@@ -20,7 +20,7 @@
 use serde::{Deserialize, Serialize};
 
 use super::learn::check_demo;
-use super::pose::{angle_between, lerp_point, slerp_short, Pose};
+use super::pose::{angle_between, interpolate, lerp_point, slerp_short, Pose};
 use crate::{DemoSample, Error};
 
 /// Most smoothing iterations a call may ask for (the size of the ring of recorded
@@ -32,8 +32,15 @@ pub const MAX_SMOOTHING_ITERATIONS: u8 = 32;
 /// projected pose cannot leave it outside the tolerance.
 const PROJECTION_SHARE: f32 = 0.999;
 
-/// Conditioning settings. `Default`: repeats merged, 1 mm and 0.01 rad tolerances,
-/// 8 smoothing iterations, gaps above 0.1 s reported.
+/// The default [`ConditionConfig::min_step`]: 5 ms, at most 200 Hz, a fifth of the
+/// default 1 kHz control rate, so that the time scaler has path to brake in between
+/// two samples (it refuses samples closer than about 4 control periods). RAIL's
+/// 100 Hz recordings are not thinned.
+pub const DEFAULT_MIN_STEP: f32 = 0.005;
+
+/// Conditioning settings. `Default`: repeats merged, dense recordings thinned to
+/// [`DEFAULT_MIN_STEP`], 1 mm and 0.01 rad tolerances, 8 smoothing iterations, gaps
+/// above 0.1 s reported.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 #[cfg_attr(feature = "defmt", derive(defmt::Format))]
 pub struct ConditionConfig {
@@ -53,6 +60,10 @@ pub struct ConditionConfig {
     pub retime_held: bool,
     /// A step of the recorder's clock longer than this (seconds) is reported as a gap.
     pub max_gap: f32,
+    /// Thin a dense recording to samples at least this far apart (seconds; 0: keep
+    /// every sample), keeping a sample anyway where the path without it would leave
+    /// the tolerances of the recording (see [`condition`], step 3).
+    pub min_step: f32,
 }
 
 impl ConditionConfig {
@@ -65,6 +76,7 @@ impl ConditionConfig {
         iterations: 0,
         retime_held: false,
         max_gap: 0.1,
+        min_step: 0.0,
     };
 
     fn check(&self) -> Result<(), Error> {
@@ -77,6 +89,8 @@ impl ConditionConfig {
             Some("iterations")
         } else if !(self.max_gap.is_finite() && self.max_gap > 0.0) {
             Some("max_gap")
+        } else if !nonneg(self.min_step) {
+            Some("min_step")
         } else {
             None
         };
@@ -93,6 +107,7 @@ impl Default for ConditionConfig {
             iterations: 8,
             retime_held: true,
             max_gap: 0.1,
+            min_step: DEFAULT_MIN_STEP,
         }
     }
 }
@@ -105,7 +120,8 @@ pub struct ConditionReport {
     pub samples_in: u32,
     /// Samples kept: the conditioned demonstration is `demo[..samples_out]`.
     pub samples_out: u32,
-    /// Samples merged into the sample before them (repeats).
+    /// Samples merged into the sample before them (repeats). The samples thinned
+    /// out of a dense recording are the rest, [`ConditionReport::thinned`].
     pub merged: u32,
     /// Largest distance of a conditioned position from its recorded one, metres.
     pub max_position_deviation: f32,
@@ -120,6 +136,15 @@ pub struct ConditionReport {
     pub longest_step: f32,
     /// The sample that ends the longest clock step.
     pub longest_step_at: u32,
+}
+
+impl ConditionReport {
+    /// Samples dropped by thinning ([`ConditionConfig::min_step`]).
+    pub fn thinned(&self) -> u32 {
+        self.samples_in
+            .saturating_sub(self.samples_out)
+            .saturating_sub(self.merged)
+    }
 }
 
 /// Conditions a recorded demonstration in place; the result is
@@ -137,7 +162,16 @@ pub struct ConditionReport {
 ///    smaller velocity jumps than the runs' midpoints, 17 times smaller than their
 ///    ends). The recording's last sample is always kept (how long the demonstration
 ///    lasted), and so is every gripper change.
-/// 3. Smooths positions and orientations: Gauss-Seidel sweeps that move each inner
+/// 3. Thins a dense recording (a robot log at its control rate): from each kept
+///    sample, the samples less than [`ConditionConfig::min_step`] after it are
+///    dropped when each of them lies within the tolerances of the chord (positions
+///    linearly, orientations by slerp, at its time) from the kept sample to the
+///    first one at least `min_step` later, as recorded; otherwise the first one
+///    outside is kept. The chord never passes a gripper change (the sample where the
+///    gripper changes is kept). A recording spaced at or above `min_step` is not
+///    touched. Retiming (step 4) is skipped when samples were thinned: their spacing
+///    is the thinning's, not a recorder holding a pose.
+/// 4. Smooths positions and orientations: Gauss-Seidel sweeps that move each inner
 ///    sample to where the velocities on both sides of it would be equal (the point
 ///    of the chord between its neighbours at its time; for orientations the slerp),
 ///    then project it back into the tolerance ball around its recorded pose. A
@@ -172,16 +206,24 @@ pub fn condition(
         (Some(a), Some(b)) if samples_in > 1 => (b.t - a.t) / (samples_in - 1) as f32,
         _ => 0.0,
     };
-    let kept = if config.merge_repeats {
+    let merged = if config.merge_repeats {
         merge_repeats(demo)
     } else {
         demo.len()
     };
+    report.merged = samples_in.saturating_sub(u32::try_from(merged).map_err(|_| too_many)?);
+    let kept = match demo.get_mut(..merged) {
+        Some(merged) if config.min_step > 0.0 => thin(merged, config, &mut report),
+        _ => merged,
+    };
     report.samples_out = u32::try_from(kept).map_err(|_| too_many)?;
-    report.merged = samples_in.saturating_sub(report.samples_out);
     let smoothing = config.position_tolerance > 0.0 || config.orientation_tolerance > 0.0;
+    let config = ConditionConfig {
+        retime_held: config.retime_held && kept == merged,
+        ..*config
+    };
     if let (Some(kept), true) = (demo.get_mut(..kept), smoothing) {
-        smooth(kept, config, recorder_step, &mut report);
+        smooth(kept, &config, recorder_step, &mut report);
     }
     Ok(report)
 }
@@ -223,6 +265,74 @@ fn merge_repeats(demo: &mut [DemoSample]) -> usize {
         previous = Some(sample);
     }
     kept
+}
+
+/// Step 3 in place: compacts `demo` to the samples thinning keeps and returns how
+/// many; the largest deviation of a dropped sample from its chord goes into the
+/// report's maxima.
+fn thin(demo: &mut [DemoSample], config: &ConditionConfig, report: &mut ConditionReport) -> usize {
+    let n = demo.len();
+    let Some(mut last) = demo.first().copied() else {
+        return 0;
+    };
+    let (mut kept, mut j) = (1usize, 1usize);
+    while j < n {
+        // The chord's end: the first sample `min_step` after `last`, the last sample
+        // or a gripper change, whichever comes first.
+        let mut end = j;
+        while end.saturating_add(1) < n
+            && demo.get(end).is_some_and(|s| {
+                s.t - last.t < config.min_step && s.gripper.to_bits() == last.gripper.to_bits()
+            })
+        {
+            end = end.saturating_add(1);
+        }
+        let Some(&far) = demo.get(end) else {
+            break;
+        };
+        // Keep the end, or the first sample the chord to it leaves the tolerances of.
+        let (mut next, mut worst) = (end, (0.0f32, 0.0f32));
+        for k in j..end {
+            let Some(here) = demo.get(k) else {
+                break;
+            };
+            match chord_deviation(&last, here, &far) {
+                Some((d, a))
+                    if d <= config.position_tolerance && a <= config.orientation_tolerance =>
+                {
+                    worst = (worst.0.max(d), worst.1.max(a));
+                }
+                _ => {
+                    next = k;
+                    break;
+                }
+            }
+        }
+        if next == end {
+            report.max_position_deviation = report.max_position_deviation.max(worst.0);
+            report.max_orientation_deviation = report.max_orientation_deviation.max(worst.1);
+        }
+        let Some(&sample) = demo.get(next) else {
+            break;
+        };
+        if let Some(slot) = demo.get_mut(kept) {
+            *slot = sample;
+        }
+        kept = kept.saturating_add(1);
+        last = sample;
+        j = next.saturating_add(1);
+    }
+    kept
+}
+
+/// How far `here` lies from the chord `a -> b` at its time (the pose the stream
+/// interpolates there): distance and angle; `None` for a non-unit orientation.
+fn chord_deviation(a: &DemoSample, here: &DemoSample, b: &DemoSample) -> Option<(f32, f32)> {
+    let chord = interpolate(&a.pose, &b.pose, (here.t - a.t) / (b.t - a.t));
+    Some((
+        (here.pose.point() - chord.point()).norm(),
+        angle_between(&here.pose.try_rotation().ok()?, &chord.try_rotation().ok()?),
+    ))
 }
 
 /// What the smoothing keeps of a sample while its sweeps run: its recorded pose

@@ -120,6 +120,11 @@ pub struct Thresholds {
     /// How far conditioning may turn a recorded orientation, radians [default: 0.01].
     #[arg(long, conflicts_with = "no_condition")]
     pub condition_tolerance_rad: Option<f64>,
+    /// Conditioning thins a dense recording (e.g. a 1 kHz robot log) to samples at
+    /// least this far apart, milliseconds, where the path stays within the
+    /// tolerances without the others; 0 keeps every sample [default: 5].
+    #[arg(long, conflicts_with = "no_condition")]
+    pub condition_min_step_ms: Option<f64>,
 }
 
 impl Thresholds {
@@ -132,6 +137,7 @@ impl Thresholds {
             no_condition: self.no_condition,
             condition_tolerance_mm: self.condition_tolerance_mm,
             condition_tolerance_rad: self.condition_tolerance_rad,
+            condition_min_step_ms: self.condition_min_step_ms,
             require_name: Vec::new(),
         }
     }
@@ -189,7 +195,9 @@ pub struct Model {
     /// `rigid` (the paper's: the task turns with the tool's grip) or `turn[=S]`:
     /// positions move with the start and turn about up by S x the change of direction
     /// start -> next object plus (1 - S) x that object's own turn, in free space they
-    /// only translate [default: turn=0.5].
+    /// only translate; `turn` is `turn=0` [default: turn=0: the object's turn only,
+    /// the two-frame transfer already turns a straight approach toward where the
+    /// object went].
     #[arg(long, value_parser = parse_start)]
     pub start: Option<StartMapping>,
     /// The paper exactly: --transfer stretch --blend paper --start rigid.
@@ -235,7 +243,7 @@ fn parse_start(text: &str) -> Result<StartMapping, String> {
         return Ok(StartMapping::Rigid);
     }
     let share = match text {
-        "turn" => Some(0.5),
+        "turn" => Some(0.0),
         _ => text
             .strip_prefix("turn=")
             .and_then(|s| s.parse::<f32>().ok())
