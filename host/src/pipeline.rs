@@ -489,9 +489,9 @@ pub fn explain_scaling(
             "--control-rate {rate}: must be a positive number of Hz; fix: e.g. --control-rate 1000"
         ),
         TimeScaleError::WindowTooShort { sample, .. } => format!(
-            "time scaling: the samples around sample {sample} are less than about 4 control periods apart at {rate} Hz ({:.0} ms), too dense to brake between (a robot log recorded at the control rate); fix: learn from the recording resampled to at most {:.0} Hz (e.g. every 4th row of a 1 kHz log), or --no-time-scaling",
+            "time scaling: the samples around sample {sample} are less than about 4 control periods apart at {rate} Hz ({:.0} ms), too dense to brake between (a robot log recorded at the control rate); fix: learn it with the default --condition-min-step-ms 5 (thinning, within the conditioning's tolerances) or a larger one, at least {:.0} at this rate, or --no-time-scaling",
             4000.0 / rate,
-            rate / 4.0
+            5000.0 / rate
         ),
         TimeScaleError::CannotSlowInTime { sample } => {
             format!("time scaling: cannot slow down in time for sample {sample}")

@@ -566,8 +566,10 @@ fn adapt_with_rate_time_scaled_stays_on_the_clock() {
 }
 
 /// A recording at the control rate (1 kHz, as a robot log) is too dense for the time
-/// scaler: `adapt` refuses it in one line with the fix; resampled to 250 Hz (every 4th
-/// row) it adapts, and `--no-time-scaling` takes the dense one as it is.
+/// scaler as it is: `learn` thins it (default 5 ms) and it adapts; learned with
+/// `--condition-min-step-ms 0`, `adapt` refuses it in one line with the fix, and
+/// `--no-time-scaling` takes it as it is; resampled to 250 Hz (every 4th row) it
+/// adapts either way.
 #[test]
 fn adapt_refuses_a_recording_too_dense_to_time_scale_with_the_fix() {
     let tmp = tempfile::tempdir().expect("temp dir");
@@ -588,19 +590,28 @@ fn adapt_refuses_a_recording_too_dense_to_time_scale_with_the_fix() {
     };
     fs::write(dir.join("scene.json"), scene(0.6)).expect("write");
     fs::write(dir.join("far.json"), scene(0.9)).expect("write");
-    for (every, dense) in [(1, true), (4, false)] {
+    for (every, min_step_ms, refused) in [(1, "0", true), (1, "5", false), (4, "0", false)] {
         let demo = dir.join(format!("demo-{every}.csv"));
         fs::write(&demo, csv(every)).expect("write");
-        let program = dir.join(format!("p-{every}.teach"));
-        teachonce(args![
+        let program = dir.join(format!("p-{every}-{min_step_ms}.teach"));
+        let learned = teachonce(args![
             "learn",
             &demo,
             "--scene",
             dir.join("scene.json"),
             "-o",
-            &program
-        ])
-        .assert_ok("learn");
+            &program,
+            "--condition-min-step-ms",
+            min_step_ms
+        ]);
+        learned.assert_ok("learn");
+        let thinned = every == 1 && min_step_ms != "0";
+        assert_eq!(
+            !learned.stdout.contains(", 0 thinned"),
+            thinned,
+            "{}",
+            learned.stdout
+        );
         let out = dir.join("out.csv");
         let run = teachonce(args![
             "adapt",
@@ -610,14 +621,14 @@ fn adapt_refuses_a_recording_too_dense_to_time_scale_with_the_fix() {
             "-o",
             &out
         ]);
-        if dense {
+        if refused {
             assert!(!run.status.success(), "{}", run.stdout);
             assert!(
                 run.stderr.lines().count() == 1
                     && run.stderr.contains("too dense")
                     && run
                         .stderr
-                        .contains("fix: learn from the recording resampled to at most 250 Hz"),
+                        .contains("fix: learn it with the default --condition-min-step-ms 5"),
                 "{}",
                 run.stderr
             );
@@ -632,7 +643,7 @@ fn adapt_refuses_a_recording_too_dense_to_time_scale_with_the_fix() {
             ])
             .assert_ok("adapt --no-time-scaling");
         } else {
-            run.assert_ok("adapt of the resampled recording");
+            run.assert_ok("adapt of the thinned or resampled recording");
         }
     }
 }

@@ -284,10 +284,10 @@ fn rail_cross_validation_matches_the_measured_accuracy() {
     // values are printed.
     let bounds = |task: &str, model: &str| match (task, model) {
         // The default at or below the thin-plate spline's 0.0568 on REACHING and within
-        // 10 % of the human floor (0.0578) on PUSHING (BENCHMARKS.md): measured 0.0562 /
-        // 0.0628, R^2 0.967 / 0.946.
+        // 10 % of the human floor (0.0578) on PUSHING (BENCHMARKS.md): measured 0.0565 /
+        // 0.0627, R^2 0.967 / 0.947.
         ("REACHING", "two-frame") => (0.0568, 0.965),
-        ("PUSHING", "two-frame") => (0.0635, 0.944),
+        ("PUSHING", "two-frame") => (0.0635, 0.945),
         ("REACHING", "stretch") => (0.070, 0.93),
         ("PUSHING", "stretch") => (0.100, 0.83),
         other => panic!("unexpected result {other:?}"),

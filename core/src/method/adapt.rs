@@ -213,7 +213,12 @@ pub(crate) struct Window {
 
 impl Window {
     pub(crate) fn weight(&self, t: f32) -> f32 {
-        window_weight((t - self.t_a) / (self.t_b - self.t_a))
+        window_weight(self.fraction(t))
+    }
+
+    /// Where time `t` lies in the window, 0 at its start, 1 at its end.
+    pub(crate) fn fraction(&self, t: f32) -> f32 {
+        (t - self.t_a) / (self.t_b - self.t_a)
     }
 }
 
@@ -858,7 +863,7 @@ fn first_where(samples: &[StoredSample], lo: u32, hi: u32, past: impl Fn(f32) ->
 /// Share of the speed budget `(speed_ratio - 1) * peak` a window's correction may use.
 const WINDOW_BUDGET_SHARE: f32 = 0.75;
 /// Fraction of the window given to each smooth ramp of the weight's rate.
-const WINDOW_RAMP: f32 = 0.25;
+pub(crate) const WINDOW_RAMP: f32 = 0.25;
 /// Peak of `d weight / d s`: the rate is a plateau of this height with C1 ramps.
 const WINDOW_PEAK_RATE: f32 = 1.0 / (1.0 - WINDOW_RAMP);
 

@@ -3,7 +3,9 @@
 
 use serde::{Deserialize, Serialize};
 
-use crate::method::adapt::{Adaptation, Adapted, BlendShape, PoseMap, SegmentMap, Window};
+use crate::method::adapt::{
+    Adaptation, Adapted, BlendShape, PoseMap, SegmentMap, Window, WINDOW_RAMP,
+};
 use crate::method::pose::{interpolate, lerp_point, slerp_short, Pose};
 use crate::method::program::{Program, StoredSample, NO_FRAME};
 use crate::Error;
@@ -185,7 +187,9 @@ impl<const M: usize, const S: usize> Adaptation<M, S> {
     /// rescaled to run from 0 at the window's start to 1 at its end), so that where
     /// the path is near one frame it moves with that frame, and a straight path
     /// between two frames that only translate stays the straight path between their
-    /// new origins (the blend of two translations is affine in the progress). A
+    /// new origins (the blend of two translations is affine in the progress), except
+    /// in the window's first and last quarter of time, where it is pulled to the
+    /// ends' maps ([`pulled_to_the_ends`]) so that the velocity is continuous there. A
     /// window over which that progress does not grow falls back to the time weight.
     fn between<const N: usize>(
         &self,
@@ -200,7 +204,9 @@ impl<const M: usize, const S: usize> Adaptation<M, S> {
             return Ok(a);
         }
         let w_time = window.weight(stored.sample.t);
-        let w_space = Self::spatial_progress(program, window, demo).unwrap_or(w_time);
+        let w_space = Self::spatial_progress(program, window, demo).map_or(w_time, |progress| {
+            pulled_to_the_ends(progress, window.fraction(stored.sample.t))
+        });
         let (Ok(qa), Ok(qb)) = (a.try_rotation(), b.try_rotation()) else {
             return Err(Error::CorruptProgram {
                 at: usize::from(stored.segment),
@@ -401,6 +407,21 @@ impl<const M: usize, const S: usize> Adaptation<M, S> {
         }
         Ok(needed)
     }
+}
+
+/// The position weight for spatial progress `progress` at time fraction `s` of a
+/// window: `progress` itself, pulled toward 0 in the first [`WINDOW_RAMP`] of the
+/// window's time and toward 1 in the last, each by a smoothstep, so that the weight's
+/// rate is 0 at both ends (the velocity continuous where the window meets a frame's
+/// rigid map) and the straight-line progress holds in between.
+fn pulled_to_the_ends(progress: f32, s: f32) -> f32 {
+    let smooth = |x: f32| {
+        let x = x.clamp(0.0, 1.0);
+        x * x * (3.0 - 2.0 * x)
+    };
+    let to_start = 1.0 - smooth(s / WINDOW_RAMP);
+    let to_end = smooth((s - (1.0 - WINDOW_RAMP)) / WINDOW_RAMP);
+    progress * (1.0 - to_start) + to_end * (1.0 - progress)
 }
 
 /// `(ticks on the grid, 1 if the end is off the grid else 0)`.

@@ -113,9 +113,10 @@ pub fn run(args: &Args) -> CliResult<()> {
     );
     match &notes.condition {
         Some(c) => println!(
-            "conditioned at learning: {} of {} recorded samples were repeats (merged); stored path within {:.3} mm and {:.4} rad of the recording (max), times moved <= {:.1} ms; {} clock steps above the gap limit, longest {:.3} s at sample {}",
+            "conditioned at learning: {} of {} recorded samples were repeats (merged), {} thinned (closer than the minimum step); stored path within {:.3} mm and {:.4} rad of the recording (max), times moved <= {:.1} ms; {} clock steps above the gap limit, longest {:.3} s at sample {}",
             c.merged,
             c.samples_in,
+            c.thinned(),
             c.max_position_deviation * 1e3,
             c.max_orientation_deviation,
             c.max_time_shift * 1e3,

@@ -94,9 +94,10 @@ pub fn learn(
         println!("  not conditioned (--no-condition): the recording as it is");
     } else {
         println!(
-            "  conditioned: {} of {} samples were repeats (merged); the stored path stays within {:.3} mm and {:.4} rad of the recording, times moved <= {:.1} ms; longest clock step {:.3} s (sample {})",
+            "  conditioned: {} of {} samples were repeats (merged), {} thinned (closer than the minimum step); the stored path stays within {:.3} mm and {:.4} rad of the recording, times moved <= {:.1} ms; longest clock step {:.3} s (sample {})",
             c.merged,
             c.samples_in,
+            c.thinned(),
             c.max_position_deviation * 1e3,
             c.max_orientation_deviation,
             c.max_time_shift * 1e3,
