@@ -449,6 +449,32 @@ pub fn grid_time(t0: f32, duration: f32, rate_hz: f32, k: usize) -> f32 {
 mod tests {
     use super::*;
 
+    /// The position weight: 0 at the window's start and (to rounding) 1 at its end
+    /// whatever the progress, the progress itself between the time ramps, monotone
+    /// in both the progress and the time.
+    #[test]
+    fn position_weight_is_the_progress_between_its_time_ramps() {
+        let grid = |k: u32| k as f32 / 100.0;
+        for i in 0..=100 {
+            let progress = grid(i);
+            assert_eq!(pulled_to_the_ends(progress, 0.0), 0.0);
+            assert!((pulled_to_the_ends(progress, 1.0) - 1.0).abs() <= 1e-6);
+            let mut last = 0.0;
+            for k in 0..=100 {
+                let s = grid(k);
+                let w = pulled_to_the_ends(progress, s);
+                if (WINDOW_RAMP..=1.0 - WINDOW_RAMP).contains(&s) {
+                    assert_eq!(w, progress, "progress {progress} at {s}");
+                }
+                assert!(w >= last - 1e-6, "not monotone in time at {s}");
+                if i > 0 {
+                    assert!(w >= pulled_to_the_ends(grid(i - 1), s) - 1e-6);
+                }
+                last = w;
+            }
+        }
+    }
+
     #[test]
     fn grid_counts_the_end() {
         assert_eq!(resample_grid(1.0, 10.0), Ok((11, 0)));
