@@ -53,11 +53,16 @@ const CAN: BenchLink = BenchLink::Can {
 };
 
 fn program_at(rate_hz: f64) -> (Box<HostProgram>, Vec<u8>) {
-    program_with(rate_hz, None)
+    program_with(rate_hz, None, &LearnOptions::default())
 }
 
-/// The pick-and-place program at `rate_hz`, its first object of kind `kind` if given.
-fn program_with(rate_hz: f64, kind: Option<&str>) -> (Box<HostProgram>, Vec<u8>) {
+/// The pick-and-place program at `rate_hz`, its first object of kind `kind` if given,
+/// learned with `options`.
+fn program_with(
+    rate_hz: f64,
+    kind: Option<&str>,
+    options: &LearnOptions,
+) -> (Box<HostProgram>, Vec<u8>) {
     let g = PickPlace {
         rate_hz,
         ..PickPlace::default()
@@ -67,7 +72,7 @@ fn program_with(rate_hz: f64, kind: Option<&str>) -> (Box<HostProgram>, Vec<u8>)
         scene.objects[0].kind = kind.into();
     }
     let p = Path::new("demo.csv");
-    let learned = learn_parsed(&g.demonstration(), p, &scene, p, &LearnOptions::default()).unwrap();
+    let learned = learn_parsed(&g.demonstration(), p, &scene, p, options).unwrap();
     let payload = teachonce::format::program_file::decode(&learned.bytes)
         .unwrap()
         .program
@@ -487,7 +492,7 @@ fn contradicts(reply: Reply) -> Vec<u8> {
 fn behaviors_keep_names_and_contradictions_are_reported() {
     let (a, pa) = program_at(20.0);
     let (b, pb) = program_at(25.0);
-    let (other, po) = program_with(20.0, Some("crate"));
+    let (other, po) = program_with(20.0, Some("crate"), &LearnOptions::default());
     let mut c = controller(MemFlash::new(SIM_FLASH_SIZE), None);
     let first = upload_behavior(&mut c, 0, &a, &pa, None, Some(("pick", 2)));
     assert_eq!(contradicts(first), Vec::<u8>::new());
@@ -769,7 +774,12 @@ fn version_mismatch_and_hello_first() {
 /// A program over the device's sample capacity is refused up front with the reason.
 #[test]
 fn oversize_program_is_refused_with_the_reason() {
-    let (program, payload) = program_at(400.0);
+    // 400 Hz, not thinned (conditioning would thin it to 200 Hz, within the device).
+    let unthinned = LearnOptions {
+        condition_min_step_ms: Some(0.0),
+        ..LearnOptions::default()
+    };
+    let (program, payload) = program_with(400.0, None, &unthinned);
     assert!(program.samples().len() > 4096);
     let mut s = session(
         MemFlash::new(SIM_FLASH_SIZE),
