@@ -66,6 +66,13 @@ fn ratios(config: &AdaptConfig) -> MotionStats {
 fn default_settings_keep_peak_speeds_within_twice_the_demonstration() {
     let r = ratios(&AdaptConfig::default());
     assert!(r.peak_speed <= 2.0, "linear speed ratio {}", r.peak_speed);
+    // The velocity stays continuous where a transfer window meets an object's rigid
+    // map (measured x1.03; a position weight without the time ramps gave x8.1).
+    assert!(
+        r.peak_acceleration <= 2.0,
+        "acceleration ratio {}",
+        r.peak_acceleration
+    );
     assert!(
         r.peak_angular_speed <= 2.0,
         "angular speed ratio {}",
