@@ -41,6 +41,8 @@ pub struct LearnOptions {
     pub condition_tolerance_mm: Option<f64>,
     /// Overrides how far conditioning may turn an orientation (radians).
     pub condition_tolerance_rad: Option<f64>,
+    /// Overrides the spacing conditioning thins a dense recording to (milliseconds).
+    pub condition_min_step_ms: Option<f64>,
     /// Names of scene objects whose frames take only an object of that name.
     pub require_name: Vec<String>,
 }
@@ -59,6 +61,9 @@ impl LearnOptions {
             orientation_tolerance: self
                 .condition_tolerance_rad
                 .map_or(default.orientation_tolerance, |rad| rad as f32),
+            min_step: self
+                .condition_min_step_ms
+                .map_or(default.min_step, |ms| (ms * 1e-3) as f32),
             ..default
         }
     }
@@ -497,9 +502,9 @@ pub fn explain_scaling(
             "--control-rate {rate}: must be a positive number of Hz; fix: e.g. --control-rate 1000"
         ),
         TimeScaleError::WindowTooShort { sample, .. } => format!(
-            "time scaling: the samples around sample {sample} are less than about 4 control periods apart at {rate} Hz ({:.0} ms), too dense to brake between (a robot log recorded at the control rate); fix: learn from the recording resampled to at most {:.0} Hz (e.g. every 4th row of a 1 kHz log), or --no-time-scaling",
+            "time scaling: the samples around sample {sample} are less than about 4 control periods apart at {rate} Hz ({:.0} ms), too dense to brake between (a robot log recorded at the control rate); fix: learn it with the default --condition-min-step-ms 5 (thinning, within the conditioning's tolerances) or a larger one, at least {:.0} at this rate, or --no-time-scaling",
             4000.0 / rate,
-            rate / 4.0
+            5000.0 / rate
         ),
         TimeScaleError::CannotSlowInTime { sample } => {
             format!("time scaling: cannot slow down in time for sample {sample}")
