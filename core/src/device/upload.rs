@@ -11,7 +11,7 @@ use heapless::Vec;
 use crate::behavior::{contradictory, Descriptor, GraspConfig};
 use crate::link::wire::{
     BehaviorTag, FlashOp, ProgramFault, ProgramInfo, ProgramKind, Refusal, Reply, UploadHeader,
-    MAX_CONTRADICTIONS,
+    CHUNK_WINDOW, MAX_CHUNK, MAX_CONTRADICTIONS, MAX_SACK_BLOCKS,
 };
 use crate::Pose;
 
@@ -29,6 +29,104 @@ pub(super) struct Upload {
     pub(super) written: u32,
     /// Flash erased from the bank's start up to here.
     pub(super) erased_to: u32,
+    /// Chunks that came after a lost one, until it arrives.
+    pub(super) held: Held,
+}
+
+/// Bytes of [`Held`].
+pub(super) const HELD_BYTES: usize = size_of::<Held>();
+
+/// Chunks beyond the contiguous part of an upload (flash is written in order), at
+/// most `CHUNK_WINDOW - 1`: the host keeps `CHUNK_WINDOW` in flight.
+pub(super) struct Held {
+    chunks: [HeldChunk; CHUNK_WINDOW - 1],
+}
+
+#[derive(Clone, Copy)]
+struct HeldChunk {
+    offset: u32,
+    /// 0: a free entry.
+    len: u16,
+    data: [u8; MAX_CHUNK],
+}
+
+impl Held {
+    pub(super) const fn new() -> Self {
+        Held {
+            chunks: [HeldChunk {
+                offset: 0,
+                len: 0,
+                data: [0; MAX_CHUNK],
+            }; CHUNK_WINDOW - 1],
+        }
+    }
+
+    fn ranges(&self) -> impl Iterator<Item = (u32, u32)> + '_ {
+        self.chunks
+            .iter()
+            .filter(|c| c.len > 0)
+            .map(|c| (c.offset, c.offset.saturating_add(u32::from(c.len))))
+    }
+
+    /// Keeps `data` at `offset` (a copy of one held already is kept once); `false`
+    /// if it overlaps another held chunk or no entry is free.
+    fn hold(&mut self, offset: u32, data: &[u8]) -> bool {
+        let end = offset.saturating_add(u32::try_from(data.len()).unwrap_or(u32::MAX));
+        if self.ranges().any(|(s, e)| (s, e) == (offset, end)) {
+            return true;
+        }
+        if self.ranges().any(|(s, e)| s < end && offset < e) {
+            return false;
+        }
+        let (Some(entry), Ok(len)) = (
+            self.chunks.iter_mut().find(|c| c.len == 0),
+            u16::try_from(data.len()),
+        ) else {
+            return false;
+        };
+        let Some(dst) = entry.data.get_mut(..data.len()) else {
+            return false;
+        };
+        dst.copy_from_slice(data);
+        entry.offset = offset;
+        entry.len = len;
+        true
+    }
+
+    /// Takes the held chunk that starts at `offset` into `out`; its length.
+    fn take(&mut self, offset: u32, out: &mut [u8; MAX_CHUNK]) -> Option<usize> {
+        let entry = self
+            .chunks
+            .iter_mut()
+            .find(|c| c.len > 0 && c.offset == offset)?;
+        let n = usize::from(entry.len);
+        out.get_mut(..n)?.copy_from_slice(entry.data.get(..n)?);
+        entry.len = 0;
+        Some(n)
+    }
+
+    /// The held ranges, adjacent ones merged, lowest first.
+    fn sack(&self) -> Vec<[u32; 2], MAX_SACK_BLOCKS> {
+        let mut blocks: Vec<[u32; 2], MAX_SACK_BLOCKS> = Vec::new();
+        let mut from = 0u32;
+        // Lowest range starting at or after `from`, repeatedly (at most 15 entries).
+        while let Some((s, e)) = self
+            .ranges()
+            .filter(|(s, _)| *s >= from)
+            .min_by_key(|(s, _)| *s)
+        {
+            from = e;
+            match blocks.last_mut() {
+                Some(last) if last[1] == s => last[1] = e,
+                _ => {
+                    if blocks.push([s, e]).is_err() {
+                        break;
+                    }
+                }
+            }
+        }
+        blocks
+    }
 }
 
 impl<F: NorFlash, B: AsMut<[u8]>, const N: usize, const M: usize, const S: usize>
@@ -89,6 +187,7 @@ impl<F: NorFlash, B: AsMut<[u8]>, const N: usize, const M: usize, const S: usize
             fill: 0,
             written: 0,
             erased_to: bank_address,
+            held: Held::new(),
         };
         // The header's sector goes first: from here on this bank is invalid.
         self.erase_to(&mut upload, bank_address.saturating_add(PAGE as u32))?;
@@ -124,30 +223,63 @@ impl<F: NorFlash, B: AsMut<[u8]>, const N: usize, const M: usize, const S: usize
         Ok(())
     }
 
-    pub(super) fn chunk(&mut self, offset: u32, data: &[u8]) -> Result<(), Refusal> {
+    /// Stores a chunk: at the contiguous end it is written (with the held chunks it
+    /// joins), beyond it held, before it (a duplicate) ignored; the reply says what
+    /// the upload holds (a selective acknowledgement), so chunks may come in any
+    /// order within the window and again.
+    pub(super) fn chunk(&mut self, offset: u32, data: &[u8]) -> Result<Reply, Refusal> {
         let mut upload = self.upload.take().ok_or(Refusal::NoUpload)?;
         let result = self.chunk_into(&mut upload, offset, data);
-        // A refused chunk (wrong offset, past the end) keeps the upload open: the
+        let reply = Reply::Stored {
+            next: upload.received,
+            held: upload.held.sack(),
+        };
+        // A refused chunk (overlapping, past the end) keeps the upload open: the
         // host may go on from the right offset. A flash failure ends it.
         if !matches!(result, Err(Refusal::Flash { .. })) {
             self.upload = Some(upload);
         }
-        result
+        result.map(|()| reply)
     }
 
     fn chunk_into(&mut self, upload: &mut Upload, offset: u32, data: &[u8]) -> Result<(), Refusal> {
+        let len = u32::try_from(data.len()).unwrap_or(u32::MAX);
+        let end = offset.saturating_add(len);
+        if end > upload.header.len {
+            return Err(Refusal::PastEnd {
+                len: upload.header.len,
+            });
+        }
+        if end <= upload.received && offset < upload.received {
+            return Ok(());
+        }
+        if offset > upload.received {
+            return if upload.held.hold(offset, data) {
+                Ok(())
+            } else {
+                Err(Refusal::WrongOffset {
+                    expected: upload.received,
+                    got: offset,
+                })
+            };
+        }
         if offset != upload.received {
             return Err(Refusal::WrongOffset {
                 expected: upload.received,
                 got: offset,
             });
         }
-        let len = u32::try_from(data.len()).unwrap_or(u32::MAX);
-        if upload.received.saturating_add(len) > upload.header.len {
-            return Err(Refusal::PastEnd {
-                len: upload.header.len,
-            });
+        self.write_chunk(upload, data)?;
+        let mut next = [0u8; MAX_CHUNK];
+        while let Some(n) = upload.held.take(upload.received, &mut next) {
+            self.write_chunk(upload, next.get(..n).unwrap_or_default())?;
         }
+        Ok(())
+    }
+
+    /// Writes `data` at the contiguous end of the upload.
+    fn write_chunk(&mut self, upload: &mut Upload, data: &[u8]) -> Result<(), Refusal> {
+        let len = u32::try_from(data.len()).unwrap_or(u32::MAX);
         let mut rest = data;
         while !rest.is_empty() {
             let room = PAGE.saturating_sub(upload.fill);

@@ -1,16 +1,25 @@
 //! Reliable delivery over an unreliable datagram link (serial frames or CAN
 //! messages), sans-IO: the caller passes `now` in and moves the bytes.
 //!
-//! * The host ([`Requester`]) numbers every request; one request is outstanding at a
-//!   time (stop-and-wait: the device's replies are small, so the link idles only for
-//!   the length of a reply). A request without a reply by its deadline is sent again
-//!   with the same number, at most `max_tries` times in all, then
-//!   [`LinkError::Timeout`] says which request gave up.
+//! * The host ([`Requester`]) numbers every request and keeps up to `W` of them in
+//!   flight (a window; `W = 1` is stop-and-wait), each until its reply arrives. The
+//!   retransmission timeout is TCP's (RFC 6298, [`RetransmissionTimer`]): a smoothed
+//!   round trip and its variation from replies to requests sent once (Karn's rule),
+//!   doubled at each expiry up to a ceiling. A request whose tries are used up gives
+//!   [`LinkError::Timeout`] naming it. Every reply says which transmission it
+//!   answers ([`Received::Reply`]'s `sent`), so a caller that knows what the device
+//!   holds (an upload's selective acknowledgement, `wire::Reply::Stored`) finds the
+//!   requests lost before it ([`Requester::overtaken`]) and sends them again at once
+//!   ([`Requester::retransmit`]) instead of waiting for the timer: a link keeps the
+//!   order of frames, so a request sent before an answered one and not held by the
+//!   device was lost.
 //! * The device ([`ReplyCache`]) remembers the last request's number and CRC and its
 //!   reply: a duplicate (a retransmission whose reply was lost, or a frame the link
-//!   doubled) gets the same reply again and is *not* executed twice.
-//! * Replies carry the request's number; a reply to an older request (a late
-//!   duplicate) is recognised as [`Received::Stale`] and ignored.
+//!   doubled) gets the same reply again and is *not* executed twice. Requests that
+//!   travel in a window (program chunks) are idempotent on the device, so an older
+//!   duplicate executed again changes nothing.
+//! * Replies carry the request's number; a reply to a request no longer outstanding
+//!   (a late duplicate) is recognised as [`Received::Stale`] and ignored.
 //! * Events (telemetry, end of motion) are not acknowledged: telemetry carries its
 //!   control tick so the host sees gaps; the end of a motion can also be read with a
 //!   status request.
@@ -21,7 +30,6 @@ use crate::link::wire::{
     check_datagram, decode_datagram, encode_datagram, Event, FromDevice, Reply, Request, ToDevice,
     WireError, CRC_LEN, MAX_DATAGRAM,
 };
-
 /// A point in time, microseconds since an arbitrary epoch (the caller's clock).
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, PartialOrd, Ord, Hash)]
 #[cfg_attr(feature = "defmt", derive(defmt::Format))]
@@ -97,11 +105,20 @@ impl core::fmt::Display for LinkError {
 /// What a datagram from the device was.
 #[derive(Clone, Debug, PartialEq)]
 pub enum Received {
-    /// The reply to the outstanding request (which is now complete).
-    Reply(Reply),
+    /// The reply to outstanding request `seq` (which is now complete).
+    Reply {
+        /// The request's sequence number.
+        seq: u16,
+        /// The reply.
+        reply: Reply,
+        /// The transmission order ([`Requester::overtaken`]) of the request's first
+        /// transmission: the device had processed every transmission before it that
+        /// the link did not lose when it replied.
+        sent: u32,
+    },
     /// An event.
     Event(Event),
-    /// A reply to an earlier request (a duplicate): ignore it.
+    /// A reply to a request no longer outstanding (a duplicate): ignore it.
     Stale {
         /// Its sequence number.
         seq: u16,
@@ -110,103 +127,242 @@ pub enum Received {
     Bad(WireError),
 }
 
-#[derive(Clone, Copy, Debug)]
-struct Pending {
-    seq: u16,
-    deadline: Instant,
-    timeout: Duration,
-    tries: u8,
+/// Smallest retransmission timeout: the round trips of a serial line or a CAN bus
+/// are milliseconds, far below RFC 6298's 1 s floor, which is for the Internet's.
+pub const MIN_RTO: Duration = Duration::from_millis(20);
+/// Clock granularity `G` of RFC 6298 (the least variation term).
+const GRANULARITY: Duration = Duration::from_millis(1);
+
+/// The retransmission timeout of RFC 6298: `SRTT` and `RTTVAR` from round-trip
+/// samples (gains 1/8 and 1/4), `RTO = SRTT + max(G, 4 RTTVAR)` within
+/// `[MIN_RTO, ceiling]`; before the first sample and after [`back_off`] (each
+/// doubles it) the RTO is the initial one, until the next sample sets it again.
+///
+/// [`back_off`]: RetransmissionTimer::back_off
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct RetransmissionTimer {
+    srtt: Option<Duration>,
+    rttvar: Duration,
+    rto: Duration,
+    ceiling: Duration,
 }
 
-/// The host's side of reliable delivery. See the module documentation.
-pub struct Requester {
-    next_seq: u16,
-    timeout: Duration,
-    max_tries: u8,
-    pending: Option<Pending>,
-    datagram: [u8; MAX_DATAGRAM],
+impl RetransmissionTimer {
+    /// Starts at `initial` (RFC 6298: 1 s), never above `ceiling` (at least `initial`).
+    pub fn new(initial: Duration, ceiling: Duration) -> Self {
+        let ceiling = ceiling.max(initial).max(MIN_RTO);
+        RetransmissionTimer {
+            srtt: None,
+            rttvar: Duration::ZERO,
+            rto: initial.clamp(MIN_RTO, ceiling),
+            ceiling,
+        }
+    }
+
+    /// Takes a round-trip sample (of a request sent once: Karn's rule is the caller's).
+    pub fn sample(&mut self, rtt: Duration) {
+        let (srtt, rttvar) = match self.srtt {
+            None => (rtt, rtt / 2),
+            Some(srtt) => {
+                let delta = if srtt > rtt { srtt - rtt } else { rtt - srtt };
+                ((srtt * 7 + rtt) / 8, (self.rttvar * 3 + delta) / 4)
+            }
+        };
+        self.srtt = Some(srtt);
+        self.rttvar = rttvar;
+        self.rto = srtt
+            .saturating_add((rttvar * 4).max(GRANULARITY))
+            .clamp(MIN_RTO, self.ceiling);
+    }
+
+    /// A retransmission timer expired: doubles the RTO (RFC 6298 5.5), up to the ceiling.
+    pub fn back_off(&mut self) {
+        self.rto = self.rto.saturating_mul(2).min(self.ceiling);
+    }
+
+    /// The timeout now.
+    pub fn rto(&self) -> Duration {
+        self.rto
+    }
+
+    /// The smoothed round trip (`None` before the first sample).
+    pub fn srtt(&self) -> Option<Duration> {
+        self.srtt
+    }
+}
+
+/// A request in flight.
+struct Outstanding {
+    seq: u16,
+    first_sent: Instant,
+    deadline: Instant,
+    /// The least timeout of this request (e.g. a commit's, which verifies flash).
+    floor: Duration,
+    tries: u8,
+    /// Transmission order of the first and of the last transmission.
+    first_order: u32,
+    last_order: u32,
     len: usize,
+    datagram: [u8; MAX_DATAGRAM],
+}
+
+/// The host's side of reliable delivery, `W` requests in flight at most. See the
+/// module documentation.
+pub struct Requester<const W: usize = 1> {
+    next_seq: u16,
+    timer: RetransmissionTimer,
+    max_tries: u8,
+    slots: [Option<Outstanding>; W],
+    order: u32,
     retransmissions: u32,
 }
 
-impl Requester {
+impl<const W: usize> Requester<W> {
     /// Sequence numbers start at `first_seq` (pick it at random per session, so that a
     /// device cannot mistake a new session's first request for the last one of the
-    /// previous session); every request waits `timeout` for its reply before it is
-    /// sent again, `max_tries` transmissions in all (at least 1).
+    /// previous session); `timeout` is the initial retransmission timeout and its
+    /// ceiling (RFC 6298's initial value is 1 s), `max_tries` transmissions of a
+    /// request in all (at least 1).
     pub fn new(first_seq: u16, timeout: Duration, max_tries: u8) -> Self {
         Requester {
             next_seq: first_seq,
-            timeout,
+            timer: RetransmissionTimer::new(timeout, timeout),
             max_tries: max_tries.max(1),
-            pending: None,
-            datagram: [0; MAX_DATAGRAM],
-            len: 0,
+            slots: [const { None }; W],
+            order: 0,
             retransmissions: 0,
         }
     }
 
     /// Encodes `request` with the next sequence number and returns the datagram to send.
     pub fn send(&mut self, now: Instant, request: Request) -> Result<&[u8], LinkError> {
-        let timeout = self.timeout;
-        self.send_with_timeout(now, request, timeout)
+        self.send_with_timeout(now, request, Duration::ZERO)
     }
 
-    /// [`Requester::send`] with a timeout for this request (e.g. a commit, which
-    /// verifies the whole program on the device).
+    /// [`Requester::send`] with a least timeout for this request (e.g. a commit,
+    /// which verifies the whole program on the device). [`LinkError::Busy`] when `W`
+    /// requests are in flight.
     pub fn send_with_timeout(
         &mut self,
         now: Instant,
         request: Request,
-        timeout: Duration,
+        floor: Duration,
     ) -> Result<&[u8], LinkError> {
-        if self.pending.is_some() {
-            return Err(LinkError::Busy);
-        }
+        let rto = self.timer.rto();
+        let order = self.order;
         let seq = self.next_seq;
+        let slot = self
+            .slots
+            .iter_mut()
+            .find(|s| s.is_none())
+            .ok_or(LinkError::Busy)?;
+        let mut datagram = [0u8; MAX_DATAGRAM];
         let message = ToDevice { seq, request };
-        self.len = encode_datagram(&message, &mut self.datagram).map_err(LinkError::Wire)?;
+        let len = encode_datagram(&message, &mut datagram).map_err(LinkError::Wire)?;
         self.next_seq = seq.wrapping_add(1);
-        self.pending = Some(Pending {
+        self.order = order.wrapping_add(1);
+        let entry = slot.insert(Outstanding {
             seq,
-            deadline: now.plus(timeout),
-            timeout,
+            first_sent: now,
+            deadline: now.plus(rto.max(floor)),
+            floor,
             tries: 1,
+            first_order: order,
+            last_order: order,
+            len,
+            datagram,
         });
-        Ok(self.datagram.get(..self.len).unwrap_or_default())
+        Ok(entry.datagram.get(..entry.len).unwrap_or_default())
     }
 
     /// When [`Requester::poll`] has something to do (`None`: nothing outstanding).
     pub fn poll_at(&self) -> Option<Instant> {
-        self.pending.map(|p| p.deadline)
+        self.slots.iter().flatten().map(|p| p.deadline).min()
     }
 
     /// Whether a request is outstanding.
     pub fn is_pending(&self) -> bool {
-        self.pending.is_some()
+        self.in_flight() > 0
     }
 
-    /// At or after the deadline: the datagram to send again, or
-    /// [`LinkError::Timeout`] when the tries are used up (the request is dropped).
+    /// Requests outstanding.
+    pub fn in_flight(&self) -> usize {
+        self.slots.iter().flatten().count()
+    }
+
+    /// At or after a deadline: the datagram to send again (call again for the next
+    /// one), or [`LinkError::Timeout`] when that request's tries are used up (it is
+    /// dropped). Each expiry doubles the timeout (RFC 6298 5.5).
     pub fn poll(&mut self, now: Instant) -> Result<Option<&[u8]>, LinkError> {
-        let Some(p) = self.pending.as_mut() else {
+        let max_tries = self.max_tries;
+        let Some(p) = self
+            .slots
+            .iter_mut()
+            .filter(|s| s.as_ref().is_some_and(|p| p.deadline <= now))
+            .min_by_key(|s| s.as_ref().map(|p| p.deadline))
+        else {
             return Ok(None);
         };
-        if now < p.deadline {
-            return Ok(None);
-        }
-        if p.tries >= self.max_tries {
-            let e = LinkError::Timeout {
+        if p.as_ref().is_some_and(|p| p.tries >= max_tries) {
+            let e = p.as_ref().map(|p| LinkError::Timeout {
                 seq: p.seq,
                 tries: p.tries,
-            };
-            self.pending = None;
-            return Err(e);
+            });
+            *p = None;
+            return Err(e.unwrap_or(LinkError::Busy));
         }
-        p.tries = p.tries.saturating_add(1);
-        p.deadline = now.plus(p.timeout);
+        self.timer.back_off();
+        let rto = self.timer.rto();
+        let order = self.order;
+        self.order = order.wrapping_add(1);
         self.retransmissions = self.retransmissions.saturating_add(1);
-        Ok(Some(self.datagram.get(..self.len).unwrap_or_default()))
+        Ok(p.as_mut().map(|p| {
+            p.tries = p.tries.saturating_add(1);
+            p.last_order = order;
+            p.deadline = now.plus(rto.max(p.floor));
+            p.datagram.get(..p.len).unwrap_or_default()
+        }))
+    }
+
+    /// Sends outstanding request `seq` again now (a loss found by the caller, see
+    /// the module documentation); `None` if it is not outstanding or its tries are
+    /// used up (the timer then reports it).
+    pub fn retransmit(&mut self, now: Instant, seq: u16) -> Option<&[u8]> {
+        let rto = self.timer.rto();
+        let order = self.order;
+        let max_tries = self.max_tries;
+        let p = self
+            .slots
+            .iter_mut()
+            .flatten()
+            .find(|p| p.seq == seq && p.tries < max_tries)?;
+        self.order = order.wrapping_add(1);
+        self.retransmissions = self.retransmissions.saturating_add(1);
+        p.tries = p.tries.saturating_add(1);
+        p.last_order = order;
+        p.deadline = now.plus(rto.max(p.floor));
+        p.datagram.get(..p.len)
+    }
+
+    /// The outstanding requests whose last transmission came before transmission
+    /// `sent` (of a [`Received::Reply`]): lost, if the device does not hold them.
+    pub fn overtaken(&self, sent: u32) -> impl Iterator<Item = u16> + '_ {
+        // Orders wrap after 2^32 transmissions: compare as a window, like TCP's.
+        self.slots
+            .iter()
+            .flatten()
+            .filter(move |p| (sent.wrapping_sub(p.last_order) as i32) > 0)
+            .map(|p| p.seq)
+    }
+
+    /// Forgets outstanding request `seq`: the device said it has it (a selective
+    /// acknowledgement in another reply).
+    pub fn complete(&mut self, seq: u16) {
+        for s in self.slots.iter_mut() {
+            if s.as_ref().is_some_and(|p| p.seq == seq) {
+                *s = None;
+            }
+        }
     }
 
     /// Transmissions per request from the next request on (at least 1).
@@ -219,9 +375,9 @@ impl Requester {
         self.max_tries
     }
 
-    /// Gives up on the outstanding request.
+    /// Gives up on every outstanding request.
     pub fn cancel(&mut self) {
-        self.pending = None;
+        self.slots.iter_mut().for_each(|s| *s = None);
     }
 
     /// Retransmissions so far.
@@ -229,22 +385,40 @@ impl Requester {
         self.retransmissions
     }
 
-    /// Reads a datagram from the device.
-    pub fn receive(&mut self, datagram: &[u8]) -> Received {
+    /// The retransmission timer.
+    pub fn timer(&self) -> &RetransmissionTimer {
+        &self.timer
+    }
+
+    /// Reads a datagram from the device at `now`.
+    pub fn receive(&mut self, now: Instant, datagram: &[u8]) -> Received {
         match decode_datagram::<FromDevice>(datagram) {
             Err(e) => Received::Bad(e),
             Ok(FromDevice::Event(e)) => Received::Event(e),
-            Ok(FromDevice::Reply { seq, reply }) => match self.pending {
-                Some(p) if p.seq == seq => {
-                    self.pending = None;
-                    Received::Reply(reply)
+            Ok(FromDevice::Reply { seq, reply }) => {
+                let Some(slot) = self
+                    .slots
+                    .iter_mut()
+                    .find(|s| s.as_ref().is_some_and(|p| p.seq == seq))
+                else {
+                    return Received::Stale { seq };
+                };
+                let Some(p) = slot.take() else {
+                    return Received::Stale { seq };
+                };
+                // Karn's rule: a retransmitted request's reply may answer either copy.
+                if p.tries == 1 {
+                    self.timer.sample(now.since(p.first_sent));
                 }
-                _ => Received::Stale { seq },
-            },
+                Received::Reply {
+                    seq,
+                    reply,
+                    sent: p.first_order,
+                }
+            }
         }
     }
 }
-
 /// Largest reply datagram the device caches for duplicates.
 pub const MAX_REPLY: usize = 256;
 
@@ -317,17 +491,22 @@ mod tests {
         (buf, n)
     }
 
+    fn ms(m: u64) -> Instant {
+        Instant::from_millis(m)
+    }
+
     #[test]
-    fn retransmits_then_times_out() {
-        let mut r = Requester::new(10, Duration::from_millis(100), 3);
-        let t0 = Instant::from_millis(0);
-        r.send(t0, Request::Status).unwrap();
-        assert_eq!(r.send(t0, Request::Status), Err(LinkError::Busy));
-        assert_eq!(r.poll(Instant::from_millis(99)), Ok(None));
-        assert!(r.poll(Instant::from_millis(100)).unwrap().is_some());
-        assert!(r.poll(Instant::from_millis(200)).unwrap().is_some());
+    fn retransmits_with_backoff_then_times_out() {
+        let mut r: Requester = Requester::new(10, Duration::from_millis(100), 3);
+        r.send(ms(0), Request::Status).unwrap();
+        assert_eq!(r.send(ms(0), Request::Status), Err(LinkError::Busy));
+        assert_eq!(r.poll(ms(99)), Ok(None));
+        // The ceiling is the initial timeout: backing off keeps 100 ms.
+        assert!(r.poll(ms(100)).unwrap().is_some());
+        assert_eq!(r.poll_at(), Some(ms(200)));
+        assert!(r.poll(ms(200)).unwrap().is_some());
         assert_eq!(
-            r.poll(Instant::from_millis(300)),
+            r.poll(ms(300)),
             Err(LinkError::Timeout { seq: 10, tries: 3 })
         );
         assert_eq!(r.retransmissions(), 2);
@@ -336,7 +515,7 @@ mod tests {
 
     #[test]
     fn replies_match_by_sequence_number() {
-        let mut r = Requester::new(u16::MAX, Duration::from_millis(100), 3);
+        let mut r: Requester = Requester::new(u16::MAX, Duration::from_millis(100), 3);
         r.send(
             Instant::ZERO,
             Request::Hello {
@@ -345,14 +524,92 @@ mod tests {
         )
         .unwrap();
         let (stale, n) = reply_datagram(7, Reply::Ack);
-        assert_eq!(r.receive(&stale[..n]), Received::Stale { seq: 7 });
+        assert_eq!(r.receive(ms(1), &stale[..n]), Received::Stale { seq: 7 });
         let (good, n) = reply_datagram(u16::MAX, Reply::Ack);
-        assert_eq!(r.receive(&good[..n]), Received::Reply(Reply::Ack));
+        assert!(matches!(
+            r.receive(ms(1), &good[..n]),
+            Received::Reply {
+                seq: u16::MAX,
+                reply: Reply::Ack,
+                ..
+            }
+        ));
         // The duplicate of the same reply is stale now.
-        assert_eq!(r.receive(&good[..n]), Received::Stale { seq: u16::MAX });
+        assert_eq!(
+            r.receive(ms(1), &good[..n]),
+            Received::Stale { seq: u16::MAX }
+        );
         // Sequence numbers wrap.
         let d = r.send(Instant::ZERO, Request::Status).unwrap();
         assert_eq!(decode_datagram::<ToDevice>(d).unwrap().seq, 0);
+    }
+
+    /// RFC 6298's equations on a known series: the first sample sets SRTT = R and
+    /// RTTVAR = R/2; later ones smooth with gains 1/8 and 1/4; the RTO stays within
+    /// the floor and the ceiling; a backoff doubles it, the next sample resets it.
+    #[test]
+    fn timer_follows_rfc_6298() {
+        let mut t = RetransmissionTimer::new(Duration::from_secs(1), Duration::from_secs(1));
+        assert_eq!(t.rto(), Duration::from_secs(1));
+        t.sample(Duration::from_millis(40));
+        assert_eq!(t.srtt(), Some(Duration::from_millis(40)));
+        assert_eq!(t.rto(), Duration::from_millis(40 + 4 * 20));
+        t.sample(Duration::from_millis(80));
+        // SRTT = 7/8 40 + 1/8 80 = 45; RTTVAR = 3/4 20 + 1/4 |40 - 80| = 25.
+        assert_eq!(t.srtt(), Some(Duration::from_millis(45)));
+        assert_eq!(t.rto(), Duration::from_millis(45 + 100));
+        t.back_off();
+        assert_eq!(t.rto(), Duration::from_millis(290));
+        for _ in 0..10 {
+            t.back_off();
+        }
+        assert_eq!(t.rto(), Duration::from_secs(1));
+        for _ in 0..100 {
+            t.sample(Duration::from_micros(100));
+        }
+        assert_eq!(t.rto(), MIN_RTO);
+    }
+
+    /// Karn's rule: the reply to a retransmitted request gives no sample.
+    #[test]
+    fn karn_no_sample_from_retransmissions() {
+        let mut r: Requester = Requester::new(0, Duration::from_millis(500), 5);
+        r.send(ms(0), Request::Status).unwrap();
+        assert!(r.poll(ms(500)).unwrap().is_some());
+        let (d, n) = reply_datagram(0, Reply::Ack);
+        assert!(matches!(r.receive(ms(510), &d[..n]), Received::Reply { .. }));
+        assert_eq!(r.timer().srtt(), None);
+        r.send(ms(600), Request::Status).unwrap();
+        let (d, n) = reply_datagram(1, Reply::Ack);
+        r.receive(ms(630), &d[..n]);
+        assert_eq!(r.timer().srtt(), Some(Duration::from_millis(30)));
+    }
+
+    /// A window: requests in flight up to `W`; replies in any order; a request sent
+    /// before an answered one is overtaken (lost) and sent again at once; one the
+    /// device acknowledged selectively is completed without its reply.
+    #[test]
+    fn window_finds_overtaken_requests() {
+        let mut r: Requester<4> = Requester::new(100, Duration::from_millis(200), 4);
+        for _ in 0..4 {
+            r.send(ms(0), Request::Status).unwrap();
+        }
+        assert_eq!(r.send(ms(0), Request::Status), Err(LinkError::Busy));
+        assert_eq!(r.in_flight(), 4);
+        let (d, n) = reply_datagram(102, Reply::Ack);
+        let Received::Reply { seq: 102, sent, .. } = r.receive(ms(5), &d[..n]) else {
+            panic!("not the reply");
+        };
+        let mut lost: heapless::Vec<u16, 4> = r.overtaken(sent).collect();
+        lost.sort_unstable();
+        assert_eq!(lost.as_slice(), &[100, 101]);
+        assert!(r.retransmit(ms(5), 100).is_some());
+        // 100 was sent again after 102: no longer overtaken by it.
+        assert_eq!(r.overtaken(sent).collect::<heapless::Vec<u16, 4>>(), [101]);
+        r.complete(101);
+        assert_eq!(r.in_flight(), 2);
+        assert_eq!(r.retransmissions(), 1);
+        assert!(r.retransmit(ms(5), 102).is_none());
     }
 
     #[test]

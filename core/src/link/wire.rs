@@ -24,7 +24,7 @@ use crate::method::program::Name;
 use crate::{AdaptConfig, Pose};
 
 /// The protocol version this build speaks.
-pub const PROTOCOL_VERSION: u16 = 3;
+pub const PROTOCOL_VERSION: u16 = 4;
 /// Largest program bytes carried by one [`Request::Chunk`].
 pub const MAX_CHUNK: usize = 256;
 /// Most objects in one [`SceneUpdate`] (a host program's 16 frames less the start).
@@ -35,6 +35,11 @@ pub const MAX_DATAGRAM: usize = 1024;
 pub const TAG_LEN: usize = 32;
 /// Bytes of the CRC after each datagram's message.
 pub const CRC_LEN: usize = 4;
+/// Most byte ranges beyond the contiguous part in one [`Reply::Stored`].
+pub const MAX_SACK_BLOCKS: usize = 4;
+/// Chunks of an upload in flight at once (the host's window): the device holds up
+/// to `CHUNK_WINDOW - 1` of them that came after a lost one.
+pub const CHUNK_WINDOW: usize = 16;
 
 /// What a slot holds.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
@@ -680,6 +685,16 @@ pub enum Reply {
     },
     /// The limits.
     Limits(Limits),
+    /// The reply to a [`Request::Chunk`] (version 4): what the upload holds, as a
+    /// selective acknowledgement (RFC 2018's SACK): every byte before `next`, and
+    /// the ranges `[start, end)` of `held` beyond it (chunks that came before a lost
+    /// one, kept until it arrives), lowest first, at most [`MAX_SACK_BLOCKS`].
+    Stored {
+        /// Bytes `0..next` are stored.
+        next: u32,
+        /// Ranges held beyond `next`.
+        held: Vec<[u32; 2], MAX_SACK_BLOCKS>,
+    },
 }
 
 /// One executed setpoint.
@@ -1122,6 +1137,18 @@ mod tests {
         };
         let n = postcard::to_slice(&committed, &mut buf).unwrap().len();
         assert_eq!(&buf[..n], &[5, 1, 2, 3, 2, 0, 4]);
+    }
+
+    /// Version 4 appended [`Reply::Stored`] (variant 7).
+    #[test]
+    fn version_4_stored_bytes_are_pinned() {
+        let mut buf = [0u8; 32];
+        let stored = Reply::Stored {
+            next: 300,
+            held: Vec::from_slice(&[[400, 500]]).unwrap(),
+        };
+        let n = postcard::to_slice(&stored, &mut buf).unwrap().len();
+        assert_eq!(&buf[..n], &[7, 0xac, 2, 1, 0x90, 3, 0xf4, 3]);
     }
 
     #[test]
