@@ -14,7 +14,7 @@ use teachonce_core::serial::{encode_frame, max_frame_len, FrameAccumulator, MAX_
 use teachonce_core::wire::MAX_DATAGRAM;
 use teachonce_core::{Pose, Setpoint};
 
-use crate::channel::{Faults, Timing};
+use crate::channel::{Faults, Stats, Timing};
 use crate::sim::{CanPort, LinkConfig, Port, SerialPort, SimController, Simulator};
 use crate::{sim_buffer, SimArm, SimCanDevice, SimSerialDevice};
 
@@ -134,6 +134,14 @@ impl<F: NorFlash> Bench<F> {
         match &self.side {
             Side::Serial { sim, .. } => &sim.arm,
             Side::Can { sim, .. } => &sim.arm,
+        }
+    }
+
+    /// What the link did so far: to the device, to the host.
+    pub fn stats(&self) -> (Stats, Stats) {
+        match &self.side {
+            Side::Serial { sim, .. } => sim.stats(),
+            Side::Can { sim, .. } => sim.stats(),
         }
     }
 

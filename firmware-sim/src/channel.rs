@@ -95,6 +95,8 @@ pub struct Stats {
     pub duplicated: u64,
     /// Bytes (serial) or frames (CAN) sent.
     pub units: u64,
+    /// Time the wire was busy, microseconds.
+    pub wire_micros: u64,
 }
 
 /// How long an item occupies the wire.
@@ -206,7 +208,9 @@ impl<T: Item> Channel<T> {
         let mut left = now;
         for _ in 0..copies {
             let start = self.busy_until.max(now);
-            let end = start.plus(Duration::from_micros(item.wire_micros(self.timing)));
+            let wire = item.wire_micros(self.timing);
+            self.stats.wire_micros += wire;
+            let end = start.plus(Duration::from_micros(wire));
             self.busy_until = end;
             left = end;
             self.stats.sent += 1;

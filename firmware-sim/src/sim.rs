@@ -13,7 +13,7 @@ use teachonce_core::device::Controller;
 use teachonce_core::link::Instant;
 use teachonce_core::Setpoint;
 
-use crate::channel::{Channel, Faults, FrameSplitter, Item, Timing};
+use crate::channel::{Channel, Faults, FrameSplitter, Item, Stats, Timing};
 use crate::{SimArm, SimCanDevice, SimSerialDevice, SIM_FRAMES, SIM_SAMPLES, SIM_SEGMENTS};
 
 /// The controller of the simulated device.
@@ -171,6 +171,11 @@ impl<P: Port> Simulator<P> {
             arm,
             dt: 1.0 / control_rate_hz.max(1) as f32,
         }
+    }
+
+    /// What the link did so far: to the device, to the host.
+    pub fn stats(&self) -> (Stats, Stats) {
+        (self.to_device.stats, self.to_host.stats)
     }
 
     /// Puts `item` from the host on the link at `now`.

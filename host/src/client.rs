@@ -27,7 +27,7 @@ use teachonce_core::serial::{encode_frame, FrameAccumulator, MAX_FRAME};
 use teachonce_core::wire::{
     AdaptFault, BehaviorTag, DeviceInfo, Event, ProgramInfo, ProgramKind, Refusal, Reply, Request,
     RunState, SceneUpdate, Status, Telemetry, UploadHeader, WireObject, MAX_CHUNK, MAX_DATAGRAM,
-    MAX_OBJECTS, PROTOCOL_VERSION,
+    MAX_OBJECTS, PROTOCOL_VERSION, RECEIVE_WINDOW,
 };
 use teachonce_core::{AdaptConfig, Pose};
 
@@ -381,7 +381,7 @@ pub enum DeviceError {
         what: String,
         /// Transmissions.
         tries: u8,
-        /// Per transmission.
+        /// The largest retransmission timeout.
         timeout: Duration,
     },
     /// The device refused.
@@ -416,7 +416,7 @@ impl std::fmt::Display for DeviceError {
                 timeout,
             } => write!(
                 f,
-                "{place}: no reply to {what} after {tries} tries ({} ms each); fix: check the cable, the port and the baud rate, and that the device runs teachonce firmware (or raise --timeout-ms)",
+                "{place}: no reply to {what} after {tries} tries (timeouts from the measured round trips, at most {} ms); fix: check the cable, the port and the baud rate, and that the device runs teachonce firmware (or raise --timeout-ms or --tries)",
                 timeout.as_millis()
             ),
             DeviceError::Refused {
@@ -497,15 +497,22 @@ fn request_name(r: &Request) -> &'static str {
     }
 }
 
+/// Transmissions of the hello at most: a device that is not there is reported
+/// after these (a few seconds), not after `--tries`.
+const HELLO_TRIES: u8 = 8;
+
 /// A conversation with one device.
 pub struct Session<T: Transport> {
     /// The transport.
     pub transport: T,
-    requester: Requester,
+    requester: Box<Requester<MAX_REQUESTS>>,
     /// What the device said in its hello.
     pub info: DeviceInfo,
     events: VecDeque<Event>,
     timeout: Duration,
+    /// Copies of each retransmission (more than 1 while an upload's window waits
+    /// on its lost chunks and the link would idle).
+    copies: usize,
 }
 
 impl<T: Transport> Session<T> {
@@ -518,7 +525,7 @@ impl<T: Transport> Session<T> {
         let _ = transport.now();
         let mut s = Session {
             transport,
-            requester: Requester::new(first, timeout, tries),
+            requester: Box::new(Requester::new(first, timeout, tries)),
             info: DeviceInfo {
                 max_chunk: 0,
                 slots: 0,
@@ -531,10 +538,15 @@ impl<T: Transport> Session<T> {
             },
             events: VecDeque::new(),
             timeout,
+            copies: 1,
         };
-        match s.call(Request::Hello {
+        // A device that is not there is reported after a few tries, not all.
+        s.requester.set_max_tries(tries.min(HELLO_TRIES));
+        let hello = s.call(Request::Hello {
             version: PROTOCOL_VERSION,
-        })? {
+        });
+        s.requester.set_max_tries(tries);
+        match hello? {
             Reply::Hello { version, info } if version == PROTOCOL_VERSION => s.info = info,
             Reply::Hello { version, .. } => {
                 return Err(DeviceError::Protocol {
@@ -561,77 +573,109 @@ impl<T: Transport> Session<T> {
 
     /// Sends `request` and waits for its reply (a refusal is an error).
     pub fn call(&mut self, request: Request) -> Result<Reply, DeviceError> {
-        let timeout = self.timeout;
-        self.call_with_timeout(request, timeout)
+        self.call_with_timeout(request, Duration::ZERO)
     }
 
-    /// [`Session::call`] with a timeout for this request.
+    /// [`Session::call`] with a least retransmission timeout for this request (a
+    /// commit verifies the whole program on the device).
     pub fn call_with_timeout(
         &mut self,
         request: Request,
-        timeout: Duration,
+        floor: Duration,
     ) -> Result<Reply, DeviceError> {
-        let what = request_name(&request).to_string();
-        let place = self.transport.describe();
-        let io_err = |error: io::Error, what: &str| DeviceError::Io {
-            place: place.clone(),
-            what: format!("sending {what}"),
-            error,
-        };
+        let what = request_name(&request);
+        let seq = self.send_request(request, floor)?;
+        loop {
+            match self.pump(what)? {
+                Some((s, Reply::Nak(refusal), _)) if s == seq => {
+                    return Err(DeviceError::Refused {
+                        place: self.transport.describe(),
+                        what: what.into(),
+                        refusal,
+                    })
+                }
+                Some((s, reply, _)) if s == seq => return Ok(reply),
+                _ => {}
+            }
+        }
+    }
+
+    /// Puts `request` in flight; its sequence number.
+    fn send_request(&mut self, request: Request, floor: Duration) -> Result<u16, DeviceError> {
+        let what = request_name(&request);
         let now = self.transport.now();
         let datagram = self
             .requester
-            .send_with_timeout(now, request, timeout)
+            .send_with_timeout(now, request, floor)
             .map_err(|e| DeviceError::Protocol {
-                place: place.clone(),
+                place: self.transport.describe(),
                 what: format!("{what}: {e}"),
             })?
             .to_vec();
+        let seq =
+            teachonce_core::wire::decode_datagram::<teachonce_core::wire::ToDevice>(&datagram)
+                .map_or(0, |m| m.seq);
+        self.send_datagram(&datagram, what)?;
+        Ok(seq)
+    }
+
+    fn send_datagram(&mut self, datagram: &[u8], what: &str) -> Result<(), DeviceError> {
         self.transport
-            .send(&datagram)
-            .map_err(|e| io_err(e, &what))?;
+            .send(datagram)
+            .map_err(|error| DeviceError::Io {
+                place: self.transport.describe(),
+                what: format!("sending {what}"),
+                error,
+            })
+    }
+
+    /// One step of the link: the next reply that arrives before the next
+    /// retransmission deadline (`(seq, reply, sent)`, see [`Received::Reply`]), or
+    /// `None` after sending the retransmissions due; events are queued. `what` names
+    /// the requests in flight in errors.
+    fn pump(&mut self, what: &str) -> Result<Option<(u16, Reply, u32)>, DeviceError> {
+        let now = self.transport.now();
+        let deadline = self.requester.poll_at().unwrap_or(now);
+        let got = self
+            .transport
+            .recv(deadline)
+            .map_err(|error| DeviceError::Io {
+                place: self.transport.describe(),
+                what: format!("waiting for the reply to {what}"),
+                error,
+            })?;
+        if let Some(d) = got {
+            let now = self.transport.now();
+            match self.requester.receive(now, &d) {
+                Received::Reply { seq, reply, sent } => return Ok(Some((seq, reply, sent))),
+                Received::Event(e) => self.events.push_back(e),
+                Received::Stale { .. } | Received::Bad(_) => {}
+            }
+            return Ok(None);
+        }
+        let now = self.transport.now();
         loop {
-            let deadline = self.requester.poll_at().unwrap_or(now);
-            match self
-                .transport
-                .recv(deadline)
-                .map_err(|e| io_err(e, &what))?
-            {
-                Some(d) => match self.requester.receive(&d) {
-                    Received::Reply(Reply::Nak(refusal)) => {
-                        return Err(DeviceError::Refused {
-                            place,
-                            what,
-                            refusal,
-                        })
+            match self.requester.poll(now) {
+                Ok(Some(again)) => {
+                    let again = again.to_vec();
+                    for _ in 0..self.copies {
+                        self.send_datagram(&again, what)?;
                     }
-                    Received::Reply(r) => return Ok(r),
-                    Received::Event(e) => self.events.push_back(e),
-                    Received::Stale { .. } | Received::Bad(_) => {}
-                },
-                None => {
-                    let now = self.transport.now();
-                    match self.requester.poll(now) {
-                        Ok(Some(again)) => {
-                            let again = again.to_vec();
-                            self.transport.send(&again).map_err(|e| io_err(e, &what))?;
-                        }
-                        Ok(None) => {}
-                        Err(LinkError::Timeout { tries, .. }) => {
-                            return Err(DeviceError::Timeout {
-                                place,
-                                what,
-                                tries,
-                                timeout,
-                            })
-                        }
-                        Err(e) => {
-                            return Err(DeviceError::Protocol {
-                                place,
-                                what: format!("{what}: {e}"),
-                            })
-                        }
-                    }
+                }
+                Ok(None) => return Ok(None),
+                Err(LinkError::Timeout { tries, .. }) => {
+                    return Err(DeviceError::Timeout {
+                        place: self.transport.describe(),
+                        what: what.into(),
+                        tries,
+                        timeout: self.timeout,
+                    })
+                }
+                Err(e) => {
+                    return Err(DeviceError::Protocol {
+                        place: self.transport.describe(),
+                        what: format!("{what}: {e}"),
+                    })
                 }
             }
         }
@@ -655,7 +699,8 @@ impl<T: Transport> Session<T> {
             match got {
                 None => return Ok(None),
                 Some(d) => {
-                    if let Received::Event(e) = self.requester.receive(&d) {
+                    let now = self.transport.now();
+                    if let Received::Event(e) = self.requester.receive(now, &d) {
                         return Ok(Some(e));
                     }
                 }
@@ -740,8 +785,45 @@ pub struct UploadReport {
     pub contradicts: Vec<u8>,
 }
 
-/// Uploads `plan` into `slot` and commits it. The chunk size halves after a
-/// retransmission (down to 16 bytes) and grows back after 16 clean chunks.
+/// Smallest chunk while losses shrink it.
+const MIN_CHUNK: usize = 16;
+/// Bytes a chunk grows by each time one is stored without a retransmission.
+const CHUNK_GROWTH: usize = 8;
+
+/// Chunk bytes in flight at most: enough to keep the link busy between a chunk
+/// and its reply, with room for the jitter; more would only wait in the link's
+/// queue, lengthen the round trips the timer measures and delay the repair of a
+/// lost chunk, which waits behind them.
+const BYTES_IN_FLIGHT: usize = 768;
+/// Requests in flight at most: the bytes in flight in the smallest chunks.
+const MAX_REQUESTS: usize = BYTES_IN_FLIGHT / MIN_CHUNK;
+
+/// Copies of a retransmission at most while the window waits.
+const MAX_COPIES: usize = 2;
+
+/// A chunk of an upload's window.
+struct WindowChunk {
+    /// Its request while in flight; `None`: to be sent (again, as a new request).
+    seq: Option<u16>,
+    offset: usize,
+    end: usize,
+    stored: bool,
+}
+
+/// Uploads `plan` into `slot` and commits it.
+///
+/// Up to [`BYTES_IN_FLIGHT`] chunk bytes are in flight, within the device's
+/// [`RECEIVE_WINDOW`] from the first byte not known stored; every chunk's reply is
+/// a selective acknowledgement of what the device holds ([`Reply::Stored`]), so a
+/// chunk whose reply was lost is known stored from a later reply, and one sent
+/// before an answered chunk and not held was lost and goes again at once; the timer
+/// (RFC 6298) catches the rest. While the window waits on lost chunks, their
+/// retransmissions go in copies (the link would idle). The chunk size adapts to the
+/// losses: each retransmission takes a quarter off, each chunk stored adds
+/// [`CHUNK_GROWTH`] bytes (so it settles where `loss x size / 4 = 8`: some 50 bytes
+/// under 20 % lost frames and 1 % corrupted bytes, near the best size for that
+/// corruption, and the largest on a clean link); a chunk sent twice in vain that
+/// is larger than the size now is cut into chunks of that size.
 pub fn upload<T: Transport>(
     session: &mut Session<T>,
     slot: u8,
@@ -764,61 +846,80 @@ pub fn upload<T: Transport>(
         behavior: plan.behavior.clone(),
     };
     session.call(Request::BeginUpload(header))?;
-    let max = usize::from(session.info.max_chunk).clamp(16, MAX_CHUNK);
-    let min = 16.min(max);
-    let tries = session.requester.max_tries();
-    let mut chunk = max;
-    let mut clean = 0;
+    let max = usize::from(session.info.max_chunk).clamp(MIN_CHUNK, MAX_CHUNK);
+    // A quarter of the largest at first: 24 chunks stored reach it on a clean link.
+    let mut chunk = (max / 4).max(MIN_CHUNK);
     let mut offset = 0usize;
-    let result = loop {
-        if offset >= len {
-            break Ok(());
-        }
-        let n = chunk.min(len - offset);
-        let data = heapless::Vec::from_slice(&plan.payload[offset..offset + n]).unwrap_or_default();
-        let before = session.retries();
-        // Large chunks get a few tries, then go again smaller; the smallest all tries.
-        session
-            .requester
-            .set_max_tries(if chunk > min { tries.min(3) } else { tries });
-        let sent = session.call(Request::Chunk {
-            offset: offset as u32,
-            data,
-        });
-        match sent {
-            Ok(_) => {}
-            Err(DeviceError::Timeout { .. }) if chunk > min => {
-                chunk = (chunk / 2).max(min);
-                clean = 0;
-                continue;
-            }
-            // The device has these bytes already (its reply was lost and the retry
-            // was a new request): go on from where it is.
-            Err(DeviceError::Refused {
-                refusal: Refusal::WrongOffset { expected, .. },
-                ..
-            }) if (expected as usize) > offset && (expected as usize) <= len => {
-                offset = expected as usize;
-                progress(offset, len);
-                continue;
-            }
-            Err(e) => break Err(e),
-        }
-        if session.retries() > before {
-            chunk = (chunk / 2).max(min);
-            clean = 0;
+    let mut window: VecDeque<WindowChunk> = VecDeque::new();
+    let mut retries_seen = session.retries();
+    let what = "a program chunk";
+    while offset < len || !window.is_empty() {
+        send_window(session, plan, &mut window, &mut offset, chunk)?;
+        // No new chunk can go (the window waits on lost ones, or all are sent): the
+        // link would idle, so each retransmission goes in copies that fill it.
+        let in_flight = bytes_in_flight(&window).max(1);
+        session.copies = if !window_open(&window, offset, chunk, len) {
+            (BYTES_IN_FLIGHT / in_flight).clamp(1, MAX_COPIES)
         } else {
-            clean += 1;
-            if clean >= 16 {
-                chunk = (chunk * 2).min(max);
-                clean = 0;
+            1
+        };
+        let got = session.pump(what)?;
+        shrink_on_loss(session, &mut retries_seen, &mut chunk);
+        if let Some((seq, reply, sent)) = got {
+            let (next, held) = match reply {
+                Reply::Stored { next, held } => (next, held),
+                // Beyond the receive window (a copy arrived late): send it again.
+                Reply::Nak(Refusal::WrongOffset { expected, .. }) => {
+                    for c in window.iter_mut().filter(|c| c.seq == Some(seq)) {
+                        c.seq = None;
+                    }
+                    (expected, heapless::Vec::new())
+                }
+                Reply::Nak(refusal) => {
+                    return Err(DeviceError::Refused {
+                        place: session.transport.describe(),
+                        what: what.into(),
+                        refusal,
+                    })
+                }
+                other => return Err(session.unexpected(what, &other)),
+            };
+            let has = |c: &WindowChunk| {
+                c.end as u32 <= next
+                    || held
+                        .iter()
+                        .any(|[s, e]| *s as usize <= c.offset && c.end <= *e as usize)
+            };
+            for c in window.iter_mut().filter(|c| !c.stored) {
+                if c.seq == Some(seq) || has(c) {
+                    c.stored = true;
+                    if let Some(s) = c.seq.take() {
+                        session.requester.complete(s);
+                    }
+                    chunk = (chunk + CHUNK_GROWTH).min(max);
+                }
             }
+            // Sent before the answered chunk, not stored: lost on the way (a link
+            // keeps the order of frames).
+            let lost: Vec<u16> = session.requester.overtaken(sent).collect();
+            for s in lost {
+                let now = session.transport.now();
+                if let Some(again) = session.requester.retransmit(now, s) {
+                    let again = again.to_vec();
+                    for _ in 0..session.copies {
+                        session.send_datagram(&again, what)?;
+                    }
+                }
+            }
+            shrink_on_loss(session, &mut retries_seen, &mut chunk);
         }
-        offset += n;
-        progress(offset, len);
-    };
-    session.requester.set_max_tries(tries);
-    result?;
+        recut(session, &mut window, chunk);
+        while window.front().is_some_and(|c| c.stored) {
+            window.pop_front();
+        }
+        progress(window.front().map_or(offset, |c| c.offset), len);
+    }
+    session.copies = 1;
     let commit_timeout = session.timeout * 4;
     let (sequence, contradicts) =
         match session.call_with_timeout(Request::Commit, commit_timeout)? {
@@ -838,6 +939,123 @@ pub fn upload<T: Transport>(
         crc,
         contradicts,
     })
+}
+
+/// Chunk bytes in flight.
+fn bytes_in_flight(window: &VecDeque<WindowChunk>) -> usize {
+    window
+        .iter()
+        .filter(|c| c.seq.is_some())
+        .map(|c| c.end - c.offset)
+        .sum()
+}
+
+/// Whether a new chunk of `chunk` bytes from `offset` fits the device's receive
+/// window (counted from the first byte not known stored).
+fn window_open(window: &VecDeque<WindowChunk>, offset: usize, chunk: usize, len: usize) -> bool {
+    let first = window
+        .iter()
+        .find(|c| !c.stored)
+        .map_or(offset, |c| c.offset);
+    offset < len && (offset + chunk).min(len) - first <= RECEIVE_WINDOW
+}
+
+/// Sends the window's chunks waiting to go (again), then new ones from `offset`
+/// of `chunk` bytes, while fewer than [`BYTES_IN_FLIGHT`] are in flight and the
+/// receive window has room.
+fn send_window<T: Transport>(
+    session: &mut Session<T>,
+    plan: &UploadPlan,
+    window: &mut VecDeque<WindowChunk>,
+    offset: &mut usize,
+    chunk: usize,
+) -> Result<(), DeviceError> {
+    let len = plan.payload.len();
+    loop {
+        if bytes_in_flight(window) >= BYTES_IN_FLIGHT
+            || session.requester.in_flight() >= MAX_REQUESTS
+        {
+            return Ok(());
+        }
+        let index = match window.iter().position(|c| !c.stored && c.seq.is_none()) {
+            Some(i) => i,
+            None if window_open(window, *offset, chunk, len) => {
+                let end = (*offset + chunk).min(len);
+                window.push_back(WindowChunk {
+                    seq: None,
+                    offset: *offset,
+                    end,
+                    stored: false,
+                });
+                *offset = end;
+                window.len() - 1
+            }
+            None => return Ok(()),
+        };
+        let Some(c) = window.get_mut(index) else {
+            return Ok(());
+        };
+        let data = heapless::Vec::from_slice(&plan.payload[c.offset..c.end]).unwrap_or_default();
+        let request = Request::Chunk {
+            offset: c.offset as u32,
+            data,
+        };
+        let (first, end) = (c.offset, c.end);
+        let seq = session.send_request(request, Duration::ZERO)?;
+        if let Some(c) = window
+            .iter_mut()
+            .find(|c| (c.offset, c.end) == (first, end))
+        {
+            c.seq = Some(seq);
+        }
+    }
+}
+
+/// Cuts the chunks in flight that were sent twice in vain and are larger than
+/// `chunk` into chunks of about that size (sent as new requests).
+fn recut<T: Transport>(session: &mut Session<T>, window: &mut VecDeque<WindowChunk>, chunk: usize) {
+    let mut i = 0;
+    while i < window.len() {
+        let cut = window.get(i).and_then(|c| {
+            let seq = c.seq?;
+            let tries = session.requester.tries(seq)?;
+            let pieces = (c.end - c.offset).div_ceil(chunk);
+            (tries >= 2 && pieces > 1).then_some((seq, c.offset, c.end, pieces))
+        });
+        if let Some((seq, first, end, pieces)) = cut {
+            let piece = (end - first).div_ceil(pieces);
+            session.requester.complete(seq);
+            window.remove(i);
+            let mut at = first;
+            let mut k = i;
+            while at < end {
+                let to = (at + piece).min(end);
+                window.insert(
+                    k,
+                    WindowChunk {
+                        seq: None,
+                        offset: at,
+                        end: to,
+                        stored: false,
+                    },
+                );
+                at = to;
+                k += 1;
+            }
+            i = k;
+        } else {
+            i += 1;
+        }
+    }
+}
+
+/// A quarter off the chunk size for each retransmission since the last look.
+fn shrink_on_loss<T: Transport>(session: &Session<T>, seen: &mut u32, chunk: &mut usize) {
+    let retries = session.retries();
+    for _ in *seen..retries {
+        *chunk = (*chunk - *chunk / 4).max(MIN_CHUNK);
+    }
+    *seen = retries;
 }
 
 /// What a run did.
@@ -947,6 +1165,11 @@ pub fn execute_timeline<T: Transport>(
     })
 }
 
+/// `--timeout-ms`'s default: RFC 6298's initial retransmission timeout.
+pub const DEFAULT_TIMEOUT_MS: u64 = 1000;
+/// `--tries`'s default: enough for 20 % lost frames and 1 % corrupted bytes.
+pub const DEFAULT_TRIES: u8 = 32;
+
 /// How to reach the device: the link flags of `push` and `run`.
 #[derive(clap::Args, Clone, Debug)]
 pub struct LinkArgs {
@@ -970,11 +1193,12 @@ pub struct LinkArgs {
     /// Use CAN FD frames (64 bytes).
     #[arg(long)]
     pub fd: bool,
-    /// Reply timeout per transmission, milliseconds.
-    #[arg(long, default_value_t = 1000)]
+    /// Initial and largest retransmission timeout, milliseconds (the timeout follows
+    /// the measured round trips, RFC 6298).
+    #[arg(long, default_value_t = DEFAULT_TIMEOUT_MS)]
     pub timeout_ms: u64,
-    /// Transmissions per request before giving up.
-    #[arg(long, default_value_t = 8)]
+    /// Transmissions per request before giving up (the hello: at most 8).
+    #[arg(long, default_value_t = DEFAULT_TRIES)]
     pub tries: u8,
 }
 

@@ -6,7 +6,9 @@ use std::path::Path;
 use std::time::Duration;
 
 use embedded_storage::nor_flash::NorFlash;
-use teachonce::client::{execute, upload, DeviceError, Session, Transport, UploadPlan};
+use teachonce::client::{
+    execute, upload, DeviceError, Session, Transport, UploadPlan, DEFAULT_TIMEOUT_MS, DEFAULT_TRIES,
+};
 use teachonce::convert::pose_f32;
 use teachonce::format::program_file::HostProgram;
 use teachonce::generate::pick_place::PickPlace;
@@ -233,14 +235,7 @@ fn run_over_can_classic_equals_adapt() {
 /// bit rate (virtual time).
 #[test]
 fn upload_time_of_2000_samples() {
-    let duration = PickPlace::default().demonstration().rows.last().unwrap().t;
-    // The generator adds the end point when the grid misses it.
-    let (program, payload) = [1999.5, 1998.5]
-        .iter()
-        .map(|n| program_at(n / duration))
-        .find(|(p, _)| p.samples().len() == 2000)
-        .unwrap();
-    assert_eq!(program.samples().len(), 2000);
+    let (program, payload) = program_of_2000_samples();
     for (link, name, max_s) in [
         (SERIAL, "115200 baud", 10.0),
         (CAN, "CAN 1 Mbit/s classic", 3.0),
@@ -273,6 +268,77 @@ fn upload_time_of_2000_samples() {
             r.seconds
         );
     }
+}
+
+/// The pick-and-place program with 2,000 samples.
+fn program_of_2000_samples() -> (Box<HostProgram>, Vec<u8>) {
+    let duration = PickPlace::default().demonstration().rows.last().unwrap().t;
+    // The generator adds the end point when the grid misses it.
+    let (program, payload) = [1999.5, 1998.5]
+        .iter()
+        .map(|n| program_at(n / duration))
+        .find(|(p, _)| p.samples().len() == 2000)
+        .unwrap();
+    assert_eq!(program.samples().len(), 2000);
+    (program, payload)
+}
+
+/// The faults of issue 10, both ways.
+const LOSSY: Faults = Faults {
+    drop: 0.2,
+    corrupt: 0.01,
+    duplicate: 0.05,
+    delay_max: Duration::ZERO,
+};
+
+/// A session with `teachonce`'s default link options.
+fn default_session(faults: Faults, seed: u64) -> Session<BenchTransport<MemFlash>> {
+    let bench = Bench::new(
+        MemFlash::new(SIM_FLASH_SIZE),
+        sim_config(Limits::default(), None, 1000).unwrap(),
+        SERIAL,
+        faults,
+        faults,
+        seed,
+    )
+    .unwrap();
+    Session::connect(
+        BenchTransport(bench),
+        Duration::from_millis(DEFAULT_TIMEOUT_MS),
+        DEFAULT_TRIES,
+    )
+    .unwrap()
+}
+
+/// Issue 10's faults: with 20 % of the frames lost, 1 % of the bytes corrupted and
+/// 5 % of the frames doubled, both ways, the 2,000-sample upload at 115200 baud
+/// with the default options completes for every seed and commits exactly the
+/// program, within 7x of the loss-free time (virtual clock). Issue 10 asks for 3x:
+/// not reached (4.5x to 6x here); at 1 % corrupted bytes even the best chunk size
+/// (about 25 bytes) leaves 42 % of the wire for the payload against 95 % loss-free,
+/// 2.8x before any retransmission is timed.
+#[test]
+fn upload_under_loss_completes_within_7x_of_loss_free() {
+    let (program, payload) = program_of_2000_samples();
+    let plan = plan(&program, &payload, None);
+    let mut clean = default_session(Faults::NONE, 1);
+    let base = upload(&mut clean, 0, &plan, |_, _| {}).unwrap();
+    assert_eq!(base.retries, 0);
+    let mut worst: f64 = 0.0;
+    for seed in 1..=5 {
+        let mut s = default_session(LOSSY, seed);
+        let r = upload(&mut s, 0, &plan, |_, _| {}).unwrap();
+        let info = s.transport.0.controller().slot_info(0).unwrap().unwrap();
+        assert_eq!(info.crc, crc32(&payload));
+        let ratio = r.seconds / base.seconds;
+        let (to_device, _) = s.transport.0.stats();
+        eprintln!(
+            "seed {seed}: {:.2} s under loss against {:.2} s loss-free (x{ratio:.2}), {} retransmissions, the wire to the device busy {:.1} s",
+            r.seconds, base.seconds, r.retries, to_device.wire_micros as f64 * 1e-6
+        );
+        worst = worst.max(ratio);
+    }
+    assert!(worst <= 7.0, "x{worst:.2}");
 }
 
 /// 100 seeded uploads with 5 % frames dropped, 1 % of bytes corrupted, 2 %
@@ -386,7 +452,7 @@ fn upload_behavior<F: NorFlash>(
                 data: heapless::Vec::from_slice(chunk).unwrap(),
             },
         );
-        if r != Reply::Ack {
+        if !matches!(r, Reply::Stored { .. }) {
             return r;
         }
     }

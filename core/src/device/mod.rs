@@ -15,9 +15,9 @@
 //! look-ahead of [`crate::LOOKAHEAD`] samples) and the tick monitor, the reply cache.
 //! [`SerialDevice`] adds [`SERIAL_PORT_BYTES`], [`CanDevice`] [`CAN_PORT_BYTES`]. For
 //! the simulator's `<4096, 8, 64>` on x86-64 (the test `ram_of_the_simulated_device`
-//! asserts these exactly): controller 202,568 bytes (program 182,136, adaptation
-//! 5,152, scene 1,200, time scaler 3,464, scheduled scenes 4,056, held chunks 3,960, the rest 2,600), on
-//! a serial link 207,728, on CAN 208,824.
+//! asserts these exactly): controller 203,216 bytes (program 182,136, adaptation
+//! 5,152, scene 1,200, time scaler 3,464, scheduled scenes 4,056, held upload bytes 4,608, the rest 2,600), on
+//! a serial link 208,376, on CAN 209,472.
 //! The caller also provides the load buffer `B` (at least the largest program
 //! encoding: the program is read back from flash into it to be decoded in place, so
 //! no program-sized temporary goes on the stack).
@@ -123,8 +123,8 @@ pub struct Controller<F: NorFlash, B: AsMut<[u8]>, const N: usize, const M: usiz
 pub const CONTROLLER_OVERHEAD: usize = 3072 + size_of::<crate::TimeScaler<{ crate::LOOKAHEAD }>>();
 /// Bytes of the scheduled scenes ([`MAX_TIMED_SCENES`] of them, in wire form).
 pub const TIMELINE_BYTES: usize = size_of::<Deque<(f32, SceneUpdate), MAX_TIMED_SCENES>>();
-/// Bytes of the chunks an upload holds after a lost one (`CHUNK_WINDOW - 1`).
-pub const HELD_CHUNK_BYTES: usize = upload::HELD_BYTES;
+/// Bytes an upload holds after a lost chunk (the receive window and its bits).
+pub const HELD_UPLOAD_BYTES: usize = upload::HELD_BYTES;
 /// Bytes of one scene object in RAM.
 pub const BYTES_PER_SCENE_OBJECT: usize = size_of::<SceneObject>();
 
@@ -163,7 +163,7 @@ const _: () = assert!(
             + size_of::<Adaptation<8, 64>>()
             + MAX_OBJECTS * BYTES_PER_SCENE_OBJECT
             + TIMELINE_BYTES
-            + HELD_CHUNK_BYTES
+            + HELD_UPLOAD_BYTES
             + CONTROLLER_OVERHEAD
 );
 
@@ -388,21 +388,21 @@ mod tests {
         let scene = MAX_OBJECTS * BYTES_PER_SCENE_OBJECT;
         let scaler = size_of::<crate::TimeScaler<{ crate::LOOKAHEAD }>>();
         let timeline = TIMELINE_BYTES;
-        let held = HELD_CHUNK_BYTES;
+        let held = HELD_UPLOAD_BYTES;
         let rest = controller - program - adaptation - scene - scaler - timeline - held;
         let serial = size_of::<SerialDevice<NoFlash, &'static mut [u8], 4096, 8, 64>>();
         let can = size_of::<CanDevice<NoFlash, &'static mut [u8], 4096, 8, 64>>();
         std::println!(
-            "controller {controller} = program {program} + adaptation {adaptation} + scene {scene} + time scaler {scaler} + timeline {timeline} + held chunks {held} + rest {rest}; serial device {serial}; CAN device {can}"
+            "controller {controller} = program {program} + adaptation {adaptation} + scene {scene} + time scaler {scaler} + timeline {timeline} + held upload bytes {held} + rest {rest}; serial device {serial}; CAN device {can}"
         );
         assert!(serial - controller <= SERIAL_PORT_BYTES);
         assert!(can - controller <= CAN_PORT_BYTES);
         if cfg!(target_arch = "x86_64") {
             assert_eq!(
                 (controller, program, adaptation, scene, scaler, timeline, held, rest),
-                (202_568, 182_136, 5_152, 1_200, 3_464, 4_056, 3_960, 2_600)
+                (203_216, 182_136, 5_152, 1_200, 3_464, 4_056, 4_608, 2_600)
             );
-            assert_eq!((serial, can), (207_728, 208_824));
+            assert_eq!((serial, can), (208_376, 209_472));
         }
     }
 }

@@ -11,7 +11,7 @@ use heapless::Vec;
 use crate::behavior::{contradictory, Descriptor, GraspConfig};
 use crate::link::wire::{
     BehaviorTag, FlashOp, ProgramFault, ProgramInfo, ProgramKind, Refusal, Reply, UploadHeader,
-    CHUNK_WINDOW, MAX_CHUNK, MAX_CONTRADICTIONS, MAX_SACK_BLOCKS,
+    MAX_CHUNK, MAX_CONTRADICTIONS, MAX_SACK_BLOCKS, RECEIVE_WINDOW,
 };
 use crate::Pose;
 
@@ -29,100 +29,103 @@ pub(super) struct Upload {
     pub(super) written: u32,
     /// Flash erased from the bank's start up to here.
     pub(super) erased_to: u32,
-    /// Chunks that came after a lost one, until it arrives.
+    /// Bytes that came after a lost chunk, until it arrives.
     pub(super) held: Held,
 }
 
 /// Bytes of [`Held`].
 pub(super) const HELD_BYTES: usize = size_of::<Held>();
 
-/// Chunks beyond the contiguous part of an upload (flash is written in order), at
-/// most `CHUNK_WINDOW - 1`: the host keeps `CHUNK_WINDOW` in flight.
+/// Bytes of an upload beyond its contiguous part (flash is written in order), up to
+/// [`RECEIVE_WINDOW`] ahead, at `offset % RECEIVE_WINDOW`, with a bit each that
+/// says whether it is held.
 pub(super) struct Held {
-    chunks: [HeldChunk; CHUNK_WINDOW - 1],
-}
-
-#[derive(Clone, Copy)]
-struct HeldChunk {
-    offset: u32,
-    /// 0: a free entry.
-    len: u16,
-    data: [u8; MAX_CHUNK],
+    bytes: [u8; RECEIVE_WINDOW],
+    have: [u32; RECEIVE_WINDOW / 32],
 }
 
 impl Held {
     pub(super) const fn new() -> Self {
         Held {
-            chunks: [HeldChunk {
-                offset: 0,
-                len: 0,
-                data: [0; MAX_CHUNK],
-            }; CHUNK_WINDOW - 1],
+            bytes: [0; RECEIVE_WINDOW],
+            have: [0; RECEIVE_WINDOW / 32],
         }
     }
 
-    fn ranges(&self) -> impl Iterator<Item = (u32, u32)> + '_ {
-        self.chunks
-            .iter()
-            .filter(|c| c.len > 0)
-            .map(|c| (c.offset, c.offset.saturating_add(u32::from(c.len))))
+    fn index(offset: u32) -> usize {
+        offset as usize % RECEIVE_WINDOW
     }
 
-    /// Keeps `data` at `offset` (a copy of one held already is kept once); `false`
-    /// if it overlaps another held chunk or no entry is free.
-    fn hold(&mut self, offset: u32, data: &[u8]) -> bool {
-        let end = offset.saturating_add(u32::try_from(data.len()).unwrap_or(u32::MAX));
-        if self.ranges().any(|(s, e)| (s, e) == (offset, end)) {
-            return true;
+    fn has(&self, offset: u32) -> bool {
+        let i = Self::index(offset);
+        self.have
+            .get(i / 32)
+            .is_some_and(|w| w & (1 << (i % 32)) != 0)
+    }
+
+    fn mark(&mut self, offset: u32, held: bool) {
+        let i = Self::index(offset);
+        if let Some(w) = self.have.get_mut(i / 32) {
+            if held {
+                *w |= 1 << (i % 32);
+            } else {
+                *w &= !(1 << (i % 32));
+            }
         }
-        if self.ranges().any(|(s, e)| s < end && offset < e) {
+    }
+
+    /// Keeps `data` at `offset`; `false` (nothing kept) if it reaches
+    /// [`RECEIVE_WINDOW`] or more beyond `received`.
+    fn hold(&mut self, received: u32, offset: u32, data: &[u8]) -> bool {
+        let end = u64::from(offset) + data.len() as u64;
+        if end > u64::from(received) + RECEIVE_WINDOW as u64 {
             return false;
         }
-        let (Some(entry), Ok(len)) = (
-            self.chunks.iter_mut().find(|c| c.len == 0),
-            u16::try_from(data.len()),
-        ) else {
-            return false;
-        };
-        let Some(dst) = entry.data.get_mut(..data.len()) else {
-            return false;
-        };
-        dst.copy_from_slice(data);
-        entry.offset = offset;
-        entry.len = len;
+        for (o, &b) in (offset..).zip(data) {
+            if let Some(dst) = self.bytes.get_mut(Self::index(o)) {
+                *dst = b;
+            }
+            self.mark(o, true);
+        }
         true
     }
 
-    /// Takes the held chunk that starts at `offset` into `out`; its length.
-    fn take(&mut self, offset: u32, out: &mut [u8; MAX_CHUNK]) -> Option<usize> {
-        let entry = self
-            .chunks
-            .iter_mut()
-            .find(|c| c.len > 0 && c.offset == offset)?;
-        let n = usize::from(entry.len);
-        out.get_mut(..n)?.copy_from_slice(entry.data.get(..n)?);
-        entry.len = 0;
-        Some(n)
+    /// Forgets `from..to` (now written in order).
+    fn forget(&mut self, from: u32, to: u32) {
+        for o in from..to {
+            self.mark(o, false);
+        }
     }
 
-    /// The held ranges, adjacent ones merged, lowest first.
-    fn sack(&self) -> Vec<[u32; 2], MAX_SACK_BLOCKS> {
+    /// Takes the held bytes from `offset` on, as many as `out` holds; how many.
+    fn take(&mut self, offset: u32, out: &mut [u8]) -> usize {
+        let mut n = 0;
+        for (o, dst) in (offset..).zip(out.iter_mut()) {
+            if !self.has(o) {
+                break;
+            }
+            *dst = self.bytes.get(Self::index(o)).copied().unwrap_or(0);
+            self.mark(o, false);
+            n += 1;
+        }
+        n
+    }
+
+    /// The held ranges beyond `received`, lowest first.
+    fn sack(&self, received: u32) -> Vec<[u32; 2], MAX_SACK_BLOCKS> {
         let mut blocks: Vec<[u32; 2], MAX_SACK_BLOCKS> = Vec::new();
-        let mut from = 0u32;
-        // Lowest range starting at or after `from`, repeatedly (at most 15 entries).
-        while let Some((s, e)) = self
-            .ranges()
-            .filter(|(s, _)| *s >= from)
-            .min_by_key(|(s, _)| *s)
-        {
-            from = e;
-            match blocks.last_mut() {
-                Some(last) if last[1] == s => last[1] = e,
-                _ => {
-                    if blocks.push([s, e]).is_err() {
+        let mut start = None;
+        let end = received.saturating_add(RECEIVE_WINDOW as u32);
+        for o in received..=end {
+            match (start, o < end && self.has(o)) {
+                (None, true) => start = Some(o),
+                (Some(s), false) => {
+                    if blocks.push([s, o]).is_err() {
                         break;
                     }
+                    start = None;
                 }
+                _ => {}
             }
         }
         blocks
@@ -232,7 +235,7 @@ impl<F: NorFlash, B: AsMut<[u8]>, const N: usize, const M: usize, const S: usize
         let result = self.chunk_into(&mut upload, offset, data);
         let reply = Reply::Stored {
             next: upload.received,
-            held: upload.held.sack(),
+            held: upload.held.sack(upload.received),
         };
         // A refused chunk (overlapping, past the end) keeps the upload open: the
         // host may go on from the right offset. A flash failure ends it.
@@ -250,11 +253,8 @@ impl<F: NorFlash, B: AsMut<[u8]>, const N: usize, const M: usize, const S: usize
                 len: upload.header.len,
             });
         }
-        if end <= upload.received && offset < upload.received {
-            return Ok(());
-        }
         if offset > upload.received {
-            return if upload.held.hold(offset, data) {
+            return if upload.held.hold(upload.received, offset, data) {
                 Ok(())
             } else {
                 Err(Refusal::WrongOffset {
@@ -263,22 +263,32 @@ impl<F: NorFlash, B: AsMut<[u8]>, const N: usize, const M: usize, const S: usize
                 })
             };
         }
-        if offset != upload.received {
-            return Err(Refusal::WrongOffset {
-                expected: upload.received,
-                got: offset,
-            });
+        // At the end, or bytes sent again (a duplicate, or cut otherwise): what is
+        // new goes on from the end.
+        let skip = usize::try_from(upload.received - offset).unwrap_or(usize::MAX);
+        match data.get(skip..) {
+            Some(new) if !new.is_empty() => self.write_chunk(upload, new),
+            _ => Ok(()),
         }
-        self.write_chunk(upload, data)?;
-        let mut next = [0u8; MAX_CHUNK];
-        while let Some(n) = upload.held.take(upload.received, &mut next) {
-            self.write_chunk(upload, next.get(..n).unwrap_or_default())?;
-        }
-        Ok(())
     }
 
-    /// Writes `data` at the contiguous end of the upload.
+    /// Writes `data` at the contiguous end of the upload, then the held chunks it
+    /// joins.
     fn write_chunk(&mut self, upload: &mut Upload, data: &[u8]) -> Result<(), Refusal> {
+        let from = upload.received;
+        self.write_contiguous(upload, data)?;
+        upload.held.forget(from, upload.received);
+        let mut next = [0u8; MAX_CHUNK];
+        loop {
+            let n = upload.held.take(upload.received, &mut next);
+            if n == 0 {
+                return Ok(());
+            }
+            self.write_contiguous(upload, next.get(..n).unwrap_or_default())?;
+        }
+    }
+
+    fn write_contiguous(&mut self, upload: &mut Upload, data: &[u8]) -> Result<(), Refusal> {
         let len = u32::try_from(data.len()).unwrap_or(u32::MAX);
         let mut rest = data;
         while !rest.is_empty() {

@@ -128,8 +128,11 @@ pub enum Received {
 }
 
 /// Smallest retransmission timeout: the round trips of a serial line or a CAN bus
-/// are milliseconds, far below RFC 6298's 1 s floor, which is for the Internet's.
-pub const MIN_RTO: Duration = Duration::from_millis(20);
+/// are milliseconds, far below RFC 6298's 1 s floor, which is for the Internet's;
+/// but a large request after small ones (a chunk after the upload's header: 24 ms
+/// at 115200 baud, three in flight) takes longer than their round trips say, so
+/// the floor is above that.
+pub const MIN_RTO: Duration = Duration::from_millis(40);
 /// Clock granularity `G` of RFC 6298 (the least variation term).
 const GRANULARITY: Duration = Duration::from_millis(1);
 
@@ -164,7 +167,7 @@ impl RetransmissionTimer {
         let (srtt, rttvar) = match self.srtt {
             None => (rtt, rtt / 2),
             Some(srtt) => {
-                let delta = if srtt > rtt { srtt - rtt } else { rtt - srtt };
+                let delta = srtt.abs_diff(rtt);
                 ((srtt * 7 + rtt) / 8, (self.rttvar * 3 + delta) / 4)
             }
         };
@@ -215,6 +218,8 @@ pub struct Requester<const W: usize = 1> {
     slots: [Option<Outstanding>; W],
     order: u32,
     retransmissions: u32,
+    /// When the timer last backed off: requests expiring together back off once.
+    backed_off_at: Option<Instant>,
 }
 
 impl<const W: usize> Requester<W> {
@@ -231,6 +236,7 @@ impl<const W: usize> Requester<W> {
             slots: [const { None }; W],
             order: 0,
             retransmissions: 0,
+            backed_off_at: None,
         }
     }
 
@@ -292,7 +298,8 @@ impl<const W: usize> Requester<W> {
 
     /// At or after a deadline: the datagram to send again (call again for the next
     /// one), or [`LinkError::Timeout`] when that request's tries are used up (it is
-    /// dropped). Each expiry doubles the timeout (RFC 6298 5.5).
+    /// dropped). Each expiry doubles the timeout (RFC 6298 5.5), once for the
+    /// requests that expire together.
     pub fn poll(&mut self, now: Instant) -> Result<Option<&[u8]>, LinkError> {
         let max_tries = self.max_tries;
         let Some(p) = self
@@ -311,7 +318,10 @@ impl<const W: usize> Requester<W> {
             *p = None;
             return Err(e.unwrap_or(LinkError::Busy));
         }
-        self.timer.back_off();
+        if self.backed_off_at != Some(now) {
+            self.timer.back_off();
+            self.backed_off_at = Some(now);
+        }
         let rto = self.timer.rto();
         let order = self.order;
         self.order = order.wrapping_add(1);
@@ -358,11 +368,20 @@ impl<const W: usize> Requester<W> {
     /// Forgets outstanding request `seq`: the device said it has it (a selective
     /// acknowledgement in another reply).
     pub fn complete(&mut self, seq: u16) {
-        for s in self.slots.iter_mut() {
+        for s in &mut self.slots {
             if s.as_ref().is_some_and(|p| p.seq == seq) {
                 *s = None;
             }
         }
+    }
+
+    /// Transmissions of outstanding request `seq` so far.
+    pub fn tries(&self, seq: u16) -> Option<u8> {
+        self.slots
+            .iter()
+            .flatten()
+            .find(|p| p.seq == seq)
+            .map(|p| p.tries)
     }
 
     /// Transmissions per request from the next request on (at least 1).
@@ -409,6 +428,12 @@ impl<const W: usize> Requester<W> {
                 // Karn's rule: a retransmitted request's reply may answer either copy.
                 if p.tries == 1 {
                     self.timer.sample(now.since(p.first_sent));
+                }
+                // RFC 6298 5.3: a reply restarts the timer of the requests still in
+                // flight (they waited behind this one on the link).
+                let rto = self.timer.rto();
+                for q in self.slots.iter_mut().flatten() {
+                    q.deadline = q.deadline.max(now.plus(rto.max(q.floor)));
                 }
                 Received::Reply {
                     seq,
@@ -577,7 +602,10 @@ mod tests {
         r.send(ms(0), Request::Status).unwrap();
         assert!(r.poll(ms(500)).unwrap().is_some());
         let (d, n) = reply_datagram(0, Reply::Ack);
-        assert!(matches!(r.receive(ms(510), &d[..n]), Received::Reply { .. }));
+        assert!(matches!(
+            r.receive(ms(510), &d[..n]),
+            Received::Reply { .. }
+        ));
         assert_eq!(r.timer().srtt(), None);
         r.send(ms(600), Request::Status).unwrap();
         let (d, n) = reply_datagram(1, Reply::Ack);

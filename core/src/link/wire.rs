@@ -37,9 +37,9 @@ pub const TAG_LEN: usize = 32;
 pub const CRC_LEN: usize = 4;
 /// Most byte ranges beyond the contiguous part in one [`Reply::Stored`].
 pub const MAX_SACK_BLOCKS: usize = 4;
-/// Chunks of an upload in flight at once (the host's window): the device holds up
-/// to `CHUNK_WINDOW - 1` of them that came after a lost one.
-pub const CHUNK_WINDOW: usize = 16;
+/// An upload's receive window, bytes: the device holds chunks that came after a
+/// lost one up to this far beyond the bytes it has in order (TCP's receive window).
+pub const RECEIVE_WINDOW: usize = 4096;
 
 /// What a slot holds.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
@@ -687,8 +687,9 @@ pub enum Reply {
     Limits(Limits),
     /// The reply to a [`Request::Chunk`] (version 4): what the upload holds, as a
     /// selective acknowledgement (RFC 2018's SACK): every byte before `next`, and
-    /// the ranges `[start, end)` of `held` beyond it (chunks that came before a lost
-    /// one, kept until it arrives), lowest first, at most [`MAX_SACK_BLOCKS`].
+    /// the ranges `[start, end)` of `held` beyond it (chunks that came after a lost
+    /// one, kept until it arrives, within [`RECEIVE_WINDOW`]), lowest first, at most
+    /// [`MAX_SACK_BLOCKS`].
     Stored {
         /// Bytes `0..next` are stored.
         next: u32,
