@@ -182,6 +182,79 @@ fn push_and_run_over_a_pty_equal_adapt() {
     );
 }
 
+/// Issue 10's faults on the pty (20 % of the frames lost, 1 % of the bytes
+/// corrupted, 5 % doubled, both ways), default link options: `push` completes,
+/// the scene and the start get through, and `run` either writes every row (equal
+/// to `adapt`) or fails naming how many are missing; it never exits 0 with rows
+/// missing.
+#[test]
+fn push_and_run_under_loss_give_every_row_or_fail_loudly() {
+    let dir = tempfile::tempdir().unwrap();
+    let (program, scene) = demo(dir.path());
+    let flash = dir.path().join("flash.img");
+    let adapted = dir.path().join("adapt.csv");
+    ok(&[
+        "adapt",
+        &program,
+        "--scene",
+        &scene,
+        "-o",
+        adapted.to_str().unwrap(),
+        "--rate",
+        "100",
+        "--max-speed",
+        "1.5",
+        "--max-acceleration",
+        "50",
+    ]);
+    let (mut complete, mut loud) = (0, 0);
+    for seed in ["1", "2", "3"] {
+        let sim = Sim::start(&[
+            "--pty",
+            "--fast",
+            "--flash",
+            flash.to_str().unwrap(),
+            "--drop",
+            "0.2",
+            "--corrupt",
+            "0.01",
+            "--duplicate",
+            "0.05",
+            "--seed",
+            seed,
+        ]);
+        let port = sim.first_line.clone();
+        ok(&["push", &program, "--port", &port, "--slot", "1"]);
+        let run = dir.path().join(format!("run-{seed}.csv"));
+        let out = cli(&[
+            "run",
+            "--port",
+            &port,
+            "--slot",
+            "1",
+            "--scene",
+            &scene,
+            "-o",
+            run.to_str().unwrap(),
+        ]);
+        let err = String::from_utf8_lossy(&out.stderr);
+        if out.status.success() {
+            assert_same_setpoints(&run, &adapted, "every row under loss");
+            complete += 1;
+        } else {
+            assert!(
+                err.contains("telemetry rows were lost on the link") && err.lines().count() == 1,
+                "{err}"
+            );
+            let (_, rows) = csv_table(&run);
+            let (_, all) = csv_table(&adapted);
+            assert!(rows.len() < all.len(), "{err}");
+            loud += 1;
+        }
+    }
+    eprintln!("under loss: {complete} runs with every row, {loud} failed naming the rows missing");
+}
+
 #[test]
 fn push_and_run_over_the_simulated_can_bus_equal_adapt() {
     let dir = tempfile::tempdir().unwrap();

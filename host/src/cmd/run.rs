@@ -122,15 +122,21 @@ pub fn run(args: &Args) -> CliResult<()> {
         .collect();
     write_atomic(out, format_trajectory(&rows).as_bytes()).map_err(|e| write_error(out, &e))?;
     let s = &report.status;
-    let lost = if report.missing > 0 {
-        format!("; {} telemetry rows lost on the link", report.missing)
-    } else {
-        String::new()
-    };
     match s.state {
+        // Telemetry is never dropped silently: the file holds what arrived, the
+        // exit status says rows are missing.
+        RunState::Done if report.missing > 0 => Err(CliError(format!(
+            "{place}: {} of {} telemetry rows were lost on the link (the motion completed: {} ticks, {:.3} s); wrote the {} rows received to {}; fix: run again on a cleaner link, or lower --telemetry-rate",
+            report.missing,
+            report.missing + rows.len(),
+            s.tick,
+            s.t,
+            rows.len(),
+            out.display()
+        ))),
         RunState::Done => {
             println!(
-                "ran slot {slot} on {place}: {} ticks ({:.3} s of motion), wrote {}: {} rows at {telemetry_rate} Hz{lost}",
+                "ran slot {slot} on {place}: {} ticks ({:.3} s of motion), wrote {}: {} rows at {telemetry_rate} Hz",
                 s.tick,
                 s.t,
                 out.display(),
