@@ -97,7 +97,13 @@ pub struct Stats {
     pub units: u64,
     /// Time the wire was busy, microseconds.
     pub wire_micros: u64,
+    /// Items lost because [`MAX_QUEUE`] were in flight (a receive buffer overrun).
+    pub overruns: u64,
 }
+
+/// Items in flight on a channel at most: beyond, the item is lost (as a UART's
+/// receive buffer overruns), so that a flood cannot grow the queue without bound.
+pub const MAX_QUEUE: usize = 1024;
 
 /// How long an item occupies the wire.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -214,6 +220,10 @@ impl<T: Item> Channel<T> {
             self.busy_until = end;
             left = end;
             self.stats.sent += 1;
+            if self.queue.len() >= MAX_QUEUE {
+                self.stats.overruns += 1;
+                continue;
+            }
             if self.rng.chance(self.faults.drop) {
                 self.stats.dropped += 1;
                 continue;
@@ -264,9 +274,13 @@ impl<T: Item> Channel<T> {
 
 /// Splits a byte stream into frames at the `0x00` delimiters (so that faults hit
 /// whole frames); keeps an unfinished frame for the next call.
+/// Delimiters in a row count once: an empty frame carries nothing (a receiver skips
+/// it), and a flood of them (4 MiB of zero bytes) must not fill the link with
+/// items that each take the wire for a byte.
 #[derive(Default)]
 pub struct FrameSplitter {
     partial: Vec<u8>,
+    after_empty: bool,
 }
 
 impl FrameSplitter {
@@ -274,9 +288,18 @@ impl FrameSplitter {
     pub fn push(&mut self, bytes: &[u8]) -> Vec<Vec<u8>> {
         let mut out = Vec::new();
         for &b in bytes {
+            if b == 0 && self.partial.is_empty() {
+                // One empty frame still ends what a receiver may hold.
+                if !self.after_empty {
+                    out.push(vec![0]);
+                }
+                self.after_empty = true;
+                continue;
+            }
             self.partial.push(b);
             if b == 0 {
                 out.push(std::mem::take(&mut self.partial));
+                self.after_empty = false;
             }
         }
         // Bytes without a delimiter for long go out as they are (garbage).
@@ -302,6 +325,26 @@ mod tests {
         assert_eq!(c.arrived(Instant::from_micros(200_000)).len(), 2);
     }
 
+    /// Issue 10: 4 MiB of zero bytes are one empty frame, not four million items.
+    #[test]
+    fn zero_bytes_in_a_row_are_one_empty_frame() {
+        let mut s = FrameSplitter::default();
+        let zeros = vec![0u8; 4 << 20];
+        assert_eq!(s.push(&zeros), vec![vec![0u8]]);
+        assert_eq!(s.push(&[0, 0, 5, 0, 0]), vec![vec![5, 0], vec![0]]);
+    }
+
+    /// A flood fills the queue up to its bound, the rest overruns.
+    #[test]
+    fn the_queue_is_bounded() {
+        let mut c = Channel::new(Timing::Serial { baud: 115_200 }, Faults::NONE, 1);
+        for _ in 0..MAX_QUEUE + 10 {
+            c.send(Instant::ZERO, vec![1u8, 0]);
+        }
+        assert_eq!(c.queue.len(), MAX_QUEUE);
+        assert_eq!(c.stats.overruns, 10);
+    }
+
     #[test]
     fn faults_are_seeded_and_roughly_at_their_rates() {
         let faults = Faults {
@@ -312,8 +355,10 @@ mod tests {
         };
         let run = |seed| {
             let mut c = Channel::new(Timing::None, faults, seed);
-            for _ in 0..10_000 {
-                c.send(Instant::ZERO, vec![0u8; 10]);
+            for k in 0..10_000 {
+                let t = Instant::from_millis(k);
+                c.send(t, vec![0u8; 10]);
+                c.arrived(t);
             }
             c.stats
         };

@@ -70,6 +70,10 @@ struct Args {
     /// Largest extra latency, ms.
     #[arg(long, default_value_t = 0)]
     delay_ms: u64,
+    /// A TCP client silent for this long (seconds, wall time) is disconnected, so
+    /// that an abandoned connection does not lock others out; 0: never.
+    #[arg(long, default_value_t = 60.0)]
+    idle_timeout_s: f64,
     /// Seed of the fault generator.
     #[arg(long, default_value_t = 1)]
     seed: u64,
@@ -108,6 +112,11 @@ enum ByteLink {
     Tcp {
         listener: TcpListener,
         client: Option<TcpStream>,
+        /// A client connected or left since [`ByteLink::new_client`] was asked.
+        changed: bool,
+        /// A client silent this long is disconnected (`None`: never).
+        idle_timeout: Option<Duration>,
+        last_heard: std::time::Instant,
     },
 }
 
@@ -137,7 +146,13 @@ impl ByteLink {
                     Err(e) => Err(e),
                 }
             }
-            ByteLink::Tcp { listener, client } => {
+            ByteLink::Tcp {
+                listener,
+                client,
+                changed,
+                idle_timeout,
+                last_heard,
+            } => {
                 if client.is_none() {
                     let mut fds = [PollFd::new(listener.as_fd(), PollFlags::POLLIN)];
                     if poll(&mut fds, ms).map_err(io::Error::from)? == 0 {
@@ -147,6 +162,14 @@ impl ByteLink {
                     s.set_nodelay(true)?;
                     log::info!("host connected from {peer}");
                     *client = Some(s);
+                    *changed = true;
+                    *last_heard = std::time::Instant::now();
+                    return Ok(0);
+                }
+                if idle_timeout.is_some_and(|t| last_heard.elapsed() > t) {
+                    log::info!("host silent for {:?}: disconnected", last_heard.elapsed());
+                    *client = None;
+                    *changed = true;
                     return Ok(0);
                 }
                 let Some(c) = client.as_mut() else {
@@ -160,11 +183,24 @@ impl ByteLink {
                     Ok(0) | Err(_) => {
                         log::info!("host disconnected");
                         *client = None;
+                        *changed = true;
                         Ok(0)
                     }
-                    Ok(n) => Ok(n),
+                    Ok(n) => {
+                        *last_heard = std::time::Instant::now();
+                        Ok(n)
+                    }
                 }
             }
+        }
+    }
+
+    /// Whether a client connected or left since the last call: what it left
+    /// unfinished must not be read as the start of the next one's bytes.
+    fn new_client(&mut self) -> bool {
+        match self {
+            ByteLink::Pty { .. } => false,
+            ByteLink::Tcp { changed, .. } => std::mem::take(changed),
         }
     }
 
@@ -370,6 +406,9 @@ where
     loop {
         let wait = clock.wait(sim.next_event());
         let n = link.read(&mut buf, wait).map_err(|e| e.to_string())?;
+        if link.new_client() {
+            parser = <P::Item as StreamItem>::Parser::default();
+        }
         let now = clock.now();
         for item in P::Item::parse(&mut parser, &buf[..n]) {
             sim.send(now, item);
@@ -410,14 +449,22 @@ where
 }
 
 /// Binds `addr` for `option` and prints where to connect.
-fn listen(option: &str, addr: &str) -> Result<ByteLink, String> {
+fn listen(option: &str, addr: &str, idle_timeout: Option<Duration>) -> Result<ByteLink, String> {
     let listener = TcpListener::bind(addr).map_err(|e| format!("{option} {addr}: {e}"))?;
     println!("{}", listener.local_addr().map_err(|e| e.to_string())?);
     let _ = io::stdout().flush();
     Ok(ByteLink::Tcp {
         listener,
         client: None,
+        changed: false,
+        idle_timeout,
+        last_heard: std::time::Instant::now(),
     })
+}
+
+/// `--idle-timeout-s` as a timeout (0: none).
+fn idle_timeout(args: &Args) -> Option<Duration> {
+    (args.idle_timeout_s > 0.0).then(|| Duration::from_secs_f64(args.idle_timeout_s))
 }
 
 /// The device on `flash` with the limits, key and rate of `args`.
@@ -473,7 +520,7 @@ fn run(args: &Args) -> Result<(), String> {
         return run_can(args, bus, flash, config);
     }
     let link = match &args.tcp {
-        Some(addr) => listen("--tcp", addr)?,
+        Some(addr) => listen("--tcp", addr, idle_timeout(args))?,
         None => {
             let (link, path) =
                 open_pty().map_err(|e| format!("cannot create a pseudo-terminal: {e}"))?;
@@ -487,7 +534,7 @@ fn run(args: &Args) -> Result<(), String> {
 
 /// The device as a node on the simulated CAN bus at `bus`.
 fn run_can(args: &Args, bus: &str, flash: FileFlash, config: DeviceConfig) -> Result<(), String> {
-    let link = listen("--can", bus)?;
+    let link = listen("--can", bus, idle_timeout(args))?;
     let format = if args.fd {
         FrameFormat::Fd
     } else {

@@ -742,3 +742,91 @@ fn rail_demonstrations_run_on_the_simulator_equal_adapt() {
     }
     println!("{runs} RAIL runs on the simulator equal adapt --rate 100");
 }
+
+/// The simulator's resident memory, KiB.
+fn rss_kib(sim: &Sim) -> u64 {
+    let status = std::fs::read_to_string(format!("/proc/{}/status", sim.child.id())).unwrap();
+    status
+        .lines()
+        .find_map(|l| l.strip_prefix("VmRSS:"))
+        .and_then(|v| v.trim().trim_end_matches("kB").trim().parse().ok())
+        .unwrap()
+}
+
+/// Issue 10: 4 MiB of zero bytes on the serial link (TCP) neither grow the
+/// simulator's memory (it stays within 64 MiB of what it was) nor make it
+/// unreachable: a push right after completes in seconds.
+#[test]
+fn four_mib_of_zero_bytes_leave_the_device_reachable() {
+    use std::io::Write;
+    let dir = tempfile::tempdir().unwrap();
+    let (program, _) = demo(dir.path());
+    let flash = dir.path().join("flash.img");
+    let sim = Sim::start(&["--tcp", "127.0.0.1:0", "--flash", flash.to_str().unwrap()]);
+    let before = rss_kib(&sim);
+    let mut flood = std::net::TcpStream::connect(&sim.first_line).unwrap();
+    flood.write_all(&vec![0u8; 4 << 20]).unwrap();
+    flood.flush().unwrap();
+    std::thread::sleep(std::time::Duration::from_millis(500));
+    drop(flood);
+    let begun = std::time::Instant::now();
+    let out = ok(&["push", &program, "--tcp", &sim.first_line, "--slot", "0"]);
+    assert!(out.starts_with("pushed "), "{out}");
+    assert!(begun.elapsed().as_secs() < 30, "{:?}", begun.elapsed());
+    let after = rss_kib(&sim);
+    assert!(after < before + 64 * 1024, "{before} KiB -> {after} KiB");
+}
+
+/// Issue 10: a client that sends 3 bytes to the simulated CAN bus (less than a
+/// frame record) and disconnects does not misalign the next client's records.
+#[test]
+fn a_partial_can_record_does_not_misalign_the_next_client() {
+    use std::io::Write;
+    let dir = tempfile::tempdir().unwrap();
+    let (program, _) = demo(dir.path());
+    let flash = dir.path().join("flash.img");
+    let sim = Sim::start(&[
+        "--can",
+        "127.0.0.1:0",
+        "--fast",
+        "--flash",
+        flash.to_str().unwrap(),
+        "--node",
+        "5",
+    ]);
+    let bus = format!("sim:{}", sim.first_line);
+    let mut partial = std::net::TcpStream::connect(&sim.first_line).unwrap();
+    partial.write_all(&[1, 2, 3]).unwrap();
+    drop(partial);
+    std::thread::sleep(std::time::Duration::from_millis(200));
+    let out = ok(&[
+        "push", &program, "--can", &bus, "--node", "5", "--tries", "4",
+    ]);
+    assert!(
+        out.starts_with("pushed ") && out.contains(" 0 retries"),
+        "{out}"
+    );
+}
+
+/// Issue 10: a TCP client that connects and says nothing is disconnected after
+/// `--idle-timeout-s`, so that the next one gets the device.
+#[test]
+fn a_silent_client_is_disconnected_after_the_idle_timeout() {
+    let dir = tempfile::tempdir().unwrap();
+    let (program, _) = demo(dir.path());
+    let flash = dir.path().join("flash.img");
+    let sim = Sim::start(&[
+        "--tcp",
+        "127.0.0.1:0",
+        "--fast",
+        "--flash",
+        flash.to_str().unwrap(),
+        "--idle-timeout-s",
+        "1",
+    ]);
+    let silent = std::net::TcpStream::connect(&sim.first_line).unwrap();
+    std::thread::sleep(std::time::Duration::from_millis(300));
+    let out = ok(&["push", &program, "--tcp", &sim.first_line, "--slot", "0"]);
+    assert!(out.starts_with("pushed "), "{out}");
+    drop(silent);
+}
