@@ -753,16 +753,25 @@ fn rss_kib(sim: &Sim) -> u64 {
         .unwrap()
 }
 
+/// `teachonce demo`'s program and a simulator started with `link` (then its flash
+/// image); the directory lives as long as the first.
+fn demo_on_sim(link: &[&str]) -> (tempfile::TempDir, String, Sim) {
+    let dir = tempfile::tempdir().unwrap();
+    let (program, _) = demo(dir.path());
+    let flash = dir.path().join("flash.img");
+    let mut args = link.to_vec();
+    args.extend(["--flash", flash.to_str().unwrap()]);
+    let sim = Sim::start(&args);
+    (dir, program, sim)
+}
+
 /// Issue 10: 4 MiB of zero bytes on the serial link (TCP) neither grow the
 /// simulator's memory (it stays within 64 MiB of what it was) nor make it
 /// unreachable: a push right after completes in seconds.
 #[test]
 fn four_mib_of_zero_bytes_leave_the_device_reachable() {
     use std::io::Write;
-    let dir = tempfile::tempdir().unwrap();
-    let (program, _) = demo(dir.path());
-    let flash = dir.path().join("flash.img");
-    let sim = Sim::start(&["--tcp", "127.0.0.1:0", "--flash", flash.to_str().unwrap()]);
+    let (_dir, program, sim) = demo_on_sim(&["--tcp", "127.0.0.1:0"]);
     let before = rss_kib(&sim);
     let mut flood = std::net::TcpStream::connect(&sim.first_line).unwrap();
     flood.write_all(&vec![0u8; 4 << 20]).unwrap();
@@ -782,18 +791,7 @@ fn four_mib_of_zero_bytes_leave_the_device_reachable() {
 #[test]
 fn a_partial_can_record_does_not_misalign_the_next_client() {
     use std::io::Write;
-    let dir = tempfile::tempdir().unwrap();
-    let (program, _) = demo(dir.path());
-    let flash = dir.path().join("flash.img");
-    let sim = Sim::start(&[
-        "--can",
-        "127.0.0.1:0",
-        "--fast",
-        "--flash",
-        flash.to_str().unwrap(),
-        "--node",
-        "5",
-    ]);
+    let (_dir, program, sim) = demo_on_sim(&["--can", "127.0.0.1:0", "--fast", "--node", "5"]);
     let bus = format!("sim:{}", sim.first_line);
     let mut partial = std::net::TcpStream::connect(&sim.first_line).unwrap();
     partial.write_all(&[1, 2, 3]).unwrap();
@@ -812,18 +810,8 @@ fn a_partial_can_record_does_not_misalign_the_next_client() {
 /// `--idle-timeout-s`, so that the next one gets the device.
 #[test]
 fn a_silent_client_is_disconnected_after_the_idle_timeout() {
-    let dir = tempfile::tempdir().unwrap();
-    let (program, _) = demo(dir.path());
-    let flash = dir.path().join("flash.img");
-    let sim = Sim::start(&[
-        "--tcp",
-        "127.0.0.1:0",
-        "--fast",
-        "--flash",
-        flash.to_str().unwrap(),
-        "--idle-timeout-s",
-        "1",
-    ]);
+    let (_dir, program, sim) =
+        demo_on_sim(&["--tcp", "127.0.0.1:0", "--fast", "--idle-timeout-s", "1"]);
     let silent = std::net::TcpStream::connect(&sim.first_line).unwrap();
     std::thread::sleep(std::time::Duration::from_millis(300));
     let out = ok(&["push", &program, "--tcp", &sim.first_line, "--slot", "0"]);
