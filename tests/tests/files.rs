@@ -1,6 +1,7 @@
 //! How the `teachonce` binary treats its files (issue: host file handling): an
 //! output that names an input, an output that is a FIFO or a device node, a
-//! demonstration far larger than a program holds, and clocks that step by 1e-40 s
+//! demonstration far larger than a program holds (by its size, or through a pipe
+//! past the capacity, within a memory limit), and clocks that step by 1e-40 s
 //! or jump by 1e30 s are each refused with a one-line error, exit status 1, and
 //! nothing written or replaced.
 
@@ -117,10 +118,58 @@ fn a_demonstration_larger_than_a_program_holds_is_refused_before_reading() {
         &out,
     ]);
     assert!(
-        e.contains("big.csv: 2147483648 bytes is more than any demonstration"),
+        e.contains("big.csv: at least 2147483648 bytes, more than any demonstration"),
         "{e}"
     );
     assert!(!out.exists());
+}
+
+/// A pipe says nothing of its size: 200 MiB of CSV rows through a FIFO are
+/// refused once past the capacity, under a 400 MiB address-space limit (reading
+/// it whole aborted there), in one line.
+#[test]
+fn a_demonstration_through_a_pipe_is_refused_past_the_capacity_within_a_memory_limit() {
+    use std::io::Write;
+    let f = Files::new();
+    let fifo = f.at("demo.fifo");
+    let made = Command::new("mkfifo").arg(&fifo).status();
+    if !made.is_ok_and(|s| s.success()) {
+        eprintln!("no mkfifo here: skipped");
+        return;
+    }
+    let writer = {
+        let fifo = fifo.clone();
+        std::thread::spawn(move || {
+            let Ok(mut w) = fs::OpenOptions::new().write(true).open(&fifo) else {
+                return;
+            };
+            let _ = w.write_all(b"t,x,y,z,qw,qx,qy,qz\n");
+            let row = "0.001,0.1,0.2,0.3,1,0,0,0\n".repeat(4096);
+            for _ in 0..(200 << 20) / row.len() {
+                if w.write_all(row.as_bytes()).is_err() {
+                    return;
+                }
+            }
+        })
+    };
+    let bin = teachonce_bin();
+    let out = Command::new("sh")
+        .arg("-c")
+        .arg("ulimit -v 409600; exec \"$0\" learn \"$1\" --scene \"$2\" -o \"$3\"")
+        .arg(bin)
+        .arg(&fifo)
+        .arg(f.at("scene.json"))
+        .arg(f.at("piped.teach"))
+        .output()
+        .unwrap();
+    drop(writer);
+    let e = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(1), "{e}");
+    assert!(
+        e.contains("demo.fifo: at least 67108865 bytes, more than any demonstration")
+            && e.lines().count() == 1,
+        "{e}"
+    );
 }
 
 #[test]

@@ -201,7 +201,7 @@ pub enum InputError {
         cause: io::Error,
     },
     /// The file is larger than any demonstration a program holds.
-    #[error("{file}: {len} bytes is more than any demonstration a program holds ({MAX_DEMO_FILE_BYTES} bytes for {MAX_SAMPLES} samples); fix: split the recording or decimate it")]
+    #[error("{file}: at least {len} bytes, more than any demonstration a program holds ({MAX_DEMO_FILE_BYTES} bytes for {MAX_SAMPLES} samples); fix: split the recording or decimate it")]
     TooLarge {
         /// The file's path, as given.
         file: String,
@@ -480,12 +480,23 @@ pub fn read_demo(path: &Path) -> Result<Demo, InputError> {
         file: file.clone(),
         cause,
     };
-    // Memory is bounded by what a program can hold, not by the file.
+    // Memory is bounded by what a program can hold, not by the file: a file that
+    // says it is larger is refused before a byte is read, and reading stops past
+    // the bound (a pipe, or a file that grows, says nothing in advance).
     let len = std::fs::metadata(path).map_err(unreadable)?.len();
     if len > MAX_DEMO_FILE_BYTES {
         return Err(InputError::TooLarge { file, len });
     }
-    let bytes = std::fs::read(path).map_err(unreadable)?;
+    let mut bytes = Vec::new();
+    std::fs::File::open(path)
+        .and_then(|f| {
+            io::Read::read_to_end(&mut io::Read::take(f, MAX_DEMO_FILE_BYTES + 1), &mut bytes)
+        })
+        .map_err(unreadable)?;
+    if bytes.len() as u64 > MAX_DEMO_FILE_BYTES {
+        let len = bytes.len() as u64;
+        return Err(InputError::TooLarge { file, len });
+    }
     if let Some((what, fix)) = foreign_kind(&bytes) {
         return Err(InputError::NotCsv { file, what, fix });
     }
