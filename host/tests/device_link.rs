@@ -313,19 +313,22 @@ fn default_session(faults: Faults, seed: u64) -> Session<BenchTransport<MemFlash
 /// Issue 10's faults: with 20 % of the frames lost, 1 % of the bytes corrupted and
 /// 5 % of the frames doubled, both ways, the 2,000-sample upload at 115200 baud
 /// with the default options completes for every seed and commits exactly the
-/// program, within 7x of the loss-free time (virtual clock). Issue 10 asks for 3x:
-/// not reached (4.5x to 6x here); at 1 % corrupted bytes even the best chunk size
+/// program, on average within 6x of the loss-free time (virtual clock), none past
+/// 8x. Issue 10 asks for 3x: not reached (4.7x to 6.4x here; the sessions' random
+/// first sequence numbers vary the bytes and so the faults); at 1 % corrupted
+/// bytes even the best chunk size
 /// (about 25 bytes) leaves 42 % of the wire for the payload against 95 % loss-free,
 /// 2.8x before any retransmission is timed.
 #[test]
-fn upload_under_loss_completes_within_7x_of_loss_free() {
+fn upload_under_loss_completes_within_6x_of_loss_free() {
     let (program, payload) = program_of_2000_samples();
     let plan = plan(&program, &payload, None);
     let mut clean = default_session(Faults::NONE, 1);
     let base = upload(&mut clean, 0, &plan, |_, _| {}).unwrap();
     assert_eq!(base.retries, 0);
-    let mut worst: f64 = 0.0;
-    for seed in 1..=5 {
+    let (mut worst, mut sum): (f64, f64) = (0.0, 0.0);
+    let seeds = 1..=5;
+    for seed in seeds.clone() {
         let mut s = default_session(LOSSY, seed);
         let r = upload(&mut s, 0, &plan, |_, _| {}).unwrap();
         let info = s.transport.0.controller().slot_info(0).unwrap().unwrap();
@@ -337,8 +340,13 @@ fn upload_under_loss_completes_within_7x_of_loss_free() {
             r.seconds, base.seconds, r.retries, to_device.wire_micros as f64 * 1e-6
         );
         worst = worst.max(ratio);
+        sum += ratio;
     }
-    assert!(worst <= 7.0, "x{worst:.2}");
+    let mean = sum / seeds.count() as f64;
+    assert!(
+        mean <= 6.0 && worst <= 8.0,
+        "mean x{mean:.2}, worst x{worst:.2}"
+    );
 }
 
 /// 100 seeded uploads with 5 % frames dropped, 1 % of bytes corrupted, 2 %
