@@ -97,12 +97,14 @@ pub struct Stats {
     pub units: u64,
     /// Time the wire was busy, microseconds.
     pub wire_micros: u64,
-    /// Items lost because [`MAX_QUEUE`] were in flight (a receive buffer overrun).
+    /// Items lost because [`MAX_QUEUE`] were in flight on a bounded channel (a
+    /// receive buffer overrun).
     pub overruns: u64,
 }
 
-/// Items in flight on a channel at most: beyond, the item is lost (as a UART's
-/// receive buffer overruns), so that a flood cannot grow the queue without bound.
+/// Items in flight on a [`Channel::bounded`] at most: beyond, the item is lost (as
+/// a UART's receive buffer overruns), so that a flood cannot grow the queue without
+/// bound.
 pub const MAX_QUEUE: usize = 1024;
 
 /// How long an item occupies the wire.
@@ -183,6 +185,8 @@ pub struct Channel<T: Item> {
     busy_until: Instant,
     last_delivery: Instant,
     queue: BTreeMap<(Instant, u64), T>,
+    /// Items in flight at most (`None`: no bound).
+    max_queue: Option<usize>,
     order: u64,
     /// What happened so far.
     pub stats: Stats,
@@ -198,9 +202,17 @@ impl<T: Item> Channel<T> {
             busy_until: Instant::ZERO,
             last_delivery: Instant::ZERO,
             queue: BTreeMap::new(),
+            max_queue: None,
             order: 0,
             stats: Stats::default(),
         }
+    }
+
+    /// At most [`MAX_QUEUE`] items in flight: for what a host sends, which may be a
+    /// flood (what the device sends is bounded by its transmit queue and rate).
+    pub fn bounded(mut self) -> Self {
+        self.max_queue = Some(MAX_QUEUE);
+        self
     }
 
     /// Sends `item` at `now`; returns when it leaves the sender (end of its wire time).
@@ -220,7 +232,7 @@ impl<T: Item> Channel<T> {
             self.busy_until = end;
             left = end;
             self.stats.sent += 1;
-            if self.queue.len() >= MAX_QUEUE {
+            if self.max_queue.is_some_and(|m| self.queue.len() >= m) {
                 self.stats.overruns += 1;
                 continue;
             }
@@ -337,7 +349,7 @@ mod tests {
     /// A flood fills the queue up to its bound, the rest overruns.
     #[test]
     fn the_queue_is_bounded() {
-        let mut c = Channel::new(Timing::Serial { baud: 115_200 }, Faults::NONE, 1);
+        let mut c = Channel::new(Timing::Serial { baud: 115_200 }, Faults::NONE, 1).bounded();
         for _ in 0..MAX_QUEUE + 10 {
             c.send(Instant::ZERO, vec![1u8, 0]);
         }

@@ -13,7 +13,10 @@ use embedded_can::Frame;
 use teachonce_core::can::{decode_record, encode_record, CanFrame, FrameFormat, RECORD_LEN};
 use teachonce_core::device::DeviceConfig;
 use teachonce_core::link::Instant;
-use teachonce_core::wire::Limits;
+use teachonce_core::serial::{encode_frame, max_frame_len, FrameAccumulator, MAX_FRAME};
+use teachonce_core::wire::{
+    decode_datagram, encode_datagram, FromDevice, Limits, Refusal, Reply, Request, ToDevice,
+};
 use teachonce_firmware_sim::channel::{Faults, FrameSplitter, Item, Timing};
 use teachonce_firmware_sim::flash::FileFlash;
 use teachonce_firmware_sim::sim::{CanPort, LinkConfig, Port, SerialPort, Simulator};
@@ -117,7 +120,60 @@ enum ByteLink {
         /// A client silent this long is disconnected (`None`: never).
         idle_timeout: Option<Duration>,
         last_heard: std::time::Instant,
+        /// Stations connected while another controls: status and stop only.
+        observers: Vec<Observer>,
     },
+}
+
+/// A TCP client connected while another controls the device: its requests skip the
+/// simulated link and are answered at once; it may say hello, read the status, the
+/// limits and the slots, and stop the motion (stopping is never locked out).
+struct Observer {
+    stream: TcpStream,
+    rx: Box<FrameAccumulator<MAX_FRAME>>,
+}
+
+impl Observer {
+    /// Reads what the station sent and answers each request with `answer` (the
+    /// controller's) or a refusal; `false` when it has gone.
+    fn serve(&mut self, answer: &mut impl FnMut(Request) -> Reply) -> bool {
+        let mut buf = [0u8; 2048];
+        let n = match self.stream.read(&mut buf) {
+            Ok(0) => return false,
+            Ok(n) => n,
+            Err(e) if e.kind() == io::ErrorKind::WouldBlock => return true,
+            Err(_) => return false,
+        };
+        let mut replies = Vec::new();
+        self.rx.feed_datagrams(&buf[..n], |datagram| {
+            let Some(message) = datagram
+                .ok()
+                .and_then(|d| decode_datagram::<ToDevice>(d).ok())
+            else {
+                return;
+            };
+            let reply = match message.request {
+                r @ (Request::Hello { .. }
+                | Request::Status
+                | Request::Stop
+                | Request::GetLimits
+                | Request::SlotInfo { .. }) => answer(r),
+                _ => Reply::Nak(Refusal::NotController),
+            };
+            let mut datagram = [0u8; 512];
+            let mut frame = [0u8; max_frame_len(512)];
+            let reply = FromDevice::Reply {
+                seq: message.seq,
+                reply,
+            };
+            if let Ok(k) = encode_datagram(&reply, &mut datagram) {
+                if let Ok(m) = encode_frame(&datagram[..k], &mut frame) {
+                    replies.extend_from_slice(&frame[..m]);
+                }
+            }
+        });
+        self.stream.write_all(&replies).is_ok()
+    }
 }
 
 impl ByteLink {
@@ -152,6 +208,7 @@ impl ByteLink {
                 changed,
                 idle_timeout,
                 last_heard,
+                ..
             } => {
                 if client.is_none() {
                     let mut fds = [PollFd::new(listener.as_fd(), PollFlags::POLLIN)];
@@ -193,6 +250,34 @@ impl ByteLink {
                 }
             }
         }
+    }
+
+    /// Accepts stations while another controls and answers theirs with `answer`.
+    fn serve_observers(&mut self, mut answer: impl FnMut(Request) -> Reply) {
+        let ByteLink::Tcp {
+            listener,
+            client: Some(_),
+            observers,
+            ..
+        } = self
+        else {
+            return;
+        };
+        use nix::poll::{poll, PollFd, PollFlags, PollTimeout};
+        let mut fds = [PollFd::new(listener.as_fd(), PollFlags::POLLIN)];
+        if poll(&mut fds, PollTimeout::ZERO).is_ok_and(|n| n > 0) {
+            if let Ok((stream, peer)) = listener.accept() {
+                if stream.set_nonblocking(true).is_ok() {
+                    log::info!("station connected from {peer}: may read the status and stop");
+                    let _ = stream.set_nodelay(true);
+                    observers.push(Observer {
+                        stream,
+                        rx: Box::new(FrameAccumulator::new()),
+                    });
+                }
+            }
+        }
+        observers.retain_mut(|o| o.serve(&mut answer));
     }
 
     /// Whether a client connected or left since the last call: what it left
@@ -406,6 +491,8 @@ where
     loop {
         let wait = clock.wait(sim.next_event());
         let n = link.read(&mut buf, wait).map_err(|e| e.to_string())?;
+        let now = clock.now();
+        link.serve_observers(|r| sim.port.controller_mut().handle(now, r));
         if link.new_client() {
             parser = <P::Item as StreamItem>::Parser::default();
         }
@@ -459,6 +546,7 @@ fn listen(option: &str, addr: &str, idle_timeout: Option<Duration>) -> Result<By
         changed: false,
         idle_timeout,
         last_heard: std::time::Instant::now(),
+        observers: Vec::new(),
     })
 }
 

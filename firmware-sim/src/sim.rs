@@ -166,7 +166,7 @@ impl<P: Port> Simulator<P> {
     pub fn new(port: P, control_rate_hz: u32, link: LinkConfig, arm: SimArm) -> Self {
         Simulator {
             port,
-            to_device: Channel::new(link.timing, link.to_device, link.seed),
+            to_device: Channel::new(link.timing, link.to_device, link.seed).bounded(),
             to_host: Channel::new(link.timing, link.to_host, link.seed ^ 0x5555),
             arm,
             dt: 1.0 / control_rate_hz.max(1) as f32,

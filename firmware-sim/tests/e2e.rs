@@ -807,14 +807,121 @@ fn a_partial_can_record_does_not_misalign_the_next_client() {
 }
 
 /// Issue 10: a TCP client that connects and says nothing is disconnected after
-/// `--idle-timeout-s`, so that the next one gets the device.
+/// `--idle-timeout-s`, so that the next one controls the device (while it is
+/// connected, another may only read the status and stop).
 #[test]
 fn a_silent_client_is_disconnected_after_the_idle_timeout() {
     let (_dir, program, sim) =
         demo_on_sim(&["--tcp", "127.0.0.1:0", "--fast", "--idle-timeout-s", "1"]);
     let silent = std::net::TcpStream::connect(&sim.first_line).unwrap();
-    std::thread::sleep(std::time::Duration::from_millis(300));
+    // Past the timeout: the silent client is gone and the push controls.
+    std::thread::sleep(std::time::Duration::from_millis(1500));
     let out = ok(&["push", &program, "--tcp", &sim.first_line, "--slot", "0"]);
     assert!(out.starts_with("pushed "), "{out}");
     drop(silent);
+}
+
+/// Sends `request` as a COBS frame on `stream` and reads the reply.
+fn station_call(
+    stream: &mut std::net::TcpStream,
+    seq: u16,
+    request: teachonce_core::wire::Request,
+) -> teachonce_core::wire::Reply {
+    use std::io::{Read, Write};
+    use teachonce_core::serial::{encode_frame, FrameAccumulator, MAX_FRAME};
+    use teachonce_core::wire::{decode_datagram, encode_datagram, FromDevice, ToDevice};
+    let mut datagram = [0u8; 256];
+    let n = encode_datagram(&ToDevice { seq, request }, &mut datagram).unwrap();
+    let mut frame = [0u8; 300];
+    let m = encode_frame(&datagram[..n], &mut frame).unwrap();
+    stream.write_all(&frame[..m]).unwrap();
+    let mut acc: Box<FrameAccumulator<MAX_FRAME>> = Box::new(FrameAccumulator::new());
+    let mut buf = [0u8; 1024];
+    loop {
+        let k = stream.read(&mut buf).unwrap();
+        assert!(k > 0, "the simulator closed the station's connection");
+        let mut got = None;
+        acc.feed_datagrams(&buf[..k], |d| {
+            if let Ok(FromDevice::Reply { seq: s, reply }) =
+                decode_datagram::<FromDevice>(d.unwrap())
+            {
+                if s == seq {
+                    got = Some(reply);
+                }
+            }
+        });
+        if let Some(r) = got {
+            return r;
+        }
+    }
+}
+
+/// Issue 10: several TCP clients: while one runs the arm, a second station may
+/// read the status and stop it (the run then ends stopped, by the host), and is
+/// refused anything else.
+#[test]
+fn a_second_station_stops_a_run_another_started() {
+    use teachonce_core::wire::{Reply, Request, RunState, PROTOCOL_VERSION};
+    let dir = tempfile::tempdir().unwrap();
+    let (program, scene) = demo(dir.path());
+    let flash = dir.path().join("flash.img");
+    // Real time, no bit-rate limit: the motion takes its seconds, the push does not.
+    let sim = Sim::start(&[
+        "--tcp",
+        "127.0.0.1:0",
+        "--baud",
+        "0",
+        "--flash",
+        flash.to_str().unwrap(),
+    ]);
+    let addr = sim.first_line.clone();
+    ok(&["push", &program, "--tcp", &addr, "--slot", "0"]);
+    let run_csv = dir.path().join("run.csv");
+    let run = Command::new(teachonce())
+        .args([
+            "run", "--tcp", &addr, "--slot", "0", "--scene", &scene, "-o",
+        ])
+        .arg(&run_csv)
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    // The first client to connect controls: the run's, then the station.
+    std::thread::sleep(std::time::Duration::from_millis(1000));
+    let mut station = std::net::TcpStream::connect(&addr).unwrap();
+    let hello = station_call(
+        &mut station,
+        1,
+        Request::Hello {
+            version: PROTOCOL_VERSION,
+        },
+    );
+    assert!(matches!(hello, Reply::Hello { .. }), "{hello:?}");
+    let running = std::time::Instant::now();
+    loop {
+        match station_call(&mut station, 2, Request::Status) {
+            Reply::Status(s) if s.state == RunState::Running => break,
+            other => assert!(running.elapsed().as_secs() < 20, "{other:?}"),
+        }
+        std::thread::sleep(std::time::Duration::from_millis(50));
+    }
+    let start = station_call(
+        &mut station,
+        3,
+        Request::Start {
+            slot: 0,
+            telemetry_every: 10,
+            config: teachonce_core::AdaptConfig::default(),
+        },
+    );
+    assert!(
+        matches!(
+            start,
+            Reply::Nak(teachonce_core::wire::Refusal::NotController)
+        ),
+        "{start:?}"
+    );
+    assert_eq!(station_call(&mut station, 4, Request::Stop), Reply::Ack);
+    let out = run.wait_with_output().unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success() && err.contains("stopped"), "{err}");
 }

@@ -472,6 +472,9 @@ fn fix_for(r: &Refusal) -> &'static str {
         Refusal::TimelineOrder { .. } | Refusal::TimelineFull { .. } => {
             "sort the timeline by time and keep at most 4 entries after t = 0"
         }
+        Refusal::NotController => {
+            "use the station that controls the device, or wait until it disconnects"
+        }
         _ => "retry; if it persists, power-cycle the device",
     }
 }

@@ -613,6 +613,9 @@ pub enum Refusal {
         /// How many the device keeps.
         capacity: u8,
     },
+    /// This link may read the status and stop the motion only: another one
+    /// controls the device (version 4).
+    NotController,
 }
 
 /// Why a motion stopped.
@@ -964,6 +967,10 @@ impl core::fmt::Display for Refusal {
             Refusal::TimelineFull { capacity } => {
                 write!(f, "{capacity} scenes are scheduled already")
             }
+            Refusal::NotController => write!(
+                f,
+                "another station controls the device; this one may read the status and stop it"
+            ),
             Refusal::NameTaken { slot } => {
                 write!(f, "slot {slot} holds a behavior of that name already")
             }
