@@ -10,8 +10,8 @@
 //! RAM (x86-64 host; thumbv7em is equal or smaller), asserted below:
 //! `size_of::<Controller<F, B, N, M, S>>() <= size_of::<F>() + size_of::<B>() +
 //! size_of::<Program<N, M, S>>() + size_of::<Adaptation<M, S>>() + 15 * 88 +
-//! TIMELINE_BYTES + CONTROLLER_OVERHEAD`: the program, its adaptation, the scene (15
-//! objects of at most 88 bytes), the scheduled scenes ([`TIMELINE_BYTES`]), the upload page, the limits, the run state with its time scaler (a
+//! TIMELINE_BYTES + HELD_UPLOAD_BYTES + CONTROLLER_OVERHEAD`: the program, its adaptation, the scene (15
+//! objects of at most 88 bytes), the scheduled scenes ([`TIMELINE_BYTES`]), the bytes an upload holds after a lost chunk ([`HELD_UPLOAD_BYTES`]), the upload page, the limits, the run state with its time scaler (a
 //! look-ahead of [`crate::LOOKAHEAD`] samples) and the tick monitor, the reply cache.
 //! [`SerialDevice`] adds [`SERIAL_PORT_BYTES`], [`CanDevice`] [`CAN_PORT_BYTES`]. For
 //! the simulator's `<4096, 8, 64>` on x86-64 (the test `ram_of_the_simulated_device`

@@ -129,9 +129,9 @@ pub enum Received {
 
 /// Smallest retransmission timeout: the round trips of a serial line or a CAN bus
 /// are milliseconds, far below RFC 6298's 1 s floor, which is for the Internet's;
-/// but a large request after small ones (a chunk after the upload's header: 24 ms
-/// at 115200 baud, three in flight) takes longer than their round trips say, so
-/// the floor is above that.
+/// but a large request after small ones (the first chunks after the upload's
+/// header, 6 ms each at 115200 baud, several in flight) takes longer than their
+/// round trips say, so the floor is above that.
 pub const MIN_RTO: Duration = Duration::from_millis(40);
 /// Clock granularity `G` of RFC 6298 (the least variation term).
 const GRANULARITY: Duration = Duration::from_millis(1);
