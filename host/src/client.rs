@@ -815,7 +815,7 @@ struct WindowChunk {
 
 /// Uploads `plan` into `slot` and commits it.
 ///
-/// Up to [`BYTES_IN_FLIGHT`] chunk bytes are in flight, within the device's
+/// Up to 768 chunk bytes are in flight, within the device's
 /// [`RECEIVE_WINDOW`] from the first byte not known stored; every chunk's reply is
 /// a selective acknowledgement of what the device holds ([`Reply::Stored`]), so a
 /// chunk whose reply was lost is known stored from a later reply, and one sent
@@ -823,7 +823,7 @@ struct WindowChunk {
 /// (RFC 6298) catches the rest. While the window waits on lost chunks, their
 /// retransmissions go in copies (the link would idle). The chunk size adapts to the
 /// losses: each retransmission takes a quarter off, each chunk stored adds
-/// [`CHUNK_GROWTH`] bytes (so it settles where `loss x size / 4 = 8`: some 50 bytes
+/// 8 bytes (so it settles where `loss x size / 4 = 8`: some 50 bytes
 /// under 20 % lost frames and 1 % corrupted bytes, near the best size for that
 /// corruption, and the largest on a clean link); a chunk sent twice in vain that
 /// is larger than the size now is cut into chunks of that size.
