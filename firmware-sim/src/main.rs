@@ -11,6 +11,7 @@ use std::time::Duration;
 use clap::Parser;
 use embedded_can::Frame;
 use teachonce_core::can::{decode_record, encode_record, CanFrame, FrameFormat, RECORD_LEN};
+use teachonce_core::device::session::open_to_anyone;
 use teachonce_core::device::DeviceConfig;
 use teachonce_core::link::Instant;
 use teachonce_core::serial::{encode_frame, max_frame_len, FrameAccumulator, MAX_FRAME};
@@ -28,7 +29,8 @@ use teachonce_firmware_sim::{
 #[derive(Parser, Debug)]
 #[command(name = "teachonce-firmware-sim", version)]
 struct Args {
-    /// Create a pseudo-terminal and print its path (the serial port to use).
+    /// Create a pseudo-terminal and print its path (the serial port to use); with
+    /// --tcp too, the device serves both (the TCP address is printed first).
     #[arg(long)]
     pty: bool,
     /// Listen on TCP (a byte stream like a serial line), e.g. 127.0.0.1:7400 (port 0: any).
@@ -95,6 +97,12 @@ struct Args {
     /// Largest tool acceleration, m/s^2.
     #[arg(long, default_value_t = Limits::default().max_acceleration)]
     max_acceleration: f32,
+    /// Largest angular tool speed, rad/s.
+    #[arg(long, default_value_t = Limits::default().max_angular_speed)]
+    max_angular_speed: f32,
+    /// Largest angular tool acceleration, rad/s^2.
+    #[arg(long, default_value_t = Limits::default().max_angular_acceleration)]
+    max_angular_acceleration: f32,
     /// Gripper range `min,max` (m).
     #[arg(
         long,
@@ -152,13 +160,10 @@ impl Observer {
             else {
                 return;
             };
-            let reply = match message.request {
-                r @ (Request::Hello { .. }
-                | Request::Status
-                | Request::Stop
-                | Request::GetLimits
-                | Request::SlotInfo { .. }) => answer(r),
-                _ => Reply::Nak(Refusal::NotController),
+            let reply = if station_may(&message.request) {
+                answer(message.request)
+            } else {
+                Reply::Nak(Refusal::NotController)
             };
             let mut datagram = [0u8; 512];
             let mut frame = [0u8; max_frame_len(512)];
@@ -173,6 +178,19 @@ impl Observer {
             }
         });
         self.stream.write_all(&replies).is_ok()
+    }
+}
+
+/// Whether a station that does not control the device may send `request`: what a
+/// keyed device takes from anyone (hello, status, limits, slots, the session's
+/// opening, stop), plain or authenticated. It goes to the controller's `handle`
+/// like every request, so a keyed device checks its tag and counter the same way.
+fn station_may(request: &Request) -> bool {
+    match request {
+        Request::Authenticated { request, .. } => {
+            postcard::from_bytes::<Request>(request).is_ok_and(|inner| open_to_anyone(&inner))
+        }
+        r => open_to_anyone(r),
     }
 }
 
@@ -430,6 +448,8 @@ fn limits(args: &Args) -> Limits {
         workspace_max: [x1, y1, z1],
         max_speed: args.max_speed,
         max_acceleration: args.max_acceleration,
+        max_angular_speed: args.max_angular_speed,
+        max_angular_acceleration: args.max_angular_acceleration,
         gripper_min: g0,
         gripper_max: g1,
     }
@@ -477,34 +497,42 @@ impl StreamItem for CanFrame {
     }
 }
 
-/// Runs `sim` on `link` for ever: bytes from the host go onto the simulated link,
-/// what reaches the host is written back; state changes are logged.
-fn serve<P: Port>(mut sim: Simulator<P>, mut link: ByteLink, fast: bool) -> Result<(), String>
+/// Runs `sim` on `links` for ever: bytes from a host go onto the simulated link
+/// (each link with its own parser), what reaches the host is written back to every
+/// link (a host ignores replies to requests it did not send); state changes are
+/// logged.
+fn serve<P: Port>(mut sim: Simulator<P>, links: Vec<ByteLink>, fast: bool) -> Result<(), String>
 where
     P::Item: StreamItem,
 {
     let mut clock = Clock::new(fast);
-    let mut parser = <P::Item as StreamItem>::Parser::default();
+    let mut links: Vec<(ByteLink, <P::Item as StreamItem>::Parser)> =
+        links.into_iter().map(|l| (l, Default::default())).collect();
     let mut last_state = sim.port.controller().status().state;
     let mut grips_logged = 0;
     let mut buf = vec![0u8; 8192];
     loop {
-        let wait = clock.wait(sim.next_event());
-        let n = link.read(&mut buf, wait).map_err(|e| e.to_string())?;
-        let now = clock.now();
-        link.serve_observers(|r| sim.port.controller_mut().handle(now, r));
-        if link.new_client() {
-            parser = <P::Item as StreamItem>::Parser::default();
+        let wait = clock.wait(sim.next_event()) / links.len().max(1) as u32;
+        let mut read = 0;
+        for (link, parser) in &mut links {
+            let n = link.read(&mut buf, wait).map_err(|e| e.to_string())?;
+            let now = clock.now();
+            link.serve_observers(|r| sim.port.controller_mut().handle(now, r));
+            if link.new_client() {
+                *parser = Default::default();
+            }
+            for item in P::Item::parse(parser, &buf[..n]) {
+                sim.send(now, item);
+            }
+            read += n;
         }
-        let now = clock.now();
-        for item in P::Item::parse(&mut parser, &buf[..n]) {
-            sim.send(now, item);
-        }
-        clock.advance(sim.next_event().filter(|_| n == 0));
+        clock.advance(sim.next_event().filter(|_| read == 0));
         let now = clock.now();
         for item in sim.step(now, |_| {}) {
             if let Some(bytes) = item.to_stream() {
-                link.write(&bytes);
+                for (link, _) in &mut links {
+                    link.write(&bytes);
+                }
             }
         }
         let status = sim.port.controller().status();
@@ -562,7 +590,7 @@ fn device_config(args: &Args) -> Result<(FileFlash, DeviceConfig), String> {
         None => None,
     };
     let flash = FileFlash::open(&args.flash, SIM_FLASH_SIZE).map_err(|e| e.to_string())?;
-    let config = sim_config(limits(args), key.as_deref(), args.rate).map_err(|_| {
+    let mut config = sim_config(limits(args), key.as_deref(), args.rate).map_err(|_| {
         let (path, len) = (
             args.key.as_deref().unwrap_or(Path::new("")),
             key.as_ref().map_or(0, Vec::len),
@@ -574,6 +602,10 @@ fn device_config(args: &Args) -> Result<(FileFlash, DeviceConfig), String> {
             teachonce_core::device::sign::MAX_KEY
         )
     })?;
+    if !args.fast {
+        // (The virtual clock jumps ahead of the host's: heartbeats cannot keep up.)
+        config.watchdog = Some(teachonce_firmware_sim::SIM_WATCHDOG);
+    }
     Ok((flash, config))
 }
 
@@ -607,17 +639,20 @@ fn run(args: &Args) -> Result<(), String> {
     if let Some(bus) = &args.can {
         return run_can(args, bus, flash, config);
     }
-    let link = match &args.tcp {
-        Some(addr) => listen("--tcp", addr, idle_timeout(args))?,
-        None => {
-            let (link, path) =
-                open_pty().map_err(|e| format!("cannot create a pseudo-terminal: {e}"))?;
-            println!("{}", path.display());
-            let _ = io::stdout().flush();
-            link
-        }
-    };
-    run_serial(args, link, flash, config)
+    // Both: one device on two links (the TCP address first, then the pty's path),
+    // e.g. a second station that stops what the first one started.
+    let mut links = Vec::new();
+    if let Some(addr) = &args.tcp {
+        links.push(listen("--tcp", addr, idle_timeout(args))?);
+    }
+    if args.pty {
+        let (link, path) =
+            open_pty().map_err(|e| format!("cannot create a pseudo-terminal: {e}"))?;
+        println!("{}", path.display());
+        let _ = io::stdout().flush();
+        links.push(link);
+    }
+    run_serial(args, links, flash, config)
 }
 
 /// The device as a node on the simulated CAN bus at `bus`.
@@ -644,13 +679,13 @@ fn run_can(args: &Args, bus: &str, flash: FileFlash, config: DeviceConfig) -> Re
         link_config(args, timing),
         arm(),
     );
-    serve(sim, link, args.fast)
+    serve(sim, vec![link], args.fast)
 }
 
-/// The device on a byte stream (pseudo-terminal or TCP).
+/// The device on byte streams (pseudo-terminal, TCP or both).
 fn run_serial(
     args: &Args,
-    link: ByteLink,
+    links: Vec<ByteLink>,
     flash: FileFlash,
     config: DeviceConfig,
 ) -> Result<(), String> {
@@ -678,5 +713,5 @@ fn run_serial(
         link_config(args, timing),
         arm(),
     );
-    serve(sim, link, args.fast)
+    serve(sim, links, args.fast)
 }

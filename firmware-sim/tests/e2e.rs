@@ -15,23 +15,40 @@ use std::process::{Child, Command, Output, Stdio};
 struct Sim {
     child: Child,
     first_line: String,
+    /// The line after the first (the pty's path with `--tcp ADDR --pty`).
+    second_line: Option<String>,
 }
 
 impl Sim {
     fn start(args: &[&str]) -> Sim {
+        Sim::start_logging(args, None)
+    }
+
+    /// With its log (`RUST_LOG=debug`: state changes, flash erases) in `log`.
+    fn start_logging(args: &[&str], log: Option<&Path>) -> Sim {
+        let stderr = match log {
+            Some(path) => Stdio::from(std::fs::File::create(path).unwrap()),
+            None => Stdio::null(),
+        };
         let mut child = Command::new(env!("CARGO_BIN_EXE_teachonce-firmware-sim"))
             .args(args)
+            .env("RUST_LOG", "debug")
             .stdout(Stdio::piped())
-            .stderr(Stdio::null())
+            .stderr(stderr)
             .spawn()
             .expect("start the simulator");
         let mut line = String::new();
-        BufReader::new(child.stdout.take().unwrap())
-            .read_line(&mut line)
-            .unwrap();
+        let mut out = BufReader::new(child.stdout.take().unwrap());
+        out.read_line(&mut line).unwrap();
+        let mut second = String::new();
+        let both = args.contains(&"--tcp") && args.contains(&"--pty");
+        if both {
+            out.read_line(&mut second).unwrap();
+        }
         Sim {
             child,
             first_line: line.trim().to_string(),
+            second_line: both.then(|| second.trim().to_string()),
         }
     }
 }
@@ -143,6 +160,10 @@ fn push_and_run_over_a_pty_equal_adapt() {
         "1.5",
         "--max-acceleration",
         "50",
+        "--max-angular-speed",
+        "6",
+        "--max-angular-acceleration",
+        "200",
     ]);
     assert_same_setpoints(&run, &adapted, "pick-place");
     drop(sim);
@@ -299,6 +320,10 @@ fn push_and_run_over_the_simulated_can_bus_equal_adapt() {
         "1.5",
         "--max-acceleration",
         "50",
+        "--max-angular-speed",
+        "6",
+        "--max-angular-acceleration",
+        "200",
     ]);
     assert_same_setpoints(&run, &adapted, "pick-place over CAN");
     // Another node id on the same bus does not answer: a one-line timeout.
@@ -486,8 +511,9 @@ fn keyed_sim_over_tcp_refuses_unsigned_uploads() {
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(!out.status.success(), "{err}");
     assert!(
-        err.contains("accepts signed programs only; fix: sign with the device's key: --key FILE")
-            && err.lines().count() == 1,
+        err.contains(
+            "takes this request only authenticated; fix: pass the device's key: --key FILE"
+        ) && err.lines().count() == 1,
         "{err}"
     );
     let out = ok(&[
@@ -510,8 +536,9 @@ fn keyed_sim_over_tcp_refuses_unsigned_uploads() {
         wrong.to_str().unwrap(),
     ]);
     let err = String::from_utf8_lossy(&out.stderr);
+    // The session refuses the wrong key's tags before the program's is looked at.
     assert!(
-        !out.status.success() && err.contains("signature does not match"),
+        !out.status.success() && err.contains("the request's tag does not match"),
         "{err}"
     );
 }
@@ -734,6 +761,10 @@ fn rail_demonstrations_run_on_the_simulator_equal_adapt() {
                     "1.5",
                     "--max-acceleration",
                     "50",
+                    "--max-angular-speed",
+                    "6",
+                    "--max-angular-acceleration",
+                    "200",
                 ]);
                 assert_same_setpoints(&run, &adapted, &what);
                 runs += 1;
@@ -822,11 +853,7 @@ fn a_silent_client_is_disconnected_after_the_idle_timeout() {
 }
 
 /// Sends `request` as a COBS frame on `stream` and reads the reply.
-fn station_call(
-    stream: &mut std::net::TcpStream,
-    seq: u16,
-    request: teachonce_core::wire::Request,
-) -> teachonce_core::wire::Reply {
+fn station_call(stream: &mut std::net::TcpStream, seq: u16, request: Request) -> Reply {
     use std::io::{Read, Write};
     use teachonce_core::serial::{encode_frame, FrameAccumulator, MAX_FRAME};
     use teachonce_core::wire::{decode_datagram, encode_datagram, FromDevice, ToDevice};
@@ -860,7 +887,7 @@ fn station_call(
 /// read the status and stop it (the run then ends stopped, by the host), and is
 /// refused anything else.
 #[test]
-fn a_second_station_stops_a_run_another_started() {
+fn a_second_tcp_client_stops_a_run_another_started() {
     use teachonce_core::wire::{Reply, Request, RunState, PROTOCOL_VERSION};
     let dir = tempfile::tempdir().unwrap();
     let (program, scene) = demo(dir.path());
@@ -914,14 +941,978 @@ fn a_second_station_stops_a_run_another_started() {
         },
     );
     assert!(
-        matches!(
-            start,
-            Reply::Nak(teachonce_core::wire::Refusal::NotController)
-        ),
+        matches!(start, Reply::Nak(Refusal::NotController)),
         "{start:?}"
     );
     assert_eq!(station_call(&mut station, 4, Request::Stop), Reply::Ack);
     let out = run.wait_with_output().unwrap();
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(!out.status.success() && err.contains("stopped"), "{err}");
+}
+
+// ---------------------------------------------------------------------------
+// Behaviors: the device's executive over the pty (issue 9's scenarios).
+
+/// `stir` (T5: spoon, bowl) and `place` (T4: object, destination) learned from
+/// `teachonce synth`'s first demonstrations, and their scenes' objects and start.
+struct Tasks {
+    dir: tempfile::TempDir,
+    stir: String,
+    place: String,
+    objects: Vec<serde_json::Value>,
+    start: serde_json::Value,
+}
+
+fn tasks() -> Tasks {
+    let dir = tempfile::tempdir().unwrap();
+    let synth = dir.path().join("synth");
+    ok(&["synth", "--series", "T4,T5", "-o", synth.to_str().unwrap()]);
+    let mut objects = Vec::new();
+    let mut start = serde_json::Value::Null;
+    let mut learn = |task: &str, name: &str| {
+        let base = synth.join(task).join(format!("{task}_d01"));
+        let scene = base.with_extension("scene.json");
+        let program = dir.path().join(format!("{name}.json"));
+        ok(&[
+            "learn",
+            base.with_extension("csv").to_str().unwrap(),
+            "--scene",
+            scene.to_str().unwrap(),
+            "-o",
+            program.to_str().unwrap(),
+        ]);
+        let text = std::fs::read_to_string(&scene).unwrap();
+        let mut json: serde_json::Value = serde_json::from_str(&text).unwrap();
+        for mut o in json["objects"].as_array().unwrap().clone() {
+            // The synthetic spoon's origin is its tip and the gripper takes it by the
+            // handle 12 cm above: its radius covers the handle, so that the
+            // simulated gripper holds it.
+            if o["kind"] == "spoon" {
+                o["radius"] = 0.15.into();
+            }
+            objects.push(o);
+        }
+        start = json["start"].take();
+        program.display().to_string()
+    };
+    let place = learn("T4", "place");
+    let stir = learn("T5", "stir");
+    Tasks {
+        dir,
+        stir,
+        place,
+        objects,
+        start,
+    }
+}
+
+impl Tasks {
+    /// A timeline file: per entry its time and the kinds present from then on.
+    fn timeline(&self, file: &str, entries: &[(f64, &[&str])]) -> String {
+        let json: Vec<serde_json::Value> = entries
+            .iter()
+            .map(|(t, kinds)| {
+                let objects: Vec<_> = kinds
+                    .iter()
+                    .map(|k| self.objects.iter().find(|o| o["kind"] == *k).unwrap())
+                    .collect();
+                serde_json::json!({"t": t, "scene": {"start": self.start, "objects": objects}})
+            })
+            .collect();
+        let path = self.dir.path().join(file);
+        std::fs::write(&path, serde_json::to_string_pretty(&json).unwrap()).unwrap();
+        path.display().to_string()
+    }
+
+    fn path(&self, file: &str) -> String {
+        self.dir.path().join(file).display().to_string()
+    }
+}
+
+/// One printed executive event: time, behavior, segment, what.
+#[derive(Debug, Clone, PartialEq)]
+struct Said {
+    t: f64,
+    who: String,
+    segment: u16,
+    what: String,
+}
+
+fn said(stdout: &str) -> Vec<Said> {
+    stdout
+        .lines()
+        .filter_map(|l| {
+            let (t, rest) = l.trim().split_once(" s  ")?;
+            let (who, rest) = rest.split_once("  segment ")?;
+            let (segment, what) = rest.split_once(": ")?;
+            Some(Said {
+                t: t.trim().parse().ok()?,
+                who: who.to_string(),
+                segment: segment.parse().ok()?,
+                what: what.to_string(),
+            })
+        })
+        .collect()
+}
+
+fn first_said<'a>(events: &'a [Said], who: &str, what: &str) -> &'a Said {
+    events
+        .iter()
+        .find(|e| e.who == who && e.what.starts_with(what))
+        .unwrap_or_else(|| panic!("no `{who}: {what}` in {events:#?}"))
+}
+
+/// A row of EXEC.csv: t, position, gripper, segment, behavior.
+struct Row {
+    t: f64,
+    p: [f64; 3],
+    gripper: f64,
+    segment: u16,
+    behavior: String,
+}
+
+fn exec_rows(path: &str) -> Vec<Row> {
+    let text = std::fs::read_to_string(path).unwrap();
+    let mut lines = text.lines();
+    assert_eq!(
+        lines.next().unwrap(),
+        "t,x,y,z,qw,qx,qy,qz,gripper,segment,behavior"
+    );
+    lines
+        .map(|l| {
+            let f: Vec<&str> = l.split(',').collect();
+            let n = |i: usize| f[i].parse::<f64>().unwrap();
+            Row {
+                t: n(0),
+                p: [n(1), n(2), n(3)],
+                gripper: n(8),
+                segment: f[9].parse().unwrap(),
+                behavior: f[10].to_string(),
+            }
+        })
+        .collect()
+}
+
+/// Telemetry at every tick (1 kHz): no step between consecutive setpoints faster
+/// than the device's speed limit, the held arm included (rows apart by several
+/// ticks moved at most that far).
+fn assert_within_speed(rows: &[Row], limit: f64) {
+    for w in rows.windows(2) {
+        let dt = w[1].t - w[0].t;
+        let d = (0..3)
+            .map(|i| (w[1].p[i] - w[0].p[i]).powi(2))
+            .sum::<f64>()
+            .sqrt();
+        assert!(dt > 0.0, "rows out of order at {}", w[0].t);
+        assert!(
+            d <= limit * 1.01 * dt.max(1e-3) + 1e-6,
+            "{} m in {dt} s at t = {} ({} -> {})",
+            d,
+            w[0].t,
+            w[0].behavior,
+            w[1].behavior
+        );
+    }
+}
+
+/// Runs `behaviors` over `timeline` on the device at `port` and on the host
+/// (`--dry-run`, the same core code): the two EXEC.csv are equal, byte for byte.
+/// Returns the device's events, its rows and whether it exited 0.
+fn run_both(
+    tasks: &Tasks,
+    port: &str,
+    behaviors: &str,
+    timeline: &str,
+    prio: u8,
+) -> (Vec<Said>, Vec<Row>, bool) {
+    let tag = behaviors.replace([',', '@', '.'], "_");
+    let device = tasks.path(&format!("{tag}-device.csv"));
+    let host = tasks.path(&format!("{tag}-host.csv"));
+    let common = [
+        "--behaviors",
+        behaviors,
+        "--timeline",
+        timeline,
+        "--telemetry-rate",
+        "1000",
+    ];
+    let on_device = cli(&[&["run", "--port", port, "-o", &device][..], &common].concat());
+    let stir = format!("stir:{prio}={}", tasks.stir);
+    let place = format!("place={}", tasks.place);
+    let on_host = cli(&[
+        &[
+            "run",
+            "--dry-run",
+            "--program",
+            &stir,
+            "--program",
+            &place,
+            "-o",
+            &host,
+        ][..],
+        &common,
+    ]
+    .concat());
+    let (a, b) = (
+        String::from_utf8_lossy(&on_device.stdout),
+        String::from_utf8_lossy(&on_host.stdout),
+    );
+    assert_eq!(
+        std::fs::read(&device).unwrap(),
+        std::fs::read(&host).unwrap(),
+        "device and host computation differ\n{a}\n{b}"
+    );
+    assert_eq!(said(&a), said(&b), "events differ");
+    assert_eq!(on_device.status.code(), on_host.status.code());
+    (said(&a), exec_rows(&device), on_device.status.success())
+}
+
+fn push_behavior(port: &str, program: &str, slot: &str, name: &str, priority: &str) {
+    ok(&[
+        "push",
+        program,
+        "--port",
+        port,
+        "--slot",
+        slot,
+        "--name",
+        name,
+        "--priority",
+        priority,
+    ]);
+}
+
+/// The state of `stir` whose condition first needs the bowl (the transfer to it),
+/// from `inspect`.
+fn transfer_to_bowl(tasks: &Tasks) -> u16 {
+    let text = ok(&["inspect", &tasks.stir]);
+    text.lines()
+        .find_map(|l| {
+            let l = l.trim().strip_prefix("s_")?;
+            let (k, rest) = l.split_once(": c = {")?;
+            rest.starts_with("spoon, bowl}").then(|| k.parse().unwrap())
+        })
+        .expect("a state from the spoon to the bowl")
+}
+
+/// `stir` (with `stir_priority`) in slot 0 and `place` in slot 1 of a fresh
+/// simulator on a pty; `behaviors` run over the timeline of kinds present (see
+/// [`run_both`]), which must end with every behavior finished.
+fn scenario(
+    stir_priority: u8,
+    behaviors: &str,
+    timeline: &[(f64, &[&str])],
+) -> (Tasks, Vec<Said>, Vec<Row>) {
+    let tasks = tasks();
+    let flash = tasks.path("flash.img");
+    let sim = Sim::start(&["--pty", "--fast", "--baud", "0", "--flash", &flash]);
+    let port = sim.first_line.clone();
+    let priority = stir_priority.to_string();
+    push_behavior(&port, &tasks.stir, "0", "stir", &priority);
+    push_behavior(&port, &tasks.place, "1", "place", "0");
+    let timeline = tasks.timeline("timeline.json", timeline);
+    let (events, rows, success) = run_both(&tasks, &port, behaviors, &timeline, stir_priority);
+    assert!(success, "{events:#?}");
+    (tasks, events, rows)
+}
+
+/// T5 on the simulator over the pty: `stir,place`, the bowl appearing at 6 s.
+/// Stir takes the spoon, pauses before the transfer to the bowl (place refused
+/// meanwhile: the gripper holds the spoon), resumes at 6 s, stirs, puts the spoon
+/// back, finishes; then place runs and finishes. Every setpoint within the speed
+/// limit; the device's EXEC.csv equals the host's computation.
+#[test]
+fn t5_stir_waits_for_the_bowl_then_place_runs() {
+    let (tasks, events, rows) = scenario(
+        0,
+        "stir,place",
+        &[
+            (0.0, &["spoon", "object", "destination"]),
+            (6.0, &["spoon", "object", "destination", "bowl"]),
+        ],
+    );
+    let pause = first_said(&events, "stir", "paused");
+    assert_eq!(pause.what, "paused: waiting for `bowl`");
+    assert_eq!(pause.segment, transfer_to_bowl(&tasks));
+    assert!(pause.t < 6.0);
+    // It holds the spoon there: the gripper closed since the grasp.
+    let at_pause = rows
+        .iter()
+        .rev()
+        .find(|r| r.t <= pause.t && r.behavior == "stir")
+        .unwrap();
+    assert!(at_pause.gripper < 0.03, "gripper {}", at_pause.gripper);
+    let refused = events
+        .iter()
+        .find(|e| e.who == "place" && e.t >= pause.t && e.what.starts_with("refused"))
+        .unwrap();
+    assert_eq!(refused.what, "refused: gripper held by `stir`");
+    let resumed = first_said(&events, "stir", "resumed");
+    assert!((6.0..6.01).contains(&resumed.t), "{resumed:?}");
+    assert_eq!(resumed.segment, pause.segment);
+    let stir_done = first_said(&events, "stir", "finished");
+    assert_eq!(stir_done.what, "finished");
+    let place_start = first_said(&events, "place", "started");
+    assert!(place_start.t >= stir_done.t);
+    assert!(first_said(&events, "place", "finished").t > place_start.t);
+    // No motion while it waits; then the stirring in the bowl, the spoon back (the
+    // gripper opens again where it took the spoon), all before place moves.
+    assert!(!rows.iter().any(|r| r.t > pause.t && r.t < 6.0));
+    let spoon = tasks.objects.iter().find(|o| o["kind"] == "spoon").unwrap();
+    let spoon: Vec<f64> = (0..3)
+        .map(|i| spoon["position"][i].as_f64().unwrap())
+        .collect();
+    let release = rows
+        .windows(2)
+        .find(|w| {
+            w[0].t > 6.0 && w[0].behavior == "stir" && w[0].gripper < 0.04 && w[1].gripper >= 0.04
+        })
+        .map(|w| &w[1])
+        .expect("stir opens the gripper again");
+    let d = (0..3)
+        .map(|i| (release.p[i] - spoon[i]).powi(2))
+        .sum::<f64>()
+        .sqrt();
+    assert!(d < 0.15, "the spoon is put down {d} m from where it was");
+    assert!(rows
+        .iter()
+        .any(|r| r.behavior == "stir" && r.segment == pause.segment + 1));
+    let last_stir = rows.iter().rposition(|r| r.behavior == "stir").unwrap();
+    assert!(rows[last_stir..]
+        .iter()
+        .skip(1)
+        .all(|r| r.behavior == "place"));
+    assert_within_speed(&rows, 1.5);
+}
+
+/// The spoon absent at first: stir pauses before it (holding nothing), place runs
+/// first; stir resumes once the spoon appears and place is done.
+#[test]
+fn spoon_absent_at_first_place_runs_first_then_stir() {
+    let (_tasks, events, rows) = scenario(
+        0,
+        "stir,place",
+        &[
+            (0.0, &["bowl", "object", "destination"]),
+            (8.0, &["spoon", "bowl", "object", "destination"]),
+        ],
+    );
+    let pause = first_said(&events, "stir", "paused");
+    assert_eq!(pause.what, "paused: waiting for `spoon`");
+    let place_start = first_said(&events, "place", "started");
+    assert!(place_start.t <= pause.t + 0.01);
+    let resumed = first_said(&events, "stir", "resumed");
+    let place_done = first_said(&events, "place", "finished");
+    assert!(resumed.t >= 8.0 && resumed.t >= place_done.t, "{resumed:?}");
+    first_said(&events, "stir", "finished");
+    assert_within_speed(&rows, 1.5);
+}
+
+/// A higher-priority behavior requested mid-run takes the arm at the next safe
+/// point only: place holds the object from its grasp to its release, so stir
+/// (priority 5, requested at 3 s) starts at the boundary after the release; place
+/// resumes (with an approach move from where stir left the arm) and finishes.
+#[test]
+fn a_higher_priority_behavior_takes_over_at_the_next_safe_point() {
+    let all: &[&str] = &["spoon", "bowl", "object", "destination"];
+    let (_tasks, events, rows) = scenario(5, "place,stir@3", &[(0.0, all)]);
+    let requested = first_said(&events, "stir", "requested");
+    assert_eq!(
+        (requested.t, requested.what.as_str()),
+        (3.0, "requested, priority 5")
+    );
+    let preempted = first_said(&events, "place", "preempted");
+    assert_eq!(preempted.what, "preempted by `stir`");
+    // Not before place let the object go: its gripper is open again at the boundary.
+    let at = rows
+        .iter()
+        .rev()
+        .find(|r| r.t <= preempted.t && r.behavior == "place")
+        .unwrap();
+    let open = rows.iter().find(|r| r.behavior == "place").unwrap().gripper;
+    assert!(at.gripper >= open - 1e-3, "place still holds the object");
+    assert!(rows
+        .iter()
+        .any(|r| r.behavior == "place" && r.gripper < open - 0.02 && r.t < preempted.t));
+    let started = first_said(&events, "stir", "started");
+    assert_eq!(started.t, preempted.t);
+    let stir_done = first_said(&events, "stir", "finished");
+    let resumed = first_said(&events, "place", "resumed");
+    assert!(resumed.t >= stir_done.t);
+    first_said(&events, "place", "finished");
+    assert_within_speed(&rows, 1.5);
+}
+
+/// A raw client of the device over TCP: COBS frames of request datagrams, as the
+/// host's client sends them, to send what the CLI never would.
+struct Raw {
+    stream: std::net::TcpStream,
+    seq: u16,
+    frames: teachonce_core::serial::FrameAccumulator<{ teachonce_core::serial::MAX_FRAME }>,
+}
+
+impl Raw {
+    fn connect(addr: &str) -> Raw {
+        let stream = std::net::TcpStream::connect(addr).unwrap();
+        stream
+            .set_read_timeout(Some(std::time::Duration::from_millis(100)))
+            .unwrap();
+        let mut raw = Raw {
+            stream,
+            seq: 100,
+            frames: teachonce_core::serial::FrameAccumulator::new(),
+        };
+        let hello = raw.call(Request::Hello {
+            version: teachonce_core::wire::PROTOCOL_VERSION,
+        });
+        assert!(matches!(hello, Reply::Hello { .. }), "{hello:?}");
+        raw
+    }
+
+    /// Sends `request`, returns its reply (events are skipped).
+    fn call(&mut self, request: Request) -> Reply {
+        use std::io::{Read, Write};
+        use teachonce_core::wire::ToDevice;
+        self.seq = self.seq.wrapping_add(1);
+        let mut datagram = [0u8; teachonce_core::wire::MAX_DATAGRAM];
+        let n = teachonce_core::wire::encode_datagram(
+            &ToDevice {
+                seq: self.seq,
+                request,
+            },
+            &mut datagram,
+        )
+        .unwrap();
+        let mut frame = [0u8; teachonce_core::serial::MAX_FRAME];
+        let m = teachonce_core::serial::encode_frame(&datagram[..n], &mut frame).unwrap();
+        self.stream.write_all(&frame[..m]).unwrap();
+        let deadline = std::time::Instant::now() + std::time::Duration::from_secs(10);
+        let mut buf = [0u8; 4096];
+        while std::time::Instant::now() < deadline {
+            let got = match self.stream.read(&mut buf) {
+                Ok(0) => panic!("the device closed the link"),
+                Ok(k) => k,
+                Err(_) => continue,
+            };
+            let replies = replies_in(&mut self.frames, &buf[..got]);
+            if let Some((_, reply)) = replies.into_iter().find(|(s, _)| *s == self.seq) {
+                return reply;
+            }
+        }
+        panic!("no reply");
+    }
+}
+
+use teachonce_core::wire::{Refusal, Reply, Request};
+
+/// The device's replies (with their sequence numbers) in `bytes` from a serial link.
+fn replies_in(
+    frames: &mut teachonce_core::serial::FrameAccumulator<{ teachonce_core::serial::MAX_FRAME }>,
+    bytes: &[u8],
+) -> Vec<(u16, Reply)> {
+    use teachonce_core::wire::FromDevice;
+    let mut replies = Vec::new();
+    frames.feed_datagrams(bytes, |d| {
+        if let Some(Ok(FromDevice::Reply { seq, reply })) = d
+            .ok()
+            .map(teachonce_core::wire::decode_datagram::<FromDevice>)
+        {
+            replies.push((seq, reply));
+        }
+    });
+    replies
+}
+
+/// A TCP proxy between one client and `target` that records what the client sent.
+fn recording_proxy(target: String) -> (String, std::thread::JoinHandle<Vec<u8>>) {
+    use std::io::{Read, Write};
+    let listener = std::net::TcpListener::bind("127.0.0.1:0").unwrap();
+    let addr = listener.local_addr().unwrap().to_string();
+    let handle = std::thread::spawn(move || {
+        let (mut client, _) = listener.accept().unwrap();
+        let mut device = std::net::TcpStream::connect(&target).unwrap();
+        let mut back = device.try_clone().unwrap();
+        let mut to_client = client.try_clone().unwrap();
+        std::thread::spawn(move || {
+            let mut buf = [0u8; 4096];
+            while let Ok(n) = back.read(&mut buf) {
+                if n == 0 || to_client.write_all(&buf[..n]).is_err() {
+                    break;
+                }
+            }
+        });
+        let mut recorded = Vec::new();
+        let mut buf = [0u8; 4096];
+        while let Ok(n) = client.read(&mut buf) {
+            if n == 0 {
+                break;
+            }
+            recorded.extend_from_slice(&buf[..n]);
+            device.write_all(&buf[..n]).unwrap();
+        }
+        let _ = device.shutdown(std::net::Shutdown::Both);
+        recorded
+    });
+    (addr, handle)
+}
+
+/// Sectors the simulator has erased so far, from its log.
+fn erases(log: &Path) -> usize {
+    std::fs::read_to_string(log)
+        .unwrap()
+        .lines()
+        .filter_map(|l| {
+            l.split(", ")
+                .nth(1)?
+                .strip_suffix(" sectors erased since start")
+        })
+        .filter_map(|n| n.parse().ok())
+        .next_back()
+        .unwrap_or(0)
+}
+
+/// What a slot holds, from `teachonce status --json`.
+fn status_json(addr: &str, key: Option<&Path>) -> serde_json::Value {
+    let mut args = vec!["status", "--tcp", addr, "--json"];
+    if let Some(k) = key {
+        args.extend(["--key", k.to_str().unwrap()]);
+    }
+    serde_json::from_str(&ok(&args)).unwrap()
+}
+
+/// On a keyed device every state-changing request without a valid tag is refused
+/// (the CLI's and raw ones, `Stop` excepted); fake uploads erase nothing; a verbatim
+/// replay of a signed push captured by a proxy changes nothing, in the same power-up
+/// and after a restart; a rollback to an older signed version is refused unless
+/// asked for.
+#[test]
+fn keyed_device_refuses_untagged_requests_replays_and_rollbacks() {
+    let dir = tempfile::tempdir().unwrap();
+    let (program, scene) = demo(dir.path());
+    let key = dir.path().join("device.key");
+    std::fs::write(&key, [0x42u8; 32]).unwrap();
+    let k = key.to_str().unwrap();
+    let flash = dir.path().join("flash.img");
+    let log = dir.path().join("sim.log");
+    let args = [
+        "--tcp",
+        "127.0.0.1:0",
+        "--fast",
+        "--key",
+        k,
+        "--flash",
+        flash.to_str().unwrap(),
+    ];
+    let sim = Sim::start_logging(&args, Some(&log));
+    let addr = sim.first_line.clone();
+    // The first push (version 1) through a proxy that records it.
+    let (proxy, recorded) = recording_proxy(addr.clone());
+    let out = ok(&["push", &program, "--tcp", &proxy, "--key", k]);
+    assert!(
+        out.contains("version 1, CRC") && out.contains(", signed"),
+        "{out}"
+    );
+    let capture = recorded.join().unwrap();
+    assert!(capture.len() > 1000);
+    let out = ok(&["push", &program, "--tcp", &addr, "--key", k]);
+    assert!(out.contains("slot sequence 2, version 2"), "{out}");
+    let before = status_json(&addr, None)["slots"][0].clone();
+    assert_eq!(
+        (before["sequence"].as_u64(), before["signed"].as_bool()),
+        (Some(2), Some(true))
+    );
+    // Without the key: refused, one line naming the fix.
+    for cmd in [
+        vec!["limits", "--tcp", &addr, "--max-speed", "100"],
+        vec!["pause", "--tcp", &addr],
+        vec!["resume", "--tcp", &addr],
+        vec!["push", &program, "--tcp", &addr],
+    ] {
+        let out = cli(&cmd);
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(
+            !out.status.success() && err.contains("takes this request only authenticated"),
+            "{cmd:?}: {err}"
+        );
+    }
+    let untagged_run = dir.path().join("untagged.csv");
+    let out = cli(&[
+        "run",
+        "--tcp",
+        &addr,
+        "--scene",
+        &scene,
+        "-o",
+        untagged_run.to_str().unwrap(),
+    ]);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        !out.status.success() && err.contains("refused the scene") && !untagged_run.exists(),
+        "{err}"
+    );
+    // Raw requests: every state-changing one refused untagged or with a bad tag.
+    let erased = erases(&log);
+    assert!(erased > 0, "the pushes erased nothing?");
+    let mut raw = Raw::connect(&addr);
+    let limits = teachonce_core::wire::Limits {
+        max_speed: 1e38,
+        ..Default::default()
+    };
+    let scene_update = teachonce_core::wire::SceneUpdate {
+        tool: teachonce_core::Pose::IDENTITY,
+        objects: heapless::Vec::new(),
+    };
+    let Reply::SlotInfo(Some(info)) = raw.call(Request::SlotInfo { slot: 0 }) else {
+        panic!("slot 0 is empty")
+    };
+    let header = |version| teachonce_core::wire::UploadHeader {
+        slot: 0,
+        kind: teachonce_core::wire::ProgramKind::Program,
+        len: info.len,
+        crc: info.crc,
+        samples: info.samples,
+        frames: info.frames,
+        segments: info.segments,
+        tag: Some([7; 32]),
+        behavior: None,
+        version,
+        rollback: true,
+    };
+    let state_changing = [
+        Request::SetLimits(limits),
+        Request::Scene(scene_update.clone()),
+        Request::SceneAt {
+            at: 1.0,
+            scene: scene_update,
+        },
+        Request::Start {
+            slot: 0,
+            telemetry_every: 1,
+            config: teachonce_core::AdaptConfig::default(),
+        },
+        Request::Pause,
+        Request::Resume,
+        Request::BeginUpload(header(9)),
+        Request::Chunk {
+            offset: 0,
+            data: heapless::Vec::from_slice(&[1, 2, 3]).unwrap(),
+        },
+        Request::Commit,
+        Request::AbortUpload,
+        Request::Heartbeat,
+    ];
+    let Reply::Session { nonce, counter } = raw.call(Request::OpenSession) else {
+        panic!("no session")
+    };
+    for (i, r) in state_changing.iter().enumerate() {
+        assert_eq!(
+            raw.call(r.clone()),
+            Reply::Nak(Refusal::Unauthenticated),
+            "{r:?}"
+        );
+        let forged =
+            teachonce_core::device::session::seal(&[0x43; 32], nonce, counter + 1 + i as u32, r)
+                .unwrap();
+        assert_eq!(raw.call(forged), Reply::Nak(Refusal::BadTag), "{r:?}");
+    }
+    // Stop is taken from anyone (nothing runs: refused for that reason only).
+    assert!(matches!(
+        raw.call(Request::Stop),
+        Reply::Nak(Refusal::NotRunning { .. })
+    ));
+    // A flood of fake uploads erases nothing.
+    for v in 0..200 {
+        assert_eq!(
+            raw.call(Request::BeginUpload(header(10 + v))),
+            Reply::Nak(Refusal::Unauthenticated)
+        );
+    }
+    assert_eq!(
+        raw.call(Request::GetLimits),
+        Reply::Limits(Default::default())
+    );
+    drop(raw);
+    // The captured push, replayed verbatim: nothing changes, nothing is erased.
+    // The device's refusals of the replayed authenticated requests.
+    let replay = |addr: &str| -> Vec<Refusal> {
+        use std::io::{Read, Write};
+        let mut s = std::net::TcpStream::connect(addr).unwrap();
+        s.write_all(&capture).unwrap();
+        s.set_read_timeout(Some(std::time::Duration::from_millis(1500)))
+            .unwrap();
+        let mut frames = teachonce_core::serial::FrameAccumulator::new();
+        let mut refusals = Vec::new();
+        let mut buf = [0u8; 4096];
+        while let Ok(n @ 1..) = s.read(&mut buf) {
+            for (_, reply) in replies_in(&mut frames, &buf[..n]) {
+                if let Reply::Nak(r) = reply {
+                    refusals.push(r);
+                }
+            }
+        }
+        refusals
+    };
+    let refusals = replay(&addr);
+    assert!(
+        !refusals.is_empty()
+            && refusals
+                .iter()
+                .all(|r| matches!(r, Refusal::Replayed { .. })),
+        "{refusals:?}"
+    );
+    assert_eq!(status_json(&addr, None)["slots"][0], before);
+    assert_eq!(erases(&log), erased, "the replay erased flash");
+    drop(sim);
+    // After a restart (a new session nonce from the boot counter in flash) too.
+    let log2 = dir.path().join("sim2.log");
+    let sim = Sim::start_logging(&args, Some(&log2));
+    let addr = sim.first_line.clone();
+    let refusals = replay(&addr);
+    // Another power-up, another nonce: the old tags do not match.
+    assert!(
+        !refusals.is_empty() && refusals.iter().all(|r| *r == Refusal::BadTag),
+        "{refusals:?}"
+    );
+    assert_eq!(status_json(&addr, None)["slots"][0], before);
+    assert_eq!(erases(&log2), 0, "the replay after a restart erased flash");
+    // Rollback: an older signed version is refused, unless asked for.
+    let out = cli(&[
+        "push",
+        &program,
+        "--tcp",
+        &addr,
+        "--key",
+        k,
+        "--version",
+        "1",
+    ]);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        !out.status.success() && err.contains("version 1 is not above the slot's version 2"),
+        "{err}"
+    );
+    assert_eq!(status_json(&addr, None)["slots"][0], before);
+    let out = ok(&[
+        "push",
+        &program,
+        "--tcp",
+        &addr,
+        "--key",
+        k,
+        "--version",
+        "1",
+        "--allow-rollback",
+    ]);
+    assert!(out.contains("slot sequence 3, version 1"), "{out}");
+    // Limits: read by anyone, set with the key only.
+    let out = ok(&[
+        "limits",
+        "--tcp",
+        &addr,
+        "--key",
+        k,
+        "--max-angular-speed",
+        "3",
+    ]);
+    assert!(
+        out.contains("(set)") && out.contains("angular speed 3 rad/s"),
+        "{out}"
+    );
+    let out = ok(&["limits", "--tcp", &addr]);
+    assert!(
+        out.contains("speed 1.5 m/s") && out.contains("angular speed 3 rad/s"),
+        "{out}"
+    );
+    // The rolled-back program is signed and loads on the keyed device.
+    let run = dir.path().join("run.csv");
+    ok(&[
+        "run",
+        "--tcp",
+        &addr,
+        "--key",
+        k,
+        "--scene",
+        &scene,
+        "-o",
+        run.to_str().unwrap(),
+    ]);
+}
+
+/// Waits until the simulator's log has `count` lines containing `text`.
+fn wait_for_log(log: &Path, text: &str, count: usize) {
+    let deadline = std::time::Instant::now() + std::time::Duration::from_secs(20);
+    while std::time::Instant::now() < deadline {
+        let n = std::fs::read_to_string(log)
+            .unwrap_or_default()
+            .matches(text)
+            .count();
+        if n >= count {
+            return;
+        }
+        std::thread::sleep(std::time::Duration::from_millis(20));
+    }
+    panic!("`{text}` not logged {count} times");
+}
+
+/// A real-time keyed simulator on TCP (and `extra` links) with the demo's program
+/// pushed into slot 0 with the key.
+struct KeyedSim {
+    sim: Sim,
+    key: PathBuf,
+    log: PathBuf,
+    scene: String,
+}
+
+impl KeyedSim {
+    fn start(dir: &Path, extra: &[&str]) -> KeyedSim {
+        let (program, scene) = demo(dir);
+        let key = dir.join("device.key");
+        std::fs::write(&key, [0x42u8; 32]).unwrap();
+        let flash = dir.join("flash.img");
+        let log = dir.join("sim.log");
+        let k = key.to_str().unwrap();
+        let mut args = vec!["--tcp", "127.0.0.1:0", "--key", k, "--flash"];
+        args.push(flash.to_str().unwrap());
+        args.extend_from_slice(extra);
+        let sim = Sim::start_logging(&args, Some(&log));
+        ok(&["push", &program, "--tcp", &sim.first_line, "--key", k]);
+        KeyedSim {
+            sim,
+            key,
+            log,
+            scene,
+        }
+    }
+}
+
+/// `teachonce run` started in the background on `addr`.
+fn background_run(addr: &str, key: &str, scene: &str, out: &Path) -> Child {
+    Command::new(teachonce())
+        .args(["run", "--tcp", addr, "--key", key, "--scene", scene, "-o"])
+        .arg(out)
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap()
+}
+
+/// On a real-time keyed simulator: `kill -9` of `teachonce run` mid-motion stops the
+/// arm by the device's watchdog within its stated time and distance (500 ms of
+/// silence, then braking at the acceleration limits: at most 1.5 m/s / 50 m/s^2 =
+/// 30 ms and 22.5 mm); Ctrl-C (SIGINT) of `teachonce run` stops it at once.
+#[test]
+fn the_arm_stops_when_the_host_is_killed_or_interrupted() {
+    let dir = tempfile::tempdir().unwrap();
+    let KeyedSim {
+        sim,
+        key,
+        log,
+        scene,
+    } = KeyedSim::start(dir.path(), &[]);
+    let k = key.to_str().unwrap();
+    let addr = sim.first_line.clone();
+    let out = dir.path().join("run.csv");
+    let mut run = background_run(&addr, k, &scene, &out);
+    wait_for_log(&log, "-> Running", 1);
+    std::thread::sleep(std::time::Duration::from_millis(400));
+    run.kill().unwrap();
+    run.wait().unwrap();
+    std::thread::sleep(std::time::Duration::from_millis(1000));
+    let s = status_json(&addr, Some(&key));
+    assert_eq!(
+        (s["state"].as_str(), s["reason"].as_str()),
+        (Some("stopped"), Some("watchdog")),
+        "{s}"
+    );
+    let w = &s["watchdog"];
+    let (silent, braking_ms, braking_mm) = (
+        w["silent_ms"].as_u64().unwrap(),
+        w["braking_ms"].as_u64().unwrap(),
+        w["braking_mm"].as_u64().unwrap(),
+    );
+    println!(
+        "watchdog: silent {silent} ms, braking {braking_ms} ms over {braking_mm} mm, stopped at {} s of run time",
+        s["run_time_s"]
+    );
+    // 500 ms and the tick that notices; the rest is the scheduling of the simulator's
+    // process on a loaded machine (CI runs the tests in parallel).
+    assert!((500..=900).contains(&silent), "silent {silent} ms");
+    assert!(
+        braking_ms <= 31 && braking_mm <= 23,
+        "{braking_ms} ms, {braking_mm} mm"
+    );
+    let run_time = s["run_time_s"].as_f64().unwrap();
+    let duration = f64::from(s["slots"][0]["duration_s"].as_f64().unwrap() as f32);
+    assert!(
+        run_time > 0.4 && run_time < duration,
+        "{run_time} of {duration} s"
+    );
+    std::thread::sleep(std::time::Duration::from_millis(300));
+    assert_eq!(
+        status_json(&addr, None)["tick"],
+        s["tick"],
+        "moved after the stop"
+    );
+    // Ctrl-C: `run` stops the arm and fails, saying so.
+    let run = background_run(&addr, k, &scene, &out);
+    wait_for_log(&log, "-> Running", 2);
+    std::thread::sleep(std::time::Duration::from_millis(400));
+    let status = Command::new("kill")
+        .args(["-INT", &run.id().to_string()])
+        .status()
+        .unwrap();
+    assert!(status.success());
+    let finished = run.wait_with_output().unwrap();
+    let err = String::from_utf8_lossy(&finished.stderr);
+    assert!(
+        !finished.status.success() && err.contains("interrupted: the motion stopped"),
+        "{err}"
+    );
+    let s = status_json(&addr, None);
+    assert_eq!(
+        (s["state"].as_str(), s["reason"].as_str()),
+        (Some("stopped"), Some("host")),
+        "{s}"
+    );
+    let run_time = s["run_time_s"].as_f64().unwrap();
+    println!("Ctrl-C: stopped at {run_time} s of run time (SIGINT about 0.4 s after the start)");
+    assert!(run_time > 0.3 && run_time < 3.0, "{run_time} s");
+}
+
+/// One device on two links: a run that one station started over TCP with the key is
+/// stopped by another station on the serial line, without the key.
+#[test]
+fn a_second_station_stops_a_run_another_started() {
+    let dir = tempfile::tempdir().unwrap();
+    let KeyedSim {
+        sim,
+        key,
+        log,
+        scene,
+    } = KeyedSim::start(dir.path(), &["--pty"]);
+    let k = key.to_str().unwrap();
+    let (addr, port) = (sim.first_line.clone(), sim.second_line.clone().unwrap());
+    let out = dir.path().join("run.csv");
+    let run = background_run(&addr, k, &scene, &out);
+    wait_for_log(&log, "-> Running", 1);
+    std::thread::sleep(std::time::Duration::from_millis(300));
+    let said = ok(&["stop", "--port", &port]);
+    assert!(said.contains("stopped at t = "), "{said}");
+    let finished = run.wait_with_output().unwrap();
+    let err = String::from_utf8_lossy(&finished.stderr);
+    assert!(
+        !finished.status.success()
+            && err.contains("the motion stopped")
+            && err.contains("stopped by the host"),
+        "{err}"
+    );
+    // Pausing needs the key, over either link.
+    let out = cli(&["pause", "--port", &port]);
+    assert!(String::from_utf8_lossy(&out.stderr).contains("only authenticated"));
+    let s = status_json(&addr, None);
+    assert_eq!(
+        (s["state"].as_str(), s["reason"].as_str()),
+        (Some("stopped"), Some("host")),
+        "{s}"
+    );
 }

@@ -13,6 +13,8 @@ use std::net::TcpStream;
 use std::os::fd::{AsFd, AsRawFd};
 use std::os::unix::fs::OpenOptionsExt;
 use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
 use std::time::Duration;
 
 use embedded_can::Frame;
@@ -22,6 +24,7 @@ use teachonce_core::can::{
 };
 use teachonce_core::checksum::crc32;
 use teachonce_core::device::program_tag;
+use teachonce_core::device::session::{open_to_anyone, seal};
 use teachonce_core::link::{Instant, LinkError, Received, Requester};
 use teachonce_core::serial::{encode_frame, FrameAccumulator, MAX_FRAME};
 use teachonce_core::wire::{
@@ -448,6 +451,14 @@ fn fix_for(r: &Refusal) -> &'static str {
         Refusal::SignatureRequired | Refusal::BadSignature => {
             "sign with the device's key: --key FILE"
         }
+        Refusal::Unauthenticated | Refusal::BadTag | Refusal::NoSession => {
+            "pass the device's key: --key FILE"
+        }
+        Refusal::Replayed { .. } => "retry (another client may be using the session)",
+        Refusal::Rollback { .. } => {
+            "push with a higher --version, or pass --allow-rollback to install an older one on purpose"
+        }
+        Refusal::TooSoon { .. } => "wait a moment and push again",
         Refusal::EmptySlot { .. } => "push a program into that slot first (teachonce push)",
         Refusal::NameTaken { .. } => {
             "choose another --name, or push into the slot that holds the name"
@@ -469,6 +480,10 @@ fn fix_for(r: &Refusal) -> &'static str {
             "push the program again; if it persists, learn it again"
         }
         Refusal::Flash { .. } => "the device's flash failed: retry, then service the device",
+        Refusal::NotABehavior { .. } => {
+            "push the program again with --name NAME to keep it as a behavior"
+        }
+        Refusal::TooManyBehaviors { .. } => "request at most 8 behaviors in one run",
         Refusal::TimelineOrder { .. } | Refusal::TimelineFull { .. } => {
             "sort the timeline by time and keep at most 4 entries after t = 0"
         }
@@ -497,6 +512,12 @@ fn request_name(r: &Request) -> &'static str {
         Request::Stop => "stop",
         Request::SetLimits(_) => "set-limits",
         Request::GetLimits => "get-limits",
+        Request::OpenSession => "open-session",
+        Request::Authenticated { .. } => "an authenticated request",
+        Request::Heartbeat => "the heartbeat",
+        Request::QueueBehavior { .. } => "queue-behavior",
+        Request::CancelBehavior { .. } => "cancel-behavior",
+        Request::StartBehaviors { .. } => "start-behaviors",
     }
 }
 
@@ -516,6 +537,17 @@ pub struct Session<T: Transport> {
     /// Copies of each retransmission (more than 1 while an upload's window waits
     /// on its lost chunks and the link would idle).
     copies: usize,
+    auth: Option<Auth>,
+    /// Set (by a signal handler) to stop a motion [`execute`] is following: it sends
+    /// `Stop` and returns an error.
+    pub interrupt: Option<Arc<AtomicBool>>,
+}
+
+/// The key and the freshness values of an authenticated session.
+struct Auth {
+    key: Vec<u8>,
+    nonce: u32,
+    counter: u32,
 }
 
 impl<T: Transport> Session<T> {
@@ -542,6 +574,8 @@ impl<T: Transport> Session<T> {
             events: VecDeque::new(),
             timeout,
             copies: 1,
+            auth: None,
+            interrupt: None,
         };
         // A device that is not there is reported after a few tries, not all.
         s.requester.set_max_tries(tries.min(HELLO_TRIES));
@@ -567,6 +601,43 @@ impl<T: Transport> Session<T> {
             place: self.transport.describe(),
             what: format!("unexpected reply to {what}: {reply:?}"),
         }
+    }
+
+    /// From now on sends every request a keyed device takes only authenticated with
+    /// `key`, in the device's session (its nonce and next counter, asked for here).
+    pub fn authenticate(&mut self, key: &[u8]) -> Result<(), DeviceError> {
+        match self.call(Request::OpenSession)? {
+            Reply::Session { nonce, counter } => {
+                self.auth = Some(Auth {
+                    key: key.to_vec(),
+                    nonce,
+                    counter,
+                });
+                Ok(())
+            }
+            other => Err(self.unexpected("open-session", &other)),
+        }
+    }
+
+    /// Whether requests are authenticated.
+    pub fn authenticated(&self) -> bool {
+        self.auth.is_some()
+    }
+
+    /// `request` as it goes out: sealed with the next counter when authenticated.
+    fn outgoing(&mut self, request: Request) -> Result<Request, DeviceError> {
+        let Some(auth) = self.auth.as_mut() else {
+            return Ok(request);
+        };
+        if open_to_anyone(&request) {
+            return Ok(request);
+        }
+        auth.counter = auth.counter.wrapping_add(1);
+        let what = request_name(&request);
+        seal(&auth.key, auth.nonce, auth.counter, &request).ok_or_else(|| DeviceError::Protocol {
+            place: self.transport.describe(),
+            what: format!("{what} is too large to authenticate"),
+        })
     }
 
     /// Retransmissions so far.
@@ -603,9 +674,11 @@ impl<T: Transport> Session<T> {
         }
     }
 
-    /// Puts `request` in flight; its sequence number.
+    /// Puts `request` in flight, sealed with its own counter when authenticated (so
+    /// a window of requests carries counters in order); its sequence number.
     fn send_request(&mut self, request: Request, floor: Duration) -> Result<u16, DeviceError> {
         let what = request_name(&request);
+        let request = self.outgoing(request)?;
         let now = self.transport.now();
         let datagram = self
             .requester
@@ -741,32 +814,39 @@ pub struct UploadPlan {
     pub frames: u16,
     /// Segments.
     pub segments: u16,
-    /// HMAC-SHA256 tag, when signing.
-    pub tag: Option<[u8; 32]>,
+    /// The key to sign with (the tag binds the slot and the version, so it is made
+    /// by [`upload`]).
+    pub key: Option<Vec<u8>>,
     /// The behavior's name and priority (`None`: a plain program).
     pub behavior: Option<BehaviorTag>,
+    /// The program's version (`None`: one above the slot's).
+    pub version: Option<u32>,
+    /// Install an older version on purpose.
+    pub rollback: bool,
 }
 
 impl UploadPlan {
-    /// The plan for `program` with its postcard bytes, signed with `key` if given.
+    /// The plan for `program` with its postcard bytes, signed with `key` if given
+    /// (`None` for a key outside 16..=64 bytes).
     pub fn new(
         program: &HostProgram,
         payload: Vec<u8>,
         kind: ProgramKind,
         key: Option<&[u8]>,
     ) -> Option<Self> {
-        let tag = match key {
-            Some(k) => Some(program_tag(k, kind, &payload)?),
-            None => None,
-        };
+        if let Some(k) = key {
+            teachonce_core::device::sign::key_from(k).ok()?;
+        }
         Some(UploadPlan {
             kind,
             samples: program.samples().len() as u32,
             frames: program.frames().len() as u16,
             segments: program.segments().len() as u16,
             payload,
-            tag,
+            key: key.map(<[u8]>::to_vec),
             behavior: None,
+            version: None,
+            rollback: false,
         })
     }
 }
@@ -784,6 +864,8 @@ pub struct UploadReport {
     pub sequence: u32,
     /// CRC-32 of the bytes.
     pub crc: u32,
+    /// The program's version.
+    pub version: u32,
     /// Slots whose behaviors the device found contradictory with the one pushed.
     pub contradicts: Vec<u8>,
 }
@@ -837,6 +919,27 @@ pub fn upload<T: Transport>(
     let retries0 = session.retries();
     let crc = crc32(&plan.payload);
     let len = plan.payload.len();
+    if let (Some(key), false) = (&plan.key, session.authenticated()) {
+        session.authenticate(key)?;
+    }
+    let version = match plan.version {
+        Some(v) => v,
+        None => session
+            .slot_info(slot)?
+            .map_or(1, |info| info.version.saturating_add(1)),
+    };
+    let place = session.transport.describe();
+    let tag = match &plan.key {
+        Some(key) => Some(
+            program_tag(key, plan.kind, slot, version, plan.rollback, &plan.payload).ok_or_else(
+                || DeviceError::Protocol {
+                    place: place.clone(),
+                    what: "the key must be 16 to 64 bytes".into(),
+                },
+            )?,
+        ),
+        None => None,
+    };
     let header = UploadHeader {
         slot,
         kind: plan.kind,
@@ -845,10 +948,24 @@ pub fn upload<T: Transport>(
         samples: plan.samples,
         frames: plan.frames,
         segments: plan.segments,
-        tag: plan.tag,
+        tag,
         behavior: plan.behavior.clone(),
+        version,
+        rollback: plan.rollback,
     };
-    session.call(Request::BeginUpload(header))?;
+    // Upload attempts are rate-limited on the device: wait as long as it says.
+    loop {
+        match session.call(Request::BeginUpload(header.clone())) {
+            Err(DeviceError::Refused {
+                refusal: Refusal::TooSoon { retry_ms },
+                ..
+            }) => std::thread::sleep(Duration::from_millis(u64::from(retry_ms.max(1)))),
+            other => {
+                other?;
+                break;
+            }
+        }
+    }
     let max = usize::from(session.info.max_chunk).clamp(MIN_CHUNK, MAX_CHUNK);
     // A quarter of the largest at first: 24 chunks stored reach it on a clean link.
     let mut chunk = (max / 4).max(MIN_CHUNK);
@@ -871,12 +988,21 @@ pub fn upload<T: Transport>(
         if let Some((seq, reply, sent)) = got {
             let (next, held) = match reply {
                 Reply::Stored { next, held } => (next, held),
-                // Beyond the receive window (a copy arrived late): send it again.
-                Reply::Nak(Refusal::WrongOffset { expected, .. }) => {
+                // Beyond the receive window (a copy arrived late), or a keyed device
+                // took this chunk's counter before (its reply was lost, and the reply
+                // cache answers only the last request) or it fell below the replay
+                // window while the chunk was lost: the device's replies say whether
+                // it is stored; until then it goes again as a new request (with a
+                // fresh counter; chunks are idempotent on the device).
+                Reply::Nak(refusal @ (Refusal::WrongOffset { .. } | Refusal::Replayed { .. })) => {
                     for c in window.iter_mut().filter(|c| c.seq == Some(seq)) {
                         c.seq = None;
                     }
-                    (expected, heapless::Vec::new())
+                    let next = match refusal {
+                        Refusal::WrongOffset { expected, .. } => expected,
+                        _ => 0,
+                    };
+                    (next, heapless::Vec::new())
                 }
                 Reply::Nak(refusal) => {
                     return Err(DeviceError::Refused {
@@ -923,7 +1049,11 @@ pub fn upload<T: Transport>(
         progress(window.front().map_or(offset, |c| c.offset), len);
     }
     session.copies = 1;
-    let commit_timeout = session.timeout * 4;
+    // The commit verifies the whole program on the device: it waits at least the
+    // initial timeout before it goes again, and no longer (4x was too long under
+    // loss: three lost commits outlasted the device's idle drop of the upload,
+    // `UPLOAD_IDLE`, and the fourth found no upload).
+    let commit_timeout = session.timeout;
     let (sequence, contradicts) =
         match session.call_with_timeout(Request::Commit, commit_timeout)? {
             Reply::Committed {
@@ -940,6 +1070,7 @@ pub fn upload<T: Transport>(
         retries: session.retries() - retries0,
         sequence,
         crc,
+        version,
         contradicts,
     })
 }
@@ -1103,55 +1234,25 @@ pub fn execute_timeline<T: Transport>(
     config: AdaptConfig,
     max_seconds: f64,
 ) -> Result<RunReport, DeviceError> {
-    session.call(Request::Scene(scene))?;
-    for (at, scene) in later {
-        session.call(Request::SceneAt {
-            at: *at,
-            scene: scene.clone(),
-        })?;
-    }
+    send_scenes(session, scene, later)?;
     session.call(Request::Start {
         slot,
         telemetry_every,
         config,
     })?;
     let mut rows: BTreeMap<u32, Telemetry> = BTreeMap::new();
-    let begun = session.transport.now();
-    let status = loop {
-        let now = session.transport.now();
-        if now.since(begun).as_secs_f64() > max_seconds {
-            return Err(DeviceError::Protocol {
-                place: session.transport.describe(),
-                what: format!("the motion did not end within {max_seconds:.0} s"),
-            });
-        }
-        match session.next_event(now.plus(Duration::from_millis(500)))? {
-            Some(Event::Telemetry(t)) if t.slot != slot => {
-                return Err(DeviceError::Protocol {
-                    place: session.transport.describe(),
-                    what: format!("telemetry of slot {} while running slot {slot}", t.slot),
-                });
-            }
-            Some(Event::Telemetry(t)) => {
-                rows.insert(t.tick, t);
-            }
-            Some(Event::Finished(s)) => break s,
-            None => {
-                // The end-of-motion event may have been lost: ask.
-                let s = session.status()?;
-                if matches!(s.state, RunState::Done | RunState::Stopped) {
-                    break s;
-                }
-            }
-        }
-    };
-    // Telemetry sent just before the end may still be in flight.
-    let settle = session.transport.now().plus(Duration::from_millis(50));
-    while let Some(e) = session.next_event(settle)? {
-        if let Event::Telemetry(t) = e {
+    let place = session.transport.describe();
+    let status = until_finished(session, max_seconds, "the motion", |e| match e {
+        Event::Telemetry(t) if t.slot != slot => Err(DeviceError::Protocol {
+            place: place.clone(),
+            what: format!("telemetry of slot {} while running slot {slot}", t.slot),
+        }),
+        Event::Telemetry(t) => {
             rows.insert(t.tick, t);
+            Ok(())
         }
-    }
+        Event::Finished(_) | Event::Behavior(_) => Ok(()),
+    })?;
     let every = u32::from(telemetry_every.max(1));
     let ticks = status.tick;
     let expected = if ticks == 0 {
@@ -1172,6 +1273,47 @@ pub fn execute_timeline<T: Transport>(
 pub const DEFAULT_TIMEOUT_MS: u64 = 1000;
 /// `--tries`'s default: enough for 20 % lost frames and 1 % corrupted bytes.
 pub const DEFAULT_TRIES: u8 = 32;
+
+/// The host's heartbeats during a motion: every quarter of the device's watchdog
+/// timeout (none if the device has no watchdog).
+struct Heartbeat {
+    period: Option<Duration>,
+    next: Instant,
+}
+
+impl Heartbeat {
+    /// The first heartbeat (it arms the device's watchdog).
+    fn arm<T: Transport>(session: &mut Session<T>) -> Result<Self, DeviceError> {
+        let period = match session.call(Request::Heartbeat)? {
+            Reply::Watchdog { timeout_ms } if timeout_ms > 0 => {
+                Some(Duration::from_millis(u64::from(timeout_ms / 4).max(1)))
+            }
+            _ => None,
+        };
+        let now = session.transport.now();
+        Ok(Heartbeat {
+            period,
+            next: now.plus(period.unwrap_or_default()),
+        })
+    }
+
+    /// Sends the heartbeat if it is due at `now`; how long to wait for events.
+    fn due<T: Transport>(
+        &mut self,
+        session: &mut Session<T>,
+        now: Instant,
+    ) -> Result<Duration, DeviceError> {
+        let poll = Duration::from_millis(500);
+        let Some(period) = self.period else {
+            return Ok(poll);
+        };
+        if now >= self.next {
+            session.call(Request::Heartbeat)?;
+            self.next = now.plus(period);
+        }
+        Ok(self.next.since(now).min(poll))
+    }
+}
 
 /// How to reach the device: the link flags of `push` and `run`.
 #[derive(clap::Args, Clone, Debug)]
@@ -1203,6 +1345,10 @@ pub struct LinkArgs {
     /// Transmissions per request before giving up (the hello: at most 8).
     #[arg(long, default_value_t = DEFAULT_TRIES)]
     pub tries: u8,
+    /// The device's pre-shared key (a file of 16 to 64 raw bytes): signs programs
+    /// and authenticates every request that changes anything on a keyed device.
+    #[arg(long)]
+    pub key: Option<PathBuf>,
 }
 
 /// A CAN bus address: `sim:HOST:PORT` or `socketcan:IFACE`.
@@ -1302,14 +1448,20 @@ pub fn open_link(link: &LinkArgs) -> CliResult<Box<dyn Transport>> {
     }
 }
 
+/// Opens the link, says hello, and authenticates with `--key` if given.
 pub(crate) fn connect(link: &LinkArgs) -> CliResult<Session<Box<dyn Transport>>> {
+    let key = link.key.as_deref().map(read_key).transpose()?;
     let transport = open_link(link)?;
-    Session::connect(
+    let mut session = Session::connect(
         transport,
         Duration::from_millis(link.timeout_ms.max(1)),
         link.tries.max(1),
     )
-    .map_err(CliError::from_display)
+    .map_err(CliError::from_display)?;
+    if let Some(key) = key {
+        session.authenticate(&key).map_err(CliError::from_display)?;
+    }
+    Ok(session)
 }
 
 /// Reads a key file: its raw bytes, 16 to 64 of them.
@@ -1387,4 +1539,151 @@ pub fn wire_scene(path: &Path, file: &SceneFile, program_start: Pose) -> CliResu
         tool,
         objects: wire,
     })
+}
+
+/// What a behaviors run did on the device.
+#[derive(Clone, Debug)]
+pub struct BehaviorsReport {
+    /// Telemetry received, by tick.
+    pub rows: Vec<Telemetry>,
+    /// The final status.
+    pub status: Status,
+}
+
+/// What a behaviors run sends before the start.
+#[derive(Clone, Debug)]
+pub struct BehaviorsPlan<'a> {
+    /// The scene at t = 0.
+    pub scene: SceneUpdate,
+    /// The later scenes, by run time.
+    pub later: &'a [(f32, SceneUpdate)],
+    /// The requests: slot, run time.
+    pub requests: &'a [(u8, f32)],
+    /// A telemetry row every this many ticks with a setpoint.
+    pub telemetry_every: u16,
+    /// Transfer model and blend.
+    pub config: AdaptConfig,
+}
+
+/// Sends the plan's scene (and the later ones, scheduled), queues its requests,
+/// starts the executive and records the telemetry until the run ends; each
+/// executive event goes to `on_event` as it arrives.
+pub fn execute_behaviors<T: Transport>(
+    session: &mut Session<T>,
+    plan: BehaviorsPlan<'_>,
+    max_seconds: f64,
+    mut on_event: impl FnMut(teachonce_core::behavior::Event),
+) -> Result<BehaviorsReport, DeviceError> {
+    let BehaviorsPlan {
+        scene,
+        later,
+        requests,
+        telemetry_every,
+        config,
+    } = plan;
+    send_scenes(session, scene, later)?;
+    for &(slot, at) in requests {
+        session.call(Request::QueueBehavior {
+            slot,
+            priority: None,
+            at,
+        })?;
+    }
+    session.call(Request::StartBehaviors {
+        telemetry_every,
+        config,
+    })?;
+    let mut rows: BTreeMap<u32, Telemetry> = BTreeMap::new();
+    let status = until_finished(session, max_seconds, "the behaviors", |e| {
+        match e {
+            Event::Telemetry(t) => {
+                rows.insert(t.tick, t);
+            }
+            Event::Behavior(e) => on_event(e),
+            Event::Finished(_) => {}
+        }
+        Ok(())
+    })?;
+    Ok(BehaviorsReport {
+        rows: rows.into_values().collect(),
+        status,
+    })
+}
+
+/// Hands every event to `on_event` until the run ends (its [`Event::Finished`], or
+/// a status saying so when that was lost), then those still in flight (50 ms); the
+/// final status. `what` names the run in the timeout error.
+fn until_finished<T: Transport>(
+    session: &mut Session<T>,
+    max_seconds: f64,
+    what: &str,
+    mut on_event: impl FnMut(Event) -> Result<(), DeviceError>,
+) -> Result<Status, DeviceError> {
+    let begun = session.transport.now();
+    let mut heartbeat = Heartbeat::arm(session)?;
+    let mut interrupted = false;
+    let status = loop {
+        let now = session.transport.now();
+        if now.since(begun).as_secs_f64() > max_seconds {
+            return Err(DeviceError::Protocol {
+                place: session.transport.describe(),
+                what: format!("{what} did not end within {max_seconds:.0} s"),
+            });
+        }
+        let stop = session
+            .interrupt
+            .as_ref()
+            .is_some_and(|flag| flag.load(Ordering::SeqCst));
+        if stop && !interrupted {
+            interrupted = true;
+            // Refused only if the motion has ended already: the status says.
+            let _ = session.call(Request::Stop);
+        }
+        let wait = heartbeat.due(session, now)?;
+        match session.next_event(now.plus(wait))? {
+            Some(Event::Finished(s)) => break s,
+            Some(e) => on_event(e)?,
+            None => {
+                // The end-of-run event may have been lost: ask.
+                let s = session.status()?;
+                if matches!(s.state, RunState::Done | RunState::Stopped) {
+                    break s;
+                }
+            }
+        }
+    };
+    // Telemetry sent just before the end may still be in flight.
+    let settle = session.transport.now().plus(Duration::from_millis(50));
+    while let Some(e) = session.next_event(settle)? {
+        if !matches!(e, Event::Finished(_)) {
+            on_event(e)?;
+        }
+    }
+    if interrupted {
+        return Err(DeviceError::Protocol {
+            place: session.transport.describe(),
+            what: format!(
+                "interrupted: {what} {} at t = {:.3} s",
+                teachonce_core::wire::state_text(status.state),
+                status.t
+            ),
+        });
+    }
+    Ok(status)
+}
+
+/// Sends `scene` (the scene from now on) and schedules `later` at their run times.
+fn send_scenes<T: Transport>(
+    session: &mut Session<T>,
+    scene: SceneUpdate,
+    later: &[(f32, SceneUpdate)],
+) -> Result<(), DeviceError> {
+    session.call(Request::Scene(scene))?;
+    for (at, scene) in later {
+        session.call(Request::SceneAt {
+            at: *at,
+            scene: scene.clone(),
+        })?;
+    }
+    Ok(())
 }

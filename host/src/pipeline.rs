@@ -41,6 +41,8 @@ pub struct LearnOptions {
     pub condition_tolerance_mm: Option<f64>,
     /// Overrides how far conditioning may turn an orientation (radians).
     pub condition_tolerance_rad: Option<f64>,
+    /// Overrides the spacing conditioning thins a dense recording to (milliseconds).
+    pub condition_min_step_ms: Option<f64>,
     /// Names of scene objects whose frames take only an object of that name.
     pub require_name: Vec<String>,
 }
@@ -59,6 +61,9 @@ impl LearnOptions {
             orientation_tolerance: self
                 .condition_tolerance_rad
                 .map_or(default.orientation_tolerance, |rad| rad as f32),
+            min_step: self
+                .condition_min_step_ms
+                .map_or(default.min_step, |ms| (ms * 1e-3) as f32),
             ..default
         }
     }
@@ -274,15 +279,11 @@ impl Default for Scaling {
 
 impl Scaling {
     /// What a device with `limits` running at `control_rate_hz` scales to (its speed
-    /// and acceleration cap the demonstration's peaks): `adapt` with this scaling
-    /// writes what the device's telemetry sends.
+    /// and acceleration, linear and angular, cap the demonstration's peaks): `adapt`
+    /// with this scaling writes what the device's telemetry sends.
     pub fn device(limits: &teachonce_core::wire::Limits, control_rate_hz: f32) -> Self {
         Scaling {
-            caps: TimeLimits {
-                max_speed: limits.max_speed,
-                max_acceleration: limits.max_acceleration,
-                ..TimeLimits::UNLIMITED
-            },
+            caps: teachonce_core::device::device_caps(limits),
             control_rate_hz,
         }
     }
@@ -396,9 +397,7 @@ pub fn chosen_objects(
 }
 
 /// Reads a new scene for `program` and matches its objects to the frames of
-/// `resources` (the core's [`match_objects`]): objects of other kinds are ignored
-/// (a note on stderr each) or, with `strict_objects`, refused; the choice among
-/// several candidates is noted.
+/// `resources` ([`new_scene`]), the notes on stderr.
 pub fn read_new_scene(
     path: &Path,
     program: &HostProgram,
@@ -406,15 +405,31 @@ pub fn read_new_scene(
     strict_objects: bool,
 ) -> CliResult<NewScene> {
     let file = read_scene(path).map_err(CliError::from_display)?;
+    let (scene, notes) = new_scene(path, file, program, resources, strict_objects)?;
+    for note in notes {
+        eprintln!("teachonce: note: {note}");
+    }
+    Ok(scene)
+}
+
+/// Matches the objects of a scene `file` read (`path` names it in messages) to
+/// the frames of `resources` (the core's [`match_objects`]): objects of other kinds
+/// are ignored (a note each) or, with `strict_objects`, refused; the choice among
+/// several candidates is noted. Returns the scene and the notes.
+pub fn new_scene(
+    path: &Path,
+    file: SceneFile,
+    program: &HostProgram,
+    resources: &HostResources,
+    strict_objects: bool,
+) -> CliResult<(NewScene, Vec<String>)> {
     let all = scene_objects(path, &file)?;
     let (matched, objects) = chosen_objects(resources, &all, strict_objects)
         .map_err(|e| explain_adapt(e, program, path, &file))?;
-    for (_, o) in Match::ignored(resources, &all) {
-        eprintln!("teachonce: note: {}", ignored_note(path, o, "the program"));
-    }
-    for note in choice_notes(path, resources, &matched, &all) {
-        eprintln!("teachonce: note: {note}");
-    }
+    let mut notes: Vec<String> = Match::ignored(resources, &all)
+        .map(|(_, o)| ignored_note(path, o, "the program"))
+        .collect();
+    notes.extend(choice_notes(path, resources, &matched, &all));
     for (need, c) in resources.objects.iter().zip(&matched.choices) {
         let others: Vec<&str> = all
             .iter()
@@ -442,12 +457,15 @@ pub fn read_new_scene(
             .map(|f| f.pose)
             .unwrap_or(Pose::IDENTITY),
     };
-    Ok(NewScene {
-        path: path.to_path_buf(),
-        file,
-        start,
-        objects,
-    })
+    Ok((
+        NewScene {
+            path: path.to_path_buf(),
+            file,
+            start,
+            objects,
+        },
+        notes,
+    ))
 }
 
 /// Adapts `program` to `scene`.
@@ -484,9 +502,9 @@ pub fn explain_scaling(
             "--control-rate {rate}: must be a positive number of Hz; fix: e.g. --control-rate 1000"
         ),
         TimeScaleError::WindowTooShort { sample, .. } => format!(
-            "time scaling: the samples around sample {sample} are less than about 4 control periods apart at {rate} Hz ({:.0} ms), too dense to brake between (a robot log recorded at the control rate); fix: learn from the recording resampled to at most {:.0} Hz (e.g. every 4th row of a 1 kHz log), or --no-time-scaling",
+            "time scaling: the samples around sample {sample} are less than about 4 control periods apart at {rate} Hz ({:.0} ms), too dense to brake between (a robot log recorded at the control rate); fix: learn it with the default --condition-min-step-ms 5 (thinning, within the conditioning's tolerances) or a larger one, at least {:.0} at this rate, or --no-time-scaling",
             4000.0 / rate,
-            rate / 4.0
+            5000.0 / rate
         ),
         TimeScaleError::CannotSlowInTime { sample } => {
             format!("time scaling: cannot slow down in time for sample {sample}")

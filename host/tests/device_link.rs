@@ -55,11 +55,16 @@ const CAN: BenchLink = BenchLink::Can {
 };
 
 fn program_at(rate_hz: f64) -> (Box<HostProgram>, Vec<u8>) {
-    program_with(rate_hz, None)
+    program_with(rate_hz, None, &LearnOptions::default())
 }
 
-/// The pick-and-place program at `rate_hz`, its first object of kind `kind` if given.
-fn program_with(rate_hz: f64, kind: Option<&str>) -> (Box<HostProgram>, Vec<u8>) {
+/// The pick-and-place program at `rate_hz`, its first object of kind `kind` if given,
+/// learned with `options`.
+fn program_with(
+    rate_hz: f64,
+    kind: Option<&str>,
+    options: &LearnOptions,
+) -> (Box<HostProgram>, Vec<u8>) {
     let g = PickPlace {
         rate_hz,
         ..PickPlace::default()
@@ -69,7 +74,7 @@ fn program_with(rate_hz: f64, kind: Option<&str>) -> (Box<HostProgram>, Vec<u8>)
         scene.objects[0].kind = kind.into();
     }
     let p = Path::new("demo.csv");
-    let learned = learn_parsed(&g.demonstration(), p, &scene, p, &LearnOptions::default()).unwrap();
+    let learned = learn_parsed(&g.demonstration(), p, &scene, p, options).unwrap();
     let payload = teachonce::format::program_file::decode(&learned.bytes)
         .unwrap()
         .program
@@ -291,11 +296,15 @@ const LOSSY: Faults = Faults {
     delay_max: Duration::ZERO,
 };
 
-/// A session with `teachonce`'s default link options.
-fn default_session(faults: Faults, seed: u64) -> Session<BenchTransport<MemFlash>> {
+/// A session with `teachonce`'s default link options, to a device with `key`.
+fn default_session(
+    faults: Faults,
+    seed: u64,
+    key: Option<&[u8]>,
+) -> Session<BenchTransport<MemFlash>> {
     let bench = Bench::new(
         MemFlash::new(SIM_FLASH_SIZE),
-        sim_config(Limits::default(), None, 1000).unwrap(),
+        sim_config(Limits::default(), key, 1000).unwrap(),
         SERIAL,
         faults,
         faults,
@@ -314,7 +323,7 @@ fn default_session(faults: Faults, seed: u64) -> Session<BenchTransport<MemFlash
 /// 5 % of the frames doubled, both ways, the 2,000-sample upload at 115200 baud
 /// with the default options completes for every seed and commits exactly the
 /// program, on average within 6x of the loss-free time (virtual clock), none past
-/// 8x. Issue 10 asks for 3x: not reached (4.7x to 6.4x here; the sessions' random
+/// 8x. Issue 10 asks for 3x: not reached (4.7x to 7.5x here; the sessions' random
 /// first sequence numbers vary the bytes and so the faults); at 1 % corrupted
 /// bytes even the best chunk size
 /// (about 25 bytes) leaves 42 % of the wire for the payload against 95 % loss-free,
@@ -323,13 +332,13 @@ fn default_session(faults: Faults, seed: u64) -> Session<BenchTransport<MemFlash
 fn upload_under_loss_completes_within_6x_of_loss_free() {
     let (program, payload) = program_of_2000_samples();
     let plan = plan(&program, &payload, None);
-    let mut clean = default_session(Faults::NONE, 1);
+    let mut clean = default_session(Faults::NONE, 1, None);
     let base = upload(&mut clean, 0, &plan, |_, _| {}).unwrap();
     assert_eq!(base.retries, 0);
     let (mut worst, mut sum): (f64, f64) = (0.0, 0.0);
     let seeds = 1..=5;
     for seed in seeds.clone() {
-        let mut s = default_session(LOSSY, seed);
+        let mut s = default_session(LOSSY, seed, None);
         let r = upload(&mut s, 0, &plan, |_, _| {}).unwrap();
         let info = s.transport.0.controller().slot_info(0).unwrap().unwrap();
         assert_eq!(info.crc, crc32(&payload));
@@ -347,6 +356,29 @@ fn upload_under_loss_completes_within_6x_of_loss_free() {
         mean <= 6.0 && worst <= 8.0,
         "mean x{mean:.2}, worst x{worst:.2}"
     );
+}
+
+/// Issue 10's faults on a keyed device: the window's chunks are each authenticated
+/// with their own counter; retransmissions whose first copy arrived (and are not the
+/// device's last request, so the reply cache cannot answer them) are refused as
+/// replays and sent again as new requests; every upload still commits exactly the
+/// program, signed.
+#[test]
+fn keyed_upload_under_loss_commits_the_signed_program() {
+    let (program, payload) = program_of_2000_samples();
+    let key = [0x5a; 32];
+    let plan = plan(&program, &payload, Some(&key));
+    for seed in 1..=2 {
+        let mut s = default_session(LOSSY, seed, Some(&key));
+        let r = upload(&mut s, 0, &plan, |_, _| {}).unwrap();
+        let info = s.transport.0.controller().slot_info(0).unwrap().unwrap();
+        assert_eq!((info.crc, info.signed), (crc32(&payload), true));
+        assert!(r.retries > 0, "seed {seed}: no loss met");
+        eprintln!(
+            "keyed, seed {seed}: {:.2} s, {} retransmissions",
+            r.seconds, r.retries
+        );
+    }
 }
 
 /// 100 seeded uploads with 5 % frames dropped, 1 % of bytes corrupted, 2 %
@@ -434,7 +466,20 @@ fn upload_behavior<F: NorFlash>(
     tag: Option<[u8; 32]>,
     behavior: Option<(&str, u8)>,
 ) -> Reply {
-    let header = teachonce_core::wire::UploadHeader {
+    let version = c.slot_info(slot).unwrap().map_or(1, |i| i.version + 1);
+    let header = header_of(slot, program, payload, tag, behavior, version);
+    upload_with(|r| handle(c, r), header, payload)
+}
+
+fn header_of(
+    slot: u8,
+    program: &HostProgram,
+    payload: &[u8],
+    tag: Option<[u8; 32]>,
+    behavior: Option<(&str, u8)>,
+    version: u32,
+) -> teachonce_core::wire::UploadHeader {
+    teachonce_core::wire::UploadHeader {
         slot,
         kind: ProgramKind::Program,
         len: payload.len() as u32,
@@ -447,24 +492,44 @@ fn upload_behavior<F: NorFlash>(
             name: name.try_into().unwrap(),
             priority,
         }),
-    };
-    let r = handle(c, Request::BeginUpload(header));
+        version,
+        rollback: false,
+    }
+}
+
+/// Begin, chunks and commit through `send`; the first refusal.
+fn upload_with(
+    mut send: impl FnMut(Request) -> Reply,
+    header: teachonce_core::wire::UploadHeader,
+    payload: &[u8],
+) -> Reply {
+    let r = send(Request::BeginUpload(header));
     if r != Reply::Ack {
         return r;
     }
     for (k, chunk) in payload.chunks(200).enumerate() {
-        let r = handle(
-            c,
-            Request::Chunk {
-                offset: (k * 200) as u32,
-                data: heapless::Vec::from_slice(chunk).unwrap(),
-            },
-        );
+        let r = send(Request::Chunk {
+            offset: (k * 200) as u32,
+            data: heapless::Vec::from_slice(chunk).unwrap(),
+        });
         if !matches!(r, Reply::Stored { .. }) {
             return r;
         }
     }
-    handle(c, Request::Commit)
+    send(Request::Commit)
+}
+
+/// Sends `r` authenticated with `key` in the controller's session.
+fn sealed<F: NorFlash>(
+    c: &mut teachonce_core::device::Controller<F, Vec<u8>, 4096, 8, 64>,
+    key: &[u8],
+    r: Request,
+) -> Reply {
+    let Reply::Session { nonce, counter } = handle(c, Request::OpenSession) else {
+        panic!("no session");
+    };
+    let r = teachonce_core::device::session::seal(key, nonce, counter + 1, &r).unwrap();
+    handle(c, r)
 }
 
 fn controller(
@@ -561,7 +626,7 @@ fn contradicts(reply: Reply) -> Vec<u8> {
 fn behaviors_keep_names_and_contradictions_are_reported() {
     let (a, pa) = program_at(20.0);
     let (b, pb) = program_at(25.0);
-    let (other, po) = program_with(20.0, Some("crate"));
+    let (other, po) = program_with(20.0, Some("crate"), &LearnOptions::default());
     let mut c = controller(MemFlash::new(SIM_FLASH_SIZE), None);
     let first = upload_behavior(&mut c, 0, &a, &pa, None, Some(("pick", 2)));
     assert_eq!(contradicts(first), Vec::<u8>::new());
@@ -643,27 +708,40 @@ fn keyed_device_accepts_only_valid_signatures() {
     let (a, pa) = program_at(20.0);
     let (b, pb) = program_at(25.0);
     let mut c = controller(MemFlash::new(SIM_FLASH_SIZE), Some(&key));
-    let tag_a = program_tag(&key, ProgramKind::Program, &pa).unwrap();
+    let keyed = |c: &mut Box<_>, p: &HostProgram, bytes: &[u8], tag, version| {
+        let header = header_of(0, p, bytes, tag, None, version);
+        upload_with(|r| sealed(c, &key, r), header, bytes)
+    };
+    let tag_a = program_tag(&key, ProgramKind::Program, 0, 1, false, &pa).unwrap();
     assert!(matches!(
-        upload_direct(&mut c, 0, &a, &pa, Some(tag_a)),
+        keyed(&mut c, &a, &pa, Some(tag_a), 1),
         Reply::Committed { .. }
     ));
     let before = c.slot_info(0).unwrap().unwrap();
     assert!(before.signed);
+    // Unauthenticated, even with a valid program tag: refused before anything.
+    let tag_b = program_tag(&key, ProgramKind::Program, 0, 2, false, &pb).unwrap();
     assert_eq!(
-        upload_direct(&mut c, 0, &b, &pb, None),
+        upload_direct(&mut c, 0, &b, &pb, Some(tag_b)),
+        Reply::Nak(Refusal::Unauthenticated)
+    );
+    assert_eq!(
+        keyed(&mut c, &b, &pb, None, 2),
         Reply::Nak(Refusal::SignatureRequired)
     );
-    let wrong = program_tag(&[0x5bu8; 32], ProgramKind::Program, &pb).unwrap();
+    let wrong = program_tag(&[0x5bu8; 32], ProgramKind::Program, 0, 2, false, &pb).unwrap();
     assert_eq!(
-        upload_direct(&mut c, 0, &b, &pb, Some(wrong)),
+        keyed(&mut c, &b, &pb, Some(wrong), 2),
         Reply::Nak(Refusal::BadSignature)
     );
-    // A tag of A's bytes does not sign B's.
-    assert_eq!(
-        upload_direct(&mut c, 0, &b, &pb, Some(tag_a)),
-        Reply::Nak(Refusal::BadSignature)
-    );
+    // A tag of A's bytes does not sign B's, nor one for another slot or version.
+    let other_slot = program_tag(&key, ProgramKind::Program, 1, 2, false, &pb).unwrap();
+    for tag in [tag_a, other_slot] {
+        assert_eq!(
+            keyed(&mut c, &b, &pb, Some(tag), 2),
+            Reply::Nak(Refusal::BadSignature)
+        );
+    }
     assert_eq!(c.slot_info(0).unwrap().unwrap(), before);
     let mut rebooted = controller(c.into_flash().reboot(), Some(&key));
     assert_eq!(rebooted.slot_info(0).unwrap().unwrap(), before);
@@ -680,13 +758,14 @@ fn keyed_device_accepts_only_valid_signatures() {
     assert!(matches!(
         e,
         DeviceError::Refused {
-            refusal: Refusal::SignatureRequired,
+            refusal: Refusal::Unauthenticated,
             ..
         }
     ));
     assert!(
-        e.to_string()
-            .contains("accepts signed programs only; fix: sign with the device's key: --key FILE"),
+        e.to_string().contains(
+            "takes this request only authenticated; fix: pass the device's key: --key FILE"
+        ),
         "{e}"
     );
     let ok = upload(&mut s, 0, &plan(&b, &pb, Some(&key)), |_, _| {});
@@ -698,14 +777,27 @@ fn keyed_device_accepts_only_valid_signatures() {
 /// with the device's limits.
 #[test]
 fn low_speed_limit_slows_the_motion() {
-    let (program, payload) = program_at(100.0);
     let limits = Limits {
         max_speed: 0.1,
         ..Limits::default()
     };
+    let rows = run_equals_host_scaling(&limits);
+    for w in rows.windows(2) {
+        let d: f32 = (0..3)
+            .map(|i| (w[1].pose.position[i] - w[0].pose.position[i]).powi(2))
+            .sum();
+        assert!(d.sqrt() * 1000.0 <= 0.1 * 1.001, "{w:?}");
+    }
+}
+
+/// Runs the demo program at 100 Hz in new scene 0 on a device with `limits`: the run
+/// ends, slower than the unscaled motion and equal to the host's scaling with the
+/// device's limits, at every control tick; its telemetry.
+fn run_equals_host_scaling(limits: &Limits) -> Vec<teachonce_core::wire::Telemetry> {
+    let (program, payload) = program_at(100.0);
     let mut s = session(
         MemFlash::new(SIM_FLASH_SIZE),
-        limits,
+        *limits,
         None,
         SERIAL,
         Faults::NONE,
@@ -719,7 +811,7 @@ fn low_speed_limit_slows_the_motion() {
     let expected = setpoints(
         &adapted,
         Some(1000.0),
-        Some(&Scaling::device(&limits, 1000.0)),
+        Some(&Scaling::device(limits, 1000.0)),
     )
     .unwrap();
     let unscaled = setpoints(&adapted, Some(1000.0), None).unwrap();
@@ -728,12 +820,7 @@ fn low_speed_limit_slows_the_motion() {
     for (got, want) in run.rows.iter().zip(&expected) {
         assert_eq!((got.t, got.pose), (want.t, want.pose));
     }
-    for w in run.rows.windows(2) {
-        let d: f32 = (0..3)
-            .map(|i| (w[1].pose.position[i] - w[0].pose.position[i]).powi(2))
-            .sum();
-        assert!(d.sqrt() * 1000.0 <= 0.1 * 1.001, "{w:?}");
-    }
+    run.rows
 }
 
 /// Limits: a scene that leaves the workspace or a gripper opening outside the
@@ -843,7 +930,12 @@ fn version_mismatch_and_hello_first() {
 /// A program over the device's sample capacity is refused up front with the reason.
 #[test]
 fn oversize_program_is_refused_with_the_reason() {
-    let (program, payload) = program_at(400.0);
+    // 400 Hz, not thinned (conditioning would thin it to 200 Hz, within the device).
+    let unthinned = LearnOptions {
+        condition_min_step_ms: Some(0.0),
+        ..LearnOptions::default()
+    };
+    let (program, payload) = program_with(400.0, None, &unthinned);
     assert!(program.samples().len() > 4096);
     let mut s = session(
         MemFlash::new(SIM_FLASH_SIZE),
@@ -1049,4 +1141,336 @@ fn pause_and_resume() {
     let got = &s.transport.0.setpoints;
     assert_eq!(got.len(), expected.len());
     assert!(got.iter().zip(&expected).all(|(g, w)| g.pose == w.pose));
+}
+
+/// Behavior requests on the controller: only a slot pushed with a name can be
+/// queued, the executive needs a scene, a behavior waiting for its object is
+/// paused at the boundary (telling which object), a cancel retires it, and the run
+/// ends once nothing more can happen (no scene left to come), every decision an
+/// event.
+#[test]
+fn behavior_requests_queue_cancel_and_the_end_of_a_run() {
+    use teachonce_core::behavior::{EventKind, Reason};
+    use teachonce_core::wire::Event;
+    let (a, pa) = program_at(20.0);
+    let mut c = controller(MemFlash::new(SIM_FLASH_SIZE), None);
+    assert!(matches!(
+        upload_behavior(&mut c, 0, &a, &pa, None, Some(("pick", 2))),
+        Reply::Committed { .. }
+    ));
+    assert!(matches!(
+        upload_direct(&mut c, 1, &a, &pa, None),
+        Reply::Committed { .. }
+    ));
+    let queue = |slot| Request::QueueBehavior {
+        slot,
+        priority: None,
+        at: 0.0,
+    };
+    assert_eq!(
+        handle(&mut c, queue(1)),
+        Reply::Nak(Refusal::NotABehavior { slot: 1 })
+    );
+    assert_eq!(
+        handle(&mut c, queue(2)),
+        Reply::Nak(Refusal::EmptySlot { slot: 2 })
+    );
+    let start = Request::StartBehaviors {
+        telemetry_every: 10,
+        config: AdaptConfig::default(),
+    };
+    assert_eq!(handle(&mut c, start.clone()), Reply::Nak(Refusal::NoScene));
+    let no_objects = SceneUpdate {
+        tool: a.frames()[0].pose,
+        objects: heapless::Vec::new(),
+    };
+    assert_eq!(
+        handle(&mut c, Request::Scene(no_objects.clone())),
+        Reply::Ack
+    );
+    // A scene still to come keeps the run going while pick waits.
+    let later = Request::SceneAt {
+        at: 20.0,
+        scene: no_objects,
+    };
+    assert_eq!(handle(&mut c, later), Reply::Ack);
+    assert_eq!(handle(&mut c, queue(0)), Reply::Ack);
+    assert_eq!(handle(&mut c, start), Reply::Ack);
+    let mut said = Vec::new();
+    let mut end = None;
+    let mut cancelled = false;
+    while let Some(now) = c.poll_at() {
+        for event in c.tick(now).events {
+            match event {
+                Event::Behavior(e) => said.push(e.kind),
+                Event::Finished(s) => end = Some(s),
+                Event::Telemetry(_) => {}
+            }
+        }
+        if !cancelled && said.iter().any(|k| matches!(k, EventKind::Paused { .. })) {
+            assert_eq!(
+                handle(&mut c, Request::CancelBehavior { slot: 0 }),
+                Reply::Ack
+            );
+            cancelled = true;
+        }
+    }
+    let object = a.frames()[1].name.clone();
+    assert_eq!(
+        said,
+        vec![
+            EventKind::Requested { priority: 2 },
+            EventKind::Started,
+            EventKind::Paused {
+                reason: Reason::Missing { object }
+            },
+            EventKind::Cancelled,
+        ]
+    );
+    let end = end.expect("the run ends");
+    assert_eq!(end.state, RunState::Done);
+    assert_eq!(end.slot, Some(0));
+    assert_eq!(end.tick, 20 * 1000 + 1, "at the last scheduled scene");
+}
+
+/// The host watchdog: a motion whose heartbeats stop is stopped `T` after the last
+/// one and brakes to rest within the limits, in at most `v / a` and `v² / 2a` from the
+/// speed it had; the state says why. A motion fed all along runs to its end.
+#[test]
+fn the_watchdog_brakes_a_motion_whose_host_fell_silent() {
+    let timeout = Duration::from_millis(500);
+    let (program, payload) = program_at(100.0);
+    let (_, update) = new_scene(&program, 0);
+    let limits = Limits::default();
+    let mut config = sim_config(limits, None, 1000).unwrap();
+    config.watchdog = Some(timeout);
+    let mut c = Box::new(
+        teachonce_core::device::Controller::new(
+            MemFlash::new(SIM_FLASH_SIZE),
+            teachonce_firmware_sim::sim_buffer(),
+            config,
+        )
+        .unwrap(),
+    );
+    let hello = Request::Hello {
+        version: PROTOCOL_VERSION,
+    };
+    assert!(matches!(handle(&mut c, hello), Reply::Hello { .. }));
+    assert!(matches!(
+        upload_direct(&mut c, 0, &program, &payload, None),
+        Reply::Committed { .. }
+    ));
+    let start = |c: &mut Box<_>, at: Instant| {
+        let c: &mut teachonce_core::device::Controller<_, _, 4096, 8, 64> = c;
+        assert_eq!(c.handle(at, Request::Scene(update.clone())), Reply::Ack);
+        let go = Request::Start {
+            slot: 0,
+            telemetry_every: 0,
+            config: AdaptConfig::default(),
+        };
+        assert_eq!(c.handle(at, go), Reply::Ack);
+        assert_eq!(
+            c.handle(at, Request::Heartbeat),
+            Reply::Watchdog { timeout_ms: 500 }
+        );
+    };
+    // Silent from 1 s on: the setpoints until the device is at rest.
+    let t0 = Instant::from_millis(1000);
+    start(&mut c, t0);
+    let silent_from = t0.plus(Duration::from_secs(1));
+    let mut last_beat = t0;
+    let mut poses = Vec::new();
+    let mut tripped_at = None;
+    while let Some(due) = c.poll_at() {
+        if due < silent_from && due.since(last_beat) >= Duration::from_millis(100) {
+            assert!(matches!(
+                c.handle(due, Request::Heartbeat),
+                Reply::Watchdog { .. }
+            ));
+            last_beat = due;
+        }
+        if let Some(sp) = c.tick(due).setpoint {
+            poses.push((due, sp.pose.position));
+        }
+        if tripped_at.is_none() && c.status().state == RunState::Stopped {
+            tripped_at = Some((due, poses.len()));
+        }
+    }
+    let (tripped, index) = tripped_at.expect("the motion was not stopped");
+    let silent = tripped.since(last_beat);
+    assert!(
+        silent > timeout && silent <= timeout + Duration::from_millis(1),
+        "{silent:?}"
+    );
+    let speed = |k: usize| {
+        let (a, b) = (poses[k - 1].1, poses[k].1);
+        ((b[0] - a[0]).powi(2) + (b[1] - a[1]).powi(2) + (b[2] - a[2]).powi(2)).sqrt() * 1000.0
+    };
+    let v = speed(index - 1);
+    let braking = &poses[index - 1..];
+    let travelled: f32 = (index..poses.len()).map(|k| speed(k) / 1000.0).sum();
+    let duration = braking.last().unwrap().0.since(braking[0].0).as_secs_f32();
+    let a = limits.max_acceleration;
+    assert!(v > 0.01, "the motion was at rest already: {v} m/s");
+    assert!(duration <= v / a + 0.002, "{duration} s from {v} m/s");
+    assert!(
+        travelled <= v * v / (2.0 * a) + v * 0.002,
+        "{travelled} m from {v} m/s"
+    );
+    for k in index..poses.len() {
+        assert!(
+            speed(k) <= speed(k - 1) + 1e-3,
+            "speeding up while braking at {k}"
+        );
+    }
+    let Some(StopReason::Watchdog {
+        silent_ms,
+        braking_ms,
+        braking_mm,
+    }) = c.status().reason
+    else {
+        panic!("{:?}", c.status().reason)
+    };
+    assert_eq!(silent_ms, silent.as_millis() as u32);
+    assert!(braking_ms as f32 <= duration * 1000.0 + 1.0);
+    assert!((braking_mm as f32 - travelled * 1000.0).abs() <= 1.0);
+    println!(
+        "silent {silent_ms} ms, then braking from {v:.3} m/s: {braking_ms} ms, {braking_mm} mm"
+    );
+    // Fed all along: the motion ends on its own.
+    let t1 = Instant::from_millis(100_000);
+    start(&mut c, t1);
+    let mut beat = t1;
+    while let Some(due) = c.poll_at() {
+        if due.since(beat) >= Duration::from_millis(100) {
+            c.handle(due, Request::Heartbeat);
+            beat = due;
+        }
+        c.tick(due);
+    }
+    assert_eq!(c.status().state, RunState::Done);
+}
+
+/// An upload abandoned for longer than `UPLOAD_IDLE` is dropped: a start is no longer
+/// refused, and the slot keeps its program.
+#[test]
+fn an_abandoned_upload_is_dropped() {
+    let (program, payload) = program_at(20.0);
+    let mut c = controller(MemFlash::new(SIM_FLASH_SIZE), None);
+    assert!(matches!(
+        upload_direct(&mut c, 0, &program, &payload, None),
+        Reply::Committed { .. }
+    ));
+    let header = header_of(0, &program, &payload, None, None, 2);
+    let t0 = Instant::from_millis(1000);
+    assert_eq!(c.handle(t0, Request::BeginUpload(header)), Reply::Ack);
+    assert!(c.status().uploading);
+    let (_, update) = new_scene(&program, 0);
+    let go = Request::Start {
+        slot: 0,
+        telemetry_every: 0,
+        config: AdaptConfig::default(),
+    };
+    let soon = t0.plus(Duration::from_secs(5));
+    assert_eq!(c.handle(soon, Request::Scene(update.clone())), Reply::Ack);
+    assert!(matches!(
+        c.handle(soon, go.clone()),
+        Reply::Nak(Refusal::Busy { .. })
+    ));
+    let late = t0.plus(teachonce_core::device::UPLOAD_IDLE + Duration::from_millis(1));
+    assert_eq!(c.handle(late, go), Reply::Ack);
+    assert!(!c.status().uploading);
+    assert_eq!(c.slot_info(0).unwrap().unwrap().sequence, 1);
+}
+
+/// The boot counter survives a power cut at every one of its writes and erases: it
+/// never goes back, over enough boots to fill and switch its sectors.
+#[test]
+fn the_boot_counter_survives_power_cuts() {
+    let counter = teachonce_core::device::TripCounter {
+        address: teachonce_firmware_sim::SIM_TRIP_COUNTER,
+    };
+    let mut flash = MemFlash::new(SIM_FLASH_SIZE);
+    let mut highest = 0;
+    let per_sector = teachonce_firmware_sim::flash::SECTOR / 8;
+    for boot in 0..(2 * per_sector + 50) {
+        // Every 7th boot loses power at its first or second flash operation.
+        if boot % 7 == 3 {
+            let mut cut = flash.reboot();
+            cut.cut_at = Some(boot % 2);
+            let _ = counter.advance(&mut cut);
+            flash = cut.reboot();
+        }
+        let next = counter.advance(&mut flash).unwrap();
+        assert!(next > highest, "boot {boot}: {next} after {highest}");
+        highest = next;
+        flash = flash.reboot();
+    }
+}
+
+/// A keyed device runs only what its key signed: an unsigned program left in flash
+/// by an unkeyed device, or one signed with another key, is refused at the start.
+#[test]
+fn keyed_device_loads_only_signed_programs() {
+    let (program, payload) = program_at(20.0);
+    let (_, update) = new_scene(&program, 0);
+    let other = [0x77u8; 32];
+    let mut unkeyed = controller(MemFlash::new(SIM_FLASH_SIZE), None);
+    assert!(matches!(
+        upload_direct(&mut unkeyed, 0, &program, &payload, None),
+        Reply::Committed { .. }
+    ));
+    let mut signed_elsewhere = controller(MemFlash::new(SIM_FLASH_SIZE), Some(&other));
+    let tag = program_tag(&other, ProgramKind::Program, 0, 1, false, &payload).unwrap();
+    let header = header_of(0, &program, &payload, Some(tag), None, 1);
+    let c = &mut signed_elsewhere;
+    assert!(matches!(
+        upload_with(|r| sealed(c, &other, r), header, &payload),
+        Reply::Committed { .. }
+    ));
+    let key = [0x5au8; 32];
+    for (flash, refusal) in [
+        (unkeyed.into_flash(), Refusal::SignatureRequired),
+        (signed_elsewhere.into_flash(), Refusal::BadSignature),
+    ] {
+        let mut c = controller(flash.reboot(), Some(&key));
+        assert_eq!(
+            sealed(&mut c, &key, Request::Scene(update.clone())),
+            Reply::Ack
+        );
+        let go = Request::Start {
+            slot: 0,
+            telemetry_every: 0,
+            config: AdaptConfig::default(),
+        };
+        assert_eq!(sealed(&mut c, &key, go), Reply::Nak(refusal));
+        assert_eq!(c.status().state, RunState::Idle);
+    }
+}
+
+/// An angular speed limit below the program's slows the motion as the linear one
+/// does: the run ends, equal to the host's scaling with the device's limits, every
+/// control tick turning within the limit.
+#[test]
+fn low_angular_speed_limit_slows_the_motion() {
+    let (program, _) = program_at(100.0);
+    let (scene, _) = new_scene(&program, 0);
+    let adapted = adapt_to(&program, &scene, &AdaptConfig::default()).unwrap();
+    let unscaled = setpoints(&adapted, Some(1000.0), None).unwrap();
+    let turn = |a: &teachonce_core::Pose, b: &teachonce_core::Pose| {
+        let (qa, qb) = (a.try_rotation().unwrap(), b.try_rotation().unwrap());
+        teachonce_core::method::pose::rotation_between(&qa, &qb).norm() * 1000.0
+    };
+    let peak = unscaled
+        .windows(2)
+        .map(|w| turn(&w[0].pose, &w[1].pose))
+        .fold(0.0f32, f32::max);
+    let limits = Limits {
+        max_angular_speed: peak / 2.0,
+        ..Limits::default()
+    };
+    for w in run_equals_host_scaling(&limits).windows(2) {
+        let rate = turn(&w[0].pose, &w[1].pose);
+        assert!(rate <= limits.max_angular_speed * 1.001, "{rate} rad/s");
+    }
 }

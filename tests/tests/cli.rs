@@ -7,7 +7,7 @@
 //! is built with `cargo build -p teachonce` (same profile) when missing or older
 //! than the host and core sources.
 
-use std::collections::BTreeSet;
+use std::collections::{BTreeMap, BTreeSet};
 use std::ffi::{OsStr, OsString};
 use std::fs;
 use std::path::{Path, PathBuf};
@@ -18,6 +18,7 @@ use teachonce::format::program_file::MAX_SAMPLES;
 use teachonce::format::scene::{format_scene, SceneFile};
 use teachonce::generate::pick_place::PickPlace;
 use teachonce_tests::binary::teachonce_bin;
+use teachonce_tests::python::python_with;
 
 // ---------------------------------------------------------------------------
 // Locating and running the binary.
@@ -272,36 +273,6 @@ fn demo_writes_consistent_files() {
     check_svg(&dir.join("plot.svg"));
 }
 
-/// A Python with cairosvg: the CI's baselines venv (`.ci/run` installs
-/// tests/baselines/requirements.txt there), else a fresh venv in `scratch` with
-/// cairosvg from pip; `None` when neither works (no network, no venv module).
-fn python_with_cairosvg(scratch: &Path) -> Option<PathBuf> {
-    let has_cairosvg = |python: &Path| {
-        Command::new(python)
-            .args(["-c", "import cairosvg"])
-            .output()
-            .is_ok_and(|o| o.status.success())
-    };
-    let ci = Path::new(env!("CARGO_MANIFEST_DIR")).join("baselines/.venv/bin/python");
-    if has_cairosvg(&ci) {
-        return Some(ci);
-    }
-    let venv = scratch.join("venv");
-    let made = Command::new("python3")
-        .arg("-m")
-        .arg("venv")
-        .arg(&venv)
-        .output()
-        .is_ok_and(|o| o.status.success());
-    let python = venv.join("bin/python");
-    let installed = made
-        && Command::new(&python)
-            .args(["-m", "pip", "install", "-q", "cairosvg"])
-            .output()
-            .is_ok_and(|o| o.status.success());
-    (installed && has_cairosvg(&python)).then_some(python)
-}
-
 /// Renders `svg` to `png` with cairosvg and counts, per colour `#RRGGBB`, the
 /// pixels near it (anti-aliased lines are not exactly their colour); prints
 /// `width height count...`.
@@ -332,26 +303,7 @@ fn demo_plot_has_a_colour_per_scene_and_renders_with_cairosvg() {
         .map(|n| format!("scene-{n}"))
         .collect();
     assert!(scenes.len() >= 4, "{scenes:?}");
-    // Every scene's lines carry its name and one stroke colour, its own.
-    let mut colour_of: std::collections::BTreeMap<String, BTreeSet<String>> = Default::default();
-    for e in doc.descendants().filter(|e| e.has_tag_name("polyline")) {
-        if let Some(scene) = e.attribute("data-scene") {
-            let stroke = e.attribute("stroke").expect("a stroke").to_string();
-            colour_of
-                .entry(scene.to_string())
-                .or_default()
-                .insert(stroke);
-        }
-    }
-    assert_eq!(colour_of.keys().cloned().collect::<BTreeSet<_>>(), scenes);
-    let colours: BTreeSet<String> = colour_of
-        .values()
-        .map(|c| {
-            assert_eq!(c.len(), 1, "{colour_of:?}");
-            c.iter().next().cloned().unwrap_or_default()
-        })
-        .collect();
-    assert_eq!(colours.len(), scenes.len(), "{colour_of:?}");
+    let colours = a_colour_per_scene(&doc, &scenes);
     // The demonstration (lines without a scene) is black, a colour no scene has.
     let demo: BTreeSet<&str> = doc
         .descendants()
@@ -361,11 +313,7 @@ fn demo_plot_has_a_colour_per_scene_and_renders_with_cairosvg() {
         .collect();
     assert_eq!(demo, BTreeSet::from(["#000000"]));
     assert!(!colours.contains("#000000"));
-    // Labels: no stroked text or paint-order halo (converters draw it as blobs).
-    for e in doc.descendants().filter(|e| e.has_tag_name("text")) {
-        assert!(e.attribute("stroke").is_none(), "{:?}", e.text());
-        assert!(e.attribute("paint-order").is_none(), "{:?}", e.text());
-    }
+    assert_plain_labels(&doc);
     for text in [
         "object radius",
         "d_max (hull)",
@@ -375,17 +323,34 @@ fn demo_plot_has_a_colour_per_scene_and_renders_with_cairosvg() {
         assert!(svg.contains(&format!(">{text}</text>")), "{text}");
     }
 
-    let Some(python) = python_with_cairosvg(&fx.root) else {
+    let png = fx.root.join("plot.png");
+    if render_shows_colours(&fx.root, &doc, &svg_path, &png, &colours) {
+        if let Some(keep) = std::env::var_os("TEACHONCE_KEEP_PNG") {
+            fs::copy(&png, keep).expect("copy the PNG");
+        }
+    }
+}
+
+/// Renders `svg_path` (parsed: `doc`) to `png` with cairosvg and checks the
+/// picture's size and that every one of `colours` is visible in it, not just
+/// named in the SVG; false (skipped) without a Python that has cairosvg.
+fn render_shows_colours(
+    scratch: &Path,
+    doc: &roxmltree::Document<'_>,
+    svg_path: &Path,
+    png: &Path,
+    colours: &BTreeSet<String>,
+) -> bool {
+    let Some(python) = python_with("cairosvg", &["cairosvg"], scratch) else {
         println!("SKIPPED: cairosvg rendering: no python with cairosvg (pip install failed)");
         eprintln!("SKIPPED: cairosvg rendering: no python with cairosvg (pip install failed)");
-        return;
+        return false;
     };
-    let png = fx.root.join("plot.png");
     let out = Command::new(&python)
         .args(["-c", RENDER_AND_COUNT])
-        .arg(&svg_path)
-        .arg(&png)
-        .args(&colours)
+        .arg(svg_path)
+        .arg(png)
+        .args(colours)
         .output()
         .expect("run python");
     assert!(
@@ -401,13 +366,114 @@ fn demo_plot_has_a_colour_per_scene_and_renders_with_cairosvg() {
     let size = |a: &str| root.attribute(a).and_then(|v| v.parse::<f64>().ok());
     assert_eq!(numbers.first().copied(), size("width"), "{numbers:?}");
     assert_eq!(numbers.get(1).copied(), size("height"), "{numbers:?}");
-    // Every scene's colour is visible in the picture, not just named in the SVG.
     for (colour, count) in colours.iter().zip(numbers.iter().skip(2)) {
         assert!(*count > 200.0, "{colour}: {count} pixels");
     }
-    if let Some(keep) = std::env::var_os("TEACHONCE_KEEP_PNG") {
-        fs::copy(&png, keep).expect("copy the PNG");
+    true
+}
+
+/// The stroke colours of the lines carrying `attr="NAME"`, by NAME.
+fn colours_by(doc: &roxmltree::Document<'_>, attr: &str) -> BTreeMap<String, BTreeSet<String>> {
+    let mut colour_of: BTreeMap<String, BTreeSet<String>> = BTreeMap::new();
+    for e in doc.descendants().filter(|e| e.has_tag_name("polyline")) {
+        if let Some(name) = e.attribute(attr) {
+            let stroke = e.attribute("stroke").expect("a stroke").to_string();
+            colour_of
+                .entry(name.to_string())
+                .or_default()
+                .insert(stroke);
+        }
     }
+    colour_of
+}
+
+/// Checks that the lines of exactly `scenes` carry `data-scene`, one stroke
+/// colour each, its own; returns the colours.
+fn a_colour_per_scene(
+    doc: &roxmltree::Document<'_>,
+    scenes: &BTreeSet<String>,
+) -> BTreeSet<String> {
+    let colour_of = colours_by(doc, "data-scene");
+    assert_eq!(colour_of.keys().cloned().collect::<BTreeSet<_>>(), *scenes);
+    let colours: BTreeSet<String> = colour_of
+        .values()
+        .map(|c| {
+            assert_eq!(c.len(), 1, "{colour_of:?}");
+            c.iter().next().cloned().unwrap_or_default()
+        })
+        .collect();
+    assert_eq!(colours.len(), scenes.len(), "{colour_of:?}");
+    colours
+}
+
+/// Labels: no stroked text or paint-order halo (converters draw it as blobs).
+fn assert_plain_labels(doc: &roxmltree::Document<'_>) {
+    for e in doc.descendants().filter(|e| e.has_tag_name("text")) {
+        assert!(e.attribute("stroke").is_none(), "{:?}", e.text());
+        assert!(e.attribute("paint-order").is_none(), "{:?}", e.text());
+    }
+}
+
+#[test]
+fn panel_plot_with_references_has_a_row_and_a_colour_per_scene_and_renders_with_cairosvg() {
+    let fx = Fixture::new();
+    let names = ["moved", "cube-turned", "robot-moved", "swapped-sides"];
+    let mut a = args![
+        "plot",
+        fx.program(),
+        "--panels",
+        "-o",
+        fx.root.join("panels.svg")
+    ];
+    for (k, name) in names.iter().enumerate() {
+        a.extend(args!["--scene", fx.new_scene(name)]);
+        // References for the first two scenes: the quickstart's adapted CSVs.
+        if k < 2 {
+            a.extend(args![
+                "--reference",
+                fx.demo_dir.join(format!("adapted-{name}.csv"))
+            ]);
+        }
+    }
+    teachonce(&a).assert_ok("plot --panels --reference");
+    let svg_path = fx.root.join("panels.svg");
+    let svg = check_svg(&svg_path);
+    let doc = roxmltree::Document::parse(&svg).expect("panels.svg is XML");
+    let labels: BTreeSet<String> = names.iter().map(|n| format!("scene-{n}")).collect();
+    let colours = a_colour_per_scene(&doc, &labels);
+    let scenes = colours_by(&doc, "data-scene");
+    // Each reference in its scene's colour, translucent.
+    let references = colours_by(&doc, "data-reference");
+    assert_eq!(references.len(), 2, "{references:?}");
+    for (scene, colour) in &references {
+        assert_eq!(Some(colour), scenes.get(scene), "{scene}");
+    }
+    assert!(doc
+        .descendants()
+        .filter(|e| e.attribute("data-reference").is_some())
+        .all(|e| e.attribute("stroke-opacity") == Some("0.35")));
+    for label in &labels {
+        for view in ["top view (x–y)", "side view (x–z)"] {
+            assert!(
+                svg.contains(&format!(">{label}: {view}</text>")),
+                "{label} {view}"
+            );
+        }
+    }
+    for name in &names[..2] {
+        assert!(
+            svg.contains(&format!(">scene-{name} (reference)</text>")),
+            "{name}"
+        );
+    }
+    assert_plain_labels(&doc);
+    render_shows_colours(
+        &fx.root,
+        &doc,
+        &svg_path,
+        &fx.root.join("panels.png"),
+        &colours,
+    );
 }
 
 // ---------------------------------------------------------------------------
@@ -566,8 +632,10 @@ fn adapt_with_rate_time_scaled_stays_on_the_clock() {
 }
 
 /// A recording at the control rate (1 kHz, as a robot log) is too dense for the time
-/// scaler: `adapt` refuses it in one line with the fix; resampled to 250 Hz (every 4th
-/// row) it adapts, and `--no-time-scaling` takes the dense one as it is.
+/// scaler as it is: `learn` thins it (default 5 ms) and it adapts; learned with
+/// `--condition-min-step-ms 0`, `adapt` refuses it in one line with the fix, and
+/// `--no-time-scaling` takes it as it is; resampled to 250 Hz (every 4th row) it
+/// adapts either way.
 #[test]
 fn adapt_refuses_a_recording_too_dense_to_time_scale_with_the_fix() {
     let tmp = tempfile::tempdir().expect("temp dir");
@@ -588,19 +656,28 @@ fn adapt_refuses_a_recording_too_dense_to_time_scale_with_the_fix() {
     };
     fs::write(dir.join("scene.json"), scene(0.6)).expect("write");
     fs::write(dir.join("far.json"), scene(0.9)).expect("write");
-    for (every, dense) in [(1, true), (4, false)] {
+    for (every, min_step_ms, refused) in [(1, "0", true), (1, "5", false), (4, "0", false)] {
         let demo = dir.join(format!("demo-{every}.csv"));
         fs::write(&demo, csv(every)).expect("write");
-        let program = dir.join(format!("p-{every}.teach"));
-        teachonce(args![
+        let program = dir.join(format!("p-{every}-{min_step_ms}.teach"));
+        let learned = teachonce(args![
             "learn",
             &demo,
             "--scene",
             dir.join("scene.json"),
             "-o",
-            &program
-        ])
-        .assert_ok("learn");
+            &program,
+            "--condition-min-step-ms",
+            min_step_ms
+        ]);
+        learned.assert_ok("learn");
+        let thinned = every == 1 && min_step_ms != "0";
+        assert_eq!(
+            !learned.stdout.contains(", 0 thinned"),
+            thinned,
+            "{}",
+            learned.stdout
+        );
         let out = dir.join("out.csv");
         let run = teachonce(args![
             "adapt",
@@ -610,14 +687,14 @@ fn adapt_refuses_a_recording_too_dense_to_time_scale_with_the_fix() {
             "-o",
             &out
         ]);
-        if dense {
+        if refused {
             assert!(!run.status.success(), "{}", run.stdout);
             assert!(
                 run.stderr.lines().count() == 1
                     && run.stderr.contains("too dense")
                     && run
                         .stderr
-                        .contains("fix: learn from the recording resampled to at most 250 Hz"),
+                        .contains("fix: learn it with the default --condition-min-step-ms 5"),
                 "{}",
                 run.stderr
             );
@@ -632,7 +709,7 @@ fn adapt_refuses_a_recording_too_dense_to_time_scale_with_the_fix() {
             ])
             .assert_ok("adapt --no-time-scaling");
         } else {
-            run.assert_ok("adapt of the resampled recording");
+            run.assert_ok("adapt of the thinned or resampled recording");
         }
     }
 }

@@ -10,28 +10,36 @@
 //! RAM (x86-64 host; thumbv7em is equal or smaller), asserted below:
 //! `size_of::<Controller<F, B, N, M, S>>() <= size_of::<F>() + size_of::<B>() +
 //! size_of::<Program<N, M, S>>() + size_of::<Adaptation<M, S>>() + 15 * 88 +
-//! TIMELINE_BYTES + HELD_UPLOAD_BYTES + CONTROLLER_OVERHEAD`: the program, its adaptation, the scene (15
-//! objects of at most 88 bytes), the scheduled scenes ([`TIMELINE_BYTES`]), the bytes an upload holds after a lost chunk ([`HELD_UPLOAD_BYTES`]), the upload page, the limits, the run state with its time scaler (a
-//! look-ahead of [`crate::LOOKAHEAD`] samples) and the tick monitor, the reply cache.
+//! TIMELINE_BYTES + BEHAVIORS_BYTES + HELD_UPLOAD_BYTES + CONTROLLER_OVERHEAD`: the
+//! program, its adaptation, the scene (15 objects of at most 88 bytes), the scheduled
+//! scenes ([`TIMELINE_BYTES`]), the behaviors ([`BEHAVIORS_BYTES`]: the executive with
+//! up to [`MAX_BEHAVIORS`] descriptors, its own adaptation and time scaler), the bytes
+//! an upload holds after a lost chunk ([`HELD_UPLOAD_BYTES`]), the upload page, the
+//! limits, the run state with its time scaler (a look-ahead of [`crate::LOOKAHEAD`]
+//! samples) and the tick monitor, the reply cache.
 //! [`SerialDevice`] adds [`SERIAL_PORT_BYTES`], [`CanDevice`] [`CAN_PORT_BYTES`]. For
 //! the simulator's `<4096, 8, 64>` on x86-64 (the test `ram_of_the_simulated_device`
-//! asserts these exactly): controller 203,216 bytes (program 182,136, adaptation
-//! 5,152, scene 1,200, time scaler 3,464, scheduled scenes 4,056, held upload bytes 4,608, the rest 2,600), on
-//! a serial link 208,376, on CAN 209,472.
+//! asserts these exactly): controller 251,080 bytes (program 182,136, adaptation
+//! 5,152, scene 1,200, time scaler 3,488, scheduled scenes 4,056, behaviors 47,512,
+//! held upload bytes 4,608, the rest 2,928), on a serial link 256,240, on CAN 257,336.
 //! The caller also provides the load buffer `B` (at least the largest program
 //! encoding: the program is read back from flash into it to be decoded in place, so
 //! no program-sized temporary goes on the stack).
 //!
 //! By concern: [`Controller`]'s requests and state here, uploads and the read-back of
-//! a program in `upload.rs`, runs and the control tick in `run.rs`, [`limits`],
+//! a program in `upload.rs`, runs and the control tick in `run.rs`, the behaviors
+//! (the executive on the slots' named programs) in `behaviors.rs`, [`limits`],
 //! [`slots`], [`sign`] and the transports in [`port`].
 
+mod behaviors;
 pub mod limits;
 pub mod port;
 mod run;
+pub mod session;
 pub mod sign;
 pub mod slots;
 mod upload;
+mod watchdog;
 
 use embedded_storage::nor_flash::NorFlash;
 use heapless::{Deque, Vec};
@@ -47,12 +55,15 @@ use crate::method::program::SceneObject;
 use crate::method::reproduce::Setpoint;
 use crate::Program;
 
-pub use run::device_time_limits;
+pub use behaviors::{DeviceConductor, EXECUTIVE_EVENTS, MAX_BEHAVIORS};
+pub use run::{device_caps, device_time_limits};
 use run::{Run, Scene};
 use upload::Upload;
+pub use upload::UPLOAD_IDLE;
 
 pub use limits::TickMonitor;
 pub use port::{CanDevice, SerialDevice, CAN_PORT_BYTES, SERIAL_PORT_BYTES};
+pub use session::TripCounter;
 pub use sign::{program_tag, Key, Signer};
 pub use slots::{Header, LayoutError, SlotLayout, PAGE};
 
@@ -65,8 +76,14 @@ pub struct DeviceConfig {
     pub layout: SlotLayout,
     /// Limits at power-up.
     pub limits: Limits,
-    /// Pre-shared key: when set, only programs signed with it are accepted.
+    /// Pre-shared key: when set, only programs signed with it are accepted and
+    /// only authenticated requests change anything ([`session`]).
     pub key: Option<Key>,
+    /// Where the boot counter (the session nonce) is kept: required with a key.
+    pub trip_counter: Option<TripCounter>,
+    /// The host watchdog's timeout (`None`: heartbeats are acknowledged and ignored,
+    /// e.g. on a virtual clock that cannot be compared with the host's).
+    pub watchdog: Option<core::time::Duration>,
 }
 
 /// Why a device could not be set up.
@@ -82,6 +99,8 @@ pub enum ConfigError {
     BadKey,
     /// The limits are not valid.
     BadLimits,
+    /// A key without a trip counter, or a trip counter that does not fit the flash.
+    TripCounter,
 }
 
 /// What one control tick produced.
@@ -90,7 +109,7 @@ pub struct TickOutput {
     /// The setpoint for the arm (`None`: hold the last one).
     pub setpoint: Option<Setpoint>,
     /// Events for the host.
-    pub events: Vec<Event, 2>,
+    pub events: Vec<Event, 8>,
 }
 
 /// The controller. `F` is the flash, `B` the load buffer, `N`, `M`, `S` the
@@ -108,6 +127,9 @@ pub struct Controller<F: NorFlash, B: AsMut<[u8]>, const N: usize, const M: usiz
     /// Scenes scheduled by run time ([`Request::SceneAt`]), earliest first.
     timeline: Deque<(f32, SceneUpdate), MAX_TIMED_SCENES>,
     upload: Option<Upload>,
+    freshness: session::Freshness,
+    budget: session::UploadBudget,
+    watchdog: watchdog::Watchdog,
     run: Option<Run>,
     state: RunState,
     reason: Option<StopReason>,
@@ -115,6 +137,7 @@ pub struct Controller<F: NorFlash, B: AsMut<[u8]>, const N: usize, const M: usiz
     hello: bool,
     cache: ReplyCache,
     telemetry_dropped: u32,
+    behaviors: behaviors::Behaviors<M, S>,
 }
 
 /// Upper bound of the controller's fixed bytes beyond flash, buffer, program,
@@ -123,6 +146,9 @@ pub struct Controller<F: NorFlash, B: AsMut<[u8]>, const N: usize, const M: usiz
 pub const CONTROLLER_OVERHEAD: usize = 3072 + size_of::<crate::TimeScaler<{ crate::LOOKAHEAD }>>();
 /// Bytes of the scheduled scenes ([`MAX_TIMED_SCENES`] of them, in wire form).
 pub const TIMELINE_BYTES: usize = size_of::<Deque<(f32, SceneUpdate), MAX_TIMED_SCENES>>();
+/// Bytes of the behaviors (the executive with its descriptors, its adaptation and
+/// time scaler, the queue) of a device of 8 frames and 64 segments.
+pub const BEHAVIORS_BYTES: usize = size_of::<behaviors::Behaviors<8, 64>>();
 /// Bytes an upload holds after a lost chunk (the receive window and its bits).
 pub const HELD_UPLOAD_BYTES: usize = upload::HELD_BYTES;
 /// Bytes of one scene object in RAM.
@@ -163,6 +189,7 @@ const _: () = assert!(
             + size_of::<Adaptation<8, 64>>()
             + MAX_OBJECTS * BYTES_PER_SCENE_OBJECT
             + TIMELINE_BYTES
+            + BEHAVIORS_BYTES
             + HELD_UPLOAD_BYTES
             + CONTROLLER_OVERHEAD
 );
@@ -189,6 +216,10 @@ impl<F: NorFlash, B: AsMut<[u8]>, const N: usize, const M: usize, const S: usize
         if !config.limits.is_valid() {
             return Err(ConfigError::BadLimits);
         }
+        let counter_fits = config.trip_counter.is_none_or(|c| c.fits(&flash));
+        if !counter_fits || (config.key.is_some() && config.trip_counter.is_none()) {
+            return Err(ConfigError::TripCounter);
+        }
         Ok(Controller {
             flash,
             buffer,
@@ -200,6 +231,9 @@ impl<F: NorFlash, B: AsMut<[u8]>, const N: usize, const M: usize, const S: usize
             scene: None,
             timeline: Deque::new(),
             upload: None,
+            freshness: session::Freshness::default(),
+            budget: session::UploadBudget::default(),
+            watchdog: watchdog::Watchdog::default(),
             run: None,
             state: RunState::Idle,
             reason: None,
@@ -207,6 +241,7 @@ impl<F: NorFlash, B: AsMut<[u8]>, const N: usize, const M: usize, const S: usize
             hello: false,
             cache: ReplyCache::new(),
             telemetry_dropped: 0,
+            behaviors: behaviors::Behaviors::default(),
         })
     }
 
@@ -249,10 +284,19 @@ impl<F: NorFlash, B: AsMut<[u8]>, const N: usize, const M: usize, const S: usize
     pub fn status(&self) -> Status {
         Status {
             state: self.state,
-            slot: self.run.as_ref().map(|r| r.slot),
+            slot: self.run.as_ref().map(|r| r.slot).or(self
+                .behaviors
+                .run
+                .as_ref()
+                .and_then(|r| r.slot)),
             segment: self.last.map_or(0, |s| s.segment),
             t: self.last.map_or(0.0, |s| s.t),
-            tick: self.run.as_ref().map_or(0, |r| r.tick),
+            tick: self
+                .run
+                .as_ref()
+                .map(|r| r.tick)
+                .or(self.behaviors_ticks())
+                .unwrap_or(0),
             reason: self.reason,
             telemetry_dropped: self.telemetry_dropped,
             uploading: self.upload.is_some(),
@@ -281,7 +325,8 @@ impl<F: NorFlash, B: AsMut<[u8]>, const N: usize, const M: usize, const S: usize
     /// Handles one request datagram; writes the reply datagram into `reply` and
     /// returns its length (`None`: the datagram was damaged and is ignored; the host
     /// sends it again). A repeated request (same number and CRC as the last one) gets
-    /// the same reply without being executed again.
+    /// the same reply without being executed again (a repeated chunk still keeps its
+    /// upload from being dropped as abandoned).
     pub fn on_datagram(
         &mut self,
         now: Instant,
@@ -296,6 +341,9 @@ impl<F: NorFlash, B: AsMut<[u8]>, const N: usize, const M: usize, const S: usize
             Err(_) => (postcard::take_from_bytes::<u16>(body).ok()?.0, None),
         };
         let identity = ReplyCache::identity(seq, datagram)?;
+        if request.as_ref().is_some_and(upload::is_chunk) && self.cache.lookup(identity).is_some() {
+            self.touch_upload(now);
+        }
         if let Some(cached) = self.cache.lookup(identity) {
             let n = cached.len();
             reply.get_mut(..n)?.copy_from_slice(cached);
@@ -329,12 +377,32 @@ impl<F: NorFlash, B: AsMut<[u8]>, const N: usize, const M: usize, const S: usize
         if !self.hello {
             return refuse(Refusal::HelloFirst);
         }
+        self.drop_abandoned_upload(now);
+        let request = match request {
+            Request::Authenticated {
+                counter,
+                tag,
+                request,
+            } => match self.unseal(counter, &tag, &request) {
+                Ok(inner) => inner,
+                Err(r) => {
+                    if matches!(r, Refusal::Replayed { .. }) && upload::sealed_chunk(&request) {
+                        self.touch_upload(now);
+                    }
+                    return refuse(r);
+                }
+            },
+            r if self.config.key.is_some() && !session::open_to_anyone(&r) => {
+                return refuse(Refusal::Unauthenticated)
+            }
+            r => r,
+        };
         let result = match request {
             Request::Hello { .. } => Ok(Reply::Ack),
             Request::Status => Ok(Reply::Status(self.status())),
             Request::SlotInfo { slot } => self.slot_info(slot).map(Reply::SlotInfo),
-            Request::BeginUpload(header) => self.begin(header).map(|()| Reply::Ack),
-            Request::Chunk { offset, data } => self.chunk(offset, &data),
+            Request::BeginUpload(header) => self.begin(now, header).map(|()| Reply::Ack),
+            Request::Chunk { offset, data } => self.chunk(now, offset, &data),
             Request::Commit => self.commit(),
             Request::AbortUpload => {
                 self.upload = None;
@@ -364,6 +432,22 @@ impl<F: NorFlash, B: AsMut<[u8]>, const N: usize, const M: usize, const S: usize
                 }
             }
             Request::GetLimits => Ok(Reply::Limits(self.limits)),
+            Request::OpenSession => self.open_session(),
+            Request::Heartbeat => Ok(Reply::Watchdog {
+                timeout_ms: self.heartbeat(now),
+            }),
+            // Unwrapped above; one inside another is refused by `unseal`.
+            Request::Authenticated { .. } => Err(Refusal::Undecodable),
+            Request::QueueBehavior { slot, priority, at } => {
+                self.queue_behavior(slot, priority, at).map(|()| Reply::Ack)
+            }
+            Request::CancelBehavior { slot } => self.cancel_behavior(slot).map(|()| Reply::Ack),
+            Request::StartBehaviors {
+                telemetry_every,
+                config,
+            } => self
+                .start_behaviors(now, telemetry_every, config)
+                .map(|()| Reply::Ack),
         };
         result.unwrap_or_else(refuse)
     }
@@ -388,21 +472,22 @@ mod tests {
         let scene = MAX_OBJECTS * BYTES_PER_SCENE_OBJECT;
         let scaler = size_of::<crate::TimeScaler<{ crate::LOOKAHEAD }>>();
         let timeline = TIMELINE_BYTES;
+        let behaviors = BEHAVIORS_BYTES;
         let held = HELD_UPLOAD_BYTES;
-        let rest = controller - program - adaptation - scene - scaler - timeline - held;
+        let rest = controller - program - adaptation - scene - scaler - timeline - behaviors - held;
         let serial = size_of::<SerialDevice<NoFlash, &'static mut [u8], 4096, 8, 64>>();
         let can = size_of::<CanDevice<NoFlash, &'static mut [u8], 4096, 8, 64>>();
         std::println!(
-            "controller {controller} = program {program} + adaptation {adaptation} + scene {scene} + time scaler {scaler} + timeline {timeline} + held upload bytes {held} + rest {rest}; serial device {serial}; CAN device {can}"
+            "controller {controller} = program {program} + adaptation {adaptation} + scene {scene} + time scaler {scaler} + timeline {timeline} + behaviors {behaviors} + held upload bytes {held} + rest {rest}; serial device {serial}; CAN device {can}"
         );
         assert!(serial - controller <= SERIAL_PORT_BYTES);
         assert!(can - controller <= CAN_PORT_BYTES);
         if cfg!(target_arch = "x86_64") {
             assert_eq!(
-                (controller, program, adaptation, scene, scaler, timeline, held, rest),
-                (203_216, 182_136, 5_152, 1_200, 3_464, 4_056, 4_608, 2_600)
+                (controller, program, adaptation, scene, scaler, timeline, behaviors, held, rest),
+                (251_080, 182_136, 5_152, 1_200, 3_488, 4_056, 47_512, 4_608, 2_928)
             );
-            assert_eq!((serial, can), (208_376, 209_472));
+            assert_eq!((serial, can), (256_240, 257_336));
         }
     }
 }

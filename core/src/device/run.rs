@@ -42,19 +42,26 @@ pub(super) struct Run {
 
 /// The limits the device scales a program's motion to: the program's own peaks
 /// ([`TimeLimits::from_demonstration`] at the control rate) capped by the device's
-/// speed and acceleration, the rule `teachonce adapt` applies to its options, so
+/// speed and acceleration (linear and angular, [`device_caps`]), the rule `teachonce
+/// adapt` applies to its options, so
 /// that `adapt --rate` with the device's limits writes what the device runs.
 pub fn device_time_limits<const N: usize, const M: usize, const S: usize>(
     program: &Program<N, M, S>,
     limits: &Limits,
     rate_hz: f32,
 ) -> Result<TimeLimits, TimeScaleError> {
-    let device = TimeLimits {
+    Ok(TimeLimits::from_demonstration(program, rate_hz)?.capped_by(&device_caps(limits)))
+}
+
+/// The device's speed and acceleration limits (linear and angular) as the caps of
+/// [`device_time_limits`].
+pub fn device_caps(limits: &Limits) -> TimeLimits {
+    TimeLimits {
         max_speed: limits.max_speed,
         max_acceleration: limits.max_acceleration,
-        ..TimeLimits::UNLIMITED
-    };
-    Ok(TimeLimits::from_demonstration(program, rate_hz)?.capped_by(&device))
+        max_angular_speed: limits.max_angular_speed,
+        max_angular_acceleration: limits.max_angular_acceleration,
+    }
 }
 
 fn scale_refusal(e: TimeScaleError) -> Refusal {
@@ -96,13 +103,14 @@ impl<F: NorFlash, B: AsMut<[u8]>, const N: usize, const M: usize, const S: usize
         every: u16,
         config: AdaptConfig,
     ) -> Result<(), Refusal> {
-        if self.moving() {
+        if self.moving() || self.watchdog.braking() {
             return Err(Refusal::Busy { state: self.state });
         }
         if self.upload.is_some() {
             return Err(Refusal::Busy { state: self.state });
         }
         let info = self.load(slot)?;
+        self.behaviors.run = None;
         let refused = |this: &mut Self, r: Refusal| {
             this.state = RunState::Stopped;
             this.reason = Some(match r {
@@ -157,6 +165,7 @@ impl<F: NorFlash, B: AsMut<[u8]>, const N: usize, const M: usize, const S: usize
             monitor: TickMonitor::new(1.0 / rate, TickMonitor::window_for(period, rate)),
         });
         self.adaptation = Some(adaptation);
+        self.watchdog.reset();
         self.state = RunState::Running;
         self.reason = None;
         self.last = None;
@@ -167,16 +176,8 @@ impl<F: NorFlash, B: AsMut<[u8]>, const N: usize, const M: usize, const S: usize
         let _ = now;
         let mut objects: Vec<SceneObject, MAX_OBJECTS> = Vec::new();
         for o in &update.objects {
-            let object = SceneObject {
-                name: o.name.clone(),
-                kind: o.kind.clone(),
-                pose: o.pose,
-                radius: o.radius,
-                d_max: None,
-                d_blend: None,
-            };
             // Same capacity on both sides: cannot fail.
-            let _ = objects.push(object);
+            let _ = objects.push(o.scene_object());
         }
         self.scene = Some(Scene {
             tool: update.tool,
@@ -184,7 +185,9 @@ impl<F: NorFlash, B: AsMut<[u8]>, const N: usize, const M: usize, const S: usize
         });
         // While moving, re-adapt from the current segment on, recomputing only what
         // depends on frames that moved, and check the rest of the motion before it
-        // takes effect (on a copy, so a refusal leaves the running one as it was).
+        // takes effect. In place (a copy is 5 KB and a quarter of the re-adaptation's
+        // time on a Cortex-M4F): a refusal stops the run, and a stopped run's
+        // adaptation is never read again (a start makes a new one).
         let Some(run) = self.run.as_ref() else {
             return Ok(());
         };
@@ -198,33 +201,31 @@ impl<F: NorFlash, B: AsMut<[u8]>, const N: usize, const M: usize, const S: usize
             f32::NEG_INFINITY
         };
         let from_segment = self.last.map_or(0, |s| usize::from(s.segment));
-        let updated = match (self.adaptation.clone(), self.scene.as_ref()) {
-            (Some(mut a), Some(scene)) => a
+        let updated = match (self.adaptation.as_mut(), self.scene.as_ref()) {
+            (Some(a), Some(scene)) => a
                 .update(&self.program, &scene.tool, &scene.objects, from_segment)
-                .map(|_| a)
+                .map(|_| ())
                 .map_err(|e| Refusal::Adapt {
                     fault: AdaptFault::from_error(e),
                 }),
-            _ => self.adapt_now(&config, ProgramKind::Program),
+            _ => self
+                .adapt_now(&config, ProgramKind::Program)
+                .map(|a| self.adaptation = Some(a)),
         };
         // The changed path from where the motion is: within the workspace, and
-        // reachable from the current speed within the limits (the scaler keeps the
-        // running plan when it refuses).
-        let result = updated
-            .and_then(|a| self.check_limits(&a, from_t).map(|()| a))
-            .and_then(|a| match self.run.as_mut() {
-                Some(run) => run
-                    .scaler
-                    .reload(&self.program, &a)
-                    .map(|()| a)
-                    .map_err(scale_refusal),
-                None => Ok(a),
-            });
-        match result {
-            Ok(a) => {
-                self.adaptation = Some(a);
-                Ok(())
+        // reachable from the current speed within the limits.
+        let result = updated.and_then(|()| {
+            let Some(a) = self.adaptation.as_ref() else {
+                return Ok(());
+            };
+            self.check_limits(a, from_t)?;
+            match self.run.as_mut() {
+                Some(run) => run.scaler.reload(&self.program, a).map_err(scale_refusal),
+                None => Ok(()),
             }
+        });
+        match result {
+            Ok(()) => Ok(()),
             Err(r) => {
                 self.state = RunState::Stopped;
                 self.reason = Some(match r {
@@ -294,7 +295,10 @@ impl<F: NorFlash, B: AsMut<[u8]>, const N: usize, const M: usize, const S: usize
     /// When [`Controller::tick`] is due next (`None`: nothing is running).
     pub fn poll_at(&self) -> Option<Instant> {
         if self.state != RunState::Running {
-            return None;
+            return self.brake_at();
+        }
+        if self.behaviors_active() {
+            return self.behaviors_poll_at();
         }
         self.run.as_ref().map(|run| self.tick_at(run, run.tick))
     }
@@ -308,6 +312,15 @@ impl<F: NorFlash, B: AsMut<[u8]>, const N: usize, const M: usize, const S: usize
         };
         if now < due {
             return out;
+        }
+        if self.host_silent(now) {
+            self.trip_watchdog(now);
+        }
+        if self.watchdog.braking() {
+            return self.brake_tick();
+        }
+        if self.behaviors_active() {
+            return self.behaviors_tick(now);
         }
         // A scheduled scene due at this tick takes effect before its setpoint; one
         // the motion cannot follow stops it, as the same `Scene` request would.
@@ -360,6 +373,7 @@ impl<F: NorFlash, B: AsMut<[u8]>, const N: usize, const M: usize, const S: usize
         }
         run.tick = k.saturating_add(1);
         self.last = Some(setpoint);
+        self.watchdog.observe(&setpoint);
         if last_tick {
             self.state = RunState::Done;
             let _ = out.events.push(Event::Finished(self.status()));

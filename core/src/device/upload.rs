@@ -9,13 +9,15 @@ use crate::link::checksum::Crc32;
 use heapless::Vec;
 
 use crate::behavior::{contradictory, Descriptor, GraspConfig};
+use crate::link::delivery::Instant;
 use crate::link::wire::{
-    BehaviorTag, FlashOp, ProgramFault, ProgramInfo, ProgramKind, Refusal, Reply, UploadHeader,
-    MAX_CHUNK, MAX_CONTRADICTIONS, MAX_SACK_BLOCKS, RECEIVE_WINDOW,
+    BehaviorTag, FlashOp, ProgramFault, ProgramInfo, ProgramKind, Refusal, Reply, Request,
+    UploadHeader, MAX_CHUNK, MAX_CONTRADICTIONS, MAX_SACK_BLOCKS, RECEIVE_WINDOW,
 };
 use crate::Pose;
+use core::time::Duration;
 
-use super::sign::Signer;
+use super::sign::{Binding, Signer};
 use super::slots::{self, Header, PAGE};
 use super::Controller;
 
@@ -31,6 +33,8 @@ pub(super) struct Upload {
     pub(super) erased_to: u32,
     /// Bytes that came after a lost chunk, until it arrives.
     pub(super) held: Held,
+    /// When the host last sent a part of it.
+    pub(super) touched: Instant,
 }
 
 /// Bytes of [`Held`].
@@ -132,10 +136,53 @@ impl Held {
     }
 }
 
+/// Whether `request` is a chunk, plain or authenticated.
+pub(super) fn is_chunk(request: &Request) -> bool {
+    match request {
+        Request::Chunk { .. } => true,
+        Request::Authenticated { request, .. } => sealed_chunk(request),
+        _ => false,
+    }
+}
+
+/// Whether the inner request's bytes of an authenticated one are a chunk.
+pub(super) fn sealed_chunk(inner: &[u8]) -> bool {
+    matches!(
+        postcard::take_from_bytes::<Request>(inner),
+        Ok((Request::Chunk { .. }, _))
+    )
+}
+
+/// An upload the host has not continued for this long is dropped (the active
+/// program stays), so that an abandoned one never locks the device.
+pub const UPLOAD_IDLE: Duration = Duration::from_secs(10);
+
 impl<F: NorFlash, B: AsMut<[u8]>, const N: usize, const M: usize, const S: usize>
     Controller<F, B, N, M, S>
 {
-    pub(super) fn begin(&mut self, header: UploadHeader) -> Result<(), Refusal> {
+    /// Drops an upload abandoned for longer than [`UPLOAD_IDLE`].
+    pub(super) fn drop_abandoned_upload(&mut self, now: Instant) {
+        if self
+            .upload
+            .as_ref()
+            .is_some_and(|u| now.since(u.touched) > UPLOAD_IDLE)
+        {
+            self.upload = None;
+        }
+    }
+
+    /// A chunk that came again still continues its upload (it is not dropped as
+    /// abandoned): a window of chunks is in flight and the reply cache answers a
+    /// retransmission of the last request only, so a chunk whose reply was lost comes
+    /// again as a cached duplicate, or (keyed) is refused as a replay while the host
+    /// sends it again as a new request.
+    pub(super) fn touch_upload(&mut self, now: Instant) {
+        if let Some(upload) = self.upload.as_mut() {
+            upload.touched = now;
+        }
+    }
+
+    pub(super) fn begin(&mut self, now: Instant, header: UploadHeader) -> Result<(), Refusal> {
         self.check_slot(header.slot)?;
         if self.moving() {
             return Err(Refusal::Busy { state: self.state });
@@ -171,15 +218,26 @@ impl<F: NorFlash, B: AsMut<[u8]>, const N: usize, const M: usize, const S: usize
             return Err(Refusal::SignatureRequired);
         }
         let layout = self.config.layout;
+        let current = slots::active(&mut self.flash, &layout, header.slot);
+        if let Some((_, h)) = &current {
+            if self.config.key.is_some() && !header.rollback && header.version <= h.info.version {
+                return Err(Refusal::Rollback {
+                    version: header.version,
+                    current: h.info.version,
+                });
+            }
+        }
         if let Some(tag) = &header.behavior {
             if let Some(slot) = self.slot_named(&tag.name, header.slot) {
                 return Err(Refusal::NameTaken { slot });
             }
         }
-        let bank = match slots::active(&mut self.flash, &layout, header.slot) {
+        let bank = match current {
             Some((active, _)) => 1 - active,
             None => 0,
         };
+        // The last check: every attempt that gets here may erase a sector.
+        self.budget.take(now)?;
         let bank_address = layout.bank_address(header.slot, bank);
         self.upload = None;
         let mut upload = Upload {
@@ -191,6 +249,7 @@ impl<F: NorFlash, B: AsMut<[u8]>, const N: usize, const M: usize, const S: usize
             written: 0,
             erased_to: bank_address,
             held: Held::new(),
+            touched: now,
         };
         // The header's sector goes first: from here on this bank is invalid.
         self.erase_to(&mut upload, bank_address.saturating_add(PAGE as u32))?;
@@ -230,8 +289,14 @@ impl<F: NorFlash, B: AsMut<[u8]>, const N: usize, const M: usize, const S: usize
     /// joins), beyond it held, before it (a duplicate) ignored; the reply says what
     /// the upload holds (a selective acknowledgement), so chunks may come in any
     /// order within the window and again.
-    pub(super) fn chunk(&mut self, offset: u32, data: &[u8]) -> Result<Reply, Refusal> {
+    pub(super) fn chunk(
+        &mut self,
+        now: Instant,
+        offset: u32,
+        data: &[u8],
+    ) -> Result<Reply, Refusal> {
         let mut upload = self.upload.take().ok_or(Refusal::NoUpload)?;
+        upload.touched = now;
         let result = self.chunk_into(&mut upload, offset, data);
         let reply = Reply::Stored {
             next: upload.received,
@@ -325,7 +390,7 @@ impl<F: NorFlash, B: AsMut<[u8]>, const N: usize, const M: usize, const S: usize
         // Read back what flash holds: CRC, signature, and the bytes to decode.
         let payload = upload.bank_address.saturating_add(PAGE as u32);
         let mut signer = match &self.config.key {
-            Some(key) => Some(Signer::new(key, h.kind, h.len).ok_or(Refusal::BadSignature)?),
+            Some(key) => Some(Signer::new(key, &Binding::of(&h)).ok_or(Refusal::BadSignature)?),
             None => None,
         };
         let len = h.len as usize;
@@ -361,7 +426,14 @@ impl<F: NorFlash, B: AsMut<[u8]>, const N: usize, const M: usize, const S: usize
                 start,
                 signed: h.tag.is_some() && self.config.key.is_some(),
                 behavior: h.behavior.clone(),
+                version: h.version,
             },
+            tag: if self.config.key.is_some() {
+                h.tag
+            } else {
+                None
+            },
+            rollback: h.rollback,
         };
         slots::write_header(&mut self.flash, upload.bank_address, &header)?;
         self.loaded = Some((h.slot, sequence));
@@ -507,7 +579,7 @@ impl<F: NorFlash, B: AsMut<[u8]>, const N: usize, const M: usize, const S: usize
         }
         let payload = layout.bank_address(slot, bank).saturating_add(PAGE as u32);
         let len = info.len as usize;
-        self.read_back(payload, len, info.crc, None)?;
+        let stored = header.tag;
         let h = UploadHeader {
             slot,
             kind: info.kind,
@@ -516,9 +588,29 @@ impl<F: NorFlash, B: AsMut<[u8]>, const N: usize, const M: usize, const S: usize
             samples: info.samples,
             frames: info.frames,
             segments: info.segments,
-            tag: None,
+            tag: stored,
             behavior: info.behavior.clone(),
+            version: info.version,
+            rollback: header.rollback,
         };
+        // A keyed device loads only what its key signed, checked again on the bytes
+        // in flash now (the tag kept in the header binds slot and version).
+        let mut signer = match &self.config.key {
+            Some(key) => {
+                let tag = stored.ok_or(Refusal::SignatureRequired)?;
+                Some((
+                    Signer::new(key, &Binding::of(&h)).ok_or(Refusal::BadSignature)?,
+                    tag,
+                ))
+            }
+            None => None,
+        };
+        self.read_back(payload, len, info.crc, signer.as_mut().map(|(s, _)| s))?;
+        if let Some((s, tag)) = signer {
+            if !s.verify(&tag) {
+                return Err(Refusal::BadSignature);
+            }
+        }
         self.decode(len, &h)?;
         self.loaded = Some((slot, info.sequence));
         Ok(info)

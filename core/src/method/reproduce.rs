@@ -3,8 +3,9 @@
 
 use serde::{Deserialize, Serialize};
 
+use crate::math;
 use crate::method::adapt::{
-    window_weight, Adaptation, Adapted, BlendShape, PoseMap, SegmentMap, Window,
+    Adaptation, Adapted, BlendShape, PoseMap, SegmentMap, Window, WINDOW_RAMP,
 };
 use crate::method::pose::{interpolate, lerp_point, slerp_short, Pose};
 use crate::method::program::{Program, StoredSample, NO_FRAME};
@@ -105,6 +106,39 @@ impl<'p, const N: usize, const M: usize, const S: usize> Adapted<'p, N, M, S> {
     }
 }
 
+/// The spatial progress of `pose` from frame `from` to frame `to`,
+/// `d_from / (d_from + d_to)`; `None` for a frame the program does not have.
+fn spatial_progress<const N: usize, const M: usize, const S: usize>(
+    program: &Program<N, M, S>,
+    from: u8,
+    to: u8,
+    pose: &Pose,
+) -> Option<f32> {
+    let frames = program.frames();
+    let (from, to) = (frames.get(usize::from(from))?, frames.get(usize::from(to))?);
+    let d_from = math::norm(&(pose.point() - from.pose.point()));
+    let d_to = math::norm(&(pose.point() - to.pose.point()));
+    // d_from + d_to >= |O_from - O_to| > 0 for the distinct frames of a program.
+    Some(d_from / (d_from + d_to))
+}
+
+/// The spatial progress at sample `a` of a window from frame `from` to `to` and its
+/// growth to sample `b`; `None` when it does not grow (by less than 1e-3: the
+/// window then goes by its time weight alone).
+pub(crate) fn spatial_progress_ends<const N: usize, const M: usize, const S: usize>(
+    program: &Program<N, M, S>,
+    from: u8,
+    to: u8,
+    a: u32,
+    b: u32,
+) -> Option<(f32, f32)> {
+    let samples = program.samples();
+    let at = |j: u32| spatial_progress(program, from, to, &samples.get(j as usize)?.sample.pose);
+    let (start, end) = (at(a)?, at(b)?);
+    let span = end - start;
+    (span > 1e-3).then_some((start, span))
+}
+
 impl<const M: usize, const S: usize> Adaptation<M, S> {
     /// Stored sample `j` of `program`, once the adaptation is checked to be of it.
     fn stored<'p, const N: usize>(
@@ -182,11 +216,15 @@ impl<const M: usize, const S: usize> Adaptation<M, S> {
 
     /// The two-frame map inside a window. Orientations go from one map to the other
     /// with the window's time weight, which bounds the added angular speed;
-    /// positions with the sample's spatial progress between the two frame origins,
-    /// `d_from / (d_from + d_to)` (measured in the demonstration and rescaled to run
-    /// from 0 at the window's start to 1 at its end), so that where the path is
-    /// near one frame it moves with that frame. A window over which that progress
-    /// does not grow falls back to the time weight.
+    /// positions linearly with the sample's spatial progress between the two frame
+    /// origins, `d_from / (d_from + d_to)` (measured in the demonstration and
+    /// rescaled to run from 0 at the window's start to 1 at its end), so that where
+    /// the path is near one frame it moves with that frame, and a straight path
+    /// between two frames that only translate stays the straight path between their
+    /// new origins (the blend of two translations is affine in the progress), except
+    /// in the window's first and last quarter of time, where it is pulled to the
+    /// ends' maps ([`pulled_to_the_ends`]) so that the velocity is continuous there. A
+    /// window over which that progress does not grow falls back to the time weight.
     fn between<const N: usize>(
         &self,
         program: &Program<N, M, S>,
@@ -200,7 +238,15 @@ impl<const M: usize, const S: usize> Adaptation<M, S> {
             return Ok(a);
         }
         let w_time = window.weight(stored.sample.t);
-        let w_space = Self::spatial_progress(program, window, demo).map_or(w_time, window_weight);
+        let w_space = window
+            .progress
+            .zip(spatial_progress(program, window.from, window.to, demo))
+            .map_or(w_time, |((start, span), here)| {
+                pulled_to_the_ends(
+                    ((here - start) / span).clamp(0.0, 1.0),
+                    window.fraction(stored.sample.t),
+                )
+            });
         let (Ok(qa), Ok(qb)) = (a.try_rotation(), b.try_rotation()) else {
             return Err(Error::CorruptProgram {
                 at: usize::from(stored.segment),
@@ -210,31 +256,6 @@ impl<const M: usize, const S: usize> Adaptation<M, S> {
             &lerp_point(&a.point(), &b.point(), w_space),
             &slerp_short(&qa, &qb, w_time),
         ))
-    }
-
-    /// The spatial progress of `pose` through `window`, `None` when the window's ends
-    /// do not progress (less than 1e-3 apart).
-    fn spatial_progress<const N: usize>(
-        program: &Program<N, M, S>,
-        window: &Window,
-        pose: &Pose,
-    ) -> Option<f32> {
-        let frames = program.frames();
-        let (from, to) = (
-            frames.get(usize::from(window.from))?,
-            frames.get(usize::from(window.to))?,
-        );
-        let progress = |p: &Pose| {
-            let d_from = (p.point() - from.pose.point()).norm();
-            let d_to = (p.point() - to.pose.point()).norm();
-            // d_from + d_to >= |O_from - O_to| > 0 for the distinct frames of a program.
-            d_from / (d_from + d_to)
-        };
-        let samples = program.samples();
-        let start = progress(&samples.get(window.a as usize)?.sample.pose);
-        let end = progress(&samples.get(window.b as usize)?.sample.pose);
-        let span = end - start;
-        (span > 1e-3).then(|| ((progress(pose) - start) / span).clamp(0.0, 1.0))
     }
 
     fn map_sample<const N: usize>(
@@ -403,6 +424,21 @@ impl<const M: usize, const S: usize> Adaptation<M, S> {
     }
 }
 
+/// The position weight for spatial progress `progress` at time fraction `s` of a
+/// window: `progress` itself, pulled toward 0 in the first [`WINDOW_RAMP`] of the
+/// window's time and toward 1 in the last, each by a smoothstep, so that the weight's
+/// rate is 0 at both ends (the velocity continuous where the window meets a frame's
+/// rigid map) and the straight-line progress holds in between.
+fn pulled_to_the_ends(progress: f32, s: f32) -> f32 {
+    let smooth = |x: f32| {
+        let x = x.clamp(0.0, 1.0);
+        x * x * (3.0 - 2.0 * x)
+    };
+    let to_start = 1.0 - smooth(s / WINDOW_RAMP);
+    let to_end = smooth((s - (1.0 - WINDOW_RAMP)) / WINDOW_RAMP);
+    progress * (1.0 - to_start) + to_end * (1.0 - progress)
+}
+
 /// `(ticks on the grid, 1 if the end is off the grid else 0)`.
 fn resample_grid(duration: f32, rate_hz: f32) -> Result<(usize, usize), Error> {
     if !(rate_hz.is_finite() && rate_hz > 0.0) {
@@ -427,6 +463,32 @@ pub fn grid_time(t0: f32, duration: f32, rate_hz: f32, k: usize) -> f32 {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// The position weight: 0 at the window's start and (to rounding) 1 at its end
+    /// whatever the progress, the progress itself between the time ramps, monotone
+    /// in both the progress and the time.
+    #[test]
+    fn position_weight_is_the_progress_between_its_time_ramps() {
+        let grid = |k: u32| k as f32 / 100.0;
+        for i in 0..=100 {
+            let progress = grid(i);
+            assert_eq!(pulled_to_the_ends(progress, 0.0), 0.0);
+            assert!((pulled_to_the_ends(progress, 1.0) - 1.0).abs() <= 1e-6);
+            let mut last = 0.0;
+            for k in 0..=100 {
+                let s = grid(k);
+                let w = pulled_to_the_ends(progress, s);
+                if (WINDOW_RAMP..=1.0 - WINDOW_RAMP).contains(&s) {
+                    assert_eq!(w, progress, "progress {progress} at {s}");
+                }
+                assert!(w >= last - 1e-6, "not monotone in time at {s}");
+                if i > 0 {
+                    assert!(w >= pulled_to_the_ends(grid(i - 1), s) - 1e-6);
+                }
+                last = w;
+            }
+        }
+    }
 
     #[test]
     fn grid_counts_the_end() {

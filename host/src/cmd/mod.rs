@@ -3,14 +3,19 @@
 //! last, atomically, so an error never leaves a partial file.
 
 pub mod adapt;
+pub mod control;
 pub mod demo;
 pub mod eval;
+pub mod import;
 pub mod inspect;
 pub mod learn;
+pub mod limits;
 pub mod plot;
 pub mod push;
 pub mod run;
+mod run_behaviors;
 pub mod select;
+pub mod status;
 pub mod synth;
 pub mod timing;
 
@@ -63,10 +68,28 @@ enum Command {
     /// The upload goes to the slot's inactive copy and becomes active only when the
     /// device has verified it (length, CRC-32, signature, content).
     Push(push::Args),
-    /// Start a slot's program on a device with a new scene and record the setpoints.
+    /// Start a slot's program (or, with --behaviors, the device's executive on named
+    /// behaviors) on a device with a scene or a timeline of scenes and record the
+    /// setpoints.
     ///
-    /// Writes the setpoint telemetry as CSV with the columns of `adapt`.
+    /// Writes the setpoint telemetry as CSV with the columns of `adapt` (and
+    /// `behavior` with --behaviors). A timeline is `[{"t": seconds, "scene": <scene
+    /// JSON>}, ...]`, each entry the complete scene from that time of the run on.
+    /// Behaviors (pushed with `push --name`) run segment by segment: a segment starts
+    /// only when its objects are in the scene, a behavior waits at a boundary for what
+    /// is missing, holding what it holds (its gripper stays its own), and the arm goes
+    /// to the highest priority at safe points; see --behaviors.
     Run(run::Args),
+    /// Stop a device's motion (taken from any client, keyed or not).
+    Stop(control::Args),
+    /// Pause a device's motion (it holds its setpoint).
+    Pause(control::Args),
+    /// Resume a paused motion.
+    Resume(control::Args),
+    /// A device's state, stop reason, run time and what each slot holds.
+    Status(status::Args),
+    /// Show a device's limits, or set those given.
+    Limits(limits::Args),
     /// Rank programs (behaviors) for a scene: which can run, which cannot and why.
     ///
     /// Each program is ready (every state's condition holds), partial (it can start,
@@ -79,6 +102,12 @@ enum Command {
     /// Generate the paper's experiment series (synthetic, not human data) for `eval`.
     #[command(long_about = crate::generate::series::HELP)]
     Synth(synth::Args),
+    /// Import a demonstration CSV and its scene JSON from a ROS 2 bag (MCAP).
+    ///
+    /// The tool pose from the tf tree (--base-frame, --tool-frame; /tf and
+    /// /tf_static chained, interpolated as tf2 does) or a PoseStamped topic, the
+    /// gripper from a JointState joint, the objects from tf frames at the start.
+    Import(import::Args),
 }
 
 impl Cli {
@@ -92,9 +121,15 @@ impl Cli {
             Command::Demo(args) => demo::run(args),
             Command::Push(args) => push::run(args),
             Command::Run(args) => run::run(args),
+            Command::Stop(args) => control::run(args, teachonce_core::wire::Request::Stop),
+            Command::Pause(args) => control::run(args, teachonce_core::wire::Request::Pause),
+            Command::Resume(args) => control::run(args, teachonce_core::wire::Request::Resume),
+            Command::Status(args) => status::run(args),
+            Command::Limits(args) => limits::run(args),
             Command::Select(args) => select::run(args),
             Command::Eval(args) => eval::run(args),
             Command::Synth(args) => synth::run(args),
+            Command::Import(args) => import::run(args),
         }
     }
 }
@@ -120,6 +155,11 @@ pub struct Thresholds {
     /// How far conditioning may turn a recorded orientation, radians [default: 0.01].
     #[arg(long, conflicts_with = "no_condition")]
     pub condition_tolerance_rad: Option<f64>,
+    /// Conditioning thins a dense recording (e.g. a 1 kHz robot log) to samples at
+    /// least this far apart, milliseconds, where the path stays within the
+    /// tolerances without the others; 0 keeps every sample [default: 5].
+    #[arg(long, conflicts_with = "no_condition")]
+    pub condition_min_step_ms: Option<f64>,
 }
 
 impl Thresholds {
@@ -132,6 +172,7 @@ impl Thresholds {
             no_condition: self.no_condition,
             condition_tolerance_mm: self.condition_tolerance_mm,
             condition_tolerance_rad: self.condition_tolerance_rad,
+            condition_min_step_ms: self.condition_min_step_ms,
             require_name: Vec::new(),
         }
     }
@@ -150,14 +191,22 @@ pub fn report_warnings(warnings: &[crate::plausibility::Warning], strict: bool) 
     for w in warnings {
         eprintln!("teachonce: warning: {w}");
     }
-    match warnings.first() {
-        Some(first) if strict => Err(crate::error::CliError(format!(
+    match strict_refusal(warnings) {
+        Some(refusal) if strict => Err(refusal),
+        _ => Ok(()),
+    }
+}
+
+/// The error `--strict` refuses `warnings` with: the first, and how many there are
+/// (`None` without a warning).
+pub fn strict_refusal(warnings: &[crate::plausibility::Warning]) -> Option<crate::error::CliError> {
+    warnings.first().map(|first| {
+        crate::error::CliError(format!(
             "{first} (refused under --strict: {} warning{})",
             warnings.len(),
             if warnings.len() == 1 { "" } else { "s" }
-        ))),
-        _ => Ok(()),
-    }
+        ))
+    })
 }
 
 /// How the commands that adapt treat a scene's objects.
@@ -189,7 +238,9 @@ pub struct Model {
     /// `rigid` (the paper's: the task turns with the tool's grip) or `turn[=S]`:
     /// positions move with the start and turn about up by S x the change of direction
     /// start -> next object plus (1 - S) x that object's own turn, in free space they
-    /// only translate [default: turn=0.5].
+    /// only translate; `turn` is `turn=0` [default: turn=0: the object's turn only,
+    /// the two-frame transfer already turns a straight approach toward where the
+    /// object went].
     #[arg(long, value_parser = parse_start)]
     pub start: Option<StartMapping>,
     /// The paper exactly: --transfer stretch --blend paper --start rigid.
@@ -235,7 +286,7 @@ fn parse_start(text: &str) -> Result<StartMapping, String> {
         return Ok(StartMapping::Rigid);
     }
     let share = match text {
-        "turn" => Some(0.5),
+        "turn" => Some(0.0),
         _ => text
             .strip_prefix("turn=")
             .and_then(|s| s.parse::<f32>().ok())
