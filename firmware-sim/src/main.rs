@@ -11,9 +11,13 @@ use std::time::Duration;
 use clap::Parser;
 use embedded_can::Frame;
 use teachonce_core::can::{decode_record, encode_record, CanFrame, FrameFormat, RECORD_LEN};
+use teachonce_core::device::session::open_to_anyone;
 use teachonce_core::device::DeviceConfig;
 use teachonce_core::link::Instant;
-use teachonce_core::wire::Limits;
+use teachonce_core::serial::{encode_frame, max_frame_len, FrameAccumulator, MAX_FRAME};
+use teachonce_core::wire::{
+    decode_datagram, encode_datagram, FromDevice, Limits, Refusal, Reply, Request, ToDevice,
+};
 use teachonce_firmware_sim::channel::{Faults, FrameSplitter, Item, Timing};
 use teachonce_firmware_sim::flash::FileFlash;
 use teachonce_firmware_sim::sim::{CanPort, LinkConfig, Port, SerialPort, Simulator};
@@ -71,6 +75,10 @@ struct Args {
     /// Largest extra latency, ms.
     #[arg(long, default_value_t = 0)]
     delay_ms: u64,
+    /// A TCP client silent for this long (seconds, wall time) is disconnected, so
+    /// that an abandoned connection does not lock others out; 0: never.
+    #[arg(long, default_value_t = 60.0)]
+    idle_timeout_s: f64,
     /// Seed of the fault generator.
     #[arg(long, default_value_t = 1)]
     seed: u64,
@@ -115,7 +123,75 @@ enum ByteLink {
     Tcp {
         listener: TcpListener,
         client: Option<TcpStream>,
+        /// A client connected or left since [`ByteLink::new_client`] was asked.
+        changed: bool,
+        /// A client silent this long is disconnected (`None`: never).
+        idle_timeout: Option<Duration>,
+        last_heard: std::time::Instant,
+        /// Stations connected while another controls: status and stop only.
+        observers: Vec<Observer>,
     },
+}
+
+/// A TCP client connected while another controls the device: its requests skip the
+/// simulated link and are answered at once; it may say hello, read the status, the
+/// limits and the slots, and stop the motion (stopping is never locked out).
+struct Observer {
+    stream: TcpStream,
+    rx: Box<FrameAccumulator<MAX_FRAME>>,
+}
+
+impl Observer {
+    /// Reads what the station sent and answers each request with `answer` (the
+    /// controller's) or a refusal; `false` when it has gone.
+    fn serve(&mut self, answer: &mut impl FnMut(Request) -> Reply) -> bool {
+        let mut buf = [0u8; 2048];
+        let n = match self.stream.read(&mut buf) {
+            Ok(0) => return false,
+            Ok(n) => n,
+            Err(e) if e.kind() == io::ErrorKind::WouldBlock => return true,
+            Err(_) => return false,
+        };
+        let mut replies = Vec::new();
+        self.rx.feed_datagrams(&buf[..n], |datagram| {
+            let Some(message) = datagram
+                .ok()
+                .and_then(|d| decode_datagram::<ToDevice>(d).ok())
+            else {
+                return;
+            };
+            let reply = if station_may(&message.request) {
+                answer(message.request)
+            } else {
+                Reply::Nak(Refusal::NotController)
+            };
+            let mut datagram = [0u8; 512];
+            let mut frame = [0u8; max_frame_len(512)];
+            let reply = FromDevice::Reply {
+                seq: message.seq,
+                reply,
+            };
+            if let Ok(k) = encode_datagram(&reply, &mut datagram) {
+                if let Ok(m) = encode_frame(&datagram[..k], &mut frame) {
+                    replies.extend_from_slice(&frame[..m]);
+                }
+            }
+        });
+        self.stream.write_all(&replies).is_ok()
+    }
+}
+
+/// Whether a station that does not control the device may send `request`: what a
+/// keyed device takes from anyone (hello, status, limits, slots, the session's
+/// opening, stop), plain or authenticated. It goes to the controller's `handle`
+/// like every request, so a keyed device checks its tag and counter the same way.
+fn station_may(request: &Request) -> bool {
+    match request {
+        Request::Authenticated { request, .. } => {
+            postcard::from_bytes::<Request>(request).is_ok_and(|inner| open_to_anyone(&inner))
+        }
+        r => open_to_anyone(r),
+    }
 }
 
 impl ByteLink {
@@ -144,7 +220,14 @@ impl ByteLink {
                     Err(e) => Err(e),
                 }
             }
-            ByteLink::Tcp { listener, client } => {
+            ByteLink::Tcp {
+                listener,
+                client,
+                changed,
+                idle_timeout,
+                last_heard,
+                ..
+            } => {
                 if client.is_none() {
                     let mut fds = [PollFd::new(listener.as_fd(), PollFlags::POLLIN)];
                     if poll(&mut fds, ms).map_err(io::Error::from)? == 0 {
@@ -154,6 +237,14 @@ impl ByteLink {
                     s.set_nodelay(true)?;
                     log::info!("host connected from {peer}");
                     *client = Some(s);
+                    *changed = true;
+                    *last_heard = std::time::Instant::now();
+                    return Ok(0);
+                }
+                if idle_timeout.is_some_and(|t| last_heard.elapsed() > t) {
+                    log::info!("host silent for {:?}: disconnected", last_heard.elapsed());
+                    *client = None;
+                    *changed = true;
                     return Ok(0);
                 }
                 let Some(c) = client.as_mut() else {
@@ -167,11 +258,52 @@ impl ByteLink {
                     Ok(0) | Err(_) => {
                         log::info!("host disconnected");
                         *client = None;
+                        *changed = true;
                         Ok(0)
                     }
-                    Ok(n) => Ok(n),
+                    Ok(n) => {
+                        *last_heard = std::time::Instant::now();
+                        Ok(n)
+                    }
                 }
             }
+        }
+    }
+
+    /// Accepts stations while another controls and answers theirs with `answer`.
+    fn serve_observers(&mut self, mut answer: impl FnMut(Request) -> Reply) {
+        let ByteLink::Tcp {
+            listener,
+            client: Some(_),
+            observers,
+            ..
+        } = self
+        else {
+            return;
+        };
+        use nix::poll::{poll, PollFd, PollFlags, PollTimeout};
+        let mut fds = [PollFd::new(listener.as_fd(), PollFlags::POLLIN)];
+        if poll(&mut fds, PollTimeout::ZERO).is_ok_and(|n| n > 0) {
+            if let Ok((stream, peer)) = listener.accept() {
+                if stream.set_nonblocking(true).is_ok() {
+                    log::info!("station connected from {peer}: may read the status and stop");
+                    let _ = stream.set_nodelay(true);
+                    observers.push(Observer {
+                        stream,
+                        rx: Box::new(FrameAccumulator::new()),
+                    });
+                }
+            }
+        }
+        observers.retain_mut(|o| o.serve(&mut answer));
+    }
+
+    /// Whether a client connected or left since the last call: what it left
+    /// unfinished must not be read as the start of the next one's bytes.
+    fn new_client(&mut self) -> bool {
+        match self {
+            ByteLink::Pty { .. } => false,
+            ByteLink::Tcp { changed, .. } => std::mem::take(changed),
         }
     }
 
@@ -385,6 +517,10 @@ where
         for (link, parser) in &mut links {
             let n = link.read(&mut buf, wait).map_err(|e| e.to_string())?;
             let now = clock.now();
+            link.serve_observers(|r| sim.port.controller_mut().handle(now, r));
+            if link.new_client() {
+                *parser = Default::default();
+            }
             for item in P::Item::parse(parser, &buf[..n]) {
                 sim.send(now, item);
             }
@@ -428,14 +564,23 @@ where
 }
 
 /// Binds `addr` for `option` and prints where to connect.
-fn listen(option: &str, addr: &str) -> Result<ByteLink, String> {
+fn listen(option: &str, addr: &str, idle_timeout: Option<Duration>) -> Result<ByteLink, String> {
     let listener = TcpListener::bind(addr).map_err(|e| format!("{option} {addr}: {e}"))?;
     println!("{}", listener.local_addr().map_err(|e| e.to_string())?);
     let _ = io::stdout().flush();
     Ok(ByteLink::Tcp {
         listener,
         client: None,
+        changed: false,
+        idle_timeout,
+        last_heard: std::time::Instant::now(),
+        observers: Vec::new(),
     })
+}
+
+/// `--idle-timeout-s` as a timeout (0: none).
+fn idle_timeout(args: &Args) -> Option<Duration> {
+    (args.idle_timeout_s > 0.0).then(|| Duration::from_secs_f64(args.idle_timeout_s))
 }
 
 /// The device on `flash` with the limits, key and rate of `args`.
@@ -498,7 +643,7 @@ fn run(args: &Args) -> Result<(), String> {
     // e.g. a second station that stops what the first one started.
     let mut links = Vec::new();
     if let Some(addr) = &args.tcp {
-        links.push(listen("--tcp", addr)?);
+        links.push(listen("--tcp", addr, idle_timeout(args))?);
     }
     if args.pty {
         let (link, path) =
@@ -512,7 +657,7 @@ fn run(args: &Args) -> Result<(), String> {
 
 /// The device as a node on the simulated CAN bus at `bus`.
 fn run_can(args: &Args, bus: &str, flash: FileFlash, config: DeviceConfig) -> Result<(), String> {
-    let link = listen("--can", bus)?;
+    let link = listen("--can", bus, idle_timeout(args))?;
     let format = if args.fd {
         FrameFormat::Fd
     } else {

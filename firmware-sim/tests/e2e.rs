@@ -203,6 +203,79 @@ fn push_and_run_over_a_pty_equal_adapt() {
     );
 }
 
+/// Issue 10's faults on the pty (20 % of the frames lost, 1 % of the bytes
+/// corrupted, 5 % doubled, both ways), default link options: `push` completes,
+/// the scene and the start get through, and `run` either writes every row (equal
+/// to `adapt`) or fails naming how many are missing; it never exits 0 with rows
+/// missing.
+#[test]
+fn push_and_run_under_loss_give_every_row_or_fail_loudly() {
+    let dir = tempfile::tempdir().unwrap();
+    let (program, scene) = demo(dir.path());
+    let flash = dir.path().join("flash.img");
+    let adapted = dir.path().join("adapt.csv");
+    ok(&[
+        "adapt",
+        &program,
+        "--scene",
+        &scene,
+        "-o",
+        adapted.to_str().unwrap(),
+        "--rate",
+        "100",
+        "--max-speed",
+        "1.5",
+        "--max-acceleration",
+        "50",
+    ]);
+    let (mut complete, mut loud) = (0, 0);
+    for seed in ["1", "2", "3"] {
+        let sim = Sim::start(&[
+            "--pty",
+            "--fast",
+            "--flash",
+            flash.to_str().unwrap(),
+            "--drop",
+            "0.2",
+            "--corrupt",
+            "0.01",
+            "--duplicate",
+            "0.05",
+            "--seed",
+            seed,
+        ]);
+        let port = sim.first_line.clone();
+        ok(&["push", &program, "--port", &port, "--slot", "1"]);
+        let run = dir.path().join(format!("run-{seed}.csv"));
+        let out = cli(&[
+            "run",
+            "--port",
+            &port,
+            "--slot",
+            "1",
+            "--scene",
+            &scene,
+            "-o",
+            run.to_str().unwrap(),
+        ]);
+        let err = String::from_utf8_lossy(&out.stderr);
+        if out.status.success() {
+            assert_same_setpoints(&run, &adapted, "every row under loss");
+            complete += 1;
+        } else {
+            assert!(
+                err.contains("telemetry rows were lost on the link") && err.lines().count() == 1,
+                "{err}"
+            );
+            let (_, rows) = csv_table(&run);
+            let (_, all) = csv_table(&adapted);
+            assert!(rows.len() < all.len(), "{err}");
+            loud += 1;
+        }
+    }
+    eprintln!("under loss: {complete} runs with every row, {loud} failed naming the rows missing");
+}
+
 #[test]
 fn push_and_run_over_the_simulated_can_bus_equal_adapt() {
     let dir = tempfile::tempdir().unwrap();
@@ -699,6 +772,182 @@ fn rail_demonstrations_run_on_the_simulator_equal_adapt() {
         }
     }
     println!("{runs} RAIL runs on the simulator equal adapt --rate 100");
+}
+
+/// The simulator's resident memory, KiB.
+fn rss_kib(sim: &Sim) -> u64 {
+    let status = std::fs::read_to_string(format!("/proc/{}/status", sim.child.id())).unwrap();
+    status
+        .lines()
+        .find_map(|l| l.strip_prefix("VmRSS:"))
+        .and_then(|v| v.trim().trim_end_matches("kB").trim().parse().ok())
+        .unwrap()
+}
+
+/// `teachonce demo`'s program and a simulator started with `link` (then its flash
+/// image); the directory lives as long as the first.
+fn demo_on_sim(link: &[&str]) -> (tempfile::TempDir, String, Sim) {
+    let dir = tempfile::tempdir().unwrap();
+    let (program, _) = demo(dir.path());
+    let flash = dir.path().join("flash.img");
+    let mut args = link.to_vec();
+    args.extend(["--flash", flash.to_str().unwrap()]);
+    let sim = Sim::start(&args);
+    (dir, program, sim)
+}
+
+/// Issue 10: 4 MiB of zero bytes on the serial link (TCP) neither grow the
+/// simulator's memory (it stays within 64 MiB of what it was) nor make it
+/// unreachable: a push right after completes in seconds.
+#[test]
+fn four_mib_of_zero_bytes_leave_the_device_reachable() {
+    use std::io::Write;
+    let (_dir, program, sim) = demo_on_sim(&["--tcp", "127.0.0.1:0"]);
+    let before = rss_kib(&sim);
+    let mut flood = std::net::TcpStream::connect(&sim.first_line).unwrap();
+    flood.write_all(&vec![0u8; 4 << 20]).unwrap();
+    flood.flush().unwrap();
+    std::thread::sleep(std::time::Duration::from_millis(500));
+    drop(flood);
+    let begun = std::time::Instant::now();
+    let out = ok(&["push", &program, "--tcp", &sim.first_line, "--slot", "0"]);
+    assert!(out.starts_with("pushed "), "{out}");
+    assert!(begun.elapsed().as_secs() < 30, "{:?}", begun.elapsed());
+    let after = rss_kib(&sim);
+    assert!(after < before + 64 * 1024, "{before} KiB -> {after} KiB");
+}
+
+/// Issue 10: a client that sends 3 bytes to the simulated CAN bus (less than a
+/// frame record) and disconnects does not misalign the next client's records.
+#[test]
+fn a_partial_can_record_does_not_misalign_the_next_client() {
+    use std::io::Write;
+    let (_dir, program, sim) = demo_on_sim(&["--can", "127.0.0.1:0", "--fast", "--node", "5"]);
+    let bus = format!("sim:{}", sim.first_line);
+    let mut partial = std::net::TcpStream::connect(&sim.first_line).unwrap();
+    partial.write_all(&[1, 2, 3]).unwrap();
+    drop(partial);
+    std::thread::sleep(std::time::Duration::from_millis(200));
+    let out = ok(&[
+        "push", &program, "--can", &bus, "--node", "5", "--tries", "4",
+    ]);
+    assert!(
+        out.starts_with("pushed ") && out.contains(" 0 retries"),
+        "{out}"
+    );
+}
+
+/// Issue 10: a TCP client that connects and says nothing is disconnected after
+/// `--idle-timeout-s`, so that the next one controls the device (while it is
+/// connected, another may only read the status and stop).
+#[test]
+fn a_silent_client_is_disconnected_after_the_idle_timeout() {
+    let (_dir, program, sim) =
+        demo_on_sim(&["--tcp", "127.0.0.1:0", "--fast", "--idle-timeout-s", "1"]);
+    let silent = std::net::TcpStream::connect(&sim.first_line).unwrap();
+    // Past the timeout: the silent client is gone and the push controls.
+    std::thread::sleep(std::time::Duration::from_millis(1500));
+    let out = ok(&["push", &program, "--tcp", &sim.first_line, "--slot", "0"]);
+    assert!(out.starts_with("pushed "), "{out}");
+    drop(silent);
+}
+
+/// Sends `request` as a COBS frame on `stream` and reads the reply.
+fn station_call(stream: &mut std::net::TcpStream, seq: u16, request: Request) -> Reply {
+    use std::io::{Read, Write};
+    use teachonce_core::serial::{encode_frame, FrameAccumulator, MAX_FRAME};
+    use teachonce_core::wire::{decode_datagram, encode_datagram, FromDevice, ToDevice};
+    let mut datagram = [0u8; 256];
+    let n = encode_datagram(&ToDevice { seq, request }, &mut datagram).unwrap();
+    let mut frame = [0u8; 300];
+    let m = encode_frame(&datagram[..n], &mut frame).unwrap();
+    stream.write_all(&frame[..m]).unwrap();
+    let mut acc: Box<FrameAccumulator<MAX_FRAME>> = Box::new(FrameAccumulator::new());
+    let mut buf = [0u8; 1024];
+    loop {
+        let k = stream.read(&mut buf).unwrap();
+        assert!(k > 0, "the simulator closed the station's connection");
+        let mut got = None;
+        acc.feed_datagrams(&buf[..k], |d| {
+            if let Ok(FromDevice::Reply { seq: s, reply }) =
+                decode_datagram::<FromDevice>(d.unwrap())
+            {
+                if s == seq {
+                    got = Some(reply);
+                }
+            }
+        });
+        if let Some(r) = got {
+            return r;
+        }
+    }
+}
+
+/// Issue 10: several TCP clients: while one runs the arm, a second station may
+/// read the status and stop it (the run then ends stopped, by the host), and is
+/// refused anything else.
+#[test]
+fn a_second_tcp_client_stops_a_run_another_started() {
+    use teachonce_core::wire::{Reply, Request, RunState, PROTOCOL_VERSION};
+    let dir = tempfile::tempdir().unwrap();
+    let (program, scene) = demo(dir.path());
+    let flash = dir.path().join("flash.img");
+    // Real time, no bit-rate limit: the motion takes its seconds, the push does not.
+    let sim = Sim::start(&[
+        "--tcp",
+        "127.0.0.1:0",
+        "--baud",
+        "0",
+        "--flash",
+        flash.to_str().unwrap(),
+    ]);
+    let addr = sim.first_line.clone();
+    ok(&["push", &program, "--tcp", &addr, "--slot", "0"]);
+    let run_csv = dir.path().join("run.csv");
+    let run = Command::new(teachonce())
+        .args([
+            "run", "--tcp", &addr, "--slot", "0", "--scene", &scene, "-o",
+        ])
+        .arg(&run_csv)
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    // The first client to connect controls: the run's, then the station.
+    std::thread::sleep(std::time::Duration::from_millis(1000));
+    let mut station = std::net::TcpStream::connect(&addr).unwrap();
+    let hello = station_call(
+        &mut station,
+        1,
+        Request::Hello {
+            version: PROTOCOL_VERSION,
+        },
+    );
+    assert!(matches!(hello, Reply::Hello { .. }), "{hello:?}");
+    let running = std::time::Instant::now();
+    loop {
+        match station_call(&mut station, 2, Request::Status) {
+            Reply::Status(s) if s.state == RunState::Running => break,
+            other => assert!(running.elapsed().as_secs() < 20, "{other:?}"),
+        }
+        std::thread::sleep(std::time::Duration::from_millis(50));
+    }
+    let start = station_call(
+        &mut station,
+        3,
+        Request::Start {
+            slot: 0,
+            telemetry_every: 10,
+            config: teachonce_core::AdaptConfig::default(),
+        },
+    );
+    assert!(
+        matches!(start, Reply::Nak(Refusal::NotController)),
+        "{start:?}"
+    );
+    assert_eq!(station_call(&mut station, 4, Request::Stop), Reply::Ack);
+    let out = run.wait_with_output().unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success() && err.contains("stopped"), "{err}");
 }
 
 // ---------------------------------------------------------------------------

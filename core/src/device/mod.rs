@@ -10,17 +10,18 @@
 //! RAM (x86-64 host; thumbv7em is equal or smaller), asserted below:
 //! `size_of::<Controller<F, B, N, M, S>>() <= size_of::<F>() + size_of::<B>() +
 //! size_of::<Program<N, M, S>>() + size_of::<Adaptation<M, S>>() + 15 * 88 +
-//! TIMELINE_BYTES + BEHAVIORS_BYTES + CONTROLLER_OVERHEAD`: the program, its
-//! adaptation, the scene (15 objects of at most 88 bytes), the scheduled scenes
-//! ([`TIMELINE_BYTES`]), the behaviors ([`BEHAVIORS_BYTES`]: the executive with up to
-//! [`MAX_BEHAVIORS`] descriptors, its own adaptation and time scaler), the upload
-//! page, the limits, the run state with its time scaler (a look-ahead of
-//! [`crate::LOOKAHEAD`] samples) and the tick monitor, the reply cache.
+//! TIMELINE_BYTES + BEHAVIORS_BYTES + HELD_UPLOAD_BYTES + CONTROLLER_OVERHEAD`: the
+//! program, its adaptation, the scene (15 objects of at most 88 bytes), the scheduled
+//! scenes ([`TIMELINE_BYTES`]), the behaviors ([`BEHAVIORS_BYTES`]: the executive with
+//! up to [`MAX_BEHAVIORS`] descriptors, its own adaptation and time scaler), the bytes
+//! an upload holds after a lost chunk ([`HELD_UPLOAD_BYTES`]), the upload page, the
+//! limits, the run state with its time scaler (a look-ahead of [`crate::LOOKAHEAD`]
+//! samples) and the tick monitor, the reply cache.
 //! [`SerialDevice`] adds [`SERIAL_PORT_BYTES`], [`CanDevice`] [`CAN_PORT_BYTES`]. For
 //! the simulator's `<4096, 8, 64>` on x86-64 (the test `ram_of_the_simulated_device`
-//! asserts these exactly): controller 246,472 bytes (program 182,136, adaptation
+//! asserts these exactly): controller 251,080 bytes (program 182,136, adaptation
 //! 5,152, scene 1,200, time scaler 3,488, scheduled scenes 4,056, behaviors 47,512,
-//! the rest 2,928), on a serial link 251,632, on CAN 252,728.
+//! held upload bytes 4,608, the rest 2,928), on a serial link 256,240, on CAN 257,336.
 //! The caller also provides the load buffer `B` (at least the largest program
 //! encoding: the program is read back from flash into it to be decoded in place, so
 //! no program-sized temporary goes on the stack).
@@ -148,6 +149,8 @@ pub const TIMELINE_BYTES: usize = size_of::<Deque<(f32, SceneUpdate), MAX_TIMED_
 /// Bytes of the behaviors (the executive with its descriptors, its adaptation and
 /// time scaler, the queue) of a device of 8 frames and 64 segments.
 pub const BEHAVIORS_BYTES: usize = size_of::<behaviors::Behaviors<8, 64>>();
+/// Bytes an upload holds after a lost chunk (the receive window and its bits).
+pub const HELD_UPLOAD_BYTES: usize = upload::HELD_BYTES;
 /// Bytes of one scene object in RAM.
 pub const BYTES_PER_SCENE_OBJECT: usize = size_of::<SceneObject>();
 
@@ -187,6 +190,7 @@ const _: () = assert!(
             + MAX_OBJECTS * BYTES_PER_SCENE_OBJECT
             + TIMELINE_BYTES
             + BEHAVIORS_BYTES
+            + HELD_UPLOAD_BYTES
             + CONTROLLER_OVERHEAD
 );
 
@@ -321,7 +325,8 @@ impl<F: NorFlash, B: AsMut<[u8]>, const N: usize, const M: usize, const S: usize
     /// Handles one request datagram; writes the reply datagram into `reply` and
     /// returns its length (`None`: the datagram was damaged and is ignored; the host
     /// sends it again). A repeated request (same number and CRC as the last one) gets
-    /// the same reply without being executed again.
+    /// the same reply without being executed again (a repeated chunk still keeps its
+    /// upload from being dropped as abandoned).
     pub fn on_datagram(
         &mut self,
         now: Instant,
@@ -336,6 +341,9 @@ impl<F: NorFlash, B: AsMut<[u8]>, const N: usize, const M: usize, const S: usize
             Err(_) => (postcard::take_from_bytes::<u16>(body).ok()?.0, None),
         };
         let identity = ReplyCache::identity(seq, datagram)?;
+        if request.as_ref().is_some_and(upload::is_chunk) && self.cache.lookup(identity).is_some() {
+            self.touch_upload(now);
+        }
         if let Some(cached) = self.cache.lookup(identity) {
             let n = cached.len();
             reply.get_mut(..n)?.copy_from_slice(cached);
@@ -377,7 +385,12 @@ impl<F: NorFlash, B: AsMut<[u8]>, const N: usize, const M: usize, const S: usize
                 request,
             } => match self.unseal(counter, &tag, &request) {
                 Ok(inner) => inner,
-                Err(r) => return refuse(r),
+                Err(r) => {
+                    if matches!(r, Refusal::Replayed { .. }) && upload::sealed_chunk(&request) {
+                        self.touch_upload(now);
+                    }
+                    return refuse(r);
+                }
             },
             r if self.config.key.is_some() && !session::open_to_anyone(&r) => {
                 return refuse(Refusal::Unauthenticated)
@@ -389,7 +402,7 @@ impl<F: NorFlash, B: AsMut<[u8]>, const N: usize, const M: usize, const S: usize
             Request::Status => Ok(Reply::Status(self.status())),
             Request::SlotInfo { slot } => self.slot_info(slot).map(Reply::SlotInfo),
             Request::BeginUpload(header) => self.begin(now, header).map(|()| Reply::Ack),
-            Request::Chunk { offset, data } => self.chunk(now, offset, &data).map(|()| Reply::Ack),
+            Request::Chunk { offset, data } => self.chunk(now, offset, &data),
             Request::Commit => self.commit(),
             Request::AbortUpload => {
                 self.upload = None;
@@ -460,20 +473,21 @@ mod tests {
         let scaler = size_of::<crate::TimeScaler<{ crate::LOOKAHEAD }>>();
         let timeline = TIMELINE_BYTES;
         let behaviors = BEHAVIORS_BYTES;
-        let rest = controller - program - adaptation - scene - scaler - timeline - behaviors;
+        let held = HELD_UPLOAD_BYTES;
+        let rest = controller - program - adaptation - scene - scaler - timeline - behaviors - held;
         let serial = size_of::<SerialDevice<NoFlash, &'static mut [u8], 4096, 8, 64>>();
         let can = size_of::<CanDevice<NoFlash, &'static mut [u8], 4096, 8, 64>>();
         std::println!(
-            "controller {controller} = program {program} + adaptation {adaptation} + scene {scene} + time scaler {scaler} + timeline {timeline} + behaviors {behaviors} + rest {rest}; serial device {serial}; CAN device {can}"
+            "controller {controller} = program {program} + adaptation {adaptation} + scene {scene} + time scaler {scaler} + timeline {timeline} + behaviors {behaviors} + held upload bytes {held} + rest {rest}; serial device {serial}; CAN device {can}"
         );
         assert!(serial - controller <= SERIAL_PORT_BYTES);
         assert!(can - controller <= CAN_PORT_BYTES);
         if cfg!(target_arch = "x86_64") {
             assert_eq!(
-                (controller, program, adaptation, scene, scaler, timeline, behaviors, rest),
-                (246_472, 182_136, 5_152, 1_200, 3_488, 4_056, 47_512, 2_928)
+                (controller, program, adaptation, scene, scaler, timeline, behaviors, held, rest),
+                (251_080, 182_136, 5_152, 1_200, 3_488, 4_056, 47_512, 4_608, 2_928)
             );
-            assert_eq!((serial, can), (251_632, 252_728));
+            assert_eq!((serial, can), (256_240, 257_336));
         }
     }
 }

@@ -11,8 +11,8 @@ use heapless::Vec;
 use crate::behavior::{contradictory, Descriptor, GraspConfig};
 use crate::link::delivery::Instant;
 use crate::link::wire::{
-    BehaviorTag, FlashOp, ProgramFault, ProgramInfo, ProgramKind, Refusal, Reply, UploadHeader,
-    MAX_CONTRADICTIONS,
+    BehaviorTag, FlashOp, ProgramFault, ProgramInfo, ProgramKind, Refusal, Reply, Request,
+    UploadHeader, MAX_CHUNK, MAX_CONTRADICTIONS, MAX_SACK_BLOCKS, RECEIVE_WINDOW,
 };
 use crate::Pose;
 use core::time::Duration;
@@ -31,8 +31,126 @@ pub(super) struct Upload {
     pub(super) written: u32,
     /// Flash erased from the bank's start up to here.
     pub(super) erased_to: u32,
+    /// Bytes that came after a lost chunk, until it arrives.
+    pub(super) held: Held,
     /// When the host last sent a part of it.
     pub(super) touched: Instant,
+}
+
+/// Bytes of [`Held`].
+pub(super) const HELD_BYTES: usize = size_of::<Held>();
+
+/// Bytes of an upload beyond its contiguous part (flash is written in order), up to
+/// [`RECEIVE_WINDOW`] ahead, at `offset % RECEIVE_WINDOW`, with a bit each that
+/// says whether it is held.
+pub(super) struct Held {
+    bytes: [u8; RECEIVE_WINDOW],
+    have: [u32; RECEIVE_WINDOW / 32],
+}
+
+impl Held {
+    pub(super) const fn new() -> Self {
+        Held {
+            bytes: [0; RECEIVE_WINDOW],
+            have: [0; RECEIVE_WINDOW / 32],
+        }
+    }
+
+    fn index(offset: u32) -> usize {
+        offset as usize % RECEIVE_WINDOW
+    }
+
+    fn has(&self, offset: u32) -> bool {
+        let i = Self::index(offset);
+        self.have
+            .get(i / 32)
+            .is_some_and(|w| w & (1 << (i % 32)) != 0)
+    }
+
+    fn mark(&mut self, offset: u32, held: bool) {
+        let i = Self::index(offset);
+        if let Some(w) = self.have.get_mut(i / 32) {
+            if held {
+                *w |= 1 << (i % 32);
+            } else {
+                *w &= !(1 << (i % 32));
+            }
+        }
+    }
+
+    /// Keeps `data` at `offset`; `false` (nothing kept) if it reaches
+    /// [`RECEIVE_WINDOW`] or more beyond `received`.
+    fn hold(&mut self, received: u32, offset: u32, data: &[u8]) -> bool {
+        let end = u64::from(offset) + data.len() as u64;
+        if end > u64::from(received) + RECEIVE_WINDOW as u64 {
+            return false;
+        }
+        for (o, &b) in (offset..).zip(data) {
+            if let Some(dst) = self.bytes.get_mut(Self::index(o)) {
+                *dst = b;
+            }
+            self.mark(o, true);
+        }
+        true
+    }
+
+    /// Forgets `from..to` (now written in order).
+    fn forget(&mut self, from: u32, to: u32) {
+        for o in from..to {
+            self.mark(o, false);
+        }
+    }
+
+    /// Takes the held bytes from `offset` on, as many as `out` holds; how many.
+    fn take(&mut self, offset: u32, out: &mut [u8]) -> usize {
+        let mut n = 0;
+        for (o, dst) in (offset..).zip(out.iter_mut()) {
+            if !self.has(o) {
+                break;
+            }
+            *dst = self.bytes.get(Self::index(o)).copied().unwrap_or(0);
+            self.mark(o, false);
+            n += 1;
+        }
+        n
+    }
+
+    /// The held ranges beyond `received`, lowest first.
+    fn sack(&self, received: u32) -> Vec<[u32; 2], MAX_SACK_BLOCKS> {
+        let mut blocks: Vec<[u32; 2], MAX_SACK_BLOCKS> = Vec::new();
+        let mut start = None;
+        let end = received.saturating_add(RECEIVE_WINDOW as u32);
+        for o in received..=end {
+            match (start, o < end && self.has(o)) {
+                (None, true) => start = Some(o),
+                (Some(s), false) => {
+                    if blocks.push([s, o]).is_err() {
+                        break;
+                    }
+                    start = None;
+                }
+                _ => {}
+            }
+        }
+        blocks
+    }
+}
+
+/// Whether `request` is a chunk, plain or authenticated.
+pub(super) fn is_chunk(request: &Request) -> bool {
+    match request {
+        Request::Chunk { .. } => true,
+        Request::Authenticated { request, .. } => sealed_chunk(request),
+        _ => false,
+    }
+}
+
+/// Whether the inner request's bytes of an authenticated one are a chunk.
+pub(super) fn sealed_chunk(inner: &[u8]) -> bool {
+    matches!(
+        postcard::take_from_bytes::<Request>(inner),
+        Ok((Request::Chunk { .. }, _))
+    )
 }
 
 /// An upload the host has not continued for this long is dropped (the active
@@ -50,6 +168,17 @@ impl<F: NorFlash, B: AsMut<[u8]>, const N: usize, const M: usize, const S: usize
             .is_some_and(|u| now.since(u.touched) > UPLOAD_IDLE)
         {
             self.upload = None;
+        }
+    }
+
+    /// A chunk that came again still continues its upload (it is not dropped as
+    /// abandoned): a window of chunks is in flight and the reply cache answers a
+    /// retransmission of the last request only, so a chunk whose reply was lost comes
+    /// again as a cached duplicate, or (keyed) is refused as a replay while the host
+    /// sends it again as a new request.
+    pub(super) fn touch_upload(&mut self, now: Instant) {
+        if let Some(upload) = self.upload.as_mut() {
+            upload.touched = now;
         }
     }
 
@@ -119,6 +248,7 @@ impl<F: NorFlash, B: AsMut<[u8]>, const N: usize, const M: usize, const S: usize
             fill: 0,
             written: 0,
             erased_to: bank_address,
+            held: Held::new(),
             touched: now,
         };
         // The header's sector goes first: from here on this bank is invalid.
@@ -155,31 +285,76 @@ impl<F: NorFlash, B: AsMut<[u8]>, const N: usize, const M: usize, const S: usize
         Ok(())
     }
 
-    pub(super) fn chunk(&mut self, now: Instant, offset: u32, data: &[u8]) -> Result<(), Refusal> {
+    /// Stores a chunk: at the contiguous end it is written (with the held chunks it
+    /// joins), beyond it held, before it (a duplicate) ignored; the reply says what
+    /// the upload holds (a selective acknowledgement), so chunks may come in any
+    /// order within the window and again.
+    pub(super) fn chunk(
+        &mut self,
+        now: Instant,
+        offset: u32,
+        data: &[u8],
+    ) -> Result<Reply, Refusal> {
         let mut upload = self.upload.take().ok_or(Refusal::NoUpload)?;
         upload.touched = now;
         let result = self.chunk_into(&mut upload, offset, data);
-        // A refused chunk (wrong offset, past the end) keeps the upload open: the
+        let reply = Reply::Stored {
+            next: upload.received,
+            held: upload.held.sack(upload.received),
+        };
+        // A refused chunk (overlapping, past the end) keeps the upload open: the
         // host may go on from the right offset. A flash failure ends it.
         if !matches!(result, Err(Refusal::Flash { .. })) {
             self.upload = Some(upload);
         }
-        result
+        result.map(|()| reply)
     }
 
     fn chunk_into(&mut self, upload: &mut Upload, offset: u32, data: &[u8]) -> Result<(), Refusal> {
-        if offset != upload.received {
-            return Err(Refusal::WrongOffset {
-                expected: upload.received,
-                got: offset,
-            });
-        }
         let len = u32::try_from(data.len()).unwrap_or(u32::MAX);
-        if upload.received.saturating_add(len) > upload.header.len {
+        let end = offset.saturating_add(len);
+        if end > upload.header.len {
             return Err(Refusal::PastEnd {
                 len: upload.header.len,
             });
         }
+        if offset > upload.received {
+            return if upload.held.hold(upload.received, offset, data) {
+                Ok(())
+            } else {
+                Err(Refusal::WrongOffset {
+                    expected: upload.received,
+                    got: offset,
+                })
+            };
+        }
+        // At the end, or bytes sent again (a duplicate, or cut otherwise): what is
+        // new goes on from the end.
+        let skip = usize::try_from(upload.received - offset).unwrap_or(usize::MAX);
+        match data.get(skip..) {
+            Some(new) if !new.is_empty() => self.write_chunk(upload, new),
+            _ => Ok(()),
+        }
+    }
+
+    /// Writes `data` at the contiguous end of the upload, then the held chunks it
+    /// joins.
+    fn write_chunk(&mut self, upload: &mut Upload, data: &[u8]) -> Result<(), Refusal> {
+        let from = upload.received;
+        self.write_contiguous(upload, data)?;
+        upload.held.forget(from, upload.received);
+        let mut next = [0u8; MAX_CHUNK];
+        loop {
+            let n = upload.held.take(upload.received, &mut next);
+            if n == 0 {
+                return Ok(());
+            }
+            self.write_contiguous(upload, next.get(..n).unwrap_or_default())?;
+        }
+    }
+
+    fn write_contiguous(&mut self, upload: &mut Upload, data: &[u8]) -> Result<(), Refusal> {
+        let len = u32::try_from(data.len()).unwrap_or(u32::MAX);
         let mut rest = data;
         while !rest.is_empty() {
             let room = PAGE.saturating_sub(upload.fill);

@@ -35,6 +35,11 @@ pub const MAX_DATAGRAM: usize = 1024;
 pub const TAG_LEN: usize = 32;
 /// Bytes of the CRC after each datagram's message.
 pub const CRC_LEN: usize = 4;
+/// Most byte ranges beyond the contiguous part in one [`Reply::Stored`].
+pub const MAX_SACK_BLOCKS: usize = 4;
+/// An upload's receive window, bytes: the device holds chunks that came after a
+/// lost one up to this far beyond the bytes it has in order (TCP's receive window).
+pub const RECEIVE_WINDOW: usize = 4096;
 
 /// What a slot holds.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
@@ -736,6 +741,9 @@ pub enum Refusal {
         /// How many it keeps.
         capacity: u8,
     },
+    /// This link may read the status and stop the motion only: another one
+    /// controls the device (version 4).
+    NotController,
 }
 
 /// Why a motion stopped.
@@ -829,6 +837,17 @@ pub enum Reply {
     Watchdog {
         /// Milliseconds.
         timeout_ms: u32,
+    },
+    /// The reply to a [`Request::Chunk`] (version 4): what the upload holds, as a
+    /// selective acknowledgement (RFC 2018's SACK): every byte before `next`, and
+    /// the ranges `[start, end)` of `held` beyond it (chunks that came after a lost
+    /// one, kept until it arrives, within [`RECEIVE_WINDOW`]), lowest first, at most
+    /// [`MAX_SACK_BLOCKS`].
+    Stored {
+        /// Bytes `0..next` are stored.
+        next: u32,
+        /// Ranges held beyond `next`.
+        held: Vec<[u32; 2], MAX_SACK_BLOCKS>,
     },
 }
 
@@ -1105,6 +1124,10 @@ impl core::fmt::Display for Refusal {
             Refusal::TimelineFull { capacity } => {
                 write!(f, "{capacity} scenes are scheduled already")
             }
+            Refusal::NotController => write!(
+                f,
+                "another station controls the device; this one may read the status and stop it"
+            ),
             Refusal::NameTaken { slot } => {
                 write!(f, "slot {slot} holds a behavior of that name already")
             }
@@ -1328,6 +1351,23 @@ mod tests {
         };
         let n = postcard::to_slice(&committed, &mut buf).unwrap().len();
         assert_eq!(&buf[..n], &[5, 1, 2, 3, 2, 0, 4]);
+    }
+
+    /// Version 4 also appended [`Reply::Stored`] (variant 9, after the session's
+    /// and the watchdog's replies) and [`Refusal::NotController`] (variant 35, after
+    /// the behaviors' refusals).
+    #[test]
+    fn version_4_stored_bytes_are_pinned() {
+        let mut buf = [0u8; 32];
+        let stored = Reply::Stored {
+            next: 300,
+            held: Vec::from_slice(&[[400, 500]]).unwrap(),
+        };
+        let n = postcard::to_slice(&stored, &mut buf).unwrap().len();
+        assert_eq!(&buf[..n], &[9, 0xac, 2, 1, 0x90, 3, 0xf4, 3]);
+        let not_controller = Reply::Nak(Refusal::NotController);
+        let n = postcard::to_slice(&not_controller, &mut buf).unwrap().len();
+        assert_eq!(&buf[..n], &[1, 35]);
     }
 
     #[test]
