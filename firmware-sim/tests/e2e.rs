@@ -263,17 +263,21 @@ fn push_and_run_under_loss_give_every_row_or_fail_loudly() {
             assert_same_setpoints(&run, &adapted, "every row under loss");
             complete += 1;
         } else {
-            assert!(
-                err.contains("telemetry rows were lost on the link") && err.lines().count() == 1,
-                "{err}"
-            );
-            let (_, rows) = csv_table(&run);
-            let (_, all) = csv_table(&adapted);
-            assert!(rows.len() < all.len(), "{err}");
+            // Loud: one line naming what was lost, the rows or the request that got
+            // no reply (then nothing is written: no partial output).
+            assert_eq!(err.lines().count(), 1, "{err}");
+            if err.contains("telemetry rows were lost on the link") {
+                let (_, rows) = csv_table(&run);
+                let (_, all) = csv_table(&adapted);
+                assert!(rows.len() < all.len(), "{err}");
+            } else {
+                assert!(err.contains("no reply to"), "{err}");
+                assert!(!run.exists(), "{err}");
+            }
             loud += 1;
         }
     }
-    eprintln!("under loss: {complete} runs with every row, {loud} failed naming the rows missing");
+    eprintln!("under loss: {complete} runs with every row, {loud} failed naming what was lost");
 }
 
 #[test]
