@@ -36,9 +36,10 @@ pub fn sqrt(x: f32) -> f32 {
 fn hardware_sqrt(x: f32) -> f32 {
     let mut bits = x.to_bits();
     // SAFETY: the block reads and writes only the two core registers it declares
-    // and `s0`, which it restores before it ends; it touches no memory, no stack
-    // and no flags (vsqrt sets FPSCR's cumulative exception bits only, as any
-    // floating-point instruction the compiler emits does).
+    // and `s0`, which it restores before it ends; it touches no memory and no
+    // stack. It is not `preserves_flags`: vsqrt may set FPSCR's cumulative
+    // exception bits (invalid for a negative input, inexact), which Rust counts
+    // among the flags.
     unsafe {
         core::arch::asm!(
             "vmov {saved}, s0",
@@ -48,7 +49,7 @@ fn hardware_sqrt(x: f32) -> f32 {
             "vmov s0, {saved}",
             bits = inout(reg) bits,
             saved = out(reg) _,
-            options(pure, nomem, nostack, preserves_flags),
+            options(pure, nomem, nostack),
         );
     }
     f32::from_bits(bits)
