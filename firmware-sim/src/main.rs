@@ -11,7 +11,7 @@ use std::time::Duration;
 use clap::Parser;
 use embedded_can::Frame;
 use teachonce_core::can::{decode_record, encode_record, CanFrame, FrameFormat, RECORD_LEN};
-use teachonce_core::device::session::open_to_anyone;
+use teachonce_core::device::session::{open_to_anyone, plain_or_sealed};
 use teachonce_core::device::DeviceConfig;
 use teachonce_core::link::Instant;
 use teachonce_core::serial::{encode_frame, max_frame_len, FrameAccumulator, MAX_FRAME};
@@ -186,12 +186,7 @@ impl Observer {
 /// opening, stop), plain or authenticated. It goes to the controller's `handle`
 /// like every request, so a keyed device checks its tag and counter the same way.
 fn station_may(request: &Request) -> bool {
-    match request {
-        Request::Authenticated { request, .. } => {
-            postcard::from_bytes::<Request>(request).is_ok_and(|inner| open_to_anyone(&inner))
-        }
-        r => open_to_anyone(r),
-    }
+    plain_or_sealed(request, open_to_anyone)
 }
 
 impl ByteLink {

@@ -70,6 +70,32 @@ pub fn open_to_anyone(request: &Request) -> bool {
     )
 }
 
+/// Whether `request`, or the inner request an [`Request::Authenticated`] carries,
+/// passes `test`. The inner bytes are decoded as [`Controller`](super::Controller)'s
+/// unsealing decodes them, but the tag is not checked: for classifying a request
+/// (a chunk, one open to anyone), never for acting on it.
+pub fn plain_or_sealed(request: &Request, test: impl Fn(&Request) -> bool) -> bool {
+    match request {
+        Request::Authenticated { request, .. } => decode_inner(request).is_ok_and(|r| test(&r)),
+        r => test(r),
+    }
+}
+
+/// The inner request of an authenticated one: one whole request, no trailing bytes,
+/// not itself authenticated, a hello or a session's opening.
+pub(super) fn decode_inner(bytes: &[u8]) -> Result<Request, Refusal> {
+    let (inner, rest) =
+        postcard::take_from_bytes::<Request>(bytes).map_err(|_| Refusal::Undecodable)?;
+    let nested = matches!(
+        inner,
+        Request::Authenticated { .. } | Request::Hello { .. } | Request::OpenSession
+    );
+    if !rest.is_empty() || nested {
+        return Err(Refusal::Undecodable);
+    }
+    Ok(inner)
+}
+
 /// The boot counter in two flash sectors at `address`: a log of 8-byte entries
 /// (counter, its complement) written into erased space; the valid entry with the
 /// highest counter wins. The other sector is erased only when the current one is
@@ -292,16 +318,7 @@ impl<F: NorFlash, B: AsMut<[u8]>, const N: usize, const M: usize, const S: usize
         // Constant time (the `hmac` crate's `verify_slice`, `subtle` underneath).
         m.verify_slice(tag).map_err(|_| Refusal::BadTag)?;
         self.freshness.accept(counter)?;
-        let (inner, rest) =
-            postcard::take_from_bytes::<Request>(bytes).map_err(|_| Refusal::Undecodable)?;
-        let nested = matches!(
-            inner,
-            Request::Authenticated { .. } | Request::Hello { .. } | Request::OpenSession
-        );
-        if !rest.is_empty() || nested {
-            return Err(Refusal::Undecodable);
-        }
-        Ok(inner)
+        decode_inner(bytes)
     }
 }
 

@@ -19,7 +19,7 @@ use core::time::Duration;
 
 use super::sign::{Binding, Signer};
 use super::slots::{self, Header, PAGE};
-use super::Controller;
+use super::{session, Controller};
 
 pub(super) struct Upload {
     pub(super) header: UploadHeader,
@@ -138,19 +138,16 @@ impl Held {
 
 /// Whether `request` is a chunk, plain or authenticated.
 pub(super) fn is_chunk(request: &Request) -> bool {
-    match request {
-        Request::Chunk { .. } => true,
-        Request::Authenticated { request, .. } => sealed_chunk(request),
-        _ => false,
-    }
+    session::plain_or_sealed(request, plain_chunk)
 }
 
 /// Whether the inner request's bytes of an authenticated one are a chunk.
 pub(super) fn sealed_chunk(inner: &[u8]) -> bool {
-    matches!(
-        postcard::take_from_bytes::<Request>(inner),
-        Ok((Request::Chunk { .. }, _))
-    )
+    session::decode_inner(inner).is_ok_and(|r| plain_chunk(&r))
+}
+
+fn plain_chunk(request: &Request) -> bool {
+    matches!(request, Request::Chunk { .. })
 }
 
 /// An upload the host has not continued for this long is dropped (the active
