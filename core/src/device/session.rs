@@ -71,7 +71,7 @@ pub fn open_to_anyone(request: &Request) -> bool {
 }
 
 /// Whether `request`, or the inner request an [`Request::Authenticated`] carries,
-/// passes `test`. The inner bytes are decoded as [`Controller`](super::Controller)'s
+/// passes `test`. The inner bytes are decoded as [`Controller`]'s
 /// unsealing decodes them, but the tag is not checked: for classifying a request
 /// (a chunk, one open to anyone), never for acting on it.
 pub fn plain_or_sealed(request: &Request, test: impl Fn(&Request) -> bool) -> bool {
