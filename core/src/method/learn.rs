@@ -2,6 +2,7 @@
 //! with the transfer rule, and the segments of a [`Program`].
 
 use heapless::Vec;
+use nalgebra::UnitQuaternion;
 
 use crate::math;
 use crate::method::motion::MotionMeter;
@@ -48,7 +49,12 @@ fn fill<D: Distance, const N: usize, const M: usize, const S: usize>(
     distance: &D,
     program: &mut Program<N, M, S>,
 ) -> Result<(), Error> {
-    check_demo(demo)?;
+    // The demonstration's peaks are measured while its samples are checked, from
+    // the rotations the check has made.
+    let mut meter = MotionMeter::new();
+    check_demo_each(demo, |s, rotation| {
+        meter.push_checked(s.t, &s.pose.point(), rotation);
+    })?;
     if demo.len() > N {
         return Err(Error::TooManySamples { capacity: N });
     }
@@ -62,10 +68,6 @@ fn fill<D: Distance, const N: usize, const M: usize, const S: usize>(
     segment(program)?;
     derive_blend(program)?;
     derive_reach(config.core_scale, program)?;
-    let mut meter = MotionMeter::new();
-    for s in demo {
-        meter.push(s.t, &s.pose);
-    }
     program.demo_motion = meter.stats();
     Ok(())
 }
@@ -79,6 +81,15 @@ pub const MIN_SAMPLE_STEP: f32 = 1e-4;
 pub const MAX_SAMPLE_STEP: f32 = 3600.0;
 
 pub(crate) fn check_demo(demo: &[DemoSample]) -> Result<(), Error> {
+    check_demo_each(demo, |_, _| ())
+}
+
+/// [`check_demo`], calling `each` with every sample once it has passed, and its
+/// orientation as [`Pose::try_rotation`](crate::Pose::try_rotation) gives it.
+fn check_demo_each(
+    demo: &[DemoSample],
+    mut each: impl FnMut(&DemoSample, &UnitQuaternion<f32>),
+) -> Result<(), Error> {
     if demo.is_empty() {
         return Err(Error::EmptyDemonstration);
     }
@@ -94,12 +105,14 @@ pub(crate) fn check_demo(demo: &[DemoSample]) -> Result<(), Error> {
         if sample > 0 && !(MIN_SAMPLE_STEP..=MAX_SAMPLE_STEP).contains(&step) {
             return Err(Error::TimeStepOutOfRange { sample, step });
         }
-        s.pose
-            .check()
+        let pose = s
+            .pose
+            .try_isometry()
             .map_err(|fault| Error::BadSamplePose { sample, fault })?;
         if !s.gripper.is_finite() {
             return Err(Error::BadToolValue { sample });
         }
+        each(s, &pose.rotation);
         previous_t = s.t;
     }
     Ok(())

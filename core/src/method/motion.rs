@@ -1,7 +1,7 @@
 //! Peak linear and angular speed and acceleration of a trajectory, by finite
 //! differences, as a streaming meter (O(1) memory) so the device can run it too.
 
-use nalgebra::{UnitQuaternion, Vector3};
+use nalgebra::{Point3, UnitQuaternion, Vector3};
 use serde::{Deserialize, Serialize};
 
 use crate::math;
@@ -55,7 +55,7 @@ pub struct Speeds {
 /// valid, are skipped.
 #[derive(Clone, Copy, Debug, Default)]
 pub struct MotionMeter {
-    last: Option<(f32, Pose, UnitQuaternion<f32>)>,
+    last: Option<(f32, Point3<f32>, UnitQuaternion<f32>)>,
     last_velocity: Option<(f32, Vector3<f32>, Vector3<f32>)>,
     stats: MotionStats,
 }
@@ -72,14 +72,31 @@ impl MotionMeter {
         let Ok(rotation) = pose.try_rotation() else {
             return None;
         };
-        let mut speeds = None;
-        if let Some((t0, p0, q0)) = self.last {
+        if let Some((t0, ..)) = self.last {
             let dt = t - t0;
             if !(dt > 0.0) || !dt.is_finite() {
                 return None;
             }
-            let v = (pose.point() - p0.point()) / dt;
-            let w = rotation_between(&q0, &rotation) / dt;
+        }
+        self.push_checked(t, &pose.point(), &rotation)
+    }
+
+    /// [`MotionMeter::push`] of a sample already checked (learning checks every
+    /// sample before it measures them): `rotation` is the pose's
+    /// [`Pose::try_rotation`], `t` after the previous sample's by a positive finite
+    /// step.
+    #[inline]
+    pub(crate) fn push_checked(
+        &mut self,
+        t: f32,
+        point: &Point3<f32>,
+        rotation: &UnitQuaternion<f32>,
+    ) -> Option<Speeds> {
+        let mut speeds = None;
+        if let Some((t0, p0, q0)) = self.last {
+            let dt = t - t0;
+            let v = (point - p0) / dt;
+            let w = rotation_between(&q0, rotation) / dt;
             let t_mid = t0 + 0.5 * dt;
             let s = &mut self.stats;
             s.peak_speed = math::max(s.peak_speed, math::norm(&v));
@@ -100,7 +117,7 @@ impl MotionMeter {
                 angular: math::norm(&w),
             });
         }
-        self.last = Some((t, *pose, rotation));
+        self.last = Some((t, *point, *rotation));
         speeds
     }
 

@@ -362,6 +362,29 @@ impl Fnv {
     }
 }
 
+/// What learning derived beyond the segments and thresholds, exactly (compared
+/// bit for bit with the host): an FNV-1a checksum of every stored sample's segment,
+/// blend frame and blend position, and the demonstration's peaks as bit patterns.
+fn write_learned<W: Write>(out: &mut W, program: &DeviceProgram) -> Result<(), RunError> {
+    let mut fnv = Fnv::default();
+    for s in program.samples() {
+        fnv.word(u32::from(s.segment));
+        fnv.word(u32::from(s.blend_frame));
+        fnv.word(s.blend_d_norm.to_bits());
+    }
+    let m = program.demo_motion();
+    writeln!(
+        out,
+        "LEARNED samples {:08x} peaks {:08x} {:08x} {:08x} {:08x}",
+        fnv.0,
+        m.peak_speed.to_bits(),
+        m.peak_angular_speed.to_bits(),
+        m.peak_acceleration.to_bits(),
+        m.peak_angular_acceleration.to_bits()
+    )?;
+    Ok(())
+}
+
 /// What went wrong in [`run`].
 #[derive(Debug)]
 pub enum RunError {
@@ -598,6 +621,8 @@ pub fn run<K: Markers, W: Write>(
             f.d_blend.to_bits()
         )?;
     }
+
+    write_learned(out, program)?;
 
     let config = AdaptConfig::default();
     let duration = program.duration();
