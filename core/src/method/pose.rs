@@ -61,11 +61,13 @@ impl Pose {
     pub fn try_isometry(&self) -> Result<Isometry3<f32>, PoseFault> {
         let [x, y, z] = self.position;
         let rotation = self.try_rotation()?;
-        if !(x.is_finite() && y.is_finite() && z.is_finite()) {
-            return Err(PoseFault::NonFinite);
-        }
+        // False for NaN and infinities too, which are told apart only then.
         if !self.position.iter().all(|c| c.abs() <= MAX_COORDINATE) {
-            return Err(PoseFault::OutOfRange);
+            return Err(if self.position.iter().all(|c| c.is_finite()) {
+                PoseFault::OutOfRange
+            } else {
+                PoseFault::NonFinite
+            });
         }
         Ok(Isometry3::from_parts(Translation3::new(x, y, z), rotation))
     }
@@ -73,13 +75,16 @@ impl Pose {
     /// The orientation as a normalised unit quaternion.
     pub fn try_rotation(&self) -> Result<UnitQuaternion<f32>, PoseFault> {
         let [w, x, y, z] = self.orientation;
-        if !(w.is_finite() && x.is_finite() && y.is_finite() && z.is_finite()) {
-            return Err(PoseFault::NonFinite);
-        }
         let q = Quaternion::new(w, x, y, z);
         let norm = math::norm(&q.coords);
+        // A NaN or infinite component makes the norm NaN or infinite, which fails
+        // this test too: non-finite components are looked for only then.
         if !((norm - 1.0).abs() <= UNIT_TOLERANCE) {
-            return Err(PoseFault::NotUnit);
+            return Err(if self.orientation.iter().all(|c| c.is_finite()) {
+                PoseFault::NotUnit
+            } else {
+                PoseFault::NonFinite
+            });
         }
         // `new_normalize` without its second square root: the same bits.
         Ok(UnitQuaternion::new_unchecked(q / norm))
@@ -290,6 +295,59 @@ mod tests {
             worst <= bound,
             "worst angle error {worst:e} rad, bound {bound:e}"
         );
+    }
+
+    /// The fault of a pose is the first of, in order: a non-finite orientation
+    /// component, a quaternion not of unit norm, a non-finite coordinate, a
+    /// coordinate beyond `MAX_COORDINATE`; over every placement of special values.
+    #[test]
+    fn pose_faults_come_in_their_order() {
+        let specials = [
+            f32::NAN,
+            f32::INFINITY,
+            f32::NEG_INFINITY,
+            1e20,
+            -2e4,
+            MAX_COORDINATE,
+            0.5,
+        ];
+        let unit = [0.5f32, 0.5, -0.5, 0.5];
+        let mut checked = 0;
+        for (i, a) in specials.iter().enumerate() {
+            for b in &specials[i..] {
+                for (slot_a, slot_b) in (0..7).flat_map(|x| (0..7).map(move |y| (x, y))) {
+                    let mut c = [0.1f32, -0.2, 0.3, unit[0], unit[1], unit[2], unit[3]];
+                    c[slot_a] = *a;
+                    c[slot_b] = *b;
+                    let pose = Pose {
+                        position: [c[0], c[1], c[2]],
+                        orientation: [c[3], c[4], c[5], c[6]],
+                    };
+                    let (q, p) = (&c[3..], &c[..3]);
+                    let norm = q.iter().map(|v| f64::from(*v).powi(2)).sum::<f64>().sqrt();
+                    let rotation = if !q.iter().all(|v| v.is_finite()) {
+                        Err(PoseFault::NonFinite)
+                    } else if !((norm - 1.0).abs() <= f64::from(UNIT_TOLERANCE)) {
+                        Err(PoseFault::NotUnit)
+                    } else {
+                        Ok(())
+                    };
+                    let pose_fault = rotation.and_then(|()| {
+                        if !p.iter().all(|v| v.is_finite()) {
+                            Err(PoseFault::NonFinite)
+                        } else if !p.iter().all(|v| v.abs() <= MAX_COORDINATE) {
+                            Err(PoseFault::OutOfRange)
+                        } else {
+                            Ok(())
+                        }
+                    });
+                    assert_eq!(pose.try_rotation().map(|_| ()), rotation, "{pose:?}");
+                    assert_eq!(pose.check(), pose_fault, "{pose:?}");
+                    checked += 1;
+                }
+            }
+        }
+        assert_eq!(checked, 28 * 49);
     }
 
     #[test]
