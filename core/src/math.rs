@@ -99,6 +99,15 @@ pub(crate) fn max(a: f32, b: f32) -> f32 {
     }
 }
 
+/// `x.is_finite() && x >= 0.0` from the bits: below infinity's with the sign clear,
+/// or `-0.0`. LLVM turns the two comparisons into a floating-point class test,
+/// which it lowers for the Cortex-M4F into some 20 integer instructions.
+#[inline]
+pub(crate) fn is_finite_non_negative(x: f32) -> bool {
+    let bits = x.to_bits();
+    bits < f32::INFINITY.to_bits() || bits == (-0.0f32).to_bits()
+}
+
 /// Euclidean norm of a vector: nalgebra's `v.norm()`, bit for bit.
 #[inline]
 pub(crate) fn norm<const D: usize>(v: &SVector<f32, D>) -> f32 {
@@ -138,6 +147,36 @@ mod tests {
                 let (ours, std) = (max(a, b), a.max(b));
                 assert!(ours.to_bits() == std.to_bits() || (ours.is_nan() && std.is_nan()));
             }
+        }
+    }
+
+    #[test]
+    fn is_finite_non_negative_is_the_two_tests() {
+        let mut state = 0x9e37_79b9u32;
+        let specials = [
+            0.0f32,
+            -0.0,
+            f32::MIN_POSITIVE,
+            f32::MAX,
+            f32::INFINITY,
+            f32::NAN,
+        ];
+        let values = specials
+            .into_iter()
+            .chain(specials.map(|v| -v))
+            .chain((0..100_000).map(|_| {
+                state ^= state << 13;
+                state ^= state >> 17;
+                state ^= state << 5;
+                f32::from_bits(state)
+            }));
+        for x in values {
+            assert_eq!(
+                is_finite_non_negative(x),
+                x.is_finite() && x >= 0.0,
+                "{x:e} ({:08x})",
+                x.to_bits()
+            );
         }
     }
 

@@ -221,7 +221,7 @@ fn nearest<D: Distance>(
     let mut best: Option<(usize, f32)> = None;
     for (frame, f) in frames.iter().enumerate() {
         let key = distance.key(f, sample);
-        if !(key.is_finite() && key >= 0.0) {
+        if !math::is_finite_non_negative(key) {
             return Err(Error::BadDistance {
                 sample: sample_index,
                 frame,
@@ -233,7 +233,7 @@ fn nearest<D: Distance>(
     }
     let (frame, key) = best.ok_or(Error::CorruptProgram { at: 0 })?;
     let d = distance.distance_of_key(key);
-    if !(d.is_finite() && d >= 0.0) {
+    if !math::is_finite_non_negative(d) {
         return Err(Error::BadDistance {
             sample: sample_index,
             frame,
@@ -291,19 +291,19 @@ fn segment<const N: usize, const M: usize, const S: usize>(
     let mut previous: Option<u8> = None;
     while j < n {
         let here = program.samples.get(j).and_then(assigned_frame);
-        let (kind, end) = match here {
-            Some(frame) => (SegmentKind::Object { frame }, j.saturating_add(1)),
+        // The run of samples from `j` assigned as `j` is.
+        let end = (j..n)
+            .find(|&k| program.samples.get(k).and_then(assigned_frame) != here)
+            .unwrap_or(n);
+        let kind = match here {
+            Some(frame) => SegmentKind::Object { frame },
             None => {
-                let end = (j..n)
-                    .find(|&k| program.samples.get(k).and_then(assigned_frame).is_some())
-                    .unwrap_or(n);
                 let next = program.samples.get(end).and_then(assigned_frame);
-                let kind = match (previous, next) {
+                match (previous, next) {
                     (Some(p), Some(s)) if p != s => SegmentKind::Transfer { from: p, to: s },
                     (Some(frame), _) | (None, Some(frame)) => SegmentKind::Object { frame },
                     (None, None) => SegmentKind::Object { frame: 0 },
-                };
-                (kind, end)
+                }
             }
         };
         if let Some(frame) = here {
