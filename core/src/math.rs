@@ -100,8 +100,9 @@ pub(crate) fn max(a: f32, b: f32) -> f32 {
 }
 
 /// `x.is_finite() && x >= 0.0` from the bits: below infinity's with the sign clear,
-/// or `-0.0`. LLVM turns the two comparisons into a floating-point class test,
-/// which it lowers for the Cortex-M4F into some 20 integer instructions.
+/// or `-0.0`. LLVM may turn the two comparisons into a floating-point class test,
+/// which it lowers for the Cortex-M4F into some 20 integer instructions (it did so
+/// in learning's nearest-frame search).
 #[inline]
 pub(crate) fn is_finite_non_negative(x: f32) -> bool {
     let bits = x.to_bits();

@@ -105,14 +105,14 @@ fn check_demo_each(
         if sample > 0 && !(MIN_SAMPLE_STEP..=MAX_SAMPLE_STEP).contains(&step) {
             return Err(Error::TimeStepOutOfRange { sample, step });
         }
-        let pose = s
+        let isometry = s
             .pose
             .try_isometry()
             .map_err(|fault| Error::BadSamplePose { sample, fault })?;
         if !s.gripper.is_finite() {
             return Err(Error::BadToolValue { sample });
         }
-        each(s, &pose.rotation);
+        each(s, &isometry.rotation);
         previous_t = s.t;
     }
     Ok(())
