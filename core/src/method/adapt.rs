@@ -258,6 +258,9 @@ pub struct Adaptation<const M: usize, const S: usize> {
     pub(crate) new_poses: Vec<Pose, M>,
     /// Sample count of the program it was made for ([`UNUSABLE`] after a failed update).
     pub(crate) samples: usize,
+    /// Counts the (re-)adaptations of this storage: what a [`crate::Cursor`]'s held
+    /// samples are checked against.
+    pub(crate) revision: u32,
 }
 
 /// A program adapted to a new scene, made by [`adapt`]: the program and its
@@ -332,6 +335,7 @@ impl<const M: usize, const S: usize> Adaptation<M, S> {
                 limited_windows: 0,
             },
             samples: UNUSABLE,
+            revision: 0,
         }
     }
 
@@ -397,6 +401,7 @@ impl<const M: usize, const S: usize> Adaptation<M, S> {
         objects: &[SceneObject],
         reuse_from: Option<usize>,
     ) -> Result<(), Error> {
+        self.revision = self.revision.wrapping_add(1);
         // Locals filled in place (a returned `Vec` is a copy of its whole capacity).
         let mut new_frames: Vec<Option<NewFrame<'_>>, M> = Vec::new();
         check_scene(program, start, objects, &mut new_frames)?;

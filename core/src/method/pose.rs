@@ -193,13 +193,28 @@ pub fn lerp_point(a: &Point3<f32>, b: &Point3<f32>, t: f32) -> Point3<f32> {
 /// Interpolates two poses (positions linearly, orientations by [`slerp_short`]).
 /// `t == 0` and `t == 1` return the end poses' bits exactly.
 pub fn interpolate(a: &Pose, b: &Pose, t: f32) -> Pose {
+    interpolate_rotated(a, b, t, || (a.try_rotation(), b.try_rotation()))
+}
+
+/// [`interpolate`] with the poses' orientations given by `rotations` (their
+/// [`Pose::try_rotation`]s, asked for only when the poses are mixed): for a caller
+/// that interpolates the same two poses many times and converts them once.
+pub(crate) fn interpolate_rotated(
+    a: &Pose,
+    b: &Pose,
+    t: f32,
+    rotations: impl FnOnce() -> (
+        Result<UnitQuaternion<f32>, PoseFault>,
+        Result<UnitQuaternion<f32>, PoseFault>,
+    ),
+) -> Pose {
     if t <= 0.0 || a.bits_eq(b) {
         return *a;
     }
     if t >= 1.0 {
         return *b;
     }
-    match (a.try_rotation(), b.try_rotation()) {
+    match rotations() {
         (Ok(qa), Ok(qb)) => Pose::from_parts(
             &lerp_point(&a.point(), &b.point(), t),
             &slerp_short(&qa, &qb, t),

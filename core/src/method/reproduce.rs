@@ -1,13 +1,16 @@
 //! Reproduction (paper III-C): the adapted program read sample by sample, with the
 //! blend near the hulls, resampled at a rate, or as a stream at the control rate.
 
+use nalgebra::UnitQuaternion;
 use serde::{Deserialize, Serialize};
 
 use crate::math;
 use crate::method::adapt::{
     Adaptation, Adapted, BlendShape, PoseMap, SegmentMap, Window, WINDOW_RAMP,
 };
-use crate::method::pose::{interpolate, lerp_point, slerp_short, Pose};
+use crate::method::pose::{
+    interpolate, interpolate_rotated, lerp_point, slerp_short, Pose, PoseFault,
+};
 use crate::method::program::{Program, StoredSample, NO_FRAME};
 use crate::Error;
 
@@ -38,10 +41,65 @@ pub enum Mapping {
 }
 
 /// A position in the program's time line for streaming: remembers the last sample
-/// interval so that calls with non-decreasing `t` cost O(1) each.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+/// interval so that calls with non-decreasing `t` cost O(1) each, and the two
+/// reproduced samples around it, so that the calls within one interval (nine in ten
+/// for a 1 kHz loop over a 100 Hz demonstration) only interpolate them.
+///
+/// The held samples are used again only with the same program and adaptation (by
+/// place in memory) and after no [`Adaptation::update`] of it. An adaptation put in
+/// the place of another (`slot = adapt(..)`) is not told apart: start a new
+/// `Cursor::default()` with a new adaptation.
+#[derive(Clone, Copy, Debug, Default)]
 pub struct Cursor {
     index: usize,
+    held: Held,
+}
+
+/// The reproduced samples `index` and `index + 1` of the adaptation `of` (none yet:
+/// `None`).
+#[derive(Clone, Copy, Debug, Default)]
+struct Held {
+    of: Option<Stamp>,
+    index: usize,
+    a: HeldSample,
+    b: HeldSample,
+}
+
+/// Which program and adaptation samples were reproduced from: their addresses and
+/// the adaptation's [`Adaptation::revision`].
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+struct Stamp {
+    program: usize,
+    adaptation: usize,
+    revision: u32,
+}
+
+/// A reproduced sample with its orientation as a unit quaternion (converted once,
+/// interpolated at every call within its interval).
+#[derive(Clone, Copy, Debug)]
+struct HeldSample {
+    setpoint: Setpoint,
+    rotation: Result<UnitQuaternion<f32>, PoseFault>,
+}
+
+impl Default for HeldSample {
+    fn default() -> Self {
+        HeldSample::new(Setpoint {
+            t: 0.0,
+            pose: Pose::IDENTITY,
+            gripper: 0.0,
+            segment: 0,
+        })
+    }
+}
+
+impl HeldSample {
+    fn new(setpoint: Setpoint) -> Self {
+        HeldSample {
+            setpoint,
+            rotation: setpoint.pose.try_rotation(),
+        }
+    }
 }
 
 /// How far a cursor walks sample by sample before it bisects instead.
@@ -368,18 +426,52 @@ impl<const M: usize, const S: usize> Adaptation<M, S> {
             index = lo;
         }
         cursor.index = index;
-        let a = self.sample(program, index)?;
-        let b = self.sample(program, index.saturating_add(1))?;
+        let held = self.held(program, cursor, index)?;
+        let (a, b) = (&held.a.setpoint, &held.b.setpoint);
         let alpha = (t - a.t) / (b.t - a.t);
         if !(alpha > 0.0) {
-            return Ok(a);
+            return Ok(*a);
         }
         Ok(Setpoint {
             t,
-            pose: interpolate(&a.pose, &b.pose, alpha),
+            pose: interpolate_rotated(&a.pose, &b.pose, alpha, || {
+                (held.a.rotation, held.b.rotation)
+            }),
             gripper: a.gripper + (b.gripper - a.gripper) * alpha,
             segment: a.segment,
         })
+    }
+
+    /// The reproduced samples `index` and `index + 1`, from `cursor` where it holds
+    /// them (or the first of them, after a step to the next interval), and held there.
+    fn held<'c, const N: usize>(
+        &self,
+        program: &Program<N, M, S>,
+        cursor: &'c mut Cursor,
+        index: usize,
+    ) -> Result<&'c Held, Error> {
+        self.check(program)?;
+        let of = Stamp {
+            program: core::ptr::from_ref(program).addr(),
+            adaptation: core::ptr::from_ref(self).addr(),
+            revision: self.revision,
+        };
+        let next = index.saturating_add(1);
+        let held = &mut cursor.held;
+        if held.of != Some(of) || held.index != index {
+            let step = held.of == Some(of) && held.index.saturating_add(1) == index;
+            // Unusable until both samples are in.
+            held.of = None;
+            held.a = if step {
+                held.b
+            } else {
+                HeldSample::new(self.sample(program, index)?)
+            };
+            held.b = HeldSample::new(self.sample(program, next)?);
+            held.index = index;
+            held.of = Some(of);
+        }
+        Ok(held)
     }
 
     /// Number of setpoints [`Adapted::resample_into`] writes at `rate_hz`: the grid
