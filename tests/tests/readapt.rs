@@ -4,7 +4,7 @@
 
 use proptest::prelude::*;
 use teachonce_core::{
-    adapt, learn, AdaptConfig, BlendShape, LearnConfig, Pose, SceneObject, StartMapping,
+    adapt, learn, AdaptConfig, BlendShape, Cursor, LearnConfig, Pose, SceneObject, StartMapping,
     TransferModel, TransferWindow,
 };
 use teachonce_tests::{arb_demo_case, arb_scene, boxed, setpoint_bits, DemoCase, Prog};
@@ -106,6 +106,47 @@ proptest! {
     }
 }
 
+proptest! {
+    #![proptest_config(ProptestConfig::with_cases(300))]
+
+    /// A cursor streams at several ticks per sample interval (holding the samples
+    /// around it) through an in-place update and alternately over two adaptations:
+    /// every setpoint is, bit for bit, the one a fresh cursor gives at that time.
+    #[test]
+    fn a_cursor_streams_through_an_update_as_a_fresh_one(
+        (case, (start_x, scene_x), (start_y, scene_y), at, which) in arb_two_scenes(),
+        ticks_per_sample in 1usize..12,
+    ) {
+        let Some(program) = learned(&case) else { return Ok(()) };
+        let config = configs()[which];
+        let Ok(fresh_x) = adapt(&*program, &start_x, &scene_x, &config) else { return Ok(()) };
+        let Ok(other) = adapt(&*program, &start_y, &scene_y, &config) else { return Ok(()) };
+        let mut adaptation = fresh_x.into_adaptation();
+        let other = other.into_adaptation();
+        let samples = program.samples();
+        let (t0, t_end) = (samples[0].sample.t, samples[samples.len() - 1].sample.t);
+        let ticks = samples.len() * ticks_per_sample;
+        let time = |k: usize| t0 + (t_end - t0) * k as f32 / ticks as f32;
+        let switch = (at * ticks as f64) as usize;
+        let (mut cursor, mut beside) = (Cursor::default(), Cursor::default());
+        for k in 0..=ticks {
+            if k == switch {
+                prop_assert!(adaptation.update(&*program, &start_y, &scene_y, 0).is_ok());
+            }
+            let t = time(k);
+            for (a, cursor) in [(&adaptation, &mut cursor), (&other, &mut beside)] {
+                let streamed = a.setpoint_at(&*program, cursor, t).map(|s| setpoint_bits(&s));
+                let fresh = a.setpoint_at(&*program, &mut Cursor::default(), t).map(|s| setpoint_bits(&s));
+                prop_assert_eq!(streamed, fresh, "tick {} (update at {})", k, switch);
+            }
+            // One cursor over both adaptations in turn.
+            let a = if k % 2 == 0 { &adaptation } else { &other };
+            let shared = a.setpoint_at(&*program, &mut beside.clone(), t).map(|s| setpoint_bits(&s));
+            prop_assert_eq!(shared, a.setpoint_at(&*program, &mut Cursor::default(), t).map(|s| setpoint_bits(&s)));
+        }
+    }
+}
+
 /// A failed update leaves the adaptation unusable, and the next good one repairs it.
 #[test]
 fn failed_update_is_refused_then_repaired() {
@@ -133,6 +174,10 @@ fn failed_update_is_refused_then_repaired() {
     let start = case.start();
     let adapted = adapt(&*program, &start, &case.objects, &AdaptConfig::default()).expect("adapts");
     let mut adaptation = adapted.into_adaptation();
+    // A cursor holding two samples of the good adaptation does not give them after.
+    let mid = program.samples()[20].sample.t + 0.001;
+    let mut cursor = Cursor::default();
+    assert!(adaptation.setpoint_at(&*program, &mut cursor, mid).is_ok());
     let mut wrong = case.objects.clone();
     wrong[0].kind = teachonce_tests::name("plate");
     assert_eq!(
@@ -141,6 +186,10 @@ fn failed_update_is_refused_then_repaired() {
     );
     assert_eq!(
         adaptation.sample(&*program, 0),
+        Err(teachonce_core::Error::CorruptProgram { at: 0 })
+    );
+    assert_eq!(
+        adaptation.setpoint_at(&*program, &mut cursor, mid),
         Err(teachonce_core::Error::CorruptProgram { at: 0 })
     );
     let mut moved = case.objects.clone();

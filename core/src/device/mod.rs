@@ -19,9 +19,9 @@
 //! samples) and the tick monitor, the reply cache.
 //! [`SerialDevice`] adds [`SERIAL_PORT_BYTES`], [`CanDevice`] [`CAN_PORT_BYTES`]. For
 //! the simulator's `<4096, 8, 64>` on x86-64 (the test `ram_of_the_simulated_device`
-//! asserts these exactly): controller 251,080 bytes (program 182,136, adaptation
-//! 5,152, scene 1,200, time scaler 3,488, scheduled scenes 4,056, behaviors 47,512,
-//! held upload bytes 4,608, the rest 2,928), on a serial link 256,240, on CAN 257,336.
+//! asserts these exactly): controller 251,384 bytes (program 182,136, adaptation
+//! 5,152, scene 1,200, time scaler 3,640, scheduled scenes 4,056, behaviors 47,664,
+//! held upload bytes 4,608, the rest 2,928), on a serial link 256,544, on CAN 257,640.
 //! The caller also provides the load buffer `B` (at least the largest program
 //! encoding: the program is read back from flash into it to be decoded in place, so
 //! no program-sized temporary goes on the stack).
@@ -485,9 +485,9 @@ mod tests {
         if cfg!(target_arch = "x86_64") {
             assert_eq!(
                 (controller, program, adaptation, scene, scaler, timeline, behaviors, held, rest),
-                (251_080, 182_136, 5_152, 1_200, 3_488, 4_056, 47_512, 4_608, 2_928)
+                (251_384, 182_136, 5_152, 1_200, 3_640, 4_056, 47_664, 4_608, 2_928)
             );
-            assert_eq!((serial, can), (256_240, 257_336));
+            assert_eq!((serial, can), (256_544, 257_640));
         }
     }
 }

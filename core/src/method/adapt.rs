@@ -7,7 +7,7 @@ use nalgebra::{Isometry3, Translation3, Unit, UnitQuaternion, Vector3};
 use serde::{Deserialize, Serialize};
 
 use crate::math;
-use crate::method::pose::Pose;
+use crate::method::pose::{Pose, PoseFault};
 use crate::method::program::{Frame, Program, SceneObject, Segment, SegmentKind, StoredSample};
 use crate::method::reproduce::spatial_progress_ends;
 use crate::method::transfer::{transfer_frame, TransferFrame, MIN_STRETCH_LENGTH};
@@ -168,10 +168,18 @@ pub(crate) enum PoseMap {
 
 impl PoseMap {
     pub(crate) fn apply(&self, pose: &Pose) -> Result<Pose, Error> {
-        let rotation = || {
-            pose.try_rotation()
-                .map_err(|_| Error::CorruptProgram { at: 0 })
-        };
+        self.apply_rotated(pose, || pose.try_rotation())
+    }
+
+    /// [`PoseMap::apply`] with `pose`'s orientation given by `rotation` (its
+    /// [`Pose::try_rotation`], asked for only by a map that turns it): for two maps
+    /// applied to one pose.
+    pub(crate) fn apply_rotated(
+        &self,
+        pose: &Pose,
+        rotation: impl FnOnce() -> Result<UnitQuaternion<f32>, PoseFault>,
+    ) -> Result<Pose, Error> {
+        let rotation = || rotation().map_err(|_| Error::CorruptProgram { at: 0 });
         match self {
             PoseMap::Identity => Ok(*pose),
             PoseMap::Rigid(map) => Ok(Pose::from_parts(

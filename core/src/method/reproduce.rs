@@ -290,8 +290,14 @@ impl<const M: usize, const S: usize> Adaptation<M, S> {
         stored: &StoredSample,
     ) -> Result<Pose, Error> {
         let demo = &stored.sample.pose;
-        let a = self.frame_map(window.from)?.apply(demo)?;
-        let b = self.frame_map(window.to)?.apply(demo)?;
+        let mut converted = None;
+        let mut rotation = || *converted.get_or_insert_with(|| demo.try_rotation());
+        let a = self
+            .frame_map(window.from)?
+            .apply_rotated(demo, &mut rotation)?;
+        let b = self
+            .frame_map(window.to)?
+            .apply_rotated(demo, &mut rotation)?;
         if a.bits_eq(&b) {
             return Ok(a);
         }
@@ -381,7 +387,9 @@ impl<const M: usize, const S: usize> Adaptation<M, S> {
     /// by slerp, the gripper linearly. Before the first sample it is the first, after
     /// the last the last. O(1) for non-decreasing `t` that advances at most a few
     /// samples per call (a control loop at or above the demonstration's rate),
-    /// O(log n) otherwise.
+    /// O(log n) otherwise. The two samples are reproduced when `t` enters their
+    /// interval (one of them when it enters the next) and held by `cursor` for the
+    /// calls within it.
     pub fn setpoint_at<const N: usize>(
         &self,
         program: &Program<N, M, S>,
