@@ -168,18 +168,22 @@ pub(crate) enum PoseMap {
 
 impl PoseMap {
     pub(crate) fn apply(&self, pose: &Pose) -> Result<Pose, Error> {
-        self.apply_rotated(pose, || pose.try_rotation())
+        self.apply_rotated(pose, &mut None)
     }
 
-    /// [`PoseMap::apply`] with `pose`'s orientation given by `rotation` (its
-    /// [`Pose::try_rotation`], asked for only by a map that turns it): for two maps
-    /// applied to one pose.
+    /// [`PoseMap::apply`] with `pose`'s orientation ([`Pose::try_rotation`]) kept in
+    /// `rotation`: converted by the first map that turns it, reused by the next (two
+    /// maps applied to one pose).
     pub(crate) fn apply_rotated(
         &self,
         pose: &Pose,
-        rotation: impl FnOnce() -> Result<UnitQuaternion<f32>, PoseFault>,
+        rotation: &mut Option<Result<UnitQuaternion<f32>, PoseFault>>,
     ) -> Result<Pose, Error> {
-        let rotation = || rotation().map_err(|_| Error::CorruptProgram { at: 0 });
+        let mut rotation = || {
+            rotation
+                .get_or_insert_with(|| pose.try_rotation())
+                .map_err(|_| Error::CorruptProgram { at: 0 })
+        };
         match self {
             PoseMap::Identity => Ok(*pose),
             PoseMap::Rigid(map) => Ok(Pose::from_parts(

@@ -290,8 +290,7 @@ impl<const M: usize, const S: usize> Adaptation<M, S> {
         stored: &StoredSample,
     ) -> Result<Pose, Error> {
         let demo = &stored.sample.pose;
-        let mut converted = None;
-        let mut rotation = || *converted.get_or_insert_with(|| demo.try_rotation());
+        let mut rotation = None;
         let a = self
             .frame_map(window.from)?
             .apply_rotated(demo, &mut rotation)?;
@@ -467,15 +466,15 @@ impl<const M: usize, const S: usize> Adaptation<M, S> {
         let next = index.saturating_add(1);
         let held = &mut cursor.held;
         if held.of != Some(of) || held.index != index {
+            // After a step to the next interval only its end is new.
             let step = held.of == Some(of) && held.index.saturating_add(1) == index;
+            let first = if step { next } else { index };
             // Unusable until both samples are in.
             held.of = None;
-            held.a = if step {
-                held.b
-            } else {
-                HeldSample::new(self.sample(program, index)?)
-            };
-            held.b = HeldSample::new(self.sample(program, next)?);
+            for j in first..=next {
+                held.a = held.b;
+                held.b = HeldSample::new(self.sample(program, j)?);
+            }
             held.index = index;
             held.of = Some(of);
         }
