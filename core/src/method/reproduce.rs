@@ -46,9 +46,9 @@ pub enum Mapping {
 /// for a 1 kHz loop over a 100 Hz demonstration) only interpolate them.
 ///
 /// The held samples are used again only with the same program and adaptation (by
-/// place in memory) and after no [`Adaptation::update`] of it. An adaptation put in
-/// the place of another (`slot = adapt(..)`) is not told apart: start a new
-/// `Cursor::default()` with a new adaptation.
+/// place in memory) and after no [`Adaptation::update`] of it. A program or an
+/// adaptation put in the place of another (learned again into the same storage,
+/// `slot = adapt(..)`) is not told apart: start a new `Cursor::default()` with it.
 #[derive(Clone, Copy, Debug, Default)]
 pub struct Cursor {
     index: usize,
