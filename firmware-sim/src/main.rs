@@ -10,13 +10,17 @@ use std::time::Duration;
 
 use clap::Parser;
 use embedded_can::Frame;
-use teachonce_core::can::{decode_record, encode_record, CanFrame, FrameFormat, RECORD_LEN};
+use teachonce_core::can::{
+    decode_record, encode_record, reply_id, request_id, CanFrame, FrameFormat, Reassembler,
+    Segmenter, RECORD_LEN,
+};
 use teachonce_core::device::session::{open_to_anyone, plain_or_sealed};
 use teachonce_core::device::DeviceConfig;
 use teachonce_core::link::Instant;
 use teachonce_core::serial::{encode_frame, max_frame_len, FrameAccumulator, MAX_FRAME};
 use teachonce_core::wire::{
     decode_datagram, encode_datagram, FromDevice, Limits, Refusal, Reply, Request, ToDevice,
+    MAX_DATAGRAM,
 };
 use teachonce_firmware_sim::channel::{Faults, FrameSplitter, Item, Timing};
 use teachonce_firmware_sim::flash::FileFlash;
@@ -125,12 +129,94 @@ enum ByteLink {
         client: Option<TcpStream>,
         /// A client connected or left since [`ByteLink::new_client`] was asked.
         changed: bool,
-        /// A client silent this long is disconnected (`None`: never).
+        /// A client neither heard from nor written to for this long is
+        /// disconnected (`None`: never).
         idle_timeout: Option<Duration>,
-        last_heard: std::time::Instant,
+        /// When the client last sent bytes or was sent some (a host receiving the
+        /// telemetry of a run is not idle, whether or not it sends heartbeats).
+        last_active: std::time::Instant,
+        /// How the stations' bytes carry datagrams (the link's own framing).
+        framing: Framing,
         /// Stations connected while another controls: status and stop only.
         observers: Vec<Observer>,
     },
+}
+
+/// How datagrams travel on a TCP link's byte stream.
+#[derive(Clone, Copy, Debug)]
+enum Framing {
+    /// COBS frames, as on a serial line.
+    Cobs,
+    /// Records of CAN frames of the device's node ([`RECORD_LEN`] bytes each).
+    Can { node: u8, format: FrameFormat },
+}
+
+/// A station's receive and transmit state, per client.
+enum StationLink {
+    Cobs(Box<FrameAccumulator<MAX_FRAME>>),
+    Can {
+        /// The bytes of a record not yet complete.
+        records: Vec<u8>,
+        rx: Box<Reassembler<MAX_DATAGRAM>>,
+        tx: Box<Segmenter>,
+    },
+}
+
+impl StationLink {
+    fn new(framing: Framing) -> Self {
+        match framing {
+            Framing::Cobs => StationLink::Cobs(Box::new(FrameAccumulator::new())),
+            Framing::Can { node, format } => StationLink::Can {
+                records: Vec::new(),
+                rx: Box::new(Reassembler::new(
+                    request_id(node),
+                    Duration::from_millis(100),
+                )),
+                tx: Box::new(Segmenter::new(reply_id(node), format)),
+            },
+        }
+    }
+
+    /// The datagrams complete in `bytes` (and what earlier bytes left unfinished).
+    fn datagrams(&mut self, now: Instant, bytes: &[u8]) -> Vec<Vec<u8>> {
+        let mut out = Vec::new();
+        match self {
+            StationLink::Cobs(rx) => rx.feed_datagrams(bytes, |datagram| {
+                if let Ok(d) = datagram {
+                    out.push(d.to_vec());
+                }
+            }),
+            StationLink::Can { records, rx, .. } => {
+                for frame in CanFrame::parse(records, bytes) {
+                    if let Some(Ok(d)) = rx.push(now, &frame) {
+                        out.push(d.to_vec());
+                    }
+                }
+            }
+        }
+        out
+    }
+
+    /// The bytes that carry `datagram` to the station.
+    fn encode(&mut self, datagram: &[u8]) -> Vec<u8> {
+        match self {
+            StationLink::Cobs(_) => {
+                let mut frame = vec![0u8; max_frame_len(datagram.len())];
+                let n = encode_frame(datagram, &mut frame).unwrap_or(0);
+                frame.truncate(n);
+                frame
+            }
+            StationLink::Can { tx, .. } => {
+                let mut bytes = Vec::new();
+                if tx.load(datagram).is_ok() {
+                    while let Some(Ok(frame)) = tx.next_frame::<CanFrame>() {
+                        bytes.extend_from_slice(&encode_record(&frame));
+                    }
+                }
+                bytes
+            }
+        }
+    }
 }
 
 /// A TCP client connected while another controls the device: its requests skip the
@@ -138,13 +224,13 @@ enum ByteLink {
 /// limits and the slots, and stop the motion (stopping is never locked out).
 struct Observer {
     stream: TcpStream,
-    rx: Box<FrameAccumulator<MAX_FRAME>>,
+    link: StationLink,
 }
 
 impl Observer {
     /// Reads what the station sent and answers each request with `answer` (the
     /// controller's) or a refusal; `false` when it has gone.
-    fn serve(&mut self, answer: &mut impl FnMut(Request) -> Reply) -> bool {
+    fn serve(&mut self, now: Instant, answer: &mut impl FnMut(Request) -> Reply) -> bool {
         let mut buf = [0u8; 2048];
         let n = match self.stream.read(&mut buf) {
             Ok(0) => return false,
@@ -153,12 +239,9 @@ impl Observer {
             Err(_) => return false,
         };
         let mut replies = Vec::new();
-        self.rx.feed_datagrams(&buf[..n], |datagram| {
-            let Some(message) = datagram
-                .ok()
-                .and_then(|d| decode_datagram::<ToDevice>(d).ok())
-            else {
-                return;
+        for datagram in self.link.datagrams(now, &buf[..n]) {
+            let Ok(message) = decode_datagram::<ToDevice>(&datagram) else {
+                continue;
             };
             let reply = if station_may(&message.request) {
                 answer(message.request)
@@ -166,17 +249,14 @@ impl Observer {
                 Reply::Nak(Refusal::NotController)
             };
             let mut datagram = [0u8; 512];
-            let mut frame = [0u8; max_frame_len(512)];
             let reply = FromDevice::Reply {
                 seq: message.seq,
                 reply,
             };
             if let Ok(k) = encode_datagram(&reply, &mut datagram) {
-                if let Ok(m) = encode_frame(&datagram[..k], &mut frame) {
-                    replies.extend_from_slice(&frame[..m]);
-                }
+                replies.extend(self.link.encode(&datagram[..k]));
             }
-        });
+        }
         self.stream.write_all(&replies).is_ok()
     }
 }
@@ -220,7 +300,7 @@ impl ByteLink {
                 client,
                 changed,
                 idle_timeout,
-                last_heard,
+                last_active,
                 ..
             } => {
                 if client.is_none() {
@@ -233,11 +313,11 @@ impl ByteLink {
                     log::info!("host connected from {peer}");
                     *client = Some(s);
                     *changed = true;
-                    *last_heard = std::time::Instant::now();
+                    *last_active = std::time::Instant::now();
                     return Ok(0);
                 }
-                if idle_timeout.is_some_and(|t| last_heard.elapsed() > t) {
-                    log::info!("host silent for {:?}: disconnected", last_heard.elapsed());
+                if idle_timeout.is_some_and(|t| last_active.elapsed() > t) {
+                    log::info!("host idle for {:?}: disconnected", last_active.elapsed());
                     *client = None;
                     *changed = true;
                     return Ok(0);
@@ -257,7 +337,7 @@ impl ByteLink {
                         Ok(0)
                     }
                     Ok(n) => {
-                        *last_heard = std::time::Instant::now();
+                        *last_active = std::time::Instant::now();
                         Ok(n)
                     }
                 }
@@ -266,10 +346,11 @@ impl ByteLink {
     }
 
     /// Accepts stations while another controls and answers theirs with `answer`.
-    fn serve_observers(&mut self, mut answer: impl FnMut(Request) -> Reply) {
+    fn serve_observers(&mut self, now: Instant, mut answer: impl FnMut(Request) -> Reply) {
         let ByteLink::Tcp {
             listener,
             client: Some(_),
+            framing,
             observers,
             ..
         } = self
@@ -285,12 +366,12 @@ impl ByteLink {
                     let _ = stream.set_nodelay(true);
                     observers.push(Observer {
                         stream,
-                        rx: Box::new(FrameAccumulator::new()),
+                        link: StationLink::new(*framing),
                     });
                 }
             }
         }
-        observers.retain_mut(|o| o.serve(&mut answer));
+        observers.retain_mut(|o| o.serve(now, &mut answer));
     }
 
     /// Whether a client connected or left since the last call: what it left
@@ -305,8 +386,14 @@ impl ByteLink {
     fn write(&mut self, bytes: &[u8]) {
         let r = match self {
             ByteLink::Pty { master, .. } => master.write_all(bytes),
-            ByteLink::Tcp { client, .. } => match client.as_mut() {
-                Some(c) => c.write_all(bytes),
+            ByteLink::Tcp {
+                client,
+                last_active,
+                ..
+            } => match client.as_mut() {
+                Some(c) => c.write_all(bytes).map(|()| {
+                    *last_active = std::time::Instant::now();
+                }),
                 None => Ok(()),
             },
         };
@@ -512,7 +599,7 @@ where
         for (link, parser) in &mut links {
             let n = link.read(&mut buf, wait).map_err(|e| e.to_string())?;
             let now = clock.now();
-            link.serve_observers(|r| sim.port.controller_mut().handle(now, r));
+            link.serve_observers(now, |r| sim.port.controller_mut().handle(now, r));
             if link.new_client() {
                 *parser = Default::default();
             }
@@ -559,7 +646,12 @@ where
 }
 
 /// Binds `addr` for `option` and prints where to connect.
-fn listen(option: &str, addr: &str, idle_timeout: Option<Duration>) -> Result<ByteLink, String> {
+fn listen(
+    option: &str,
+    addr: &str,
+    idle_timeout: Option<Duration>,
+    framing: Framing,
+) -> Result<ByteLink, String> {
     let listener = TcpListener::bind(addr).map_err(|e| format!("{option} {addr}: {e}"))?;
     println!("{}", listener.local_addr().map_err(|e| e.to_string())?);
     let _ = io::stdout().flush();
@@ -568,7 +660,8 @@ fn listen(option: &str, addr: &str, idle_timeout: Option<Duration>) -> Result<By
         client: None,
         changed: false,
         idle_timeout,
-        last_heard: std::time::Instant::now(),
+        last_active: std::time::Instant::now(),
+        framing,
         observers: Vec::new(),
     })
 }
@@ -638,7 +731,7 @@ fn run(args: &Args) -> Result<(), String> {
     // e.g. a second station that stops what the first one started.
     let mut links = Vec::new();
     if let Some(addr) = &args.tcp {
-        links.push(listen("--tcp", addr, idle_timeout(args))?);
+        links.push(listen("--tcp", addr, idle_timeout(args), Framing::Cobs)?);
     }
     if args.pty {
         let (link, path) =
@@ -652,12 +745,16 @@ fn run(args: &Args) -> Result<(), String> {
 
 /// The device as a node on the simulated CAN bus at `bus`.
 fn run_can(args: &Args, bus: &str, flash: FileFlash, config: DeviceConfig) -> Result<(), String> {
-    let link = listen("--can", bus, idle_timeout(args))?;
     let format = if args.fd {
         FrameFormat::Fd
     } else {
         FrameFormat::Classic
     };
+    let framing = Framing::Can {
+        node: args.node,
+        format,
+    };
+    let link = listen("--can", bus, idle_timeout(args), framing)?;
     let device = SimCanDevice::new(flash, sim_buffer(), config, args.node, format)
         .map_err(|e| format!("{e:?}"))?;
     log::info!(

@@ -1235,6 +1235,7 @@ pub fn execute_timeline<T: Transport>(
     max_seconds: f64,
 ) -> Result<RunReport, DeviceError> {
     send_scenes(session, scene, later)?;
+    let heartbeat = Heartbeat::ask(session)?;
     session.call(Request::Start {
         slot,
         telemetry_every,
@@ -1242,7 +1243,7 @@ pub fn execute_timeline<T: Transport>(
     })?;
     let mut rows: BTreeMap<u32, Telemetry> = BTreeMap::new();
     let place = session.transport.describe();
-    let status = until_finished(session, max_seconds, "the motion", |e| match e {
+    let status = until_finished(session, heartbeat, max_seconds, "the motion", |e| match e {
         Event::Telemetry(t) if t.slot != slot => Err(DeviceError::Protocol {
             place: place.clone(),
             what: format!("telemetry of slot {} while running slot {slot}", t.slot),
@@ -1282,8 +1283,9 @@ struct Heartbeat {
 }
 
 impl Heartbeat {
-    /// The first heartbeat (it arms the device's watchdog).
-    fn arm<T: Transport>(session: &mut Session<T>) -> Result<Self, DeviceError> {
+    /// The first heartbeat, sent before the start to learn the device's timeout (the
+    /// start arms the watchdog; the next heartbeat is due a period after this one).
+    fn ask<T: Transport>(session: &mut Session<T>) -> Result<Self, DeviceError> {
         let period = match session.call(Request::Heartbeat)? {
             Reply::Watchdog { timeout_ms } if timeout_ms > 0 => {
                 Some(Duration::from_millis(u64::from(timeout_ms / 4).max(1)))
@@ -1589,12 +1591,13 @@ pub fn execute_behaviors<T: Transport>(
             at,
         })?;
     }
+    let heartbeat = Heartbeat::ask(session)?;
     session.call(Request::StartBehaviors {
         telemetry_every,
         config,
     })?;
     let mut rows: BTreeMap<u32, Telemetry> = BTreeMap::new();
-    let status = until_finished(session, max_seconds, "the behaviors", |e| {
+    let status = until_finished(session, heartbeat, max_seconds, "the behaviors", |e| {
         match e {
             Event::Telemetry(t) => {
                 rows.insert(t.tick, t);
@@ -1612,15 +1615,16 @@ pub fn execute_behaviors<T: Transport>(
 
 /// Hands every event to `on_event` until the run ends (its [`Event::Finished`], or
 /// a status saying so when that was lost), then those still in flight (50 ms); the
-/// final status. `what` names the run in the timeout error.
+/// final status. Sends the heartbeats from `heartbeat` on. `what` names the run in
+/// the timeout error.
 fn until_finished<T: Transport>(
     session: &mut Session<T>,
+    mut heartbeat: Heartbeat,
     max_seconds: f64,
     what: &str,
     mut on_event: impl FnMut(Event) -> Result<(), DeviceError>,
 ) -> Result<Status, DeviceError> {
     let begun = session.transport.now();
-    let mut heartbeat = Heartbeat::arm(session)?;
     let mut interrupted = false;
     let status = loop {
         let now = session.transport.now();

@@ -6,6 +6,7 @@ use std::path::Path;
 use std::time::Duration;
 
 use embedded_storage::nor_flash::NorFlash;
+use nalgebra::Vector3;
 use teachonce::client::{
     execute, upload, DeviceError, Session, Transport, UploadPlan, DEFAULT_TIMEOUT_MS, DEFAULT_TRIES,
 };
@@ -20,8 +21,9 @@ use teachonce_core::checksum::crc32;
 use teachonce_core::device::program_tag;
 use teachonce_core::link::Instant;
 use teachonce_core::wire::{
-    encode_datagram, BehaviorTag, LimitViolation, Limits, ProgramKind, Refusal, Reply, Request,
-    RunState, SceneUpdate, StopReason, ToDevice, WireObject, MAX_TIMED_SCENES, PROTOCOL_VERSION,
+    encode_datagram, BehaviorTag, Event, LimitViolation, Limits, ProgramKind, Refusal, Reply,
+    Request, RunState, SceneUpdate, Status, StopReason, Telemetry, ToDevice, WireObject,
+    MAX_TIMED_SCENES, PROTOCOL_VERSION,
 };
 use teachonce_core::AdaptConfig;
 use teachonce_firmware_sim::bench::{Bench, BenchLink};
@@ -793,7 +795,7 @@ fn low_speed_limit_slows_the_motion() {
 /// Runs the demo program at 100 Hz in new scene 0 on a device with `limits`: the run
 /// ends, slower than the unscaled motion and equal to the host's scaling with the
 /// device's limits, at every control tick; its telemetry.
-fn run_equals_host_scaling(limits: &Limits) -> Vec<teachonce_core::wire::Telemetry> {
+fn run_equals_host_scaling(limits: &Limits) -> Vec<Telemetry> {
     let (program, payload) = program_at(100.0);
     let mut s = session(
         MemFlash::new(SIM_FLASH_SIZE),
@@ -1151,7 +1153,6 @@ fn pause_and_resume() {
 #[test]
 fn behavior_requests_queue_cancel_and_the_end_of_a_run() {
     use teachonce_core::behavior::{EventKind, Reason};
-    use teachonce_core::wire::Event;
     let (a, pa) = program_at(20.0);
     let mut c = controller(MemFlash::new(SIM_FLASH_SIZE), None);
     assert!(matches!(
@@ -1349,6 +1350,236 @@ fn the_watchdog_brakes_a_motion_whose_host_fell_silent() {
         c.tick(due);
     }
     assert_eq!(c.status().state, RunState::Done);
+}
+
+/// A bench on a fast serial link (every tick's telemetry fits) with `limits` and the
+/// watchdog's timeout `watchdog`, the pick-and-place program in slot 0.
+fn braking_bench(
+    limits: Limits,
+    watchdog: Option<Duration>,
+) -> (Session<BenchTransport<MemFlash>>, SceneUpdate) {
+    let (program, payload) = program_at(100.0);
+    let mut config = sim_config(limits, None, 1000).unwrap();
+    config.watchdog = watchdog;
+    let bench = Bench::new(
+        MemFlash::new(SIM_FLASH_SIZE),
+        config,
+        BenchLink::Serial { baud: 4_000_000 },
+        Faults::NONE,
+        Faults::NONE,
+        1,
+    )
+    .unwrap();
+    let mut s = Session::connect(BenchTransport(bench), Duration::from_millis(200), 16).unwrap();
+    upload(&mut s, 0, &plan(&program, &payload, None), |_, _| {}).unwrap();
+    let (_, update) = new_scene(&program, 0);
+    (s, update)
+}
+
+/// Starts slot 0 with telemetry at every tick and records it until the motion ends;
+/// sends `Stop` once after the row for which `stop_now` says so.
+fn record_run(
+    s: &mut Session<BenchTransport<MemFlash>>,
+    update: SceneUpdate,
+    mut stop_now: impl FnMut(&[Telemetry]) -> bool,
+) -> (Vec<Telemetry>, Status) {
+    s.call(Request::Scene(update)).unwrap();
+    s.call(Request::Start {
+        slot: 0,
+        telemetry_every: 1,
+        config: AdaptConfig::default(),
+    })
+    .unwrap();
+    let mut rows: Vec<Telemetry> = Vec::new();
+    let mut stopped = false;
+    loop {
+        let deadline = s.transport.now().plus(Duration::from_secs(5));
+        match s.next_event(deadline).unwrap() {
+            Some(Event::Telemetry(t)) => {
+                rows.push(t);
+                if !stopped && stop_now(&rows) {
+                    assert_eq!(s.call(Request::Stop).unwrap(), Reply::Ack);
+                    stopped = true;
+                }
+            }
+            Some(Event::Finished(status)) => return (rows, status),
+            Some(Event::Behavior(_)) => {}
+            None => panic!("no event for 5 s after {} rows", rows.len()),
+        }
+    }
+}
+
+/// Linear (m/s) and angular (rad/s) velocity from row `a` to row `b`, one tick apart.
+fn tool_velocity(a: &Telemetry, b: &Telemetry, rate: f32) -> (Vector3<f32>, Vector3<f32>) {
+    let p = |t: &Telemetry| Vector3::from(t.pose.position);
+    let q = |t: &Telemetry| t.pose.try_rotation().unwrap();
+    (
+        (p(b) - p(a)) * rate,
+        teachonce_core::rotation_between(&q(a), &q(b)) * rate,
+    )
+}
+
+/// The braking at the end of `rows` (the rows from `first` on: the program time
+/// frozen, every tick there): linear and angular speed fall by at most the limits'
+/// accelerations a tick (and never rise), the arm is at rest in at most
+/// `max(v / a, ω / α)` plus a tick and after at most `v² / 2a` plus a tick's travel,
+/// from the speeds `v`, `ω` of the last streamed tick. Returns (v, ω, ticks, metres).
+fn check_braking(rows: &[Telemetry], first: usize, limits: &Limits) -> (f32, f32, usize, f32) {
+    let rate = 1000.0;
+    let (a, alpha) = (limits.max_acceleration, limits.max_angular_acceleration);
+    for w in rows[first - 2..].windows(2) {
+        assert_eq!(w[1].tick, w[0].tick + 1, "a telemetry row is missing");
+    }
+    let (v0, w0) = tool_velocity(&rows[first - 2], &rows[first - 1], rate);
+    let mut previous = (v0, w0);
+    let mut travelled = 0.0;
+    for k in first..rows.len() {
+        assert_eq!(
+            rows[k].t,
+            rows[first - 1].t,
+            "program time goes on while braking"
+        );
+        let (v, w) = tool_velocity(&rows[k - 1], &rows[k], rate);
+        let slack = 1e-3;
+        assert!(
+            (v - previous.0).norm() <= a / rate * (1.0 + slack) + 1e-3,
+            "tick {}: linear deceleration {} m/s² above {a}",
+            rows[k].tick,
+            (v - previous.0).norm() * rate
+        );
+        assert!(
+            w.norm() <= previous.1.norm() + 1e-3
+                && previous.1.norm() - w.norm() <= alpha / rate * (1.0 + slack) + 1e-3,
+            "tick {}: angular speed {} -> {} rad/s (limit {alpha} rad/s²)",
+            rows[k].tick,
+            previous.1.norm(),
+            w.norm()
+        );
+        assert!(
+            v.norm() <= previous.0.norm() + 1e-4,
+            "speeding up at tick {}",
+            rows[k].tick
+        );
+        travelled += v.norm() / rate;
+        previous = (v, w);
+    }
+    let (v, w) = (v0.norm(), w0.norm());
+    assert!(
+        previous.0.norm() < 1e-3 && previous.1.norm() < 1e-2,
+        "not at rest: {previous:?}"
+    );
+    let ticks = rows.len() - first;
+    let bound = (v / a).max(w / alpha) * rate + 1.0;
+    assert!(
+        ticks as f32 <= bound + 1.0,
+        "{ticks} ticks to rest, bound {bound}"
+    );
+    assert!(
+        travelled <= v * v / (2.0 * a) + v / rate + 1e-4,
+        "{travelled} m from {v} m/s"
+    );
+    (v, w, ticks, travelled)
+}
+
+/// `Stop` brakes the motion to rest within the acceleration limits (linear and
+/// angular), within the documented time and distance, the telemetry going on to the
+/// row at rest; the status says `Host` with the braking's figures.
+#[test]
+fn stop_brakes_to_rest_within_the_limits() {
+    let limits = Limits {
+        max_acceleration: 2.0,
+        max_angular_acceleration: 20.0,
+        ..Limits::default()
+    };
+    let (mut s, update) = braking_bench(limits, None);
+    let mut peak = 0.0f32;
+    let (rows, status) = record_run(&mut s, update, |rows| {
+        let n = rows.len();
+        if n < 2 {
+            return false;
+        }
+        let speed = tool_velocity(&rows[n - 2], &rows[n - 1], 1000.0).0.norm();
+        peak = peak.max(speed);
+        // Stop on the way, moving fast.
+        speed >= 0.15
+    });
+    assert_eq!(status.state, RunState::Stopped);
+    let Some(StopReason::Host {
+        braking_ms,
+        braking_mm,
+    }) = status.reason
+    else {
+        panic!("{:?}", status.reason)
+    };
+    let last_tick = rows.last().unwrap().tick;
+    assert_eq!(status.tick, last_tick + 1, "the braking ticks are counted");
+    let first = rows.len() - braking_ms as usize;
+    assert_ne!(rows[first].t, rows[first - 2].t, "the motion was streaming");
+    let (v, w, ticks, travelled) = check_braking(&rows, first, &limits);
+    assert!(v >= 0.15, "{v} m/s");
+    assert_eq!(ticks, braking_ms as usize);
+    assert!(
+        (braking_mm as f32 - travelled * 1000.0).abs() <= 1.0,
+        "{braking_mm} mm"
+    );
+    println!(
+        "stopped at {v:.3} m/s, {w:.3} rad/s: at rest in {braking_ms} ms over {braking_mm} mm (bound {:.1} ms, {:.1} mm)",
+        (v / limits.max_acceleration).max(w / limits.max_angular_acceleration) * 1000.0 + 1.0,
+        (v * v / (2.0 * limits.max_acceleration) + v / 1000.0) * 1000.0
+    );
+    // Stopping a paused motion takes a tick: it is at rest.
+    let (mut s, update) = braking_bench(limits, None);
+    s.call(Request::Scene(update)).unwrap();
+    s.call(Request::Start {
+        slot: 0,
+        telemetry_every: 0,
+        config: AdaptConfig::default(),
+    })
+    .unwrap();
+    s.call(Request::Pause).unwrap();
+    s.call(Request::Stop).unwrap();
+    let deadline = s.transport.now().plus(Duration::from_secs(1));
+    let Some(Event::Finished(end)) = s.next_event(deadline).unwrap() else {
+        panic!("no end of the motion");
+    };
+    assert_eq!(
+        end.reason,
+        Some(StopReason::Host {
+            braking_ms: 1,
+            braking_mm: 0
+        })
+    );
+}
+
+/// The start arms the watchdog: a run whose host never sends a heartbeat is stopped
+/// `T` after the start and brakes to rest within the limits and the stated time.
+#[test]
+fn a_run_without_heartbeats_stops_after_the_timeout() {
+    let timeout = Duration::from_millis(500);
+    let limits = Limits::default();
+    let (mut s, update) = braking_bench(limits, Some(timeout));
+    let (rows, status) = record_run(&mut s, update, |_| false);
+    let Some(StopReason::Watchdog {
+        silent_ms,
+        braking_ms,
+        ..
+    }) = status.reason
+    else {
+        panic!("{:?}", status.reason)
+    };
+    assert!((500..=502).contains(&silent_ms), "{silent_ms} ms");
+    let first = rows.len() - braking_ms as usize;
+    let (v, w, ticks, _) = check_braking(&rows, first, &limits);
+    // From the start (tick 0): the timeout, then the braking.
+    let stated = timeout.as_secs_f32() * 1000.0
+        + (v / limits.max_acceleration).max(w / limits.max_angular_acceleration) * 1000.0
+        + 2.0;
+    assert!(
+        status.tick as f32 <= stated,
+        "{} ticks, stated {stated}",
+        status.tick
+    );
+    assert_eq!(ticks, braking_ms as usize);
 }
 
 /// An upload abandoned for longer than `UPLOAD_IDLE` is dropped: a start is no longer

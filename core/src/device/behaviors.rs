@@ -47,7 +47,7 @@ struct Queued {
 pub(super) struct BehaviorRun<const M: usize, const S: usize> {
     conductor: DeviceConductor<M, S>,
     origin: Instant,
-    every: u16,
+    pub(super) every: u16,
     monitor: TickMonitor,
     /// The slot of the last setpoint's behavior.
     pub(super) slot: Option<u8>,
@@ -174,7 +174,7 @@ impl<F: NorFlash, B: AsMut<[u8]>, const N: usize, const M: usize, const S: usize
         every: u16,
         config: AdaptConfig,
     ) -> Result<(), Refusal> {
-        if self.moving() || self.upload.is_some() {
+        if self.moving() || self.watchdog.braking() || self.upload.is_some() {
             return Err(Refusal::Busy { state: self.state });
         }
         let (tool, gripper) = match (self.scene.as_ref(), self.last) {
@@ -222,6 +222,7 @@ impl<F: NorFlash, B: AsMut<[u8]>, const N: usize, const M: usize, const S: usize
                     .map_err(|_| too_many())?;
             }
         }
+        self.arm_watchdog(now);
         self.state = RunState::Running;
         self.reason = None;
         self.last = None;

@@ -19,9 +19,9 @@
 //! samples) and the tick monitor, the reply cache.
 //! [`SerialDevice`] adds [`SERIAL_PORT_BYTES`], [`CanDevice`] [`CAN_PORT_BYTES`]. For
 //! the simulator's `<4096, 8, 64>` on x86-64 (the test `ram_of_the_simulated_device`
-//! asserts these exactly): controller 251,080 bytes (program 182,136, adaptation
+//! asserts these exactly): controller 251,088 bytes (program 182,136, adaptation
 //! 5,152, scene 1,200, time scaler 3,488, scheduled scenes 4,056, behaviors 47,512,
-//! held upload bytes 4,608, the rest 2,928), on a serial link 256,240, on CAN 257,336.
+//! held upload bytes 4,608, the rest 2,936), on a serial link 256,248, on CAN 257,344.
 //! The caller also provides the load buffer `B` (at least the largest program
 //! encoding: the program is read back from flash into it to be decoded in place, so
 //! no program-sized temporary goes on the stack).
@@ -296,7 +296,8 @@ impl<F: NorFlash, B: AsMut<[u8]>, const N: usize, const M: usize, const S: usize
                 .as_ref()
                 .map(|r| r.tick)
                 .or(self.behaviors_ticks())
-                .unwrap_or(0),
+                .unwrap_or(0)
+                .saturating_add(self.watchdog.braking_ticks()),
             reason: self.reason,
             telemetry_dropped: self.telemetry_dropped,
             uploading: self.upload.is_some(),
@@ -361,8 +362,10 @@ impl<F: NorFlash, B: AsMut<[u8]>, const N: usize, const M: usize, const S: usize
     /// Executes one request.
     pub fn handle(&mut self, now: Instant, request: Request) -> Reply {
         if let Request::Hello { version } = request {
+            // A refused hello changes nothing: on a device with several links, a
+            // station of another version must not end the session of the host that
+            // drives it.
             if version != PROTOCOL_VERSION {
-                self.hello = false;
                 return refuse(Refusal::VersionMismatch {
                     device: PROTOCOL_VERSION,
                     host: version,
@@ -422,7 +425,7 @@ impl<F: NorFlash, B: AsMut<[u8]>, const N: usize, const M: usize, const S: usize
                 .map(|()| Reply::Ack),
             Request::Pause => self.pause(now).map(|()| Reply::Ack),
             Request::Resume => self.resume(now).map(|()| Reply::Ack),
-            Request::Stop => self.stop().map(|()| Reply::Ack),
+            Request::Stop => self.stop(now).map(|()| Reply::Ack),
             Request::SetLimits(limits) => {
                 if limits.is_valid() {
                     self.limits = limits;
@@ -485,9 +488,9 @@ mod tests {
         if cfg!(target_arch = "x86_64") {
             assert_eq!(
                 (controller, program, adaptation, scene, scaler, timeline, behaviors, held, rest),
-                (251_080, 182_136, 5_152, 1_200, 3_488, 4_056, 47_512, 4_608, 2_928)
+                (251_088, 182_136, 5_152, 1_200, 3_488, 4_056, 47_512, 4_608, 2_936)
             );
-            assert_eq!((serial, can), (256_240, 257_336));
+            assert_eq!((serial, can), (256_248, 257_344));
         }
     }
 }

@@ -165,7 +165,7 @@ impl<F: NorFlash, B: AsMut<[u8]>, const N: usize, const M: usize, const S: usize
             monitor: TickMonitor::new(1.0 / rate, TickMonitor::window_for(period, rate)),
         });
         self.adaptation = Some(adaptation);
-        self.watchdog.reset();
+        self.arm_watchdog(now);
         self.state = RunState::Running;
         self.reason = None;
         self.last = None;
@@ -276,12 +276,16 @@ impl<F: NorFlash, B: AsMut<[u8]>, const N: usize, const M: usize, const S: usize
         }
     }
 
-    pub(super) fn stop(&mut self) -> Result<(), Refusal> {
+    /// Stops the motion: brakes it to rest within the limits (already braking: it
+    /// goes on).
+    pub(super) fn stop(&mut self, now: Instant) -> Result<(), Refusal> {
+        if self.watchdog.braking() {
+            return Ok(());
+        }
         if !self.moving() {
             return Err(Refusal::NotRunning { state: self.state });
         }
-        self.state = RunState::Stopped;
-        self.reason = Some(StopReason::Host);
+        self.brake_to_rest(now, super::watchdog::BrakeCause::Host);
         Ok(())
     }
 

@@ -57,17 +57,33 @@ pub fn seal(key: &[u8], nonce: u32, counter: u32, request: &Request) -> Option<R
 }
 
 /// Whether a keyed device takes `request` without a tag: the read-only requests, the
-/// session's opening, and `Stop` (stopping is never locked out).
+/// session's opening, and `Stop` (stopping is never locked out). Every other request
+/// changes the device's state (a heartbeat keeps a motion going) and needs a tag.
+/// No wildcard: a new request must be placed here.
 pub fn open_to_anyone(request: &Request) -> bool {
-    matches!(
-        request,
+    match request {
         Request::Hello { .. }
-            | Request::Status
-            | Request::SlotInfo { .. }
-            | Request::GetLimits
-            | Request::OpenSession
-            | Request::Stop
-    )
+        | Request::Status
+        | Request::SlotInfo { .. }
+        | Request::GetLimits
+        | Request::OpenSession
+        | Request::Stop => true,
+        Request::BeginUpload(_)
+        | Request::Chunk { .. }
+        | Request::Commit
+        | Request::AbortUpload
+        | Request::Scene(_)
+        | Request::SceneAt { .. }
+        | Request::Start { .. }
+        | Request::Pause
+        | Request::Resume
+        | Request::SetLimits(_)
+        | Request::Authenticated { .. }
+        | Request::Heartbeat
+        | Request::QueueBehavior { .. }
+        | Request::CancelBehavior { .. }
+        | Request::StartBehaviors { .. } => false,
+    }
 }
 
 /// Whether `request`, or the inner request an [`Request::Authenticated`] carries,

@@ -1,13 +1,22 @@
-//! The host watchdog: while a motion runs, a [`Request::Heartbeat`] arms it and each
-//! one feeds it; when none came for the device's timeout `T`, the motion stops with
-//! [`StopReason::Watchdog`] and the device brakes: from the tool's last linear speed
-//! `v` and angular speed `ω`, each is reduced by the limits' acceleration every
-//! control tick along the direction of motion until both are zero. So the arm is at
-//! rest within `T + max(v / a, ω / α)` (plus a tick) of the last heartbeat, having
-//! moved at most `v T + v² / 2a` (`v <= max_speed`). With the default limits and a
-//! 500 ms timeout: 0.53 s and 0.77 m at 1.5 m/s, 0.27 s and 0.13 m at 0.25 m/s.
+//! Braking to rest, and the host watchdog. Every stop of a moving arm that the host
+//! asks for ([`Request::Stop`]) or the watchdog makes goes through one braking motion
+//! ([`Controller::brake_to_rest`]): from the tool's last linear speed `v` and angular
+//! speed `ω` (the last two setpoints), each is reduced by the limits' acceleration `a`
+//! (`α`) every control tick along the direction of motion until both are zero; the
+//! telemetry goes on at the run's rate, the last row at rest. So the arm is at rest
+//! within `max(v / a, ω / α)` plus a tick of the stop, having moved at most
+//! `v² / 2a` plus a tick's travel (`v <= max_speed`). With the default limits: 0.03 s
+//! and 23 mm at 1.5 m/s.
+//!
+//! The watchdog: a start arms it, each [`Request::Heartbeat`] feeds it; when none came
+//! for the device's timeout `T`, the motion stops with [`StopReason::Watchdog`] and
+//! brakes as above: at rest within `T + max(v / a, ω / α)` (plus a tick) of the last
+//! heartbeat (or the start), having moved at most `v T + v² / 2a`. With the default
+//! limits and a 500 ms timeout: 0.53 s and 0.77 m at 1.5 m/s, 0.52 s and 0.13 m at
+//! 0.25 m/s.
 //!
 //! [`Request::Heartbeat`]: crate::link::wire::Request::Heartbeat
+//! [`Request::Stop`]: crate::link::wire::Request::Stop
 
 use core::time::Duration;
 
@@ -15,29 +24,66 @@ use embedded_storage::nor_flash::NorFlash;
 use nalgebra::{UnitQuaternion, Vector3};
 
 use crate::link::delivery::Instant;
-use crate::link::wire::{Event, Limits, RunState, StopReason};
+use crate::link::wire::{Event, Limits, RunState, StopReason, Telemetry};
 use crate::method::pose::rotation_between;
 use crate::method::reproduce::Setpoint;
 use crate::Pose;
 
 use super::{Controller, TickOutput};
 
-/// The braking motion after the host fell silent.
+/// Why the device brakes to rest.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub(super) enum BrakeCause {
+    /// [`Request::Stop`](crate::link::wire::Request::Stop).
+    Host,
+    /// The host was silent for this long.
+    Watchdog { silent: Duration },
+}
+
+impl BrakeCause {
+    /// The stop reason after braking `ticks` at `rate_hz` over `travelled` metres.
+    fn reason(self, ticks: u32, rate_hz: u32, travelled: f32) -> StopReason {
+        let braking_ms = millis(Duration::from_micros(
+            u64::from(ticks).saturating_mul(1_000_000) / u64::from(rate_hz.max(1)),
+        ));
+        let braking_mm = (travelled * 1000.0) as u32;
+        match self {
+            BrakeCause::Host => StopReason::Host {
+                braking_ms,
+                braking_mm,
+            },
+            BrakeCause::Watchdog { silent } => StopReason::Watchdog {
+                silent_ms: millis(silent),
+                braking_ms,
+                braking_mm,
+            },
+        }
+    }
+}
+
+/// The braking motion of a stop.
 #[derive(Clone, Copy, Debug, PartialEq)]
 struct Brake {
     setpoint: Setpoint,
     velocity: Vector3<f32>,
     angular: Vector3<f32>,
     started: Instant,
+    /// Braking ticks so far.
     ticks: u32,
     travelled: f32,
-    silent: Duration,
+    cause: BrakeCause,
+    /// The run's tick count when braking began (the telemetry's ticks go on from it).
+    first_tick: u32,
+    /// The run's telemetry rate and slot.
+    every: u16,
+    slot: u8,
+    at_rest: bool,
 }
 
-/// The watchdog's state.
+/// The watchdog's state and the braking of the last stop.
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
 pub(super) struct Watchdog {
-    /// When the last heartbeat came (`None`: not armed).
+    /// When the last heartbeat (or the start) came (`None`: not armed).
     fed: Option<Instant>,
     /// The last two setpoints of the motion (for its speed).
     previous: Option<Pose>,
@@ -46,14 +92,14 @@ pub(super) struct Watchdog {
 }
 
 impl Watchdog {
-    /// Forgets everything (a new motion).
-    pub(super) fn reset(&mut self) {
-        *self = Watchdog::default();
-    }
-
     /// Whether the device is braking to a stop.
     pub(super) fn braking(&self) -> bool {
-        self.brake.is_some()
+        self.brake.is_some_and(|b| !b.at_rest)
+    }
+
+    /// Control ticks spent braking in this run.
+    pub(super) fn braking_ticks(&self) -> u32 {
+        self.brake.map_or(0, |b| b.ticks)
     }
 
     /// Remembers a setpoint of the motion.
@@ -62,31 +108,17 @@ impl Watchdog {
         self.last = Some(*sp);
     }
 
-    fn start_braking(&mut self, now: Instant, rate: f32) -> Option<Duration> {
-        let fed = self.fed?;
-        let last = self.last?;
-        let (velocity, angular) = match (self.previous, last.pose.try_rotation()) {
-            (Some(prev), Ok(q1)) => {
-                let dp = Vector3::from(last.pose.position) - Vector3::from(prev.position);
-                let w = prev
-                    .try_rotation()
-                    .map_or(Vector3::zeros(), |q0| rotation_between(&q0, &q1));
-                (dp * rate, w * rate)
-            }
-            _ => (Vector3::zeros(), Vector3::zeros()),
+    /// The tool's linear and angular velocity from the last two setpoints.
+    fn velocities(&self, rate: f32) -> (Vector3<f32>, Vector3<f32>) {
+        let (Some(prev), Some(last)) = (self.previous, self.last) else {
+            return (Vector3::zeros(), Vector3::zeros());
         };
-        let silent = now.since(fed);
-        self.brake = Some(Brake {
-            setpoint: last,
-            velocity,
-            angular,
-            started: now,
-            ticks: 0,
-            travelled: 0.0,
-            silent,
-        });
-        self.fed = None;
-        Some(silent)
+        let dp = Vector3::from(last.pose.position) - Vector3::from(prev.position);
+        let w = match (prev.try_rotation(), last.pose.try_rotation()) {
+            (Ok(q0), Ok(q1)) => rotation_between(&q0, &q1),
+            _ => Vector3::zeros(),
+        };
+        (dp * rate, w * rate)
     }
 }
 
@@ -106,7 +138,17 @@ fn millis(d: Duration) -> u32 {
 impl<F: NorFlash, B: AsMut<[u8]>, const N: usize, const M: usize, const S: usize>
     Controller<F, B, N, M, S>
 {
-    /// A heartbeat: arms or feeds the watchdog of the running motion; the timeout in
+    /// A new motion starts at `now`: forgets the last one's and arms the watchdog
+    /// (if the device has one), so that a host that never sends a heartbeat is
+    /// stopped like one that fell silent.
+    pub(super) fn arm_watchdog(&mut self, now: Instant) {
+        self.watchdog = Watchdog {
+            fed: self.config.watchdog.map(|_| now),
+            ..Watchdog::default()
+        };
+    }
+
+    /// A heartbeat: feeds the watchdog of the running motion; the timeout in
     /// milliseconds (0: no watchdog).
     pub(super) fn heartbeat(&mut self, now: Instant) -> u32 {
         let Some(timeout) = self.config.watchdog else {
@@ -120,7 +162,7 @@ impl<F: NorFlash, B: AsMut<[u8]>, const N: usize, const M: usize, const S: usize
 
     /// When the next braking tick is due.
     pub(super) fn brake_at(&self) -> Option<Instant> {
-        let brake = self.watchdog.brake.as_ref()?;
+        let brake = self.watchdog.brake.as_ref().filter(|b| !b.at_rest)?;
         let rate = u64::from(self.config.control_rate_hz.max(1));
         Some(brake.started.plus(Duration::from_micros(
             u64::from(brake.ticks).saturating_mul(1_000_000) / rate,
@@ -138,23 +180,59 @@ impl<F: NorFlash, B: AsMut<[u8]>, const N: usize, const M: usize, const S: usize
         }
     }
 
-    /// Stops the motion for a silent host and starts braking.
+    /// Stops the motion for a silent host and brakes it to rest.
     pub(super) fn trip_watchdog(&mut self, now: Instant) {
-        let rate = self.config.control_rate_hz.max(1) as f32;
-        let silent = self.watchdog.start_braking(now, rate).unwrap_or_default();
-        self.state = RunState::Stopped;
-        self.reason = Some(StopReason::Watchdog {
-            silent_ms: millis(silent),
-            braking_ms: 0,
-            braking_mm: 0,
-        });
+        let silent = self
+            .watchdog
+            .fed
+            .map_or(Duration::ZERO, |fed| now.since(fed));
+        self.brake_to_rest(now, BrakeCause::Watchdog { silent });
     }
 
-    /// One tick of braking: the setpoint, and the end of the motion once at rest.
+    /// Stops the motion (running or paused) for `cause` and brakes it to rest within
+    /// the acceleration limits from the speed it had (a paused one is at rest): the
+    /// one braking of every stop the host or the watchdog makes. The state is
+    /// `Stopped` at once, the reason's braking figures 0 until at rest.
+    pub(super) fn brake_to_rest(&mut self, now: Instant, cause: BrakeCause) {
+        let rate = self.config.control_rate_hz.max(1);
+        let at_rest = self.state == RunState::Paused;
+        let status = self.status();
+        let every = self
+            .run
+            .as_ref()
+            .map(|r| r.every)
+            .or(self.behaviors.run.as_ref().map(|r| r.every))
+            .unwrap_or(0);
+        let (velocity, angular) = if at_rest {
+            (Vector3::zeros(), Vector3::zeros())
+        } else {
+            self.watchdog.velocities(rate as f32)
+        };
+        self.watchdog.fed = None;
+        // Nothing streamed yet: the arm has not moved.
+        self.watchdog.brake = self.watchdog.last.map(|setpoint| Brake {
+            setpoint,
+            velocity,
+            angular,
+            started: now,
+            ticks: 0,
+            travelled: 0.0,
+            cause,
+            first_tick: status.tick,
+            every,
+            slot: status.slot.unwrap_or(0),
+            at_rest: false,
+        });
+        self.state = RunState::Stopped;
+        self.reason = Some(cause.reason(0, rate, 0.0));
+    }
+
+    /// One tick of braking: the setpoint and its telemetry, and the end of the
+    /// motion once at rest.
     pub(super) fn brake_tick(&mut self) -> TickOutput {
         let mut out = TickOutput::default();
-        let rate = self.config.control_rate_hz.max(1) as f32;
-        let dt = 1.0 / rate;
+        let rate_hz = self.config.control_rate_hz.max(1);
+        let dt = 1.0 / rate_hz as f32;
         let Limits {
             max_acceleration,
             max_angular_acceleration,
@@ -165,6 +243,7 @@ impl<F: NorFlash, B: AsMut<[u8]>, const N: usize, const M: usize, const S: usize
         };
         brake.velocity = slow_down(brake.velocity, max_acceleration, dt);
         brake.angular = slow_down(brake.angular, max_angular_acceleration, dt);
+        let tick = brake.first_tick.saturating_add(brake.ticks);
         brake.ticks = brake.ticks.saturating_add(1);
         let step = brake.velocity * dt;
         brake.travelled += step.norm();
@@ -178,19 +257,23 @@ impl<F: NorFlash, B: AsMut<[u8]>, const N: usize, const M: usize, const S: usize
             // nalgebra keeps `i, j, k, w`; poses are scalar first.
             pose.orientation = [c.w, c.x, c.y, c.z];
         }
-        out.setpoint = Some(brake.setpoint);
-        self.last = Some(brake.setpoint);
-        if brake.velocity.norm() == 0.0 && brake.angular.norm() == 0.0 {
-            let (ticks, travelled, silent) = (brake.ticks, brake.travelled, brake.silent);
-            self.watchdog.brake = None;
-            self.reason = Some(StopReason::Watchdog {
-                silent_ms: millis(silent),
-                braking_ms: millis(Duration::from_micros(
-                    u64::from(ticks).saturating_mul(1_000_000)
-                        / u64::from(self.config.control_rate_hz.max(1)),
-                )),
-                braking_mm: (travelled * 1000.0) as u32,
-            });
+        brake.at_rest = brake.velocity.norm() == 0.0 && brake.angular.norm() == 0.0;
+        let sp = brake.setpoint;
+        let every = u32::from(brake.every);
+        if every > 0 && (tick % every == 0 || brake.at_rest) {
+            let _ = out.events.push(Event::Telemetry(Telemetry {
+                tick,
+                t: sp.t,
+                pose: sp.pose,
+                gripper: sp.gripper,
+                segment: sp.segment,
+                slot: brake.slot,
+            }));
+        }
+        out.setpoint = Some(sp);
+        self.last = Some(sp);
+        if brake.at_rest {
+            self.reason = Some(brake.cause.reason(brake.ticks, rate_hz, brake.travelled));
             let _ = out.events.push(Event::Finished(self.status()));
         }
         out

@@ -6,7 +6,7 @@
 //!
 //! Everything on the wire is plain data: `[f32; 3]` positions, `[f32; 4]` unit
 //! quaternions scalar first (the core's [`Pose`]), small integers, enums and short
-//! strings; no nalgebra type. The layout of these types *is* protocol version 4: a test
+//! strings; no nalgebra type. The layout of these types *is* protocol version 5: a test
 //! pins the bytes of sample messages, so any change to them (or to [`Pose`],
 //! [`AdaptConfig`]) must bump [`PROTOCOL_VERSION`].
 //!
@@ -24,7 +24,7 @@ use crate::method::program::Name;
 use crate::{AdaptConfig, Pose};
 
 /// The protocol version this build speaks.
-pub const PROTOCOL_VERSION: u16 = 4;
+pub const PROTOCOL_VERSION: u16 = 5;
 /// Largest program bytes carried by one [`Request::Chunk`].
 pub const MAX_CHUNK: usize = 256;
 /// Most objects in one [`SceneUpdate`] (a host program's 16 frames less the start).
@@ -751,8 +751,14 @@ pub enum Refusal {
 #[cfg_attr(feature = "defmt", derive(defmt::Format))]
 #[non_exhaustive]
 pub enum StopReason {
-    /// The host asked.
-    Host,
+    /// The host asked ([`Request::Stop`], from any station): the device braked to
+    /// rest within its limits (version 5; before, it held the setpoint at once).
+    Host {
+        /// How long the braking took, ms (0 while braking).
+        braking_ms: u32,
+        /// How far the tool moved while braking, mm.
+        braking_mm: u32,
+    },
     /// A limit was (or would have been) violated.
     Limit(LimitViolation),
     /// A scene update does not fit the program.
@@ -1222,7 +1228,13 @@ pub fn state_text(state: RunState) -> &'static str {
 impl core::fmt::Display for StopReason {
     fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
         match self {
-            StopReason::Host => write!(f, "stopped by the host"),
+            StopReason::Host {
+                braking_ms,
+                braking_mm,
+            } => write!(
+                f,
+                "stopped by the host: braked to rest in {braking_ms} ms over {braking_mm} mm"
+            ),
             StopReason::Limit(v) => write!(f, "{v}"),
             StopReason::Adapt(a) => write!(f, "{a}"),
             StopReason::Fault => write!(f, "internal fault while streaming"),
@@ -1368,6 +1380,19 @@ mod tests {
         let not_controller = Reply::Nak(Refusal::NotController);
         let n = postcard::to_slice(&not_controller, &mut buf).unwrap().len();
         assert_eq!(&buf[..n], &[1, 35]);
+    }
+
+    /// Version 5 gave [`StopReason::Host`] the braking's duration and distance
+    /// (variant 0, then both as varints).
+    #[test]
+    fn version_5_host_stop_bytes_are_pinned() {
+        let mut buf = [0u8; 8];
+        let host = StopReason::Host {
+            braking_ms: 30,
+            braking_mm: 300,
+        };
+        let n = postcard::to_slice(&host, &mut buf).unwrap().len();
+        assert_eq!(&buf[..n], &[0, 30, 0xac, 2]);
     }
 
     #[test]

@@ -26,6 +26,13 @@ struct WatchdogStop {
     braking_mm: u32,
 }
 
+/// How the device braked to rest after a stop (the host's or the watchdog's).
+#[derive(Serialize, Debug)]
+struct Braking {
+    braking_ms: u32,
+    braking_mm: u32,
+}
+
 /// A slot's program in the status.
 #[derive(Serialize, Debug)]
 struct SlotStatus {
@@ -47,6 +54,7 @@ struct StatusReport {
     reason: Option<&'static str>,
     reason_text: Option<String>,
     watchdog: Option<WatchdogStop>,
+    braking: Option<Braking>,
     slot_running: Option<u8>,
     tick: u32,
     run_time_s: f64,
@@ -58,7 +66,7 @@ struct StatusReport {
 
 fn reason_word(r: &StopReason) -> &'static str {
     match r {
-        StopReason::Host => "host",
+        StopReason::Host { .. } => "host",
         StopReason::Limit(_) => "limit",
         StopReason::Adapt(_) => "adapt",
         StopReason::Watchdog { .. } => "watchdog",
@@ -101,6 +109,23 @@ pub fn run(args: &Args) -> CliResult<()> {
                 braking_mm,
             }) => Some(WatchdogStop {
                 silent_ms,
+                braking_ms,
+                braking_mm,
+            }),
+            _ => None,
+        },
+        braking: match s.reason {
+            Some(
+                StopReason::Host {
+                    braking_ms,
+                    braking_mm,
+                }
+                | StopReason::Watchdog {
+                    braking_ms,
+                    braking_mm,
+                    ..
+                },
+            ) => Some(Braking {
                 braking_ms,
                 braking_mm,
             }),
