@@ -856,6 +856,103 @@ fn a_silent_client_is_disconnected_after_the_idle_timeout() {
     drop(silent);
 }
 
+/// Issue 10: a client that receives a run's telemetry is not idle. On the virtual
+/// clock the device has no watchdog, so `run` sends no heartbeats while the
+/// telemetry flows: a run streaming for longer than `--idle-timeout-s` completes
+/// (slowed to 5 mm/s: some 360 s of motion, most of a second of wall time).
+#[test]
+fn a_client_receiving_telemetry_is_not_idle() {
+    let (dir, program, sim) = demo_on_sim(&[
+        "--tcp",
+        "127.0.0.1:0",
+        "--fast",
+        "--baud",
+        "0",
+        "--max-speed",
+        "0.005",
+        "--idle-timeout-s",
+        "0.2",
+    ]);
+    let addr = sim.first_line.clone();
+    ok(&["push", &program, "--tcp", &addr, "--slot", "0"]);
+    let scene = dir.path().join("scene-cube-turned.json");
+    let out = dir.path().join("run.csv");
+    let begun = std::time::Instant::now();
+    let said = ok(&[
+        "run",
+        "--tcp",
+        &addr,
+        "--slot",
+        "0",
+        "--scene",
+        scene.to_str().unwrap(),
+        "-o",
+        out.to_str().unwrap(),
+    ]);
+    let took = begun.elapsed();
+    assert!(said.starts_with("ran slot 0"), "{said}");
+    assert!(
+        took > std::time::Duration::from_millis(400),
+        "the run took {took:?}: too short to outlast the idle timeout"
+    );
+}
+
+/// Issue 10: on the simulated CAN bus a second client is a station as on TCP (its
+/// frame records are parsed and answered per client, not read as COBS bytes): it
+/// reads the status of a run another client started, and stops it.
+#[test]
+fn a_can_station_reads_and_stops_a_run_another_started() {
+    let dir = tempfile::tempdir().unwrap();
+    let (program, scene) = demo(dir.path());
+    let flash = dir.path().join("flash.img");
+    // Real time: the motion takes its seconds.
+    let sim = Sim::start(&[
+        "--can",
+        "127.0.0.1:0",
+        "--node",
+        "4",
+        "--flash",
+        flash.to_str().unwrap(),
+    ]);
+    let bus = format!("sim:{}", sim.first_line);
+    let link = ["--can", bus.as_str(), "--node", "4"];
+    let mut push = vec!["push", program.as_str(), "--slot", "0"];
+    push.extend(link);
+    ok(&push);
+    let run_csv = dir.path().join("run.csv");
+    let run = Command::new(teachonce())
+        .args(["run", "--slot", "0", "--scene", &scene])
+        .args(link)
+        .arg("-o")
+        .arg(&run_csv)
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    // The first client to connect controls: the run's, then the stations.
+    std::thread::sleep(std::time::Duration::from_millis(1000));
+    let mut status = vec!["status", "--json"];
+    status.extend(link);
+    let running = std::time::Instant::now();
+    loop {
+        let s: serde_json::Value = serde_json::from_str(&ok(&status)).unwrap();
+        if s["state"] == "running" {
+            break;
+        }
+        assert!(running.elapsed().as_secs() < 20, "{s}");
+        std::thread::sleep(std::time::Duration::from_millis(50));
+    }
+    let mut stop = vec!["stop"];
+    stop.extend(link);
+    let said = ok(&stop);
+    assert!(said.contains("stopped at t = "), "{said}");
+    let out = run.wait_with_output().unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        !out.status.success() && err.contains("stopped by the host"),
+        "{err}"
+    );
+}
+
 /// Sends `request` as a COBS frame on `stream` and reads the reply.
 fn station_call(stream: &mut std::net::TcpStream, seq: u16, request: Request) -> Reply {
     use std::io::{Read, Write};
@@ -948,10 +1045,45 @@ fn a_second_tcp_client_stops_a_run_another_started() {
         matches!(start, Reply::Nak(Refusal::NotController)),
         "{start:?}"
     );
-    assert_eq!(station_call(&mut station, 4, Request::Stop), Reply::Ack);
+    // A station of another version is refused and leaves the controller's session
+    // as it was: the run's heartbeats are still taken (else its client fails and
+    // the watchdog stops the arm within 0.6 s).
+    let other = station_call(
+        &mut station,
+        4,
+        Request::Hello {
+            version: PROTOCOL_VERSION - 1,
+        },
+    );
+    assert!(
+        matches!(other, Reply::Nak(Refusal::VersionMismatch { .. })),
+        "{other:?}"
+    );
+    std::thread::sleep(std::time::Duration::from_millis(800));
+    let still = station_call(&mut station, 5, Request::Status);
+    assert!(
+        matches!(&still, Reply::Status(s) if s.state == RunState::Running),
+        "{still:?}"
+    );
+    assert_eq!(station_call(&mut station, 6, Request::Stop), Reply::Ack);
     let out = run.wait_with_output().unwrap();
     let err = String::from_utf8_lossy(&out.stderr);
-    assert!(!out.status.success() && err.contains("stopped"), "{err}");
+    assert!(
+        !out.status.success() && err.contains("stopped by the host: braked to rest in"),
+        "{err}"
+    );
+    // At rest within the documented bound at the default limits (1.5 m/s, 50 m/s²,
+    // 6 rad/s, 200 rad/s², 1 kHz): 0.03 s plus a tick, 22.5 mm plus a tick's 1.5 mm.
+    // (The run's client has gone: the next connection controls.)
+    drop(station);
+    let end = status_json(&addr, None);
+    let braking = &end["braking"];
+    assert_eq!(end["reason"], "host", "{end}");
+    assert!(
+        braking["braking_ms"].as_u64().unwrap() <= 31
+            && braking["braking_mm"].as_u64().unwrap() <= 24,
+        "{end}"
+    );
 }
 
 // ---------------------------------------------------------------------------
@@ -1604,7 +1736,53 @@ fn keyed_device_refuses_untagged_requests_replays_and_rollbacks() {
         Request::Commit,
         Request::AbortUpload,
         Request::Heartbeat,
+        Request::QueueBehavior {
+            slot: 0,
+            priority: None,
+            at: 0.0,
+        },
+        Request::CancelBehavior { slot: 0 },
+        Request::StartBehaviors {
+            telemetry_every: 1,
+            config: teachonce_core::AdaptConfig::default(),
+        },
     ];
+    // The list and the requests taken from anyone cover every kind of request
+    // (postcard's first byte: the variant) but the authenticated envelope.
+    let kind = |r: &Request| postcard::to_allocvec(r).unwrap()[0];
+    let open = [
+        Request::Hello { version: 0 },
+        Request::Status,
+        Request::SlotInfo { slot: 0 },
+        Request::GetLimits,
+        Request::OpenSession,
+        Request::Stop,
+    ];
+    assert!(open
+        .iter()
+        .all(teachonce_core::device::session::open_to_anyone));
+    assert!(!state_changing
+        .iter()
+        .any(teachonce_core::device::session::open_to_anyone));
+    let envelope =
+        kind(&teachonce_core::device::session::seal(&[1; 32], 1, 1, &Request::Pause).unwrap());
+    let mut kinds: Vec<u8> = state_changing.iter().chain(&open).map(kind).collect();
+    kinds.push(envelope);
+    kinds.sort_unstable();
+    // A kind the wire knows decodes from its one byte, or runs out of bytes.
+    let known = (0..127u8)
+        .take_while(|k| {
+            matches!(
+                postcard::from_bytes::<Request>(&[*k]),
+                Ok(_) | Err(postcard::Error::DeserializeUnexpectedEnd)
+            )
+        })
+        .count();
+    assert_eq!(
+        kinds,
+        (0..known as u8).collect::<Vec<_>>(),
+        "a kind of request is not tested"
+    );
     let Reply::Session { nonce, counter } = raw.call(Request::OpenSession) else {
         panic!("no session")
     };
