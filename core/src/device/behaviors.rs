@@ -17,7 +17,7 @@ use heapless::Vec;
 
 use crate::behavior::{run_time, Conductor, Descriptor, Executive, GraspConfig, MatchConfig};
 use crate::link::delivery::Instant;
-use crate::link::wire::{AdaptFault, Event, ProgramInfo, Refusal, RunState, StopReason, Telemetry};
+use crate::link::wire::{AdaptFault, Event, ProgramInfo, Refusal, RunState, StopReason};
 use crate::method::program::Program;
 use crate::method::timescale::TimeLimits;
 use crate::AdaptConfig;
@@ -328,14 +328,9 @@ impl<F: NorFlash, B: AsMut<[u8]>, const N: usize, const M: usize, const S: usize
             run.slot = slot;
             let every = u32::from(run.every);
             if every > 0 && tick % every == 0 {
-                let _ = out.events.push(Event::Telemetry(Telemetry {
-                    tick,
-                    t: sp.t,
-                    pose: sp.pose,
-                    gripper: sp.gripper,
-                    segment: sp.segment,
-                    slot: slot.unwrap_or(0),
-                }));
+                let _ = out
+                    .events
+                    .push(super::run::telemetry(tick, &sp, slot.unwrap_or(0)));
             }
             self.last = Some(sp);
             // The watchdog brakes from the behaviors' motion as from a program's.

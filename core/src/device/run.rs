@@ -14,6 +14,7 @@ use crate::link::wire::{
 };
 use crate::method::adapt::{adapt, Adaptation};
 use crate::method::program::{Program, SceneObject};
+use crate::method::reproduce::Setpoint;
 use crate::method::timescale::{ScaleStatus, TimeLimits, TimeScaleError, TimeScaler, LOOKAHEAD};
 use crate::{AdaptConfig, Pose};
 
@@ -62,6 +63,18 @@ pub fn device_caps(limits: &Limits) -> TimeLimits {
         max_angular_speed: limits.max_angular_speed,
         max_angular_acceleration: limits.max_angular_acceleration,
     }
+}
+
+/// The telemetry of control tick `tick`'s setpoint `sp` of the program in `slot`.
+pub(super) fn telemetry(tick: u32, sp: &Setpoint, slot: u8) -> Event {
+    Event::Telemetry(Telemetry {
+        tick,
+        t: sp.t,
+        pose: sp.pose,
+        gripper: sp.gripper,
+        segment: sp.segment,
+        slot,
+    })
 }
 
 fn scale_refusal(e: TimeScaleError) -> Refusal {
@@ -366,14 +379,7 @@ impl<F: NorFlash, B: AsMut<[u8]>, const N: usize, const M: usize, const S: usize
         }
         let every = u32::from(run.every);
         if every > 0 && (k % every == 0 || last_tick) {
-            let _ = out.events.push(Event::Telemetry(Telemetry {
-                tick: k,
-                t: setpoint.t,
-                pose: setpoint.pose,
-                gripper: setpoint.gripper,
-                segment: setpoint.segment,
-                slot: run.slot,
-            }));
+            let _ = out.events.push(telemetry(k, &setpoint, run.slot));
         }
         run.tick = k.saturating_add(1);
         self.last = Some(setpoint);

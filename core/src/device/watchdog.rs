@@ -24,7 +24,7 @@ use embedded_storage::nor_flash::NorFlash;
 use nalgebra::{UnitQuaternion, Vector3};
 
 use crate::link::delivery::Instant;
-use crate::link::wire::{Event, Limits, RunState, StopReason, Telemetry};
+use crate::link::wire::{Event, Limits, RunState, StopReason};
 use crate::method::pose::rotation_between;
 use crate::method::reproduce::Setpoint;
 use crate::Pose;
@@ -261,14 +261,9 @@ impl<F: NorFlash, B: AsMut<[u8]>, const N: usize, const M: usize, const S: usize
         let sp = brake.setpoint;
         let every = u32::from(brake.every);
         if every > 0 && (tick % every == 0 || brake.at_rest) {
-            let _ = out.events.push(Event::Telemetry(Telemetry {
-                tick,
-                t: sp.t,
-                pose: sp.pose,
-                gripper: sp.gripper,
-                segment: sp.segment,
-                slot: brake.slot,
-            }));
+            let _ = out
+                .events
+                .push(super::run::telemetry(tick, &sp, brake.slot));
         }
         out.setpoint = Some(sp);
         self.last = Some(sp);
