@@ -927,6 +927,15 @@ fn version_mismatch_and_hello_first() {
     let first = reply[..r1].to_vec();
     let r2 = c.on_datagram(Instant::ZERO, &buf[..n], &mut reply).unwrap();
     assert_eq!(first, reply[..r2].to_vec());
+    // A refused hello (another station's, of another version) leaves the session.
+    assert!(matches!(
+        c.handle(Instant::ZERO, Request::Hello { version: other }),
+        Reply::Nak(Refusal::VersionMismatch { .. })
+    ));
+    assert!(matches!(
+        c.handle(Instant::ZERO, Request::Status),
+        Reply::Status(_)
+    ));
 }
 
 /// A program over the device's sample capacity is refused up front with the reason.

@@ -5,14 +5,14 @@
 //! (`α`) every control tick along the direction of motion until both are zero; the
 //! telemetry goes on at the run's rate, the last row at rest. So the arm is at rest
 //! within `max(v / a, ω / α)` plus a tick of the stop, having moved at most
-//! `v² / 2a` plus a tick's travel (`v <= max_speed`). With the default limits: 0.03 s
-//! and 23 mm at 1.5 m/s.
+//! `v² / 2a` plus a tick's travel (`v <= max_speed`). With the default limits at
+//! 1 kHz: 31 ms and 24 mm from 1.5 m/s.
 //!
 //! The watchdog: a start arms it, each [`Request::Heartbeat`] feeds it; when none came
 //! for the device's timeout `T`, the motion stops with [`StopReason::Watchdog`] and
 //! brakes as above: at rest within `T + max(v / a, ω / α)` (plus a tick) of the last
 //! heartbeat (or the start), having moved at most `v T + v² / 2a`. With the default
-//! limits and a 500 ms timeout: 0.53 s and 0.77 m at 1.5 m/s, 0.52 s and 0.13 m at
+//! limits and a 500 ms timeout: 0.53 s and 0.77 m at 1.5 m/s, 0.51 s and 0.13 m at
 //! 0.25 m/s.
 //!
 //! [`Request::Heartbeat`]: crate::link::wire::Request::Heartbeat
