@@ -2079,7 +2079,10 @@ fn a_second_station_stops_a_run_another_started() {
     wait_for_log(&log, "-> Running", 1);
     std::thread::sleep(std::time::Duration::from_millis(300));
     let said = ok(&["stop", "--port", &port]);
-    assert!(said.contains("stopped at t = "), "{said}");
+    assert!(
+        said.contains("stopped at t = ") && said.contains("braked to rest in"),
+        "{said}"
+    );
     let finished = run.wait_with_output().unwrap();
     let err = String::from_utf8_lossy(&finished.stderr);
     assert!(
