@@ -345,11 +345,13 @@ impl ByteLink {
         }
     }
 
-    /// Accepts stations while another controls and answers theirs with `answer`.
+    /// Accepts stations while another controls, and answers theirs with `answer`
+    /// (also once the controller has gone: a station's `stop` waits for the arm at
+    /// rest after the run's client has left).
     fn serve_observers(&mut self, now: Instant, mut answer: impl FnMut(Request) -> Reply) {
         let ByteLink::Tcp {
             listener,
-            client: Some(_),
+            client,
             framing,
             observers,
             ..
@@ -359,7 +361,7 @@ impl ByteLink {
         };
         use nix::poll::{poll, PollFd, PollFlags, PollTimeout};
         let mut fds = [PollFd::new(listener.as_fd(), PollFlags::POLLIN)];
-        if poll(&mut fds, PollTimeout::ZERO).is_ok_and(|n| n > 0) {
+        if client.is_some() && poll(&mut fds, PollTimeout::ZERO).is_ok_and(|n| n > 0) {
             if let Ok((stream, peer)) = listener.accept() {
                 if stream.set_nonblocking(true).is_ok() {
                     log::info!("station connected from {peer}: may read the status and stop");

@@ -905,15 +905,19 @@ fn a_can_station_reads_and_stops_a_run_another_started() {
     let dir = tempfile::tempdir().unwrap();
     let (program, scene) = demo(dir.path());
     let flash = dir.path().join("flash.img");
+    let log = dir.path().join("sim.log");
     // Real time: the motion takes its seconds.
-    let sim = Sim::start(&[
-        "--can",
-        "127.0.0.1:0",
-        "--node",
-        "4",
-        "--flash",
-        flash.to_str().unwrap(),
-    ]);
+    let sim = Sim::start_logging(
+        &[
+            "--can",
+            "127.0.0.1:0",
+            "--node",
+            "4",
+            "--flash",
+            flash.to_str().unwrap(),
+        ],
+        Some(&log),
+    );
     let bus = format!("sim:{}", sim.first_line);
     let link = ["--can", bus.as_str(), "--node", "4"];
     let mut push = vec!["push", program.as_str(), "--slot", "0"];
@@ -929,18 +933,11 @@ fn a_can_station_reads_and_stops_a_run_another_started() {
         .spawn()
         .unwrap();
     // The first client to connect controls: the run's, then the stations.
-    std::thread::sleep(std::time::Duration::from_millis(1000));
+    wait_for_log(&log, "-> Running", 1);
     let mut status = vec!["status", "--json"];
     status.extend(link);
-    let running = std::time::Instant::now();
-    loop {
-        let s: serde_json::Value = serde_json::from_str(&ok(&status)).unwrap();
-        if s["state"] == "running" {
-            break;
-        }
-        assert!(running.elapsed().as_secs() < 20, "{s}");
-        std::thread::sleep(std::time::Duration::from_millis(50));
-    }
+    let s: serde_json::Value = serde_json::from_str(&ok(&status)).unwrap();
+    assert_eq!(s["state"], "running", "{s}");
     let mut stop = vec!["stop"];
     stop.extend(link);
     let said = ok(&stop);
