@@ -1688,6 +1688,55 @@ fn keyed_device_loads_only_signed_programs() {
     }
 }
 
+/// `Stop` is never locked out on a keyed device: untagged, and inside an
+/// authenticated request with a wrong key, it stops a signed program's motion.
+#[test]
+fn a_stop_with_a_bad_tag_still_stops() {
+    let (program, payload) = program_at(20.0);
+    let (_, update) = new_scene(&program, 0);
+    let key = [0x5au8; 32];
+    let mut c = controller(MemFlash::new(SIM_FLASH_SIZE), Some(&key));
+    let tag = program_tag(&key, ProgramKind::Program, 0, 1, false, &payload).unwrap();
+    let header = header_of(0, &program, &payload, Some(tag), None, 1);
+    let k = &mut c;
+    assert!(matches!(
+        upload_with(|r| sealed(k, &key, r), header, &payload),
+        Reply::Committed { .. }
+    ));
+    for stop in [Request::Stop, {
+        let Reply::Session { nonce, counter } = handle(&mut c, Request::OpenSession) else {
+            panic!("no session")
+        };
+        teachonce_core::device::session::seal(&[0x43; 32], nonce, counter + 1, &Request::Stop)
+            .unwrap()
+    }] {
+        assert_eq!(
+            sealed(&mut c, &key, Request::Scene(update.clone())),
+            Reply::Ack
+        );
+        let go = Request::Start {
+            slot: 0,
+            telemetry_every: 0,
+            config: AdaptConfig::default(),
+        };
+        assert_eq!(sealed(&mut c, &key, go), Reply::Ack);
+        let mut now = Instant::ZERO;
+        for _ in 0..100 {
+            now = c.poll_at().unwrap();
+            c.tick(now);
+        }
+        assert_eq!(c.handle(now, stop), Reply::Ack);
+        while let Some(due) = c.poll_at() {
+            c.tick(due);
+        }
+        assert!(
+            matches!(c.status().reason, Some(StopReason::Host { .. })),
+            "{:?}",
+            c.status()
+        );
+    }
+}
+
 /// An angular speed limit below the program's slows the motion as the linear one
 /// does: the run ends, equal to the host's scaling with the device's limits, every
 /// control tick turning within the limit.

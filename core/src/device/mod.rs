@@ -388,6 +388,9 @@ impl<F: NorFlash, B: AsMut<[u8]>, const N: usize, const M: usize, const S: usize
                 request,
             } => match self.unseal(counter, &tag, &request) {
                 Ok(inner) => inner,
+                // Stopping is never locked out: a stop that carries a bad tag or a
+                // used counter stops as an untagged one does.
+                Err(_) if session::decode_inner(&request) == Ok(Request::Stop) => Request::Stop,
                 Err(r) => {
                     if matches!(r, Refusal::Replayed { .. }) && upload::sealed_chunk(&request) {
                         self.touch_upload(now);
