@@ -1674,18 +1674,25 @@ fn keyed_device_loads_only_signed_programs() {
         (signed_elsewhere.into_flash(), Refusal::BadSignature),
     ] {
         let mut c = controller(flash.reboot(), Some(&key));
-        assert_eq!(
-            sealed(&mut c, &key, Request::Scene(update.clone())),
-            Reply::Ack
-        );
-        let go = Request::Start {
-            slot: 0,
-            telemetry_every: 0,
-            config: AdaptConfig::default(),
-        };
-        assert_eq!(sealed(&mut c, &key, go), Reply::Nak(refusal));
+        assert_eq!(sealed_start(&mut c, &key, &update), Reply::Nak(refusal));
         assert_eq!(c.status().state, RunState::Idle);
     }
+}
+
+/// Sends `update` and starts slot 0 (no telemetry), both authenticated with `key`;
+/// the start's reply.
+fn sealed_start(
+    c: &mut teachonce_core::device::Controller<MemFlash, Vec<u8>, 4096, 8, 64>,
+    key: &[u8],
+    update: &SceneUpdate,
+) -> Reply {
+    assert_eq!(sealed(c, key, Request::Scene(update.clone())), Reply::Ack);
+    let go = Request::Start {
+        slot: 0,
+        telemetry_every: 0,
+        config: AdaptConfig::default(),
+    };
+    sealed(c, key, go)
 }
 
 /// `Stop` is never locked out on a keyed device: untagged, and inside an
@@ -1710,16 +1717,7 @@ fn a_stop_with_a_bad_tag_still_stops() {
         teachonce_core::device::session::seal(&[0x43; 32], nonce, counter + 1, &Request::Stop)
             .unwrap()
     }] {
-        assert_eq!(
-            sealed(&mut c, &key, Request::Scene(update.clone())),
-            Reply::Ack
-        );
-        let go = Request::Start {
-            slot: 0,
-            telemetry_every: 0,
-            config: AdaptConfig::default(),
-        };
-        assert_eq!(sealed(&mut c, &key, go), Reply::Ack);
+        assert_eq!(sealed_start(&mut c, &key, &update), Reply::Ack);
         let mut now = Instant::ZERO;
         for _ in 0..100 {
             now = c.poll_at().unwrap();
