@@ -17,7 +17,7 @@ use heapless::Vec;
 
 use crate::behavior::{run_time, Conductor, Descriptor, Executive, GraspConfig, MatchConfig};
 use crate::link::delivery::Instant;
-use crate::link::wire::{AdaptFault, Event, ProgramInfo, Refusal, RunState, StopReason, Telemetry};
+use crate::link::wire::{AdaptFault, Event, ProgramInfo, Refusal, RunState, StopReason};
 use crate::method::program::Program;
 use crate::method::timescale::TimeLimits;
 use crate::AdaptConfig;
@@ -47,7 +47,7 @@ struct Queued {
 pub(super) struct BehaviorRun<const M: usize, const S: usize> {
     conductor: DeviceConductor<M, S>,
     origin: Instant,
-    every: u16,
+    pub(super) every: u16,
     monitor: TickMonitor,
     /// The slot of the last setpoint's behavior.
     pub(super) slot: Option<u8>,
@@ -174,7 +174,7 @@ impl<F: NorFlash, B: AsMut<[u8]>, const N: usize, const M: usize, const S: usize
         every: u16,
         config: AdaptConfig,
     ) -> Result<(), Refusal> {
-        if self.moving() || self.upload.is_some() {
+        if self.moving() || self.watchdog.braking() || self.upload.is_some() {
             return Err(Refusal::Busy { state: self.state });
         }
         let (tool, gripper) = match (self.scene.as_ref(), self.last) {
@@ -222,6 +222,7 @@ impl<F: NorFlash, B: AsMut<[u8]>, const N: usize, const M: usize, const S: usize
                     .map_err(|_| too_many())?;
             }
         }
+        self.arm_watchdog(now);
         self.state = RunState::Running;
         self.reason = None;
         self.last = None;
@@ -327,14 +328,9 @@ impl<F: NorFlash, B: AsMut<[u8]>, const N: usize, const M: usize, const S: usize
             run.slot = slot;
             let every = u32::from(run.every);
             if every > 0 && tick % every == 0 {
-                let _ = out.events.push(Event::Telemetry(Telemetry {
-                    tick,
-                    t: sp.t,
-                    pose: sp.pose,
-                    gripper: sp.gripper,
-                    segment: sp.segment,
-                    slot: slot.unwrap_or(0),
-                }));
+                let _ = out
+                    .events
+                    .push(super::run::telemetry(tick, &sp, slot.unwrap_or(0)));
             }
             self.last = Some(sp);
             // The watchdog brakes from the behaviors' motion as from a program's.

@@ -14,6 +14,7 @@ use crate::link::wire::{
 };
 use crate::method::adapt::{adapt, Adaptation};
 use crate::method::program::{Program, SceneObject};
+use crate::method::reproduce::Setpoint;
 use crate::method::timescale::{ScaleStatus, TimeLimits, TimeScaleError, TimeScaler, LOOKAHEAD};
 use crate::{AdaptConfig, Pose};
 
@@ -62,6 +63,18 @@ pub fn device_caps(limits: &Limits) -> TimeLimits {
         max_angular_speed: limits.max_angular_speed,
         max_angular_acceleration: limits.max_angular_acceleration,
     }
+}
+
+/// The telemetry of control tick `tick`'s setpoint `sp` of the program in `slot`.
+pub(super) fn telemetry(tick: u32, sp: &Setpoint, slot: u8) -> Event {
+    Event::Telemetry(Telemetry {
+        tick,
+        t: sp.t,
+        pose: sp.pose,
+        gripper: sp.gripper,
+        segment: sp.segment,
+        slot,
+    })
 }
 
 fn scale_refusal(e: TimeScaleError) -> Refusal {
@@ -165,7 +178,7 @@ impl<F: NorFlash, B: AsMut<[u8]>, const N: usize, const M: usize, const S: usize
             monitor: TickMonitor::new(1.0 / rate, TickMonitor::window_for(period, rate)),
         });
         self.adaptation = Some(adaptation);
-        self.watchdog.reset();
+        self.arm_watchdog(now);
         self.state = RunState::Running;
         self.reason = None;
         self.last = None;
@@ -276,12 +289,16 @@ impl<F: NorFlash, B: AsMut<[u8]>, const N: usize, const M: usize, const S: usize
         }
     }
 
-    pub(super) fn stop(&mut self) -> Result<(), Refusal> {
+    /// Stops the motion: brakes it to rest within the limits (already braking: it
+    /// goes on).
+    pub(super) fn stop(&mut self, now: Instant) -> Result<(), Refusal> {
+        if self.watchdog.braking() {
+            return Ok(());
+        }
         if !self.moving() {
             return Err(Refusal::NotRunning { state: self.state });
         }
-        self.state = RunState::Stopped;
-        self.reason = Some(StopReason::Host);
+        self.brake_to_rest(now, super::watchdog::BrakeCause::Host);
         Ok(())
     }
 
@@ -362,14 +379,7 @@ impl<F: NorFlash, B: AsMut<[u8]>, const N: usize, const M: usize, const S: usize
         }
         let every = u32::from(run.every);
         if every > 0 && (k % every == 0 || last_tick) {
-            let _ = out.events.push(Event::Telemetry(Telemetry {
-                tick: k,
-                t: setpoint.t,
-                pose: setpoint.pose,
-                gripper: setpoint.gripper,
-                segment: setpoint.segment,
-                slot: run.slot,
-            }));
+            let _ = out.events.push(telemetry(k, &setpoint, run.slot));
         }
         run.tick = k.saturating_add(1);
         self.last = Some(setpoint);
