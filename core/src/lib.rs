@@ -28,7 +28,7 @@ pub mod device;
 pub mod link;
 
 #[cfg(feature = "link")]
-pub use link::{can, checksum, serial, wire};
+pub use link::{can, checksum, fec, serial, wire};
 
 pub use error::Error;
 pub use method::adapt::{

@@ -1,6 +1,8 @@
 //! The device link's decoders never panic on arbitrary bytes: the serial frame
 //! accumulator (COBS path), CAN reassembly, and message decoding, 120,000 cases in all.
-//! Valid messages survive being embedded in garbage.
+//! Valid messages survive being embedded in garbage; a serial frame with up to
+//! `CORRECTABLE` wrong bytes is corrected, one with more is dropped, never taken for
+//! another message.
 
 use core::time::Duration;
 
@@ -8,6 +10,7 @@ use embedded_can::Frame;
 use proptest::prelude::*;
 use teachonce_core::can::{request_id, CanFrame, FrameFormat, Reassembler, Segmenter};
 use teachonce_core::link::Instant;
+use teachonce_core::fec::CORRECTABLE;
 use teachonce_core::serial::{encode_message, FrameAccumulator, MAX_FRAME};
 use teachonce_core::wire::{decode_datagram, FromDevice, Request, ToDevice, MAX_DATAGRAM};
 
@@ -100,5 +103,70 @@ proptest! {
             }
             prop_assert_eq!(out, Some(Ok(datagram[..dn].to_vec())));
         }
+    }
+}
+
+/// A program chunk of `data` and its serial frame.
+fn chunk_frame(seq: u16, data: &[u8]) -> (ToDevice, Vec<u8>) {
+    let msg = ToDevice {
+        seq,
+        request: Request::Chunk {
+            offset: 7,
+            data: heapless::Vec::from_slice(data).unwrap(),
+        },
+    };
+    let mut frame = [0u8; MAX_FRAME];
+    let n = encode_message(&msg, &mut frame).unwrap();
+    (msg, frame[..n].to_vec())
+}
+
+/// Flips `bit` of the frame's byte `at` (not the delimiter) unless that makes it a
+/// delimiter (which cuts the frame: a loss, not an error to correct).
+fn flip(frame: &mut [u8], at: usize, bit: u8) {
+    let body = frame.len() - 1;
+    let b = &mut frame[at % body];
+    if *b ^ (1 << bit) != 0 {
+        *b ^= 1 << bit;
+    }
+}
+
+proptest! {
+    #![proptest_config(config(5_000))]
+    /// Up to CORRECTABLE wrong bytes anywhere in a frame (so in any of its blocks)
+    /// are corrected: the message arrives exactly.
+    #[test]
+    fn frames_with_up_to_t_wrong_bytes_are_corrected(
+        seq in any::<u16>(),
+        data in prop::collection::vec(any::<u8>(), 0..256),
+        flips in prop::collection::vec((any::<usize>(), 0u8..8), 0..=CORRECTABLE),
+    ) {
+        let (msg, mut frame) = chunk_frame(seq, &data);
+        for &(at, bit) in &flips {
+            flip(&mut frame, at, bit);
+        }
+        let mut acc = FrameAccumulator::<MAX_FRAME>::new();
+        let mut got = Vec::new();
+        acc.feed_messages::<ToDevice>(&frame, |m| got.push(m));
+        prop_assert_eq!(got, vec![Ok(msg)]);
+    }
+
+    /// Many wrong bytes (one in ten): the frame is corrected or dropped, never
+    /// decoded into another message (the CRC-32 catches what the code miscorrects).
+    #[test]
+    fn frames_with_many_wrong_bytes_are_exact_or_dropped(
+        seq in any::<u16>(),
+        data in prop::collection::vec(any::<u8>(), 0..256),
+        flips in prop::collection::vec((any::<usize>(), 0u8..8), 0..60),
+    ) {
+        let (msg, mut frame) = chunk_frame(seq, &data);
+        for &(at, bit) in &flips {
+            flip(&mut frame, at, bit);
+        }
+        let mut acc = FrameAccumulator::<MAX_FRAME>::new();
+        acc.feed_messages::<ToDevice>(&frame, |m| {
+            if let Ok(m) = m {
+                assert_eq!(m, msg);
+            }
+        });
     }
 }

@@ -1,25 +1,105 @@
-//! Serial framing: a datagram ([`crate::link::wire`]: postcard + CRC-32) is COBS-encoded
-//! and ended by a `0x00` delimiter, so a receiver that joins mid-stream, or sees a
-//! garbled byte, resynchronises at the next delimiter.
+//! Serial framing: a datagram ([`crate::link::wire`]: postcard + CRC-32) is COBS-encoded,
+//! protected by Reed-Solomon parity ([`crate::link::fec`]) and ended by a `0x00`
+//! delimiter, so a receiver corrects up to [`CORRECTABLE`](fec::CORRECTABLE) wrong bytes in each block,
+//! and one that joins mid-stream, or sees a delimiter garbled, resynchronises at the
+//! next delimiter.
+//!
+//! A frame is `C P_1 .. P_b 0x00`: `C` the COBS bytes (zero-free), cut into `b`
+//! blocks of nearly equal length (the first `len % b` one longer) of at most
+//! [`MAX_DATA`] bytes each, and `P_i` the [`PARITY`] parity symbols of block `i`
+//! packed 7 bits to a byte with the high bit set ([`PACKED_PARITY`] bytes, never
+//! zero). The code covers the COBS bytes rather than the datagram because a wrong
+//! COBS code byte moves every zero after it (one wrong byte would become many);
+//! the layout follows from the frame's length alone ([`frame_layout`]), so no header
+//! byte can be garbled into a wrong one. The CRC-32 stays the final check.
 //!
 //! [`FrameAccumulator`] is the raw twin of postcard's
 //! `postcard::accumulator::CobsAccumulator`: the same algorithm (collect bytes up to
 //! a delimiter into a fixed buffer, decode COBS in place, on overflow drop the frame
-//! and resume at the next delimiter), but it returns the decoded datagram so that the
-//! CRC is checked *before* postcard sees the bytes (`CobsAccumulator` decodes COBS and
-//! postcard in one step and has no place for a CRC). Never panics, whatever the input.
+//! and resume at the next delimiter), but it corrects the frame first and returns the
+//! decoded datagram so that the CRC is checked *before* postcard sees the bytes
+//! (`CobsAccumulator` decodes COBS and postcard in one step and has no place for a
+//! CRC). Never panics, whatever the input.
 
 use serde::{de::DeserializeOwned, Serialize};
 
+use crate::link::fec::{self, FecError, MAX_DATA, PARITY};
 use crate::link::wire::{decode_datagram, encode_datagram, WireError, MAX_DATAGRAM};
 
-/// Bytes of the COBS encoding of `len` bytes, plus the delimiter.
+/// Bytes that carry one block's parity: [`PARITY`] symbols, 7 bits a byte.
+pub const PACKED_PARITY: usize = (PARITY * 8).div_ceil(7);
+
+/// Blocks of `cobs_len` COBS bytes.
+const fn blocks_of(cobs_len: usize) -> usize {
+    cobs_len.div_ceil(MAX_DATA)
+}
+
+/// Bytes of the frame of `len` datagram bytes at most: COBS, parity, delimiter.
 pub const fn max_frame_len(len: usize) -> usize {
-    len + len / 254 + 2
+    let cobs_len = len + len / 254 + 1;
+    cobs_len + blocks_of(cobs_len) * PACKED_PARITY + 1
 }
 
 /// Largest serial frame of a [`MAX_DATAGRAM`] datagram.
 pub const MAX_FRAME: usize = max_frame_len(MAX_DATAGRAM);
+
+/// The COBS bytes and the blocks of a frame of `frame_len` bytes (without the
+/// delimiter); `None` if no frame has that length.
+pub fn frame_layout(frame_len: usize) -> Option<(usize, usize)> {
+    // A frame of b blocks is b * PACKED_PARITY plus (b - 1) * MAX_DATA + 1 to
+    // b * MAX_DATA bytes long.
+    let blocks = frame_len.div_ceil(MAX_DATA + PACKED_PARITY);
+    let cobs_len = frame_len.checked_sub(blocks * PACKED_PARITY)?;
+    (cobs_len > 0 && blocks_of(cobs_len) == blocks).then_some((cobs_len, blocks))
+}
+
+/// Where block `index` of `blocks` lies in `cobs_len` bytes.
+fn block_range(cobs_len: usize, blocks: usize, index: usize) -> core::ops::Range<usize> {
+    let base = cobs_len / blocks.max(1);
+    let longer = cobs_len % blocks.max(1);
+    let start = index * base + index.min(longer);
+    start..start + base + usize::from(index < longer)
+}
+
+/// The parity symbols, 7 bits to a byte from the first symbol's highest bit, each
+/// byte's high bit set.
+fn pack(parity: &[u8; PARITY]) -> [u8; PACKED_PARITY] {
+    let mut out = [0x80u8; PACKED_PARITY];
+    let mut bytes = out.iter_mut();
+    let (mut bits, mut held) = (0u32, 0u32);
+    for &symbol in parity {
+        bits = (bits << 8) | u32::from(symbol);
+        held += 8;
+        while held >= 7 {
+            held -= 7;
+            if let Some(b) = bytes.next() {
+                *b |= ((bits >> held) & 0x7f) as u8;
+            }
+        }
+    }
+    if let Some(b) = bytes.next() {
+        *b |= ((bits << (7 - held)) & 0x7f) as u8;
+    }
+    out
+}
+
+/// [`pack`] undone (the high bits ignored: one flipped there costs nothing).
+fn unpack(packed: &[u8]) -> [u8; PARITY] {
+    let mut out = [0u8; PARITY];
+    let mut symbols = out.iter_mut();
+    let (mut bits, mut held) = (0u32, 0u32);
+    for &b in packed {
+        bits = (bits << 7) | u32::from(b & 0x7f);
+        held += 7;
+        if held >= 8 {
+            held -= 8;
+            if let Some(s) = symbols.next() {
+                *s = (bits >> held) as u8;
+            }
+        }
+    }
+    out
+}
 
 /// Why a frame was dropped.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -30,6 +110,16 @@ pub enum FrameError {
     Overflow,
     /// Not valid COBS (or empty).
     BadCobs,
+    /// No frame has this length (a delimiter lost or garbled in).
+    BadLength {
+        /// Frame bytes without the delimiter.
+        len: usize,
+    },
+    /// A block with more wrong bytes than the code corrects.
+    Uncorrectable {
+        /// The block (from 0).
+        block: usize,
+    },
     /// The datagram inside is bad (CRC, decoding).
     Wire(WireError),
 }
@@ -39,20 +129,52 @@ impl core::fmt::Display for FrameError {
         match self {
             FrameError::Overflow => write!(f, "frame longer than the receive buffer"),
             FrameError::BadCobs => write!(f, "not a valid COBS frame"),
+            FrameError::BadLength { len } => write!(f, "no frame is {len} bytes long"),
+            FrameError::Uncorrectable { block } => {
+                write!(f, "block {block}: {}", FecError::Uncorrectable)
+            }
             FrameError::Wire(e) => write!(f, "{e}"),
         }
     }
 }
 
-/// COBS-encodes `datagram` plus the delimiter into `out`; returns the frame length.
+/// Frames `datagram` into `out` (COBS, parity, delimiter); returns the frame length.
 pub fn encode_frame(datagram: &[u8], out: &mut [u8]) -> Result<usize, WireError> {
     let available = out.len();
     let too_small = WireError::BufferTooSmall { available };
-    let room = available.checked_sub(1).ok_or(too_small)?;
-    let body = out.get_mut(..room).ok_or(too_small)?;
-    let n = cobs::try_encode(datagram, body).map_err(|_| too_small)?;
-    *out.get_mut(n).ok_or(too_small)? = 0;
-    Ok(n.saturating_add(1))
+    let cobs_len = cobs::try_encode(datagram, out).map_err(|_| too_small)?;
+    let blocks = blocks_of(cobs_len);
+    let (cobs_bytes, rest) = out.split_at_mut(cobs_len);
+    let mut parity_bytes = rest.chunks_exact_mut(PACKED_PARITY);
+    for index in 0..blocks {
+        let block = cobs_bytes
+            .get(block_range(cobs_len, blocks, index))
+            .ok_or(too_small)?;
+        let parity = fec::parity(block).map_err(|_| too_small)?;
+        parity_bytes
+            .next()
+            .ok_or(too_small)?
+            .copy_from_slice(&pack(&parity));
+    }
+    let len = cobs_len + blocks * PACKED_PARITY;
+    *out.get_mut(len).ok_or(too_small)? = 0;
+    Ok(len + 1)
+}
+
+/// Corrects the frame `frame` (without its delimiter) in place and decodes its COBS;
+/// returns the datagram's length (at the start of `frame`).
+fn decode_frame_in_place(frame: &mut [u8]) -> Result<usize, FrameError> {
+    let len = frame.len();
+    let (cobs_len, blocks) = frame_layout(len).ok_or(FrameError::BadLength { len })?;
+    let (cobs_bytes, parity_bytes) = frame.split_at_mut(cobs_len);
+    for (index, packed) in parity_bytes.chunks_exact(PACKED_PARITY).enumerate() {
+        let block = cobs_bytes
+            .get_mut(block_range(cobs_len, blocks, index))
+            .ok_or(FrameError::BadLength { len })?;
+        let mut parity = unpack(packed);
+        fec::correct(block, &mut parity).map_err(|_| FrameError::Uncorrectable { block: index })?;
+    }
+    cobs::decode_in_place(cobs_bytes).map_err(|_| FrameError::BadCobs)
 }
 
 /// Encodes `message` as a datagram and frames it into `out`; returns the frame length.
@@ -67,7 +189,8 @@ pub fn encode_message<T: Serialize>(message: &T, out: &mut [u8]) -> Result<usize
 pub enum Feed<'a, 'b> {
     /// All input consumed, the frame is not complete yet.
     Consumed,
-    /// A complete, COBS-decoded datagram (CRC not yet checked), and the input that follows it.
+    /// A complete datagram, corrected and COBS-decoded (CRC not yet checked), and
+    /// the input that follows it.
     Datagram {
         /// The decoded bytes.
         datagram: &'a [u8],
@@ -83,8 +206,8 @@ pub enum Feed<'a, 'b> {
     },
 }
 
-/// Collects serial bytes into frames. `N` is the largest frame (COBS bytes, without
-/// the delimiter) it holds; use [`MAX_FRAME`] for any datagram of this protocol.
+/// Collects serial bytes into frames. `N` is the largest frame (without the
+/// delimiter) it holds; use [`MAX_FRAME`] for any datagram of this protocol.
 pub struct FrameAccumulator<const N: usize> {
     buf: [u8; N],
     len: usize,
@@ -150,15 +273,12 @@ impl<const N: usize> FrameAccumulator<N> {
             };
         }
         let frame = self.buf.get_mut(..len).unwrap_or_default();
-        match cobs::decode_in_place(frame) {
+        match decode_frame_in_place(frame) {
             Ok(n) => Feed::Datagram {
                 datagram: self.buf.get(..n).unwrap_or_default(),
                 remaining,
             },
-            Err(_) => Feed::Dropped {
-                error: FrameError::BadCobs,
-                remaining,
-            },
+            Err(error) => Feed::Dropped { error, remaining },
         }
     }
 
@@ -177,7 +297,7 @@ impl<const N: usize> FrameAccumulator<N> {
     }
 
     /// Feeds `input` completely, calling `on_datagram` with every complete datagram
-    /// (CRC not yet checked) or the reason a frame was dropped, in order: the one
+    /// (corrected, CRC not yet checked) or the reason a frame was dropped, in order: the one
     /// receive loop of every serial endpoint.
     pub fn feed_datagrams(
         &mut self,
@@ -279,7 +399,7 @@ mod tests {
             seq: 3,
             request: Request::Stop,
         };
-        let mut acc = FrameAccumulator::<16>::new();
+        let mut acc = FrameAccumulator::<32>::new();
         let long = [1u8; 40];
         let mut got = Vec::new();
         acc.feed_messages::<ToDevice>(&long, |m| got.push(m));

@@ -24,7 +24,7 @@ use crate::method::program::Name;
 use crate::{AdaptConfig, Pose};
 
 /// The protocol version this build speaks.
-pub const PROTOCOL_VERSION: u16 = 4;
+pub const PROTOCOL_VERSION: u16 = 5;
 /// Largest program bytes carried by one [`Request::Chunk`].
 pub const MAX_CHUNK: usize = 256;
 /// Most objects in one [`SceneUpdate`] (a host program's 16 frames less the start).
