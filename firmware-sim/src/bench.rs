@@ -137,6 +137,11 @@ impl<F: NorFlash> Bench<F> {
         }
     }
 
+    /// Whether the link is a CAN bus (a datagram goes in many frames).
+    pub fn link_is_can(&self) -> bool {
+        matches!(self.side, Side::Can { .. })
+    }
+
     /// What the link did so far: to the device, to the host.
     pub fn stats(&self) -> (Stats, Stats) {
         match &self.side {

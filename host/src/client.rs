@@ -26,7 +26,7 @@ use teachonce_core::checksum::crc32;
 use teachonce_core::device::program_tag;
 use teachonce_core::device::session::{open_to_anyone, seal};
 use teachonce_core::link::{Instant, LinkError, Received, Requester};
-use teachonce_core::serial::{encode_frame, FrameAccumulator, MAX_FRAME};
+use teachonce_core::serial::{encode_frame, max_frame_len, FrameAccumulator, MAX_FRAME};
 use teachonce_core::wire::{
     AdaptFault, BehaviorTag, DeviceInfo, Event, ProgramInfo, ProgramKind, Refusal, Reply, Request,
     RunState, SceneUpdate, Status, Telemetry, UploadHeader, WireObject, MAX_CHUNK, MAX_DATAGRAM,
@@ -50,6 +50,14 @@ pub trait Transport {
     fn now(&mut self) -> Instant;
     /// Where the device is, for messages (`serial /dev/ttyUSB0`).
     fn describe(&self) -> String;
+    /// Whether a datagram is lost more often the longer it is: then an upload
+    /// shrinks its chunks on loss. Not on a serial link, whose framing corrects
+    /// corrupted bytes ([`teachonce_core::fec`]), so that a frame is lost (dropped,
+    /// or a delimiter garbled) about as often whatever its length; a CAN transport
+    /// sends a datagram in many frames, any of which a faulty bus may lose.
+    fn loss_grows_with_length(&self) -> bool {
+        false
+    }
 }
 
 impl<T: Transport + ?Sized> Transport for Box<T> {
@@ -64,6 +72,9 @@ impl<T: Transport + ?Sized> Transport for Box<T> {
     }
     fn describe(&self) -> String {
         (**self).describe()
+    }
+    fn loss_grows_with_length(&self) -> bool {
+        (**self).loss_grows_with_length()
     }
 }
 
@@ -107,7 +118,7 @@ impl<S: Read + Write + AsFd> StreamTransport<S> {
 
 impl<S: Read + Write + AsFd> Transport for StreamTransport<S> {
     fn send(&mut self, datagram: &[u8]) -> io::Result<()> {
-        let mut frame = vec![0u8; datagram.len() + datagram.len() / 254 + 2];
+        let mut frame = vec![0u8; max_frame_len(datagram.len())];
         let n = encode_frame(datagram, &mut frame)
             .map_err(|e| io::Error::new(io::ErrorKind::InvalidInput, e.to_string()))?;
         // A leading delimiter ends any garbage the device may hold.
@@ -328,6 +339,10 @@ impl<B: CanBus> CanTransport<B> {
 }
 
 impl<B: CanBus> Transport for CanTransport<B> {
+    fn loss_grows_with_length(&self) -> bool {
+        true
+    }
+
     fn send(&mut self, datagram: &[u8]) -> io::Result<()> {
         self.segmenter
             .load(datagram)
@@ -878,8 +893,11 @@ const CHUNK_GROWTH: usize = 8;
 /// Chunk bytes in flight at most: enough to keep the link busy between a chunk
 /// and its reply, with room for the jitter; more would only wait in the link's
 /// queue, lengthen the round trips the timer measures and delay the repair of a
-/// lost chunk, which waits behind them.
-const BYTES_IN_FLIGHT: usize = 768;
+/// lost chunk, which waits behind them. Four of the largest chunks: under 20 %
+/// lost frames each way, with three the link idled for a timeout whenever all of
+/// them or their replies were lost (the 2,000-sample upload at 115200 baud took
+/// x1.6-2.2 of its loss-free time against x1.5-2.0 with four).
+const BYTES_IN_FLIGHT: usize = 2048;
 /// Requests in flight at most: the bytes in flight in the smallest chunks.
 const MAX_REQUESTS: usize = BYTES_IN_FLIGHT / MIN_CHUNK;
 
@@ -897,18 +915,21 @@ struct WindowChunk {
 
 /// Uploads `plan` into `slot` and commits it.
 ///
-/// Up to 768 chunk bytes are in flight, within the device's
+/// Up to 2,048 chunk bytes (four of the largest chunks) are in flight, within the device's
 /// [`RECEIVE_WINDOW`] from the first byte not known stored; every chunk's reply is
 /// a selective acknowledgement of what the device holds ([`Reply::Stored`]), so a
 /// chunk whose reply was lost is known stored from a later reply, and one sent
 /// before an answered chunk and not held was lost and goes again at once; the timer
 /// (RFC 6298) catches the rest. While the window waits on lost chunks, their
-/// retransmissions go in copies (the link would idle). The chunk size adapts to the
-/// losses: each retransmission takes a quarter off, each chunk stored adds
-/// 8 bytes (so it settles where `loss x size / 4 = 8`: some 50 bytes
-/// under 20 % lost frames and 1 % corrupted bytes, near the best size for that
-/// corruption, and the largest on a clean link); a chunk sent twice in vain that
-/// is larger than the size now is cut into chunks of that size.
+/// retransmissions go in copies (the link would idle). The chunks start at a
+/// quarter of the largest (the first round trips the timer measures are short)
+/// and grow by 8 bytes with each chunk stored. Where a datagram's loss grows with
+/// its length ([`Transport::loss_grows_with_length`]: CAN) the size also adapts to
+/// the losses: each retransmission takes a quarter off (so it settles where
+/// `loss x size / 4 = 8`), and a chunk sent twice in vain that is larger than the
+/// size now is cut into chunks of that size. On serial links it does not shrink:
+/// the framing corrects corrupted bytes, and smaller chunks would only carry more
+/// overhead.
 pub fn upload<T: Transport>(
     session: &mut Session<T>,
     slot: u8,
@@ -1049,11 +1070,13 @@ pub fn upload<T: Transport>(
         progress(window.front().map_or(offset, |c| c.offset), len);
     }
     session.copies = 1;
-    // The commit verifies the whole program on the device: it waits at least the
-    // initial timeout before it goes again, and no longer (4x was too long under
-    // loss: three lost commits outlasted the device's idle drop of the upload,
-    // `UPLOAD_IDLE`, and the fourth found no upload).
-    let commit_timeout = session.timeout;
+    // The commit verifies the whole program on the device: it waits at least a
+    // quarter of the initial timeout before it goes again (a copy that comes while
+    // the device verifies is answered from its reply cache: the commit is the last
+    // request). Longer waits cost the most under loss: the initial timeout left
+    // uploads idle 2-3 s after two lost commits, and 4x of it outlasted the
+    // device's idle drop of the upload, `UPLOAD_IDLE`.
+    let commit_timeout = session.timeout / 4;
     let (sequence, contradicts) =
         match session.call_with_timeout(Request::Commit, commit_timeout)? {
             Reply::Committed {
@@ -1183,10 +1206,16 @@ fn recut<T: Transport>(session: &mut Session<T>, window: &mut VecDeque<WindowChu
     }
 }
 
-/// A quarter off the chunk size for each retransmission since the last look.
+/// A quarter off the chunk size for each retransmission since the last look, on a
+/// transport whose losses grow with the length.
 fn shrink_on_loss<T: Transport>(session: &Session<T>, seen: &mut u32, chunk: &mut usize) {
     let retries = session.retries();
-    for _ in *seen..retries {
+    let shrinks = if session.transport.loss_grows_with_length() {
+        *seen..retries
+    } else {
+        retries..retries
+    };
+    for _ in shrinks {
         *chunk = (*chunk - *chunk / 4).max(MIN_CHUNK);
     }
     *seen = retries;

@@ -45,6 +45,9 @@ impl<F: NorFlash> Transport for BenchTransport<F> {
     fn describe(&self) -> String {
         "bench".into()
     }
+    fn loss_grows_with_length(&self) -> bool {
+        self.0.link_is_can()
+    }
 }
 
 const SERIAL: BenchLink = BenchLink::Serial { baud: 115_200 };
@@ -322,21 +325,19 @@ fn default_session(
 /// Issue 10's faults: with 20 % of the frames lost, 1 % of the bytes corrupted and
 /// 5 % of the frames doubled, both ways, the 2,000-sample upload at 115200 baud
 /// with the default options completes for every seed and commits exactly the
-/// program, on average within 6x of the loss-free time (virtual clock), none past
-/// 8x. Issue 10 asks for 3x: not reached (4.7x to 7.5x here; the sessions' random
-/// first sequence numbers vary the bytes and so the faults); at 1 % corrupted
-/// bytes even the best chunk size
-/// (about 25 bytes) leaves 42 % of the wire for the payload against 95 % loss-free,
-/// 2.8x before any retransmission is timed.
+/// program, on average within 2.5x of the loss-free time (virtual clock), none past
+/// 3x (issue 10's bound; x1.5 to x2.0 measured: the sessions' random first sequence
+/// numbers vary the bytes and so the faults). The serial framing's Reed-Solomon
+/// code corrects the corrupted bytes, so what is left is the lost frames.
 #[test]
-fn upload_under_loss_completes_within_6x_of_loss_free() {
+fn upload_under_loss_completes_within_3x_of_loss_free() {
     let (program, payload) = program_of_2000_samples();
     let plan = plan(&program, &payload, None);
     let mut clean = default_session(Faults::NONE, 1, None);
     let base = upload(&mut clean, 0, &plan, |_, _| {}).unwrap();
     assert_eq!(base.retries, 0);
     let (mut worst, mut sum): (f64, f64) = (0.0, 0.0);
-    let seeds = 1..=5;
+    let seeds = 1..=10;
     for seed in seeds.clone() {
         let mut s = default_session(LOSSY, seed, None);
         let r = upload(&mut s, 0, &plan, |_, _| {}).unwrap();
@@ -352,8 +353,9 @@ fn upload_under_loss_completes_within_6x_of_loss_free() {
         sum += ratio;
     }
     let mean = sum / seeds.count() as f64;
+    eprintln!("mean x{mean:.2}, worst x{worst:.2}");
     assert!(
-        mean <= 6.0 && worst <= 8.0,
+        mean <= 2.5 && worst <= 3.0,
         "mean x{mean:.2}, worst x{worst:.2}"
     );
 }
@@ -362,22 +364,27 @@ fn upload_under_loss_completes_within_6x_of_loss_free() {
 /// with their own counter; retransmissions whose first copy arrived (and are not the
 /// device's last request, so the reply cache cannot answer them) are refused as
 /// replays and sent again as new requests; every upload still commits exactly the
-/// program, signed.
+/// program, signed, within 3x of the keyed loss-free time (139-158 s, x18-x20,
+/// before the serial framing corrected corrupted bytes).
 #[test]
 fn keyed_upload_under_loss_commits_the_signed_program() {
     let (program, payload) = program_of_2000_samples();
     let key = [0x5a; 32];
     let plan = plan(&program, &payload, Some(&key));
+    let mut clean = default_session(Faults::NONE, 1, Some(&key));
+    let base = upload(&mut clean, 0, &plan, |_, _| {}).unwrap();
     for seed in 1..=2 {
         let mut s = default_session(LOSSY, seed, Some(&key));
         let r = upload(&mut s, 0, &plan, |_, _| {}).unwrap();
         let info = s.transport.0.controller().slot_info(0).unwrap().unwrap();
         assert_eq!((info.crc, info.signed), (crc32(&payload), true));
         assert!(r.retries > 0, "seed {seed}: no loss met");
+        let ratio = r.seconds / base.seconds;
         eprintln!(
-            "keyed, seed {seed}: {:.2} s, {} retransmissions",
-            r.seconds, r.retries
+            "keyed, seed {seed}: {:.2} s against {:.2} s loss-free (x{ratio:.2}), {} retransmissions",
+            r.seconds, base.seconds, r.retries
         );
+        assert!(ratio <= 3.0, "seed {seed}: x{ratio:.2}");
     }
 }
 

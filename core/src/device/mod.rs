@@ -21,7 +21,7 @@
 //! the simulator's `<4096, 8, 64>` on x86-64 (the test `ram_of_the_simulated_device`
 //! asserts these exactly): controller 251,080 bytes (program 182,136, adaptation
 //! 5,152, scene 1,200, time scaler 3,488, scheduled scenes 4,056, behaviors 47,512,
-//! held upload bytes 4,608, the rest 2,928), on a serial link 256,240, on CAN 257,336.
+//! held upload bytes 4,608, the rest 2,928), on a serial link 256,312, on CAN 257,336.
 //! The caller also provides the load buffer `B` (at least the largest program
 //! encoding: the program is read back from flash into it to be decoded in place, so
 //! no program-sized temporary goes on the stack).
@@ -487,7 +487,7 @@ mod tests {
                 (controller, program, adaptation, scene, scaler, timeline, behaviors, held, rest),
                 (251_080, 182_136, 5_152, 1_200, 3_488, 4_056, 47_512, 4_608, 2_928)
             );
-            assert_eq!((serial, can), (256_240, 257_336));
+            assert_eq!((serial, can), (256_312, 257_336));
         }
     }
 }

@@ -26,7 +26,7 @@ use crate::{AdaptConfig, Pose};
 /// The protocol version this build speaks.
 pub const PROTOCOL_VERSION: u16 = 5;
 /// Largest program bytes carried by one [`Request::Chunk`].
-pub const MAX_CHUNK: usize = 256;
+pub const MAX_CHUNK: usize = 512;
 /// Most objects in one [`SceneUpdate`] (a host program's 16 frames less the start).
 pub const MAX_OBJECTS: usize = 15;
 /// Largest datagram (message + CRC) either side sends or accepts.
