@@ -9,8 +9,8 @@ use core::time::Duration;
 use embedded_can::Frame;
 use proptest::prelude::*;
 use teachonce_core::can::{request_id, CanFrame, FrameFormat, Reassembler, Segmenter};
-use teachonce_core::link::Instant;
 use teachonce_core::fec::CORRECTABLE;
+use teachonce_core::link::Instant;
 use teachonce_core::serial::{encode_message, FrameAccumulator, MAX_FRAME};
 use teachonce_core::wire::{decode_datagram, FromDevice, Request, ToDevice, MAX_DATAGRAM};
 

@@ -357,6 +357,37 @@ mod tests {
         assert_eq!(c.stats.overruns, 10);
     }
 
+    /// The distribution the serial framing's code is chosen from: at issue 10's 1 %
+    /// corrupted bytes, a block of 255 bytes (the longest Reed-Solomon block) has
+    /// more wrong bytes than the code corrects (`CORRECTABLE`) in fewer than 2.5 %
+    /// of the frames (Poisson with mean 2.55: 1.5 %), against 20 % frames dropped.
+    #[test]
+    fn wrong_bytes_per_block_at_issue_10_corruption() {
+        use teachonce_core::fec::{CORRECTABLE, MAX_BLOCK};
+        let faults = Faults {
+            corrupt: 0.01,
+            ..Faults::NONE
+        };
+        let mut c = Channel::new(Timing::None, faults, 10);
+        let block = vec![0x5au8; MAX_BLOCK];
+        let frames = 40_000;
+        let mut histogram = [0usize; 12];
+        for k in 0..frames {
+            let t = Instant::from_millis(k);
+            c.send(t, block.clone());
+            for got in c.arrived(t) {
+                let wrong = got.iter().zip(&block).filter(|(a, b)| a != b).count();
+                histogram[wrong.min(histogram.len() - 1)] += 1;
+            }
+        }
+        let beyond: usize = histogram[CORRECTABLE + 1..].iter().sum();
+        eprintln!("wrong bytes per {MAX_BLOCK}-byte block in {frames}: {histogram:?}, more than {CORRECTABLE}: {beyond}");
+        assert_eq!(histogram.iter().sum::<usize>(), frames as usize);
+        assert!(beyond * 40 < frames as usize, "{histogram:?}");
+        // Not hopeless either: most blocks have a wrong byte or more.
+        assert!(histogram[0] * 2 < frames as usize, "{histogram:?}");
+    }
+
     #[test]
     fn faults_are_seeded_and_roughly_at_their_rates() {
         let faults = Faults {

@@ -263,21 +263,20 @@ fn push_and_run_under_loss_give_every_row_or_fail_loudly() {
             assert_same_setpoints(&run, &adapted, "every row under loss");
             complete += 1;
         } else {
-            // Loud: one line naming what was lost, the rows or the request that got
-            // no reply (then nothing is written: no partial output).
-            assert_eq!(err.lines().count(), 1, "{err}");
-            if err.contains("telemetry rows were lost on the link") {
-                let (_, rows) = csv_table(&run);
-                let (_, all) = csv_table(&adapted);
-                assert!(rows.len() < all.len(), "{err}");
-            } else {
-                assert!(err.contains("no reply to"), "{err}");
-                assert!(!run.exists(), "{err}");
-            }
+            // Loud: one line naming the rows lost. The scene and the control
+            // requests get through (the serial framing corrects the corrupted
+            // bytes), so "no reply to" fails the test.
+            assert!(
+                err.contains("telemetry rows were lost on the link") && err.lines().count() == 1,
+                "{err}"
+            );
+            let (_, rows) = csv_table(&run);
+            let (_, all) = csv_table(&adapted);
+            assert!(rows.len() < all.len(), "{err}");
             loud += 1;
         }
     }
-    eprintln!("under loss: {complete} runs with every row, {loud} failed naming what was lost");
+    eprintln!("under loss: {complete} runs with every row, {loud} failed naming the rows missing");
 }
 
 #[test]

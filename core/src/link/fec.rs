@@ -8,9 +8,12 @@
 //!
 //! Table-based, no allocation, constant-size buffers, no panics.
 
-/// Wrong symbols a block corrects: at 1 % corrupted bytes (the simulator's faults) a
-/// block of up to 255 bytes has more than 6 wrong with probability below 0.3 %
-/// (Poisson with mean 2.55); docs/device-link.md has the measured distribution.
+/// Wrong symbols a block corrects. At 1 % corrupted bytes (issue 10's faults) a full
+/// block of 255 bytes has more than 6 wrong in 1.5 % of the frames (Poisson with
+/// mean 2.55, as measured on the simulator's channel), a block of a 512-byte
+/// chunk's frame (three of about 190 bytes) in 0.35 %: well below the 20 % of
+/// frames dropped, for 14 bytes of parity a block; 5 would lose 1.3 % of such
+/// blocks, 7 save 0.3 % for 2 bytes more (docs/device-link.md).
 pub const CORRECTABLE: usize = 6;
 /// Parity symbols per block.
 pub const PARITY: usize = 2 * CORRECTABLE;
@@ -38,7 +41,10 @@ impl core::fmt::Display for FecError {
     fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
         match self {
             FecError::TooLong { len, limit } => {
-                write!(f, "a Reed-Solomon block of {len} data bytes (at most {limit})")
+                write!(
+                    f,
+                    "a Reed-Solomon block of {len} data bytes (at most {limit})"
+                )
             }
             FecError::Uncorrectable => write!(
                 f,
@@ -340,7 +346,9 @@ mod tests {
         }
         // The generator vanishes at each of its roots.
         for j in 0..PARITY {
-            let at = GENERATOR.iter().fold(0, |acc, &g| mul(acc, alpha_pow(j)) ^ g);
+            let at = GENERATOR
+                .iter()
+                .fold(0, |acc, &g| mul(acc, alpha_pow(j)) ^ g);
             assert_eq!(at, 0, "root {j}");
         }
     }
@@ -404,6 +412,12 @@ mod tests {
     fn too_long_is_refused() {
         let data = [7u8; MAX_DATA + 1];
         let limit = MAX_DATA;
-        assert_eq!(parity(&data), Err(FecError::TooLong { len: limit + 1, limit }));
+        assert_eq!(
+            parity(&data),
+            Err(FecError::TooLong {
+                len: limit + 1,
+                limit
+            })
+        );
     }
 }
