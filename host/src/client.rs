@@ -894,9 +894,10 @@ const CHUNK_GROWTH: usize = 8;
 /// and its reply, with room for the jitter; more would only wait in the link's
 /// queue, lengthen the round trips the timer measures and delay the repair of a
 /// lost chunk, which waits behind them. Four of the largest chunks: under 20 %
-/// lost frames each way, with three the link idled for a timeout whenever all of
-/// them or their replies were lost (the 2,000-sample upload at 115200 baud took
-/// x1.6-2.2 of its loss-free time against x1.5-2.0 with four).
+/// lost frames each way, with three the link idled for a timeout more often,
+/// whenever all of them or their replies were lost (the 2,000-sample upload at
+/// 115200 baud: x1.6-2.2 of its loss-free time with 1,536 bytes and the commit's
+/// full timeout, x1.5-2.0 with 2,048 and a quarter of it).
 const BYTES_IN_FLIGHT: usize = 2048;
 /// Requests in flight at most: the bytes in flight in the smallest chunks.
 const MAX_REQUESTS: usize = BYTES_IN_FLIGHT / MIN_CHUNK;

@@ -812,8 +812,16 @@ fn run_equals_host_scaling(limits: &Limits) -> Vec<teachonce_core::wire::Telemet
     );
     upload(&mut s, 0, &plan(&program, &payload, None), |_, _| {}).unwrap();
     let (scene, update) = new_scene(&program, 0);
-    let run = execute(&mut s, 0, update, 1, AdaptConfig::default(), 100.0).unwrap();
+    // Every tick's row (1,000 a second of motion) drains at the link's rate: about
+    // 177 rows a second at 115200 baud in 65-byte frames with their parity, so the
+    // 23 s of the slowed motion take some 131 s of the link's clock.
+    let run = execute(&mut s, 0, update, 1, AdaptConfig::default(), 200.0).unwrap();
     assert_eq!(run.status.state, RunState::Done);
+    eprintln!(
+        "slowed run: {} rows in {:.1} s of the link's clock",
+        run.rows.len(),
+        s.transport.now().since(Instant::ZERO).as_secs_f64()
+    );
     let adapted = adapt_to(&program, &scene, &AdaptConfig::default()).unwrap();
     let expected = setpoints(
         &adapted,
