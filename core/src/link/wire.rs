@@ -1,6 +1,7 @@
 //! The device link's messages (protocol version [`PROTOCOL_VERSION`]) and their
 //! *datagram* form: the postcard encoding of a message followed by its CRC-32/IEEE
-//! (u32 little endian). Serial links wrap datagrams in COBS ([`crate::link::serial`]), CAN
+//! (u32 little endian). Serial links wrap datagrams in COBS with Reed-Solomon parity
+//! ([`crate::link::serial`], since version 5), CAN
 //! links segment them into frames ([`crate::link::can`]); reliable delivery
 //! ([`crate::link::delivery`]) numbers the host's requests and matches the device's replies.
 //!
