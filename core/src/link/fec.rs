@@ -267,19 +267,28 @@ fn apply(
 fn syndromes_of(data: &[u8], parity: &[u8; PARITY]) -> [u8; PARITY] {
     let mut syndromes = [0u8; PARITY];
     for (j, s) in syndromes.iter_mut().enumerate() {
-        let x = alpha_pow(j);
         *s = data
             .iter()
             .chain(parity.iter())
-            .fold(0, |acc, &c| mul(acc, x) ^ c);
+            .fold(0, |acc, &c| times_alpha_pow(acc, j) ^ c);
     }
     syndromes
+}
+
+/// a * alpha^j for j < 255: one lookup each way (the syndromes' inner loop, every
+/// received byte twelve times).
+fn times_alpha_pow(a: u8, j: usize) -> u8 {
+    if a == 0 {
+        return 0;
+    }
+    TABLES.exp.get(log(a) + j).copied().unwrap_or(0)
 }
 
 /// The polynomial `poly` (lowest degree first) at alpha^power.
 fn evaluate(poly: &[u8], power: usize) -> u8 {
     poly.iter()
         .enumerate()
+        .filter(|(_, &c)| c != 0)
         .fold(0, |acc, (i, &c)| acc ^ mul(c, alpha_pow(power * i)))
 }
 
