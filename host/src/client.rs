@@ -899,8 +899,15 @@ const CHUNK_GROWTH: usize = 8;
 /// 115200 baud: x1.6-2.2 of its loss-free time with 1,536 bytes and the commit's
 /// full timeout, x1.5-2.0 with 2,048 and a quarter of it).
 const BYTES_IN_FLIGHT: usize = 2048;
-/// Requests in flight at most: the bytes in flight in the smallest chunks.
-const MAX_REQUESTS: usize = BYTES_IN_FLIGHT / MIN_CHUNK;
+/// Chunk bytes in flight at most where a datagram's loss grows with its length
+/// ([`Transport::loss_grows_with_length`]: CAN), with first chunks of an eighth of
+/// the largest: under 5 % lost frames, 2,048 bytes and a quarter took 153 s for
+/// the 50 uploads of `hundred_uploads_with_faults_never_commit_a_corrupted_program`,
+/// these 119 s.
+const SEGMENTED_BYTES_IN_FLIGHT: usize = 768;
+/// Requests in flight at most: the bytes in flight on CAN in the smallest chunks
+/// (serial chunks do not shrink: at most 16 of 128 bytes).
+const MAX_REQUESTS: usize = SEGMENTED_BYTES_IN_FLIGHT / MIN_CHUNK;
 
 /// Copies of a retransmission at most while the window waits.
 const MAX_COPIES: usize = 2;
@@ -916,14 +923,15 @@ struct WindowChunk {
 
 /// Uploads `plan` into `slot` and commits it.
 ///
-/// Up to 2,048 chunk bytes (four of the largest chunks) are in flight, within the device's
+/// Up to 2,048 chunk bytes (four of the largest chunks; 768 on CAN) are in flight, within the device's
 /// [`RECEIVE_WINDOW`] from the first byte not known stored; every chunk's reply is
 /// a selective acknowledgement of what the device holds ([`Reply::Stored`]), so a
 /// chunk whose reply was lost is known stored from a later reply, and one sent
 /// before an answered chunk and not held was lost and goes again at once; the timer
 /// (RFC 6298) catches the rest. While the window waits on lost chunks, their
 /// retransmissions go in copies (the link would idle). The chunks start at a
-/// quarter of the largest (the first round trips the timer measures are short)
+/// quarter of the largest (an eighth on CAN: the first round trips the timer
+/// measures are short)
 /// and grow by 8 bytes with each chunk stored. Where a datagram's loss grows with
 /// its length ([`Transport::loss_grows_with_length`]: CAN) the size also adapts to
 /// the losses: each retransmission takes a quarter off (so it settles where
@@ -989,19 +997,25 @@ pub fn upload<T: Transport>(
         }
     }
     let max = usize::from(session.info.max_chunk).clamp(MIN_CHUNK, MAX_CHUNK);
-    // A quarter of the largest at first: 24 chunks stored reach it on a clean link.
-    let mut chunk = (max / 4).max(MIN_CHUNK);
+    let (limit, first) = if session.transport.loss_grows_with_length() {
+        (SEGMENTED_BYTES_IN_FLIGHT, max / 8)
+    } else {
+        (BYTES_IN_FLIGHT, max / 4)
+    };
+    // A part of the largest at first: 48 (serial) or 56 chunks stored reach it on a
+    // clean link.
+    let mut chunk = first.max(MIN_CHUNK);
     let mut offset = 0usize;
     let mut window: VecDeque<WindowChunk> = VecDeque::new();
     let mut retries_seen = session.retries();
     let what = "a program chunk";
     while offset < len || !window.is_empty() {
-        send_window(session, plan, &mut window, &mut offset, chunk)?;
+        send_window(session, plan, &mut window, &mut offset, chunk, limit)?;
         // No new chunk can go (the window waits on lost ones, or all are sent): the
         // link would idle, so each retransmission goes in copies that fill it.
         let in_flight = bytes_in_flight(&window).max(1);
         session.copies = if !window_open(&window, offset, chunk, len) {
-            (BYTES_IN_FLIGHT / in_flight).clamp(1, MAX_COPIES)
+            (limit / in_flight).clamp(1, MAX_COPIES)
         } else {
             1
         };
@@ -1119,20 +1133,19 @@ fn window_open(window: &VecDeque<WindowChunk>, offset: usize, chunk: usize, len:
 }
 
 /// Sends the window's chunks waiting to go (again), then new ones from `offset`
-/// of `chunk` bytes, while fewer than [`BYTES_IN_FLIGHT`] are in flight and the
-/// receive window has room.
+/// of `chunk` bytes, while fewer than `limit` are in flight and the receive window
+/// has room.
 fn send_window<T: Transport>(
     session: &mut Session<T>,
     plan: &UploadPlan,
     window: &mut VecDeque<WindowChunk>,
     offset: &mut usize,
     chunk: usize,
+    limit: usize,
 ) -> Result<(), DeviceError> {
     let len = plan.payload.len();
     loop {
-        if bytes_in_flight(window) >= BYTES_IN_FLIGHT
-            || session.requester.in_flight() >= MAX_REQUESTS
-        {
+        if bytes_in_flight(window) >= limit || session.requester.in_flight() >= MAX_REQUESTS {
             return Ok(());
         }
         let index = match window.iter().position(|c| !c.stored && c.seq.is_none()) {
