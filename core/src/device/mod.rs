@@ -21,7 +21,7 @@
 //! the simulator's `<4096, 8, 64>` on x86-64 (the test `ram_of_the_simulated_device`
 //! asserts these exactly): controller 251,392 bytes (program 182,136, adaptation
 //! 5,152, scene 1,200, time scaler 3,640, scheduled scenes 4,056, behaviors 47,664,
-//! held upload bytes 4,608, the rest 2,936), on a serial link 256,552, on CAN 257,648.
+//! held upload bytes 4,608, the rest 2,936), on a serial link 256,624, on CAN 257,648.
 //! The caller also provides the load buffer `B` (at least the largest program
 //! encoding: the program is read back from flash into it to be decoded in place, so
 //! no program-sized temporary goes on the stack).
@@ -493,7 +493,7 @@ mod tests {
                 (controller, program, adaptation, scene, scaler, timeline, behaviors, held, rest),
                 (251_392, 182_136, 5_152, 1_200, 3_640, 4_056, 47_664, 4_608, 2_936)
             );
-            assert_eq!((serial, can), (256_552, 257_648));
+            assert_eq!((serial, can), (256_624, 257_648));
         }
     }
 }

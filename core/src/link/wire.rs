@@ -1,6 +1,7 @@
 //! The device link's messages (protocol version [`PROTOCOL_VERSION`]) and their
 //! *datagram* form: the postcard encoding of a message followed by its CRC-32/IEEE
-//! (u32 little endian). Serial links wrap datagrams in COBS ([`crate::link::serial`]), CAN
+//! (u32 little endian). Serial links wrap datagrams in COBS with Reed-Solomon parity
+//! ([`crate::link::serial`], since version 5), CAN
 //! links segment them into frames ([`crate::link::can`]); reliable delivery
 //! ([`crate::link::delivery`]) numbers the host's requests and matches the device's replies.
 //!
@@ -26,7 +27,7 @@ use crate::{AdaptConfig, Pose};
 /// The protocol version this build speaks.
 pub const PROTOCOL_VERSION: u16 = 5;
 /// Largest program bytes carried by one [`Request::Chunk`].
-pub const MAX_CHUNK: usize = 256;
+pub const MAX_CHUNK: usize = 512;
 /// Most objects in one [`SceneUpdate`] (a host program's 16 frames less the start).
 pub const MAX_OBJECTS: usize = 15;
 /// Largest datagram (message + CRC) either side sends or accepts.
