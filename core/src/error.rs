@@ -127,6 +127,18 @@ pub enum Error {
         /// The segment (or sample, for sample-level faults) at fault.
         at: usize,
     },
+    /// A stored sample is not on the compact encoding's grids (the program was not
+    /// quantised), so encoding it would lose bits.
+    NotOnGrid {
+        /// Sample index.
+        sample: usize,
+    },
+    /// The compact encoding's bytes of a sample do not decode (truncated, an
+    /// overflowing value or an unknown tag).
+    UndecodableSample {
+        /// Sample index.
+        sample: usize,
+    },
     /// A conditioning setting is out of range: a tolerance negative or not finite,
     /// more than `MAX_SMOOTHING_ITERATIONS` iterations, `max_gap` not positive.
     BadConditionConfig {
@@ -214,6 +226,13 @@ impl core::fmt::Display for Error {
             ),
             Error::SampleOutOfRange { index } => write!(f, "sample {index} is past the end"),
             Error::CorruptProgram { at } => write!(f, "the program is inconsistent at {at}"),
+            Error::NotOnGrid { sample } => write!(
+                f,
+                "sample {sample} is not on the compact encoding's grid (the program was not quantised)"
+            ),
+            Error::UndecodableSample { sample } => {
+                write!(f, "the bytes of sample {sample} do not decode")
+            }
             Error::BadConditionConfig { setting } => {
                 write!(f, "conditioning setting `{setting}` is out of range")
             }

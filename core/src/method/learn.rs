@@ -62,6 +62,8 @@ fn fill<D: Distance, const N: usize, const M: usize, const S: usize>(
     segment(program)?;
     derive_blend(program)?;
     derive_reach(config.core_scale, program)?;
+    // What the program keeps is what its compact encoding carries (bit for bit).
+    program.quantise()?;
     let mut meter = MotionMeter::new();
     for s in demo {
         meter.push(s.t, &s.pose);

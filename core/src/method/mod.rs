@@ -7,6 +7,7 @@
 //! dependency: this is what `--no-default-features` builds.
 
 pub mod adapt;
+pub mod compact;
 pub mod condition;
 pub mod learn;
 pub mod motion;

@@ -459,7 +459,7 @@ impl<const N: usize, const M: usize, const S: usize> Program<N, M, S> {
 
 /// One postcard value off the front of `rest`.
 #[cfg(feature = "link")]
-fn take<'a, T: Deserialize<'a>>(rest: &mut &'a [u8]) -> Result<T, Error> {
+pub(crate) fn take<'a, T: Deserialize<'a>>(rest: &mut &'a [u8]) -> Result<T, Error> {
     let (value, tail) =
         postcard::take_from_bytes(rest).map_err(|_| Error::CorruptProgram { at: 0 })?;
     *rest = tail;
@@ -468,7 +468,7 @@ fn take<'a, T: Deserialize<'a>>(rest: &mut &'a [u8]) -> Result<T, Error> {
 
 /// A postcard sequence (varint length, then the elements) pushed into `out`.
 #[cfg(feature = "link")]
-fn decode_seq<'a, T: Deserialize<'a>, const C: usize>(
+pub(crate) fn decode_seq<'a, T: Deserialize<'a>, const C: usize>(
     rest: &mut &'a [u8],
     out: &mut Vec<T, C>,
     full: Error,
