@@ -37,7 +37,7 @@ use teachonce_core::{AdaptConfig, Pose};
 use crate::convert::{demo_samples, pose_f32, scene_objects};
 use crate::error::{CliError, CliResult};
 use crate::format::demo_csv::read_demo;
-use crate::format::program_file::{empty_program, HostProgram};
+use crate::format::program_file::{compact_bytes, empty_program, HostProgram};
 use crate::format::scene::{read_scene, SceneFile};
 
 /// A datagram link to a device, with its clock.
@@ -1503,8 +1503,7 @@ pub fn trajectory_program(path: &Path) -> CliResult<(Box<HostProgram>, Vec<u8>)>
         ))
     })?;
     program.set_has_gripper(demo.has_gripper);
-    let bytes =
-        postcard::to_stdvec(&*program).map_err(|e| CliError(format!("cannot encode: {e}")))?;
+    let bytes = compact_bytes(&*program)?;
     Ok((program, bytes))
 }
 

@@ -237,13 +237,20 @@ fn run_over_can_classic_equals_adapt() {
 }
 
 /// 2,000 samples at 115200 baud and on classic CAN at 1 Mbit/s, on the simulated
-/// bit rate (virtual time).
+/// bit rate (virtual time): the compact encoding within issue 12's budget (<= 4 s,
+/// <= 0.8 s), at most 20 bytes per sample, and never faster than the payload's own
+/// bits at the link's rate.
 #[test]
 fn upload_time_of_2000_samples() {
     let (program, payload) = program_of_2000_samples();
-    for (link, name, max_s) in [
-        (SERIAL, "115200 baud", 10.0),
-        (CAN, "CAN 1 Mbit/s classic", 3.0),
+    assert!(
+        payload.len() <= 20 * 2000,
+        "{} bytes per sample",
+        payload.len() as f64 / 2000.0
+    );
+    for (link, name, bits_per_s, max_s) in [
+        (SERIAL, "115200 baud", 115_200.0, 4.0),
+        (CAN, "CAN 1 Mbit/s classic", 1e6, 0.8),
         (
             BenchLink::Can {
                 bitrate: 1_000_000,
@@ -251,7 +258,8 @@ fn upload_time_of_2000_samples() {
                 node: 3,
             },
             "CAN FD 1 Mbit/s (no bit-rate switch)",
-            2.0,
+            1e6,
+            0.8,
         ),
     ] {
         let mut s = session(
@@ -264,12 +272,15 @@ fn upload_time_of_2000_samples() {
         );
         let r = upload(&mut s, 0, &plan(&program, &payload, None), |_, _| {}).unwrap();
         eprintln!(
-            "upload of 2000 samples ({} bytes) over {name}: {:.2} s",
-            r.bytes, r.seconds
+            "upload of 2000 samples ({} bytes, {:.2} per sample) over {name}: {:.3} s",
+            r.bytes,
+            r.bytes as f64 / 2000.0,
+            r.seconds
         );
+        let floor = r.bytes as f64 * 8.0 / bits_per_s;
         assert!(
-            r.seconds > 0.5 && r.seconds < max_s,
-            "{name}: {}",
+            r.seconds > floor && r.seconds <= max_s,
+            "{name}: {} s",
             r.seconds
         );
     }

@@ -548,6 +548,11 @@ def main() -> int:
     if m:
         samples = int(m.group(1))
     report["samples"] = samples
+    wire_line = next((l for l in lines if l.startswith("WIRE ")), "")
+    m = re.search(r"bytes=(\d+) samples=(\d+)", wire_line)
+    if m:
+        report["wire_bytes"] = int(m.group(1))
+        report["wire_bytes_per_sample"] = round(int(m.group(1)) / int(m.group(2)), 3)
     fs = report["firmware_sizes"] = firmware_sizes(lines)
     if "program" in fs and "consts" in fs:
         p, k = fs["program"], fs["consts"]
@@ -615,6 +620,9 @@ def print_report(r: dict) -> None:
         print(f"  flash of the same image without the core: .text {s0['.text']:,}, .rodata {s0['.rodata']:,}; "
               f"the core adds .text {s['.text'] - s0['.text']:,} + .rodata {s['.rodata'] - s0['.rodata']:,} bytes")
     print(f"  RAM: .bss {s['.bss']:,} + .data {s['.data']:,} bytes (program + demonstration buffer)")
+    if "wire_bytes" in r:
+        print(f"  upload (compact encoding): {r['wire_bytes']:,} bytes, "
+              f"{r['wire_bytes_per_sample']} per sample")
     if "stack_bytes" in r:
         st = r["stack_bytes"]
         print("  peak stack below the caller (bytes): " + ", ".join(f"{k} {v:,}" for k, v in st.items()))

@@ -487,6 +487,24 @@ fn first_row_f64(path: &Path) -> Vec<f64> {
         .collect()
 }
 
+/// A demonstration row `t,x,y,z,qw,qx,qy,qz,gripper` as the program stores it: on
+/// the compact encoding's grids.
+fn quantised_row(row: &[f64]) -> [f32; 9] {
+    let w: Vec<f32> = row.iter().map(|&v| v as f32).collect();
+    let sample = teachonce_core::DemoSample {
+        t: w[0],
+        pose: teachonce_core::Pose {
+            position: [w[1], w[2], w[3]],
+            orientation: [w[4], w[5], w[6], w[7]],
+        },
+        gripper: w[8],
+    };
+    let q = teachonce_core::method::compact::quantise_sample(&sample, 0).expect("quantise");
+    let [x, y, z] = q.pose.position;
+    let [qw, qx, qy, qz] = q.pose.orientation;
+    [q.t, x, y, z, qw, qx, qy, qz, q.gripper]
+}
+
 /// `scene` with `start` replaced (or removed).
 fn scene_with_start(scene: &Path, start: Option<&[f64]>, out: &Path) {
     let mut json: serde_json::Value =
@@ -511,7 +529,8 @@ fn learn_and_adapt_to_the_own_scene_reproduces_the_demonstration_bit_for_bit() {
     let fx = Fixture::new();
     let work = fx.dir("work");
     let program = work.join("p.teach");
-    // The recording itself is what must come back: learned without conditioning
+    // The recording itself (on the compact encoding's grids) is what must come
+    // back: learned without conditioning
     // (a conditioned program reproduces its stored samples; tests/tests/condition.rs).
     let run = teachonce(args![
         "learn",
@@ -532,7 +551,11 @@ fn learn_and_adapt_to_the_own_scene_reproduces_the_demonstration_bit_for_bit() {
 
     let (demo_header, demo_rows) = read_csv(&fx.demo());
     assert_eq!(demo_header.join(","), "t,x,y,z,qw,qx,qy,qz,gripper");
-    let first = first_row_f64(&fx.demo());
+    // The start frame is the first sample on the grids.
+    let first: Vec<f64> = quantised_row(&first_row_f64(&fx.demo()))
+        .iter()
+        .map(|&v| f64::from(v))
+        .collect();
     let no_start = work.join("no-start.json");
     let first_start = work.join("first-sample-start.json");
     scene_with_start(&fx.scene(), None, &no_start);
@@ -554,9 +577,12 @@ fn learn_and_adapt_to_the_own_scene_reproduces_the_demonstration_bit_for_bit() {
         assert_eq!(header.join(","), TRAJECTORY_HEADER);
         assert_eq!(rows.len(), demo_rows.len(), "{}", scene.display());
         for (i, (got, want)) in rows.iter().zip(&demo_rows).enumerate() {
+            // The recording on the compact encoding's grids is what the program holds.
+            let row: Vec<f64> = want.iter().map(|v| v.parse().expect("f64")).collect();
+            let quantised = quantised_row(&row);
             for (c, name) in demo_header.iter().enumerate() {
                 let g: f32 = got[c].parse().expect("f32");
-                let w = want[c].parse::<f64>().expect("f64") as f32;
+                let w = quantised[c];
                 assert_eq!(
                     g.to_bits(),
                     w.to_bits(),
@@ -731,8 +757,9 @@ fn adapt_with_rate_resamples_on_the_clock_to_the_last_demonstrated_time() {
         "ends at {end}, demonstration at {last_t}"
     );
     assert_eq!(rows.len(), (last_t * 1000.0).round() as usize + 1);
-    // The gripper column carries the demonstrated values (0.08 open at the start).
-    assert_eq!(rows[0][8], 0.08);
+    // The gripper column carries the demonstrated values (0.08 open at the start),
+    // on the compact encoding's grid.
+    assert!((rows[0][8] - 0.08).abs() <= teachonce_core::method::compact::GRIPPER_ERROR);
 }
 
 // ---------------------------------------------------------------------------
@@ -1613,7 +1640,7 @@ fn bad_start_mappings_are_refused_before_anything_is_written() {
     }
 }
 
-/// A small program (53 samples) so that every 7th truncation can be tried.
+/// A small program (53 samples) so that every 3rd truncation can be tried.
 fn small_program(fx: &Fixture) -> (PathBuf, Vec<u8>) {
     let dir = fx.dir("small");
     let g = PickPlace {
@@ -1669,8 +1696,8 @@ fn truncated_programs_are_refused() {
     let fx = Fixture::new();
     let (_, bytes) = small_program(&fx);
     let scene = fx.new_scene("moved");
-    let lengths: Vec<usize> = (0..bytes.len()).step_by(7).collect();
-    assert!(lengths.len() > 300);
+    let lengths: Vec<usize> = (0..bytes.len()).step_by(3).collect();
+    assert!(lengths.len() > 300, "{} bytes", bytes.len());
     in_parallel(&lengths, |w, &len| {
         let dir = fx.dir(&format!("trunc-{w}"));
         let name = format!("truncated-{len}.teach");

@@ -242,3 +242,70 @@ proptest! {
         }
     }
 }
+
+/// `Program::decode_compact` on any bytes: no panic; a refusal leaves the program
+/// empty; what it accepts re-encodes to the bytes it used when it validates (the
+/// encoding is the only one of its program).
+fn decodes_compact_safely(bytes: &[u8]) -> Result<(), TestCaseError> {
+    let mut program = boxed::<64, 4, 16>();
+    match program.decode_compact(bytes) {
+        Ok(used) => {
+            prop_assert!(used <= bytes.len());
+            if program.validate().is_ok() {
+                if let Ok(len) = program.compact_len() {
+                    let mut again = vec![0; len];
+                    prop_assert_eq!(program.encode_compact(&mut again), Ok(len));
+                    let mut back = boxed::<64, 4, 16>();
+                    prop_assert_eq!(back.decode_compact(&again), Ok(len));
+                    prop_assert_eq!(
+                        postcard::to_allocvec(&*back).unwrap(),
+                        postcard::to_allocvec(&*program).unwrap()
+                    );
+                }
+            }
+            exercise(&program, [0.1, 0.0, 0.0], [1.0, 0.0, 0.0, 0.0]);
+        }
+        Err(_) => {
+            prop_assert!(program.samples().is_empty() && program.frames().is_empty());
+        }
+    }
+    Ok(())
+}
+
+fn compact_program() -> impl Strategy<Value = Vec<u8>> {
+    arb_demo_case(3).prop_filter_map("learns into a small program", |case| {
+        let demo: Vec<_> = case.demo.iter().take(64).copied().collect();
+        let mut program = boxed::<64, 4, 16>();
+        learn(&demo, &case.objects, &LearnConfig::default(), &mut program).ok()?;
+        let mut bytes = vec![0; program.compact_len().ok()?];
+        program.encode_compact(&mut bytes).ok()?;
+        Some(bytes)
+    })
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig::with_cases(10_000))]
+
+    /// Arbitrary bytes into the compact decoder.
+    #[test]
+    fn arbitrary_bytes_never_panic_the_compact_decoder(
+        bytes in prop::collection::vec(any::<u8>(), 0..2000),
+    ) {
+        decodes_compact_safely(&bytes)?;
+    }
+
+    /// Compact encodings of learned programs with random flips, nasty floats and
+    /// truncations; the unmutated one decodes to a valid program.
+    #[test]
+    fn mutated_compact_encodings_never_panic(
+        bytes in compact_program(),
+        mutations in prop::collection::vec(arb_mutation(), 0..6),
+    ) {
+        let mut program = boxed::<64, 4, 16>();
+        prop_assert_eq!(program.decode_compact(&bytes), Ok(bytes.len()));
+        prop_assert_eq!(program.validate(), Ok(()));
+        let mut bytes = bytes;
+        mutate(&mut bytes, &mutations);
+        decodes_compact_safely(&bytes)?;
+    }
+}

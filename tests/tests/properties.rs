@@ -4,6 +4,7 @@
 #![allow(clippy::needless_range_loop)]
 
 use proptest::prelude::*;
+use teachonce_core::method::compact::quantise_sample;
 use teachonce_core::{
     adapt, grid_time, learn, transfer_frame, AdaptConfig, BlendShape, Cursor, Distance, Euclidean,
     LearnConfig, Mapping, Pose, SegmentKind, Setpoint, StartMapping, TransferModel, TransferWindow,
@@ -71,7 +72,9 @@ fn check_identity(program: &Prog, case: &DemoCase) -> Result<(), TestCaseError> 
     let mut scene = case.objects.clone();
     scene.reverse();
     for config in all_configs() {
-        let adapted = adapt(program, &case.start(), &scene, &config)
+        // The program's start frame: the first sample on the compact encoding's grid.
+        let start = program.frames()[0].pose;
+        let adapted = adapt(program, &start, &scene, &config)
             .map_err(|e| TestCaseError::fail(format!("adapt: {e:?}")))?;
         prop_assert_eq!(adapted.report().moved_frames, 0);
         prop_assert_eq!(adapted.report().squashed_transfers, 0);
@@ -87,8 +90,11 @@ fn check_identity(program: &Prog, case: &DemoCase) -> Result<(), TestCaseError> 
                 j,
                 config
             );
-            prop_assert_eq!(pose_bits(&s.pose), pose_bits(&case.demo[j].pose));
-            prop_assert_eq!(s.gripper.to_bits(), case.demo[j].gripper.to_bits());
+            // The program holds the demonstration on the compact encoding's grid.
+            let quantised = quantise_sample(&case.demo[j], j)
+                .map_err(|e| TestCaseError::fail(format!("{e:?}")))?;
+            prop_assert_eq!(pose_bits(&s.pose), pose_bits(&quantised.pose));
+            prop_assert_eq!(s.gripper.to_bits(), quantised.gripper.to_bits());
             let streamed = adapted
                 .setpoint_at(&mut cursor, stored.sample.t)
                 .map_err(|e| TestCaseError::fail(format!("{e:?}")))?;

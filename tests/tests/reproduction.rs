@@ -158,7 +158,10 @@ fn stretch_scales_local_x_and_keeps_y_z() {
             angle_between(out.pose.orientation, teachonce_tests::q32(&want)) < 1e-5,
             "orientation at {j}"
         );
-        assert_eq!(out.gripper.to_bits(), demo[j].gripper.to_bits());
+        assert_eq!(
+            out.gripper.to_bits(),
+            program.samples()[j].sample.gripper.to_bits()
+        );
     }
     // Object segments move rigidly with their frame: B kept its orientation, so its
     // samples are translated by B's move, (-1, 2, 0).
@@ -236,7 +239,7 @@ fn blend_lies_between_the_two_maps() {
             ));
             let w = f64::from(blend.weight(s.blend_d_norm));
             assert!(w > 0.0 && w < 1.0);
-            let rigid = demo[j].pose; // A did not move
+            let rigid = s.sample.pose; // A did not move
             let transfer = off.sample(j).unwrap().pose;
             let got = blended.sample(j).unwrap().pose;
             let want = v64(rigid.position) + (v64(transfer.position) - v64(rigid.position)) * w;
@@ -633,8 +636,8 @@ fn turned_grip_does_not_turn_a_free_space_task() {
     let start_position: [f32; 3] = std::array::from_fn(|k| demo[0].pose.position[k] + offset[k]);
     let start = pose(start_position, teachonce_tests::q32(&(down * twist)));
     let turned = reproduce(&adapt(&*program, &start, &[], &AdaptConfig::default()).unwrap());
-    for (j, (out, d)) in turned.iter().zip(&demo).enumerate() {
-        let moved: [f32; 3] = std::array::from_fn(|k| d.pose.position[k] + offset[k]);
+    for (j, (out, d)) in turned.iter().zip(program.samples()).enumerate() {
+        let moved: [f32; 3] = std::array::from_fn(|k| d.sample.pose.position[k] + offset[k]);
         assert!(
             distance(out.pose.position, moved) < 1e-6,
             "sample {j} turned"
@@ -672,9 +675,9 @@ fn gripper_is_copied() {
     scene[1].pose.position = [0.9, -0.4, 0.1];
     for config in [AdaptConfig::PAPER, AdaptConfig::default()] {
         let out = reproduce(&adapt(&program, &demo[0].pose, &scene, &config).unwrap());
-        for (s, d) in out.iter().zip(&demo) {
-            assert_eq!(s.gripper.to_bits(), d.gripper.to_bits());
-            assert_eq!(s.t.to_bits(), d.t.to_bits());
+        for (s, d) in out.iter().zip(program.samples()) {
+            assert_eq!(s.gripper.to_bits(), d.sample.gripper.to_bits());
+            assert_eq!(s.t.to_bits(), d.sample.t.to_bits());
         }
     }
 }
@@ -747,7 +750,10 @@ fn unmoved_frames_are_exact_in_a_moved_scene() {
             if let SegmentKind::Object { frame: 0 | 1 } = seg.kind {
                 for j in seg.first as usize..=seg.last as usize {
                     let s = adapted.sample(j).unwrap();
-                    assert_eq!(pose_bits(&s.pose), pose_bits(&demo[j].pose));
+                    assert_eq!(
+                        pose_bits(&s.pose),
+                        pose_bits(&program.samples()[j].sample.pose)
+                    );
                 }
             }
         }
@@ -786,9 +792,9 @@ fn one_and_two_sample_demonstrations() {
     }
 }
 
-/// Quaternions are accepted within `UNIT_TOLERANCE` of unit length and stored as
-/// given: an unmoved frame returns them bit for bit (so not renormalised), a moved
-/// frame returns unit quaternions.
+/// Quaternions are accepted within `UNIT_TOLERANCE` of unit length and stored
+/// normalised on the compact encoding's grid: an unmoved frame returns the stored
+/// bits, a moved frame returns unit quaternions.
 #[test]
 fn near_unit_quaternions_pass_through_unmoved_frames_only() {
     let mut demo = arc_demo();
@@ -802,8 +808,11 @@ fn near_unit_quaternions_pass_through_unmoved_frames_only() {
     learn(&demo, &arc_objects(), &LearnConfig::default(), &mut program).unwrap();
     let own = adapt(&program, &demo[0].pose, &arc_objects(), &AdaptConfig::PAPER).unwrap();
     let s = own.sample(0).unwrap();
-    assert_eq!(pose_bits(&s.pose), pose_bits(&demo[0].pose));
-    assert!(teachonce_tests::quat_norm_error(s.pose.orientation) > 5e-4);
+    assert_eq!(
+        pose_bits(&s.pose),
+        pose_bits(&program.samples()[0].sample.pose)
+    );
+    assert!(teachonce_tests::quat_norm_error(s.pose.orientation) < 1e-6);
     let mut scene = arc_objects();
     scene[0].pose.position = [0.1, 0.1, 0.0];
     scene[1].pose.position = [0.9, 0.3, 0.0];

@@ -10,7 +10,9 @@ use std::path::{Path, PathBuf};
 use std::process::Command;
 
 use serde_json::{json, Value};
-use teachonce::format::program_file::{read_program_bytes, write_program_bytes, MAGIC};
+use teachonce::format::program_file::{
+    load_program, read_program_bytes, write_program_bytes, MAGIC,
+};
 use teachonce_core::checksum::crc32;
 use teachonce_tests::binary::teachonce_bin;
 
@@ -590,13 +592,16 @@ fn inspect_shows_the_machine_also_of_older_files() {
             && text.contains("releases spoon")
     );
 
-    // A version 1 file and a version 2 file whose notes predate behaviors: the same
-    // machine, resources extracted from the program, no name required.
-    let (program, _) = read_program_bytes(place).expect("read");
+    // A version 1 file (a postcard program) and a file whose notes predate
+    // behaviors: the same machine, resources extracted from the program, no name
+    // required.
+    let (_, program, _) = read_program_bytes(place).expect("read");
+    let postcard_program =
+        postcard::to_stdvec(&*load_program(place).expect("load")).expect("postcard");
     let stored = fx.inspect_json(place)["behavior"].clone();
     assert_eq!(stored["objects"][1]["name_required"], true);
     let v1 = fx.root.join("place-v1.teach");
-    fs::write(&v1, version_1(&program)).expect("write");
+    fs::write(&v1, version_1(&postcard_program)).expect("write");
     let old_v2 = fx.root.join("place-old-notes.teach");
     let old_notes =
         postcard::to_stdvec(&Option::<teachonce_core::ConditionReport>::None).expect("notes");

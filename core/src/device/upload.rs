@@ -491,7 +491,7 @@ impl<F: NorFlash, B: AsMut<[u8]>, const N: usize, const M: usize, const S: usize
             .ok_or(Refusal::TooLarge { len: h.len, max: 0 })?;
         // In place: a decoded-by-value program would need its whole size on the stack.
         let bad = |fault| Refusal::BadProgram { fault };
-        if self.program.decode_in_place(bytes) != Ok(bytes.len()) {
+        if self.program.decode_compact(bytes) != Ok(bytes.len()) {
             self.program.clear();
             return Err(bad(ProgramFault::Decode));
         }

@@ -6,7 +6,7 @@
 //!
 //! Everything on the wire is plain data: `[f32; 3]` positions, `[f32; 4]` unit
 //! quaternions scalar first (the core's [`Pose`]), small integers, enums and short
-//! strings; no nalgebra type. The layout of these types *is* protocol version 4: a test
+//! strings; no nalgebra type. The layout of these types *is* protocol version 5: a test
 //! pins the bytes of sample messages, so any change to them (or to [`Pose`],
 //! [`AdaptConfig`]) must bump [`PROTOCOL_VERSION`].
 //!
@@ -23,8 +23,10 @@ use crate::link::checksum::crc32;
 use crate::method::program::Name;
 use crate::{AdaptConfig, Pose};
 
-/// The protocol version this build speaks.
-pub const PROTOCOL_VERSION: u16 = 4;
+/// The protocol version this build speaks. 5: an upload's bytes are the program's
+/// compact encoding ([`crate::Program::encode_compact`]), no longer its postcard
+/// encoding.
+pub const PROTOCOL_VERSION: u16 = 5;
 /// Largest program bytes carried by one [`Request::Chunk`].
 pub const MAX_CHUNK: usize = 256;
 /// Most objects in one [`SceneUpdate`] (a host program's 16 frames less the start).

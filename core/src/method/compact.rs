@@ -97,20 +97,43 @@ const BLEND: Grid = grid(20);
 /// grippers beyond 1 km); every difference of two of them fits an `i64`.
 const MAX_UNITS: f32 = power_of_two(40);
 
+/// `y` rounded to an integer (ties to even below 2^22, away from zero above), the
+/// same bits on every target: below 2^22 by adding and subtracting `1.5 * 2^23`
+/// (where the `f32` spacing is 1), a few instructions where `roundf` is a
+/// function call.
+fn round(y: f32) -> f32 {
+    const SHIFT: f32 = 12_582_912.0;
+    if y.abs() < 4_194_304.0 {
+        (y + SHIFT) - SHIFT
+    } else {
+        libm::roundf(y)
+    }
+}
+
 impl Grid {
-    /// The grid integer nearest `x`, if `x` is finite and within [`MAX_UNITS`].
-    fn units(self, x: f32) -> Option<i64> {
-        let k = libm::roundf(x * self.scale);
-        // `k` is an integer-valued `f32` within 2^40: `as` converts it exactly.
-        (k.abs() <= MAX_UNITS).then_some(k as i64)
+    /// The grid integer nearest `x` as an `f32` (`+0.0` for zero), if `x` is finite
+    /// and within [`MAX_UNITS`].
+    fn round_units(self, x: f32) -> Option<f32> {
+        // `+ 0.0` turns `-0.0` into `0.0`, as the integer round trip of decoding does.
+        let k = round(x * self.scale) + 0.0;
+        (k.abs() <= MAX_UNITS).then_some(k)
     }
 
+    /// [`Grid::round_units`] as an integer.
+    #[cfg(feature = "link")]
+    fn units(self, x: f32) -> Option<i64> {
+        // An integer-valued `f32` within 2^40: `as` converts it exactly.
+        self.round_units(x).map(|k| k as i64)
+    }
+
+    #[cfg(feature = "link")]
     fn value(self, k: i64) -> f32 {
         k as f32 * self.step
     }
 
+    /// The grid value nearest `x`: `value(units(x))`, bit for bit, in `f32` only.
     fn snap(self, x: f32) -> Option<f32> {
-        self.units(x).map(|k| self.value(k))
+        self.round_units(x).map(|k| k * self.step)
     }
 
     #[cfg(feature = "link")]
@@ -239,14 +262,18 @@ pub fn quantise_sample(sample: &DemoSample, index: usize) -> Result<DemoSample, 
 
 impl<const N: usize, const M: usize, const S: usize> Program<N, M, S> {
     /// Snaps every stored sample (and blend band position) to the compact encoding's
-    /// grids, within the module's stated bounds; learning ends with it. The frames
-    /// and segments stay as learned.
+    /// grids, within the module's stated bounds; learning ends with it. The start
+    /// frame `f_0` stays the first sample's pose (so that a start there is still
+    /// the identity); the other frames and the segments stay as learned.
     pub fn quantise(&mut self) -> Result<(), Error> {
         for (j, stored) in self.samples.iter_mut().enumerate() {
             stored.sample = quantise_sample(&stored.sample, j)?;
             stored.blend_d_norm = BLEND
                 .snap(stored.blend_d_norm)
                 .ok_or(Error::CorruptProgram { at: j })?;
+        }
+        if let (Some(start), Some(first)) = (self.frames.first_mut(), self.samples.first()) {
+            start.pose = first.sample.pose;
         }
         Ok(())
     }

@@ -418,8 +418,9 @@ pub struct ScaledTick {
 ///         break tick;
 ///     }
 /// };
-/// assert_eq!(last.path_time, demo[49].t);
-/// assert_eq!(last.setpoint.pose, demo[49].pose);
+/// let end = program.samples()[49].sample; // demo[49] on the compact encoding's grid
+/// assert_eq!(last.path_time, end.t);
+/// assert_eq!(last.setpoint.pose, end.pose);
 /// assert!(last.setpoint.t > 1.96 && last.setpoint.t < 2.1, "{}", last.setpoint.t);
 /// ```
 #[derive(Clone, Debug)]

@@ -349,7 +349,13 @@ fn compare(
     config: &AdaptConfig,
     against_recording: bool,
 ) -> Option<Similarity> {
-    let start = demo_samples(&b.demo).first()?.pose;
+    // A self-mapping starts at the program's start frame (its first sample on the
+    // compact encoding's grid); a pair at the other recording's first sample.
+    let start = if against_recording {
+        demo_samples(&b.demo).first()?.pose
+    } else {
+        b.program.frames().first()?.pose
+    };
     let (_, objects) = chosen_objects(&a.resources, &b.objects, false).ok()?;
     let adapted = adapt(&a.program, &start, &objects, config).ok()?;
     let conditioned = a.program.samples().len() != a.demo.rows.len();

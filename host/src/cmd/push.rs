@@ -8,7 +8,7 @@ use teachonce_core::wire::{BehaviorTag, ProgramKind, Reply, Request};
 use crate::client::{connect, read_key, trajectory_program, upload, LinkArgs, UploadPlan};
 use crate::convert::MAX_NAME_BYTES;
 use crate::error::{CliError, CliResult};
-use crate::format::program_file::{load_program, read_program_bytes};
+use crate::format::program_file::{compact_bytes, load_program};
 
 /// Arguments of `teachonce push`.
 #[derive(clap::Args, Debug)]
@@ -70,8 +70,10 @@ pub fn run(args: &Args) -> CliResult<()> {
         let (p, bytes) = trajectory_program(program_path)?;
         (p, bytes, ProgramKind::Trajectory)
     } else {
+        // Encoded from the program read, so that an older file (postcard, quantised
+        // on reading) uploads in the compact encoding too.
         let program = load_program(program_path)?;
-        let (payload, _notes) = read_program_bytes(program_path).map_err(CliError::from_display)?;
+        let payload = compact_bytes(&*program)?;
         (program, payload, ProgramKind::Program)
     };
     let mut plan = UploadPlan::new(&program, payload, kind, key.as_deref())

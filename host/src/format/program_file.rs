@@ -3,12 +3,14 @@
 //! ```text
 //! offset  size  field
 //!      0     8  magic b"TEACHONC"
-//!      8     2  format version, u16 LE (= FORMAT_VERSION = 2; 1 is still read)
+//!      8     2  format version, u16 LE (= FORMAT_VERSION = 3; 2 and 1 are still read)
 //!     10     2  flags, u16 LE (= 0; none defined yet)
 //!     12     4  program length N, u32 LE
-//!     16     N  program (postcard bytes of the core's `Program`: what a device gets)
-//!   16+N     4  notes length K, u32 LE                      (version 2 only)
-//!   20+N     K  notes (postcard bytes of [`ProgramNotes`])  (version 2 only)
+//!     16     N  program: version 3 the core's compact encoding
+//!               (`Program::encode_compact`, what a device gets); versions 1 and 2
+//!               the postcard bytes of the core's `Program`
+//!   16+N     4  notes length K, u32 LE                      (versions 2 and 3)
+//!   20+N     K  notes (postcard bytes of [`ProgramNotes`])  (versions 2 and 3)
 //!   end-4    4  CRC-32/IEEE, u32 LE, over every byte before it
 //! ```
 //!
@@ -19,6 +21,12 @@
 //! garbage into a valid-looking program). The notes are the host's record of
 //! how the program was made (what conditioning changed, the behavior's resources);
 //! a device never needs them. A version 1 file has no notes.
+//!
+//! The compact encoding keeps the samples on fixed grids (positions 2^-17 m,
+//! quaternion components 2^-19, times and gripper 2^-20; `teachonce_core::method::compact`
+//! states the bounds). A program read from a version 1 or 2 file is quantised on
+//! reading ([`Program::quantise`]), so that it adapts and uploads as a new one does
+//! (within those bounds of what it held).
 //!
 //! The notes grow by appending fields: postcard writes a struct as its fields one
 //! after the other, so notes written before a field existed are a prefix of the
@@ -37,8 +45,10 @@ use crate::error::{CliError, CliResult};
 
 /// First 8 bytes of every program file.
 pub const MAGIC: [u8; 8] = *b"TEACHONC";
-/// The layout this build writes.
-pub const FORMAT_VERSION: u16 = 2;
+/// The layout this build writes (the program in the compact encoding).
+pub const FORMAT_VERSION: u16 = 3;
+/// The postcard program with notes, still read.
+pub const FORMAT_VERSION_2: u16 = 2;
 /// The first layout (no notes), still read.
 pub const FORMAT_VERSION_1: u16 = 1;
 /// Magic, version, flags and length.
@@ -101,7 +111,9 @@ pub enum ContainerError {
 /// The sections of a program file.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub struct Sections<'a> {
-    /// The postcard bytes of the program.
+    /// The file's format version.
+    pub version: u16,
+    /// The bytes of the program (compact in version 3, else postcard).
     pub program: &'a [u8],
     /// The postcard bytes of its [`ProgramNotes`] (empty in a version 1 file).
     pub notes: &'a [u8],
@@ -152,7 +164,7 @@ fn length_field(len: usize) -> [u8; 4] {
     u32::try_from(len).unwrap_or(u32::MAX).to_le_bytes()
 }
 
-/// Wraps a program's bytes and its notes' bytes in the container (version 2).
+/// Wraps a program's bytes and its notes' bytes in the container (version 3).
 pub fn encode(program: &[u8], notes: &[u8]) -> Vec<u8> {
     let mut out = Vec::with_capacity(HEADER_LEN + program.len() + 4 + notes.len() + CRC_LEN);
     out.extend_from_slice(&MAGIC);
@@ -189,7 +201,7 @@ pub fn decode(bytes: &[u8]) -> Result<Sections<'_>, ContainerError> {
     let u16_at = |i: usize| u16::from_le_bytes([header[i], header[i + 1]]);
     let version = u16_at(8);
     let flags = u16_at(10);
-    if version != FORMAT_VERSION && version != FORMAT_VERSION_1 {
+    if ![FORMAT_VERSION, FORMAT_VERSION_2, FORMAT_VERSION_1].contains(&version) {
         return Err(ContainerError::UnsupportedVersion {
             found: version,
             supported: FORMAT_VERSION,
@@ -202,7 +214,7 @@ pub fn decode(bytes: &[u8]) -> Result<Sections<'_>, ContainerError> {
     let program_end = HEADER_LEN as u64 + program_len;
     let mut expected = program_end + CRC_LEN as u64;
     let mut notes_len = 0;
-    if version == FORMAT_VERSION {
+    if version != FORMAT_VERSION_1 {
         expected += 4;
         // The notes length sits right after the program, if the file reaches it.
         let notes_field = usize::try_from(program_end)
@@ -242,6 +254,7 @@ pub fn decode(bytes: &[u8]) -> Result<Sections<'_>, ContainerError> {
         body.get(from..to).unwrap_or_default()
     };
     Ok(Sections {
+        version,
         program: at(HEADER_LEN as u64, program_len),
         notes: at(program_end + 4, notes_len),
     })
@@ -268,15 +281,16 @@ pub enum ProgramFileError {
     },
 }
 
-/// Reads a program file and returns its sections' bytes: (program, notes).
-pub fn read_program_bytes(path: &Path) -> Result<(Vec<u8>, Vec<u8>), ProgramFileError> {
+/// Reads a program file and returns its version and its sections' bytes:
+/// (version, program, notes).
+pub fn read_program_bytes(path: &Path) -> Result<(u16, Vec<u8>, Vec<u8>), ProgramFileError> {
     let file = || path.display().to_string();
     let bytes = std::fs::read(path).map_err(|cause| ProgramFileError::Unreadable {
         file: file(),
         cause,
     })?;
     decode(&bytes)
-        .map(|s| (s.program.to_vec(), s.notes.to_vec()))
+        .map(|s| (s.version, s.program.to_vec(), s.notes.to_vec()))
         .map_err(|error| ProgramFileError::Invalid {
             file: file(),
             error,
@@ -306,11 +320,22 @@ pub fn empty_program() -> Box<HostProgram> {
     Box::new(HostProgram::new())
 }
 
+/// A program's compact encoding (what the file holds and a device gets).
+pub fn compact_bytes<const N: usize, const M: usize, const S: usize>(
+    program: &Program<N, M, S>,
+) -> CliResult<Vec<u8>> {
+    let encode_error =
+        |e: teachonce_core::Error| CliError(format!("cannot encode the program: {e}"));
+    let mut bytes = vec![0; program.compact_len().map_err(encode_error)?];
+    program.encode_compact(&mut bytes).map_err(encode_error)?;
+    Ok(bytes)
+}
+
 /// Serialises a program and its notes into the file container.
 pub fn program_bytes(program: &HostProgram, notes: &ProgramNotes) -> CliResult<Vec<u8>> {
-    let encode_error = |e: postcard::Error| CliError(format!("cannot encode the program: {e}"));
-    let payload = postcard::to_stdvec(program).map_err(encode_error)?;
-    let notes = postcard::to_stdvec(notes).map_err(encode_error)?;
+    let payload = compact_bytes(program)?;
+    let notes = postcard::to_stdvec(notes)
+        .map_err(|e| CliError(format!("cannot encode the program's notes: {e}")))?;
     Ok(encode(&payload, &notes))
 }
 
@@ -334,7 +359,7 @@ pub fn load_behavior(path: &Path) -> CliResult<(Box<HostProgram>, HostResources)
 
 /// [`load_program`], with the notes the file keeps beside the program.
 pub fn load_program_with_notes(path: &Path) -> CliResult<(Box<HostProgram>, ProgramNotes)> {
-    let (payload, notes) = read_program_bytes(path).map_err(CliError::from_display)?;
+    let (version, payload, notes) = read_program_bytes(path).map_err(CliError::from_display)?;
     let notes = if notes.is_empty() {
         ProgramNotes::default()
     } else {
@@ -346,7 +371,12 @@ pub fn load_program_with_notes(path: &Path) -> CliResult<(Box<HostProgram>, Prog
         })?
     };
     let mut program = empty_program();
-    match program.decode_in_place(&payload) {
+    let decoded = if version == FORMAT_VERSION {
+        program.decode_compact(&payload)
+    } else {
+        program.decode_in_place(&payload)
+    };
+    match decoded {
         Ok(used) if used == payload.len() => {}
         Ok(used) => {
             return Err(CliError(format!(
@@ -362,12 +392,16 @@ pub fn load_program_with_notes(path: &Path) -> CliResult<(Box<HostProgram>, Prog
             )))
         }
     }
-    program.validate().map_err(|e| {
+    let inconsistent = |e| {
         CliError(format!(
             "{}: the program is inconsistent ({e}); fix: re-run `teachonce learn`",
             path.display()
         ))
-    })?;
+    };
+    program.validate().map_err(inconsistent)?;
+    if version != FORMAT_VERSION {
+        program.quantise().map_err(inconsistent)?;
+    }
     Ok((program, notes))
 }
 
@@ -379,7 +413,11 @@ mod tests {
     const NOTES: &[u8] = b"\x01notes";
 
     fn sections<'a>(program: &'a [u8], notes: &'a [u8]) -> Sections<'a> {
-        Sections { program, notes }
+        Sections {
+            version: FORMAT_VERSION,
+            program,
+            notes,
+        }
     }
 
     /// A version 1 file as the first release wrote it.
@@ -446,7 +484,7 @@ mod tests {
         let n = PAYLOAD.len();
         assert_eq!(b.len(), 16 + n + 4 + NOTES.len() + 4);
         assert_eq!(&b[..8], b"TEACHONC");
-        assert_eq!(&b[8..10], &[2, 0]);
+        assert_eq!(&b[8..10], &[3, 0]);
         assert_eq!(&b[10..12], &[0, 0]);
         assert_eq!(&b[12..16], &(n as u32).to_le_bytes());
         assert_eq!(&b[16..16 + n], PAYLOAD);
@@ -471,7 +509,13 @@ mod tests {
 
     #[test]
     fn version_1_files_still_read_without_notes() {
-        assert_eq!(decode(&version_1(PAYLOAD)).unwrap(), sections(PAYLOAD, b""));
+        assert_eq!(
+            decode(&version_1(PAYLOAD)).unwrap(),
+            Sections {
+                version: FORMAT_VERSION_1,
+                ..sections(PAYLOAD, b"")
+            }
+        );
         let b = version_1(PAYLOAD);
         for n in 0..b.len() {
             assert!(decode(&b[..n]).is_err(), "len {n}");
@@ -646,7 +690,7 @@ mod tests {
         write_program_bytes(&p, PAYLOAD, NOTES).unwrap();
         assert_eq!(
             read_program_bytes(&p).unwrap(),
-            (PAYLOAD.to_vec(), NOTES.to_vec())
+            (FORMAT_VERSION, PAYLOAD.to_vec(), NOTES.to_vec())
         );
 
         std::fs::write(&p, b"t,x,y,z\n").unwrap();
