@@ -2,8 +2,10 @@
 //! `tests/programs/pushing-u01_d01.main-v2.teach` was written by main at e7e46d9
 //! (`teachonce learn ../shared/data/rail/PUSHING/u01_d01.csv --scene
 //! ../shared/data/rail/PUSHING/u01_d01.scene.json`), and
-//! `pushing-u01_d01.main-v2.to-u01_d02.csv` is that build's `teachonce adapt` of it
-//! to the scene of u01_d02. This build reads the file (quantising its samples onto
+//! `pushing-u01_d01.main-v2.to-u01_d02.csv` is that build's `teachonce adapt
+//! --no-time-scaling` of it to the scene of u01_d02 (one row per stored sample, so
+//! that the rows compare one to one; time scaling moves a row along the path by as
+//! much as its timing changes). This build reads the file (quantising its samples onto
 //! the compact encoding's grids), adapts it and a fresh version 3 learn of the same
 //! recording to within the grids' bounds of what main wrote, and encodes it within
 //! the budget of 20 bytes per sample.
@@ -92,6 +94,7 @@ fn a_version_2_file_of_main_reads_adapts_and_encodes_within_the_bounds() {
         &old,
         Path::new("--scene"),
         &scene,
+        Path::new("--no-time-scaling"),
         Path::new("-o"),
         &from_old,
     ]);
@@ -109,6 +112,7 @@ fn a_version_2_file_of_main_reads_adapts_and_encodes_within_the_bounds() {
         &new,
         Path::new("--scene"),
         &scene,
+        Path::new("--no-time-scaling"),
         Path::new("-o"),
         &from_new,
     ]);
@@ -119,6 +123,7 @@ fn a_version_2_file_of_main_reads_adapts_and_encodes_within_the_bounds() {
     ] {
         let (dt, dp, da) = worst(path, &main);
         eprintln!("{what} against main: time {dt:.3e} s, position {dp:.3e} m, angle {da:.3e} rad");
+        // The grids' bounds (4.8e-7 s, 6.6e-6 m, 6.7e-6 rad) through the maps.
         assert!(dt <= 1e-6 && dp <= 2e-5 && da <= 2e-5, "{what}");
     }
 }

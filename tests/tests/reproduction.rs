@@ -130,7 +130,7 @@ fn stretch_scales_local_x_and_keeps_y_z() {
     );
     let mut scene = arc_objects();
     scene[1].pose.position = [0.0, 2.0, 0.0]; // distance 1 -> 2, line along y
-    let adapted = adapt(&program, &arc_demo()[0].pose, &scene, &STRETCH_OFF).unwrap();
+    let adapted = adapt(&program, &program.frames()[0].pose, &scene, &STRETCH_OFF).unwrap();
     assert_eq!(adapted.report().moved_frames, 1);
     assert_eq!(adapted.report().squashed_transfers, 0);
     let v = frame_of(&program, &arc_objects(), 1, 2);
@@ -170,7 +170,8 @@ fn stretch_scales_local_x_and_keeps_y_z() {
     let g = Rigid::about([0.0, 0.0, 1.0], 0.0, [-1.0, 2.0, 0.0]);
     for j in on_b.first as usize..=on_b.last as usize {
         let out = adapted.sample(j).unwrap();
-        assert!(distance(out.pose.position, g.apply(&demo[j].pose).position) < 1e-6);
+        let stored = program.samples()[j].sample.pose;
+        assert!(distance(out.pose.position, g.apply(&stored).position) < 1e-6);
     }
 }
 
@@ -633,7 +634,8 @@ fn turned_grip_does_not_turn_a_free_space_task() {
     learn(&demo, &[], &LearnConfig::default(), &mut program).unwrap();
     let twist = UnitQuaternion::from_axis_angle(&Vector3::z_axis(), 40f64.to_radians());
     let offset = [0.05f32, -0.1, 0.02];
-    let start_position: [f32; 3] = std::array::from_fn(|k| demo[0].pose.position[k] + offset[k]);
+    let f_0 = program.frames()[0].pose.position;
+    let start_position: [f32; 3] = std::array::from_fn(|k| f_0[k] + offset[k]);
     let start = pose(start_position, teachonce_tests::q32(&(down * twist)));
     let turned = reproduce(&adapt(&*program, &start, &[], &AdaptConfig::default()).unwrap());
     for (j, (out, d)) in turned.iter().zip(program.samples()).enumerate() {
@@ -659,9 +661,10 @@ fn turned_grip_does_not_turn_a_free_space_task() {
         (swing - 2.0 * 20f64.to_radians().sin() * 0.1).abs() < 2e-3,
         "{swing}"
     );
-    let own = reproduce(&adapt(&*program, &demo[0].pose, &[], &AdaptConfig::default()).unwrap());
-    for (out, d) in own.iter().zip(&demo) {
-        assert_eq!(pose_bits(&out.pose), pose_bits(&d.pose));
+    let f_0 = program.frames()[0].pose;
+    let own = reproduce(&adapt(&*program, &f_0, &[], &AdaptConfig::default()).unwrap());
+    for (out, d) in own.iter().zip(program.samples()) {
+        assert_eq!(pose_bits(&out.pose), pose_bits(&d.sample.pose));
     }
 }
 
@@ -739,12 +742,11 @@ fn motion_meter_known_motions() {
 #[test]
 fn unmoved_frames_are_exact_in_a_moved_scene() {
     let program = learn_arc();
-    let demo = arc_demo();
     let mut scene = arc_objects();
     scene[1].pose.position = [1.2, 0.3, 0.0];
     scene.reverse();
     for config in [AdaptConfig::PAPER, STRETCH_OFF] {
-        let adapted = adapt(&program, &demo[0].pose, &scene, &config).unwrap();
+        let adapted = adapt(&program, &program.frames()[0].pose, &scene, &config).unwrap();
         assert_eq!(adapted.report().moved_frames, 1);
         for seg in program.segments() {
             if let SegmentKind::Object { frame: 0 | 1 } = seg.kind {
@@ -806,7 +808,13 @@ fn near_unit_quaternions_pass_through_unmoved_frames_only() {
     }
     let mut program = boxed::<512, 8, 64>();
     learn(&demo, &arc_objects(), &LearnConfig::default(), &mut program).unwrap();
-    let own = adapt(&program, &demo[0].pose, &arc_objects(), &AdaptConfig::PAPER).unwrap();
+    let own = adapt(
+        &program,
+        &program.frames()[0].pose,
+        &arc_objects(),
+        &AdaptConfig::PAPER,
+    )
+    .unwrap();
     let s = own.sample(0).unwrap();
     assert_eq!(
         pose_bits(&s.pose),
