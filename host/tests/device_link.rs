@@ -1098,9 +1098,28 @@ fn trajectory_upload_plays_back_inner() {
         objects: heapless::Vec::new(),
     };
     let run = execute(&mut s, 3, scene, 10, AdaptConfig::default(), 100.0).unwrap();
-    // The trajectory's own samples (100 Hz) come back exactly.
+    // The trajectory's own samples (100 Hz) come back: the stored times lie on the
+    // compact encoding's 2^-20 s grid, within 0.5 us of the 1 kHz ticks, so a row
+    // is the stream between two samples that close to one of them.
     for (got, want) in run.rows.iter().zip(traj.samples()) {
-        assert_eq!(got.pose, want.sample.pose);
+        let (p, q) = (got.pose, want.sample.pose);
+        let moved = p
+            .position
+            .iter()
+            .zip(q.position)
+            .map(|(a, b)| (a - b).abs())
+            .fold(0.0f32, f32::max);
+        // |p - q| (or |p + q|) bounds half the rotation angle between them.
+        let apart = |sign: f32| {
+            p.orientation
+                .iter()
+                .zip(q.orientation)
+                .map(|(a, b)| (a - sign * b).powi(2))
+                .sum::<f32>()
+                .sqrt()
+        };
+        let turned = apart(1.0).min(apart(-1.0));
+        assert!(moved < 1e-6 && turned < 1e-6, "{p:?} / {q:?}");
         assert!((got.t - want.sample.t).abs() < 1e-5);
     }
     assert_eq!(run.rows.len(), traj.samples().len());
