@@ -607,3 +607,49 @@ mod codec {
         })
     }
 }
+
+#[cfg(all(test, feature = "link"))]
+mod tests {
+    use super::*;
+    use crate::{learn, LearnConfig};
+
+    fn program() -> Program<64, 2, 4> {
+        let demo: heapless::Vec<DemoSample, 64> = (0..40)
+            .map(|j| DemoSample {
+                t: j as f32 * 0.01,
+                pose: Pose {
+                    position: [0.3 + 0.005 * j as f32, 0.1, 0.4],
+                    orientation: [0.0, 1.0, 0.0, 0.0],
+                },
+                gripper: 0.05,
+            })
+            .collect();
+        let mut p = Program::new();
+        learn(&demo, &[], &LearnConfig::default(), &mut p).unwrap();
+        p
+    }
+
+    #[test]
+    fn errors_name_the_sample() {
+        let mut p = program();
+        let len = p.compact_len().unwrap();
+        let mut bytes = [0u8; 1024];
+        assert_eq!(p.encode_compact(&mut bytes), Ok(len));
+        // Cut inside the last sample: that sample is named.
+        let mut decoded = Program::<64, 2, 4>::new();
+        assert_eq!(
+            decoded.decode_compact(&bytes[..len - 1]),
+            Err(Error::UndecodableSample { sample: 39 })
+        );
+        assert!(decoded.samples().is_empty());
+        // A sample moved off the grid is refused by name.
+        let t = &mut p.samples[17].sample.t;
+        *t = f32::from_bits(t.to_bits() + 1);
+        assert_eq!(
+            p.encode_compact(&mut bytes),
+            Err(Error::NotOnGrid { sample: 17 })
+        );
+        p.quantise().unwrap();
+        assert_eq!(p.encode_compact(&mut bytes), Ok(len));
+    }
+}
