@@ -112,11 +112,13 @@ def test_adapted_to_its_own_scene_a_program_reproduces_its_demonstration(demo_di
     start, objects = scene(demo_dir / "scene.json")
     program = teachonce.learn(t, pq, objects, gripper=gripper, start_pq=start, no_condition=True)
     # From the demonstration's own start (None), learned as recorded and not retimed:
-    # the samples, as the core's f32.
+    # the samples as the program keeps them, on the compact encoding's grids (time
+    # and gripper within 4.8e-7, a coordinate within 3.9e-6 m, a quaternion
+    # component within 3.3e-6).
     own = program.adapt(None, objects, no_time_scaling=True)
-    np.testing.assert_array_equal(own.t, np.float32(t))
-    np.testing.assert_allclose(own.pq, pq, atol=2e-6)
-    np.testing.assert_array_equal(own.gripper, np.float32(gripper))
+    np.testing.assert_allclose(own.t, np.float32(t), rtol=0, atol=5e-7)
+    np.testing.assert_allclose(own.pq, pq, rtol=0, atol=6e-6)
+    np.testing.assert_allclose(own.gripper, np.float32(gripper), rtol=0, atol=5e-7)
     # Object and transfer segments alternate, from the start's to the last object's,
     # and cover every sample.
     kinds = [s["kind"] for s in program.segments]

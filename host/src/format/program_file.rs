@@ -616,18 +616,18 @@ mod tests {
             b
         };
         let mut b = encode(PAYLOAD, NOTES);
-        b[8] = 3;
+        b[8] = 4;
         let e = decode(&reseal(b)).unwrap_err();
         assert_eq!(
             e,
             ContainerError::UnsupportedVersion {
-                found: 3,
-                supported: 2
+                found: 4,
+                supported: 3
             }
         );
         assert!(e
             .to_string()
-            .contains("version 3 is not supported (this teachonce reads version 2)"));
+            .contains("version 4 is not supported (this teachonce reads version 3)"));
 
         let mut b = encode(PAYLOAD, NOTES);
         b[10] = 0x01;
