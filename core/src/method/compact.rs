@@ -97,16 +97,17 @@ const BLEND: Grid = grid(20);
 /// grippers beyond 1 km); every difference of two of them fits an `i64`.
 const MAX_UNITS: f32 = power_of_two(40);
 
-/// `y` rounded to an integer (ties to even below 2^22, away from zero above), the
-/// same bits on every target: below 2^22 by adding and subtracting `1.5 * 2^23`
-/// (where the `f32` spacing is 1), a few instructions where `roundf` is a
-/// function call.
+/// `y` rounded to an integer (ties to even), the same bits on every target and a
+/// few instructions where `roundf` is a function call: below 2^23 in magnitude by
+/// adding and subtracting `2^23` of its sign (where the `f32` spacing is 1); from
+/// 2^23 on every `f32` is an integer already. NaN stays NaN.
 fn round(y: f32) -> f32 {
-    const SHIFT: f32 = 12_582_912.0;
-    if y.abs() < 4_194_304.0 {
-        (y + SHIFT) - SHIFT
+    const SPACING_ONE: f32 = 8_388_608.0;
+    if y.abs() < SPACING_ONE {
+        let shift = if y < 0.0 { -SPACING_ONE } else { SPACING_ONE };
+        (y + shift) - shift
     } else {
-        libm::roundf(y)
+        y
     }
 }
 
