@@ -3,7 +3,7 @@
 //!
 //! Learning ends with [`Program::quantise`], which snaps every stored sample to the
 //! grids; from then on the program holds exactly what the encoding can carry, so
-//! [`Program::encode_compact`] and [`Program::decode_compact`] are lossless (the
+//! `Program::encode_compact` and `Program::decode_compact` (feature `link`) are lossless (the
 //! same bits back) on the host and on every device alike, and the identity property
 //! (the program's own scene reproduces it bit for bit) holds on the decoded program.
 //!
