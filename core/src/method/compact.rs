@@ -98,12 +98,17 @@ const BLEND: Grid = grid(20);
 const MAX_UNITS: f32 = power_of_two(40);
 
 /// `y` rounded to an integer (ties to even), the same bits on every target and a
-/// few instructions where `roundf` is a function call: below 2^23 in magnitude by
-/// adding and subtracting `2^23` of its sign (where the `f32` spacing is 1); from
-/// 2^23 on every `f32` is an integer already. NaN stays NaN.
+/// few instructions where `roundf` is a function call: by adding and subtracting a
+/// shift that brings it where the `f32` spacing is 1 (`1.5 * 2^23` below 2^22 in
+/// magnitude, whatever the sign; `2^23` of its sign below 2^23); from 2^23 on every
+/// `f32` is an integer already. NaN stays NaN.
 fn round(y: f32) -> f32 {
     const SPACING_ONE: f32 = 8_388_608.0;
-    if y.abs() < SPACING_ONE {
+    const EITHER_SIGN: f32 = 12_582_912.0;
+    let magnitude = y.abs();
+    if magnitude < 4_194_304.0 {
+        (y + EITHER_SIGN) - EITHER_SIGN
+    } else if magnitude < SPACING_ONE {
         let shift = if y < 0.0 { -SPACING_ONE } else { SPACING_ONE };
         (y + shift) - shift
     } else {
