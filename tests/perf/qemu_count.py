@@ -328,7 +328,7 @@ def quat_angle(a: list[float], b: list[float]) -> float:
 
 
 # Lines whose values depend on the pointer width (usize, references): not compared.
-TARGET_DEPENDENT = ("BEGIN", "END", "SIZES", "PROGRAM")
+TARGET_DEPENDENT = ("BEGIN", "END", "SIZES", "PROGRAM", "WIRE")
 
 
 def compare(device: list[str], host: list[str], tol_pos: float, tol_rot: float) -> dict:
@@ -548,7 +548,9 @@ def main() -> int:
     if m:
         samples = int(m.group(1))
     report["samples"] = samples
-    wire_line = next((l for l in lines if l.startswith("WIRE ")), "")
+    # The host checker's line (tests/perf: the firmware does not carry the encoder).
+    host_lines_all = args.host.read_text().splitlines() if args.host else []
+    wire_line = next((l for l in host_lines_all if l.startswith("WIRE ")), "")
     m = re.search(r"bytes=(\d+) samples=(\d+)", wire_line)
     if m:
         report["wire_bytes"] = int(m.group(1))

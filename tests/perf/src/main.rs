@@ -2,7 +2,8 @@
 //!
 //! * `teachonce-perf check`: runs the device workload (`teachonce-perf-scenario::run`)
 //!   and prints exactly the lines the Cortex-M4F firmware prints, for
-//!   `qemu_count.py` to compare; under callgrind (`callgrind.py`) the inclusive
+//!   `qemu_count.py` to compare, then the `WIRE` line (the bytes of the program's
+//!   compact encoding, which it round-trips); under callgrind (`callgrind.py`) the inclusive
 //!   counts of the `measured_*` wrappers are the x86-64 instruction counts.
 //! * `teachonce-perf scale N M`: the scaling workload for `scaling.py`: an
 //!   `N`-sample demonstration over `M - 1` objects, `learn`, `adapt` to two moved
@@ -32,7 +33,24 @@ fn check() -> Result<(), RunError> {
     let mut out = String::new();
     let result = scenario::run::<NoMarkers, String>(&mut out, &mut demo, &mut program);
     print!("{out}");
-    result.map(|_| ())
+    result?;
+    // What an upload of the workload's program sends (its compact encoding), here
+    // rather than in the firmware, whose flash figure would then count the encoder;
+    // the program is the device's bit for bit (the setpoints and checksum compared).
+    let mut bytes = vec![0; program.compact_len()?];
+    program.encode_compact(&mut bytes)?;
+    let mut decoded = Box::new(scenario::DeviceProgram::new());
+    decoded.decode_compact(&bytes)?;
+    assert!(
+        *decoded == *program,
+        "the compact encoding did not round-trip"
+    );
+    println!(
+        "WIRE bytes={} samples={}",
+        bytes.len(),
+        program.samples().len()
+    );
+    Ok(())
 }
 
 fn scale<const N: usize, const M: usize>() -> Result<(), RunError> {

@@ -578,14 +578,6 @@ pub fn run<K: Markers, W: Write>(
         program.frames().len(),
         program.segments().len()
     )?;
-    // What an upload of this program sends (the compact encoding), the same on
-    // every target.
-    writeln!(
-        out,
-        "WIRE bytes={} samples={}",
-        program.compact_len()?,
-        program.samples().len()
-    )?;
     for (k, seg) in program.segments().iter().enumerate() {
         let (kind, a, b) = match seg.kind {
             SegmentKind::Object { frame } => ("object", frame, frame),
