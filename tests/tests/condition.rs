@@ -506,10 +506,11 @@ fn every_rail_demonstration_conditions_within_its_bound_and_plays_on_the_device(
         raw_refused += usize::from(!raw_ok);
 
         let program = learned(&demo, &objects);
-        // Its own scene: the start is the first sample (never moved) and the objects.
+        // Its own scene: the start is the first sample (never moved; on the compact
+        // encoding's grid, as the program's start frame) and the objects.
         let adapted = adapt(
             &program,
-            &recorded[0].pose,
+            &program.frames()[0].pose,
             &objects,
             &AdaptConfig::default(),
         )
