@@ -406,7 +406,8 @@ pub struct ScaledTick {
 ///     .collect();
 /// let mut program: Box<Program<64, 2, 4>> = Box::default();
 /// learn(&demo, &[], &LearnConfig::default(), &mut program).unwrap();
-/// let adapted = adapt(&program, &demo[0].pose, &[], &AdaptConfig::default()).unwrap();
+/// let start = program.frames()[0].pose; // demo[0] on the compact encoding's grid
+/// let adapted = adapt(&program, &start, &[], &AdaptConfig::default()).unwrap();
 /// // Half the speed: twice as long (and 0.1 s to start from and come to rest at
 /// // 5 m/s^2), the same path to its end.
 /// let limits = TimeLimits { max_speed: 0.1, max_acceleration: 5.0, ..TimeLimits::UNLIMITED };
