@@ -328,7 +328,7 @@ def quat_angle(a: list[float], b: list[float]) -> float:
 
 
 # Lines whose values depend on the pointer width (usize, references): not compared.
-TARGET_DEPENDENT = ("BEGIN", "END", "SIZES", "PROGRAM")
+TARGET_DEPENDENT = ("BEGIN", "END", "SIZES", "PROGRAM", "WIRE")
 
 
 def compare(device: list[str], host: list[str], tol_pos: float, tol_rot: float) -> dict:
@@ -548,6 +548,13 @@ def main() -> int:
     if m:
         samples = int(m.group(1))
     report["samples"] = samples
+    # The host checker's line (tests/perf: the firmware does not carry the encoder).
+    host_lines_all = args.host.read_text().splitlines() if args.host else []
+    wire_line = next((l for l in host_lines_all if l.startswith("WIRE ")), "")
+    m = re.search(r"bytes=(\d+) samples=(\d+)", wire_line)
+    if m:
+        report["wire_bytes"] = int(m.group(1))
+        report["wire_bytes_per_sample"] = round(int(m.group(1)) / int(m.group(2)), 3)
     fs = report["firmware_sizes"] = firmware_sizes(lines)
     if "program" in fs and "consts" in fs:
         p, k = fs["program"], fs["consts"]
@@ -615,6 +622,9 @@ def print_report(r: dict) -> None:
         print(f"  flash of the same image without the core: .text {s0['.text']:,}, .rodata {s0['.rodata']:,}; "
               f"the core adds .text {s['.text'] - s0['.text']:,} + .rodata {s['.rodata'] - s0['.rodata']:,} bytes")
     print(f"  RAM: .bss {s['.bss']:,} + .data {s['.data']:,} bytes (program + demonstration buffer)")
+    if "wire_bytes" in r:
+        print(f"  upload (compact encoding): {r['wire_bytes']:,} bytes, "
+              f"{r['wire_bytes_per_sample']} per sample")
     if "stack_bytes" in r:
         st = r["stack_bytes"]
         print("  peak stack below the caller (bytes): " + ", ".join(f"{k} {v:,}" for k, v in st.items()))

@@ -130,7 +130,7 @@ fn stretch_scales_local_x_and_keeps_y_z() {
     );
     let mut scene = arc_objects();
     scene[1].pose.position = [0.0, 2.0, 0.0]; // distance 1 -> 2, line along y
-    let adapted = adapt(&program, &arc_demo()[0].pose, &scene, &STRETCH_OFF).unwrap();
+    let adapted = adapt(&program, &program.frames()[0].pose, &scene, &STRETCH_OFF).unwrap();
     assert_eq!(adapted.report().moved_frames, 1);
     assert_eq!(adapted.report().squashed_transfers, 0);
     let v = frame_of(&program, &arc_objects(), 1, 2);
@@ -158,7 +158,10 @@ fn stretch_scales_local_x_and_keeps_y_z() {
             angle_between(out.pose.orientation, teachonce_tests::q32(&want)) < 1e-5,
             "orientation at {j}"
         );
-        assert_eq!(out.gripper.to_bits(), demo[j].gripper.to_bits());
+        assert_eq!(
+            out.gripper.to_bits(),
+            program.samples()[j].sample.gripper.to_bits()
+        );
     }
     // Object segments move rigidly with their frame: B kept its orientation, so its
     // samples are translated by B's move, (-1, 2, 0).
@@ -167,7 +170,8 @@ fn stretch_scales_local_x_and_keeps_y_z() {
     let g = Rigid::about([0.0, 0.0, 1.0], 0.0, [-1.0, 2.0, 0.0]);
     for j in on_b.first as usize..=on_b.last as usize {
         let out = adapted.sample(j).unwrap();
-        assert!(distance(out.pose.position, g.apply(&demo[j].pose).position) < 1e-6);
+        let stored = program.samples()[j].sample.pose;
+        assert!(distance(out.pose.position, g.apply(&stored).position) < 1e-6);
     }
 }
 
@@ -236,7 +240,7 @@ fn blend_lies_between_the_two_maps() {
             ));
             let w = f64::from(blend.weight(s.blend_d_norm));
             assert!(w > 0.0 && w < 1.0);
-            let rigid = demo[j].pose; // A did not move
+            let rigid = s.sample.pose; // A did not move
             let transfer = off.sample(j).unwrap().pose;
             let got = blended.sample(j).unwrap().pose;
             let want = v64(rigid.position) + (v64(transfer.position) - v64(rigid.position)) * w;
@@ -630,11 +634,12 @@ fn turned_grip_does_not_turn_a_free_space_task() {
     learn(&demo, &[], &LearnConfig::default(), &mut program).unwrap();
     let twist = UnitQuaternion::from_axis_angle(&Vector3::z_axis(), 40f64.to_radians());
     let offset = [0.05f32, -0.1, 0.02];
-    let start_position: [f32; 3] = std::array::from_fn(|k| demo[0].pose.position[k] + offset[k]);
+    let f_0 = program.frames()[0].pose.position;
+    let start_position: [f32; 3] = std::array::from_fn(|k| f_0[k] + offset[k]);
     let start = pose(start_position, teachonce_tests::q32(&(down * twist)));
     let turned = reproduce(&adapt(&*program, &start, &[], &AdaptConfig::default()).unwrap());
-    for (j, (out, d)) in turned.iter().zip(&demo).enumerate() {
-        let moved: [f32; 3] = std::array::from_fn(|k| d.pose.position[k] + offset[k]);
+    for (j, (out, d)) in turned.iter().zip(program.samples()).enumerate() {
+        let moved: [f32; 3] = std::array::from_fn(|k| d.sample.pose.position[k] + offset[k]);
         assert!(
             distance(out.pose.position, moved) < 1e-6,
             "sample {j} turned"
@@ -656,9 +661,10 @@ fn turned_grip_does_not_turn_a_free_space_task() {
         (swing - 2.0 * 20f64.to_radians().sin() * 0.1).abs() < 2e-3,
         "{swing}"
     );
-    let own = reproduce(&adapt(&*program, &demo[0].pose, &[], &AdaptConfig::default()).unwrap());
-    for (out, d) in own.iter().zip(&demo) {
-        assert_eq!(pose_bits(&out.pose), pose_bits(&d.pose));
+    let f_0 = program.frames()[0].pose;
+    let own = reproduce(&adapt(&*program, &f_0, &[], &AdaptConfig::default()).unwrap());
+    for (out, d) in own.iter().zip(program.samples()) {
+        assert_eq!(pose_bits(&out.pose), pose_bits(&d.sample.pose));
     }
 }
 
@@ -672,9 +678,9 @@ fn gripper_is_copied() {
     scene[1].pose.position = [0.9, -0.4, 0.1];
     for config in [AdaptConfig::PAPER, AdaptConfig::default()] {
         let out = reproduce(&adapt(&program, &demo[0].pose, &scene, &config).unwrap());
-        for (s, d) in out.iter().zip(&demo) {
-            assert_eq!(s.gripper.to_bits(), d.gripper.to_bits());
-            assert_eq!(s.t.to_bits(), d.t.to_bits());
+        for (s, d) in out.iter().zip(program.samples()) {
+            assert_eq!(s.gripper.to_bits(), d.sample.gripper.to_bits());
+            assert_eq!(s.t.to_bits(), d.sample.t.to_bits());
         }
     }
 }
@@ -736,18 +742,20 @@ fn motion_meter_known_motions() {
 #[test]
 fn unmoved_frames_are_exact_in_a_moved_scene() {
     let program = learn_arc();
-    let demo = arc_demo();
     let mut scene = arc_objects();
     scene[1].pose.position = [1.2, 0.3, 0.0];
     scene.reverse();
     for config in [AdaptConfig::PAPER, STRETCH_OFF] {
-        let adapted = adapt(&program, &demo[0].pose, &scene, &config).unwrap();
+        let adapted = adapt(&program, &program.frames()[0].pose, &scene, &config).unwrap();
         assert_eq!(adapted.report().moved_frames, 1);
         for seg in program.segments() {
             if let SegmentKind::Object { frame: 0 | 1 } = seg.kind {
                 for j in seg.first as usize..=seg.last as usize {
                     let s = adapted.sample(j).unwrap();
-                    assert_eq!(pose_bits(&s.pose), pose_bits(&demo[j].pose));
+                    assert_eq!(
+                        pose_bits(&s.pose),
+                        pose_bits(&program.samples()[j].sample.pose)
+                    );
                 }
             }
         }
@@ -786,9 +794,9 @@ fn one_and_two_sample_demonstrations() {
     }
 }
 
-/// Quaternions are accepted within `UNIT_TOLERANCE` of unit length and stored as
-/// given: an unmoved frame returns them bit for bit (so not renormalised), a moved
-/// frame returns unit quaternions.
+/// Quaternions are accepted within `UNIT_TOLERANCE` of unit length and stored
+/// normalised on the compact encoding's grid: an unmoved frame returns the stored
+/// bits, a moved frame returns unit quaternions.
 #[test]
 fn near_unit_quaternions_pass_through_unmoved_frames_only() {
     let mut demo = arc_demo();
@@ -800,10 +808,19 @@ fn near_unit_quaternions_pass_through_unmoved_frames_only() {
     }
     let mut program = boxed::<512, 8, 64>();
     learn(&demo, &arc_objects(), &LearnConfig::default(), &mut program).unwrap();
-    let own = adapt(&program, &demo[0].pose, &arc_objects(), &AdaptConfig::PAPER).unwrap();
+    let own = adapt(
+        &program,
+        &program.frames()[0].pose,
+        &arc_objects(),
+        &AdaptConfig::PAPER,
+    )
+    .unwrap();
     let s = own.sample(0).unwrap();
-    assert_eq!(pose_bits(&s.pose), pose_bits(&demo[0].pose));
-    assert!(teachonce_tests::quat_norm_error(s.pose.orientation) > 5e-4);
+    assert_eq!(
+        pose_bits(&s.pose),
+        pose_bits(&program.samples()[0].sample.pose)
+    );
+    assert!(teachonce_tests::quat_norm_error(s.pose.orientation) < 1e-6);
     let mut scene = arc_objects();
     scene[0].pose.position = [0.1, 0.1, 0.0];
     scene[1].pose.position = [0.9, 0.3, 0.0];

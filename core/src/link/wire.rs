@@ -24,7 +24,10 @@ use crate::link::checksum::crc32;
 use crate::method::program::Name;
 use crate::{AdaptConfig, Pose};
 
-/// The protocol version this build speaks.
+/// The protocol version this build speaks. 5: the serial framing carries
+/// Reed-Solomon parity, an upload's bytes are the program's compact encoding
+/// ([`crate::Program::encode_compact`]) instead of its postcard encoding, and
+/// `StopReason::Host` carries the braking.
 pub const PROTOCOL_VERSION: u16 = 5;
 /// Largest program bytes carried by one [`Request::Chunk`].
 pub const MAX_CHUNK: usize = 512;
