@@ -665,15 +665,15 @@ impl<T: Transport> Session<T> {
         self.call_with_timeout(request, Duration::ZERO)
     }
 
-    /// [`Session::call`] with a least retransmission timeout for this request (a
-    /// commit verifies the whole program on the device).
+    /// [`Session::call`] with this request's own retransmission timeout (zero: the
+    /// timer's; a commit verifies the whole program on the device).
     pub fn call_with_timeout(
         &mut self,
         request: Request,
-        floor: Duration,
+        timeout: Duration,
     ) -> Result<Reply, DeviceError> {
         let what = request_name(&request);
-        let seq = self.send_request(request, floor)?;
+        let seq = self.send_request(request, timeout)?;
         loop {
             match self.pump(what)? {
                 Some((s, Reply::Nak(refusal), _)) if s == seq => {
@@ -691,13 +691,13 @@ impl<T: Transport> Session<T> {
 
     /// Puts `request` in flight, sealed with its own counter when authenticated (so
     /// a window of requests carries counters in order); its sequence number.
-    fn send_request(&mut self, request: Request, floor: Duration) -> Result<u16, DeviceError> {
+    fn send_request(&mut self, request: Request, timeout: Duration) -> Result<u16, DeviceError> {
         let what = request_name(&request);
         let request = self.outgoing(request)?;
         let now = self.transport.now();
         let datagram = self
             .requester
-            .send_with_timeout(now, request, floor)
+            .send_with_timeout(now, request, timeout)
             .map_err(|e| DeviceError::Protocol {
                 place: self.transport.describe(),
                 what: format!("{what}: {e}"),
@@ -1085,12 +1085,14 @@ pub fn upload<T: Transport>(
         progress(window.front().map_or(offset, |c| c.offset), len);
     }
     session.copies = 1;
-    // The commit verifies the whole program on the device: it waits at least a
-    // quarter of the initial timeout before it goes again (a copy that comes while
-    // the device verifies is answered from its reply cache: the commit is the last
+    // The commit verifies the whole program on the device: it goes again after a
+    // quarter of the initial timeout each time, not after the timer's timeout,
+    // which measured the chunks and would back off (a copy that comes while the
+    // device verifies is answered from its reply cache: the commit is the last
     // request). Longer waits cost the most under loss: the initial timeout left
     // uploads idle 2-3 s after two lost commits, and 4x of it outlasted the
-    // device's idle drop of the upload, `UPLOAD_IDLE`.
+    // device's idle drop of the upload, `UPLOAD_IDLE`; the timer's, backed off,
+    // left them 1-2.5 s idle after the last chunk.
     let commit_timeout = session.timeout / 4;
     let (sequence, contradicts) =
         match session.call_with_timeout(Request::Commit, commit_timeout)? {

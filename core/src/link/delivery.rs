@@ -173,14 +173,42 @@ impl RetransmissionTimer {
         };
         self.srtt = Some(srtt);
         self.rttvar = rttvar;
-        self.rto = srtt
-            .saturating_add((rttvar * 4).max(GRANULARITY))
-            .clamp(MIN_RTO, self.ceiling);
+        self.end_back_off();
     }
 
-    /// A retransmission timer expired: doubles the RTO (RFC 6298 5.5), up to the ceiling.
+    /// The timeout the samples give: RFC 6298's, but at most twice the smoothed
+    /// round trip, the probe timeout of RFC 8985 (a link that keeps the order of
+    /// frames tells a loss from the next reply, so a timer that fires early costs
+    /// one transmission, one that fires late idles the link); `None` before the
+    /// first sample.
+    fn sampled(&self) -> Option<Duration> {
+        self.srtt.map(|srtt| {
+            srtt.saturating_add((self.rttvar * 4).max(GRANULARITY))
+                .min(srtt.saturating_mul(2))
+                .clamp(MIN_RTO, self.ceiling)
+        })
+    }
+
+    /// A reply came (even one that gives no sample): the link and the device are
+    /// there, so a backed-off timeout goes back to the one the samples give, as
+    /// Linux's TCP does on an acknowledgement; before the first sample it stays.
+    pub fn end_back_off(&mut self) {
+        if let Some(rto) = self.sampled() {
+            self.rto = rto;
+        }
+    }
+
+    /// A retransmission timer expired: doubles the RTO (RFC 6298 5.5), up to the
+    /// ceiling, and once there are samples to twice the timeout they give: on a
+    /// point-to-point link a silence is lost frames, not a queue to drain, and each
+    /// doubling more only idled the link (the 2,000-sample upload under issue 10's
+    /// faults: worst x3.2 of its loss-free time against x2.4).
     pub fn back_off(&mut self) {
-        self.rto = self.rto.saturating_mul(2).min(self.ceiling);
+        let doubled = self.rto.saturating_mul(2).min(self.ceiling);
+        self.rto = match self.sampled() {
+            Some(rto) => doubled.min(rto.saturating_mul(2)),
+            None => doubled,
+        };
     }
 
     /// The timeout now.
@@ -194,13 +222,25 @@ impl RetransmissionTimer {
     }
 }
 
+/// The timeout of a request: its own if it has one, else the timer's `rto`.
+fn timeout_of(rto: Duration, own: Duration) -> Duration {
+    if own.is_zero() {
+        rto
+    } else {
+        own
+    }
+}
+
 /// A request in flight.
 struct Outstanding {
     seq: u16,
     first_sent: Instant,
+    /// When it was last sent.
+    last_sent: Instant,
     deadline: Instant,
-    /// The least timeout of this request (e.g. a commit's, which verifies flash).
-    floor: Duration,
+    /// This request's own timeout, neither the timer's nor backed off (zero: the
+    /// timer's).
+    own: Duration,
     tries: u8,
     /// Transmission order of the first and of the last transmission.
     first_order: u32,
@@ -220,6 +260,9 @@ pub struct Requester<const W: usize = 1> {
     retransmissions: u32,
     /// When the timer last backed off: requests expiring together back off once.
     backed_off_at: Option<Instant>,
+    /// When the last reply arrived: a request sent before it waited behind the
+    /// requests in flight until then, so its round trip counts from there.
+    last_reply: Instant,
 }
 
 impl<const W: usize> Requester<W> {
@@ -237,6 +280,7 @@ impl<const W: usize> Requester<W> {
             order: 0,
             retransmissions: 0,
             backed_off_at: None,
+            last_reply: Instant::ZERO,
         }
     }
 
@@ -245,14 +289,15 @@ impl<const W: usize> Requester<W> {
         self.send_with_timeout(now, request, Duration::ZERO)
     }
 
-    /// [`Requester::send`] with a least timeout for this request (e.g. a commit,
-    /// which verifies the whole program on the device). [`LinkError::Busy`] when `W`
-    /// requests are in flight.
+    /// [`Requester::send`] with this request's own retransmission timeout (zero: the
+    /// timer's): e.g. a commit's, a small request whose round trip is the device's
+    /// verification of the whole program, nothing like the chunks' before it that
+    /// the timer measured. [`LinkError::Busy`] when `W` requests are in flight.
     pub fn send_with_timeout(
         &mut self,
         now: Instant,
         request: Request,
-        floor: Duration,
+        own: Duration,
     ) -> Result<&[u8], LinkError> {
         let rto = self.timer.rto();
         let order = self.order;
@@ -270,8 +315,9 @@ impl<const W: usize> Requester<W> {
         let entry = slot.insert(Outstanding {
             seq,
             first_sent: now,
-            deadline: now.plus(rto.max(floor)),
-            floor,
+            last_sent: now,
+            deadline: now.plus(timeout_of(rto, own)),
+            own,
             tries: 1,
             first_order: order,
             last_order: order,
@@ -296,17 +342,19 @@ impl<const W: usize> Requester<W> {
         self.slots.iter().flatten().count()
     }
 
-    /// At or after a deadline: the datagram to send again (call again for the next
-    /// one), or [`LinkError::Timeout`] when that request's tries are used up (it is
-    /// dropped). Each expiry doubles the timeout (RFC 6298 5.5), once for the
-    /// requests that expire together.
+    /// At or after a deadline: the datagram to send again, or
+    /// [`LinkError::Timeout`] when that request's tries are used up (it is dropped).
+    /// Of the requests that expired, only the one sent first goes again, a probe
+    /// (RFC 8985's tail loss probe): on a link that keeps the order its reply tells
+    /// what became of the others ([`Requester::overtaken`]), whose timers restart.
+    /// Each expiry backs the timeout off ([`RetransmissionTimer::back_off`]).
     pub fn poll(&mut self, now: Instant) -> Result<Option<&[u8]>, LinkError> {
         let max_tries = self.max_tries;
         let Some(p) = self
             .slots
             .iter_mut()
             .filter(|s| s.as_ref().is_some_and(|p| p.deadline <= now))
-            .min_by_key(|s| s.as_ref().map(|p| p.deadline))
+            .min_by_key(|s| s.as_ref().map(|p| p.last_order))
         else {
             return Ok(None);
         };
@@ -326,12 +374,20 @@ impl<const W: usize> Requester<W> {
         let order = self.order;
         self.order = order.wrapping_add(1);
         self.retransmissions = self.retransmissions.saturating_add(1);
-        Ok(p.as_mut().map(|p| {
+        let probe = p.as_mut().map(|p| {
             p.tries = p.tries.saturating_add(1);
             p.last_order = order;
-            p.deadline = now.plus(rto.max(p.floor));
-            p.datagram.get(..p.len).unwrap_or_default()
-        }))
+            p.last_sent = now;
+            p.deadline = now.plus(timeout_of(rto, p.own));
+            p.seq
+        });
+        for q in self.slots.iter_mut().flatten() {
+            if q.deadline <= now {
+                q.deadline = now.plus(timeout_of(rto, q.own));
+            }
+        }
+        let p = self.slots.iter().flatten().find(|p| Some(p.seq) == probe);
+        Ok(p.and_then(|p| p.datagram.get(..p.len)))
     }
 
     /// Sends outstanding request `seq` again now (a loss found by the caller, see
@@ -350,7 +406,8 @@ impl<const W: usize> Requester<W> {
         self.retransmissions = self.retransmissions.saturating_add(1);
         p.tries = p.tries.saturating_add(1);
         p.last_order = order;
-        p.deadline = now.plus(rto.max(p.floor));
+        p.last_sent = now;
+        p.deadline = now.plus(timeout_of(rto, p.own));
         p.datagram.get(..p.len)
     }
 
@@ -425,15 +482,25 @@ impl<const W: usize> Requester<W> {
                 let Some(p) = slot.take() else {
                     return Received::Stale { seq };
                 };
-                // Karn's rule: a retransmitted request's reply may answer either copy.
+                // Karn's rule: a retransmitted request's reply may answer either
+                // copy, so it gives no sample; but before the first sample (the
+                // hello was lost) its last copy's round trip is better than the
+                // initial timeout, and any reply ends a backoff.
+                let waited_from = p.first_sent.max(self.last_reply);
                 if p.tries == 1 {
-                    self.timer.sample(now.since(p.first_sent));
+                    self.timer.sample(now.since(waited_from));
+                } else if self.timer.srtt().is_none() {
+                    self.timer
+                        .sample(now.since(p.last_sent.max(self.last_reply)));
+                } else {
+                    self.timer.end_back_off();
                 }
+                self.last_reply = now;
                 // RFC 6298 5.3: a reply restarts the timer of the requests still in
                 // flight (they waited behind this one on the link).
                 let rto = self.timer.rto();
                 for q in self.slots.iter_mut().flatten() {
-                    q.deadline = q.deadline.max(now.plus(rto.max(q.floor)));
+                    q.deadline = q.deadline.max(now.plus(timeout_of(rto, q.own)));
                 }
                 Received::Reply {
                     seq,
@@ -570,32 +637,47 @@ mod tests {
     }
 
     /// RFC 6298's equations on a known series: the first sample sets SRTT = R and
-    /// RTTVAR = R/2; later ones smooth with gains 1/8 and 1/4; the RTO stays within
-    /// the floor and the ceiling; a backoff doubles it, the next sample resets it.
+    /// RTTVAR = R/2; later ones smooth with gains 1/8 and 1/4; the RTO is at most
+    /// twice SRTT (RFC 8985's probe timeout) and stays within the floor and the
+    /// ceiling; a backoff doubles it, to twice the sampled one at most once there
+    /// are samples (to the ceiling before); a reply ends the backoff.
     #[test]
     fn timer_follows_rfc_6298() {
-        let mut t = RetransmissionTimer::new(Duration::from_secs(1), Duration::from_secs(1));
+        let mut t = RetransmissionTimer::new(Duration::from_millis(100), Duration::from_secs(1));
+        assert_eq!(t.rto(), Duration::from_millis(100));
+        for doubled in [200, 400, 800, 1000, 1000] {
+            t.back_off();
+            assert_eq!(t.rto(), Duration::from_millis(doubled));
+        }
+        t.end_back_off();
         assert_eq!(t.rto(), Duration::from_secs(1));
         t.sample(Duration::from_millis(40));
         assert_eq!(t.srtt(), Some(Duration::from_millis(40)));
-        assert_eq!(t.rto(), Duration::from_millis(40 + 4 * 20));
+        // min(SRTT + 4 RTTVAR = 120, 2 SRTT = 80).
+        assert_eq!(t.rto(), Duration::from_millis(80));
         t.sample(Duration::from_millis(80));
         // SRTT = 7/8 40 + 1/8 80 = 45; RTTVAR = 3/4 20 + 1/4 |40 - 80| = 25.
         assert_eq!(t.srtt(), Some(Duration::from_millis(45)));
-        assert_eq!(t.rto(), Duration::from_millis(45 + 100));
-        t.back_off();
-        assert_eq!(t.rto(), Duration::from_millis(290));
-        for _ in 0..10 {
-            t.back_off();
+        assert_eq!(t.rto(), Duration::from_millis(90));
+        for _ in 0..100 {
+            t.sample(Duration::from_millis(45));
         }
-        assert_eq!(t.rto(), Duration::from_secs(1));
+        // RTTVAR decays to below G: SRTT + G.
+        assert_eq!(t.rto(), Duration::from_millis(46));
+        t.back_off();
+        assert_eq!(t.rto(), Duration::from_millis(92));
+        t.back_off();
+        assert_eq!(t.rto(), Duration::from_millis(92));
+        t.end_back_off();
+        assert_eq!(t.rto(), Duration::from_millis(46));
         for _ in 0..100 {
             t.sample(Duration::from_micros(100));
         }
         assert_eq!(t.rto(), MIN_RTO);
     }
 
-    /// Karn's rule: the reply to a retransmitted request gives no sample.
+    /// Karn's rule: the reply to a retransmitted request gives no sample, but ends
+    /// the backoff; before the first sample its last copy's round trip is one.
     #[test]
     fn karn_no_sample_from_retransmissions() {
         let mut r: Requester = Requester::new(0, Duration::from_millis(500), 5);
@@ -606,11 +688,49 @@ mod tests {
             r.receive(ms(510), &d[..n]),
             Received::Reply { .. }
         ));
-        assert_eq!(r.timer().srtt(), None);
+        assert_eq!(r.timer().srtt(), Some(Duration::from_millis(10)));
         r.send(ms(600), Request::Status).unwrap();
+        assert!(r.poll(ms(640)).unwrap().is_some());
+        assert_eq!(r.timer().rto(), Duration::from_millis(80));
         let (d, n) = reply_datagram(1, Reply::Ack);
-        r.receive(ms(630), &d[..n]);
-        assert_eq!(r.timer().srtt(), Some(Duration::from_millis(30)));
+        r.receive(ms(700), &d[..n]);
+        assert_eq!(r.timer().srtt(), Some(Duration::from_millis(10)));
+        assert_eq!(r.timer().rto(), MIN_RTO);
+        r.send(ms(800), Request::Status).unwrap();
+        let (d, n) = reply_datagram(2, Reply::Ack);
+        r.receive(ms(830), &d[..n]);
+        // SRTT = 7/8 10 + 1/8 30.
+        assert_eq!(r.timer().srtt(), Some(Duration::from_micros(12_500)));
+    }
+
+    /// The timer's expiry sends again only the oldest of the requests that expired
+    /// (a probe); a request sent behind others counts its round trip from the reply
+    /// before its own; a request with its own timeout keeps it.
+    #[test]
+    fn expiry_probes_the_oldest() {
+        let mut r: Requester<4> = Requester::new(0, Duration::from_millis(100), 8);
+        for _ in 0..3 {
+            r.send(ms(0), Request::Status).unwrap();
+        }
+        let probe = r.poll(ms(100)).unwrap().unwrap().to_vec();
+        assert_eq!(decode_datagram::<ToDevice>(&probe).unwrap().seq, 0);
+        assert_eq!(r.poll(ms(100)), Ok(None));
+        assert_eq!((r.tries(1), r.tries(2)), (Some(1), Some(1)));
+        assert_eq!(r.poll_at(), Some(ms(200)));
+        // 0's probe came back at 150 (the first sample: 50 ms); 1 waited behind it
+        // until then (20 ms, not 170).
+        let (d, n) = reply_datagram(0, Reply::Ack);
+        r.receive(ms(150), &d[..n]);
+        assert_eq!(r.timer().srtt(), Some(Duration::from_millis(50)));
+        let (d, n) = reply_datagram(1, Reply::Ack);
+        r.receive(ms(170), &d[..n]);
+        assert_eq!(r.timer().srtt(), Some(Duration::from_micros(46_250)));
+        r.complete(2);
+        r.send_with_timeout(ms(200), Request::Commit, Duration::from_millis(250))
+            .unwrap();
+        assert_eq!(r.poll_at(), Some(ms(450)));
+        assert!(r.poll(ms(450)).unwrap().is_some());
+        assert_eq!(r.poll_at(), Some(ms(700)));
     }
 
     /// A window: requests in flight up to `W`; replies in any order; a request sent

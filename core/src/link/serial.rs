@@ -213,6 +213,11 @@ pub struct FrameAccumulator<const N: usize> {
     len: usize,
     /// Dropping the rest of an over-long frame, up to the next delimiter.
     skipping: bool,
+    /// Bytes at the start of `buf` that are the last frame dropped and a stand-in
+    /// for the delimiter that ended it (0: none): a corrupted byte that became
+    /// `0x00` cuts a frame in two, and the two pieces joined are the frame with one
+    /// wrong byte, which the code corrects.
+    piece: u16,
 }
 
 impl<const N: usize> Default for FrameAccumulator<N> {
@@ -228,6 +233,7 @@ impl<const N: usize> FrameAccumulator<N> {
             buf: [0; N],
             len: 0,
             skipping: false,
+            piece: 0,
         }
     }
 
@@ -235,6 +241,7 @@ impl<const N: usize> FrameAccumulator<N> {
     pub fn reset(&mut self) {
         self.len = 0;
         self.skipping = false;
+        self.piece = 0;
     }
 
     /// Takes bytes up to and including the next delimiter (or all of `input`).
@@ -264,21 +271,53 @@ impl<const N: usize> FrameAccumulator<N> {
         }
         let skipped = self.skipping;
         let len = self.len;
+        let start = usize::from(self.piece);
         self.len = 0;
         self.skipping = false;
+        self.piece = 0;
         if skipped {
             return Feed::Dropped {
                 error: FrameError::Overflow,
                 remaining,
             };
         }
-        let frame = self.buf.get_mut(..len).unwrap_or_default();
-        match decode_frame_in_place(frame) {
-            Ok(n) => Feed::Datagram {
-                datagram: self.buf.get(..n).unwrap_or_default(),
-                remaining,
-            },
-            Err(error) => Feed::Dropped { error, remaining },
+        let frame = self.buf.get_mut(start..len).unwrap_or_default();
+        let error = match decode_frame_in_place(frame) {
+            Ok(n) => {
+                return Feed::Datagram {
+                    datagram: self.buf.get(start..start + n).unwrap_or_default(),
+                    remaining,
+                }
+            }
+            Err(error) => error,
+        };
+        // The last frame dropped and this one may be the two pieces of one frame
+        // (a failed decode changes nothing).
+        if start > 0 {
+            if let Ok(n) = decode_frame_in_place(self.buf.get_mut(..len).unwrap_or_default()) {
+                return Feed::Datagram {
+                    datagram: self.buf.get(..n).unwrap_or_default(),
+                    remaining,
+                };
+            }
+        }
+        self.keep_piece(start, len);
+        Feed::Dropped { error, remaining }
+    }
+
+    /// Keeps the dropped frame `buf[start..end]` at the start of the buffer, with a
+    /// stand-in byte for its delimiter, to be joined with the next frame.
+    fn keep_piece(&mut self, start: usize, end: usize) {
+        let piece = end.saturating_sub(start);
+        if piece == 0 || piece >= N {
+            return;
+        }
+        self.buf.copy_within(start..end, 0);
+        if let (Some(stand_in), Ok(held)) = (self.buf.get_mut(piece), u16::try_from(piece + 1)) {
+            // Any byte but the delimiter: it counts as one wrong symbol.
+            *stand_in = 0x01;
+            self.len = piece + 1;
+            self.piece = held;
         }
     }
 
@@ -292,6 +331,7 @@ impl<const N: usize> FrameAccumulator<N> {
             None => {
                 self.len = 0;
                 self.skipping = true;
+                self.piece = 0;
             }
         }
     }
@@ -406,5 +446,37 @@ mod tests {
         acc.feed_messages::<ToDevice>(&[0], |m| got.push(m));
         acc.feed_messages::<ToDevice>(&frame(&a), |m| got.push(m));
         assert_eq!(got, [Err(FrameError::Overflow), Ok(a)]);
+    }
+
+    /// A corrupted byte that became the delimiter cuts a frame in two: the pieces
+    /// both fail, and joined they are the frame with one wrong byte, which the code
+    /// corrects, wherever the cut (also just before the delimiter; not at the first
+    /// byte, a delimiter of an empty frame to the receiver). A good frame after a
+    /// dropped one still decodes by itself.
+    #[test]
+    fn a_frame_cut_by_a_false_delimiter_is_joined() {
+        let a = ToDevice {
+            seq: 7,
+            request: Request::Chunk {
+                offset: 512,
+                data: heapless::Vec::from_slice(&[1u8; 400]).unwrap(),
+            },
+        };
+        let b = ToDevice {
+            seq: 8,
+            request: Request::Commit,
+        };
+        let clean = frame(&a);
+        for cut in 1..clean.len() - 1 {
+            let mut cut_frame = clean.clone();
+            cut_frame[cut] = 0;
+            let mut acc = FrameAccumulator::<MAX_FRAME>::new();
+            let got = decode_all(&mut acc, &[&cut_frame[..], &frame(&b)].concat());
+            let decoded: Vec<_> = got.iter().filter_map(|m| m.as_ref().ok()).collect();
+            assert_eq!(decoded, [&a, &b], "cut at {cut}: {got:?}");
+        }
+        let mut acc = FrameAccumulator::<MAX_FRAME>::new();
+        let got = decode_all(&mut acc, &[&[0x13, 0x37, 0x00][..], &frame(&b)].concat());
+        assert_eq!(got.last(), Some(&Ok(b)));
     }
 }
