@@ -5,7 +5,9 @@
 //!   flight (a window; `W = 1` is stop-and-wait), each until its reply arrives. The
 //!   retransmission timeout is TCP's (RFC 6298, [`RetransmissionTimer`]): a smoothed
 //!   round trip and its variation from replies to requests sent once (Karn's rule),
-//!   doubled at each expiry up to a ceiling. A request whose tries are used up gives
+//!   at most twice the round trip (RFC 8985's probe timeout), backed off at an
+//!   expiry, which sends only the oldest expired request again (a probe whose reply
+//!   tells what became of the others). A request whose tries are used up gives
 //!   [`LinkError::Timeout`] naming it. Every reply says which transmission it
 //!   answers ([`Received::Reply`]'s `sent`), so a caller that knows what the device
 //!   holds (an upload's selective acknowledgement, `wire::Reply::Stored`) finds the
@@ -137,9 +139,12 @@ pub const MIN_RTO: Duration = Duration::from_millis(40);
 const GRANULARITY: Duration = Duration::from_millis(1);
 
 /// The retransmission timeout of RFC 6298: `SRTT` and `RTTVAR` from round-trip
-/// samples (gains 1/8 and 1/4), `RTO = SRTT + max(G, 4 RTTVAR)` within
-/// `[MIN_RTO, ceiling]`; before the first sample and after [`back_off`] (each
-/// doubles it) the RTO is the initial one, until the next sample sets it again.
+/// samples (gains 1/8 and 1/4), `RTO = min(SRTT + max(G, 4 RTTVAR), 2 SRTT)` within
+/// `[MIN_RTO, ceiling]`; before the first sample it is the initial one;
+/// [`back_off`] doubles it (to twice the sampled one at most, once there are
+/// samples) until the next sample or [`end_back_off`].
+///
+/// [`end_back_off`]: RetransmissionTimer::end_back_off
 ///
 /// [`back_off`]: RetransmissionTimer::back_off
 #[derive(Clone, Copy, Debug, PartialEq)]
