@@ -222,6 +222,7 @@ impl<F: NorFlash, B: AsMut<[u8]>, const N: usize, const M: usize, const S: usize
                     .map_err(|_| too_many())?;
             }
         }
+        self.telemetry.clear();
         self.state = RunState::Running;
         self.reason = None;
         self.last = None;
@@ -327,14 +328,17 @@ impl<F: NorFlash, B: AsMut<[u8]>, const N: usize, const M: usize, const S: usize
             run.slot = slot;
             let every = u32::from(run.every);
             if every > 0 && tick % every == 0 {
-                let _ = out.events.push(Event::Telemetry(Telemetry {
-                    tick,
-                    t: sp.t,
-                    pose: sp.pose,
-                    gripper: sp.gripper,
-                    segment: sp.segment,
-                    slot: slot.unwrap_or(0),
-                }));
+                let _ = out
+                    .events
+                    .push(Event::Telemetry(self.telemetry.record(Telemetry {
+                        tick,
+                        t: sp.t,
+                        pose: sp.pose,
+                        gripper: sp.gripper,
+                        segment: sp.segment,
+                        slot: slot.unwrap_or(0),
+                        row: 0,
+                    })));
             }
             self.last = Some(sp);
             // The watchdog brakes from the behaviors' motion as from a program's.

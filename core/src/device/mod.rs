@@ -10,18 +10,21 @@
 //! RAM (x86-64 host; thumbv7em is equal or smaller), asserted below:
 //! `size_of::<Controller<F, B, N, M, S>>() <= size_of::<F>() + size_of::<B>() +
 //! size_of::<Program<N, M, S>>() + size_of::<Adaptation<M, S>>() + 15 * 88 +
-//! TIMELINE_BYTES + BEHAVIORS_BYTES + HELD_UPLOAD_BYTES + CONTROLLER_OVERHEAD`: the
+//! TIMELINE_BYTES + BEHAVIORS_BYTES + HELD_UPLOAD_BYTES + TELEMETRY_RING_BYTES +
+//! CONTROLLER_OVERHEAD`: the
 //! program, its adaptation, the scene (15 objects of at most 88 bytes), the scheduled
 //! scenes ([`TIMELINE_BYTES`]), the behaviors ([`BEHAVIORS_BYTES`]: the executive with
 //! up to [`MAX_BEHAVIORS`] descriptors, its own adaptation and time scaler), the bytes
-//! an upload holds after a lost chunk ([`HELD_UPLOAD_BYTES`]), the upload page, the
+//! an upload holds after a lost chunk ([`HELD_UPLOAD_BYTES`]), the ring of the
+//! latest [`TELEMETRY_RING`] telemetry rows ([`TELEMETRY_RING_BYTES`]), the upload page, the
 //! limits, the run state with its time scaler (a look-ahead of [`crate::LOOKAHEAD`]
 //! samples) and the tick monitor, the reply cache.
 //! [`SerialDevice`] adds [`SERIAL_PORT_BYTES`], [`CanDevice`] [`CAN_PORT_BYTES`]. For
 //! the simulator's `<4096, 8, 64>` on x86-64 (the test `ram_of_the_simulated_device`
-//! asserts these exactly): controller 251,080 bytes (program 182,136, adaptation
+//! asserts these exactly): controller 263,384 bytes (program 182,136, adaptation
 //! 5,152, scene 1,200, time scaler 3,488, scheduled scenes 4,056, behaviors 47,512,
-//! held upload bytes 4,608, the rest 2,928), on a serial link 256,240, on CAN 257,336.
+//! held upload bytes 4,608, telemetry ring 12,304 (256 rows of 48 bytes), the rest
+//! 2,928), on a serial link 268,544, on CAN 269,640.
 //! The caller also provides the load buffer `B` (at least the largest program
 //! encoding: the program is read back from flash into it to be decoded in place, so
 //! no program-sized temporary goes on the stack).
@@ -38,6 +41,7 @@ mod run;
 pub mod session;
 pub mod sign;
 pub mod slots;
+mod telemetry;
 mod upload;
 mod watchdog;
 
@@ -66,6 +70,7 @@ pub use port::{CanDevice, SerialDevice, CAN_PORT_BYTES, SERIAL_PORT_BYTES};
 pub use session::TripCounter;
 pub use sign::{program_tag, Key, Signer};
 pub use slots::{Header, LayoutError, SlotLayout, PAGE};
+pub use telemetry::TELEMETRY_RING;
 
 /// Settings of a device.
 #[derive(Clone, Debug, PartialEq)]
@@ -138,6 +143,8 @@ pub struct Controller<F: NorFlash, B: AsMut<[u8]>, const N: usize, const M: usiz
     cache: ReplyCache,
     telemetry_dropped: u32,
     behaviors: behaviors::Behaviors<M, S>,
+    /// The run's latest telemetry rows, numbered, for [`Request::Rows`].
+    telemetry: telemetry::TelemetryRing,
 }
 
 /// Upper bound of the controller's fixed bytes beyond flash, buffer, program,
@@ -151,6 +158,8 @@ pub const TIMELINE_BYTES: usize = size_of::<Deque<(f32, SceneUpdate), MAX_TIMED_
 pub const BEHAVIORS_BYTES: usize = size_of::<behaviors::Behaviors<8, 64>>();
 /// Bytes an upload holds after a lost chunk (the receive window and its bits).
 pub const HELD_UPLOAD_BYTES: usize = upload::HELD_BYTES;
+/// Bytes of the ring of the latest telemetry rows ([`TELEMETRY_RING`] of them).
+pub const TELEMETRY_RING_BYTES: usize = size_of::<telemetry::TelemetryRing>();
 /// Bytes of one scene object in RAM.
 pub const BYTES_PER_SCENE_OBJECT: usize = size_of::<SceneObject>();
 
@@ -191,6 +200,7 @@ const _: () = assert!(
             + TIMELINE_BYTES
             + BEHAVIORS_BYTES
             + HELD_UPLOAD_BYTES
+            + TELEMETRY_RING_BYTES
             + CONTROLLER_OVERHEAD
 );
 
@@ -242,6 +252,7 @@ impl<F: NorFlash, B: AsMut<[u8]>, const N: usize, const M: usize, const S: usize
             cache: ReplyCache::new(),
             telemetry_dropped: 0,
             behaviors: behaviors::Behaviors::default(),
+            telemetry: telemetry::TelemetryRing::default(),
         })
     }
 
@@ -448,6 +459,7 @@ impl<F: NorFlash, B: AsMut<[u8]>, const N: usize, const M: usize, const S: usize
             } => self
                 .start_behaviors(now, telemetry_every, config)
                 .map(|()| Reply::Ack),
+            Request::Rows { from, to } => Ok(self.telemetry.rows(from, to)),
         };
         result.unwrap_or_else(refuse)
     }
@@ -474,20 +486,23 @@ mod tests {
         let timeline = TIMELINE_BYTES;
         let behaviors = BEHAVIORS_BYTES;
         let held = HELD_UPLOAD_BYTES;
-        let rest = controller - program - adaptation - scene - scaler - timeline - behaviors - held;
+        let ring = TELEMETRY_RING_BYTES;
+        let rest =
+            controller - program - adaptation - scene - scaler - timeline - behaviors - held - ring;
         let serial = size_of::<SerialDevice<NoFlash, &'static mut [u8], 4096, 8, 64>>();
         let can = size_of::<CanDevice<NoFlash, &'static mut [u8], 4096, 8, 64>>();
         std::println!(
-            "controller {controller} = program {program} + adaptation {adaptation} + scene {scene} + time scaler {scaler} + timeline {timeline} + behaviors {behaviors} + held upload bytes {held} + rest {rest}; serial device {serial}; CAN device {can}"
+            "controller {controller} = program {program} + adaptation {adaptation} + scene {scene} + time scaler {scaler} + timeline {timeline} + behaviors {behaviors} + held upload bytes {held} + telemetry ring {ring} + rest {rest}; serial device {serial}; CAN device {can}"
         );
         assert!(serial - controller <= SERIAL_PORT_BYTES);
         assert!(can - controller <= CAN_PORT_BYTES);
         if cfg!(target_arch = "x86_64") {
             assert_eq!(
                 (controller, program, adaptation, scene, scaler, timeline, behaviors, held, rest),
-                (251_080, 182_136, 5_152, 1_200, 3_488, 4_056, 47_512, 4_608, 2_928)
+                (263_384, 182_136, 5_152, 1_200, 3_488, 4_056, 47_512, 4_608, 2_928)
             );
-            assert_eq!((serial, can), (256_240, 257_336));
+            assert_eq!((ring, TELEMETRY_RING), (12_304, 256));
+            assert_eq!((serial, can), (268_544, 269_640));
         }
     }
 }

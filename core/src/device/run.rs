@@ -165,6 +165,7 @@ impl<F: NorFlash, B: AsMut<[u8]>, const N: usize, const M: usize, const S: usize
             monitor: TickMonitor::new(1.0 / rate, TickMonitor::window_for(period, rate)),
         });
         self.adaptation = Some(adaptation);
+        self.telemetry.clear();
         self.watchdog.reset();
         self.state = RunState::Running;
         self.reason = None;
@@ -362,14 +363,17 @@ impl<F: NorFlash, B: AsMut<[u8]>, const N: usize, const M: usize, const S: usize
         }
         let every = u32::from(run.every);
         if every > 0 && (k % every == 0 || last_tick) {
-            let _ = out.events.push(Event::Telemetry(Telemetry {
-                tick: k,
-                t: setpoint.t,
-                pose: setpoint.pose,
-                gripper: setpoint.gripper,
-                segment: setpoint.segment,
-                slot: run.slot,
-            }));
+            let _ = out
+                .events
+                .push(Event::Telemetry(self.telemetry.record(Telemetry {
+                    tick: k,
+                    t: setpoint.t,
+                    pose: setpoint.pose,
+                    gripper: setpoint.gripper,
+                    segment: setpoint.segment,
+                    slot: run.slot,
+                    row: 0,
+                })));
         }
         run.tick = k.saturating_add(1);
         self.last = Some(setpoint);

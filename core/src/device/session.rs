@@ -67,6 +67,7 @@ pub fn open_to_anyone(request: &Request) -> bool {
             | Request::GetLimits
             | Request::OpenSession
             | Request::Stop
+            | Request::Rows { .. }
     )
 }
 

@@ -24,7 +24,7 @@ use crate::method::program::Name;
 use crate::{AdaptConfig, Pose};
 
 /// The protocol version this build speaks.
-pub const PROTOCOL_VERSION: u16 = 4;
+pub const PROTOCOL_VERSION: u16 = 5;
 /// Largest program bytes carried by one [`Request::Chunk`].
 pub const MAX_CHUNK: usize = 256;
 /// Most objects in one [`SceneUpdate`] (a host program's 16 frames less the start).
@@ -40,6 +40,9 @@ pub const MAX_SACK_BLOCKS: usize = 4;
 /// An upload's receive window, bytes: the device holds chunks that came after a
 /// lost one up to this far beyond the bytes it has in order (TCP's receive window).
 pub const RECEIVE_WINDOW: usize = 4096;
+/// Most telemetry rows in one [`Reply::Rows`] (so that it fits the device's reply
+/// cache, [`crate::link::delivery::MAX_REPLY`], with every field at its largest).
+pub const MAX_ROWS_PER_REPLY: usize = 4;
 
 /// What a slot holds.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
@@ -308,6 +311,14 @@ pub enum Request {
         telemetry_every: u16,
         /// Transfer model and blend.
         config: AdaptConfig,
+    },
+    /// Fetch the telemetry rows numbered `from..to` of the last run again (version
+    /// 5): from the device's ring of the latest rows ([`Reply::Rows`]).
+    Rows {
+        /// First row number.
+        from: u32,
+        /// One past the last row number.
+        to: u32,
     },
 }
 
@@ -786,7 +797,8 @@ pub struct Status {
     pub tick: u32,
     /// Why it stopped, for [`RunState::Stopped`] (and a refused start).
     pub reason: Option<StopReason>,
-    /// Telemetry messages that did not fit the transmit queue.
+    /// Telemetry messages that did not fit the transmit queue (the device's ring of
+    /// rows still holds the latest: [`Request::Rows`]).
     pub telemetry_dropped: u32,
     /// Whether an upload is in progress.
     pub uploading: bool,
@@ -849,13 +861,24 @@ pub enum Reply {
         /// Ranges held beyond `next`.
         held: Vec<[u32; 2], MAX_SACK_BLOCKS>,
     },
+    /// The reply to [`Request::Rows`] (version 5): the rows asked for that the
+    /// device's ring still holds, from the first of them on, at most
+    /// [`MAX_ROWS_PER_REPLY`]; rows below `oldest` are gone.
+    Rows {
+        /// Rows the last run has numbered so far (`0..produced`).
+        produced: u32,
+        /// The oldest row the ring still holds (`produced` when it holds none).
+        oldest: u32,
+        /// The rows, in increasing number.
+        rows: Vec<Telemetry, MAX_ROWS_PER_REPLY>,
+    },
 }
 
 /// One executed setpoint.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 #[cfg_attr(feature = "defmt", derive(defmt::Format))]
 pub struct Telemetry {
-    /// Control tick (0 at start); gaps tell the host what was lost.
+    /// Control tick (0 at start).
     pub tick: u32,
     /// Program time, s.
     pub t: f32,
@@ -867,6 +890,9 @@ pub struct Telemetry {
     pub segment: u16,
     /// The slot whose program (behavior) the setpoint belongs to.
     pub slot: u8,
+    /// Row number (version 5): 0 for the run's first row, one more for each row
+    /// after; gaps tell the host what to fetch again ([`Request::Rows`]).
+    pub row: u32,
 }
 
 /// Device to host, unsolicited (not acknowledged, not retransmitted).
@@ -1296,10 +1322,11 @@ mod tests {
             gripper: 0.5,
             segment: 2,
             slot: 4,
+            row: 6,
         }));
         let n = postcard::to_slice(&tele, &mut buf).unwrap().len();
-        assert_eq!(n, 1 + 1 + 1 + 4 + 28 + 4 + 1 + 1);
-        assert_eq!(&buf[n - 2..n], &[2, 4]);
+        assert_eq!(n, 1 + 1 + 1 + 4 + 28 + 4 + 1 + 1 + 1);
+        assert_eq!(&buf[n - 3..n], &[2, 4, 6]);
         assert_eq!(&buf[..3], &[1, 0, 3]);
         let start = Request::Start {
             slot: 1,
@@ -1368,6 +1395,49 @@ mod tests {
         let not_controller = Reply::Nak(Refusal::NotController);
         let n = postcard::to_slice(&not_controller, &mut buf).unwrap().len();
         assert_eq!(&buf[..n], &[1, 35]);
+    }
+
+    /// Version 5 appended [`Request::Rows`] (variant 21) and [`Reply::Rows`]
+    /// (variant 10), and the row number at the end of [`Telemetry`] (above).
+    #[test]
+    fn version_5_rows_bytes_are_pinned() {
+        let mut buf = [0u8; 32];
+        let request = Request::Rows { from: 3, to: 300 };
+        let n = postcard::to_slice(&request, &mut buf).unwrap().len();
+        assert_eq!(&buf[..n], &[21, 3, 0xac, 2]);
+        let reply = Reply::Rows {
+            produced: 300,
+            oldest: 44,
+            rows: Vec::new(),
+        };
+        let n = postcard::to_slice(&reply, &mut buf).unwrap().len();
+        assert_eq!(&buf[..n], &[10, 0xac, 2, 44, 0]);
+    }
+
+    /// The largest [`Reply::Rows`] (every varint at its longest) fits the device's
+    /// reply cache.
+    #[test]
+    fn a_full_rows_reply_fits_the_reply_cache() {
+        let row = Telemetry {
+            tick: u32::MAX,
+            t: f32::MAX,
+            pose: Pose::IDENTITY,
+            gripper: 0.0,
+            segment: u16::MAX,
+            slot: u8::MAX,
+            row: u32::MAX,
+        };
+        let reply = FromDevice::Reply {
+            seq: u16::MAX,
+            reply: Reply::Rows {
+                produced: u32::MAX,
+                oldest: u32::MAX,
+                rows: Vec::from_slice(&[row; MAX_ROWS_PER_REPLY]).unwrap(),
+            },
+        };
+        let mut buf = [0u8; crate::link::delivery::MAX_REPLY];
+        let n = encode_datagram(&reply, &mut buf).unwrap();
+        assert!(n <= crate::link::delivery::MAX_REPLY, "{n}");
     }
 
     #[test]
