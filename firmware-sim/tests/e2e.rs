@@ -263,17 +263,15 @@ fn push_and_run_under_loss_give_every_row_or_fail_loudly() {
             assert_same_setpoints(&run, &adapted, "every row under loss");
             complete += 1;
         } else {
-            // Loud: one line naming what was lost, the rows or the request that got
-            // no reply (then nothing is written: no partial output).
+            // Loud: one line naming what was lost, the rows gone from the device's
+            // ring or the request that got no reply; nothing is written (no
+            // partial output).
             assert_eq!(err.lines().count(), 1, "{err}");
-            if err.contains("telemetry rows were lost on the link") {
-                let (_, rows) = csv_table(&run);
-                let (_, all) = csv_table(&adapted);
-                assert!(rows.len() < all.len(), "{err}");
-            } else {
-                assert!(err.contains("no reply to"), "{err}");
-                assert!(!run.exists(), "{err}");
-            }
+            assert!(
+                err.contains("telemetry rows are missing") || err.contains("no reply to"),
+                "{err}"
+            );
+            assert!(!run.exists(), "{err}");
             loud += 1;
         }
     }
@@ -1918,5 +1916,142 @@ fn a_second_station_stops_a_run_another_started() {
         (s["state"].as_str(), s["reason"].as_str()),
         (Some("stopped"), Some("host")),
         "{s}"
+    );
+}
+
+/// `run` with every option but `--port` and `-o` as given, on `port`, into `out`.
+fn run_into(port: &str, out: &Path, args: &[&str]) -> Output {
+    let out = out.to_str().unwrap();
+    cli(&[&["run", "--port", port, "-o", out][..], args].concat())
+}
+
+/// 20 % of the frames lost and 5 % doubled on the pty, both ways (no corruption:
+/// issue 10's corrupted bytes are the forward error correction's part): `run`
+/// fetches every telemetry row lost on the link again from the device's ring and
+/// writes the same file as a loss-free run, byte for byte. On the fast clock the
+/// device runs ahead of the host by as much as the host takes to answer, so the
+/// rows are at 10 Hz here: the ring's 256 rows hold the whole motion, and what is
+/// not fetched while streaming is fetched at the end (the promptness within the
+/// ring's reach is `device_link`'s test on the bench's shared virtual clock).
+#[test]
+fn run_under_loss_fetches_lost_rows_again_and_writes_the_loss_free_file() {
+    let dir = tempfile::tempdir().unwrap();
+    let (program, scene) = demo(dir.path());
+    let flash = dir.path().join("flash.img");
+    let flash = flash.to_str().unwrap();
+    let args = ["--slot", "1", "--scene", &scene, "--telemetry-rate", "10"];
+    let clean = dir.path().join("clean.csv");
+    {
+        let sim = Sim::start(&["--pty", "--fast", "--flash", flash]);
+        ok(&["push", &program, "--port", &sim.first_line, "--slot", "1"]);
+        let out = run_into(&sim.first_line, &clean, &args);
+        assert!(
+            out.status.success(),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+    }
+    let clean = std::fs::read(&clean).unwrap();
+    for seed in ["1", "2", "3"] {
+        let sim = Sim::start(&[
+            "--pty",
+            "--fast",
+            "--flash",
+            flash,
+            "--drop",
+            "0.2",
+            "--duplicate",
+            "0.05",
+            "--seed",
+            seed,
+        ]);
+        let run = dir.path().join(format!("run-{seed}.csv"));
+        let out = run_into(&sim.first_line, &run, &args);
+        let stdout = String::from_utf8_lossy(&out.stdout);
+        assert!(
+            out.status.success(),
+            "seed {seed}: {}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        assert!(
+            stdout.contains("lost on the link and fetched again"),
+            "{stdout}"
+        );
+        assert_eq!(std::fs::read(&run).unwrap(), clean, "seed {seed}: {stdout}");
+        eprintln!("seed {seed}: {}", stdout.trim());
+    }
+}
+
+/// The same for `run --behaviors` (T5 over the pty, 20 % of the frames lost and 5 %
+/// doubled, rows at 5 Hz so that the ring holds the whole run on the fast clock):
+/// EXEC.csv equals the host's dry run byte for byte. (The executive's events are
+/// not fetched again: the printed decisions and the exit status may miss one lost
+/// on the link, so only the rows are compared.)
+#[test]
+fn behaviors_run_under_loss_fetches_lost_rows_again() {
+    let tasks = tasks();
+    let flash = tasks.path("flash.img");
+    let timeline = tasks.timeline(
+        "timeline.json",
+        &[
+            (0.0, &["spoon", "object", "destination"]),
+            (6.0, &["spoon", "object", "destination", "bowl"]),
+        ],
+    );
+    let common = [
+        "--behaviors",
+        "stir,place",
+        "--timeline",
+        &timeline,
+        "--telemetry-rate",
+        "5",
+    ];
+    let host = tasks.path("host.csv");
+    let stir = format!("stir={}", tasks.stir);
+    let place = format!("place={}", tasks.place);
+    let dry = cli(&[
+        &[
+            "run",
+            "--dry-run",
+            "--program",
+            &stir,
+            "--program",
+            &place,
+            "-o",
+            &host,
+        ][..],
+        &common,
+    ]
+    .concat());
+    assert!(
+        dry.status.success(),
+        "{}",
+        String::from_utf8_lossy(&dry.stderr)
+    );
+    let sim = Sim::start(&[
+        "--pty",
+        "--fast",
+        "--baud",
+        "0",
+        "--flash",
+        &flash,
+        "--drop",
+        "0.2",
+        "--duplicate",
+        "0.05",
+        "--seed",
+        "4",
+    ]);
+    let port = sim.first_line.clone();
+    push_behavior(&port, &tasks.stir, "0", "stir", "0");
+    push_behavior(&port, &tasks.place, "1", "place", "0");
+    let device = tasks.path("device.csv");
+    let out = cli(&[&["run", "--port", &port, "-o", &device][..], &common].concat());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!err.contains("telemetry rows are missing"), "{err}");
+    assert_eq!(
+        std::fs::read(&device).unwrap(),
+        std::fs::read(&host).unwrap(),
+        "{err}"
     );
 }

@@ -6,7 +6,7 @@
 //! SocketCAN), a [`Session`] (hello, request/reply with retransmission, events), the
 //! upload and run procedures, and the link flags ([`LinkArgs`]) with one-line errors.
 
-use std::collections::{BTreeMap, VecDeque};
+use std::collections::{BTreeSet, VecDeque};
 use std::fs::{File, OpenOptions};
 use std::io::{self, Read, Write};
 use std::net::TcpStream;
@@ -39,6 +39,7 @@ use crate::error::{CliError, CliResult};
 use crate::format::demo_csv::read_demo;
 use crate::format::program_file::{empty_program, HostProgram};
 use crate::format::scene::{read_scene, SceneFile};
+use crate::rows::RowLog;
 
 /// A datagram link to a device, with its clock.
 pub trait Transport {
@@ -518,6 +519,7 @@ fn request_name(r: &Request) -> &'static str {
         Request::QueueBehavior { .. } => "queue-behavior",
         Request::CancelBehavior { .. } => "cancel-behavior",
         Request::StartBehaviors { .. } => "start-behaviors",
+        Request::Rows { .. } => "a rows request",
     }
 }
 
@@ -533,6 +535,10 @@ pub struct Session<T: Transport> {
     /// What the device said in its hello.
     pub info: DeviceInfo,
     events: VecDeque<Event>,
+    /// Requests put in flight with [`Session::send`] whose replies are awaited.
+    awaited: BTreeSet<u16>,
+    /// Their replies, as they came while another request was waited for.
+    replies: VecDeque<(u16, Reply)>,
     timeout: Duration,
     /// Copies of each retransmission (more than 1 while an upload's window waits
     /// on its lost chunks and the link would idle).
@@ -572,6 +578,8 @@ impl<T: Transport> Session<T> {
                 keyed: false,
             },
             events: VecDeque::new(),
+            awaited: BTreeSet::new(),
+            replies: VecDeque::new(),
             timeout,
             copies: 1,
             auth: None,
@@ -669,7 +677,49 @@ impl<T: Transport> Session<T> {
                     })
                 }
                 Some((s, reply, _)) if s == seq => return Ok(reply),
+                Some((s, reply, _)) if self.awaited.contains(&s) => {
+                    self.replies.push_back((s, reply));
+                }
                 _ => {}
+            }
+        }
+    }
+
+    /// Puts `request` in flight without waiting for its reply: it comes from
+    /// [`Session::next_incoming`] (retransmitted as [`Session::call`]'s are); its
+    /// sequence number.
+    pub fn send(&mut self, request: Request) -> Result<u16, DeviceError> {
+        let seq = self.send_request(request, Duration::ZERO)?;
+        self.awaited.insert(seq);
+        Ok(seq)
+    }
+
+    /// The next event, or reply to a request of [`Session::send`], before
+    /// `deadline`; retransmits those requests meanwhile (`what` names them in the
+    /// timeout error).
+    pub fn next_incoming(
+        &mut self,
+        deadline: Instant,
+        what: &str,
+    ) -> Result<Option<Incoming>, DeviceError> {
+        loop {
+            if let Some(e) = self.events.pop_front() {
+                return Ok(Some(Incoming::Event(e)));
+            }
+            if let Some((seq, reply)) = self.replies.pop_front() {
+                self.awaited.remove(&seq);
+                return Ok(Some(Incoming::Reply(seq, reply)));
+            }
+            if self.awaited.is_empty() {
+                return Ok(self.next_event(deadline)?.map(Incoming::Event));
+            }
+            if self.transport.now() >= deadline {
+                return Ok(None);
+            }
+            if let Some((seq, reply, _)) = self.pump_until(what, Some(deadline))? {
+                if self.awaited.remove(&seq) {
+                    return Ok(Some(Incoming::Reply(seq, reply)));
+                }
             }
         }
     }
@@ -710,8 +760,18 @@ impl<T: Transport> Session<T> {
     /// `None` after sending the retransmissions due; events are queued. `what` names
     /// the requests in flight in errors.
     fn pump(&mut self, what: &str) -> Result<Option<(u16, Reply, u32)>, DeviceError> {
+        self.pump_until(what, None)
+    }
+
+    /// [`Session::pump`], waiting until `cap` at most.
+    fn pump_until(
+        &mut self,
+        what: &str,
+        cap: Option<Instant>,
+    ) -> Result<Option<(u16, Reply, u32)>, DeviceError> {
         let now = self.transport.now();
-        let deadline = self.requester.poll_at().unwrap_or(now);
+        let due = self.requester.poll_at().unwrap_or(now);
+        let deadline = cap.map_or(due, |cap| due.min(cap));
         let got = self
             .transport
             .recv(deadline)
@@ -799,6 +859,15 @@ impl<T: Transport> Session<T> {
             other => Err(self.unexpected("status", &other)),
         }
     }
+}
+
+/// What [`Session::next_incoming`] gives.
+#[derive(Clone, Debug)]
+pub enum Incoming {
+    /// An event.
+    Event(Event),
+    /// The reply to the request [`Session::send`] numbered so.
+    Reply(u16, Reply),
 }
 
 /// What to upload.
@@ -1195,12 +1264,15 @@ fn shrink_on_loss<T: Transport>(session: &Session<T>, seen: &mut u32, chunk: &mu
 /// What a run did.
 #[derive(Clone, Debug)]
 pub struct RunReport {
-    /// Telemetry received, by tick.
+    /// Telemetry received (streamed or fetched again), by row number.
     pub rows: Vec<Telemetry>,
     /// The final status.
     pub status: Status,
-    /// Telemetry rows expected but not received.
+    /// Telemetry rows lost on the link and gone from the device's ring before they
+    /// could be fetched again.
     pub missing: usize,
+    /// Telemetry rows lost on the link and fetched again from the device's ring.
+    pub refetched: usize,
 }
 
 /// Sends the scene, starts `slot` and records the telemetry until the motion ends.
@@ -1240,32 +1312,13 @@ pub fn execute_timeline<T: Transport>(
         telemetry_every,
         config,
     })?;
-    let mut rows: BTreeMap<u32, Telemetry> = BTreeMap::new();
-    let place = session.transport.describe();
-    let status = until_finished(session, max_seconds, "the motion", |e| match e {
-        Event::Telemetry(t) if t.slot != slot => Err(DeviceError::Protocol {
-            place: place.clone(),
-            what: format!("telemetry of slot {} while running slot {slot}", t.slot),
-        }),
-        Event::Telemetry(t) => {
-            rows.insert(t.tick, t);
-            Ok(())
-        }
-        Event::Finished(_) | Event::Behavior(_) => Ok(()),
-    })?;
-    let every = u32::from(telemetry_every.max(1));
-    let ticks = status.tick;
-    let expected = if ticks == 0 {
-        0
-    } else {
-        let grid = (ticks - 1) / every + 1;
-        grid as usize + usize::from((ticks - 1) % every != 0)
-    };
-    let missing = expected.saturating_sub(rows.len());
+    let mut log = RowLog::new(Some(slot));
+    let status = until_finished(session, max_seconds, "the motion", &mut log, |_| {})?;
     Ok(RunReport {
-        rows: rows.into_values().collect(),
+        missing: log.missing(),
+        refetched: log.refetched(),
+        rows: log.into_rows(),
         status,
-        missing,
     })
 }
 
@@ -1544,10 +1597,15 @@ pub fn wire_scene(path: &Path, file: &SceneFile, program_start: Pose) -> CliResu
 /// What a behaviors run did on the device.
 #[derive(Clone, Debug)]
 pub struct BehaviorsReport {
-    /// Telemetry received, by tick.
+    /// Telemetry received (streamed or fetched again), by row number.
     pub rows: Vec<Telemetry>,
     /// The final status.
     pub status: Status,
+    /// Telemetry rows lost on the link and gone from the device's ring before they
+    /// could be fetched again.
+    pub missing: usize,
+    /// Telemetry rows lost on the link and fetched again from the device's ring.
+    pub refetched: usize,
 }
 
 /// What a behaviors run sends before the start.
@@ -1593,31 +1651,31 @@ pub fn execute_behaviors<T: Transport>(
         telemetry_every,
         config,
     })?;
-    let mut rows: BTreeMap<u32, Telemetry> = BTreeMap::new();
-    let status = until_finished(session, max_seconds, "the behaviors", |e| {
-        match e {
-            Event::Telemetry(t) => {
-                rows.insert(t.tick, t);
-            }
-            Event::Behavior(e) => on_event(e),
-            Event::Finished(_) => {}
+    let mut log = RowLog::new(None);
+    let status = until_finished(session, max_seconds, "the behaviors", &mut log, |e| {
+        if let Event::Behavior(e) = e {
+            on_event(e);
         }
-        Ok(())
     })?;
     Ok(BehaviorsReport {
-        rows: rows.into_values().collect(),
+        missing: log.missing(),
+        refetched: log.refetched(),
+        rows: log.into_rows(),
         status,
     })
 }
 
-/// Hands every event to `on_event` until the run ends (its [`Event::Finished`], or
-/// a status saying so when that was lost), then those still in flight (50 ms); the
-/// final status. `what` names the run in the timeout error.
+/// Hands every telemetry row to `log` (which fetches the rows lost on the link
+/// again as it goes) and every other event to `on_event` until the run ends (its
+/// [`Event::Finished`], or a status saying so when that was lost), then those still
+/// in flight (50 ms); then `log` fetches the rows still missing. The final status.
+/// `what` names the run in the timeout error.
 fn until_finished<T: Transport>(
     session: &mut Session<T>,
     max_seconds: f64,
     what: &str,
-    mut on_event: impl FnMut(Event) -> Result<(), DeviceError>,
+    log: &mut RowLog,
+    mut on_event: impl FnMut(Event),
 ) -> Result<Status, DeviceError> {
     let begun = session.transport.now();
     let mut heartbeat = Heartbeat::arm(session)?;
@@ -1640,9 +1698,14 @@ fn until_finished<T: Transport>(
             let _ = session.call(Request::Stop);
         }
         let wait = heartbeat.due(session, now)?;
-        match session.next_event(now.plus(wait))? {
-            Some(Event::Finished(s)) => break s,
-            Some(e) => on_event(e)?,
+        match session.next_incoming(now.plus(wait), "a rows request")? {
+            Some(Incoming::Event(Event::Finished(s))) => break s,
+            Some(Incoming::Event(Event::Telemetry(t))) => log.stream(session, t)?,
+            Some(Incoming::Event(e)) => on_event(e),
+            Some(Incoming::Reply(seq, reply)) => {
+                log.on_reply(session, seq, reply)?;
+                log.ask(session)?;
+            }
             None => {
                 // The end-of-run event may have been lost: ask.
                 let s = session.status()?;
@@ -1654,9 +1717,14 @@ fn until_finished<T: Transport>(
     };
     // Telemetry sent just before the end may still be in flight.
     let settle = session.transport.now().plus(Duration::from_millis(50));
-    while let Some(e) = session.next_event(settle)? {
-        if !matches!(e, Event::Finished(_)) {
-            on_event(e)?;
+    while let Some(incoming) = session.next_incoming(settle, "a rows request")? {
+        match incoming {
+            Incoming::Event(Event::Telemetry(t)) => log.stream(session, t)?,
+            Incoming::Event(Event::Finished(_)) => {}
+            Incoming::Event(e) => on_event(e),
+            Incoming::Reply(seq, reply) => {
+                log.on_reply(session, seq, reply)?;
+            }
         }
     }
     if interrupted {
@@ -1669,6 +1737,7 @@ fn until_finished<T: Transport>(
             ),
         });
     }
+    log.complete(session)?;
     Ok(status)
 }
 

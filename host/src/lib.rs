@@ -4,7 +4,8 @@
 //! Layers, from the outside in: [`cmd`] (one module per subcommand) uses
 //! [`pipeline`] (files to the core and back), which uses [`format`](mod@format) (the files),
 //! [`convert`] (f64 file types to the core's f32 types) and [`explain`] (core
-//! errors as one-line messages). [`client`] talks to a device over a link;
+//! errors as one-line messages). [`client`] talks to a device over a link
+//! ([`rows`]: a run's telemetry, lost rows fetched again);
 //! [`generate`] makes the generated demonstrations; [`svg`] and [`metrics`]
 //! serve `plot` and `eval`; [`plausibility`] finds inputs that parse but are
 //! probably wrong (millimetres, swapped columns, a scene of another recording).
@@ -23,5 +24,6 @@ pub mod generate;
 pub mod metrics;
 pub mod pipeline;
 pub mod plausibility;
+pub mod rows;
 pub mod svg;
 pub mod tf;

@@ -1474,3 +1474,141 @@ fn low_angular_speed_limit_slows_the_motion() {
         assert!(rate <= limits.max_angular_speed * 1.001, "{rate} rad/s");
     }
 }
+
+/// A bench transport whose host end hears nothing during `outage` (virtual time):
+/// a cable pulled out and put back, everything the device sent meanwhile lost.
+struct OutageTransport<F: NorFlash> {
+    bench: Bench<F>,
+    outage: Option<(Instant, Instant)>,
+}
+
+impl<F: NorFlash> Transport for OutageTransport<F> {
+    fn send(&mut self, datagram: &[u8]) -> std::io::Result<()> {
+        self.bench.send(datagram);
+        Ok(())
+    }
+    fn recv(&mut self, deadline: Instant) -> std::io::Result<Option<Vec<u8>>> {
+        loop {
+            let got = self.bench.recv(deadline);
+            let now = self.bench.now();
+            let deaf = self
+                .outage
+                .is_some_and(|(from, to)| now >= from && now < to);
+            if got.is_none() || !deaf {
+                return Ok(got);
+            }
+        }
+    }
+    fn now(&mut self) -> Instant {
+        self.bench.now()
+    }
+    fn describe(&self) -> String {
+        "bench".into()
+    }
+}
+
+/// Pushes the pick-and-place program over `faults` (both ways, `seed`, the default
+/// link options) and runs it in the first new scene at 100 Hz telemetry, the host
+/// deaf for `outage` (seconds from the start: from, length).
+fn run_with_faults(
+    faults: Faults,
+    seed: u64,
+    outage: Option<(f64, f64)>,
+) -> teachonce::client::RunReport {
+    let (program, payload) = program_at(100.0);
+    let bench = Bench::new(
+        MemFlash::new(SIM_FLASH_SIZE),
+        sim_config(Limits::default(), None, 1000).unwrap(),
+        SERIAL,
+        faults,
+        faults,
+        seed,
+    )
+    .unwrap();
+    let transport = OutageTransport {
+        bench,
+        outage: None,
+    };
+    let timeout = Duration::from_millis(DEFAULT_TIMEOUT_MS);
+    let mut s = Session::connect(transport, timeout, DEFAULT_TRIES).unwrap();
+    upload(&mut s, 1, &plan(&program, &payload, None), |_, _| {}).unwrap();
+    let (_, update) = new_scene(&program, 0);
+    let now = s.transport.now();
+    s.transport.outage = outage.map(|(from, len)| {
+        let from = now.plus(Duration::from_secs_f64(from));
+        (from, from.plus(Duration::from_secs_f64(len)))
+    });
+    execute(&mut s, 1, update, 10, AdaptConfig::default(), 100.0).unwrap()
+}
+
+/// 20 % of the frames lost and 5 % doubled, both ways (no corruption: the scene
+/// and the start get through; see the e2e test for the corrupted link): every
+/// telemetry row lost on the link is fetched again from the device's ring, and the
+/// run's rows equal the loss-free run's, bit for bit and numbered alike.
+#[test]
+fn telemetry_lost_on_the_link_is_fetched_again_from_the_ring() {
+    let clean = run_with_faults(Faults::NONE, 1, None);
+    assert_eq!(
+        (clean.status.state, clean.missing, clean.refetched),
+        (RunState::Done, 0, 0)
+    );
+    assert!(clean
+        .rows
+        .iter()
+        .enumerate()
+        .all(|(i, t)| t.row as usize == i));
+    let faults = Faults {
+        drop: 0.2,
+        duplicate: 0.05,
+        ..Faults::NONE
+    };
+    for seed in 1..=3 {
+        let run = run_with_faults(faults, seed, None);
+        eprintln!(
+            "seed {seed}: {} rows, {} lost on the link and fetched again",
+            run.rows.len(),
+            run.refetched
+        );
+        assert_eq!(run.status.state, RunState::Done);
+        assert_eq!(run.missing, 0, "seed {seed}");
+        // About a fifth of the rows are lost on the way.
+        assert!(
+            run.refetched * 10 > clean.rows.len(),
+            "seed {seed}: {}",
+            run.refetched
+        );
+        assert_eq!(run.rows, clean.rows, "seed {seed}");
+    }
+}
+
+/// An outage shorter than the ring's reach (256 rows, 2.56 s at 100 Hz) loses
+/// nothing; a longer one loses the rows the ring no longer holds when the link
+/// comes back, and the run reports exactly those: the rows received plus the
+/// missing ones are the run's rows, and the ones received are the loss-free ones.
+#[test]
+fn an_outage_longer_than_the_ring_reports_the_rows_gone() {
+    let clean = run_with_faults(Faults::NONE, 1, None);
+    let short = run_with_faults(Faults::NONE, 1, Some((1.0, 1.5)));
+    assert_eq!((short.missing, short.rows.len()), (0, clean.rows.len()));
+    assert!(short.refetched >= 140, "{}", short.refetched);
+    assert_eq!(short.rows, clean.rows);
+    let long = run_with_faults(Faults::NONE, 1, Some((1.0, 5.0)));
+    eprintln!(
+        "outage of 5 s: {} of {} rows missing, {} fetched again",
+        long.missing,
+        clean.rows.len(),
+        long.refetched
+    );
+    assert_eq!(long.status.state, RunState::Done);
+    assert_eq!(long.missing + long.rows.len(), clean.rows.len());
+    // 500 rows sent into the outage; the ring keeps the last 256 of them at most.
+    let ring = teachonce_core::device::TELEMETRY_RING;
+    assert!(
+        (500 - ring..=500).contains(&long.missing),
+        "{}",
+        long.missing
+    );
+    for t in &long.rows {
+        assert_eq!(*t, clean.rows[t.row as usize]);
+    }
+}

@@ -1,9 +1,9 @@
 //! `teachonce run`: start a slot's program on a device with a new scene (or a
 //! timeline of scenes) and record the setpoints it streams.
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 
-use teachonce_core::wire::{state_text, RunState, SceneUpdate, MAX_TIMED_SCENES};
+use teachonce_core::wire::{state_text, RunState, SceneUpdate, Status, MAX_TIMED_SCENES};
 use teachonce_core::Pose;
 
 use super::Model;
@@ -78,7 +78,7 @@ pub fn run(args: &Args) -> CliResult<()> {
     if !args.behaviors.is_empty() {
         return super::run_behaviors::run(args);
     }
-    let inputs: Vec<&std::path::Path> = args
+    let inputs: Vec<&Path> = args
         .scene
         .iter()
         .chain(&args.timeline)
@@ -114,6 +114,16 @@ pub fn run(args: &Args) -> CliResult<()> {
         max_seconds,
     )
     .map_err(CliError::from_display)?;
+    let s = &report.status;
+    if report.missing > 0 {
+        return Err(missing_rows(
+            &place,
+            report.missing,
+            report.rows.len(),
+            s,
+            out,
+        ));
+    }
     let rows: Vec<OutRow> = report
         .rows
         .iter()
@@ -126,26 +136,15 @@ pub fn run(args: &Args) -> CliResult<()> {
         })
         .collect();
     write_atomic(out, format_trajectory(&rows).as_bytes()).map_err(|e| write_error(out, &e))?;
-    let s = &report.status;
     match s.state {
-        // Telemetry is never dropped silently: the file holds what arrived, the
-        // exit status says rows are missing.
-        RunState::Done if report.missing > 0 => Err(CliError(format!(
-            "{place}: {} of {} telemetry rows were lost on the link (the motion completed: {} ticks, {:.3} s); wrote the {} rows received to {}; fix: run again on a cleaner link, or lower --telemetry-rate",
-            report.missing,
-            report.missing + rows.len(),
-            s.tick,
-            s.t,
-            rows.len(),
-            out.display()
-        ))),
         RunState::Done => {
             println!(
-                "ran slot {slot} on {place}: {} ticks ({:.3} s of motion), wrote {}: {} rows at {telemetry_rate} Hz",
+                "ran slot {slot} on {place}: {} ticks ({:.3} s of motion), wrote {}: {} rows at {telemetry_rate} Hz{}",
                 s.tick,
                 s.t,
                 out.display(),
-                rows.len()
+                rows.len(),
+                refetched_note(report.refetched)
             );
             Ok(())
         }
@@ -186,6 +185,34 @@ pub(super) fn read_scenes(
         }
         (_, _, Some(path)) => Ok((scene_update(path, program_start)?, Vec::new())),
         _ => Err(CliError("give --scene or --timeline".into())),
+    }
+}
+
+/// The error of a run with telemetry rows missing: lost on the link and gone from
+/// the device's ring before they could be fetched again. Nothing is written: a
+/// recording with holes is never taken for the run.
+pub(super) fn missing_rows(
+    place: &str,
+    missing: usize,
+    received: usize,
+    status: &Status,
+    out: &Path,
+) -> CliError {
+    CliError(format!(
+        "{place}: {missing} of {} telemetry rows are missing: lost on the link and gone from the device's ring of the latest rows before they could be fetched again (the motion {} at t = {:.3} s); nothing written to {}; fix: run again on a cleaner link, or lower --telemetry-rate",
+        missing + received,
+        state_text(status.state),
+        status.t,
+        out.display()
+    ))
+}
+
+/// `, N fetched again` when rows lost on the link were fetched again.
+pub(super) fn refetched_note(refetched: usize) -> String {
+    if refetched == 0 {
+        String::new()
+    } else {
+        format!(" ({refetched} lost on the link and fetched again)")
     }
 }
 

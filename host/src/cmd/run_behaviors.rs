@@ -7,7 +7,7 @@ use teachonce_core::behavior::Event;
 use teachonce_core::wire::{state_text, Limits, RunState};
 use teachonce_core::{Name, Pose};
 
-use super::run::{read_scenes, telemetry_every, Args};
+use super::run::{missing_rows, read_scenes, telemetry_every, Args};
 use crate::atomic::write_atomic;
 use crate::behaviors::{
     compute_behaviors_run, unfinished, BehaviorRequest, ExecutedRow, PushedBehavior, RunSettings,
@@ -244,6 +244,15 @@ fn on_device(args: &Args, requested: &[(Name, f32)], print: impl Fn(&Event)) -> 
         events.push(e);
     })
     .map_err(CliError::from_display)?;
+    if report.missing > 0 {
+        return Err(missing_rows(
+            &place,
+            report.missing,
+            report.rows.len(),
+            &report.status,
+            &args.output,
+        ));
+    }
     let rows: Vec<ExecutedRow> = report
         .rows
         .iter()
