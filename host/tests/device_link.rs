@@ -805,7 +805,9 @@ fn run_equals_host_scaling(limits: &Limits) -> Vec<teachonce_core::wire::Telemet
     );
     upload(&mut s, 0, &plan(&program, &payload, None), |_, _| {}).unwrap();
     let (scene, update) = new_scene(&program, 0);
-    let run = execute(&mut s, 0, update, 1, AdaptConfig::default(), 100.0).unwrap();
+    // A row every tick is several times what 115200 baud carries: the rows arrive
+    // long after the motion (200 s: the row numbers' bytes added 5 %).
+    let run = execute(&mut s, 0, update, 1, AdaptConfig::default(), 200.0).unwrap();
     assert_eq!(run.status.state, RunState::Done);
     let adapted = adapt_to(&program, &scene, &AdaptConfig::default()).unwrap();
     let expected = setpoints(
