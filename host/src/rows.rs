@@ -8,8 +8,8 @@ use teachonce_core::wire::{Event, Reply, Request, Telemetry, MAX_ROWS_PER_REPLY}
 
 use crate::client::{DeviceError, Incoming, Session, Transport};
 
-/// Rows requests in flight at most while the run streams.
-const WINDOW: usize = 8;
+/// Rows requests in flight at most while the run streams ([`RowLog::ask`]).
+pub const ROWS_IN_FLIGHT: usize = 8;
 
 /// See the module documentation.
 #[derive(Debug, Default)]
@@ -86,10 +86,10 @@ impl RowLog {
     }
 
     /// Asks for the oldest gaps not asked for yet (the first to leave the device's
-    /// ring), up to [`WINDOW`] requests in flight: promptly, without waiting for
+    /// ring), up to [`ROWS_IN_FLIGHT`] requests in flight: promptly, without waiting for
     /// the replies, so that the stream is read on meanwhile.
     pub fn ask<T: Transport>(&mut self, session: &mut Session<T>) -> Result<(), DeviceError> {
-        while self.in_flight.len() < WINDOW {
+        while self.in_flight.len() < ROWS_IN_FLIGHT {
             let Some(from) = self.gaps.difference(&self.asked).next().copied() else {
                 return Ok(());
             };
