@@ -2055,3 +2055,126 @@ fn behaviors_run_under_loss_fetches_lost_rows_again() {
         "{err}"
     );
 }
+
+/// A TCP proxy between one client and `target` (a serial link's COBS frames) that
+/// loses everything the device sends for `outage` from its first telemetry row on
+/// (a cable pulled out and put back); what the client sends always goes through.
+fn deaf_proxy(target: String, outage: std::time::Duration) -> String {
+    use std::io::{Read, Write};
+    use teachonce_core::serial::{FrameAccumulator, MAX_FRAME};
+    use teachonce_core::wire::{decode_datagram, Event, FromDevice};
+    let listener = std::net::TcpListener::bind("127.0.0.1:0").unwrap();
+    let addr = listener.local_addr().unwrap().to_string();
+    std::thread::spawn(move || {
+        let (mut client, _) = listener.accept().unwrap();
+        let mut device = std::net::TcpStream::connect(&target).unwrap();
+        let mut back = device.try_clone().unwrap();
+        let mut to_client = client.try_clone().unwrap();
+        std::thread::spawn(move || {
+            let mut frames: Box<FrameAccumulator<MAX_FRAME>> = Box::new(FrameAccumulator::new());
+            let mut deaf_since = None;
+            let mut buf = [0u8; 4096];
+            while let Ok(n) = back.read(&mut buf) {
+                if deaf_since.is_none() {
+                    frames.feed_datagrams(&buf[..n], |d| {
+                        let row = d.ok().map(decode_datagram::<FromDevice>);
+                        if let Some(Ok(FromDevice::Event(Event::Telemetry(_)))) = row {
+                            deaf_since = Some(std::time::Instant::now());
+                        }
+                    });
+                }
+                let deaf = deaf_since.is_some_and(|t| t.elapsed() < outage);
+                if n == 0 || (!deaf && to_client.write_all(&buf[..n]).is_err()) {
+                    break;
+                }
+            }
+        });
+        let mut buf = [0u8; 4096];
+        while let Ok(n) = client.read(&mut buf) {
+            if n == 0 || device.write_all(&buf[..n]).is_err() {
+                break;
+            }
+        }
+        let _ = device.shutdown(std::net::Shutdown::Both);
+    });
+    addr
+}
+
+/// The link to the host lost for 3 s from the first telemetry row of `run` over
+/// TCP on (the fast clock runs the whole motion meanwhile): at 10 Hz the ring
+/// holds every row, `run` fetches them all afterwards and writes the loss-free file byte for byte; at
+/// 100 Hz the ring holds the last 256 of the 1,353 rows, and `run` fails in one
+/// line naming how many rows are missing, writing nothing.
+#[test]
+fn an_outage_is_fetched_again_within_the_ring_and_reported_beyond() {
+    let (dir, program, sim) = demo_on_sim(&["--tcp", "127.0.0.1:0", "--fast"]);
+    let scene = dir.path().join("scene-cube-turned.json");
+    let scene = scene.to_str().unwrap();
+    let addr = sim.first_line.clone();
+    ok(&["push", &program, "--tcp", &addr, "--slot", "1"]);
+    let run_via = |tcp: &str, rate: &str, out: &Path| {
+        let out = out.to_str().unwrap();
+        cli(&[
+            "run",
+            "--tcp",
+            tcp,
+            "--slot",
+            "1",
+            "--scene",
+            scene,
+            "--telemetry-rate",
+            rate,
+            "-o",
+            out,
+        ])
+    };
+    let outage = || deaf_proxy(addr.clone(), std::time::Duration::from_secs(3));
+    let clean = dir.path().join("clean.csv");
+    assert!(run_via(&addr, "10", &clean).status.success());
+    let within = dir.path().join("within.csv");
+    let out = run_via(&outage(), "10", &within);
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert!(
+        stdout.contains("lost on the link and fetched again"),
+        "{stdout}"
+    );
+    assert_eq!(
+        std::fs::read(&within).unwrap(),
+        std::fs::read(&clean).unwrap()
+    );
+    let all = dir.path().join("all.csv");
+    assert!(run_via(&addr, "100", &all).status.success());
+    let rows = csv_table(&all).1.len();
+    let beyond = dir.path().join("beyond.csv");
+    let out = run_via(&outage(), "100", &beyond);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        !out.status.success() && err.lines().count() == 1,
+        "{err}{}",
+        String::from_utf8_lossy(&out.stdout)
+    );
+    let counts: Vec<usize> = err
+        .split(" telemetry rows are missing")
+        .next()
+        .and_then(|head| head.rsplit(": ").next())
+        .map(|n_of_m| {
+            n_of_m
+                .split(" of ")
+                .filter_map(|n| n.parse().ok())
+                .collect()
+        })
+        .unwrap_or_default();
+    // Rows were lost, and the ring's last 256 were fetched again.
+    let ring = teachonce_core::device::TELEMETRY_RING;
+    assert!(
+        counts.len() == 2 && counts[1] == rows && counts[0] > 0 && counts[0] <= rows - ring,
+        "{err}"
+    );
+    assert!(!beyond.exists(), "{err}");
+    eprintln!("{err}");
+}

@@ -6,7 +6,7 @@
 //!
 //! Everything on the wire is plain data: `[f32; 3]` positions, `[f32; 4]` unit
 //! quaternions scalar first (the core's [`Pose`]), small integers, enums and short
-//! strings; no nalgebra type. The layout of these types *is* protocol version 4: a test
+//! strings; no nalgebra type. The layout of these types *is* protocol version 5: a test
 //! pins the bytes of sample messages, so any change to them (or to [`Pose`],
 //! [`AdaptConfig`]) must bump [`PROTOCOL_VERSION`].
 //!

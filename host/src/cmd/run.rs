@@ -199,10 +199,11 @@ pub(super) fn missing_rows(
     out: &Path,
 ) -> CliError {
     CliError(format!(
-        "{place}: {missing} of {} telemetry rows are missing: lost on the link and gone from the device's ring of the latest rows before they could be fetched again (the motion {} at t = {:.3} s); nothing written to {}; fix: run again on a cleaner link, or lower --telemetry-rate",
+        "{place}: {missing} of {} telemetry rows are missing: lost on the link and gone from the device's ring of the latest rows before they could be fetched again (the motion {} at t = {:.3} s{}); nothing written to {}; fix: run again on a cleaner link, or lower --telemetry-rate",
         missing + received,
         state_text(status.state),
         status.t,
+        status.reason.map_or(String::new(), |r| format!(": {r}")),
         out.display()
     ))
 }
