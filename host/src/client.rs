@@ -26,7 +26,7 @@ use teachonce_core::checksum::crc32;
 use teachonce_core::device::program_tag;
 use teachonce_core::device::session::{open_to_anyone, seal};
 use teachonce_core::link::{Instant, LinkError, Received, Requester};
-use teachonce_core::serial::{encode_frame, FrameAccumulator, MAX_FRAME};
+use teachonce_core::serial::{encode_frame, max_frame_len, FrameAccumulator, MAX_FRAME};
 use teachonce_core::wire::{
     AdaptFault, BehaviorTag, DeviceInfo, Event, ProgramInfo, ProgramKind, Refusal, Reply, Request,
     RunState, SceneUpdate, Status, Telemetry, UploadHeader, WireObject, MAX_CHUNK, MAX_DATAGRAM,
@@ -51,6 +51,14 @@ pub trait Transport {
     fn now(&mut self) -> Instant;
     /// Where the device is, for messages (`serial /dev/ttyUSB0`).
     fn describe(&self) -> String;
+    /// Whether a datagram is lost more often the longer it is: then an upload
+    /// shrinks its chunks on loss. Not on a serial link, whose framing corrects
+    /// corrupted bytes ([`teachonce_core::fec`]), so that a frame is lost (dropped,
+    /// or a delimiter garbled) about as often whatever its length; a CAN transport
+    /// sends a datagram in many frames, any of which a faulty bus may lose.
+    fn loss_grows_with_length(&self) -> bool {
+        false
+    }
 }
 
 impl<T: Transport + ?Sized> Transport for Box<T> {
@@ -65,6 +73,9 @@ impl<T: Transport + ?Sized> Transport for Box<T> {
     }
     fn describe(&self) -> String {
         (**self).describe()
+    }
+    fn loss_grows_with_length(&self) -> bool {
+        (**self).loss_grows_with_length()
     }
 }
 
@@ -108,7 +119,7 @@ impl<S: Read + Write + AsFd> StreamTransport<S> {
 
 impl<S: Read + Write + AsFd> Transport for StreamTransport<S> {
     fn send(&mut self, datagram: &[u8]) -> io::Result<()> {
-        let mut frame = vec![0u8; datagram.len() + datagram.len() / 254 + 2];
+        let mut frame = vec![0u8; max_frame_len(datagram.len())];
         let n = encode_frame(datagram, &mut frame)
             .map_err(|e| io::Error::new(io::ErrorKind::InvalidInput, e.to_string()))?;
         // A leading delimiter ends any garbage the device may hold.
@@ -329,6 +340,10 @@ impl<B: CanBus> CanTransport<B> {
 }
 
 impl<B: CanBus> Transport for CanTransport<B> {
+    fn loss_grows_with_length(&self) -> bool {
+        true
+    }
+
     fn send(&mut self, datagram: &[u8]) -> io::Result<()> {
         self.segmenter
             .load(datagram)
@@ -947,10 +962,21 @@ const CHUNK_GROWTH: usize = 8;
 /// Chunk bytes in flight at most: enough to keep the link busy between a chunk
 /// and its reply, with room for the jitter; more would only wait in the link's
 /// queue, lengthen the round trips the timer measures and delay the repair of a
-/// lost chunk, which waits behind them.
-const BYTES_IN_FLIGHT: usize = 768;
-/// Requests in flight at most: the bytes in flight in the smallest chunks.
-const MAX_REQUESTS: usize = BYTES_IN_FLIGHT / MIN_CHUNK;
+/// lost chunk, which waits behind them. Four of the largest chunks: under 20 %
+/// lost frames each way, with three the link idled for a timeout more often,
+/// whenever all of them or their replies were lost (the 2,000-sample upload at
+/// 115200 baud: x1.6-2.2 of its loss-free time with 1,536 bytes and the commit's
+/// full timeout, x1.5-2.0 with 2,048 and a quarter of it).
+const BYTES_IN_FLIGHT: usize = 2048;
+/// Chunk bytes in flight at most where a datagram's loss grows with its length
+/// ([`Transport::loss_grows_with_length`]: CAN), with first chunks of an eighth of
+/// the largest: under 5 % lost frames, 2,048 bytes and a quarter took 153 s for
+/// the 50 uploads of `hundred_uploads_with_faults_never_commit_a_corrupted_program`,
+/// these 119 s.
+const SEGMENTED_BYTES_IN_FLIGHT: usize = 768;
+/// Requests in flight at most: the bytes in flight on CAN in the smallest chunks
+/// (serial chunks do not shrink: at most 16 of 128 bytes).
+const MAX_REQUESTS: usize = SEGMENTED_BYTES_IN_FLIGHT / MIN_CHUNK;
 
 /// Copies of a retransmission at most while the window waits.
 const MAX_COPIES: usize = 2;
@@ -966,18 +992,22 @@ struct WindowChunk {
 
 /// Uploads `plan` into `slot` and commits it.
 ///
-/// Up to 768 chunk bytes are in flight, within the device's
+/// Up to 2,048 chunk bytes (four of the largest chunks; 768 on CAN) are in flight, within the device's
 /// [`RECEIVE_WINDOW`] from the first byte not known stored; every chunk's reply is
 /// a selective acknowledgement of what the device holds ([`Reply::Stored`]), so a
 /// chunk whose reply was lost is known stored from a later reply, and one sent
 /// before an answered chunk and not held was lost and goes again at once; the timer
 /// (RFC 6298) catches the rest. While the window waits on lost chunks, their
-/// retransmissions go in copies (the link would idle). The chunk size adapts to the
-/// losses: each retransmission takes a quarter off, each chunk stored adds
-/// 8 bytes (so it settles where `loss x size / 4 = 8`: some 50 bytes
-/// under 20 % lost frames and 1 % corrupted bytes, near the best size for that
-/// corruption, and the largest on a clean link); a chunk sent twice in vain that
-/// is larger than the size now is cut into chunks of that size.
+/// retransmissions go in copies (the link would idle). The chunks start at a
+/// quarter of the largest (an eighth on CAN: the first round trips the timer
+/// measures are short)
+/// and grow by 8 bytes with each chunk stored. Where a datagram's loss grows with
+/// its length ([`Transport::loss_grows_with_length`]: CAN) the size also adapts to
+/// the losses: each retransmission takes a quarter off (so it settles where
+/// `loss x size / 4 = 8`), and a chunk sent twice in vain that is larger than the
+/// size now is cut into chunks of that size. On serial links it does not shrink:
+/// the framing corrects corrupted bytes, and smaller chunks would only carry more
+/// overhead.
 pub fn upload<T: Transport>(
     session: &mut Session<T>,
     slot: u8,
@@ -1036,19 +1066,25 @@ pub fn upload<T: Transport>(
         }
     }
     let max = usize::from(session.info.max_chunk).clamp(MIN_CHUNK, MAX_CHUNK);
-    // A quarter of the largest at first: 24 chunks stored reach it on a clean link.
-    let mut chunk = (max / 4).max(MIN_CHUNK);
+    let (limit, first) = if session.transport.loss_grows_with_length() {
+        (SEGMENTED_BYTES_IN_FLIGHT, max / 8)
+    } else {
+        (BYTES_IN_FLIGHT, max / 4)
+    };
+    // A part of the largest at first: 48 (serial) or 56 chunks stored reach it on a
+    // clean link.
+    let mut chunk = first.max(MIN_CHUNK);
     let mut offset = 0usize;
     let mut window: VecDeque<WindowChunk> = VecDeque::new();
     let mut retries_seen = session.retries();
     let what = "a program chunk";
     while offset < len || !window.is_empty() {
-        send_window(session, plan, &mut window, &mut offset, chunk)?;
+        send_window(session, plan, &mut window, &mut offset, chunk, limit)?;
         // No new chunk can go (the window waits on lost ones, or all are sent): the
         // link would idle, so each retransmission goes in copies that fill it.
         let in_flight = bytes_in_flight(&window).max(1);
         session.copies = if !window_open(&window, offset, chunk, len) {
-            (BYTES_IN_FLIGHT / in_flight).clamp(1, MAX_COPIES)
+            (limit / in_flight).clamp(1, MAX_COPIES)
         } else {
             1
         };
@@ -1118,11 +1154,13 @@ pub fn upload<T: Transport>(
         progress(window.front().map_or(offset, |c| c.offset), len);
     }
     session.copies = 1;
-    // The commit verifies the whole program on the device: it waits at least the
-    // initial timeout before it goes again, and no longer (4x was too long under
-    // loss: three lost commits outlasted the device's idle drop of the upload,
-    // `UPLOAD_IDLE`, and the fourth found no upload).
-    let commit_timeout = session.timeout;
+    // The commit verifies the whole program on the device: it waits at least a
+    // quarter of the initial timeout before it goes again (a copy that comes while
+    // the device verifies is answered from its reply cache: the commit is the last
+    // request). Longer waits cost the most under loss: the initial timeout left
+    // uploads idle 2-3 s after two lost commits, and 4x of it outlasted the
+    // device's idle drop of the upload, `UPLOAD_IDLE`.
+    let commit_timeout = session.timeout / 4;
     let (sequence, contradicts) =
         match session.call_with_timeout(Request::Commit, commit_timeout)? {
             Reply::Committed {
@@ -1164,20 +1202,19 @@ fn window_open(window: &VecDeque<WindowChunk>, offset: usize, chunk: usize, len:
 }
 
 /// Sends the window's chunks waiting to go (again), then new ones from `offset`
-/// of `chunk` bytes, while fewer than [`BYTES_IN_FLIGHT`] are in flight and the
-/// receive window has room.
+/// of `chunk` bytes, while fewer than `limit` are in flight and the receive window
+/// has room.
 fn send_window<T: Transport>(
     session: &mut Session<T>,
     plan: &UploadPlan,
     window: &mut VecDeque<WindowChunk>,
     offset: &mut usize,
     chunk: usize,
+    limit: usize,
 ) -> Result<(), DeviceError> {
     let len = plan.payload.len();
     loop {
-        if bytes_in_flight(window) >= BYTES_IN_FLIGHT
-            || session.requester.in_flight() >= MAX_REQUESTS
-        {
+        if bytes_in_flight(window) >= limit || session.requester.in_flight() >= MAX_REQUESTS {
             return Ok(());
         }
         let index = match window.iter().position(|c| !c.stored && c.seq.is_none()) {
@@ -1252,10 +1289,16 @@ fn recut<T: Transport>(session: &mut Session<T>, window: &mut VecDeque<WindowChu
     }
 }
 
-/// A quarter off the chunk size for each retransmission since the last look.
+/// A quarter off the chunk size for each retransmission since the last look, on a
+/// transport whose losses grow with the length.
 fn shrink_on_loss<T: Transport>(session: &Session<T>, seen: &mut u32, chunk: &mut usize) {
     let retries = session.retries();
-    for _ in *seen..retries {
+    let shrinks = if session.transport.loss_grows_with_length() {
+        *seen..retries
+    } else {
+        retries..retries
+    };
+    for _ in shrinks {
         *chunk = (*chunk - *chunk / 4).max(MIN_CHUNK);
     }
     *seen = retries;
@@ -1307,13 +1350,21 @@ pub fn execute_timeline<T: Transport>(
     max_seconds: f64,
 ) -> Result<RunReport, DeviceError> {
     send_scenes(session, scene, later)?;
+    let heartbeat = Heartbeat::ask(session)?;
     session.call(Request::Start {
         slot,
         telemetry_every,
         config,
     })?;
     let mut log = RowLog::new(Some(slot));
-    let status = until_finished(session, max_seconds, "the motion", &mut log, |_| {})?;
+    let status = until_finished(
+        session,
+        heartbeat,
+        max_seconds,
+        "the motion",
+        &mut log,
+        |_| {},
+    )?;
     Ok(RunReport {
         missing: log.missing(),
         refetched: log.refetched(),
@@ -1335,8 +1386,9 @@ struct Heartbeat {
 }
 
 impl Heartbeat {
-    /// The first heartbeat (it arms the device's watchdog).
-    fn arm<T: Transport>(session: &mut Session<T>) -> Result<Self, DeviceError> {
+    /// The first heartbeat, sent before the start to learn the device's timeout (the
+    /// start arms the watchdog; the next heartbeat is due a period after this one).
+    fn ask<T: Transport>(session: &mut Session<T>) -> Result<Self, DeviceError> {
         let period = match session.call(Request::Heartbeat)? {
             Reply::Watchdog { timeout_ms } if timeout_ms > 0 => {
                 Some(Duration::from_millis(u64::from(timeout_ms / 4).max(1)))
@@ -1647,16 +1699,24 @@ pub fn execute_behaviors<T: Transport>(
             at,
         })?;
     }
+    let heartbeat = Heartbeat::ask(session)?;
     session.call(Request::StartBehaviors {
         telemetry_every,
         config,
     })?;
     let mut log = RowLog::new(None);
-    let status = until_finished(session, max_seconds, "the behaviors", &mut log, |e| {
-        if let Event::Behavior(e) = e {
-            on_event(e);
-        }
-    })?;
+    let status = until_finished(
+        session,
+        heartbeat,
+        max_seconds,
+        "the behaviors",
+        &mut log,
+        |e| {
+            if let Event::Behavior(e) = e {
+                on_event(e);
+            }
+        },
+    )?;
     Ok(BehaviorsReport {
         missing: log.missing(),
         refetched: log.refetched(),
@@ -1669,16 +1729,17 @@ pub fn execute_behaviors<T: Transport>(
 /// again as it goes) and every other event to `on_event` until the run ends (its
 /// [`Event::Finished`], or a status saying so when that was lost), then those still
 /// in flight (50 ms); then `log` fetches the rows still missing. The final status.
-/// `what` names the run in the timeout error.
+/// Sends the heartbeats from `heartbeat` on. `what` names the run in the timeout
+/// error.
 fn until_finished<T: Transport>(
     session: &mut Session<T>,
+    mut heartbeat: Heartbeat,
     max_seconds: f64,
     what: &str,
     log: &mut RowLog,
     mut on_event: impl FnMut(Event),
 ) -> Result<Status, DeviceError> {
     let begun = session.transport.now();
-    let mut heartbeat = Heartbeat::arm(session)?;
     let mut interrupted = false;
     let status = loop {
         let now = session.transport.now();

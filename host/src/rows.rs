@@ -4,12 +4,18 @@
 
 use std::collections::{BTreeMap, BTreeSet};
 
+use teachonce_core::link::Instant;
 use teachonce_core::wire::{Event, Reply, Request, Telemetry, MAX_ROWS_PER_REPLY};
 
 use crate::client::{DeviceError, Incoming, Session, Transport};
 
 /// Rows requests in flight at most while the run streams ([`RowLog::ask`]).
 pub const ROWS_IN_FLIGHT: usize = 8;
+/// A rows request unanswered for this long is sent again as a new request beside
+/// it (twice the requests in flight at most): the retransmission timer the requests
+/// share backs off to its ceiling (1 s) under loss, and the ring's reach at 100 Hz
+/// is 2.56 s.
+pub const ASK_AGAIN_AFTER: std::time::Duration = std::time::Duration::from_millis(250);
 
 /// See the module documentation.
 #[derive(Debug, Default)]
@@ -22,8 +28,9 @@ pub struct RowLog {
     gaps: BTreeSet<u32>,
     /// The gaps a request in flight asks for.
     asked: BTreeSet<u32>,
-    /// The rows requests in flight: sequence number, rows `from..to`.
-    in_flight: BTreeMap<u16, (u32, u32)>,
+    /// The rows requests in flight: sequence number, rows `from..to`, when sent
+    /// (`None` once asked again).
+    in_flight: BTreeMap<u16, (u32, u32, Option<Instant>)>,
     /// Rows lost on the link that the device's ring no longer held.
     gone: usize,
     /// Rows fetched again.
@@ -89,6 +96,25 @@ impl RowLog {
     /// ring), up to [`ROWS_IN_FLIGHT`] requests in flight: promptly, without waiting for
     /// the replies, so that the stream is read on meanwhile.
     pub fn ask<T: Transport>(&mut self, session: &mut Session<T>) -> Result<(), DeviceError> {
+        let now = session.transport.now();
+        let late: Vec<(u16, u32, u32)> = self
+            .in_flight
+            .iter()
+            .filter_map(|(seq, (from, to, sent))| {
+                sent.filter(|t| now.since(*t) >= ASK_AGAIN_AFTER)
+                    .map(|_| (*seq, *from, *to))
+            })
+            .collect();
+        for (seq, from, to) in late {
+            if self.in_flight.len() >= 2 * ROWS_IN_FLIGHT {
+                break;
+            }
+            if let Some(entry) = self.in_flight.get_mut(&seq) {
+                entry.2 = None;
+            }
+            let again = session.send(Request::Rows { from, to })?;
+            self.in_flight.insert(again, (from, to, Some(now)));
+        }
         while self.in_flight.len() < ROWS_IN_FLIGHT {
             let Some(from) = self.gaps.difference(&self.asked).next().copied() else {
                 return Ok(());
@@ -99,7 +125,7 @@ impl RowLog {
             }
             let seq = session.send(Request::Rows { from, to })?;
             self.asked.extend(from..to);
-            self.in_flight.insert(seq, (from, to));
+            self.in_flight.insert(seq, (from, to, Some(now)));
         }
         Ok(())
     }
@@ -113,7 +139,7 @@ impl RowLog {
         seq: u16,
         reply: Reply,
     ) -> Result<bool, DeviceError> {
-        let Some((from, to)) = self.in_flight.remove(&seq) else {
+        let Some((from, to, _)) = self.in_flight.remove(&seq) else {
             return Ok(false);
         };
         let (_, oldest) = self.take_rows(session, reply)?;

@@ -21,10 +21,10 @@
 //! samples) and the tick monitor, the reply cache.
 //! [`SerialDevice`] adds [`SERIAL_PORT_BYTES`], [`CanDevice`] [`CAN_PORT_BYTES`]. For
 //! the simulator's `<4096, 8, 64>` on x86-64 (the test `ram_of_the_simulated_device`
-//! asserts these exactly): controller 263,384 bytes (program 182,136, adaptation
-//! 5,152, scene 1,200, time scaler 3,488, scheduled scenes 4,056, behaviors 47,512,
+//! asserts these exactly): controller 263,696 bytes (program 182,136, adaptation
+//! 5,152, scene 1,200, time scaler 3,640, scheduled scenes 4,056, behaviors 47,664,
 //! held upload bytes 4,608, telemetry ring 12,304 (256 rows of 48 bytes), the rest
-//! 2,928), on a serial link 268,544, on CAN 269,640.
+//! 2,936), on a serial link 268,928, on CAN 269,952.
 //! The caller also provides the load buffer `B` (at least the largest program
 //! encoding: the program is read back from flash into it to be decoded in place, so
 //! no program-sized temporary goes on the stack).
@@ -307,7 +307,8 @@ impl<F: NorFlash, B: AsMut<[u8]>, const N: usize, const M: usize, const S: usize
                 .as_ref()
                 .map(|r| r.tick)
                 .or(self.behaviors_ticks())
-                .unwrap_or(0),
+                .unwrap_or(0)
+                .saturating_add(self.watchdog.braking_ticks()),
             reason: self.reason,
             telemetry_dropped: self.telemetry_dropped,
             uploading: self.upload.is_some(),
@@ -372,8 +373,10 @@ impl<F: NorFlash, B: AsMut<[u8]>, const N: usize, const M: usize, const S: usize
     /// Executes one request.
     pub fn handle(&mut self, now: Instant, request: Request) -> Reply {
         if let Request::Hello { version } = request {
+            // A refused hello changes nothing: on a device with several links, a
+            // station of another version must not end the session of the host that
+            // drives it.
             if version != PROTOCOL_VERSION {
-                self.hello = false;
                 return refuse(Refusal::VersionMismatch {
                     device: PROTOCOL_VERSION,
                     host: version,
@@ -396,6 +399,9 @@ impl<F: NorFlash, B: AsMut<[u8]>, const N: usize, const M: usize, const S: usize
                 request,
             } => match self.unseal(counter, &tag, &request) {
                 Ok(inner) => inner,
+                // Stopping is never locked out: a stop that carries a bad tag or a
+                // used counter stops as an untagged one does.
+                Err(_) if session::decode_inner(&request) == Ok(Request::Stop) => Request::Stop,
                 Err(r) => {
                     if matches!(r, Refusal::Replayed { .. }) && upload::sealed_chunk(&request) {
                         self.touch_upload(now);
@@ -433,7 +439,7 @@ impl<F: NorFlash, B: AsMut<[u8]>, const N: usize, const M: usize, const S: usize
                 .map(|()| Reply::Ack),
             Request::Pause => self.pause(now).map(|()| Reply::Ack),
             Request::Resume => self.resume(now).map(|()| Reply::Ack),
-            Request::Stop => self.stop().map(|()| Reply::Ack),
+            Request::Stop => self.stop(now).map(|()| Reply::Ack),
             Request::SetLimits(limits) => {
                 if limits.is_valid() {
                     self.limits = limits;
@@ -499,10 +505,10 @@ mod tests {
         if cfg!(target_arch = "x86_64") {
             assert_eq!(
                 (controller, program, adaptation, scene, scaler, timeline, behaviors, held, rest),
-                (263_384, 182_136, 5_152, 1_200, 3_488, 4_056, 47_512, 4_608, 2_928)
+                (263_696, 182_136, 5_152, 1_200, 3_640, 4_056, 47_664, 4_608, 2_936)
             );
             assert_eq!((ring, TELEMETRY_RING), (12_304, 256));
-            assert_eq!((serial, can), (268_544, 269_640));
+            assert_eq!((serial, can), (268_928, 269_952));
         }
     }
 }

@@ -14,6 +14,7 @@ use crate::link::wire::{
 };
 use crate::method::adapt::{adapt, Adaptation};
 use crate::method::program::{Program, SceneObject};
+use crate::method::reproduce::Setpoint;
 use crate::method::timescale::{ScaleStatus, TimeLimits, TimeScaleError, TimeScaler, LOOKAHEAD};
 use crate::{AdaptConfig, Pose};
 
@@ -61,6 +62,20 @@ pub fn device_caps(limits: &Limits) -> TimeLimits {
         max_acceleration: limits.max_acceleration,
         max_angular_speed: limits.max_angular_speed,
         max_angular_acceleration: limits.max_angular_acceleration,
+    }
+}
+
+/// The telemetry of control tick `tick`'s setpoint `sp` of the program in `slot`
+/// (row 0: the ring of the latest rows numbers it when it keeps it).
+pub(super) fn telemetry(tick: u32, sp: &Setpoint, slot: u8) -> Telemetry {
+    Telemetry {
+        tick,
+        t: sp.t,
+        pose: sp.pose,
+        gripper: sp.gripper,
+        segment: sp.segment,
+        slot,
+        row: 0,
     }
 }
 
@@ -166,7 +181,7 @@ impl<F: NorFlash, B: AsMut<[u8]>, const N: usize, const M: usize, const S: usize
         });
         self.adaptation = Some(adaptation);
         self.telemetry.clear();
-        self.watchdog.reset();
+        self.arm_watchdog(now);
         self.state = RunState::Running;
         self.reason = None;
         self.last = None;
@@ -277,12 +292,16 @@ impl<F: NorFlash, B: AsMut<[u8]>, const N: usize, const M: usize, const S: usize
         }
     }
 
-    pub(super) fn stop(&mut self) -> Result<(), Refusal> {
+    /// Stops the motion: brakes it to rest within the limits (already braking: it
+    /// goes on).
+    pub(super) fn stop(&mut self, now: Instant) -> Result<(), Refusal> {
+        if self.watchdog.braking() {
+            return Ok(());
+        }
         if !self.moving() {
             return Err(Refusal::NotRunning { state: self.state });
         }
-        self.state = RunState::Stopped;
-        self.reason = Some(StopReason::Host);
+        self.brake_to_rest(now, super::watchdog::BrakeCause::Host);
         Ok(())
     }
 
@@ -363,17 +382,9 @@ impl<F: NorFlash, B: AsMut<[u8]>, const N: usize, const M: usize, const S: usize
         }
         let every = u32::from(run.every);
         if every > 0 && (k % every == 0 || last_tick) {
-            let _ = out
-                .events
-                .push(Event::Telemetry(self.telemetry.record(Telemetry {
-                    tick: k,
-                    t: setpoint.t,
-                    pose: setpoint.pose,
-                    gripper: setpoint.gripper,
-                    segment: setpoint.segment,
-                    slot: run.slot,
-                    row: 0,
-                })));
+            let _ = out.events.push(Event::Telemetry(
+                self.telemetry.record(telemetry(k, &setpoint, run.slot)),
+            ));
         }
         run.tick = k.saturating_add(1);
         self.last = Some(setpoint);

@@ -1,12 +1,13 @@
 //! The device link's messages (protocol version [`PROTOCOL_VERSION`]) and their
 //! *datagram* form: the postcard encoding of a message followed by its CRC-32/IEEE
-//! (u32 little endian). Serial links wrap datagrams in COBS ([`crate::link::serial`]), CAN
+//! (u32 little endian). Serial links wrap datagrams in COBS with Reed-Solomon parity
+//! ([`crate::link::serial`], since version 5), CAN
 //! links segment them into frames ([`crate::link::can`]); reliable delivery
 //! ([`crate::link::delivery`]) numbers the host's requests and matches the device's replies.
 //!
 //! Everything on the wire is plain data: `[f32; 3]` positions, `[f32; 4]` unit
 //! quaternions scalar first (the core's [`Pose`]), small integers, enums and short
-//! strings; no nalgebra type. The layout of these types *is* protocol version 5: a test
+//! strings; no nalgebra type. The layout of these types *is* protocol version 6: a test
 //! pins the bytes of sample messages, so any change to them (or to [`Pose`],
 //! [`AdaptConfig`]) must bump [`PROTOCOL_VERSION`].
 //!
@@ -24,9 +25,9 @@ use crate::method::program::Name;
 use crate::{AdaptConfig, Pose};
 
 /// The protocol version this build speaks.
-pub const PROTOCOL_VERSION: u16 = 5;
+pub const PROTOCOL_VERSION: u16 = 6;
 /// Largest program bytes carried by one [`Request::Chunk`].
-pub const MAX_CHUNK: usize = 256;
+pub const MAX_CHUNK: usize = 512;
 /// Most objects in one [`SceneUpdate`] (a host program's 16 frames less the start).
 pub const MAX_OBJECTS: usize = 15;
 /// Largest datagram (message + CRC) either side sends or accepts.
@@ -762,8 +763,14 @@ pub enum Refusal {
 #[cfg_attr(feature = "defmt", derive(defmt::Format))]
 #[non_exhaustive]
 pub enum StopReason {
-    /// The host asked.
-    Host,
+    /// The host asked ([`Request::Stop`], from any station): the device braked to
+    /// rest within its limits (version 5; before, it held the setpoint at once).
+    Host {
+        /// How long the braking took, ms (0 while braking).
+        braking_ms: u32,
+        /// How far the tool moved while braking, mm.
+        braking_mm: u32,
+    },
     /// A limit was (or would have been) violated.
     Limit(LimitViolation),
     /// A scene update does not fit the program.
@@ -861,7 +868,7 @@ pub enum Reply {
         /// Ranges held beyond `next`.
         held: Vec<[u32; 2], MAX_SACK_BLOCKS>,
     },
-    /// The reply to [`Request::Rows`] (version 5): the rows asked for that the
+    /// The reply to [`Request::Rows`] (version 6): the rows asked for that the
     /// device's ring still holds, from the first of them on, at most
     /// [`MAX_ROWS_PER_REPLY`]; rows below `oldest` are gone.
     Rows {
@@ -890,7 +897,7 @@ pub struct Telemetry {
     pub segment: u16,
     /// The slot whose program (behavior) the setpoint belongs to.
     pub slot: u8,
-    /// Row number (version 5): 0 for the run's first row, one more for each row
+    /// Row number (version 6): 0 for the run's first row, one more for each row
     /// after; gaps tell the host what to fetch again ([`Request::Rows`]).
     pub row: u32,
 }
@@ -1248,7 +1255,13 @@ pub fn state_text(state: RunState) -> &'static str {
 impl core::fmt::Display for StopReason {
     fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
         match self {
-            StopReason::Host => write!(f, "stopped by the host"),
+            StopReason::Host {
+                braking_ms,
+                braking_mm,
+            } => write!(
+                f,
+                "stopped by the host: braked to rest in {braking_ms} ms over {braking_mm} mm"
+            ),
             StopReason::Limit(v) => write!(f, "{v}"),
             StopReason::Adapt(a) => write!(f, "{a}"),
             StopReason::Fault => write!(f, "internal fault while streaming"),
@@ -1397,10 +1410,23 @@ mod tests {
         assert_eq!(&buf[..n], &[1, 35]);
     }
 
-    /// Version 5 appended [`Request::Rows`] (variant 21) and [`Reply::Rows`]
+    /// Version 5 gave [`StopReason::Host`] the braking's duration and distance
+    /// (variant 0, then both as varints).
+    #[test]
+    fn version_5_host_stop_bytes_are_pinned() {
+        let mut buf = [0u8; 8];
+        let host = StopReason::Host {
+            braking_ms: 30,
+            braking_mm: 300,
+        };
+        let n = postcard::to_slice(&host, &mut buf).unwrap().len();
+        assert_eq!(&buf[..n], &[0, 30, 0xac, 2]);
+    }
+
+    /// Version 6 appended [`Request::Rows`] (variant 21) and [`Reply::Rows`]
     /// (variant 10), and the row number at the end of [`Telemetry`] (above).
     #[test]
-    fn version_5_rows_bytes_are_pinned() {
+    fn version_6_rows_bytes_are_pinned() {
         let mut buf = [0u8; 32];
         let request = Request::Rows { from: 3, to: 300 };
         let n = postcard::to_slice(&request, &mut buf).unwrap().len();

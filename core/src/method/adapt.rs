@@ -7,7 +7,7 @@ use nalgebra::{Isometry3, Translation3, Unit, UnitQuaternion, Vector3};
 use serde::{Deserialize, Serialize};
 
 use crate::math;
-use crate::method::pose::Pose;
+use crate::method::pose::{Pose, PoseFault};
 use crate::method::program::{Frame, Program, SceneObject, Segment, SegmentKind, StoredSample};
 use crate::method::reproduce::spatial_progress_ends;
 use crate::method::transfer::{transfer_frame, TransferFrame, MIN_STRETCH_LENGTH};
@@ -168,8 +168,20 @@ pub(crate) enum PoseMap {
 
 impl PoseMap {
     pub(crate) fn apply(&self, pose: &Pose) -> Result<Pose, Error> {
-        let rotation = || {
-            pose.try_rotation()
+        self.apply_rotated(pose, &mut None)
+    }
+
+    /// [`PoseMap::apply`] with `pose`'s orientation ([`Pose::try_rotation`]) kept in
+    /// `rotation`: converted by the first map that turns it, reused by the next (two
+    /// maps applied to one pose).
+    pub(crate) fn apply_rotated(
+        &self,
+        pose: &Pose,
+        rotation: &mut Option<Result<UnitQuaternion<f32>, PoseFault>>,
+    ) -> Result<Pose, Error> {
+        let mut rotation = || {
+            rotation
+                .get_or_insert_with(|| pose.try_rotation())
                 .map_err(|_| Error::CorruptProgram { at: 0 })
         };
         match self {
@@ -258,6 +270,9 @@ pub struct Adaptation<const M: usize, const S: usize> {
     pub(crate) new_poses: Vec<Pose, M>,
     /// Sample count of the program it was made for ([`UNUSABLE`] after a failed update).
     pub(crate) samples: usize,
+    /// Counts the (re-)adaptations of this storage: what a [`crate::Cursor`]'s held
+    /// samples are checked against.
+    pub(crate) revision: u32,
 }
 
 /// A program adapted to a new scene, made by [`adapt`]: the program and its
@@ -332,6 +347,7 @@ impl<const M: usize, const S: usize> Adaptation<M, S> {
                 limited_windows: 0,
             },
             samples: UNUSABLE,
+            revision: 0,
         }
     }
 
@@ -397,6 +413,7 @@ impl<const M: usize, const S: usize> Adaptation<M, S> {
         objects: &[SceneObject],
         reuse_from: Option<usize>,
     ) -> Result<(), Error> {
+        self.revision = self.revision.wrapping_add(1);
         // Locals filled in place (a returned `Vec` is a copy of its whole capacity).
         let mut new_frames: Vec<Option<NewFrame<'_>>, M> = Vec::new();
         check_scene(program, start, objects, &mut new_frames)?;

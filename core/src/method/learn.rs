@@ -2,6 +2,7 @@
 //! with the transfer rule, and the segments of a [`Program`].
 
 use heapless::Vec;
+use nalgebra::UnitQuaternion;
 
 use crate::math;
 use crate::method::motion::MotionMeter;
@@ -48,7 +49,12 @@ fn fill<D: Distance, const N: usize, const M: usize, const S: usize>(
     distance: &D,
     program: &mut Program<N, M, S>,
 ) -> Result<(), Error> {
-    check_demo(demo)?;
+    // The demonstration's peaks are measured while its samples are checked, from
+    // the rotations the check has made.
+    let mut meter = MotionMeter::new();
+    check_demo_each(demo, |s, rotation| {
+        meter.push_checked(s.t, &s.pose.point(), rotation);
+    })?;
     if demo.len() > N {
         return Err(Error::TooManySamples { capacity: N });
     }
@@ -62,10 +68,6 @@ fn fill<D: Distance, const N: usize, const M: usize, const S: usize>(
     segment(program)?;
     derive_blend(program)?;
     derive_reach(config.core_scale, program)?;
-    let mut meter = MotionMeter::new();
-    for s in demo {
-        meter.push(s.t, &s.pose);
-    }
     program.demo_motion = meter.stats();
     Ok(())
 }
@@ -79,6 +81,15 @@ pub const MIN_SAMPLE_STEP: f32 = 1e-4;
 pub const MAX_SAMPLE_STEP: f32 = 3600.0;
 
 pub(crate) fn check_demo(demo: &[DemoSample]) -> Result<(), Error> {
+    check_demo_each(demo, |_, _| ())
+}
+
+/// [`check_demo`], calling `each` with every sample once it has passed, and its
+/// orientation as [`Pose::try_rotation`](crate::Pose::try_rotation) gives it.
+fn check_demo_each(
+    demo: &[DemoSample],
+    mut each: impl FnMut(&DemoSample, &UnitQuaternion<f32>),
+) -> Result<(), Error> {
     if demo.is_empty() {
         return Err(Error::EmptyDemonstration);
     }
@@ -94,12 +105,14 @@ pub(crate) fn check_demo(demo: &[DemoSample]) -> Result<(), Error> {
         if sample > 0 && !(MIN_SAMPLE_STEP..=MAX_SAMPLE_STEP).contains(&step) {
             return Err(Error::TimeStepOutOfRange { sample, step });
         }
-        s.pose
-            .check()
+        let isometry = s
+            .pose
+            .try_isometry()
             .map_err(|fault| Error::BadSamplePose { sample, fault })?;
         if !s.gripper.is_finite() {
             return Err(Error::BadToolValue { sample });
         }
+        each(s, &isometry.rotation);
         previous_t = s.t;
     }
     Ok(())
@@ -208,7 +221,7 @@ fn nearest<D: Distance>(
     let mut best: Option<(usize, f32)> = None;
     for (frame, f) in frames.iter().enumerate() {
         let key = distance.key(f, sample);
-        if !(key.is_finite() && key >= 0.0) {
+        if !math::is_finite_non_negative(key) {
             return Err(Error::BadDistance {
                 sample: sample_index,
                 frame,
@@ -220,7 +233,7 @@ fn nearest<D: Distance>(
     }
     let (frame, key) = best.ok_or(Error::CorruptProgram { at: 0 })?;
     let d = distance.distance_of_key(key);
-    if !(d.is_finite() && d >= 0.0) {
+    if !math::is_finite_non_negative(d) {
         return Err(Error::BadDistance {
             sample: sample_index,
             frame,
@@ -278,19 +291,19 @@ fn segment<const N: usize, const M: usize, const S: usize>(
     let mut previous: Option<u8> = None;
     while j < n {
         let here = program.samples.get(j).and_then(assigned_frame);
-        let (kind, end) = match here {
-            Some(frame) => (SegmentKind::Object { frame }, j.saturating_add(1)),
+        // The run of samples from `j` assigned as `j` is.
+        let end = (j..n)
+            .find(|&k| program.samples.get(k).and_then(assigned_frame) != here)
+            .unwrap_or(n);
+        let kind = match here {
+            Some(frame) => SegmentKind::Object { frame },
             None => {
-                let end = (j..n)
-                    .find(|&k| program.samples.get(k).and_then(assigned_frame).is_some())
-                    .unwrap_or(n);
                 let next = program.samples.get(end).and_then(assigned_frame);
-                let kind = match (previous, next) {
+                match (previous, next) {
                     (Some(p), Some(s)) if p != s => SegmentKind::Transfer { from: p, to: s },
                     (Some(frame), _) | (None, Some(frame)) => SegmentKind::Object { frame },
                     (None, None) => SegmentKind::Object { frame: 0 },
-                };
-                (kind, end)
+                }
             }
         };
         if let Some(frame) = here {
