@@ -222,6 +222,7 @@ impl<F: NorFlash, B: AsMut<[u8]>, const N: usize, const M: usize, const S: usize
                     .map_err(|_| too_many())?;
             }
         }
+        self.telemetry.clear();
         self.arm_watchdog(now);
         self.state = RunState::Running;
         self.reason = None;
@@ -328,9 +329,10 @@ impl<F: NorFlash, B: AsMut<[u8]>, const N: usize, const M: usize, const S: usize
             run.slot = slot;
             let every = u32::from(run.every);
             if every > 0 && tick % every == 0 {
-                let _ = out
-                    .events
-                    .push(super::run::telemetry(tick, &sp, slot.unwrap_or(0)));
+                let _ = out.events.push(Event::Telemetry(
+                    self.telemetry
+                        .record(super::run::telemetry(tick, &sp, slot.unwrap_or(0))),
+                ));
             }
             self.last = Some(sp);
             // The watchdog brakes from the behaviors' motion as from a program's.

@@ -65,16 +65,18 @@ pub fn device_caps(limits: &Limits) -> TimeLimits {
     }
 }
 
-/// The telemetry of control tick `tick`'s setpoint `sp` of the program in `slot`.
-pub(super) fn telemetry(tick: u32, sp: &Setpoint, slot: u8) -> Event {
-    Event::Telemetry(Telemetry {
+/// The telemetry of control tick `tick`'s setpoint `sp` of the program in `slot`
+/// (row 0: the ring of the latest rows numbers it when it keeps it).
+pub(super) fn telemetry(tick: u32, sp: &Setpoint, slot: u8) -> Telemetry {
+    Telemetry {
         tick,
         t: sp.t,
         pose: sp.pose,
         gripper: sp.gripper,
         segment: sp.segment,
         slot,
-    })
+        row: 0,
+    }
 }
 
 fn scale_refusal(e: TimeScaleError) -> Refusal {
@@ -178,6 +180,7 @@ impl<F: NorFlash, B: AsMut<[u8]>, const N: usize, const M: usize, const S: usize
             monitor: TickMonitor::new(1.0 / rate, TickMonitor::window_for(period, rate)),
         });
         self.adaptation = Some(adaptation);
+        self.telemetry.clear();
         self.arm_watchdog(now);
         self.state = RunState::Running;
         self.reason = None;
@@ -379,7 +382,9 @@ impl<F: NorFlash, B: AsMut<[u8]>, const N: usize, const M: usize, const S: usize
         }
         let every = u32::from(run.every);
         if every > 0 && (k % every == 0 || last_tick) {
-            let _ = out.events.push(telemetry(k, &setpoint, run.slot));
+            let _ = out.events.push(Event::Telemetry(
+                self.telemetry.record(telemetry(k, &setpoint, run.slot)),
+            ));
         }
         run.tick = k.saturating_add(1);
         self.last = Some(setpoint);

@@ -67,7 +67,8 @@ pub fn open_to_anyone(request: &Request) -> bool {
         | Request::SlotInfo { .. }
         | Request::GetLimits
         | Request::OpenSession
-        | Request::Stop => true,
+        | Request::Stop
+        | Request::Rows { .. } => true,
         Request::BeginUpload(_)
         | Request::Chunk { .. }
         | Request::Commit
