@@ -207,7 +207,7 @@ fn push_and_run_over_a_pty_equal_adapt() {
 /// corrupted, 5 % doubled, both ways), default link options: `push` completes,
 /// the scene and the start get through, and `run` either writes every row (equal
 /// to `adapt`) or fails naming how many are missing; it never exits 0 with rows
-/// missing.
+/// missing. On the real-time clock (the device ticks at its rate, as a real one).
 #[test]
 fn push_and_run_under_loss_give_every_row_or_fail_loudly() {
     let dir = tempfile::tempdir().unwrap();
@@ -232,7 +232,6 @@ fn push_and_run_under_loss_give_every_row_or_fail_loudly() {
     for seed in ["1", "2", "3"] {
         let sim = Sim::start(&[
             "--pty",
-            "--fast",
             "--flash",
             flash.to_str().unwrap(),
             "--drop",
@@ -264,7 +263,8 @@ fn push_and_run_under_loss_give_every_row_or_fail_loudly() {
             complete += 1;
         } else {
             // Loud: one line naming the rows missing (lost on the link and gone
-            // from the device's ring on the fast clock); nothing is written. The
+            // from the device's ring before they were fetched again); nothing is
+            // written. The
             // scene and the control requests get through (the serial framing
             // corrects the corrupted bytes), so "no reply to" fails the test.
             assert!(
@@ -276,6 +276,9 @@ fn push_and_run_under_loss_give_every_row_or_fail_loudly() {
         }
     }
     eprintln!("under loss: {complete} runs with every row, {loud} failed naming the rows missing");
+    // On the real-time clock the host fetches lost rows again while the ring still
+    // holds them (3 of 3 here on the 2-core VM): refetch works under these faults.
+    assert!(complete >= 1, "no run under loss gave every row");
 }
 
 #[test]

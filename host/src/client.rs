@@ -562,6 +562,8 @@ pub struct Session<T: Transport> {
     /// Set (by a signal handler) to stop a motion [`execute`] is following: it sends
     /// `Stop` and returns an error.
     pub interrupt: Option<Arc<AtomicBool>>,
+    /// While a motion runs: a heartbeat every period, and when the next is due.
+    keepalive: Option<(Duration, Instant)>,
 }
 
 /// The key and the freshness values of an authenticated session.
@@ -599,6 +601,7 @@ impl<T: Transport> Session<T> {
             copies: 1,
             auth: None,
             interrupt: None,
+            keepalive: None,
         };
         // A device that is not there is reported after a few tries, not all.
         s.requester.set_max_tries(tries.min(HELLO_TRIES));
@@ -661,6 +664,38 @@ impl<T: Transport> Session<T> {
             place: self.transport.describe(),
             what: format!("{what} is too large to authenticate"),
         })
+    }
+
+    /// From now on sends a heartbeat every `period` (`None`: no more) whatever the
+    /// session waits for, a blocking call's retransmissions included: each is a new
+    /// request sent once, never retransmitted (a retransmission answered from the
+    /// device's reply cache would not feed its watchdog), so under loss the device
+    /// misses a heartbeat only when all of its timeout's heartbeats are lost.
+    pub fn keep_alive(&mut self, period: Option<Duration>) {
+        let now = self.transport.now();
+        self.keepalive = period.map(|p| (p, now.plus(p)));
+    }
+
+    /// Sends the heartbeat if one is due.
+    fn heartbeat_if_due(&mut self) -> Result<(), DeviceError> {
+        let Some((period, next)) = self.keepalive else {
+            return Ok(());
+        };
+        let now = self.transport.now();
+        if now < next {
+            return Ok(());
+        }
+        self.keepalive = Some((period, now.plus(period)));
+        let seq = self.send_request(Request::Heartbeat, Duration::ZERO)?;
+        // Its reply, if any, is stale: nothing waits for it.
+        self.requester.complete(seq);
+        Ok(())
+    }
+
+    /// `deadline`, or the next heartbeat's time when that is earlier.
+    fn until_heartbeat(&self, deadline: Instant) -> Instant {
+        self.keepalive
+            .map_or(deadline, |(_, next)| next.min(deadline))
     }
 
     /// Retransmissions so far.
@@ -784,9 +819,10 @@ impl<T: Transport> Session<T> {
         what: &str,
         cap: Option<Instant>,
     ) -> Result<Option<(u16, Reply, u32)>, DeviceError> {
+        self.heartbeat_if_due()?;
         let now = self.transport.now();
         let due = self.requester.poll_at().unwrap_or(now);
-        let deadline = cap.map_or(due, |cap| due.min(cap));
+        let deadline = self.until_heartbeat(cap.map_or(due, |cap| due.min(cap)));
         let got = self
             .transport
             .recv(deadline)
@@ -838,17 +874,21 @@ impl<T: Transport> Session<T> {
             return Ok(Some(e));
         }
         loop {
+            self.heartbeat_if_due()?;
+            if self.transport.now() >= deadline {
+                return Ok(None);
+            }
             let place = self.transport.describe();
             let got = self
                 .transport
-                .recv(deadline)
+                .recv(self.until_heartbeat(deadline))
                 .map_err(|error| DeviceError::Io {
                     place,
                     what: "waiting for telemetry".into(),
                     error,
                 })?;
             match got {
-                None => return Ok(None),
+                None => {}
                 Some(d) => {
                     let now = self.transport.now();
                     if let Received::Event(e) = self.requester.receive(now, &d) {
@@ -1350,21 +1390,14 @@ pub fn execute_timeline<T: Transport>(
     max_seconds: f64,
 ) -> Result<RunReport, DeviceError> {
     send_scenes(session, scene, later)?;
-    let heartbeat = Heartbeat::ask(session)?;
+    start_heartbeats(session)?;
     session.call(Request::Start {
         slot,
         telemetry_every,
         config,
     })?;
     let mut log = RowLog::new(Some(slot));
-    let status = until_finished(
-        session,
-        heartbeat,
-        max_seconds,
-        "the motion",
-        &mut log,
-        |_| {},
-    )?;
+    let status = until_finished(session, max_seconds, "the motion", &mut log, |_| {})?;
     Ok(RunReport {
         missing: log.missing(),
         refetched: log.refetched(),
@@ -1378,46 +1411,19 @@ pub const DEFAULT_TIMEOUT_MS: u64 = 1000;
 /// `--tries`'s default: enough for 20 % lost frames and 1 % corrupted bytes.
 pub const DEFAULT_TRIES: u8 = 32;
 
-/// The host's heartbeats during a motion: every quarter of the device's watchdog
-/// timeout (none if the device has no watchdog).
-struct Heartbeat {
-    period: Option<Duration>,
-    next: Instant,
-}
-
-impl Heartbeat {
-    /// The first heartbeat, sent before the start to learn the device's timeout (the
-    /// start arms the watchdog; the next heartbeat is due a period after this one).
-    fn ask<T: Transport>(session: &mut Session<T>) -> Result<Self, DeviceError> {
-        let period = match session.call(Request::Heartbeat)? {
-            Reply::Watchdog { timeout_ms } if timeout_ms > 0 => {
-                Some(Duration::from_millis(u64::from(timeout_ms / 4).max(1)))
-            }
-            _ => None,
-        };
-        let now = session.transport.now();
-        Ok(Heartbeat {
-            period,
-            next: now.plus(period.unwrap_or_default()),
-        })
-    }
-
-    /// Sends the heartbeat if it is due at `now`; how long to wait for events.
-    fn due<T: Transport>(
-        &mut self,
-        session: &mut Session<T>,
-        now: Instant,
-    ) -> Result<Duration, DeviceError> {
-        let poll = Duration::from_millis(500);
-        let Some(period) = self.period else {
-            return Ok(poll);
-        };
-        if now >= self.next {
-            session.call(Request::Heartbeat)?;
-            self.next = now.plus(period);
+/// Sends the first heartbeat, before the start, to learn the device's watchdog
+/// timeout (the start arms the watchdog), and from then on one every eighth of it
+/// ([`Session::keep_alive`]; none if the device has no watchdog): at 20 % lost frames
+/// eight in a row are lost once in 390,000 timeouts.
+fn start_heartbeats<T: Transport>(session: &mut Session<T>) -> Result<(), DeviceError> {
+    let period = match session.call(Request::Heartbeat)? {
+        Reply::Watchdog { timeout_ms } if timeout_ms > 0 => {
+            Some(Duration::from_millis(u64::from(timeout_ms / 8).max(1)))
         }
-        Ok(self.next.since(now).min(poll))
-    }
+        _ => None,
+    };
+    session.keep_alive(period);
+    Ok(())
 }
 
 /// How to reach the device: the link flags of `push` and `run`.
@@ -1698,24 +1704,17 @@ pub fn execute_behaviors<T: Transport>(
             at,
         })?;
     }
-    let heartbeat = Heartbeat::ask(session)?;
+    start_heartbeats(session)?;
     session.call(Request::StartBehaviors {
         telemetry_every,
         config,
     })?;
     let mut log = RowLog::new(None);
-    let status = until_finished(
-        session,
-        heartbeat,
-        max_seconds,
-        "the behaviors",
-        &mut log,
-        |e| {
-            if let Event::Behavior(e) = e {
-                on_event(e);
-            }
-        },
-    )?;
+    let status = until_finished(session, max_seconds, "the behaviors", &mut log, |e| {
+        if let Event::Behavior(e) = e {
+            on_event(e);
+        }
+    })?;
     Ok(BehaviorsReport {
         missing: log.missing(),
         refetched: log.refetched(),
@@ -1728,11 +1727,23 @@ pub fn execute_behaviors<T: Transport>(
 /// again as it goes) and every other event to `on_event` until the run ends (its
 /// [`Event::Finished`], or a status saying so when that was lost), then those still
 /// in flight (50 ms); then `log` fetches the rows still missing. The final status.
-/// Sends the heartbeats from `heartbeat` on. `what` names the run in the timeout
-/// error.
+/// The heartbeats [`start_heartbeats`] began end with it. `what` names the run in
+/// the timeout error.
 fn until_finished<T: Transport>(
     session: &mut Session<T>,
-    mut heartbeat: Heartbeat,
+    max_seconds: f64,
+    what: &str,
+    log: &mut RowLog,
+    on_event: impl FnMut(Event),
+) -> Result<Status, DeviceError> {
+    let status = follow_run(session, max_seconds, what, log, on_event);
+    session.keep_alive(None);
+    status
+}
+
+/// [`until_finished`] but for the end of the heartbeats.
+fn follow_run<T: Transport>(
+    session: &mut Session<T>,
     max_seconds: f64,
     what: &str,
     log: &mut RowLog,
@@ -1757,8 +1768,8 @@ fn until_finished<T: Transport>(
             // Refused only if the motion has ended already: the status says.
             let _ = session.call(Request::Stop);
         }
-        let wait = heartbeat.due(session, now)?;
-        match session.next_incoming(now.plus(wait), "a rows request")? {
+        let poll = Duration::from_millis(500);
+        match session.next_incoming(now.plus(poll), "a rows request")? {
             Some(Incoming::Event(Event::Finished(s))) => break s,
             Some(Incoming::Event(Event::Telemetry(t))) => log.stream(session, t)?,
             Some(Incoming::Event(e)) => on_event(e),

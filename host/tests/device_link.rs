@@ -990,6 +990,59 @@ fn oversize_program_is_refused_with_the_reason() {
     );
 }
 
+/// A `Start` whose reply was lost and that is sent again after heartbeats and status
+/// requests (the host's heartbeats go on during every call) gets its cached reply,
+/// not "busy": read-only requests and heartbeats leave the reply cache in place.
+#[test]
+fn a_start_sent_again_after_heartbeats_gets_its_own_reply() {
+    let (program, payload) = program_at(100.0);
+    let mut s = session(
+        MemFlash::new(SIM_FLASH_SIZE),
+        Limits::default(),
+        None,
+        SERIAL,
+        Faults::NONE,
+        9,
+    );
+    upload(&mut s, 0, &plan(&program, &payload, None), |_, _| {}).unwrap();
+    let (_, scene) = new_scene(&program, 0);
+    s.call(Request::Scene(scene)).unwrap();
+    let c = s.transport.0.controller();
+    let datagram = |seq: u16, request: Request| {
+        let mut buf = [0u8; 128];
+        let n = encode_datagram(&ToDevice { seq, request }, &mut buf).unwrap();
+        buf[..n].to_vec()
+    };
+    let start = datagram(
+        500,
+        Request::Start {
+            slot: 0,
+            telemetry_every: 0,
+            config: AdaptConfig::default(),
+        },
+    );
+    let mut reply = [0u8; 256];
+    let n = c.on_datagram(Instant::ZERO, &start, &mut reply).unwrap();
+    let first = reply[..n].to_vec();
+    for (seq, request) in [
+        (501, Request::Heartbeat),
+        (502, Request::Status),
+        (503, Request::Rows { from: 0, to: 1 }),
+        (504, Request::Heartbeat),
+    ] {
+        c.on_datagram(Instant::ZERO, &datagram(seq, request), &mut reply)
+            .unwrap();
+    }
+    let n = c.on_datagram(Instant::ZERO, &start, &mut reply).unwrap();
+    assert_eq!(reply[..n].to_vec(), first);
+    // A state-changing request takes the cache's place: the start is executed
+    // again, and refused while the motion runs.
+    c.on_datagram(Instant::ZERO, &datagram(505, Request::Pause), &mut reply)
+        .unwrap();
+    let n = c.on_datagram(Instant::ZERO, &start, &mut reply).unwrap();
+    assert_ne!(reply[..n].to_vec(), first);
+}
+
 /// A scene update while running re-adapts: after it, the setpoints follow the new scene.
 #[test]
 fn scene_update_while_running_readapts() {

@@ -204,6 +204,19 @@ const _: () = assert!(
             + CONTROLLER_OVERHEAD
 );
 
+/// Whether a repeat of `request` is answered by executing it again (it reads, or
+/// feeds the watchdog) rather than from the reply cache.
+fn answered_afresh(request: &Request) -> bool {
+    matches!(
+        request,
+        Request::Status
+            | Request::SlotInfo { .. }
+            | Request::GetLimits
+            | Request::Rows { .. }
+            | Request::Heartbeat
+    )
+}
+
 fn refuse(r: Refusal) -> Reply {
     Reply::Nak(r)
 }
@@ -338,7 +351,8 @@ impl<F: NorFlash, B: AsMut<[u8]>, const N: usize, const M: usize, const S: usize
     /// returns its length (`None`: the datagram was damaged and is ignored; the host
     /// sends it again). A repeated request (same number and CRC as the last one) gets
     /// the same reply without being executed again (a repeated chunk still keeps its
-    /// upload from being dropped as abandoned).
+    /// upload from being dropped as abandoned); read-only requests and heartbeats are
+    /// executed again and leave the cached reply in place.
     pub fn on_datagram(
         &mut self,
         now: Instant,
@@ -361,12 +375,20 @@ impl<F: NorFlash, B: AsMut<[u8]>, const N: usize, const M: usize, const S: usize
             reply.get_mut(..n)?.copy_from_slice(cached);
             return Some(n);
         }
+        // Read-only requests and heartbeats are executed again when repeated, so their
+        // replies must not take the place of one a state-changing request may still
+        // need (a `Start` whose reply was lost, retransmitted after a heartbeat).
+        let fresh = request
+            .as_ref()
+            .is_some_and(|r| session::plain_or_sealed(r, answered_afresh));
         let answer = match request {
             Some(r) => self.handle(now, r),
             None => refuse(Refusal::Undecodable),
         };
         let n = encode_datagram(&FromDevice::Reply { seq, reply: answer }, reply).ok()?;
-        self.cache.store(identity, reply.get(..n)?);
+        if !fresh {
+            self.cache.store(identity, reply.get(..n)?);
+        }
         Some(n)
     }
 
