@@ -207,7 +207,7 @@ fn push_and_run_over_a_pty_equal_adapt() {
 /// corrupted, 5 % doubled, both ways), default link options: `push` completes,
 /// the scene and the start get through, and `run` either writes every row (equal
 /// to `adapt`) or fails naming how many are missing; it never exits 0 with rows
-/// missing.
+/// missing. On the real-time clock (the device ticks at its rate, as a real one).
 #[test]
 fn push_and_run_under_loss_give_every_row_or_fail_loudly() {
     let dir = tempfile::tempdir().unwrap();
@@ -232,7 +232,6 @@ fn push_and_run_under_loss_give_every_row_or_fail_loudly() {
     for seed in ["1", "2", "3"] {
         let sim = Sim::start(&[
             "--pty",
-            "--fast",
             "--flash",
             flash.to_str().unwrap(),
             "--drop",
@@ -263,20 +262,23 @@ fn push_and_run_under_loss_give_every_row_or_fail_loudly() {
             assert_same_setpoints(&run, &adapted, "every row under loss");
             complete += 1;
         } else {
-            // Loud: one line naming the rows lost. The scene and the control
-            // requests get through (the serial framing corrects the corrupted
-            // bytes), so "no reply to" fails the test.
+            // Loud: one line naming the rows missing (lost on the link and gone
+            // from the device's ring before they were fetched again); nothing is
+            // written. The
+            // scene and the control requests get through (the serial framing
+            // corrects the corrupted bytes), so "no reply to" fails the test.
             assert!(
-                err.contains("telemetry rows were lost on the link") && err.lines().count() == 1,
+                err.contains("telemetry rows are missing") && err.lines().count() == 1,
                 "{err}"
             );
-            let (_, rows) = csv_table(&run);
-            let (_, all) = csv_table(&adapted);
-            assert!(rows.len() < all.len(), "{err}");
+            assert!(!run.exists(), "{err}");
             loud += 1;
         }
     }
     eprintln!("under loss: {complete} runs with every row, {loud} failed naming the rows missing");
+    // On the real-time clock the host fetches lost rows again while the ring still
+    // holds them (3 of 3 here on the 2-core VM): refetch works under these faults.
+    assert!(complete >= 1, "no run under loss gave every row");
 }
 
 #[test]
@@ -1753,6 +1755,7 @@ fn keyed_device_refuses_untagged_requests_replays_and_rollbacks() {
         Request::GetLimits,
         Request::OpenSession,
         Request::Stop,
+        Request::Rows { from: 0, to: 1 },
     ];
     assert!(open
         .iter()
@@ -2096,4 +2099,264 @@ fn a_second_station_stops_a_run_another_started() {
         (Some("stopped"), Some("host")),
         "{s}"
     );
+}
+
+/// `run` with every option but `--port` and `-o` as given, on `port`, into `out`.
+fn run_into(port: &str, out: &Path, args: &[&str]) -> Output {
+    let out = out.to_str().unwrap();
+    cli(&[&["run", "--port", port, "-o", out][..], args].concat())
+}
+
+/// 20 % of the frames lost and 5 % doubled on the pty, both ways (no corruption:
+/// issue 10's corrupted bytes are the forward error correction's part): `run`
+/// fetches every telemetry row lost on the link again from the device's ring and
+/// writes the same file as a loss-free run, byte for byte. On the fast clock the
+/// device runs ahead of the host by as much as the host takes to answer, so the
+/// rows are at 10 Hz here: the ring's 256 rows hold the whole motion, and what is
+/// not fetched while streaming is fetched at the end (the promptness within the
+/// ring's reach is `device_link`'s test on the bench's shared virtual clock).
+#[test]
+fn run_under_loss_fetches_lost_rows_again_and_writes_the_loss_free_file() {
+    let dir = tempfile::tempdir().unwrap();
+    let (program, scene) = demo(dir.path());
+    let flash = dir.path().join("flash.img");
+    let flash = flash.to_str().unwrap();
+    let args = ["--slot", "1", "--scene", &scene, "--telemetry-rate", "10"];
+    let clean = dir.path().join("clean.csv");
+    {
+        let sim = Sim::start(&["--pty", "--fast", "--flash", flash]);
+        ok(&["push", &program, "--port", &sim.first_line, "--slot", "1"]);
+        let out = run_into(&sim.first_line, &clean, &args);
+        assert!(
+            out.status.success(),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+    }
+    let clean = std::fs::read(&clean).unwrap();
+    for seed in ["1", "2", "3"] {
+        let sim = Sim::start(&[
+            "--pty",
+            "--fast",
+            "--flash",
+            flash,
+            "--drop",
+            "0.2",
+            "--duplicate",
+            "0.05",
+            "--seed",
+            seed,
+        ]);
+        let run = dir.path().join(format!("run-{seed}.csv"));
+        let out = run_into(&sim.first_line, &run, &args);
+        let stdout = String::from_utf8_lossy(&out.stdout);
+        assert!(
+            out.status.success(),
+            "seed {seed}: {}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        assert!(
+            stdout.contains("lost on the link and fetched again"),
+            "{stdout}"
+        );
+        assert_eq!(std::fs::read(&run).unwrap(), clean, "seed {seed}: {stdout}");
+        eprintln!("seed {seed}: {}", stdout.trim());
+    }
+}
+
+/// The same for `run --behaviors` (T5 over the pty, 20 % of the frames lost and 5 %
+/// doubled, rows at 5 Hz so that the ring holds the whole run on the fast clock):
+/// EXEC.csv equals the host's dry run byte for byte. (The executive's events are
+/// not fetched again: the printed decisions and the exit status may miss one lost
+/// on the link, so only the rows are compared.)
+#[test]
+fn behaviors_run_under_loss_fetches_lost_rows_again() {
+    let tasks = tasks();
+    let flash = tasks.path("flash.img");
+    let timeline = tasks.timeline(
+        "timeline.json",
+        &[
+            (0.0, &["spoon", "object", "destination"]),
+            (6.0, &["spoon", "object", "destination", "bowl"]),
+        ],
+    );
+    let common = [
+        "--behaviors",
+        "stir,place",
+        "--timeline",
+        &timeline,
+        "--telemetry-rate",
+        "5",
+    ];
+    let host = tasks.path("host.csv");
+    let stir = format!("stir={}", tasks.stir);
+    let place = format!("place={}", tasks.place);
+    let dry = cli(&[
+        &[
+            "run",
+            "--dry-run",
+            "--program",
+            &stir,
+            "--program",
+            &place,
+            "-o",
+            &host,
+        ][..],
+        &common,
+    ]
+    .concat());
+    assert!(
+        dry.status.success(),
+        "{}",
+        String::from_utf8_lossy(&dry.stderr)
+    );
+    let sim = Sim::start(&[
+        "--pty",
+        "--fast",
+        "--baud",
+        "0",
+        "--flash",
+        &flash,
+        "--drop",
+        "0.2",
+        "--duplicate",
+        "0.05",
+        "--seed",
+        "4",
+    ]);
+    let port = sim.first_line.clone();
+    push_behavior(&port, &tasks.stir, "0", "stir", "0");
+    push_behavior(&port, &tasks.place, "1", "place", "0");
+    let device = tasks.path("device.csv");
+    let out = cli(&[&["run", "--port", &port, "-o", &device][..], &common].concat());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!err.contains("telemetry rows are missing"), "{err}");
+    assert_eq!(
+        std::fs::read(&device).unwrap(),
+        std::fs::read(&host).unwrap(),
+        "{err}"
+    );
+}
+
+/// A TCP proxy between one client and `target` (a serial link's COBS frames) that
+/// loses everything the device sends for `outage` from its first telemetry row on
+/// (a cable pulled out and put back); what the client sends always goes through.
+fn deaf_proxy(target: String, outage: std::time::Duration) -> String {
+    use std::io::{Read, Write};
+    use teachonce_core::serial::{FrameAccumulator, MAX_FRAME};
+    use teachonce_core::wire::{decode_datagram, Event, FromDevice};
+    let listener = std::net::TcpListener::bind("127.0.0.1:0").unwrap();
+    let addr = listener.local_addr().unwrap().to_string();
+    std::thread::spawn(move || {
+        let (mut client, _) = listener.accept().unwrap();
+        let mut device = std::net::TcpStream::connect(&target).unwrap();
+        let mut back = device.try_clone().unwrap();
+        let mut to_client = client.try_clone().unwrap();
+        std::thread::spawn(move || {
+            let mut frames: Box<FrameAccumulator<MAX_FRAME>> = Box::new(FrameAccumulator::new());
+            let mut deaf_since = None;
+            let mut buf = [0u8; 4096];
+            while let Ok(n) = back.read(&mut buf) {
+                if deaf_since.is_none() {
+                    frames.feed_datagrams(&buf[..n], |d| {
+                        let row = d.ok().map(decode_datagram::<FromDevice>);
+                        if let Some(Ok(FromDevice::Event(Event::Telemetry(_)))) = row {
+                            deaf_since = Some(std::time::Instant::now());
+                        }
+                    });
+                }
+                let deaf = deaf_since.is_some_and(|t| t.elapsed() < outage);
+                if n == 0 || (!deaf && to_client.write_all(&buf[..n]).is_err()) {
+                    break;
+                }
+            }
+        });
+        let mut buf = [0u8; 4096];
+        while let Ok(n) = client.read(&mut buf) {
+            if n == 0 || device.write_all(&buf[..n]).is_err() {
+                break;
+            }
+        }
+        let _ = device.shutdown(std::net::Shutdown::Both);
+    });
+    addr
+}
+
+/// The link to the host lost for 3 s from the first telemetry row of `run` over
+/// TCP on (the fast clock runs the whole motion meanwhile): at 10 Hz the ring
+/// holds every row, `run` fetches them all afterwards and writes the loss-free file byte for byte; at
+/// 100 Hz the ring holds the last 256 of the 1,353 rows, and `run` fails in one
+/// line naming how many rows are missing, writing nothing.
+#[test]
+fn an_outage_is_fetched_again_within_the_ring_and_reported_beyond() {
+    let (dir, program, sim) = demo_on_sim(&["--tcp", "127.0.0.1:0", "--fast"]);
+    let scene = dir.path().join("scene-cube-turned.json");
+    let scene = scene.to_str().unwrap();
+    let addr = sim.first_line.clone();
+    ok(&["push", &program, "--tcp", &addr, "--slot", "1"]);
+    let run_via = |tcp: &str, rate: &str, out: &Path| {
+        let out = out.to_str().unwrap();
+        cli(&[
+            "run",
+            "--tcp",
+            tcp,
+            "--slot",
+            "1",
+            "--scene",
+            scene,
+            "--telemetry-rate",
+            rate,
+            "-o",
+            out,
+        ])
+    };
+    let outage = || deaf_proxy(addr.clone(), std::time::Duration::from_secs(3));
+    let clean = dir.path().join("clean.csv");
+    assert!(run_via(&addr, "10", &clean).status.success());
+    let within = dir.path().join("within.csv");
+    let out = run_via(&outage(), "10", &within);
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert!(
+        stdout.contains("lost on the link and fetched again"),
+        "{stdout}"
+    );
+    assert_eq!(
+        std::fs::read(&within).unwrap(),
+        std::fs::read(&clean).unwrap()
+    );
+    let all = dir.path().join("all.csv");
+    assert!(run_via(&addr, "100", &all).status.success());
+    let rows = csv_table(&all).1.len();
+    let beyond = dir.path().join("beyond.csv");
+    let out = run_via(&outage(), "100", &beyond);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        !out.status.success() && err.lines().count() == 1,
+        "{err}{}",
+        String::from_utf8_lossy(&out.stdout)
+    );
+    let counts: Vec<usize> = err
+        .split(" telemetry rows are missing")
+        .next()
+        .and_then(|head| head.rsplit(": ").next())
+        .map(|n_of_m| {
+            n_of_m
+                .split(" of ")
+                .filter_map(|n| n.parse().ok())
+                .collect()
+        })
+        .unwrap_or_default();
+    // Rows were lost, and the ring's last 256 were fetched again.
+    let ring = teachonce_core::device::TELEMETRY_RING;
+    assert!(
+        counts.len() == 2 && counts[1] == rows && counts[0] > 0 && counts[0] <= rows - ring,
+        "{err}"
+    );
+    assert!(!beyond.exists(), "{err}");
+    eprintln!("{err}");
 }

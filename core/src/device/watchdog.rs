@@ -261,9 +261,10 @@ impl<F: NorFlash, B: AsMut<[u8]>, const N: usize, const M: usize, const S: usize
         let sp = brake.setpoint;
         let every = u32::from(brake.every);
         if every > 0 && (tick % every == 0 || brake.at_rest) {
-            let _ = out
-                .events
-                .push(super::run::telemetry(tick, &sp, brake.slot));
+            let row = self
+                .telemetry
+                .record(super::run::telemetry(tick, &sp, brake.slot));
+            let _ = out.events.push(Event::Telemetry(row));
         }
         out.setpoint = Some(sp);
         self.last = Some(sp);
