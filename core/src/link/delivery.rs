@@ -135,6 +135,12 @@ pub enum Received {
 /// header, 6 ms each at 115200 baud, several in flight) takes longer than their
 /// round trips say, so the floor is above that.
 pub const MIN_RTO: Duration = Duration::from_millis(40);
+/// Expiries in a row without a reply after which the timeout backs off to the
+/// ceiling ([`RetransmissionTimer::back_off`]): fewer are lost frames (under issue
+/// 10's faults a probe and its reply get through about three times in five), more
+/// a link that is gone for a while, which the tries must outlast (32 tries at twice
+/// a 40 ms timeout are 2.6 s; backed off to 1 s, some 30 s).
+const SILENT_EXPIRIES: u8 = 4;
 /// Clock granularity `G` of RFC 6298 (the least variation term).
 const GRANULARITY: Duration = Duration::from_millis(1);
 
@@ -204,15 +210,16 @@ impl RetransmissionTimer {
     }
 
     /// A retransmission timer expired: doubles the RTO (RFC 6298 5.5), up to the
-    /// ceiling, and once there are samples to twice the timeout they give: on a
-    /// point-to-point link a silence is lost frames, not a queue to drain, and each
-    /// doubling more only idled the link (the 2,000-sample upload under issue 10's
-    /// faults: worst x3.2 of its loss-free time against x2.4).
-    pub fn back_off(&mut self) {
+    /// ceiling; but once there are samples and unless the link has been `silent`
+    /// long (an outage, which the tries must outlast), to twice the timeout they give
+    /// at most: on a point-to-point link a short silence is lost frames, not a queue
+    /// to drain, and each doubling more only idled the link (the 2,000-sample upload
+    /// under issue 10's faults: worst x3.2 of its loss-free time against x2.4).
+    pub fn back_off(&mut self, silent: bool) {
         let doubled = self.rto.saturating_mul(2).min(self.ceiling);
         self.rto = match self.sampled() {
-            Some(rto) => doubled.min(rto.saturating_mul(2)),
-            None => doubled,
+            Some(rto) if !silent => doubled.min(rto.saturating_mul(2)),
+            _ => doubled,
         };
     }
 
@@ -265,6 +272,8 @@ pub struct Requester<const W: usize = 1> {
     retransmissions: u32,
     /// When the timer last backed off: requests expiring together back off once.
     backed_off_at: Option<Instant>,
+    /// Expiries since the last reply.
+    silent_expiries: u8,
     /// When the last reply arrived: a request sent before it waited behind the
     /// requests in flight until then, so its round trip counts from there.
     last_reply: Instant,
@@ -285,6 +294,7 @@ impl<const W: usize> Requester<W> {
             order: 0,
             retransmissions: 0,
             backed_off_at: None,
+            silent_expiries: 0,
             last_reply: Instant::ZERO,
         }
     }
@@ -372,7 +382,8 @@ impl<const W: usize> Requester<W> {
             return Err(e.unwrap_or(LinkError::Busy));
         }
         if self.backed_off_at != Some(now) {
-            self.timer.back_off();
+            self.silent_expiries = self.silent_expiries.saturating_add(1);
+            self.timer.back_off(self.silent_expiries > SILENT_EXPIRIES);
             self.backed_off_at = Some(now);
         }
         let rto = self.timer.rto();
@@ -501,6 +512,7 @@ impl<const W: usize> Requester<W> {
                     self.timer.end_back_off();
                 }
                 self.last_reply = now;
+                self.silent_expiries = 0;
                 // RFC 6298 5.3: a reply restarts the timer of the requests still in
                 // flight (they waited behind this one on the link).
                 let rto = self.timer.rto();
@@ -645,13 +657,14 @@ mod tests {
     /// RTTVAR = R/2; later ones smooth with gains 1/8 and 1/4; the RTO is at most
     /// twice SRTT (RFC 8985's probe timeout) and stays within the floor and the
     /// ceiling; a backoff doubles it, to twice the sampled one at most once there
-    /// are samples (to the ceiling before); a reply ends the backoff.
+    /// are samples (to the ceiling before, and in a long silence); a reply ends the
+    /// backoff.
     #[test]
     fn timer_follows_rfc_6298() {
         let mut t = RetransmissionTimer::new(Duration::from_millis(100), Duration::from_secs(1));
         assert_eq!(t.rto(), Duration::from_millis(100));
         for doubled in [200, 400, 800, 1000, 1000] {
-            t.back_off();
+            t.back_off(false);
             assert_eq!(t.rto(), Duration::from_millis(doubled));
         }
         t.end_back_off();
@@ -669,10 +682,13 @@ mod tests {
         }
         // RTTVAR decays to below G: SRTT + G.
         assert_eq!(t.rto(), Duration::from_millis(46));
-        t.back_off();
+        t.back_off(false);
         assert_eq!(t.rto(), Duration::from_millis(92));
-        t.back_off();
+        t.back_off(false);
         assert_eq!(t.rto(), Duration::from_millis(92));
+        // A long silence: doubled to the ceiling.
+        t.back_off(true);
+        assert_eq!(t.rto(), Duration::from_millis(184));
         t.end_back_off();
         assert_eq!(t.rto(), Duration::from_millis(46));
         for _ in 0..100 {
@@ -706,6 +722,31 @@ mod tests {
         r.receive(ms(830), &d[..n]);
         // SRTT = 7/8 10 + 1/8 30.
         assert_eq!(r.timer().srtt(), Some(Duration::from_micros(12_500)));
+    }
+
+    /// Expiries without a reply back off to twice the sampled timeout, and after
+    /// `SILENT_EXPIRIES` of them to the ceiling, so that the tries outlast an outage;
+    /// a reply starts over.
+    #[test]
+    fn a_long_silence_backs_off_to_the_ceiling() {
+        let mut r: Requester = Requester::new(0, Duration::from_secs(1), 32);
+        r.send(ms(0), Request::Status).unwrap();
+        let (d, n) = reply_datagram(0, Reply::Ack);
+        r.receive(ms(10), &d[..n]);
+        assert_eq!(r.timer().rto(), MIN_RTO);
+        r.send(ms(100), Request::Status).unwrap();
+        let mut waits = heapless::Vec::<u64, 16>::new();
+        let mut now = ms(100);
+        for _ in 0..10 {
+            let at = r.poll_at().unwrap();
+            waits.push(at.since(now).as_millis() as u64).unwrap();
+            now = at;
+            assert!(r.poll(now).unwrap().is_some());
+        }
+        assert_eq!(waits, [40, 80, 80, 80, 80, 160, 320, 640, 1000, 1000]);
+        let (d, n) = reply_datagram(1, Reply::Ack);
+        r.receive(now, &d[..n]);
+        assert_eq!(r.timer().rto(), MIN_RTO);
     }
 
     /// The timer's expiry sends again only the oldest of the requests that expired
