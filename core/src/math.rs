@@ -109,6 +109,13 @@ pub(crate) fn is_finite_non_negative(x: f32) -> bool {
     bits < f32::INFINITY.to_bits() || bits == (-0.0f32).to_bits()
 }
 
+/// `x.is_finite() && x > 0.0` from the bits (see [`is_finite_non_negative`]): above
+/// `+0.0`'s and below infinity's, which leaves out the sign bit, NaN and `-0.0`.
+#[inline]
+pub(crate) fn is_finite_positive(x: f32) -> bool {
+    x.to_bits().wrapping_sub(1) < f32::INFINITY.to_bits() - 1
+}
+
 /// Euclidean norm of a vector: nalgebra's `v.norm()`, bit for bit.
 #[inline]
 pub(crate) fn norm<const D: usize>(v: &SVector<f32, D>) -> f32 {
@@ -152,7 +159,7 @@ mod tests {
     }
 
     #[test]
-    fn is_finite_non_negative_is_the_two_tests() {
+    fn bit_tests_are_the_two_float_tests() {
         let mut state = 0x9e37_79b9u32;
         let specials = [
             0.0f32,
@@ -175,6 +182,12 @@ mod tests {
             assert_eq!(
                 is_finite_non_negative(x),
                 x.is_finite() && x >= 0.0,
+                "{x:e} ({:08x})",
+                x.to_bits()
+            );
+            assert_eq!(
+                is_finite_positive(x),
+                x.is_finite() && x > 0.0,
                 "{x:e} ({:08x})",
                 x.to_bits()
             );

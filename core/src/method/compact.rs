@@ -44,8 +44,10 @@
 //!
 //! A sample's segment index is not sent: it follows from the segments.
 
+use nalgebra::UnitQuaternion;
+
 use crate::math;
-use crate::method::pose::{Pose, PoseFault};
+use crate::method::pose::{self, Pose, PoseFault};
 use crate::method::program::{DemoSample, Program};
 use crate::Error;
 
@@ -97,32 +99,40 @@ const BLEND: Grid = grid(20);
 /// grippers beyond 1 km); every difference of two of them fits an `i64`.
 const MAX_UNITS: f32 = power_of_two(40);
 
-/// `y` rounded to an integer (ties to even), the same bits on every target and a
-/// few instructions where `roundf` is a function call: by adding and subtracting a
-/// shift that brings it where the `f32` spacing is 1 (`1.5 * 2^23` below 2^22 in
-/// magnitude, whatever the sign; `2^23` of its sign below 2^23); from 2^23 on every
-/// `f32` is an integer already. NaN stays NaN.
-fn round(y: f32) -> f32 {
-    const SPACING_ONE: f32 = 8_388_608.0;
-    const EITHER_SIGN: f32 = 12_582_912.0;
-    let magnitude = y.abs();
-    if magnitude < 4_194_304.0 {
-        (y + EITHER_SIGN) - EITHER_SIGN
-    } else if magnitude < SPACING_ONE {
-        let shift = if y < 0.0 { -SPACING_ONE } else { SPACING_ONE };
-        (y + shift) - shift
-    } else {
-        y
-    }
+/// Added to and subtracted from a value below 2^22 in magnitude, whatever its sign,
+/// brings it where the `f32` spacing is 1 and back: rounded to an integer, ties to
+/// even (`1.5 * 2^23`).
+const EITHER_SIGN: f32 = 12_582_912.0;
+/// From here on (2^23) every `f32` is an integer; below it and from 2^22, adding and
+/// subtracting it with the value's sign rounds.
+const SPACING_ONE: f32 = 8_388_608.0;
+
+/// `y` rounded to an integer (ties to even) for `|y| < 2^22`: the same bits on every
+/// target and two instructions where `roundf` is a function call. Never `-0.0`
+/// (`x - x` is `+0.0`).
+#[inline(always)]
+fn round_small(y: f32) -> f32 {
+    (y + EITHER_SIGN) - EITHER_SIGN
 }
 
 impl Grid {
-    /// The grid integer nearest `x` as an `f32` (`+0.0` for zero), if `x` is finite
-    /// and within [`MAX_UNITS`].
+    /// The grid integer nearest `x` as an `f32` (`+0.0` for zero, as the integer
+    /// round trip of decoding gives), if `x` is finite and within [`MAX_UNITS`].
+    /// One range test in the common case: a value rounded below 2^22 is within.
+    #[inline(always)]
     fn round_units(self, x: f32) -> Option<f32> {
-        // `+ 0.0` turns `-0.0` into `0.0`, as the integer round trip of decoding does.
-        let k = round(x * self.scale) + 0.0;
-        (k.abs() <= MAX_UNITS).then_some(k)
+        let y = x * self.scale;
+        let magnitude = y.abs();
+        if magnitude < 4_194_304.0 {
+            Some(round_small(y))
+        } else if magnitude < SPACING_ONE {
+            let shift = if y < 0.0 { -SPACING_ONE } else { SPACING_ONE };
+            // At least 2^22 in magnitude: never zero.
+            Some((y + shift) - shift)
+        } else {
+            // An integer already, not zero; false for NaN.
+            (magnitude <= MAX_UNITS).then_some(y)
+        }
     }
 
     /// [`Grid::round_units`] as an integer.
@@ -153,7 +163,9 @@ impl Grid {
 /// The quaternion component recomputed from the three kept ones.
 fn recomputed(kept: [f32; 3], negative: bool) -> f32 {
     let [a, b, c] = kept;
-    let magnitude = math::sqrt((1.0 - (a * a + b * b + c * c)).max(0.0));
+    // `1 - s` is neither NaN (finite kept components) nor `-0.0`, where `math::max`
+    // (inline) and `f32::max` (a call on the Cortex-M4F) could differ.
+    let magnitude = math::sqrt(math::max(1.0 - (a * a + b * b + c * c), 0.0));
     if negative {
         -magnitude
     } else {
@@ -161,33 +173,28 @@ fn recomputed(kept: [f32; 3], negative: bool) -> f32 {
     }
 }
 
-/// The quaternion `(w, x, y, z)` of a dropped index, its sign and the three kept
-/// components in order.
+/// The quaternion `(w, x, y, z)` of a dropped index (3 for any above), its sign and
+/// the three kept components in order.
 fn assemble(dropped: usize, negative: bool, kept: [f32; 3]) -> [f32; 4] {
-    let mut q = [0.0; 4];
-    let mut rest = kept.into_iter();
-    for (i, c) in q.iter_mut().enumerate() {
-        *c = if i == dropped {
-            recomputed(kept, negative)
-        } else {
-            rest.next().unwrap_or(0.0)
-        };
+    let r = recomputed(kept, negative);
+    let [a, b, c] = kept;
+    match dropped {
+        0 => [r, a, b, c],
+        1 => [a, r, b, c],
+        2 => [a, b, r, c],
+        _ => [a, b, c, r],
     }
-    q
 }
 
-/// The three components of `q` other than `dropped`, in order.
+/// The three components of `q` other than `dropped` (3 for any above), in order.
 fn kept(q: &[f32; 4], dropped: usize) -> [f32; 3] {
-    let mut out = [0.0; 3];
-    let others = q
-        .iter()
-        .enumerate()
-        .filter(|(i, _)| *i != dropped)
-        .map(|(_, c)| *c);
-    for (o, c) in out.iter_mut().zip(others) {
-        *o = c;
+    let [w, x, y, z] = *q;
+    match dropped {
+        0 => [x, y, z],
+        1 => [w, y, z],
+        2 => [w, x, z],
+        _ => [w, x, y],
     }
-    out
 }
 
 /// Index of the largest component in magnitude (the first of equal ones).
@@ -205,20 +212,25 @@ fn largest(q: &[f32; 4]) -> usize {
 /// A quaternion's encoded form: dropped index, its sign, the kept grid integers.
 type Orientation = (usize, bool, [i64; 3]);
 
-fn snap_orientation(q: &[f32; 4]) -> Option<[f32; 4]> {
-    let [w, x, y, z] = *q;
-    let norm = math::norm(&nalgebra::Vector4::new(w, x, y, z));
-    if !(norm.is_finite() && norm > 0.0) {
-        return None;
-    }
-    let unit = q.map(|c| c / norm);
-    let dropped = largest(&unit);
+/// `q / |q|` (its `w, x, y, z`), if `|q|` is finite and not zero: the arithmetic of
+/// [`Pose::try_rotation`], so that learning may hand over the rotation its check made.
+fn normalised(q: &[f32; 4]) -> Option<[f32; 4]> {
+    let (norm, unit) = pose::normalise(q);
+    math::is_finite_positive(norm).then_some([unit.w, unit.i, unit.j, unit.k])
+}
+
+/// A normalised quaternion on the grid: the largest component recomputed from the
+/// other three snapped. A normalised component is below 1.25 in magnitude (below
+/// `1 + 2^-23` unless squares round among the subnormals, where a square rounds
+/// down by at most a third and one rounded to zero has a larger one beside it), so
+/// its grid integer is below 2^22: [`round_small`] is [`Grid::snap`] for it, bit for
+/// bit, and no range test is needed.
+fn snap_unit(unit: &[f32; 4]) -> [f32; 4] {
+    let dropped = largest(unit);
     let negative = unit.get(dropped).is_some_and(|c| *c < 0.0);
-    let mut snapped = [0.0; 3];
-    for (s, c) in snapped.iter_mut().zip(kept(&unit, dropped)) {
-        *s = ORIENTATION.snap(c)?;
-    }
-    Some(assemble(dropped, negative, snapped))
+    let snapped =
+        kept(unit, dropped).map(|c| round_small(c * ORIENTATION.scale) * ORIENTATION.step);
+    assemble(dropped, negative, snapped)
 }
 
 #[cfg(feature = "link")]
@@ -242,6 +254,29 @@ fn orientation_form(q: &[f32; 4]) -> Option<Orientation> {
 
 /// `sample` snapped to the grids (see the module doc); `index` names it in errors.
 pub fn quantise_sample(sample: &DemoSample, index: usize) -> Result<DemoSample, Error> {
+    quantise_with(sample, index, || normalised(&sample.pose.orientation))
+}
+
+/// [`quantise_sample`] of a sample learning has checked, whose orientation
+/// `rotation` is as [`Pose::try_rotation`] made it: the same bits, without
+/// normalising again.
+pub(crate) fn quantise_checked(
+    sample: &DemoSample,
+    rotation: &UnitQuaternion<f32>,
+    index: usize,
+) -> Result<DemoSample, Error> {
+    quantise_with(sample, index, || {
+        Some([rotation.w, rotation.i, rotation.j, rotation.k])
+    })
+}
+
+/// `sample` on the grids, its orientation normalised by `unit` (`None` refuses it).
+#[inline(always)]
+fn quantise_with(
+    sample: &DemoSample,
+    index: usize,
+    unit: impl FnOnce() -> Option<[f32; 4]>,
+) -> Result<DemoSample, Error> {
     let bad_pose = |fault| Error::BadSamplePose {
         sample: index,
         fault,
@@ -250,8 +285,7 @@ pub fn quantise_sample(sample: &DemoSample, index: usize) -> Result<DemoSample, 
     for (p, c) in position.iter_mut().zip(sample.pose.position) {
         *p = POSITION.snap(c).ok_or(bad_pose(PoseFault::OutOfRange))?;
     }
-    let orientation =
-        snap_orientation(&sample.pose.orientation).ok_or(bad_pose(PoseFault::NotUnit))?;
+    let orientation = snap_unit(&unit().ok_or(bad_pose(PoseFault::NotUnit))?);
     Ok(DemoSample {
         t: TIME
             .snap(sample.t)
@@ -266,6 +300,11 @@ pub fn quantise_sample(sample: &DemoSample, index: usize) -> Result<DemoSample, 
     })
 }
 
+/// A blend band position on its grid.
+pub(crate) fn snap_blend(d_norm: f32) -> Option<f32> {
+    BLEND.snap(d_norm)
+}
+
 impl<const N: usize, const M: usize, const S: usize> Program<N, M, S> {
     /// Snaps every stored sample (and blend band position) to the compact encoding's
     /// grids, within the module's stated bounds; learning ends with it. The start
@@ -274,14 +313,18 @@ impl<const N: usize, const M: usize, const S: usize> Program<N, M, S> {
     pub fn quantise(&mut self) -> Result<(), Error> {
         for (j, stored) in self.samples.iter_mut().enumerate() {
             stored.sample = quantise_sample(&stored.sample, j)?;
-            stored.blend_d_norm = BLEND
-                .snap(stored.blend_d_norm)
-                .ok_or(Error::CorruptProgram { at: j })?;
+            stored.blend_d_norm =
+                snap_blend(stored.blend_d_norm).ok_or(Error::CorruptProgram { at: j })?;
         }
+        self.start_at_first_sample();
+        Ok(())
+    }
+
+    /// Puts the start frame `f_0` on the first stored sample's pose.
+    pub(crate) fn start_at_first_sample(&mut self) {
         if let (Some(start), Some(first)) = (self.frames.first_mut(), self.samples.first()) {
             start.pose = first.sample.pose;
         }
-        Ok(())
     }
 }
 

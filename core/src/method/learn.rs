@@ -5,6 +5,7 @@ use heapless::Vec;
 use nalgebra::UnitQuaternion;
 
 use crate::math;
+use crate::method::compact::{self, quantise_checked};
 use crate::method::motion::MotionMeter;
 use crate::method::program::{
     DemoSample, Distance, Euclidean, Frame, LearnConfig, Name, Program, SceneObject, Segment,
@@ -49,11 +50,27 @@ fn fill<D: Distance, const N: usize, const M: usize, const S: usize>(
     distance: &D,
     program: &mut Program<N, M, S>,
 ) -> Result<(), Error> {
-    // The demonstration's peaks are measured while its samples are checked, from
-    // the rotations the check has made.
+    // The demonstration's peaks are measured and its samples stored on the compact
+    // encoding's grids (what the program keeps is what the encoding carries, bit for
+    // bit) while they are checked, from the rotations the check has made. A
+    // quantisation error is returned where the whole program's used to be, after
+    // the passes below, and a sample past `N` is refused once all are checked.
     let mut meter = MotionMeter::new();
-    check_demo_each(demo, |s, rotation| {
+    let mut quantise_error = None;
+    check_demo_each(demo, |j, s, rotation| {
         meter.push_checked(s.t, &s.pose.point(), rotation);
+        let sample = quantise_checked(s, rotation, j).unwrap_or_else(|e| {
+            quantise_error.get_or_insert(e);
+            *s
+        });
+        let stored = StoredSample {
+            sample,
+            segment: u16::from(NO_FRAME),
+            blend_frame: NO_FRAME,
+            blend_d_norm: 0.0,
+        };
+        // Full only when `demo.len() > N`, refused below.
+        let _ = program.samples.push(stored);
     })?;
     if demo.len() > N {
         return Err(Error::TooManySamples { capacity: N });
@@ -67,9 +84,11 @@ fn fill<D: Distance, const N: usize, const M: usize, const S: usize>(
     assign(demo, distance, program)?;
     segment(program)?;
     derive_blend(program)?;
-    derive_reach(config.core_scale, program)?;
-    // What the program keeps is what its compact encoding carries (bit for bit).
-    program.quantise()?;
+    derive_reach(demo, config.core_scale, program)?;
+    if let Some(e) = quantise_error {
+        return Err(e);
+    }
+    program.start_at_first_sample();
     program.demo_motion = meter.stats();
     Ok(())
 }
@@ -83,14 +102,15 @@ pub const MIN_SAMPLE_STEP: f32 = 1e-4;
 pub const MAX_SAMPLE_STEP: f32 = 3600.0;
 
 pub(crate) fn check_demo(demo: &[DemoSample]) -> Result<(), Error> {
-    check_demo_each(demo, |_, _| ())
+    check_demo_each(demo, |_, _, _| ())
 }
 
-/// [`check_demo`], calling `each` with every sample once it has passed, and its
-/// orientation as [`Pose::try_rotation`](crate::Pose::try_rotation) gives it.
+/// [`check_demo`], calling `each` with every sample's index and the sample once it
+/// has passed, and its orientation as
+/// [`Pose::try_rotation`](crate::Pose::try_rotation) gives it.
 fn check_demo_each(
     demo: &[DemoSample],
-    mut each: impl FnMut(&DemoSample, &UnitQuaternion<f32>),
+    mut each: impl FnMut(usize, &DemoSample, &UnitQuaternion<f32>),
 ) -> Result<(), Error> {
     if demo.is_empty() {
         return Err(Error::EmptyDemonstration);
@@ -114,7 +134,7 @@ fn check_demo_each(
         if !s.gripper.is_finite() {
             return Err(Error::BadToolValue { sample });
         }
-        each(s, &isometry.rotation);
+        each(sample, s, &isometry.rotation);
         previous_t = s.t;
     }
     Ok(())
@@ -244,18 +264,22 @@ fn nearest<D: Distance>(
     Ok((frame, d))
 }
 
-/// Pass 1, the matrix `U`: pushes the samples, with `segment` temporarily holding
-/// the assigned frame (or `NO_FRAME`), `blend_frame` and `blend_d_norm` the nearest
-/// frame and its distance (for [`derive_blend`]). `u_ij = 1` iff `f_i` is the
-/// nearest frame and `dist < d_max` of that frame.
+/// Pass 1, the matrix `U`, from the demonstrated samples into the stored ones:
+/// `segment` temporarily holds the assigned frame (or `NO_FRAME`), `blend_frame` and
+/// `blend_d_norm` the nearest frame and its distance (for [`derive_blend`]).
+/// `u_ij = 1` iff `f_i` is the nearest frame and `dist < d_max` of that frame.
 fn assign<D: Distance, const N: usize, const M: usize, const S: usize>(
     demo: &[DemoSample],
     distance: &D,
     program: &mut Program<N, M, S>,
 ) -> Result<(), Error> {
-    for (j, sample) in demo.iter().enumerate() {
-        let (frame, d) = nearest(&program.frames, distance, j, sample)?;
-        let within = program.frames.get(frame).is_some_and(|f| d < f.d_max);
+    if program.samples.len() != demo.len() {
+        return Err(Error::TooManySamples { capacity: N });
+    }
+    let frames = &program.frames;
+    for (j, (sample, stored)) in demo.iter().zip(program.samples.iter_mut()).enumerate() {
+        let (frame, d) = nearest(frames, distance, j, sample)?;
+        let within = frames.get(frame).is_some_and(|f| d < f.d_max);
         // Below NO_FRAME: `build_frames` keeps at most 255 frames.
         let nearest_frame =
             u8::try_from(frame).map_err(|_| Error::TooManyFrames { capacity: M })?;
@@ -264,15 +288,9 @@ fn assign<D: Distance, const N: usize, const M: usize, const S: usize>(
         } else {
             u16::from(NO_FRAME)
         };
-        program
-            .samples
-            .push(StoredSample {
-                sample: *sample,
-                segment: assigned,
-                blend_frame: nearest_frame,
-                blend_d_norm: d,
-            })
-            .map_err(|_| Error::TooManySamples { capacity: N })?;
+        stored.segment = assigned;
+        stored.blend_frame = nearest_frame;
+        stored.blend_d_norm = d;
     }
     Ok(())
 }
@@ -373,7 +391,8 @@ fn derive_blend<const N: usize, const M: usize, const S: usize>(
             let band = f.d_blend - f.d_max;
             let in_band = transfer && d > f.d_max && d < f.d_blend && band > 0.0;
             (stored.blend_frame, stored.blend_d_norm) = if in_band {
-                (frame, ((d - f.d_max) / band).clamp(0.0, 1.0))
+                let d_norm = ((d - f.d_max) / band).clamp(0.0, 1.0);
+                (frame, compact::snap_blend(d_norm).ok_or(bad)?)
             } else {
                 (NO_FRAME, 0.0)
             };
@@ -387,6 +406,7 @@ fn derive_blend<const N: usize, const M: usize, const S: usize>(
 /// not at all into a segment that never enters its frame's core, and, when the
 /// neighbour is shared with another transfer, up to its midpoint.
 fn derive_reach<const N: usize, const M: usize, const S: usize>(
+    demo: &[DemoSample],
     core_scale: f32,
     program: &mut Program<N, M, S>,
 ) -> Result<(), Error> {
@@ -417,12 +437,10 @@ fn derive_reach<const N: usize, const M: usize, const S: usize>(
             after.last
         };
         let outside = |frame: u8, j: u32| -> bool {
-            match (
-                program.frames.get(usize::from(frame)),
-                program.samples.get(j as usize),
-            ) {
+            // The demonstrated positions (the stored ones are quantised).
+            match (program.frames.get(usize::from(frame)), demo.get(j as usize)) {
                 (Some(f), Some(s)) => {
-                    math::norm(&(s.sample.pose.point() - f.pose.point())) >= core_scale * f.radius
+                    math::norm(&(s.pose.point() - f.pose.point())) >= core_scale * f.radius
                 }
                 _ => false,
             }

@@ -74,9 +74,7 @@ impl Pose {
 
     /// The orientation as a normalised unit quaternion.
     pub fn try_rotation(&self) -> Result<UnitQuaternion<f32>, PoseFault> {
-        let [w, x, y, z] = self.orientation;
-        let q = Quaternion::new(w, x, y, z);
-        let norm = math::norm(&q.coords);
+        let (norm, unit) = normalise(&self.orientation);
         // A NaN or infinite component makes the norm NaN or infinite, which fails
         // this test too: non-finite components are looked for only then.
         if !((norm - 1.0).abs() <= UNIT_TOLERANCE) {
@@ -86,8 +84,7 @@ impl Pose {
                 PoseFault::NonFinite
             });
         }
-        // `new_normalize` without its second square root: the same bits.
-        Ok(UnitQuaternion::new_unchecked(q / norm))
+        Ok(UnitQuaternion::new_unchecked(unit))
     }
 
     /// The position as a point.
@@ -119,6 +116,16 @@ impl Pose {
             .zip(other.position.iter().chain(other.orientation.iter()))
             .all(|(a, b)| a.to_bits() == b.to_bits())
     }
+}
+
+/// The quaternion `w, x, y, z` divided by its norm, and the norm: `new_normalize`
+/// without its second square root, the same bits (the quantiser relies on it being
+/// [`Pose::try_rotation`]'s).
+pub(crate) fn normalise(orientation: &[f32; 4]) -> (f32, Quaternion<f32>) {
+    let [w, x, y, z] = *orientation;
+    let q = Quaternion::new(w, x, y, z);
+    let norm = math::norm(&q.coords);
+    (norm, q / norm)
 }
 
 /// Largest rotation angle between two orientations (radians) that [`slerp_short`]
