@@ -199,10 +199,11 @@ fn kept(q: &[f32; 4], dropped: usize) -> [f32; 3] {
 
 /// Index of the largest component in magnitude (the first of equal ones).
 fn largest(q: &[f32; 4]) -> usize {
-    let mut best = 0;
-    for (i, c) in q.iter().enumerate() {
-        if q.get(best).is_some_and(|b| c.abs() > b.abs()) {
-            best = i;
+    let [w, x, y, z] = q.map(f32::abs);
+    let (mut best, mut magnitude) = (0, w);
+    for (i, c) in [(1, x), (2, y), (3, z)] {
+        if c > magnitude {
+            (best, magnitude) = (i, c);
         }
     }
     best

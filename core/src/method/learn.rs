@@ -59,10 +59,14 @@ fn fill<D: Distance, const N: usize, const M: usize, const S: usize>(
     let mut quantise_error = None;
     check_demo_each(demo, |j, s, rotation| {
         meter.push_checked(s.t, &s.pose.point(), rotation);
-        let sample = quantise_checked(s, rotation, j).unwrap_or_else(|e| {
-            quantise_error.get_or_insert(e);
-            *s
-        });
+        let sample = match quantise_checked(s, rotation, j) {
+            Ok(quantised) => quantised,
+            // Any sample will do: the program is cleared with the error.
+            Err(e) => {
+                quantise_error.get_or_insert(e);
+                *s
+            }
+        };
         let stored = StoredSample {
             sample,
             segment: u16::from(NO_FRAME),
@@ -117,15 +121,20 @@ fn check_demo_each(
     }
     let mut previous_t = f32::NEG_INFINITY;
     for (sample, s) in demo.iter().enumerate() {
-        if !s.t.is_finite() {
-            return Err(Error::BadTime { sample });
-        }
-        if s.t <= previous_t {
-            return Err(Error::TimeNotIncreasing { sample });
-        }
         let step = s.t - previous_t;
-        if sample > 0 && !(MIN_SAMPLE_STEP..=MAX_SAMPLE_STEP).contains(&step) {
-            return Err(Error::TimeStepOutOfRange { sample, step });
+        // A step within the range makes the time finite and increasing: the tests
+        // that name the fault run only when it is not (always for sample 0, whose
+        // step from minus infinity is infinite).
+        if !(MIN_SAMPLE_STEP..=MAX_SAMPLE_STEP).contains(&step) {
+            if !s.t.is_finite() {
+                return Err(Error::BadTime { sample });
+            }
+            if s.t <= previous_t {
+                return Err(Error::TimeNotIncreasing { sample });
+            }
+            if sample > 0 {
+                return Err(Error::TimeStepOutOfRange { sample, step });
+            }
         }
         let isometry = s
             .pose
@@ -241,19 +250,28 @@ fn nearest<D: Distance>(
     sample: &DemoSample,
 ) -> Result<(usize, f32), Error> {
     let mut best: Option<(usize, f32)> = None;
+    // Every key must be finite and non-negative. One test for all: their sum is not
+    // finite if one is not, their minimum negative if one is; the first culprit is
+    // looked for only when it fails (or the sum overflows).
+    let mut sum = 0.0;
     for (frame, f) in frames.iter().enumerate() {
         let key = distance.key(f, sample);
-        if !math::is_finite_non_negative(key) {
-            return Err(Error::BadDistance {
-                sample: sample_index,
-                frame,
-            });
-        }
+        sum += key;
         if best.is_none_or(|(_, best_key)| key < best_key) {
             best = Some((frame, key));
         }
     }
     let (frame, key) = best.ok_or(Error::CorruptProgram { at: 0 })?;
+    if !(math::is_finite_non_negative(key) && math::is_finite_non_negative(sum)) {
+        for (frame, f) in frames.iter().enumerate() {
+            if !math::is_finite_non_negative(distance.key(f, sample)) {
+                return Err(Error::BadDistance {
+                    sample: sample_index,
+                    frame,
+                });
+            }
+        }
+    }
     let d = distance.distance_of_key(key);
     if !math::is_finite_non_negative(d) {
         return Err(Error::BadDistance {

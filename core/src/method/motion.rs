@@ -49,6 +49,15 @@ pub struct Speeds {
     pub angular: f32,
 }
 
+/// `*peak = math::max(*peak, value)` for a peak that is not NaN (it starts at 0 and
+/// only ever takes a larger value), which spares `max`'s NaN test.
+#[inline(always)]
+fn raise(peak: &mut f32, value: f32) {
+    if value > *peak {
+        *peak = value;
+    }
+}
+
 /// Feed it `(t, pose)` in time order; [`MotionMeter::stats`] gives the peaks so far.
 /// Velocities are taken between consecutive samples, accelerations between
 /// consecutive velocities. Samples that do not advance time, or whose pose is not
@@ -99,15 +108,16 @@ impl MotionMeter {
             let w = rotation_between(&q0, rotation) / dt;
             let t_mid = t0 + 0.5 * dt;
             let s = &mut self.stats;
-            s.peak_speed = math::max(s.peak_speed, math::norm(&v));
-            s.peak_angular_speed = math::max(s.peak_angular_speed, math::norm(&w));
+            raise(&mut s.peak_speed, math::norm(&v));
+            raise(&mut s.peak_angular_speed, math::norm(&w));
             if let Some((t_mid0, v0, w0)) = self.last_velocity {
                 let dtm = t_mid - t_mid0;
                 if dtm > 0.0 {
-                    s.peak_acceleration =
-                        math::max(s.peak_acceleration, math::norm(&(v - v0)) / dtm);
-                    s.peak_angular_acceleration =
-                        math::max(s.peak_angular_acceleration, math::norm(&(w - w0)) / dtm);
+                    raise(&mut s.peak_acceleration, math::norm(&(v - v0)) / dtm);
+                    raise(
+                        &mut s.peak_angular_acceleration,
+                        math::norm(&(w - w0)) / dtm,
+                    );
                 }
             }
             self.last_velocity = Some((t_mid, v, w));
