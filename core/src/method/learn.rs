@@ -399,15 +399,28 @@ fn push_run<const N: usize, const M: usize, const S: usize>(
 fn derive_blend<const N: usize, const M: usize, const S: usize>(
     program: &mut Program<N, M, S>,
 ) -> Result<(), Error> {
+    let count = program.samples.len();
     for seg in &program.segments {
-        let transfer = matches!(seg.kind, SegmentKind::Transfer { .. });
-        for j in seg.first as usize..=seg.last as usize {
+        let first = seg.first as usize;
+        let samples =
+            program
+                .samples
+                .get_mut(first..=seg.last as usize)
+                .ok_or(Error::CorruptProgram {
+                    at: first.max(count),
+                })?;
+        if !matches!(seg.kind, SegmentKind::Transfer { .. }) {
+            for stored in samples {
+                (stored.blend_frame, stored.blend_d_norm) = (NO_FRAME, 0.0);
+            }
+            continue;
+        }
+        for (j, stored) in (first..).zip(samples) {
             let bad = Error::CorruptProgram { at: j };
-            let stored = program.samples.get_mut(j).ok_or(bad)?;
             let (frame, d) = (stored.blend_frame, stored.blend_d_norm);
             let f = program.frames.get(usize::from(frame)).ok_or(bad)?;
             let band = f.d_blend - f.d_max;
-            let in_band = transfer && d > f.d_max && d < f.d_blend && band > 0.0;
+            let in_band = d > f.d_max && d < f.d_blend && band > 0.0;
             (stored.blend_frame, stored.blend_d_norm) = if in_band {
                 let d_norm = ((d - f.d_max) / band).clamp(0.0, 1.0);
                 (frame, compact::snap_blend(d_norm).ok_or(bad)?)
