@@ -11,7 +11,7 @@ use crate::method::program::{
     DemoSample, Distance, Euclidean, Frame, LearnConfig, Name, Program, SceneObject, Segment,
     SegmentKind, StoredSample, NO_FRAME,
 };
-use crate::Error;
+use crate::{Error, Pose};
 
 /// Learns `program` from one demonstration and the objects of its scene with the
 /// spatial Euclidean distance. `f_0` is the pose of the first sample.
@@ -61,10 +61,15 @@ fn fill<D: Distance, const N: usize, const M: usize, const S: usize>(
         meter.push_checked(s.t, &s.pose.point(), rotation);
         let sample = match quantise_checked(s, rotation, j) {
             Ok(quantised) => quantised,
-            // Any sample will do: the program is cleared with the error.
+            // Any sample will do: the program is cleared with the error (a
+            // constant one keeps the quantised sample out of memory until stored).
             Err(e) => {
                 quantise_error.get_or_insert(e);
-                *s
+                DemoSample {
+                    t: 0.0,
+                    pose: Pose::IDENTITY,
+                    gripper: 0.0,
+                }
             }
         };
         let stored = StoredSample {
