@@ -333,11 +333,15 @@ fn segment<const N: usize, const M: usize, const S: usize>(
     let mut j = 0usize;
     let mut previous: Option<u8> = None;
     while j < n {
-        let here = program.samples.get(j).and_then(assigned_frame);
-        // The run of samples from `j` assigned as `j` is.
-        let end = (j..n)
-            .find(|&k| program.samples.get(k).and_then(assigned_frame) != here)
-            .unwrap_or(n);
+        let rest = program.samples.get(j..).unwrap_or_default();
+        let here = rest.first().and_then(assigned_frame);
+        // The run of samples from `j` assigned as `j` is (the raw fields compared:
+        // each holds a frame below `NO_FRAME` or `NO_FRAME` until its run is pushed).
+        let raw = rest.first().map(|s| s.segment);
+        let end = rest
+            .iter()
+            .position(|s| Some(s.segment) != raw)
+            .map_or(n, |run| j + run);
         let kind = match here {
             Some(frame) => SegmentKind::Object { frame },
             None => {
@@ -392,7 +396,7 @@ fn push_run<const N: usize, const M: usize, const S: usize>(
     }
     let index = program.segments.len().saturating_sub(1);
     let index = u16::try_from(index).map_err(|_| too_many)?;
-    for stored in program.samples.iter_mut().take(end).skip(first) {
+    for stored in program.samples.get_mut(first..end).unwrap_or_default() {
         stored.segment = index;
     }
     Ok(())

@@ -58,6 +58,18 @@ fn raise(peak: &mut f32, value: f32) {
     }
 }
 
+/// [`raise`] to the square root of `square`, with `peak_square` the square whose root
+/// `peak` is: the root is taken only when the peak rises. The same peaks: the square
+/// root is monotone, so a larger root needs a larger square, and a larger square
+/// whose root rounds to the peak raises it to itself.
+#[inline(always)]
+fn raise_root(peak: &mut f32, peak_square: &mut f32, square: f32) {
+    if square > *peak_square {
+        *peak_square = square;
+        *peak = math::sqrt(square);
+    }
+}
+
 /// Feed it `(t, pose)` in time order; [`MotionMeter::stats`] gives the peaks so far.
 /// Velocities are taken between consecutive samples, accelerations between
 /// consecutive velocities. Samples that do not advance time, or whose pose is not
@@ -67,6 +79,8 @@ pub struct MotionMeter {
     last: Option<(f32, Point3<f32>, UnitQuaternion<f32>)>,
     last_velocity: Option<(f32, Vector3<f32>, Vector3<f32>)>,
     stats: MotionStats,
+    /// The squares of the peak speed and angular speed (see [`raise_root`]).
+    peak_squares: [f32; 2],
 }
 
 impl MotionMeter {
@@ -108,8 +122,9 @@ impl MotionMeter {
             let w = rotation_between(&q0, rotation) / dt;
             let t_mid = t0 + 0.5 * dt;
             let s = &mut self.stats;
-            raise(&mut s.peak_speed, math::norm(&v));
-            raise(&mut s.peak_angular_speed, math::norm(&w));
+            let [speed, angular] = &mut self.peak_squares;
+            raise_root(&mut s.peak_speed, speed, v.norm_squared());
+            raise_root(&mut s.peak_angular_speed, angular, w.norm_squared());
             if let Some((t_mid0, v0, w0)) = self.last_velocity {
                 let dtm = t_mid - t_mid0;
                 if dtm > 0.0 {
