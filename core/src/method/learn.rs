@@ -514,3 +514,47 @@ fn derive_reach<const N: usize, const M: usize, const S: usize>(
     }
     Ok(())
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::Pose;
+
+    /// A value beyond its grid's range (here a gripper beyond 2^20 m, which the check
+    /// accepts as finite) is refused naming the first such sample, and only after the
+    /// errors of the passes before the quantisation (here a bad `up`), as when the
+    /// whole program was quantised at the end.
+    #[test]
+    fn quantisation_errors_keep_their_place() {
+        let mut demo: Vec<DemoSample, 16> = (0..10u8)
+            .map(|j| DemoSample {
+                t: f32::from(j) * 0.01,
+                pose: Pose {
+                    position: [0.3 + 0.01 * f32::from(j), 0.1, 0.4],
+                    orientation: [0.0, 1.0, 0.0, 0.0],
+                },
+                gripper: 0.05,
+            })
+            .collect();
+        for (j, gripper) in [(4, 2e6), (7, 3e6)] {
+            if let Some(s) = demo.get_mut(j) {
+                s.gripper = gripper;
+            }
+        }
+        let mut program = Program::<16, 2, 4>::new();
+        let config = LearnConfig::default();
+        assert_eq!(
+            learn(&demo, &[], &config, &mut program),
+            Err(Error::BadToolValue { sample: 4 })
+        );
+        assert!(program.samples.is_empty());
+        let no_up = LearnConfig {
+            up: [0.0; 3],
+            ..config
+        };
+        assert_eq!(
+            learn(&demo, &[], &no_up, &mut program),
+            Err(Error::BadConfig)
+        );
+    }
+}
