@@ -1,8 +1,9 @@
 //! The compact program encoding: the stored samples on fixed power-of-two grids,
 //! delta-coded as zigzag varints, the frames and segments as postcard writes them.
 //!
-//! Learning ends with [`Program::quantise`], which snaps every stored sample to the
-//! grids; from then on the program holds exactly what the encoding can carry, so
+//! Learning stores every sample snapped to the grids (as [`quantise_sample`] does,
+//! bit for bit; [`Program::quantise`] snaps a whole program, e.g. one read from an old
+//! file): from then on the program holds exactly what the encoding can carry, so
 //! `Program::encode_compact` and `Program::decode_compact` (feature `link`) are lossless (the
 //! same bits back) on the host and on every device alike, and the identity property
 //! (the program's own scene reproduces it bit for bit) holds on the decoded program.
@@ -308,7 +309,7 @@ pub(crate) fn snap_blend(d_norm: f32) -> Option<f32> {
 
 impl<const N: usize, const M: usize, const S: usize> Program<N, M, S> {
     /// Snaps every stored sample (and blend band position) to the compact encoding's
-    /// grids, within the module's stated bounds; learning ends with it. The start
+    /// grids, within the module's stated bounds (what learning stores). The start
     /// frame `f_0` stays the first sample's pose (so that a start there is still
     /// the identity); the other frames and the segments stay as learned.
     pub fn quantise(&mut self) -> Result<(), Error> {
