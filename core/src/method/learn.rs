@@ -5,12 +5,13 @@ use heapless::Vec;
 use nalgebra::UnitQuaternion;
 
 use crate::math;
+use crate::method::compact::{self, quantise_checked};
 use crate::method::motion::MotionMeter;
 use crate::method::program::{
     DemoSample, Distance, Euclidean, Frame, LearnConfig, Name, Program, SceneObject, Segment,
     SegmentKind, StoredSample, NO_FRAME,
 };
-use crate::Error;
+use crate::{Error, Pose};
 
 /// Learns `program` from one demonstration and the objects of its scene with the
 /// spatial Euclidean distance. `f_0` is the pose of the first sample.
@@ -49,11 +50,36 @@ fn fill<D: Distance, const N: usize, const M: usize, const S: usize>(
     distance: &D,
     program: &mut Program<N, M, S>,
 ) -> Result<(), Error> {
-    // The demonstration's peaks are measured while its samples are checked, from
-    // the rotations the check has made.
+    // The demonstration's peaks are measured and its samples stored on the compact
+    // encoding's grids (what the program keeps is what the encoding carries, bit for
+    // bit) while they are checked, from the rotations the check has made. A
+    // quantisation error is returned where the whole program's used to be, after
+    // the passes below, and a sample past `N` is refused once all are checked.
     let mut meter = MotionMeter::new();
-    check_demo_each(demo, |s, rotation| {
+    let mut quantise_error = None;
+    check_demo_each(demo, |j, s, rotation| {
         meter.push_checked(s.t, &s.pose.point(), rotation);
+        let sample = match quantise_checked(s, rotation, j) {
+            Ok(quantised) => quantised,
+            // Any sample will do: the program is cleared with the error (a
+            // constant one keeps the quantised sample out of memory until stored).
+            Err(e) => {
+                quantise_error.get_or_insert(e);
+                DemoSample {
+                    t: 0.0,
+                    pose: Pose::IDENTITY,
+                    gripper: 0.0,
+                }
+            }
+        };
+        let stored = StoredSample {
+            sample,
+            segment: u16::from(NO_FRAME),
+            blend_frame: NO_FRAME,
+            blend_d_norm: 0.0,
+        };
+        // Full only when `demo.len() > N`, refused below.
+        let _ = program.samples.push(stored);
     })?;
     if demo.len() > N {
         return Err(Error::TooManySamples { capacity: N });
@@ -67,9 +93,11 @@ fn fill<D: Distance, const N: usize, const M: usize, const S: usize>(
     assign(demo, distance, program)?;
     segment(program)?;
     derive_blend(program)?;
-    derive_reach(config.core_scale, program)?;
-    // What the program keeps is what its compact encoding carries (bit for bit).
-    program.quantise()?;
+    derive_reach(demo, config.core_scale, program)?;
+    if let Some(e) = quantise_error {
+        return Err(e);
+    }
+    program.start_at_first_sample();
     program.demo_motion = meter.stats();
     Ok(())
 }
@@ -83,29 +111,35 @@ pub const MIN_SAMPLE_STEP: f32 = 1e-4;
 pub const MAX_SAMPLE_STEP: f32 = 3600.0;
 
 pub(crate) fn check_demo(demo: &[DemoSample]) -> Result<(), Error> {
-    check_demo_each(demo, |_, _| ())
+    check_demo_each(demo, |_, _, _| ())
 }
 
-/// [`check_demo`], calling `each` with every sample once it has passed, and its
-/// orientation as [`Pose::try_rotation`](crate::Pose::try_rotation) gives it.
+/// [`check_demo`], calling `each` with every sample's index and the sample once it
+/// has passed, and its orientation as
+/// [`Pose::try_rotation`](crate::Pose::try_rotation) gives it.
 fn check_demo_each(
     demo: &[DemoSample],
-    mut each: impl FnMut(&DemoSample, &UnitQuaternion<f32>),
+    mut each: impl FnMut(usize, &DemoSample, &UnitQuaternion<f32>),
 ) -> Result<(), Error> {
     if demo.is_empty() {
         return Err(Error::EmptyDemonstration);
     }
     let mut previous_t = f32::NEG_INFINITY;
     for (sample, s) in demo.iter().enumerate() {
-        if !s.t.is_finite() {
-            return Err(Error::BadTime { sample });
-        }
-        if s.t <= previous_t {
-            return Err(Error::TimeNotIncreasing { sample });
-        }
         let step = s.t - previous_t;
-        if sample > 0 && !(MIN_SAMPLE_STEP..=MAX_SAMPLE_STEP).contains(&step) {
-            return Err(Error::TimeStepOutOfRange { sample, step });
+        // A step within the range makes the time finite and increasing: the tests
+        // that name the fault run only when it is not (always for sample 0, whose
+        // step from minus infinity is infinite).
+        if !(MIN_SAMPLE_STEP..=MAX_SAMPLE_STEP).contains(&step) {
+            if !s.t.is_finite() {
+                return Err(Error::BadTime { sample });
+            }
+            if s.t <= previous_t {
+                return Err(Error::TimeNotIncreasing { sample });
+            }
+            if sample > 0 {
+                return Err(Error::TimeStepOutOfRange { sample, step });
+            }
         }
         let isometry = s
             .pose
@@ -114,7 +148,7 @@ fn check_demo_each(
         if !s.gripper.is_finite() {
             return Err(Error::BadToolValue { sample });
         }
-        each(s, &isometry.rotation);
+        each(sample, s, &isometry.rotation);
         previous_t = s.t;
     }
     Ok(())
@@ -221,19 +255,28 @@ fn nearest<D: Distance>(
     sample: &DemoSample,
 ) -> Result<(usize, f32), Error> {
     let mut best: Option<(usize, f32)> = None;
+    // Every key must be finite and non-negative. One test for all: their sum is not
+    // finite if one is not, their minimum negative if one is; the first culprit is
+    // looked for only when it fails (or the sum overflows).
+    let mut sum = 0.0;
     for (frame, f) in frames.iter().enumerate() {
         let key = distance.key(f, sample);
-        if !math::is_finite_non_negative(key) {
-            return Err(Error::BadDistance {
-                sample: sample_index,
-                frame,
-            });
-        }
+        sum += key;
         if best.is_none_or(|(_, best_key)| key < best_key) {
             best = Some((frame, key));
         }
     }
     let (frame, key) = best.ok_or(Error::CorruptProgram { at: 0 })?;
+    if !(math::is_finite_non_negative(key) && math::is_finite_non_negative(sum)) {
+        for (frame, f) in frames.iter().enumerate() {
+            if !math::is_finite_non_negative(distance.key(f, sample)) {
+                return Err(Error::BadDistance {
+                    sample: sample_index,
+                    frame,
+                });
+            }
+        }
+    }
     let d = distance.distance_of_key(key);
     if !math::is_finite_non_negative(d) {
         return Err(Error::BadDistance {
@@ -244,18 +287,22 @@ fn nearest<D: Distance>(
     Ok((frame, d))
 }
 
-/// Pass 1, the matrix `U`: pushes the samples, with `segment` temporarily holding
-/// the assigned frame (or `NO_FRAME`), `blend_frame` and `blend_d_norm` the nearest
-/// frame and its distance (for [`derive_blend`]). `u_ij = 1` iff `f_i` is the
-/// nearest frame and `dist < d_max` of that frame.
+/// Pass 1, the matrix `U`, from the demonstrated samples into the stored ones:
+/// `segment` temporarily holds the assigned frame (or `NO_FRAME`), `blend_frame` and
+/// `blend_d_norm` the nearest frame and its distance (for [`derive_blend`]).
+/// `u_ij = 1` iff `f_i` is the nearest frame and `dist < d_max` of that frame.
 fn assign<D: Distance, const N: usize, const M: usize, const S: usize>(
     demo: &[DemoSample],
     distance: &D,
     program: &mut Program<N, M, S>,
 ) -> Result<(), Error> {
-    for (j, sample) in demo.iter().enumerate() {
-        let (frame, d) = nearest(&program.frames, distance, j, sample)?;
-        let within = program.frames.get(frame).is_some_and(|f| d < f.d_max);
+    if program.samples.len() != demo.len() {
+        return Err(Error::TooManySamples { capacity: N });
+    }
+    let frames = &program.frames;
+    for (j, (sample, stored)) in demo.iter().zip(program.samples.iter_mut()).enumerate() {
+        let (frame, d) = nearest(frames, distance, j, sample)?;
+        let within = frames.get(frame).is_some_and(|f| d < f.d_max);
         // Below NO_FRAME: `build_frames` keeps at most 255 frames.
         let nearest_frame =
             u8::try_from(frame).map_err(|_| Error::TooManyFrames { capacity: M })?;
@@ -264,15 +311,9 @@ fn assign<D: Distance, const N: usize, const M: usize, const S: usize>(
         } else {
             u16::from(NO_FRAME)
         };
-        program
-            .samples
-            .push(StoredSample {
-                sample: *sample,
-                segment: assigned,
-                blend_frame: nearest_frame,
-                blend_d_norm: d,
-            })
-            .map_err(|_| Error::TooManySamples { capacity: N })?;
+        stored.segment = assigned;
+        stored.blend_frame = nearest_frame;
+        stored.blend_d_norm = d;
     }
     Ok(())
 }
@@ -292,11 +333,15 @@ fn segment<const N: usize, const M: usize, const S: usize>(
     let mut j = 0usize;
     let mut previous: Option<u8> = None;
     while j < n {
-        let here = program.samples.get(j).and_then(assigned_frame);
-        // The run of samples from `j` assigned as `j` is.
-        let end = (j..n)
-            .find(|&k| program.samples.get(k).and_then(assigned_frame) != here)
-            .unwrap_or(n);
+        let rest = program.samples.get(j..).unwrap_or_default();
+        let here = rest.first().and_then(assigned_frame);
+        // The run of samples from `j` assigned as `j` is (the raw fields compared:
+        // each holds a frame below `NO_FRAME` or `NO_FRAME` until its run is pushed).
+        let raw = rest.first().map(|s| s.segment);
+        let end = rest
+            .iter()
+            .position(|s| Some(s.segment) != raw)
+            .map_or(n, |run| j + run);
         let kind = match here {
             Some(frame) => SegmentKind::Object { frame },
             None => {
@@ -351,7 +396,7 @@ fn push_run<const N: usize, const M: usize, const S: usize>(
     }
     let index = program.segments.len().saturating_sub(1);
     let index = u16::try_from(index).map_err(|_| too_many)?;
-    for stored in program.samples.iter_mut().take(end).skip(first) {
+    for stored in program.samples.get_mut(first..end).unwrap_or_default() {
         stored.segment = index;
     }
     Ok(())
@@ -363,17 +408,31 @@ fn push_run<const N: usize, const M: usize, const S: usize>(
 fn derive_blend<const N: usize, const M: usize, const S: usize>(
     program: &mut Program<N, M, S>,
 ) -> Result<(), Error> {
+    let count = program.samples.len();
     for seg in &program.segments {
-        let transfer = matches!(seg.kind, SegmentKind::Transfer { .. });
-        for j in seg.first as usize..=seg.last as usize {
+        let first = seg.first as usize;
+        let samples =
+            program
+                .samples
+                .get_mut(first..=seg.last as usize)
+                .ok_or(Error::CorruptProgram {
+                    at: first.max(count),
+                })?;
+        if !matches!(seg.kind, SegmentKind::Transfer { .. }) {
+            for stored in samples {
+                (stored.blend_frame, stored.blend_d_norm) = (NO_FRAME, 0.0);
+            }
+            continue;
+        }
+        for (j, stored) in (first..).zip(samples) {
             let bad = Error::CorruptProgram { at: j };
-            let stored = program.samples.get_mut(j).ok_or(bad)?;
             let (frame, d) = (stored.blend_frame, stored.blend_d_norm);
             let f = program.frames.get(usize::from(frame)).ok_or(bad)?;
             let band = f.d_blend - f.d_max;
-            let in_band = transfer && d > f.d_max && d < f.d_blend && band > 0.0;
+            let in_band = d > f.d_max && d < f.d_blend && band > 0.0;
             (stored.blend_frame, stored.blend_d_norm) = if in_band {
-                (frame, ((d - f.d_max) / band).clamp(0.0, 1.0))
+                let d_norm = ((d - f.d_max) / band).clamp(0.0, 1.0);
+                (frame, compact::snap_blend(d_norm).ok_or(bad)?)
             } else {
                 (NO_FRAME, 0.0)
             };
@@ -387,6 +446,7 @@ fn derive_blend<const N: usize, const M: usize, const S: usize>(
 /// not at all into a segment that never enters its frame's core, and, when the
 /// neighbour is shared with another transfer, up to its midpoint.
 fn derive_reach<const N: usize, const M: usize, const S: usize>(
+    demo: &[DemoSample],
     core_scale: f32,
     program: &mut Program<N, M, S>,
 ) -> Result<(), Error> {
@@ -417,12 +477,10 @@ fn derive_reach<const N: usize, const M: usize, const S: usize>(
             after.last
         };
         let outside = |frame: u8, j: u32| -> bool {
-            match (
-                program.frames.get(usize::from(frame)),
-                program.samples.get(j as usize),
-            ) {
+            // The demonstrated positions (the stored ones are quantised).
+            match (program.frames.get(usize::from(frame)), demo.get(j as usize)) {
                 (Some(f), Some(s)) => {
-                    math::norm(&(s.sample.pose.point() - f.pose.point())) >= core_scale * f.radius
+                    math::norm(&(s.pose.point() - f.pose.point())) >= core_scale * f.radius
                 }
                 _ => false,
             }
@@ -455,4 +513,48 @@ fn derive_reach<const N: usize, const M: usize, const S: usize>(
         seg.reach_last = reach_last;
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::Pose;
+
+    /// A value beyond its grid's range (here a gripper beyond 2^20 m, which the check
+    /// accepts as finite) is refused naming the first such sample, and only after the
+    /// errors of the passes before the quantisation (here a bad `up`), as when the
+    /// whole program was quantised at the end.
+    #[test]
+    fn quantisation_errors_keep_their_place() {
+        let mut demo: Vec<DemoSample, 16> = (0..10u8)
+            .map(|j| DemoSample {
+                t: f32::from(j) * 0.01,
+                pose: Pose {
+                    position: [0.3 + 0.01 * f32::from(j), 0.1, 0.4],
+                    orientation: [0.0, 1.0, 0.0, 0.0],
+                },
+                gripper: 0.05,
+            })
+            .collect();
+        for (j, gripper) in [(4, 2e6), (7, 3e6)] {
+            if let Some(s) = demo.get_mut(j) {
+                s.gripper = gripper;
+            }
+        }
+        let mut program = Program::<16, 2, 4>::new();
+        let config = LearnConfig::default();
+        assert_eq!(
+            learn(&demo, &[], &config, &mut program),
+            Err(Error::BadToolValue { sample: 4 })
+        );
+        assert!(program.samples.is_empty());
+        let no_up = LearnConfig {
+            up: [0.0; 3],
+            ..config
+        };
+        assert_eq!(
+            learn(&demo, &[], &no_up, &mut program),
+            Err(Error::BadConfig)
+        );
+    }
 }
