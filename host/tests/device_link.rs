@@ -990,11 +990,8 @@ fn oversize_program_is_refused_with_the_reason() {
     );
 }
 
-/// A `Start` whose reply was lost and that is sent again after heartbeats and status
-/// requests (the host's heartbeats go on during every call) gets its cached reply,
-/// not "busy": read-only requests and heartbeats leave the reply cache in place.
-#[test]
-fn a_start_sent_again_after_heartbeats_gets_its_own_reply() {
+/// A loss-free serial session to a device holding the 100 Hz program in slot 0.
+fn uploaded_100_hz_program() -> (Box<HostProgram>, Session<BenchTransport<MemFlash>>) {
     let (program, payload) = program_at(100.0);
     let mut s = session(
         MemFlash::new(SIM_FLASH_SIZE),
@@ -1005,6 +1002,15 @@ fn a_start_sent_again_after_heartbeats_gets_its_own_reply() {
         9,
     );
     upload(&mut s, 0, &plan(&program, &payload, None), |_, _| {}).unwrap();
+    (program, s)
+}
+
+/// A `Start` whose reply was lost and that is sent again after heartbeats and status
+/// requests (the host's heartbeats go on during every call) gets its cached reply,
+/// not "busy": read-only requests and heartbeats leave the reply cache in place.
+#[test]
+fn a_start_sent_again_after_heartbeats_gets_its_own_reply() {
+    let (program, mut s) = uploaded_100_hz_program();
     let (_, scene) = new_scene(&program, 0);
     s.call(Request::Scene(scene)).unwrap();
     let c = s.transport.0.controller();
@@ -1046,16 +1052,7 @@ fn a_start_sent_again_after_heartbeats_gets_its_own_reply() {
 /// A scene update while running re-adapts: after it, the setpoints follow the new scene.
 #[test]
 fn scene_update_while_running_readapts() {
-    let (program, payload) = program_at(100.0);
-    let mut s = session(
-        MemFlash::new(SIM_FLASH_SIZE),
-        Limits::default(),
-        None,
-        SERIAL,
-        Faults::NONE,
-        9,
-    );
-    upload(&mut s, 0, &plan(&program, &payload, None), |_, _| {}).unwrap();
+    let (program, mut s) = uploaded_100_hz_program();
     let (_, first) = new_scene(&program, 0);
     let (scene2, second) = new_scene(&program, 0);
     // The same scene with the objects 2 mm further along x.

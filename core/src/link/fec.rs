@@ -370,17 +370,29 @@ mod tests {
         )
     }
 
+    /// `data` and its parity with each `(at, e)` XORed into symbol `at` (modulo the
+    /// block's length) of the two.
+    fn with_errors(data: &[u8], errors: &[(usize, u8)]) -> (Vec<u8>, [u8; PARITY]) {
+        let mut parity_bytes = parity(data).unwrap();
+        let n = data.len() + PARITY;
+        let mut received = data.to_vec();
+        for &(at, e) in errors {
+            let k = at % n;
+            if k < data.len() {
+                received[k] ^= e
+            } else {
+                parity_bytes[k - data.len()] ^= e
+            }
+        }
+        (received, parity_bytes)
+    }
+
     proptest! {
         /// Any <= CORRECTABLE wrong symbols, anywhere in data or parity, are corrected.
         #[test]
         fn up_to_t_symbol_errors_are_corrected((data, errors) in block_and_errors(CORRECTABLE)) {
-            let mut parity_bytes = parity(&data).unwrap();
+            let (mut received, mut parity_bytes) = with_errors(&data, &errors);
             let n = data.len() + PARITY;
-            let mut received = data.clone();
-            for &(at, e) in &errors {
-                let k = at % n;
-                if k < data.len() { received[k] ^= e } else { parity_bytes[k - data.len()] ^= e }
-            }
             // Two errors on one symbol may cancel: count the symbols that differ.
             let expected_parity = parity(&data).unwrap();
             let distinct = (0..n).filter(|&k| if k < data.len() { received[k] != data[k] } else { parity_bytes[k - data.len()] != expected_parity[k - data.len()] }).count();
@@ -393,13 +405,7 @@ mod tests {
         /// to another codeword: never a panic; the CRC above catches the second.
         #[test]
         fn more_errors_never_panic((data, errors) in block_and_errors(40)) {
-            let mut parity_bytes = parity(&data).unwrap();
-            let n = data.len() + PARITY;
-            let mut received = data.clone();
-            for &(at, e) in &errors {
-                let k = at % n;
-                if k < data.len() { received[k] ^= e } else { parity_bytes[k - data.len()] ^= e }
-            }
+            let (mut received, mut parity_bytes) = with_errors(&data, &errors);
             let before = (received.clone(), parity_bytes);
             match correct(&mut received, &mut parity_bytes) {
                 Ok(_) => prop_assert_eq!(parity(&received).unwrap(), parity_bytes),
