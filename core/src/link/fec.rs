@@ -379,9 +379,9 @@ mod tests {
         for &(at, e) in errors {
             let k = at % n;
             if k < data.len() {
-                received[k] ^= e
+                received[k] ^= e;
             } else {
-                parity_bytes[k - data.len()] ^= e
+                parity_bytes[k - data.len()] ^= e;
             }
         }
         (received, parity_bytes)
