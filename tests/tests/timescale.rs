@@ -422,6 +422,71 @@ proptest! {
             prop_assert_eq!(setpoint_bits(&tick.setpoint), setpoint_bits(&expected.setpoint), "tick {}", k);
         }
     }
+
+    /// A pause at a random tick, resumed at once, while the stream slows, or once it
+    /// is at rest (`None`: left paused until then): every property of a scaled
+    /// stream holds across it (every limit, the path kept, path time monotone, its
+    /// end); up to the pause it is the unpaused stream bit for bit; left paused it
+    /// comes to rest at a sample of the path.
+    #[test]
+    fn a_pause_keeps_the_path_and_the_limits((rate, demo) in arb_case(),
+                                             factors in prop::array::uniform4(0.05f32..1.5),
+                                             at in 0.0f64..1.0,
+                                             resume_after in prop::option::of(0usize..40)) {
+        let program = learned(&demo);
+        let adapted = adapt(&program, &demo[0].pose, &[], &AdaptConfig::default()).expect("adapt");
+        let a = adapted.adaptation();
+        let limits = scaled_limits(&TimeLimits::from_demonstration(&program, rate).expect("limits"), factors);
+        let limits = TimeLimits {
+            max_angular_speed: limits.max_angular_speed.min(1e9),
+            max_angular_acceleration: limits.max_angular_acceleration.min(1e9),
+            ..limits
+        };
+        let whole = run(&limits, rate, &program, a, 10_000_000).expect("scale");
+        let pause_at = ((whole.len() as f64 * at) as usize).clamp(1, whole.len() - 1);
+        let mut scaler = TimeScaler::<WINDOW>::new(&limits, rate).expect("limits");
+        let mut ticks: Vec<ScaledTick> = Vec::new();
+        let mut paused_for: Option<usize> = None;
+        let mut rest = None;
+        loop {
+            if ticks.len() == pause_at {
+                scaler.pause(&program, a).expect("pause");
+                paused_for = Some(0);
+            }
+            if paused_for.is_some() && paused_for == resume_after {
+                scaler.resume(&program, a).expect("resume while slowing");
+                paused_for = None;
+            }
+            let tick = scaler.next(&program, a).expect("tick");
+            prop_assert!(ticks.len() < 10_000_000, "no end");
+            if let Some(k) = paused_for.as_mut() {
+                *k += 1;
+                if tick.status == ScaleStatus::Finished {
+                    // At rest on the path: resumed from there.
+                    prop_assert!(scaler.at_rest());
+                    rest = Some(tick.path_time);
+                    ticks.push(ScaledTick { status: ScaleStatus::Slowed, ..tick });
+                    scaler.resume(&program, a).expect("resume from rest");
+                    paused_for = None;
+                    continue;
+                }
+            }
+            ticks.push(tick);
+            if tick.status == ScaleStatus::Finished {
+                break;
+            }
+        }
+        check_stream(&ticks, &limits, rate, &program, a)?;
+        for (k, (t, w)) in ticks.iter().zip(&whole).take(pause_at).enumerate() {
+            prop_assert_eq!(setpoint_bits(&t.setpoint), setpoint_bits(&w.setpoint), "tick {}", k);
+        }
+        if resume_after.is_none() {
+            let rest = rest.expect("came to rest");
+            let at_sample = (0..program.samples().len())
+                .any(|j| a.sample(&program, j).expect("sample").t.to_bits() == rest.to_bits());
+            prop_assert!(at_sample, "at rest at tau {} between samples", rest);
+        }
+    }
 }
 
 #[test]

@@ -446,6 +446,12 @@ pub struct TimeScaler<const K: usize> {
     /// Streaming a part of the path ([`TimeScaler::over`]): in path coordinates
     /// from its first tick.
     ranged: bool,
+    /// Pausing or paused ([`TimeScaler::pause`]): the stream's own end, which
+    /// [`TimeScaler::resume`] restores.
+    paused_end: Option<usize>,
+    /// Resumed while slowing at a speed the path ahead does not admit: it comes to
+    /// rest first, then goes on at once.
+    resume_at_rest: bool,
 }
 
 impl<const K: usize> TimeScaler<K> {
@@ -467,6 +473,8 @@ impl<const K: usize> TimeScaler<K> {
             begin: 0,
             end: usize::MAX,
             ranged: false,
+            paused_end: None,
+            resume_at_rest: false,
         })
     }
 
@@ -490,7 +498,129 @@ impl<const K: usize> TimeScaler<K> {
     /// window's last sample at the latest: the plan always allows a stop there).
     /// O(K^2) once. Only for a stream started with [`TimeScaler::over`].
     pub fn stop_soon(&mut self) {
-        if self.finished.is_some() || !self.ranged || self.knots.len() < 2 {
+        if self.ranged {
+            self.come_to_rest();
+        }
+    }
+
+    /// Pauses the stream on its path: it comes to rest as soon as the limits allow,
+    /// at the nearest sample of the look-ahead window it can stop at (as
+    /// [`TimeScaler::stop_soon`]), slowing along the path (never leaving it), and
+    /// then repeats that rest as [`ScaleStatus::Finished`] until
+    /// [`TimeScaler::resume`]. Not started yet or finished: at rest already, nothing
+    /// changes. The unscaled grid ends here (the rest of the stream runs in path
+    /// coordinates). O(K^2) once.
+    pub fn pause<const N: usize, const M: usize, const S: usize>(
+        &mut self,
+        program: &Program<N, M, S>,
+        adaptation: &Adaptation<M, S>,
+    ) -> Result<(), TimeScaleError> {
+        self.resume_at_rest = false;
+        if self.paused_end.is_some() {
+            return Ok(());
+        }
+        if self.tick > 0 && self.finished.is_none() {
+            if let Clock::Grid(_) = self.clock {
+                // The next tick's place in path coordinates, as `next` switches.
+                let offset = self.tau - self.knot(0)?.point.t;
+                self.clock = Clock::Path { offset };
+                self.walk(program, adaptation, 0.0)?;
+            }
+            self.paused_end = Some(self.end);
+            self.come_to_rest();
+        } else {
+            self.paused_end = Some(self.end);
+        }
+        Ok(())
+    }
+
+    /// Whether the stream is at rest: not started, finished, or paused and come to
+    /// rest.
+    pub fn at_rest(&self) -> bool {
+        self.tick == 0 || self.finished.is_some()
+    }
+
+    /// Ends a pause ([`TimeScaler::pause`]): while still slowing, the window is
+    /// planned anew to the stream's own end from the current speed (as
+    /// [`TimeScaler::reload`]), or, where the path ahead does not admit that speed
+    /// (a corner the rest would have been at), the stream comes to rest first and
+    /// goes on from there at once; at rest, the stream starts again from rest at the
+    /// sample where it stopped, within the limits as from a start. Refused (the
+    /// scaler is then as before) only when the window cannot be planned. O(K).
+    pub fn resume<const N: usize, const M: usize, const S: usize>(
+        &mut self,
+        program: &Program<N, M, S>,
+        adaptation: &Adaptation<M, S>,
+    ) -> Result<(), TimeScaleError> {
+        let Some(end) = self.paused_end.take() else {
+            return Ok(());
+        };
+        let paused = self.end;
+        self.end = end;
+        let n = program.samples().len().min(end);
+        let result = match self.finished {
+            // Not started, or at the stream's own end: nothing to plan.
+            _ if self.tick == 0 => Ok(()),
+            Some(_) if self.first.saturating_add(1) >= n => Ok(()),
+            Some(_) => self.start_from_rest(program, adaptation),
+            None => {
+                // On its rest sample already (the last step ended there), or a
+                // speed the path ahead does not admit: at rest first.
+                let on_rest = self.first.saturating_add(1) >= program.samples().len().min(paused);
+                if on_rest || self.reload(program, adaptation).is_err() {
+                    self.end = paused;
+                    self.paused_end = Some(end);
+                    self.resume_at_rest = true;
+                }
+                return Ok(());
+            }
+        };
+        if result.is_err() {
+            self.end = paused;
+            self.paused_end = Some(end);
+        }
+        result
+    }
+
+    /// Plans the window from rest at its first sample (after a pause came to rest).
+    fn start_from_rest<const N: usize, const M: usize, const S: usize>(
+        &mut self,
+        program: &Program<N, M, S>,
+        adaptation: &Adaptation<M, S>,
+    ) -> Result<(), TimeScaleError> {
+        let before = (self.knots.clone(), self.clock, self.step, self.tau);
+        self.knots.clear();
+        self.clock = Clock::Path { offset: 0.0 };
+        let result = self.fill(program, adaptation).and_then(|()| {
+            for knot in &mut self.knots {
+                knot.zone = None;
+                knot.entry_step = 0.0;
+            }
+            let short = self.too_short();
+            self.knots.front_mut().ok_or(short)?.incoming = Velocity::REST;
+            self.replan();
+            let first = self.knot(0)?;
+            let (step, t) = (first.entry_step, first.point.t);
+            if step > 0.0 {
+                self.step = step;
+                self.tau = t;
+                self.finished = None;
+                // The rest was a tick of its own.
+                self.tick = self.tick.saturating_add(1);
+                Ok(())
+            } else {
+                Err(self.too_short())
+            }
+        });
+        if result.is_err() {
+            (self.knots, self.clock, self.step, self.tau) = before;
+        }
+        result
+    }
+
+    /// Comes to rest at the nearest sample of the window the limits allow.
+    fn come_to_rest(&mut self) {
+        if self.finished.is_some() || self.knots.len() < 2 {
             return;
         }
         let window = self.knots.clone();
@@ -526,6 +656,10 @@ impl<const K: usize> TimeScaler<K> {
 
     /// Starts over (a new motion, or the same one after a re-adaptation).
     pub fn reset(&mut self) {
+        if let Some(end) = self.paused_end.take() {
+            self.end = end;
+        }
+        self.resume_at_rest = false;
         self.tick = 0;
         self.knots.clear();
         self.first = self.begin;
@@ -635,6 +769,15 @@ impl<const K: usize> TimeScaler<K> {
                 ..tick
             };
             self.finished = Some(done);
+            if self.resume_at_rest {
+                // A pause's rest, resumed already: on from here.
+                self.resume_at_rest = false;
+                self.resume(program, adaptation)?;
+                return Ok(ScaledTick {
+                    status: ScaleStatus::Slowed,
+                    ..tick
+                });
+            }
             return Ok(done);
         }
         self.tick = k.saturating_add(1);
