@@ -1201,52 +1201,165 @@ fn trajectory_upload_plays_back_inner() {
     assert_eq!(run.rows.len(), traj.samples().len());
 }
 
-/// Pause holds the setpoint; resume goes on where it was; the result is unchanged.
-#[test]
-fn pause_and_resume() {
-    let (program, payload) = program_at(50.0);
-    let mut s = session(
-        MemFlash::new(SIM_FLASH_SIZE),
-        Limits::default(),
-        None,
-        SERIAL,
-        Faults::NONE,
-        13,
-    );
-    upload(&mut s, 0, &plan(&program, &payload, None), |_, _| {}).unwrap();
-    let (scene, update) = new_scene(&program, 1);
-    s.call(Request::Scene(update)).unwrap();
-    s.call(Request::Start {
-        slot: 0,
-        telemetry_every: 0,
-        config: AdaptConfig::default(),
-    })
-    .unwrap();
-    let t = s.transport.0.now().plus(Duration::from_secs(2));
-    s.transport.0.run_until(t);
-    s.call(Request::Pause).unwrap();
-    let paused = s.status().unwrap();
-    assert_eq!(paused.state, RunState::Paused);
-    let t = s.transport.0.now().plus(Duration::from_secs(3));
-    s.transport.0.run_until(t);
-    assert_eq!(s.status().unwrap().tick, paused.tick);
-    assert!(matches!(
-        s.call(Request::Pause),
-        Err(DeviceError::Refused {
-            refusal: Refusal::NotRunning { .. },
-            ..
+/// Distance (m) from `p` to the polyline through `knots`' positions (the adapted
+/// path: positions are linear between reproduced samples).
+fn off_path(p: [f32; 3], knots: &[teachonce_core::Setpoint]) -> f32 {
+    let p = Vector3::from(p);
+    knots
+        .windows(2)
+        .map(|w| {
+            let (a, b) = (
+                Vector3::from(w[0].pose.position),
+                Vector3::from(w[1].pose.position),
+            );
+            let ab = b - a;
+            let along = if ab.norm_squared() > 0.0 {
+                ((p - a).dot(&ab) / ab.norm_squared()).clamp(0.0, 1.0)
+            } else {
+                0.0
+            };
+            (a + ab * along - p).norm()
         })
-    ));
-    s.call(Request::Resume).unwrap();
-    let t = s.transport.0.now().plus(Duration::from_secs(20));
-    s.transport.0.run_until(t);
-    assert_eq!(s.status().unwrap().state, RunState::Done);
+        .fold(f32::INFINITY, f32::min)
+}
+
+/// Pause slows the motion along its path within the limits and holds it at rest
+/// (the ticks stop); resume goes on from rest to the path's end within the limits;
+/// a resume while it still slows goes on from the speed it has. Up to the pause the
+/// stream is the unpaused one bit for bit, and it ends where that one ends.
+#[test]
+fn pause_slows_on_the_path_and_resume_goes_on() {
+    let (program, payload) = program_at(50.0);
+    let limits = Limits::default();
+    let rate = 1000.0f32;
+    let (scene, update) = new_scene(&program, 1);
     let adapted = adapt_to(&program, &scene, &AdaptConfig::default()).unwrap();
-    let scaling = Scaling::device(&Limits::default(), 1000.0);
-    let expected = setpoints(&adapted, Some(1000.0), Some(&scaling)).unwrap();
-    let got = &s.transport.0.setpoints;
-    assert_eq!(got.len(), expected.len());
-    assert!(got.iter().zip(&expected).all(|(g, w)| g.pose == w.pose));
+    let scaling = Scaling::device(&limits, 1000.0);
+    let unpaused = setpoints(&adapted, Some(1000.0), Some(&scaling)).unwrap();
+    let knots = setpoints(&adapted, None, None).unwrap();
+    // At rest from the slow start of the motion; resumed while slowing at speed.
+    for (pause_after_ms, resume_while_slowing) in [(350, false), (1500, true)] {
+        let mut s = session(
+            MemFlash::new(SIM_FLASH_SIZE),
+            limits,
+            None,
+            SERIAL,
+            Faults::NONE,
+            13,
+        );
+        upload(&mut s, 0, &plan(&program, &payload, None), |_, _| {}).unwrap();
+        s.call(Request::Scene(update.clone())).unwrap();
+        s.call(Request::Start {
+            slot: 0,
+            telemetry_every: 0,
+            config: AdaptConfig::default(),
+        })
+        .unwrap();
+        let t = s
+            .transport
+            .0
+            .now()
+            .plus(Duration::from_millis(pause_after_ms));
+        s.transport.0.run_until(t);
+        s.call(Request::Pause).unwrap();
+        assert_eq!(s.status().unwrap().state, RunState::Paused);
+        let paused_at = s.transport.0.setpoints.len();
+        if resume_while_slowing {
+            // Once it slows (the stream leaves the unpaused one), 5 ms on.
+            let slowing = |got: &[teachonce_core::Setpoint]| {
+                got.last().is_some_and(|g| {
+                    unpaused
+                        .get(got.len() - 1)
+                        .is_some_and(|w| w.pose != g.pose)
+                })
+            };
+            while !slowing(&s.transport.0.setpoints) {
+                let t = s.transport.0.now().plus(Duration::from_millis(1));
+                s.transport.0.run_until(t);
+            }
+            let t = s.transport.0.now().plus(Duration::from_millis(5));
+            s.transport.0.run_until(t);
+            let n = s.transport.0.setpoints.len();
+            let last = &s.transport.0.setpoints[n - 2..];
+            let v = (Vector3::from(last[1].pose.position) - Vector3::from(last[0].pose.position))
+                .norm()
+                * rate;
+            assert!(v > 0.01, "{v} m/s: at rest already");
+            s.call(Request::Resume).unwrap();
+        } else {
+            let t = s.transport.0.now().plus(Duration::from_secs(1));
+            s.transport.0.run_until(t);
+            let held = s.status().unwrap();
+            assert_eq!(held.state, RunState::Paused);
+            for _ in 0..20 {
+                s.call(Request::Heartbeat).unwrap();
+                let t = s.transport.0.now().plus(Duration::from_millis(100));
+                s.transport.0.run_until(t);
+            }
+            assert_eq!(s.status().unwrap().tick, held.tick, "at rest, no ticks");
+            assert!(matches!(
+                s.call(Request::Pause),
+                Err(DeviceError::Refused {
+                    refusal: Refusal::NotRunning { .. },
+                    ..
+                })
+            ));
+            s.call(Request::Resume).unwrap();
+        }
+        let t = s.transport.0.now().plus(Duration::from_secs(20));
+        s.transport.0.run_until(t);
+        assert_eq!(s.status().unwrap().state, RunState::Done);
+        let got = &s.transport.0.setpoints;
+        let same = got
+            .iter()
+            .zip(&unpaused)
+            .take_while(|(g, w)| g.pose == w.pose)
+            .count();
+        assert!(
+            same >= 300 && same <= paused_at + 100,
+            "{same} setpoints as unpaused, the pause at {paused_at}"
+        );
+        assert_eq!(got.last().unwrap().pose, unpaused.last().unwrap().pose);
+        assert!(got.len() > unpaused.len(), "{} ticks", got.len());
+        let off = got
+            .iter()
+            .map(|g| off_path(g.pose.position, &knots))
+            .fold(0.0f32, f32::max);
+        assert!(off < 2e-6, "{off} m off the path");
+        // Finite differences tick to tick, the tool at rest before and after.
+        let (mut peak_v, mut peak_a, mut peak_w, mut slowest) = (0.0f32, 0.0f32, 0.0f32, f32::MAX);
+        let mut previous: Option<Vector3<f32>> = None;
+        for (k, w) in got.windows(2).enumerate() {
+            let v = (Vector3::from(w[1].pose.position) - Vector3::from(w[0].pose.position)) * rate;
+            let turn = teachonce_core::rotation_between(
+                &w[0].pose.try_rotation().unwrap(),
+                &w[1].pose.try_rotation().unwrap(),
+            )
+            .norm()
+                * rate;
+            peak_v = peak_v.max(v.norm());
+            peak_w = peak_w.max(turn);
+            if k > paused_at && k < paused_at + 200 {
+                slowest = slowest.min(v.norm());
+            }
+            if let Some(p) = previous {
+                peak_a = peak_a.max((v - p).norm() * rate);
+            }
+            previous = Some(v);
+        }
+        println!(
+            "pause (resume {}): {} ticks against {} unpaused, {same} the same; peaks {peak_v:.3} m/s, {peak_a:.2} m/s², {peak_w:.3} rad/s; slowest after the pause {slowest:.4} m/s; {off:.1e} m off the path",
+            if resume_while_slowing { "while slowing" } else { "from rest" },
+            got.len(),
+            unpaused.len()
+        );
+        assert!(peak_v <= limits.max_speed * 1.01, "{peak_v} m/s");
+        assert!(peak_w <= limits.max_angular_speed * 1.01, "{peak_w} rad/s");
+        assert!(peak_a <= limits.max_acceleration * 1.02, "{peak_a} m/s²");
+        if !resume_while_slowing {
+            assert!(slowest < 1e-3, "{slowest} m/s: not at rest");
+        }
+    }
 }
 
 /// Behavior requests on the controller: only a slot pushed with a name can be

@@ -21,10 +21,10 @@
 //! samples) and the tick monitor, the reply cache.
 //! [`SerialDevice`] adds [`SERIAL_PORT_BYTES`], [`CanDevice`] [`CAN_PORT_BYTES`]. For
 //! the simulator's `<4096, 8, 64>` on x86-64 (the test `ram_of_the_simulated_device`
-//! asserts these exactly): controller 263,696 bytes (program 182,136, adaptation
-//! 5,152, scene 1,200, time scaler 3,640, scheduled scenes 4,056, behaviors 47,664,
+//! asserts these exactly): controller 263,728 bytes (program 182,136, adaptation
+//! 5,152, scene 1,200, time scaler 3,656, scheduled scenes 4,056, behaviors 47,680,
 //! held upload bytes 4,608, telemetry ring 12,304 (256 rows of 48 bytes), the rest
-//! 2,936), on a serial link 268,928, on CAN 269,952.
+//! 2,936), on a serial link 268,960, on CAN 269,984.
 //! The caller also provides the load buffer `B` (at least the largest program
 //! encoding: the program is read back from flash into it to be decoded in place, so
 //! no program-sized temporary goes on the stack).
@@ -527,10 +527,10 @@ mod tests {
         if cfg!(target_arch = "x86_64") {
             assert_eq!(
                 (controller, program, adaptation, scene, scaler, timeline, behaviors, held, rest),
-                (263_696, 182_136, 5_152, 1_200, 3_640, 4_056, 47_664, 4_608, 2_936)
+                (263_728, 182_136, 5_152, 1_200, 3_656, 4_056, 47_680, 4_608, 2_936)
             );
             assert_eq!((ring, TELEMETRY_RING), (12_304, 256));
-            assert_eq!((serial, can), (268_928, 269_952));
+            assert_eq!((serial, can), (268_960, 269_984));
         }
     }
 }

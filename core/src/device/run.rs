@@ -32,6 +32,8 @@ pub(super) struct Run {
     pub(super) config: AdaptConfig,
     pub(super) tick: u32,
     pub(super) origin: Instant,
+    /// When the paused motion came to rest (`None` while it slows along its path,
+    /// and while not paused): the time origin shifts from it on resume.
     pub(super) paused_at: Option<Instant>,
     pub(super) every: u16,
     pub(super) scaler: TimeScaler<LOOKAHEAD>,
@@ -268,28 +270,46 @@ impl<F: NorFlash, B: AsMut<[u8]>, const N: usize, const M: usize, const S: usize
             })
     }
 
+    /// Pauses the motion on its path: the time scaler slows it along the path within
+    /// the limits to rest at a sample ([`TimeScaler::pause`]); the ticks go on until
+    /// then, and stop while it is at rest.
     pub(super) fn pause(&mut self, now: Instant) -> Result<(), Refusal> {
-        match (self.state, self.run.as_mut()) {
-            (RunState::Running, Some(run)) => {
-                run.paused_at = Some(now);
+        match (self.state, self.run.as_mut(), self.adaptation.as_ref()) {
+            (RunState::Running, Some(run), Some(adaptation)) => {
+                run.scaler
+                    .pause(&self.program, adaptation)
+                    .map_err(scale_refusal)?;
+                if run.scaler.at_rest() {
+                    run.paused_at = Some(now);
+                }
                 self.state = RunState::Paused;
                 Ok(())
             }
-            (state, _) => Err(Refusal::NotRunning { state }),
+            (state, ..) => Err(Refusal::NotRunning { state }),
         }
     }
 
+    /// Resumes a paused motion: from the speed it has while still slowing, else from
+    /// rest where it stopped, the time origin shifted by the time at rest.
     pub(super) fn resume(&mut self, now: Instant) -> Result<(), Refusal> {
-        match (self.state, self.run.as_mut()) {
-            (RunState::Paused, Some(run)) => {
+        match (self.state, self.run.as_mut(), self.adaptation.as_ref()) {
+            (RunState::Paused, Some(run), Some(adaptation)) => {
+                run.scaler
+                    .resume(&self.program, adaptation)
+                    .map_err(scale_refusal)?;
                 if let Some(at) = run.paused_at.take() {
                     run.origin = run.origin.plus(now.since(at));
                 }
                 self.state = RunState::Running;
                 Ok(())
             }
-            (state, _) => Err(Refusal::NotRunning { state }),
+            (state, ..) => Err(Refusal::NotRunning { state }),
         }
+    }
+
+    /// Whether a paused motion is still slowing to rest along its path.
+    pub(super) fn pausing(&self) -> bool {
+        self.state == RunState::Paused && self.run.as_ref().is_some_and(|r| r.paused_at.is_none())
     }
 
     /// Stops the motion: brakes it to rest within the limits (already braking: it
@@ -305,8 +325,9 @@ impl<F: NorFlash, B: AsMut<[u8]>, const N: usize, const M: usize, const S: usize
         Ok(())
     }
 
-    fn tick_at(&self, run: &Run, tick: u32) -> Instant {
-        let rate = u64::from(self.config.control_rate_hz.max(1));
+    /// When tick `tick` of `run` is due at `rate_hz`.
+    fn tick_at(run: &Run, rate_hz: u32, tick: u32) -> Instant {
+        let rate = u64::from(rate_hz.max(1));
         run.origin.plus(Duration::from_micros(
             u64::from(tick).saturating_mul(1_000_000) / rate,
         ))
@@ -314,13 +335,16 @@ impl<F: NorFlash, B: AsMut<[u8]>, const N: usize, const M: usize, const S: usize
 
     /// When [`Controller::tick`] is due next (`None`: nothing is running).
     pub fn poll_at(&self) -> Option<Instant> {
-        if self.state != RunState::Running {
+        if self.state != RunState::Running && !self.pausing() {
             return self.brake_at();
         }
         if self.behaviors_active() {
             return self.behaviors_poll_at();
         }
-        self.run.as_ref().map(|run| self.tick_at(run, run.tick))
+        let rate = self.config.control_rate_hz;
+        self.run
+            .as_ref()
+            .map(|run| Self::tick_at(run, rate, run.tick))
     }
 
     /// Runs the control tick if it is due at `now` (one tick per call: call again
@@ -389,7 +413,11 @@ impl<F: NorFlash, B: AsMut<[u8]>, const N: usize, const M: usize, const S: usize
         run.tick = k.saturating_add(1);
         self.last = Some(setpoint);
         self.watchdog.observe(&setpoint);
-        if last_tick {
+        if last_tick && self.state == RunState::Paused {
+            // Come to rest on the path: the ticks stop; the one that did not come is
+            // where the time origin shifts from on resume.
+            run.paused_at = Some(Self::tick_at(run, self.config.control_rate_hz, run.tick));
+        } else if last_tick {
             self.state = RunState::Done;
             let _ = out.events.push(Event::Finished(self.status()));
         }

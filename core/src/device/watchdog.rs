@@ -190,12 +190,13 @@ impl<F: NorFlash, B: AsMut<[u8]>, const N: usize, const M: usize, const S: usize
     }
 
     /// Stops the motion (running or paused) for `cause` and brakes it to rest within
-    /// the acceleration limits from the speed it had (a paused one is at rest): the
+    /// the acceleration limits from the speed it had (a paused one that came to rest
+    /// is at rest; one still slowing for its pause brakes from its speed): the
     /// one braking of every stop the host or the watchdog makes. The state is
     /// `Stopped` at once, the reason's braking figures 0 until at rest.
     pub(super) fn brake_to_rest(&mut self, now: Instant, cause: BrakeCause) {
         let rate = self.config.control_rate_hz.max(1);
-        let at_rest = self.state == RunState::Paused;
+        let at_rest = self.state == RunState::Paused && !self.pausing();
         let status = self.status();
         let every = self
             .run

@@ -16,15 +16,16 @@ pub struct Args {
 }
 
 /// Sends `request` (`Stop`, `Pause` or `Resume`) and prints the state after it (after
-/// a stop, once the arm is at rest: the tick count no longer moves, at most 2 s).
+/// a stop or a pause, once the arm is at rest: the tick count no longer moves, at
+/// most 2 s).
 pub fn run(args: &Args, request: Request) -> CliResult<()> {
     let mut session = connect(&args.link)?;
     let place = session.transport.describe();
-    let stop = matches!(request, Request::Stop);
+    let to_rest = matches!(request, Request::Stop | Request::Pause);
     session.call(request).map_err(CliError::from_display)?;
     let mut status = session.status().map_err(CliError::from_display)?;
     let give_up = std::time::Instant::now() + std::time::Duration::from_secs(2);
-    while stop && std::time::Instant::now() < give_up {
+    while to_rest && std::time::Instant::now() < give_up {
         std::thread::sleep(std::time::Duration::from_millis(20));
         let next = session.status().map_err(CliError::from_display)?;
         let at_rest = next.tick == status.tick;

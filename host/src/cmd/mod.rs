@@ -82,9 +82,10 @@ enum Command {
     Run(run::Args),
     /// Stop a device's motion (taken from any client, keyed or not).
     Stop(control::Args),
-    /// Pause a device's motion (it holds its setpoint).
+    /// Pause a device's motion: it slows to rest along its path within the limits
+    /// (returns once at rest).
     Pause(control::Args),
-    /// Resume a paused motion.
+    /// Resume a paused motion from where it came to rest.
     Resume(control::Args),
     /// A device's state, stop reason, run time and what each slot holds.
     Status(status::Args),
