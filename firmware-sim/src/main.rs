@@ -310,6 +310,8 @@ impl ByteLink {
                     }
                     let (s, peer) = listener.accept()?;
                     s.set_nodelay(true)?;
+                    // Polled before reading; written without waiting (`write`).
+                    s.set_nonblocking(true)?;
                     log::info!("host connected from {peer}");
                     *client = Some(s);
                     *changed = true;
@@ -330,6 +332,12 @@ impl ByteLink {
                     return Ok(0);
                 }
                 match c.read(buf) {
+                    Err(e)
+                        if e.kind() == io::ErrorKind::WouldBlock
+                            || e.kind() == io::ErrorKind::Interrupted =>
+                    {
+                        Ok(0)
+                    }
                     Ok(0) | Err(_) => {
                         log::info!("host disconnected");
                         *client = None;
@@ -385,15 +393,20 @@ impl ByteLink {
         }
     }
 
-    fn write(&mut self, bytes: &[u8]) {
+    /// Sends `bytes` as far as the link takes them, waiting for room only on the
+    /// fast clock (`wait`: there the host's reading paces the virtual time) and then
+    /// at most [`WRITE_WAIT`]: what a full buffer does not take is dropped, as a
+    /// UART's bits are when nobody listens (the receiver's framing drops the cut
+    /// frame), so a peer that stops reading cannot stall the real-time device.
+    fn write(&mut self, bytes: &[u8], wait: bool) {
         let r = match self {
-            ByteLink::Pty { master, .. } => master.write_all(bytes),
+            ByteLink::Pty { master, .. } => write_now(master, bytes, wait),
             ByteLink::Tcp {
                 client,
                 last_active,
                 ..
             } => match client.as_mut() {
-                Some(c) => c.write_all(bytes).map(|()| {
+                Some(c) => write_now(c, bytes, wait).map(|()| {
                     *last_active = std::time::Instant::now();
                 }),
                 None => Ok(()),
@@ -405,6 +418,42 @@ impl ByteLink {
     }
 }
 
+/// How long a write on the fast clock waits for a host to read, at most.
+const WRITE_WAIT: Duration = Duration::from_secs(1);
+
+/// Writes what the non-blocking `to` takes of `bytes`, waiting for room (each time
+/// up to [`WRITE_WAIT`]) if `wait`; the rest is dropped, with an error saying how
+/// much.
+fn write_now(to: &mut (impl Write + AsFd), bytes: &[u8], wait: bool) -> io::Result<()> {
+    use nix::poll::{poll, PollFd, PollFlags, PollTimeout};
+    let mut rest = bytes;
+    while !rest.is_empty() {
+        match to.write(rest) {
+            Ok(0) => break,
+            Ok(n) => rest = rest.get(n..).unwrap_or_default(),
+            Err(e) if e.kind() == io::ErrorKind::Interrupted => {}
+            Err(e) if e.kind() == io::ErrorKind::WouldBlock && wait => {
+                let ms = PollTimeout::from(WRITE_WAIT.as_millis() as u16);
+                let mut fds = [PollFd::new(to.as_fd(), PollFlags::POLLOUT)];
+                if poll(&mut fds, ms).map_err(io::Error::from)? == 0 {
+                    break;
+                }
+            }
+            Err(e) if e.kind() == io::ErrorKind::WouldBlock => break,
+            Err(e) => return Err(e),
+        }
+    }
+    if rest.is_empty() {
+        Ok(())
+    } else {
+        Err(io::Error::other(format!(
+            "the link's buffer is full: {} of {} bytes dropped",
+            rest.len(),
+            bytes.len()
+        )))
+    }
+}
+
 fn open_pty() -> io::Result<(ByteLink, PathBuf)> {
     use nix::sys::termios::{self, SetArg};
     let pty = nix::pty::openpty(None, None).map_err(io::Error::from)?;
@@ -412,6 +461,12 @@ fn open_pty() -> io::Result<(ByteLink, PathBuf)> {
     let mut t = termios::tcgetattr(&pty.slave).map_err(io::Error::from)?;
     termios::cfmakeraw(&mut t);
     termios::tcsetattr(&pty.slave, SetArg::TCSANOW, &t).map_err(io::Error::from)?;
+    // Never blocks the device on a full line (`ByteLink::write`); reads are polled.
+    let flags =
+        nix::fcntl::fcntl(&pty.master, nix::fcntl::FcntlArg::F_GETFL).map_err(io::Error::from)?;
+    let flags = nix::fcntl::OFlag::from_bits_truncate(flags) | nix::fcntl::OFlag::O_NONBLOCK;
+    nix::fcntl::fcntl(&pty.master, nix::fcntl::FcntlArg::F_SETFL(flags))
+        .map_err(io::Error::from)?;
     let master = std::fs::File::from(pty.master);
     Ok((
         ByteLink::Pty {
@@ -615,7 +670,7 @@ where
         for item in sim.step(now, |_| {}) {
             if let Some(bytes) = item.to_stream() {
                 for (link, _) in &mut links {
-                    link.write(&bytes);
+                    link.write(&bytes, fast);
                 }
             }
         }

@@ -2060,23 +2060,55 @@ fn the_arm_stops_when_the_host_is_killed_or_interrupted() {
     assert!(run_time > 0.3 && run_time < 3.0, "{run_time} s");
 }
 
+/// A keyed real-time simulator on TCP and a pty, and `teachonce run` of its slot 0
+/// over TCP with the key, 300 ms into its motion.
+struct StationRun {
+    _sim: Sim,
+    key: PathBuf,
+    /// The TCP address (the run's link) and the pty (the second station's).
+    addr: String,
+    port: String,
+    run: Child,
+    /// The run's output file.
+    out: PathBuf,
+}
+
+impl StationRun {
+    fn start(dir: &Path) -> StationRun {
+        let KeyedSim {
+            sim,
+            key,
+            log,
+            scene,
+        } = KeyedSim::start(dir, &["--pty"]);
+        let (addr, port) = (sim.first_line.clone(), sim.second_line.clone().unwrap());
+        let out = dir.join("run.csv");
+        let run = background_run(&addr, key.to_str().unwrap(), &scene, &out);
+        wait_for_log(&log, "-> Running", 1);
+        std::thread::sleep(std::time::Duration::from_millis(300));
+        StationRun {
+            _sim: sim,
+            key,
+            addr,
+            port,
+            run,
+            out,
+        }
+    }
+}
+
 /// One device on two links: a run that one station started over TCP with the key is
 /// stopped by another station on the serial line, without the key.
 #[test]
 fn a_second_station_stops_a_run_another_started() {
     let dir = tempfile::tempdir().unwrap();
-    let KeyedSim {
-        sim,
-        key,
-        log,
-        scene,
-    } = KeyedSim::start(dir.path(), &["--pty"]);
-    let k = key.to_str().unwrap();
-    let (addr, port) = (sim.first_line.clone(), sim.second_line.clone().unwrap());
-    let out = dir.path().join("run.csv");
-    let run = background_run(&addr, k, &scene, &out);
-    wait_for_log(&log, "-> Running", 1);
-    std::thread::sleep(std::time::Duration::from_millis(300));
+    let StationRun {
+        _sim,
+        addr,
+        port,
+        run,
+        ..
+    } = StationRun::start(dir.path());
     let said = ok(&["stop", "--port", &port]);
     assert!(
         said.contains("stopped at t = ") && said.contains("braked to rest in"),
@@ -2099,6 +2131,46 @@ fn a_second_station_stops_a_run_another_started() {
         (Some("stopped"), Some("host")),
         "{s}"
     );
+}
+
+/// `teachonce pause` from a second station (with the key) slows the motion to rest
+/// on its path and returns once it is at rest; the device stays there while paused;
+/// `teachonce resume` goes on, and the run the first station follows ends done with
+/// every row.
+#[test]
+fn a_second_station_pauses_and_resumes_a_run() {
+    let dir = tempfile::tempdir().unwrap();
+    let StationRun {
+        _sim,
+        key,
+        addr,
+        port,
+        run,
+        out,
+    } = StationRun::start(dir.path());
+    let k = key.to_str().unwrap();
+    let said = ok(&["pause", "--port", &port, "--key", k]);
+    assert!(said.contains("paused at t = "), "{said}");
+    let held = status_json(&addr, None);
+    std::thread::sleep(std::time::Duration::from_millis(300));
+    let later = status_json(&addr, None);
+    assert_eq!(held["state"].as_str(), Some("paused"), "{held}");
+    assert_eq!(
+        held["tick"], later["tick"],
+        "moving while paused: {held} / {later}"
+    );
+    let said = ok(&["resume", "--port", &port, "--key", k]);
+    assert!(said.contains("running at t = "), "{said}");
+    let finished = run.wait_with_output().unwrap();
+    assert!(
+        finished.status.success(),
+        "{}",
+        String::from_utf8_lossy(&finished.stderr)
+    );
+    let s = status_json(&addr, None);
+    assert_eq!(s["state"].as_str(), Some("done"), "{s}");
+    let rows = std::fs::read_to_string(&out).unwrap();
+    assert!(rows.lines().count() > 100, "{rows}");
 }
 
 /// `run` with every option but `--port` and `-o` as given, on `port`, into `out`.

@@ -541,6 +541,9 @@ fn request_name(r: &Request) -> &'static str {
 /// Transmissions of the hello at most: a device that is not there is reported
 /// after these (a few seconds), not after `--tries`.
 const HELLO_TRIES: u8 = 8;
+/// How often an authenticated request refused as a replay (another client of the
+/// session took its counter first) goes again with a fresh counter.
+const REPLAY_RETRIES: u8 = 4;
 
 /// A conversation with one device.
 pub struct Session<T: Transport> {
@@ -716,9 +719,24 @@ impl<T: Transport> Session<T> {
         timeout: Duration,
     ) -> Result<Reply, DeviceError> {
         let what = request_name(&request);
-        let seq = self.send_request(request, timeout)?;
+        let again = (self.auth.is_some() && !open_to_anyone(&request)).then(|| request.clone());
+        let mut seq = self.send_request(request, timeout)?;
+        let mut refreshed = 0;
         loop {
             match self.pump(what)? {
+                // Another client of the session took this counter first: nothing
+                // was done; the request goes again above the device's highest.
+                Some((s, Reply::Nak(Refusal::Replayed { highest, .. }), _))
+                    if s == seq && refreshed < REPLAY_RETRIES && again.is_some() =>
+                {
+                    refreshed += 1;
+                    if let Some(auth) = self.auth.as_mut() {
+                        auth.counter = auth.counter.max(highest);
+                    }
+                    if let Some(request) = again.clone() {
+                        seq = self.send_request(request, timeout)?;
+                    }
+                }
                 Some((s, Reply::Nak(refusal), _)) if s == seq => {
                     return Err(DeviceError::Refused {
                         place: self.transport.describe(),
