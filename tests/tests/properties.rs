@@ -180,7 +180,10 @@ fn check_segments(program: &Prog, core_scale: f32) -> Result<(), TestCaseError> 
     }
     // The reference model: U (nearest frame, lowest index on ties, only within its
     // d_max) and W (transfer between different neighbours, else the neighbour).
-    let assigned: Vec<Option<u8>> = samples
+    // Learning assigns the demonstrated sample, the model sees the stored one (on
+    // the compact encoding's grid, within 6.61 um): a sample that close to its
+    // d_max may fall on either side, so every choice for such samples is a model.
+    let nearest: Vec<(usize, f32)> = samples
         .iter()
         .map(|s| {
             let mut best = (0usize, f32::INFINITY);
@@ -190,26 +193,56 @@ fn check_segments(program: &Prog, core_scale: f32) -> Result<(), TestCaseError> 
                     best = (i, d);
                 }
             }
-            (best.1 < frames[best.0].d_max).then_some(best.0 as u8)
+            best
         })
         .collect();
-    let labels: Vec<SegmentKind> = (0..n)
-        .map(|j| match assigned[j] {
-            Some(f) => SegmentKind::Object { frame: f },
-            None => {
-                let p = assigned[..j].iter().rev().flatten().next().copied();
-                let s = assigned[j..].iter().flatten().next().copied();
-                match (p, s) {
-                    (Some(p), Some(s)) if p != s => SegmentKind::Transfer { from: p, to: s },
-                    (Some(f), _) | (None, Some(f)) => SegmentKind::Object { frame: f },
-                    (None, None) => SegmentKind::Object { frame: 0 },
+    let on_the_edge: Vec<usize> = (0..n)
+        .filter(|&j| (nearest[j].1 - frames[nearest[j].0].d_max).abs() <= 1e-5)
+        .collect();
+    prop_assume!(on_the_edge.len() <= 6);
+    let labels_of = |assigned: &[Option<u8>]| -> Vec<SegmentKind> {
+        (0..n)
+            .map(|j| match assigned[j] {
+                Some(f) => SegmentKind::Object { frame: f },
+                None => {
+                    let p = assigned[..j].iter().rev().flatten().next().copied();
+                    let s = assigned[j..].iter().flatten().next().copied();
+                    match (p, s) {
+                        (Some(p), Some(s)) if p != s => SegmentKind::Transfer { from: p, to: s },
+                        (Some(f), _) | (None, Some(f)) => SegmentKind::Object { frame: f },
+                        (None, None) => SegmentKind::Object { frame: 0 },
+                    }
                 }
-            }
-        })
+            })
+            .collect()
+    };
+    let got: Vec<SegmentKind> = samples
+        .iter()
+        .map(|s| segments[s.segment as usize].kind)
         .collect();
+    let models = (0..1u32 << on_the_edge.len()).map(|choice| {
+        let assigned: Vec<Option<u8>> = (0..n)
+            .map(|j| {
+                let (i, d) = nearest[j];
+                let inside = match on_the_edge.iter().position(|&e| e == j) {
+                    Some(bit) => choice >> bit & 1 == 1,
+                    None => d < frames[i].d_max,
+                };
+                inside.then_some(i as u8)
+            })
+            .collect();
+        labels_of(&assigned)
+    });
+    let mut first_model = None;
+    for labels in models {
+        if labels == got {
+            return Ok(());
+        }
+        first_model.get_or_insert(labels);
+    }
+    let labels = first_model.unwrap_or_default();
     for (j, label) in labels.iter().enumerate() {
-        let got = segments[samples[j].segment as usize].kind;
-        prop_assert_eq!(got, *label, "sample {}", j);
+        prop_assert_eq!(got[j], *label, "sample {}", j);
     }
     Ok(())
 }
