@@ -145,8 +145,10 @@ fn check_segments(program: &Prog, core_scale: f32) -> Result<(), TestCaseError> 
                 prop_assert_eq!(segments[k + 1].kind, SegmentKind::Object { frame: to });
                 for j in seg.first..=seg.last {
                     let s = &samples[j as usize];
+                    // Strictly inside the band as measured, on the 2^-20 grid as
+                    // stored: a band edge rounds onto 0 or 1.
                     if s.blend_frame != NO_FRAME {
-                        prop_assert!(s.blend_d_norm > 0.0 && s.blend_d_norm < 1.0);
+                        prop_assert!(s.blend_d_norm >= 0.0 && s.blend_d_norm <= 1.0);
                     }
                 }
                 // The reach stays inside the neighbouring object segments (and, when
@@ -161,10 +163,12 @@ fn check_segments(program: &Prog, core_scale: f32) -> Result<(), TestCaseError> 
                 if k + 2 < segments.len() {
                     prop_assert!(seg.reach_last <= after.first + (after.last - after.first) / 2);
                 }
+                // Learning measures the demonstrated positions, the test the stored
+                // ones (within the compact encoding's 6.61 um).
                 let core = |frame: u8, j: u32| {
                     let f = &frames[frame as usize];
                     distance(samples[j as usize].sample.pose.position, f.pose.position)
-                        >= f64::from(core_scale * f.radius) - 1e-6
+                        >= f64::from(core_scale * f.radius) - 1e-5
                 };
                 for j in seg.reach_first..seg.first {
                     prop_assert!(core(from, j), "reach sample {} inside the core", j);
@@ -182,24 +186,35 @@ fn check_segments(program: &Prog, core_scale: f32) -> Result<(), TestCaseError> 
     // d_max) and W (transfer between different neighbours, else the neighbour).
     // Learning assigns the demonstrated sample, the model sees the stored one (on
     // the compact encoding's grid, within 6.61 um): a sample that close to its
-    // d_max may fall on either side, so every choice for such samples is a model.
-    let nearest: Vec<(usize, f32)> = samples
+    // d_max may fall on either side, and one that close to equidistant from two
+    // frames may go to either, so every such choice is a model.
+    const EDGE: f32 = 1e-5;
+    let candidates: Vec<Vec<Option<u8>>> = samples
         .iter()
         .map(|s| {
-            let mut best = (0usize, f32::INFINITY);
-            for (i, f) in frames.iter().enumerate() {
-                let d = Euclidean.distance(f, &s.sample);
-                if d < best.1 {
-                    best = (i, d);
+            let d: Vec<f32> = frames.iter().map(|f| Euclidean.distance(f, &s.sample)).collect();
+            let best = d.iter().copied().fold(f32::INFINITY, f32::min);
+            let mut out: Vec<Option<u8>> = Vec::new();
+            for (i, (&di, f)) in d.iter().zip(frames).enumerate() {
+                if di > best + EDGE {
+                    continue;
+                }
+                if di < f.d_max + EDGE {
+                    out.push(Some(i as u8));
+                }
+                if di >= f.d_max - EDGE {
+                    out.push(None);
                 }
             }
-            best
+            out.dedup();
+            if out.is_empty() {
+                out.push(None);
+            }
+            out
         })
         .collect();
-    let on_the_edge: Vec<usize> = (0..n)
-        .filter(|&j| (nearest[j].1 - frames[nearest[j].0].d_max).abs() <= 1e-5)
-        .collect();
-    prop_assume!(on_the_edge.len() <= 6);
+    let choices: u32 = candidates.iter().map(|c| c.len() as u32).product();
+    prop_assume!(choices <= 64);
     let labels_of = |assigned: &[Option<u8>]| -> Vec<SegmentKind> {
         (0..n)
             .map(|j| match assigned[j] {
@@ -220,15 +235,14 @@ fn check_segments(program: &Prog, core_scale: f32) -> Result<(), TestCaseError> 
         .iter()
         .map(|s| segments[s.segment as usize].kind)
         .collect();
-    let models = (0..1u32 << on_the_edge.len()).map(|choice| {
-        let assigned: Vec<Option<u8>> = (0..n)
-            .map(|j| {
-                let (i, d) = nearest[j];
-                let inside = match on_the_edge.iter().position(|&e| e == j) {
-                    Some(bit) => choice >> bit & 1 == 1,
-                    None => d < frames[i].d_max,
-                };
-                inside.then_some(i as u8)
+    let models = (0..choices).map(|choice| {
+        let mut rest = choice;
+        let assigned: Vec<Option<u8>> = candidates
+            .iter()
+            .map(|c| {
+                let pick = c[rest as usize % c.len()];
+                rest /= c.len() as u32;
+                pick
             })
             .collect();
         labels_of(&assigned)
