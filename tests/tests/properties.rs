@@ -192,7 +192,10 @@ fn check_segments(program: &Prog, core_scale: f32) -> Result<(), TestCaseError> 
     let candidates: Vec<Vec<Option<u8>>> = samples
         .iter()
         .map(|s| {
-            let d: Vec<f32> = frames.iter().map(|f| Euclidean.distance(f, &s.sample)).collect();
+            let d: Vec<f32> = frames
+                .iter()
+                .map(|f| Euclidean.distance(f, &s.sample))
+                .collect();
             let best = d.iter().copied().fold(f32::INFINITY, f32::min);
             let mut out: Vec<Option<u8>> = Vec::new();
             for (i, (&di, f)) in d.iter().zip(frames).enumerate() {
