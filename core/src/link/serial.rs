@@ -23,8 +23,9 @@
 
 use serde::{de::DeserializeOwned, Serialize};
 
+use crate::link::checksum::Crc32;
 use crate::link::fec::{self, FecError, MAX_DATA, PARITY};
-use crate::link::wire::{decode_datagram, encode_datagram, WireError, MAX_DATAGRAM};
+use crate::link::wire::{decode_datagram, encode_datagram, WireError, CRC_LEN, MAX_DATAGRAM};
 
 /// Bytes that carry one block's parity: [`PARITY`] symbols, 7 bits a byte.
 pub const PACKED_PARITY: usize = (PARITY * 8).div_ceil(7);
@@ -53,8 +54,9 @@ pub fn frame_layout(frame_len: usize) -> Option<(usize, usize)> {
     (cobs_len > 0 && blocks_of(cobs_len) == blocks).then_some((cobs_len, blocks))
 }
 
-/// Where block `index` of `blocks` lies in `cobs_len` bytes.
-fn block_range(cobs_len: usize, blocks: usize, index: usize) -> core::ops::Range<usize> {
+/// Where block `index` of `blocks` lies in `cobs_len` bytes (the COBS bytes are
+/// cut into blocks as even as can be, the longer ones first).
+pub fn block_range(cobs_len: usize, blocks: usize, index: usize) -> core::ops::Range<usize> {
     let base = cobs_len / blocks.max(1);
     let longer = cobs_len % blocks.max(1);
     let start = index * base + index.min(longer);
@@ -161,12 +163,45 @@ pub fn encode_frame(datagram: &[u8], out: &mut [u8]) -> Result<usize, WireError>
     Ok(len + 1)
 }
 
+/// CRC-32/IEEE of a message followed by its own CRC (little end first): the same
+/// for every message.
+const CRC_RESIDUE: u32 = 0x2144_DF1C;
+
+/// Whether the COBS bytes `cobs_bytes` decode to a datagram whose CRC-32 trailer
+/// holds (decoded on the fly, nothing written): such a frame needs no correction.
+fn arrived_intact(cobs_bytes: &[u8]) -> bool {
+    let mut crc = Crc32::new();
+    let mut decoded = 0usize;
+    let mut at = 0usize;
+    while let Some(&code) = cobs_bytes.get(at) {
+        let run = usize::from(code);
+        let Some(data) = cobs_bytes.get(at + 1..at + run) else {
+            return false;
+        };
+        crc.update(data);
+        decoded += data.len();
+        at += run;
+        // Each group but the last and the full ones ends with an implicit zero.
+        if code != 0xFF && at < cobs_bytes.len() {
+            crc.update(&[0]);
+            decoded += 1;
+        }
+    }
+    decoded >= CRC_LEN && crc.finish() == CRC_RESIDUE
+}
+
 /// Corrects the frame `frame` (without its delimiter) in place and decodes its COBS;
-/// returns the datagram's length (at the start of `frame`).
+/// returns the datagram's length (at the start of `frame`). A frame whose datagram's
+/// CRC holds as it arrived is taken without computing a syndrome (a sixth of the
+/// instructions on a Cortex-M4F, BENCHMARKS.md): the CRC is the final check either
+/// way, so a datagram it passes was taken before too.
 fn decode_frame_in_place(frame: &mut [u8]) -> Result<usize, FrameError> {
     let len = frame.len();
     let (cobs_len, blocks) = frame_layout(len).ok_or(FrameError::BadLength { len })?;
     let (cobs_bytes, parity_bytes) = frame.split_at_mut(cobs_len);
+    if arrived_intact(cobs_bytes) {
+        return cobs::decode_in_place(cobs_bytes).map_err(|_| FrameError::BadCobs);
+    }
     for (index, packed) in parity_bytes.chunks_exact(PACKED_PARITY).enumerate() {
         let block = cobs_bytes
             .get_mut(block_range(cobs_len, blocks, index))
@@ -387,6 +422,29 @@ mod tests {
         let mut out = [0u8; MAX_FRAME];
         let n = encode_message(msg, &mut out).unwrap();
         out[..n].to_vec()
+    }
+
+    /// The CRC of any message followed by its CRC is the residue; a frame is intact
+    /// as encoded (zeros in its datagram included) and not after any one wrong COBS
+    /// byte, which the correction then repairs.
+    #[test]
+    fn an_intact_frame_skips_the_correction_and_only_an_intact_one() {
+        for message in [&b"123456789"[..], b"", &[0u8; 300], &[7u8; 600]] {
+            let mut with_crc = message.to_vec();
+            with_crc.extend_from_slice(&crate::checksum::crc32(message).to_le_bytes());
+            assert_eq!(crate::checksum::crc32(&with_crc), CRC_RESIDUE);
+            let mut out = [0u8; MAX_FRAME];
+            let n = encode_frame(&with_crc, &mut out).unwrap();
+            let (cobs_len, _) = frame_layout(n - 1).unwrap();
+            assert!(arrived_intact(&out[..cobs_len]));
+            for at in 0..cobs_len {
+                let mut bad = out;
+                bad[at] = if bad[at] == 0x33 { 0x44 } else { 0x33 };
+                assert!(!arrived_intact(&bad[..cobs_len]), "byte {at}");
+                let len = decode_frame_in_place(&mut bad[..n - 1]).unwrap();
+                assert_eq!(&bad[..len], &with_crc[..], "byte {at}");
+            }
+        }
     }
 
     fn decode_all(
