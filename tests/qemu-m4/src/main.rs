@@ -61,6 +61,10 @@ markers! {
     marker_end_readapt = 10,
     marker_begin_tick = 11,
     marker_end_tick = 12,
+    marker_begin_frame = 13,
+    marker_end_frame = 14,
+    marker_begin_fec = 15,
+    marker_end_fec = 16,
 }
 
 #[cfg_attr(feature = "no-core", allow(dead_code))]
@@ -78,6 +82,8 @@ impl Markers for DeviceMarkers {
             Region::Adapt => marker_begin_adapt(),
             Region::Readapt => marker_begin_readapt(),
             Region::Tick => marker_begin_tick(),
+            Region::Frame => marker_begin_frame(),
+            Region::Fec => marker_begin_fec(),
         }
     }
 
@@ -90,6 +96,8 @@ impl Markers for DeviceMarkers {
             Region::Adapt => marker_end_adapt(),
             Region::Readapt => marker_end_readapt(),
             Region::Tick => marker_end_tick(),
+            Region::Frame => marker_end_frame(),
+            Region::Fec => marker_end_fec(),
         }
         #[cfg(stack_probe)]
         probe::end(region);

@@ -65,6 +65,11 @@ pub enum Region {
     Readapt,
     /// One control tick (`setpoint_at`).
     Tick,
+    /// Receiving a serial frame of [`FEC_DATAGRAM`] bytes as it arrived (the
+    /// accumulator, the Reed-Solomon syndromes, COBS).
+    Frame,
+    /// The same frame with [`FEC_ERRORS`] wrong bytes in every block, corrected.
+    Fec,
 }
 
 /// Called around every measured region. The firmware's implementation calls one
@@ -385,6 +390,100 @@ fn write_learned<W: Write>(out: &mut W, program: &DeviceProgram) -> Result<(), R
     Ok(())
 }
 
+/// Datagram bytes of the serial-framing measurement: the largest request the host
+/// sends on a serial link (a 512-byte program chunk with its header and tag).
+pub const FEC_DATAGRAM: usize = 560;
+/// Wrong bytes per block in the corrected frame: all the code corrects.
+pub const FEC_ERRORS: usize = teachonce_core::fec::CORRECTABLE;
+const FEC_FRAME: usize = teachonce_core::serial::max_frame_len(FEC_DATAGRAM);
+
+/// Receives `frame` (with its delimiter) into `accumulator` and copies the datagram
+/// into `out`: its length, or `None` if the frame was dropped.
+#[inline(never)]
+pub fn measured_receive(
+    accumulator: &mut teachonce_core::serial::FrameAccumulator<FEC_FRAME>,
+    frame: &[u8],
+    out: &mut [u8; FEC_DATAGRAM],
+) -> Option<usize> {
+    let mut got = None;
+    accumulator.feed_datagrams(frame, |datagram| {
+        if let (Ok(d), Some(to)) = (datagram, out.get_mut(..datagram.map_or(0, <[u8]>::len))) {
+            to.copy_from_slice(d);
+            got = Some(d.len());
+        }
+    });
+    got
+}
+
+/// FNV-1a of the first `len` bytes of `bytes`, with the length.
+fn fnv_of(bytes: &[u8], len: Option<usize>) -> Option<(usize, u32)> {
+    let len = len?;
+    let mut fnv = Fnv::default();
+    for &b in bytes.get(..len)? {
+        fnv.word(u32::from(b));
+    }
+    Some((len, fnv.0))
+}
+
+/// The serial framing's receive side: a chunk-sized frame as sent, then with
+/// [`FEC_ERRORS`] wrong bytes in each block (none a delimiter), both received and
+/// checked against the datagram; prints `FEC datagram=... frame=... blocks=...
+/// clean=... corrected=...` (lengths and checksums, the same on every target).
+pub fn fec_frames<K: Markers, W: Write>(out: &mut W) -> Result<(), RunError> {
+    use teachonce_core::serial::{block_range, encode_frame, frame_layout, FrameAccumulator};
+    use teachonce_core::wire::CRC_LEN;
+    // A datagram as the wire makes them: a body (every byte value, zeros, COBS's
+    // work, among them) and its CRC-32.
+    let mut datagram = [0u8; FEC_DATAGRAM];
+    let (body, trailer) = datagram.split_at_mut(FEC_DATAGRAM - CRC_LEN);
+    for (i, b) in body.iter_mut().enumerate() {
+        *b = (i.wrapping_mul(151) % 256) as u8;
+    }
+    trailer.copy_from_slice(&teachonce_core::checksum::crc32(body).to_le_bytes());
+    let want = fnv_of(&datagram, Some(FEC_DATAGRAM));
+    let mut got = [0u8; FEC_DATAGRAM];
+    let mut frame = [0u8; FEC_FRAME];
+    let len = encode_frame(&datagram, &mut frame).map_err(|_| RunError::Output)?;
+    let (cobs_len, blocks) = len
+        .checked_sub(1)
+        .and_then(frame_layout)
+        .ok_or(RunError::Output)?;
+    let mut accumulator = FrameAccumulator::<FEC_FRAME>::new();
+    let sent = frame.get(..len).ok_or(RunError::Output)?;
+    K::begin(Region::Frame);
+    let clean = measured_receive(&mut accumulator, sent, &mut got);
+    K::end(Region::Frame);
+    let clean = fnv_of(&got, clean);
+    got = [0; FEC_DATAGRAM];
+    let mut corrupted = frame;
+    for index in 0..blocks {
+        let range = block_range(cobs_len, blocks, index);
+        let step = range.len() / FEC_ERRORS;
+        for k in 0..FEC_ERRORS {
+            if let Some(b) = corrupted.get_mut(range.start + k * step) {
+                *b = if *b == 0x5a { 0xa5 } else { *b ^ 0x5a };
+            }
+        }
+    }
+    let received = corrupted.get(..len).ok_or(RunError::Output)?;
+    K::begin(Region::Fec);
+    let corrected = measured_receive(&mut accumulator, received, &mut got);
+    K::end(Region::Fec);
+    let corrected = fnv_of(&got, corrected);
+    let show = |got: Option<(usize, u32)>| if got == want { "ok" } else { "WRONG" };
+    writeln!(
+        out,
+        "FEC datagram={FEC_DATAGRAM} frame={len} blocks={blocks} errors_per_block={FEC_ERRORS} clean={} corrected={}",
+        show(clean),
+        show(corrected)
+    )?;
+    if clean == want && corrected == want {
+        Ok(())
+    } else {
+        Err(RunError::Output)
+    }
+}
+
 /// What went wrong in [`run`].
 #[derive(Debug)]
 pub enum RunError {
@@ -655,6 +754,7 @@ pub fn run<K: Markers, W: Write>(
     )?;
     ticks::<K, W, SAMPLES, FRAMES, SEGMENTS>(out, &adapted, 2, duration, &mut fnv)?;
 
+    fec_frames::<K, W>(out)?;
     writeln!(out, "CHECKSUM {:08x}", fnv.0)?;
     Ok(fnv.0)
 }
