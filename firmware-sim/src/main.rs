@@ -107,6 +107,12 @@ struct Args {
     /// Largest angular tool acceleration, rad/s^2.
     #[arg(long, default_value_t = Limits::default().max_angular_acceleration)]
     max_angular_acceleration: f32,
+    /// Largest tool jerk, m/s^3.
+    #[arg(long, default_value_t = Limits::default().max_jerk)]
+    max_jerk: f32,
+    /// Largest angular tool jerk, rad/s^3.
+    #[arg(long, default_value_t = Limits::default().max_angular_jerk)]
+    max_angular_jerk: f32,
     /// Gripper range `min,max` (m).
     #[arg(
         long,
@@ -589,6 +595,8 @@ fn limits(args: &Args) -> Limits {
         max_acceleration: args.max_acceleration,
         max_angular_speed: args.max_angular_speed,
         max_angular_acceleration: args.max_angular_acceleration,
+        max_jerk: args.max_jerk,
+        max_angular_jerk: args.max_angular_jerk,
         gripper_min: g0,
         gripper_max: g1,
     }

@@ -24,6 +24,7 @@ pub mod generate;
 pub mod metrics;
 pub mod pipeline;
 pub mod plausibility;
+pub mod robot;
 pub mod rows;
 pub mod svg;
 pub mod tf;

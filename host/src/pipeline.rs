@@ -242,7 +242,7 @@ fn descriptor(
 }
 
 /// Reproduction options shared by `adapt`, `inspect`, `plot`, `demo`, `eval`.
-#[derive(Clone, Copy, Debug, Default)]
+#[derive(Clone, Debug, Default)]
 pub struct AdaptOptions {
     /// Model and blend.
     pub config: AdaptConfig,
@@ -252,6 +252,8 @@ pub struct AdaptOptions {
     pub strict_objects: bool,
     /// Time scaling; `None`: the demonstrated timing.
     pub scaling: Option<Scaling>,
+    /// The joint-space check with a robot profile (`--robot`).
+    pub joint_check: crate::robot::check::JointCheck,
 }
 
 /// The device's default control rate, Hz: the rate the host plans time scaling at.
@@ -266,6 +268,9 @@ pub struct Scaling {
     pub caps: TimeLimits,
     /// Control rate, Hz.
     pub control_rate_hz: f32,
+    /// The arm (`--robot`): its limits are in `caps`; `adapt` checks the result in
+    /// its joint space.
+    pub robot: Option<crate::robot::RobotProfile>,
 }
 
 impl Default for Scaling {
@@ -273,6 +278,7 @@ impl Default for Scaling {
         Scaling {
             caps: TimeLimits::UNLIMITED,
             control_rate_hz: DEFAULT_CONTROL_RATE_HZ,
+            robot: None,
         }
     }
 }
@@ -285,6 +291,7 @@ impl Scaling {
         Scaling {
             caps: teachonce_core::device::device_caps(limits),
             control_rate_hz,
+            robot: None,
         }
     }
 
@@ -491,6 +498,9 @@ pub fn explain_scaling(
         Limit::Acceleration => "--max-acceleration",
         Limit::AngularSpeed => "--max-angular-speed",
         Limit::AngularAcceleration => "--max-angular-acceleration",
+        Limit::Jerk => "--max-jerk",
+        Limit::AngularJerk => "--max-angular-jerk",
+        Limit::BlendTime => "the program's sample period",
     };
     let rate = scaling.map_or(DEFAULT_CONTROL_RATE_HZ, |s| s.control_rate_hz);
     CliError(match e {

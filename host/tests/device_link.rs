@@ -1149,6 +1149,7 @@ fn trajectory_upload_plays_back_inner() {
             rate: None,
             strict_objects: false,
             scaling: None,
+            joint_check: Default::default(),
         },
         false,
         false,

@@ -314,6 +314,7 @@ impl Program {
             rate,
             strict_objects: kwargs.objects.strict_objects,
             scaling: kwargs.timing.scaling(),
+            joint_check: Default::default(),
         };
         let start = start_pq.map(|s| s.as_array().to_vec());
         let file = parse_scene(SCENE_NAME, &scene_json(py, start.as_deref(), objects)?)

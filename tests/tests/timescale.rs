@@ -67,6 +67,8 @@ struct Peaks {
     acceleration: f64,
     angular_speed: f64,
     angular_acceleration: f64,
+    jerk: f64,
+    angular_jerk: f64,
 }
 
 fn measure(points: &[Setpoint], rate: f64) -> Peaks {
@@ -88,6 +90,18 @@ fn measure(points: &[Setpoint], rate: f64) -> Peaks {
         p.angular_acceleration = p
             .angular_acceleration
             .max((angular[k] - angular[k - 1]).norm() / h);
+    }
+    // Jerk: the differences of consecutive accelerations (at rest on both sides).
+    let second = |v: &[Vector3<f64>]| -> Vec<Vector3<f64>> {
+        let mut a = vec![Vector3::zeros()];
+        a.extend(v.windows(2).map(|w| (w[1] - w[0]) / h));
+        a.push(Vector3::zeros());
+        a
+    };
+    let (a, alpha) = (second(&linear), second(&angular));
+    for k in 1..a.len() {
+        p.jerk = p.jerk.max((a[k] - a[k - 1]).norm() / h);
+        p.angular_jerk = p.angular_jerk.max((alpha[k] - alpha[k - 1]).norm() / h);
     }
     p
 }
@@ -120,6 +134,10 @@ fn allowance(points: &[Setpoint], path_speed: (f64, f64), limits: &TimeLimits, r
         angular_acceleration: slack(limits.max_angular_acceleration)
             + 2.0 * (turn + time * path_speed.1) / (h * h)
             + w * w / 4.0,
+        jerk: slack(limits.max_jerk) + 4.0 * (position + time * path_speed.0) / (h * h * h),
+        angular_jerk: slack(limits.max_angular_jerk)
+            + 4.0 * (turn + time * path_speed.1) / (h * h * h)
+            + w * w / (2.0 * h),
     }
 }
 
@@ -176,6 +194,13 @@ fn check_stream<const N: usize, const M: usize, const S: usize>(
         limits.max_angular_acceleration,
         slack.angular_acceleration,
     )?;
+    within("jerk", peaks.jerk, limits.max_jerk, slack.jerk)?;
+    within(
+        "angular jerk",
+        peaks.angular_jerk,
+        limits.max_angular_jerk,
+        slack.angular_jerk,
+    )?;
     // Path time: monotone, from the first sample to the last, never ahead of the
     // wall clock; ticks at the control period.
     let last = ticks.last().expect("a tick");
@@ -214,6 +239,54 @@ fn check_stream<const N: usize, const M: usize, const S: usize>(
             t_k
         );
         prop_assert!(f64::from(t.path_time) <= f64::from(t.setpoint.t) + 1e-5);
+    }
+    // The path is kept: every setpoint is the unscaled path's point at its path
+    // time (gripper included), up to the rounding of that time; with a jerk filter
+    // within its stated deviation of the path (the polyline of the samples).
+    let scaler = TimeScaler::<WINDOW>::new(limits, rate).expect("limits");
+    let h = 1.0 / rate;
+    let planned = scaler.limits();
+    let filter = scaler.filter();
+    if !filter.is_identity() {
+        let tolerance = f64::from(filter.deviation_bound(planned.max_acceleration, h));
+        let turn_tolerance = f64::from(filter.deviation_bound(planned.max_angular_acceleration, h));
+        let (_, w) = path_speed(&knots);
+        for t in ticks {
+            let j = knots.partition_point(|k| k.t <= t.path_time);
+            let p = v64(t.setpoint.pose.position);
+            let d = (j.saturating_sub(4)..(j + 4).min(n))
+                .map(|i| {
+                    let a = v64(knots[i].pose.position);
+                    let b = v64(knots[(i + 1).min(n - 1)].pose.position);
+                    let ab = b - a;
+                    let s = if ab.norm_squared() > 0.0 {
+                        ((p - a).dot(&ab) / ab.norm_squared()).clamp(0.0, 1.0)
+                    } else {
+                        0.0
+                    };
+                    (a + ab * s - p).norm()
+                })
+                .fold(f64::INFINITY, f64::min);
+            prop_assert!(
+                d <= tolerance * 1.01 + 1e-6,
+                "{d} m off the path at tau {} (tolerance {tolerance})",
+                t.path_time
+            );
+            let on_path = adaptation
+                .setpoint_at(program, &mut Cursor::default(), t.path_time)
+                .expect("setpoint");
+            let turn =
+                (uq(on_path.pose.orientation) * uq(t.setpoint.pose.orientation).inverse()).angle();
+            // The mean path time lags the window's centre by at most a tick's turn.
+            prop_assert!(
+                turn <= turn_tolerance * 1.01
+                    + w.min(f64::from(planned.max_angular_speed)) * f64::from(h)
+                    + 1e-5,
+                "{turn} rad off the path at tau {}",
+                t.path_time
+            );
+        }
+        return Ok(());
     }
     // The path is kept: every setpoint is the unscaled path's point at its path
     // time (gripper included), up to the rounding of that time.
@@ -344,6 +417,21 @@ fn scaled_limits(base: &TimeLimits, factors: [f32; 4]) -> TimeLimits {
         max_acceleration: base.max_acceleration * factors[1],
         max_angular_speed: base.max_angular_speed * factors[2],
         max_angular_acceleration: base.max_angular_acceleration * factors[3],
+        ..*base
+    }
+}
+
+/// `limits` with jerk limits that need a filter about `width` setpoints wide at
+/// `rate` (`None`: no jerk limit; above 16, the accelerations are planned lower).
+fn with_jerk(limits: TimeLimits, rate: f32, width: Option<f32>) -> TimeLimits {
+    let Some(width) = width else {
+        return limits;
+    };
+    let jerk = |a: f32| 2.0 * a.min(1e6) * rate / width;
+    TimeLimits {
+        max_jerk: jerk(limits.max_acceleration),
+        max_angular_jerk: jerk(limits.max_angular_acceleration),
+        ..limits
     }
 }
 
@@ -358,7 +446,8 @@ proptest! {
     /// Random limits, from a twentieth of the path's own peaks to above them.
     #[test]
     fn scaled_stream_within_every_limit((rate, demo) in arb_case(),
-                                        factors in prop::array::uniform4(0.05f32..1.5)) {
+                                        factors in prop::array::uniform4(0.05f32..1.5),
+                                        width in prop::option::of(1.0f32..24.0)) {
         let program = learned(&demo);
         let adapted = adapt(&program, &demo[0].pose, &[], &AdaptConfig::default()).expect("adapt");
         let own = TimeLimits::from_demonstration(&program, rate).expect("limits");
@@ -369,8 +458,9 @@ proptest! {
             max_acceleration: finite(own.max_acceleration),
             max_angular_speed: finite(own.max_angular_speed),
             max_angular_acceleration: finite(own.max_angular_acceleration),
+            ..TimeLimits::UNLIMITED
         };
-        let limits = scaled_limits(&base, factors);
+        let limits = with_jerk(scaled_limits(&base, factors), rate, width);
         let ticks = run(&limits, rate, &program, adapted.adaptation(), 10_000_000).expect("scale");
         check_stream(&ticks, &limits, rate, &program, adapted.adaptation())?;
         let unscaled_len = unscaled(&program, adapted.adaptation(), rate).len();
@@ -431,6 +521,7 @@ proptest! {
     #[test]
     fn a_pause_keeps_the_path_and_the_limits((rate, demo) in arb_case(),
                                              factors in prop::array::uniform4(0.05f32..1.5),
+                                             width in prop::option::of(1.0f32..24.0),
                                              at in 0.0f64..1.0,
                                              resume_after in prop::option::of(0usize..40)) {
         let program = learned(&demo);
@@ -442,6 +533,7 @@ proptest! {
             max_angular_acceleration: limits.max_angular_acceleration.min(1e9),
             ..limits
         };
+        let limits = with_jerk(limits, rate, width);
         let whole = run(&limits, rate, &program, a, 10_000_000).expect("scale");
         let pause_at = ((whole.len() as f64 * at) as usize).clamp(1, whole.len() - 1);
         let mut scaler = TimeScaler::<WINDOW>::new(&limits, rate).expect("limits");

@@ -145,6 +145,11 @@ impl<const B: usize, const M: usize, const S: usize, const E: usize> Conductor<B
         &mut self.exec
     }
 
+    /// The time scaler of the current segment (its limits and jerk filter).
+    pub fn scaler(&self) -> &TimeScaler<LOOKAHEAD> {
+        &self.scaler
+    }
+
     /// Control ticks run.
     pub fn ticks(&self) -> u32 {
         self.tick

@@ -45,7 +45,7 @@ struct Queued {
 
 /// A behaviors run in progress.
 pub(super) struct BehaviorRun<const M: usize, const S: usize> {
-    conductor: DeviceConductor<M, S>,
+    pub(super) conductor: DeviceConductor<M, S>,
     origin: Instant,
     pub(super) every: u16,
     monitor: TickMonitor,
@@ -184,6 +184,7 @@ impl<F: NorFlash, B: AsMut<[u8]>, const N: usize, const M: usize, const S: usize
         let cap = TimeLimits {
             max_speed: self.limits.max_speed,
             max_acceleration: self.limits.max_acceleration,
+            max_jerk: self.limits.max_jerk,
             ..TimeLimits::UNLIMITED
         };
         let rate = self.config.control_rate_hz;

@@ -21,10 +21,10 @@
 //! samples) and the tick monitor, the reply cache.
 //! [`SerialDevice`] adds [`SERIAL_PORT_BYTES`], [`CanDevice`] [`CAN_PORT_BYTES`]. For
 //! the simulator's `<4096, 8, 64>` on x86-64 (the test `ram_of_the_simulated_device`
-//! asserts these exactly): controller 263,728 bytes (program 182,136, adaptation
-//! 5,152, scene 1,200, time scaler 3,656, scheduled scenes 4,056, behaviors 47,680,
+//! asserts these exactly): controller 268,248 bytes (program 182,136, adaptation
+//! 5,152, scene 1,200, time scaler 5,160, scheduled scenes 4,056, behaviors 49,208,
 //! held upload bytes 4,608, telemetry ring 12,304 (256 rows of 48 bytes), the rest
-//! 2,936), on a serial link 268,960, on CAN 269,984.
+//! 4,424), on a serial link 273,480, on CAN 274,504.
 //! The caller also provides the load buffer `B` (at least the largest program
 //! encoding: the program is read back from flash into it to be decoded in place, so
 //! no program-sized temporary goes on the stack).
@@ -149,8 +149,10 @@ pub struct Controller<F: NorFlash, B: AsMut<[u8]>, const N: usize, const M: usiz
 
 /// Upper bound of the controller's fixed bytes beyond flash, buffer, program,
 /// adaptation and scene (upload page, run state with its time scaler, tick monitor,
-/// reply cache, limits).
-pub const CONTROLLER_OVERHEAD: usize = 3072 + size_of::<crate::TimeScaler<{ crate::LOOKAHEAD }>>();
+/// reply cache, limits, the braking's copy of the scaler's jerk filter).
+pub const CONTROLLER_OVERHEAD: usize = 3072
+    + size_of::<crate::TimeScaler<{ crate::LOOKAHEAD }>>()
+    + size_of::<crate::method::smooth::JerkFilter>();
 /// Bytes of the scheduled scenes ([`MAX_TIMED_SCENES`] of them, in wire form).
 pub const TIMELINE_BYTES: usize = size_of::<Deque<(f32, SceneUpdate), MAX_TIMED_SCENES>>();
 /// Bytes of the behaviors (the executive with its descriptors, its adaptation and
@@ -527,10 +529,10 @@ mod tests {
         if cfg!(target_arch = "x86_64") {
             assert_eq!(
                 (controller, program, adaptation, scene, scaler, timeline, behaviors, held, rest),
-                (263_728, 182_136, 5_152, 1_200, 3_656, 4_056, 47_680, 4_608, 2_936)
+                (268_248, 182_136, 5_152, 1_200, 5_160, 4_056, 49_208, 4_608, 4_424)
             );
             assert_eq!((ring, TELEMETRY_RING), (12_304, 256));
-            assert_eq!((serial, can), (268_960, 269_984));
+            assert_eq!((serial, can), (273_480, 274_504));
         }
     }
 }

@@ -56,7 +56,7 @@ pub fn device_time_limits<const N: usize, const M: usize, const S: usize>(
     Ok(TimeLimits::from_demonstration(program, rate_hz)?.capped_by(&device_caps(limits)))
 }
 
-/// The device's speed and acceleration limits (linear and angular) as the caps of
+/// The device's speed, acceleration and jerk limits (linear and angular) as the caps of
 /// [`device_time_limits`].
 pub fn device_caps(limits: &Limits) -> TimeLimits {
     TimeLimits {
@@ -64,6 +64,10 @@ pub fn device_caps(limits: &Limits) -> TimeLimits {
         max_acceleration: limits.max_acceleration,
         max_angular_speed: limits.max_angular_speed,
         max_angular_acceleration: limits.max_angular_acceleration,
+        max_jerk: limits.max_jerk,
+        max_angular_jerk: limits.max_angular_jerk,
+        // The program's own (`capped_by` keeps it).
+        blend_time: 0.0,
     }
 }
 

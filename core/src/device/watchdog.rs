@@ -1,12 +1,17 @@
 //! Braking to rest, and the host watchdog. Every stop of a moving arm that the host
 //! asks for ([`Request::Stop`]) or the watchdog makes goes through one braking motion
-//! ([`Controller::brake_to_rest`]): from the tool's last linear speed `v` and angular
-//! speed `ω` (the last two setpoints), each is reduced by the limits' acceleration `a`
-//! (`α`) every control tick along the direction of motion until both are zero; the
-//! telemetry goes on at the run's rate, the last row at rest. So the arm is at rest
-//! within `max(v / a, ω / α)` plus a tick of the stop, having moved at most
-//! `v² / 2a` plus a tick's travel (`v <= max_speed`). With the default limits at
-//! 1 kHz: 31 ms and 24 mm from 1.5 m/s.
+//! ([`Controller::brake_to_rest`]): from the tool's last unfiltered linear speed `v`
+//! and angular speed `ω` (the newest two setpoints the time scaler gave its jerk
+//! filter), each is reduced by the device's acceleration limit `a` (`α`; lower where
+//! the filter's width could not keep the device's jerk limit otherwise,
+//! `JerkFilter::acceleration_for`) every control tick along the direction of motion until both are zero, and the
+//! result goes on through the same jerk filter ([`crate::method::smooth`], `n`
+//! setpoints wide), so braking keeps the jerk limit too; the telemetry goes on at
+//! the run's rate, the last row at rest. So the arm is at rest within
+//! `max(v / a, ω / α)` plus `n` ticks of the stop, having moved at most `v² / 2a`
+//! plus `n` ticks' travel (`v <= max_speed`). With the default limits at 1 kHz
+//! (`n = 1`): 31 ms and 24 mm from 1.5 m/s; with the Panda's as `limits --robot
+//! panda` sets them (`n = 5`, 12.35 m/s²): 0.136 s and 0.114 m from 1.615 m/s.
 //!
 //! The watchdog: a start arms it, each [`Request::Heartbeat`] feeds it; when none came
 //! for the device's timeout `T`, the motion stops with [`StopReason::Watchdog`] and
@@ -24,9 +29,10 @@ use embedded_storage::nor_flash::NorFlash;
 use nalgebra::{UnitQuaternion, Vector3};
 
 use crate::link::delivery::Instant;
-use crate::link::wire::{Event, Limits, RunState, StopReason};
+use crate::link::wire::{Event, RunState, StopReason};
 use crate::method::pose::rotation_between;
 use crate::method::reproduce::Setpoint;
+use crate::method::smooth::JerkFilter;
 use crate::Pose;
 
 use super::{Controller, TickOutput};
@@ -62,11 +68,19 @@ impl BrakeCause {
 }
 
 /// The braking motion of a stop.
-#[derive(Clone, Copy, Debug, PartialEq)]
+#[derive(Clone, Debug)]
 struct Brake {
+    /// The unfiltered braking motion's last setpoint, before the filter.
     setpoint: Setpoint,
+    /// The last setpoint sent (after the filter).
+    sent: Setpoint,
     velocity: Vector3<f32>,
     angular: Vector3<f32>,
+    /// Deceleration, m/s² and rad/s²: what the scaler planned with.
+    deceleration: f32,
+    angular_deceleration: f32,
+    /// The run's jerk filter, going on.
+    filter: JerkFilter,
     started: Instant,
     /// Braking ticks so far.
     ticks: u32,
@@ -81,7 +95,7 @@ struct Brake {
 }
 
 /// The watchdog's state and the braking of the last stop.
-#[derive(Clone, Copy, Debug, Default, PartialEq)]
+#[derive(Clone, Debug, Default)]
 pub(super) struct Watchdog {
     /// When the last heartbeat (or the start) came (`None`: not armed).
     fed: Option<Instant>,
@@ -94,12 +108,12 @@ pub(super) struct Watchdog {
 impl Watchdog {
     /// Whether the device is braking to a stop.
     pub(super) fn braking(&self) -> bool {
-        self.brake.is_some_and(|b| !b.at_rest)
+        self.brake.as_ref().is_some_and(|b| !b.at_rest)
     }
 
     /// Control ticks spent braking in this run.
     pub(super) fn braking_ticks(&self) -> u32 {
-        self.brake.map_or(0, |b| b.ticks)
+        self.brake.as_ref().map_or(0, |b| b.ticks)
     }
 
     /// Remembers a setpoint of the motion.
@@ -108,18 +122,23 @@ impl Watchdog {
         self.last = Some(*sp);
     }
 
-    /// The tool's linear and angular velocity from the last two setpoints.
+    /// The tool's linear and angular velocity from the last two setpoints sent.
     fn velocities(&self, rate: f32) -> (Vector3<f32>, Vector3<f32>) {
-        let (Some(prev), Some(last)) = (self.previous, self.last) else {
-            return (Vector3::zeros(), Vector3::zeros());
-        };
-        let dp = Vector3::from(last.pose.position) - Vector3::from(prev.position);
-        let w = match (prev.try_rotation(), last.pose.try_rotation()) {
-            (Ok(q0), Ok(q1)) => rotation_between(&q0, &q1),
-            _ => Vector3::zeros(),
-        };
-        (dp * rate, w * rate)
+        match (self.previous, self.last) {
+            (Some(prev), Some(last)) => velocities(&prev, &last.pose, rate),
+            _ => (Vector3::zeros(), Vector3::zeros()),
+        }
     }
+}
+
+/// Linear and angular velocity from `prev` to `last`, `1 / rate` apart.
+fn velocities(prev: &Pose, last: &Pose, rate: f32) -> (Vector3<f32>, Vector3<f32>) {
+    let dp = Vector3::from(last.position) - Vector3::from(prev.position);
+    let w = match (prev.try_rotation(), last.try_rotation()) {
+        (Ok(q0), Ok(q1)) => rotation_between(&q0, &q1),
+        _ => Vector3::zeros(),
+    };
+    (dp * rate, w * rate)
 }
 
 /// `v` reduced by `a dt` along its direction (to zero, not past it).
@@ -204,17 +223,42 @@ impl<F: NorFlash, B: AsMut<[u8]>, const N: usize, const M: usize, const S: usize
             .map(|r| r.every)
             .or(self.behaviors.run.as_ref().map(|r| r.every))
             .unwrap_or(0);
-        let (velocity, angular) = if at_rest {
-            (Vector3::zeros(), Vector3::zeros())
-        } else {
-            self.watchdog.velocities(rate as f32)
+        // The scaler's jerk filter goes on (a run's, or the behaviors' segment's);
+        // braking at the device's accelerations, as far as that filter keeps the
+        // device's jerk limits.
+        let scaler = self
+            .run
+            .as_ref()
+            .map(|r| &r.scaler)
+            .or_else(|| self.behaviors.run.as_ref().map(|r| r.conductor.scaler()));
+        let filter = scaler.map_or_else(|| JerkFilter::new(1, 1), |s| s.filter().clone());
+        let h = 1.0 / rate as f32;
+        let braking = |a: f32, j: f32| a.min(JerkFilter::acceleration_for(filter.width(), j, h));
+        let deceleration = braking(self.limits.max_acceleration, self.limits.max_jerk);
+        let angular_deceleration = braking(
+            self.limits.max_angular_acceleration,
+            self.limits.max_angular_jerk,
+        );
+        // Unfiltered: the newest setpoint the filter holds, at its velocity.
+        let newest = filter.newest().filter(|_| !filter.is_identity());
+        let (velocity, angular) = match newest {
+            _ if at_rest => (Vector3::zeros(), Vector3::zeros()),
+            Some((prev, last)) => velocities(&prev, &last, rate as f32),
+            None => self.watchdog.velocities(rate as f32),
         };
         self.watchdog.fed = None;
         // Nothing streamed yet: the arm has not moved.
-        self.watchdog.brake = self.watchdog.last.map(|setpoint| Brake {
-            setpoint,
+        self.watchdog.brake = self.watchdog.last.map(|sent| Brake {
+            setpoint: match newest {
+                Some((_, pose)) => Setpoint { pose, ..sent },
+                None => sent,
+            },
+            sent,
             velocity,
             angular,
+            deceleration,
+            angular_deceleration,
+            filter,
             started: now,
             ticks: 0,
             travelled: 0.0,
@@ -234,20 +278,14 @@ impl<F: NorFlash, B: AsMut<[u8]>, const N: usize, const M: usize, const S: usize
         let mut out = TickOutput::default();
         let rate_hz = self.config.control_rate_hz.max(1);
         let dt = 1.0 / rate_hz as f32;
-        let Limits {
-            max_acceleration,
-            max_angular_acceleration,
-            ..
-        } = self.limits;
         let Some(brake) = self.watchdog.brake.as_mut() else {
             return out;
         };
-        brake.velocity = slow_down(brake.velocity, max_acceleration, dt);
-        brake.angular = slow_down(brake.angular, max_angular_acceleration, dt);
+        brake.velocity = slow_down(brake.velocity, brake.deceleration, dt);
+        brake.angular = slow_down(brake.angular, brake.angular_deceleration, dt);
         let tick = brake.first_tick.saturating_add(brake.ticks);
         brake.ticks = brake.ticks.saturating_add(1);
         let step = brake.velocity * dt;
-        brake.travelled += step.norm();
         let pose = &mut brake.setpoint.pose;
         for (p, d) in pose.position.iter_mut().zip(step.iter()) {
             *p += d;
@@ -258,8 +296,12 @@ impl<F: NorFlash, B: AsMut<[u8]>, const N: usize, const M: usize, const S: usize
             // nalgebra keeps `i, j, k, w`; poses are scalar first.
             pose.orientation = [c.w, c.x, c.y, c.z];
         }
-        brake.at_rest = brake.velocity.norm() == 0.0 && brake.angular.norm() == 0.0;
-        let sp = brake.setpoint;
+        let (sp, _) = brake.filter.push(&brake.setpoint, 0.0);
+        brake.travelled += Vector3::from(sp.pose.position)
+            .metric_distance(&Vector3::from(brake.sent.pose.position));
+        brake.sent = sp;
+        brake.at_rest =
+            brake.velocity.norm() == 0.0 && brake.angular.norm() == 0.0 && brake.filter.at_rest();
         let every = u32::from(brake.every);
         if every > 0 && (tick % every == 0 || brake.at_rest) {
             let row = self

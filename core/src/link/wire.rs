@@ -7,7 +7,7 @@
 //!
 //! Everything on the wire is plain data: `[f32; 3]` positions, `[f32; 4]` unit
 //! quaternions scalar first (the core's [`Pose`]), small integers, enums and short
-//! strings; no nalgebra type. The layout of these types *is* protocol version 6: a test
+//! strings; no nalgebra type. The layout of these types *is* protocol version 7: a test
 //! pins the bytes of sample messages, so any change to them (or to [`Pose`],
 //! [`AdaptConfig`]) must bump [`PROTOCOL_VERSION`].
 //!
@@ -28,8 +28,9 @@ use crate::{AdaptConfig, Pose};
 /// Reed-Solomon parity, an upload's bytes are the program's compact encoding
 /// ([`crate::Program::encode_compact`]) instead of its postcard encoding, and
 /// `StopReason::Host` carries the braking; 6: telemetry rows are numbered and
-/// fetched again from the device's ring (`Request::Rows`, `Reply::Rows`).
-pub const PROTOCOL_VERSION: u16 = 6;
+/// fetched again from the device's ring (`Request::Rows`, `Reply::Rows`); 7: the
+/// [`Limits`] carry the jerk (`max_jerk`, `max_angular_jerk`).
+pub const PROTOCOL_VERSION: u16 = 7;
 /// Largest program bytes carried by one [`Request::Chunk`].
 pub const MAX_CHUNK: usize = 512;
 /// Most objects in one [`SceneUpdate`] (a host program's 16 frames less the start).
@@ -162,6 +163,11 @@ pub struct Limits {
     pub max_angular_speed: f32,
     /// Largest angular tool acceleration, rad/s².
     pub max_angular_acceleration: f32,
+    /// Largest Cartesian tool jerk, m/s³ (kept by the jerk filter behind the time
+    /// scaler, [`crate::method::smooth`]).
+    pub max_jerk: f32,
+    /// Largest angular tool jerk, rad/s³.
+    pub max_angular_jerk: f32,
 }
 
 impl Limits {
@@ -185,12 +191,17 @@ impl Limits {
             && self.max_angular_speed > 0.0
             && self.max_angular_acceleration.is_finite()
             && self.max_angular_acceleration > 0.0
+            && self.max_jerk.is_finite()
+            && self.max_jerk > 0.0
+            && self.max_angular_jerk.is_finite()
+            && self.max_angular_jerk > 0.0
     }
 }
 
 impl Default for Limits {
-    /// A 2 m box around the base, 1.5 m/s, 50 m/s², gripper 0..0.2 m, 6 rad/s,
-    /// 200 rad/s².
+    /// A 2 m box around the base, 1.5 m/s, 50 m/s², 2e5 m/s³, gripper 0..0.2 m,
+    /// 6 rad/s, 200 rad/s², 1e6 rad/s³: no arm's limits (the jerk ones filter nothing
+    /// at 1 kHz); a robot profile (`teachonce limits --robot panda`) sets an arm's.
     fn default() -> Self {
         Limits {
             workspace_min: [-1.0, -1.0, -0.1],
@@ -201,6 +212,8 @@ impl Default for Limits {
             gripper_max: 0.2,
             max_angular_speed: 6.0,
             max_angular_acceleration: 200.0,
+            max_jerk: 2.0e5,
+            max_angular_jerk: 1.0e6,
         }
     }
 }

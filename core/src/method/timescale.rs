@@ -52,10 +52,12 @@ use crate::method::adapt::Adaptation;
 use crate::method::pose::{interpolate, rotation_between};
 use crate::method::program::Program;
 use crate::method::reproduce::{grid_time, Cursor, Setpoint};
+use crate::method::smooth::{JerkFilter, SMOOTHING_CAPACITY};
 use crate::Error;
 
-/// Limits of the tool's motion: m/s, m/s², rad/s, rad/s². `f32::INFINITY` is no
-/// limit.
+/// Limits of the tool's motion: m/s, m/s², m/s³, rad/s, rad/s², rad/s³.
+/// `f32::INFINITY` is no limit. Speed and acceleration are the scaler's; the jerk is
+/// kept by the box filter behind it ([`crate::method::smooth`]).
 #[derive(Clone, Copy, Debug, PartialEq)]
 #[cfg_attr(feature = "defmt", derive(defmt::Format))]
 pub struct TimeLimits {
@@ -67,6 +69,17 @@ pub struct TimeLimits {
     pub max_angular_speed: f32,
     /// Angular acceleration, rad/s².
     pub max_angular_acceleration: f32,
+    /// Linear jerk, m/s³.
+    pub max_jerk: f32,
+    /// Angular jerk, rad/s³.
+    pub max_angular_jerk: f32,
+    /// With a jerk limit, the path's corners (the samples) are blended over this
+    /// time, s (a moving average of about this many control periods before the jerk
+    /// filter, [`crate::method::smooth`]); 0: none.
+    /// [`TimeLimits::from_demonstration`] sets the program's mean sample period,
+    /// so that a corner's velocity change spreads over the time the demonstration
+    /// took for it; [`TimeLimits::capped_by`] keeps this one's.
+    pub blend_time: f32,
 }
 
 /// Which limit.
@@ -81,6 +94,12 @@ pub enum Limit {
     AngularSpeed,
     /// [`TimeLimits::max_angular_acceleration`].
     AngularAcceleration,
+    /// [`TimeLimits::max_jerk`].
+    Jerk,
+    /// [`TimeLimits::max_angular_jerk`].
+    AngularJerk,
+    /// [`TimeLimits::blend_time`] (must be finite and not negative).
+    BlendTime,
 }
 
 /// Why time scaling failed.
@@ -164,6 +183,9 @@ impl TimeLimits {
         max_acceleration: f32::INFINITY,
         max_angular_speed: f32::INFINITY,
         max_angular_acceleration: f32::INFINITY,
+        max_jerk: f32::INFINITY,
+        max_angular_jerk: f32::INFINITY,
+        blend_time: 0.0,
     };
 
     /// Each limit the lesser of the two: how the device's limits, and `adapt`'s
@@ -177,7 +199,48 @@ impl TimeLimits {
             max_angular_acceleration: self
                 .max_angular_acceleration
                 .min(cap.max_angular_acceleration),
+            max_jerk: self.max_jerk.min(cap.max_jerk),
+            max_angular_jerk: self.max_angular_jerk.min(cap.max_angular_jerk),
+            blend_time: self.blend_time,
         }
+    }
+
+    /// The filters behind the scaler at the control period `h` and the limits the
+    /// scaler plans within (the same rule on the host and the device): none
+    /// (`(1, 1)`) and these limits without a jerk limit or where the scaler's own
+    /// acceleration switches (`2 A / h`) stay within it. Else the corner blend
+    /// over `blend_time` (at least 1 period), and the jerk filter's width
+    /// ([`JerkFilter::width_for`]), with the accelerations lowered where its widest
+    /// window could not keep the jerk within its limit otherwise.
+    pub fn planned(&self, h: f32) -> (usize, usize, TimeLimits) {
+        let width = |a: f32, j: f32| JerkFilter::width_for(a, j, h).unwrap_or(SMOOTHING_CAPACITY);
+        let n = width(self.max_acceleration, self.max_jerk)
+            .max(width(self.max_angular_acceleration, self.max_angular_jerk));
+        if n == 1 {
+            // No jerk limit, or the scaler's own switches stay within it.
+            return (1, 1, *self);
+        }
+        let periods = libm::roundf(self.blend_time / h);
+        let blend = if periods >= SMOOTHING_CAPACITY as f32 {
+            SMOOTHING_CAPACITY
+        } else if periods > 1.0 {
+            periods as usize
+        } else {
+            1
+        };
+        let planned = |a: f32, j: f32| a.min(JerkFilter::acceleration_for(n, j, h));
+        (
+            blend,
+            n,
+            TimeLimits {
+                max_acceleration: planned(self.max_acceleration, self.max_jerk),
+                max_angular_acceleration: planned(
+                    self.max_angular_acceleration,
+                    self.max_angular_jerk,
+                ),
+                ..*self
+            },
+        )
     }
 
     /// Refuses a limit that is not positive (NaN included).
@@ -187,9 +250,17 @@ impl TimeLimits {
             (Limit::Acceleration, self.max_acceleration),
             (Limit::AngularSpeed, self.max_angular_speed),
             (Limit::AngularAcceleration, self.max_angular_acceleration),
+            (Limit::Jerk, self.max_jerk),
+            (Limit::AngularJerk, self.max_angular_jerk),
         ];
         match all.iter().find(|(_, value)| !(*value > 0.0)) {
             Some(&(limit, value)) => Err(TimeScaleError::BadLimit { limit, value }),
+            None if !(self.blend_time >= 0.0 && self.blend_time.is_finite()) => {
+                Err(TimeScaleError::BadLimit {
+                    limit: Limit::BlendTime,
+                    value: self.blend_time,
+                })
+            }
             None => Ok(()),
         }
     }
@@ -250,6 +321,14 @@ impl TimeLimits {
             max_angular_speed: limit(peak[1]),
             max_acceleration: limit(peak[2]),
             max_angular_acceleration: limit(peak[3]),
+            max_jerk: f32::INFINITY,
+            max_angular_jerk: f32::INFINITY,
+            blend_time: match (samples.first(), samples.last()) {
+                (Some(a), Some(b)) if samples.len() > 1 => {
+                    (b.sample.t - a.sample.t) / (samples.len() - 1) as f32
+                }
+                _ => 0.0,
+            },
         };
         limits.check()?;
         Ok(limits)
@@ -452,15 +531,36 @@ pub struct TimeScaler<const K: usize> {
     /// Resumed while slowing at a speed the path ahead does not admit: it comes to
     /// rest first, then goes on at once.
     resume_at_rest: bool,
+    /// The corner blend and jerk filter behind the scaler ([`crate::method::smooth`]).
+    filter: JerkFilter,
+    /// The corner blend's window, ticks (1: none).
+    blend: usize,
+    /// The filtered stream's own clock: its last tick's time, whether the
+    /// unfiltered stream is at rest while the filter still moves (each such tick one
+    /// period after the last), the shift of the unfiltered stream's times since,
+    /// and the filtered stream's rest once reached.
+    filtered: FilterClock,
+}
+
+/// See [`TimeScaler::filtered`].
+#[derive(Clone, Copy, Debug, Default)]
+struct FilterClock {
+    last_t: f32,
+    draining: bool,
+    offset: f32,
+    rest: Option<ScaledTick>,
 }
 
 impl<const K: usize> TimeScaler<K> {
-    /// A scaler for ticks at `rate_hz` within `limits`.
+    /// A scaler for ticks at `rate_hz` within `limits`: speed and acceleration
+    /// planned by the scaler, the jerk kept by its filter (with the accelerations
+    /// lowered where the filter alone could not: [`TimeLimits::planned`]).
     pub fn new(limits: &TimeLimits, rate_hz: f32) -> Result<Self, TimeScaleError> {
         limits.check()?;
         let h = period(rate_hz)?;
+        let (blend, width, planned) = limits.planned(h);
         Ok(TimeScaler {
-            limits: *limits,
+            limits: planned,
             rate_hz,
             h,
             tick: 0,
@@ -475,7 +575,21 @@ impl<const K: usize> TimeScaler<K> {
             ranged: false,
             paused_end: None,
             resume_at_rest: false,
+            filter: JerkFilter::new(blend, width),
+            blend,
+            filtered: FilterClock::default(),
         })
+    }
+
+    /// The limits the scaler plans within ([`TimeLimits::planned`]).
+    pub fn limits(&self) -> &TimeLimits {
+        &self.limits
+    }
+
+    /// The jerk filter behind the scaler: its width, and the unfiltered setpoints it
+    /// holds (a braking motion goes on from their velocity).
+    pub fn filter(&self) -> &JerkFilter {
+        &self.filter
     }
 
     /// Starts over on samples `first..=last` only, from rest at `first` to rest at
@@ -535,9 +649,9 @@ impl<const K: usize> TimeScaler<K> {
     }
 
     /// Whether the stream is at rest: not started, finished, or paused and come to
-    /// rest.
+    /// rest (the filter's window too).
     pub fn at_rest(&self) -> bool {
-        self.tick == 0 || self.finished.is_some()
+        self.tick == 0 || (self.finished.is_some() && self.filter.at_rest())
     }
 
     /// Ends a pause ([`TimeScaler::pause`]): while still slowing, the window is
@@ -562,6 +676,16 @@ impl<const K: usize> TimeScaler<K> {
             // Not started, or at the stream's own end: nothing to plan.
             _ if self.tick == 0 => Ok(()),
             Some(_) if self.first.saturating_add(1) >= n => Ok(()),
+            // At the stream's own end (the unscaled grid ends there without passing
+            // its last knots): nothing to resume, the jerk filter comes to rest.
+            Some(done)
+                if program
+                    .samples()
+                    .get(n.saturating_sub(1))
+                    .is_none_or(|s| done.path_time >= s.sample.t) =>
+            {
+                Ok(())
+            }
             Some(_) => self.start_from_rest(program, adaptation),
             None => {
                 // On its rest sample already (the last step ended there), or a
@@ -671,6 +795,8 @@ impl<const K: usize> TimeScaler<K> {
         self.step = self.h;
         self.tau = 0.0;
         self.finished = None;
+        self.filter.reset();
+        self.filtered = FilterClock::default();
     }
 
     /// Loads the look-ahead window and plans it: what the first [`TimeScaler::next`]
@@ -695,8 +821,53 @@ impl<const K: usize> TimeScaler<K> {
     }
 
     /// The next tick's setpoint of `adaptation` of `program` (always the same pair
-    /// between [`TimeScaler::reset`]s).
+    /// between [`TimeScaler::reset`]s). With a jerk limit the stream is filtered
+    /// ([`crate::method::smooth`]): every tick is then [`ScaleStatus::Slowed`] (it
+    /// runs `(n - 1) / 2` ticks behind) and [`ScaleStatus::Finished`] comes once the
+    /// filter is at rest at the path's end (or the pause's rest).
     pub fn next<const N: usize, const M: usize, const S: usize>(
+        &mut self,
+        program: &Program<N, M, S>,
+        adaptation: &Adaptation<M, S>,
+    ) -> Result<ScaledTick, TimeScaleError> {
+        let tick = self.next_unfiltered(program, adaptation)?;
+        if self.filter.is_identity() {
+            return Ok(tick);
+        }
+        let clock = &mut self.filtered;
+        let t = if self.filter.is_empty() {
+            tick.setpoint.t
+        } else if tick.status == ScaleStatus::Finished {
+            if let Some(rest) = clock.rest {
+                return Ok(rest);
+            }
+            clock.draining = true;
+            clock.last_t + self.h
+        } else {
+            clock.rest = None;
+            if clock.draining {
+                // Going on after a rest the filter took ticks to reach.
+                clock.offset = clock.last_t + self.h - tick.setpoint.t;
+                clock.draining = false;
+            }
+            tick.setpoint.t + clock.offset
+        };
+        let (mut setpoint, path_time) = self.filter.push(&tick.setpoint, tick.path_time);
+        setpoint.t = t;
+        clock.last_t = t;
+        let mut out = ScaledTick {
+            setpoint,
+            path_time,
+            status: ScaleStatus::Slowed,
+        };
+        if tick.status == ScaleStatus::Finished && self.filter.at_rest() {
+            out.status = ScaleStatus::Finished;
+            clock.rest = Some(out);
+        }
+        Ok(out)
+    }
+
+    fn next_unfiltered<const N: usize, const M: usize, const S: usize>(
         &mut self,
         program: &Program<N, M, S>,
         adaptation: &Adaptation<M, S>,
@@ -1007,13 +1178,29 @@ impl<const K: usize> TimeScaler<K> {
         let cap = h * ratio(l.max_speed, speed)
             .min(ratio(l.max_angular_speed, angular))
             .min(1.0);
-        let rate = (h * h * ratio(l.max_acceleration, speed))
-            .min(h * h * ratio(l.max_angular_acceleration, angular))
+        let share = self.free_share();
+        let rate = (h * h * ratio(l.max_acceleration * share, speed))
+            .min(h * h * ratio(l.max_angular_acceleration * share, angular))
             .min(h);
         (cap, rate)
     }
 
-    /// Knot `m`'s zone cap, `None` while the window does not reach `2r` past it.
+    /// The share of the acceleration limits that speed changes between knots may
+    /// use: all of it without a corner blend; half with one, the other half is the
+    /// corners' (the blend averages a corner's velocity change over its `b` ticks:
+    /// what a window of `b` ticks can see, the changes between knots, at most
+    /// `b A h / 2`, and the corners, at most `b A h / 2` by their junction caps, is
+    /// at most `b A h`, so the blended acceleration stays within `A`).
+    fn free_share(&self) -> f32 {
+        if self.blend > 1 {
+            0.5
+        } else {
+            1.0
+        }
+    }
+
+    /// Knot `m`'s zone cap, `None` while the window does not reach `2r` (with a
+    /// corner blend of `b` ticks: `b h`) past it.
     fn zone_cap(&self, m: usize) -> Option<f32> {
         let (l, h) = (&self.limits, self.h);
         let knot = self.knots.get(m)?;
@@ -1034,8 +1221,39 @@ impl<const K: usize> TimeScaler<K> {
             t,
             h,
         );
-        let junction = (h * ratio(l.max_acceleration * h, jumps.linear))
-            .min(h * ratio(l.max_angular_acceleration * h, jumps.angular));
+        let junction = if self.blend > 1 {
+            // Blended: every window of `b` ticks spans at most `b h` of path time;
+            // the knots within that of this one, on either side, share half of the
+            // window's budget `b A h` (weighted by their steps, which this cap
+            // bounds for each of them).
+            let b = self.blend as f32;
+            let horizon = b * REACH * h;
+            // Every knot within the horizon after this one is in the window (or
+            // the path ends there).
+            let last = self.knots.back()?;
+            if !(last.point.t - t > horizon || last.outgoing.is_some()) {
+                return None;
+            }
+            let near = |k: &&Knot| (k.point.t - t).abs() <= horizon;
+            let jumps = self
+                .knots
+                .iter()
+                .filter(near)
+                .fold(Jump::default(), |sum, k| {
+                    let out = k.outgoing.unwrap_or(Velocity::REST);
+                    let j = Jump::between(&k.incoming, &out);
+                    Jump {
+                        linear: sum.linear + j.linear,
+                        angular: sum.angular + j.angular,
+                    }
+                });
+            let budget = 0.5 * b * h;
+            (h * ratio(l.max_acceleration * budget, jumps.linear))
+                .min(h * ratio(l.max_angular_acceleration * budget, jumps.angular))
+        } else {
+            (h * ratio(l.max_acceleration * h, jumps.linear))
+                .min(h * ratio(l.max_angular_acceleration * h, jumps.angular))
+        };
         Some(cap.min(junction))
     }
 

@@ -47,6 +47,19 @@ pub struct Args {
     /// demonstration's, the warnings) instead of the text lines.
     #[arg(long)]
     pub json: bool,
+    /// With --robot: skip the joint-space check (else an unreachable scene is
+    /// refused and the motion is slowed where joint rates bind).
+    #[arg(long, requires = "robot")]
+    pub no_check: bool,
+    /// With --robot: the arm's current joint angles (rad, comma-separated), the seed
+    /// of the joint-space check (default: the profile's rest posture).
+    #[arg(
+        long,
+        requires = "robot",
+        value_delimiter = ',',
+        allow_negative_numbers = true
+    )]
+    pub start_joints: Option<Vec<f64>>,
 }
 
 /// `teachonce adapt`.
@@ -62,6 +75,10 @@ pub fn run(args: &Args) -> CliResult<()> {
             rate: args.rate,
             strict_objects: args.objects.strict_objects,
             scaling: args.timing.scaling(),
+            joint_check: crate::robot::check::JointCheck {
+                skip: args.no_check,
+                start_joints: args.start_joints.clone(),
+            },
         },
         args.strict,
         args.json,
@@ -80,6 +97,8 @@ pub struct Reproduction {
     pub result_motion: MotionStats,
     /// What looks wrong (printed as warnings; errors under `--strict`).
     pub warnings: Vec<Warning>,
+    /// The joint-space check (`--robot`), and the arm.
+    pub joints: Option<(crate::robot::check::Fitted, crate::robot::Arm)>,
 }
 
 /// Refuses an output rate that is not a positive number of Hz, or, time-scaled,
@@ -107,8 +126,38 @@ pub fn reproduce(
 ) -> CliResult<Reproduction> {
     check_rate(options)?;
     let adapted = adapt_to(program, scene, &options.config)?;
-    let rows = setpoints(&adapted, options.rate, options.scaling.as_ref())
-        .map_err(|e| explain_scaling(e, program, scene, options.scaling.as_ref()))?;
+    let explain = |e| explain_scaling(e, program, scene, options.scaling.as_ref());
+    let robot = options
+        .scaling
+        .as_ref()
+        .and_then(|s| s.robot.map(|r| (s, r)))
+        .filter(|_| !options.joint_check.skip);
+    let (rows, joints) = match robot {
+        Some((scaling, profile)) => {
+            let arm = profile.arm();
+            let start = options.joint_check.start_joints.as_deref();
+            crate::robot::check::check_start_joints(start, &arm)?;
+            let (fitted, stream) =
+                crate::robot::check::fit(&adapted, scaling, &arm, start, || ()).map_err(explain)?;
+            if let Some(v) = fitted.report.first() {
+                return Err(CliError(format!(
+                    "{}: {}",
+                    scene.path.display(),
+                    crate::robot::check::describe(v, &arm)
+                )));
+            }
+            let rows = if options.rate == Some(f64::from(scaling.control_rate_hz)) {
+                stream
+            } else {
+                setpoints(&adapted, options.rate, Some(&fitted.scaling)).map_err(explain)?
+            };
+            (rows, Some((fitted, arm)))
+        }
+        None => (
+            setpoints(&adapted, options.rate, options.scaling.as_ref()).map_err(explain)?,
+            None,
+        ),
+    };
     let (demo_motion, result_motion) = motion_of(program, &rows);
     let mut warnings = scene_warnings(&scene.path, &scene.file);
     warnings.extend(located(
@@ -121,6 +170,7 @@ pub fn reproduce(
         demo_motion,
         result_motion,
         warnings,
+        joints,
     })
 }
 
@@ -144,6 +194,7 @@ pub fn adapt(
         demo_motion,
         result_motion,
         warnings,
+        joints,
     } = reproduce(&program, &scene, options)?;
     report_warnings(&warnings, strict)?;
     write_trajectory(out, &out_rows(&program, &rows)).map_err(|e| write_error(out, &e))?;
@@ -164,6 +215,7 @@ pub fn adapt(
             "peaks": result_motion,
             "demonstration_peaks": demo_motion,
             "peak_ratios": result_motion.ratio_to(&demo_motion),
+            "joint_check": joints.as_ref().map(|(f, arm)| crate::robot::check::json(&f.report, arm, f.dilation)),
             "warnings": warnings.iter().map(ToString::to_string).collect::<Vec<_>>(),
         });
         return super::print_json(&value);
@@ -198,6 +250,12 @@ pub fn adapt(
     );
     for line in motion_lines(&demo_motion, &result_motion) {
         println!("  {line}");
+    }
+    if let Some((fitted, arm)) = &joints {
+        println!("  {}", crate::robot::check::fitted_line(fitted, arm));
+        for line in crate::robot::check::summary(&fitted.report, arm) {
+            println!("    {line}");
+        }
     }
     Ok(())
 }

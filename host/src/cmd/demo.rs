@@ -77,6 +77,7 @@ pub fn run(args: &Args) -> CliResult<()> {
                 rate: None,
                 strict_objects: false,
                 scaling: Some(Scaling::default()),
+                joint_check: Default::default(),
             },
             false,
             false,

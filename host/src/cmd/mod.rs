@@ -3,6 +3,7 @@
 //! last, atomically, so an error never leaves a partial file.
 
 pub mod adapt;
+pub mod check;
 pub mod control;
 pub mod demo;
 pub mod eval;
@@ -12,6 +13,7 @@ pub mod learn;
 pub mod limits;
 pub mod plot;
 pub mod push;
+pub mod robots;
 pub mod run;
 mod run_behaviors;
 pub mod select;
@@ -103,6 +105,17 @@ enum Command {
     /// Generate the paper's experiment series (synthetic, not human data) for `eval`.
     #[command(long_about = crate::generate::series::HELP)]
     Synth(synth::Args),
+    /// Check the adapted, time-scaled motion in an arm's joint space before anything
+    /// moves.
+    ///
+    /// Solves inverse kinematics at every control tick (seeded with the previous
+    /// solution; a 7-joint arm's redundancy pulled toward its rest posture) and
+    /// reports reach, joint-limit margins, joint velocity, acceleration and jerk
+    /// against the arm's limits, and the closest approach to a singularity. Exit 0
+    /// when all hold, else 1 with one line naming time, joint, value, limit and a fix.
+    Check(check::Args),
+    /// List the built-in robot profiles (--robot): published limits and sources.
+    Robots(robots::Args),
     /// Import a demonstration CSV and its scene JSON from a ROS 2 bag (MCAP).
     ///
     /// The tool pose from the tf tree (--base-frame, --tool-frame; /tf and
@@ -131,6 +144,8 @@ impl Cli {
             Command::Eval(args) => eval::run(args),
             Command::Synth(args) => synth::run(args),
             Command::Import(args) => import::run(args),
+            Command::Check(args) => check::run(args),
+            Command::Robots(args) => robots::run(args),
         }
     }
 }
