@@ -4,7 +4,10 @@
 //! same pair with the Panda's speed and acceleration as caps and no jerk limit (the
 //! stream before jerk limiting). Prints, per task, the worst 1 ms finite difference
 //! of each Cartesian quantity against the Panda's limit (as the FCI computes them
-//! from consecutive commands) and the duration ratios.
+//! from consecutive commands) and the duration ratios, on the stream `adapt --robot
+//! panda --no-check` writes (the cost of the jerk limit), then how the joint-space
+//! fit of `adapt --robot panda` ends (passed, out of the arm's reach, refused) and
+//! its duration ratio.
 //!
 //! ```text
 //! cargo run --release -p teachonce --example panda_streams -- ../shared/data/rail/REACHING ../shared/data/rail/PUSHING
@@ -16,7 +19,7 @@ use std::sync::atomic::{AtomicUsize, Ordering};
 
 use teachonce::cmd::adapt::reproduce;
 use teachonce::pipeline::{learn_files, read_new_scene, AdaptOptions, LearnOptions, Scaling};
-use teachonce::robot::check::{cartesian_limits, cartesian_peaks, JointCheck};
+use teachonce::robot::check::{cartesian_limits, cartesian_peaks};
 use teachonce::robot::{self, RobotProfile, DEFAULT_LIMIT_SCALE};
 use teachonce_core::{Setpoint, TimeLimits};
 
@@ -27,13 +30,21 @@ fn duration(stream: &[Setpoint]) -> f64 {
     }
 }
 
+/// The joint-space fit of one pair.
+enum Fit {
+    Passed { duration_ratio: f64, dilated: bool },
+    OutOfReach,
+    Refused(String),
+}
+
 /// One pair's result.
 struct Pair {
     name: String,
+    /// The `--no-check` stream's worst finite differences over the Panda's limits.
     ratios: [f64; 6],
+    /// Its duration over the caps-only stream's.
     duration_ratio: f64,
-    dilated: bool,
-    refused: Option<String>,
+    fitted: Fit,
 }
 
 fn measure(demo: &Path, scene: &Path, new_scene: &Path, panda: &RobotProfile) -> Pair {
@@ -72,29 +83,34 @@ fn measure(demo: &Path, scene: &Path, new_scene: &Path, panda: &RobotProfile) ->
         ..Scaling::default()
     };
     let mut robot_options = options(with_robot);
-    robot_options.joint_check = JointCheck::default();
-    match reproduce(program, &scene, &robot_options) {
-        Ok(r) => {
-            let fd = cartesian_peaks(&r.rows, 1e-3);
-            let limit = cartesian_limits(&published);
-            let mut ratios = [0.0; 6];
-            for (r, (v, l)) in ratios.iter_mut().zip(fd.iter().zip(limit)) {
-                *r = v / l;
-            }
-            Pair {
-                name,
-                ratios,
+    // The Cartesian stream (`--no-check`): the jerk limiting's cost.
+    robot_options.joint_check.skip = true;
+    let smooth = reproduce(program, &scene, &robot_options)
+        .unwrap_or_else(|e| panic!("{name} (--no-check): {e}"));
+    let fd = cartesian_peaks(&smooth.rows, 1e-3);
+    let mut ratios = [0.0; 6];
+    for (r, (v, l)) in ratios
+        .iter_mut()
+        .zip(fd.iter().zip(cartesian_limits(&published)))
+    {
+        *r = v / l;
+    }
+    // Fitted into the joints (RAIL's frame is not a Panda's base frame: some
+    // scenes are out of its reach).
+    robot_options.joint_check.skip = false;
+    let fitted = reproduce(program, &scene, &robot_options);
+    let reach = "out of the panda arm's reach";
+    Pair {
+        name,
+        ratios,
+        duration_ratio: duration(&smooth.rows) / duration(&reference.rows),
+        fitted: match &fitted {
+            Ok(r) => Fit::Passed {
                 duration_ratio: duration(&r.rows) / duration(&reference.rows),
                 dilated: r.joints.as_ref().is_some_and(|(f, _)| f.dilation < 1.0),
-                refused: None,
-            }
-        }
-        Err(e) => Pair {
-            name,
-            ratios: [0.0; 6],
-            duration_ratio: 0.0,
-            dilated: false,
-            refused: Some(e.to_string()),
+            },
+            Err(e) if e.to_string().contains(reach) => Fit::OutOfReach,
+            Err(e) => Fit::Refused(e.to_string()),
         },
     }
 }
@@ -134,9 +150,9 @@ fn main() {
     }
     let panda = robot::profile("panda").expect("the panda profile");
     println!(
-        "| task | pairs | v | a | j | w | alpha | angular j | over a limit | duration / caps only: mean | max | joint-fit dilated | refused |"
+        "| task | pairs | v | a | j | w | alpha | angular j | streams over a limit | duration / caps only: mean / max | joint fit: passed / out of reach / refused | fitted duration / caps only: max |"
     );
-    println!("|---|---|---|---|---|---|---|---|---|---|---|---|---|");
+    println!("|---|---|---|---|---|---|---|---|---|---|---|---|");
     for dir in dirs {
         let pairs: Vec<_> = task_pairs(&dir).into_iter().step_by(every.max(1)).collect();
         let next = AtomicUsize::new(0);
@@ -153,7 +169,7 @@ fn main() {
                             };
                             mine.push(measure(demo, scene, new_scene, &panda));
                             let d = done.fetch_add(1, Ordering::Relaxed) + 1;
-                            if d % 100 == 0 {
+                            if d.is_multiple_of(100) {
                                 eprintln!("{}: {d} of {}", dir.display(), pairs.len());
                             }
                         }
@@ -166,24 +182,46 @@ fn main() {
                 .flat_map(|w| w.join().expect("worker"))
                 .collect()
         });
-        let ok: Vec<&Pair> = results.iter().filter(|p| p.refused.is_none()).collect();
         let mut worst = [0.0f64; 6];
-        for p in &ok {
+        for p in &results {
             for (w, r) in worst.iter_mut().zip(p.ratios) {
                 *w = w.max(r);
             }
         }
-        let over: Vec<&&Pair> = ok
+        let over: Vec<&Pair> = results
             .iter()
             .filter(|p| p.ratios.iter().any(|&r| r > 1.0))
             .collect();
-        let mean = ok.iter().map(|p| p.duration_ratio).sum::<f64>() / ok.len().max(1) as f64;
-        let slowest = ok
+        let n = results.len().max(1) as f64;
+        let mean = results.iter().map(|p| p.duration_ratio).sum::<f64>() / n;
+        let slowest = results
             .iter()
             .max_by(|a, b| a.duration_ratio.total_cmp(&b.duration_ratio));
+        let passed: Vec<(f64, bool, &str)> = results
+            .iter()
+            .filter_map(|p| match p.fitted {
+                Fit::Passed {
+                    duration_ratio,
+                    dilated,
+                } => Some((duration_ratio, dilated, p.name.as_str())),
+                _ => None,
+            })
+            .collect();
+        let fit_slowest = passed.iter().max_by(|a, b| a.0.total_cmp(&b.0));
+        let out_of_reach = results
+            .iter()
+            .filter(|p| matches!(p.fitted, Fit::OutOfReach))
+            .count();
+        let refused: Vec<(&str, &str)> = results
+            .iter()
+            .filter_map(|p| match &p.fitted {
+                Fit::Refused(e) => Some((p.name.as_str(), e.as_str())),
+                _ => None,
+            })
+            .collect();
         let task = dir.file_name().unwrap_or_default().to_string_lossy();
         println!(
-            "| {task} | {} | {:.3} | {:.3} | {:.3} | {:.3} | {:.3} | {:.3} | {} | {mean:.4} | {:.4} ({}) | {} | {} |",
+            "| {task} | {} | {:.3} | {:.3} | {:.3} | {:.3} | {:.3} | {:.3} | {} | {mean:.4} / {:.4} ({}) | {} / {} / {} | {:.4} ({}) |",
             results.len(),
             worst[0],
             worst[1],
@@ -194,18 +232,22 @@ fn main() {
             over.len(),
             slowest.map_or(0.0, |p| p.duration_ratio),
             slowest.map_or("", |p| p.name.as_str()),
-            ok.iter().filter(|p| p.dilated).count(),
-            results.len() - ok.len(),
+            passed.len(),
+            out_of_reach,
+            refused.len(),
+            fit_slowest.map_or(0.0, |p| p.0),
+            fit_slowest.map_or("", |p| p.2),
+        );
+        eprintln!(
+            "{task}: joint fit dilated the motion on {} of {} passed pairs",
+            passed.iter().filter(|p| p.1).count(),
+            passed.len()
         );
         for p in over.iter().take(5) {
             eprintln!("over a limit: {}: {:?}", p.name, p.ratios);
         }
-        for p in results.iter().filter(|p| p.refused.is_some()).take(5) {
-            eprintln!(
-                "refused: {}: {}",
-                p.name,
-                p.refused.as_deref().unwrap_or("")
-            );
+        for (name, e) in refused.iter().take(5) {
+            eprintln!("refused: {name}: {e}");
         }
     }
 }

@@ -5,7 +5,9 @@
 //!
 //! The monitor's speed is the finite difference of consecutive setpoints, its
 //! acceleration the difference of two velocities averaged over a window of about one
-//! demonstrated sample period.
+//! demonstrated sample period, its jerk (linear and angular) the third difference of
+//! consecutive setpoints: what an arm's controller computes from consecutive commands
+//! (the jerk filter behind the scaler bounds exactly that, [`crate::method::smooth`]).
 
 use heapless::Deque;
 
@@ -23,11 +25,25 @@ use crate::{Error, Program};
 pub const TICK_SPEED_SLACK: f32 = 0.01;
 /// Relative slack of the per-tick acceleration check.
 pub const TICK_ACCELERATION_SLACK: f32 = 0.05;
+/// Relative slack of the per-tick jerk check (the filter plans within
+/// [`crate::method::smooth::JERK_PLAN`] of the limit; the rest is the setpoints'
+/// rounding).
+pub const TICK_JERK_SLACK: f32 = 0.05;
 /// Longest acceleration window of the tick monitor, ticks.
 pub const MAX_WINDOW: usize = 64;
 
 fn norm(a: [f32; 3], b: [f32; 3]) -> f32 {
     let d = [a[0] - b[0], a[1] - b[1], a[2] - b[2]];
+    math::sqrt(d[0] * d[0] + d[1] * d[1] + d[2] * d[2])
+}
+
+/// `|a - 2 b + c|`.
+fn second_difference(a: [f32; 3], b: [f32; 3], c: [f32; 3]) -> f32 {
+    let d = [
+        a[0] - 2.0 * b[0] + c[0],
+        a[1] - 2.0 * b[1] + c[1],
+        a[2] - 2.0 * b[2] + c[2],
+    ];
     math::sqrt(d[0] * d[0] + d[1] * d[1] + d[2] * d[2])
 }
 
@@ -95,9 +111,12 @@ pub fn check_trajectory<const N: usize, const M: usize, const S: usize>(
 pub struct TickMonitor {
     window: usize,
     dt: f32,
-    history: Deque<[f32; 3], { 2 * MAX_WINDOW + 1 }>,
+    /// The latest positions: `2 window + 1`, at least 4 (the jerk's).
+    history: Deque<[f32; 3], { 2 * MAX_WINDOW + 2 }>,
     /// The orientation of the last setpoint (for the angular speed).
     turned_from: Option<crate::Pose>,
+    /// The latest angular velocities, newest last (for the angular jerk).
+    turns: Deque<[f32; 3], 3>,
 }
 
 impl TickMonitor {
@@ -109,6 +128,7 @@ impl TickMonitor {
             dt,
             history: Deque::new(),
             turned_from: None,
+            turns: Deque::new(),
         }
     }
 
@@ -126,6 +146,7 @@ impl TickMonitor {
     pub fn reset(&mut self) {
         self.history.clear();
         self.turned_from = None;
+        self.turns.clear();
     }
 
     /// Checks one tick's setpoint and remembers it.
@@ -133,13 +154,32 @@ impl TickMonitor {
         check_point(sp, limits)?;
         if let (Some(prev), Ok(q1)) = (self.turned_from, sp.pose.try_rotation()) {
             if let Ok(q0) = prev.try_rotation() {
-                let rate = crate::method::pose::rotation_between(&q0, &q1).norm() / self.dt;
+                let w = crate::method::pose::rotation_between(&q0, &q1) / self.dt;
+                let rate = w.norm();
                 if !(rate <= limits.max_angular_speed * (1.0 + TICK_SPEED_SLACK)) {
                     return Err(LimitViolation::AngularSpeed {
                         t: sp.t,
                         value: rate,
                         limit: limits.max_angular_speed,
                     });
+                }
+                if self.turns.is_full() {
+                    let _ = self.turns.pop_front();
+                }
+                let _ = self.turns.push_back([w.x, w.y, w.z]);
+                if let (Some(&a), Some(&b), Some(&c)) = (
+                    self.turns.front(),
+                    self.turns.iter().nth(1),
+                    self.turns.back(),
+                ) {
+                    let jerk = second_difference(a, b, c) / (self.dt * self.dt);
+                    if !(jerk <= limits.max_angular_jerk * (1.0 + TICK_JERK_SLACK)) {
+                        return Err(LimitViolation::AngularJerk {
+                            t: sp.t,
+                            value: jerk,
+                            limit: limits.max_angular_jerk,
+                        });
+                    }
                 }
             }
         }
@@ -155,18 +195,35 @@ impl TickMonitor {
                 });
             }
         }
-        if self.history.len() == 2 * self.window + 1 {
+        let kept = (2 * self.window + 1).max(4);
+        if self.history.len() >= kept {
             let _ = self.history.pop_front();
         }
-        // Capacity is 2 MAX_WINDOW + 1 >= 2 window + 1 after the pop.
+        // Capacity is 2 MAX_WINDOW + 2 >= kept after the pop.
         let _ = self.history.push_back(p);
-        if self.history.len() == 2 * self.window + 1 {
+        let newest = |k: usize| self.history.iter().rev().nth(k).copied();
+        if let (Some(p0), Some(p1), Some(p2), Some(p3)) =
+            (newest(0), newest(1), newest(2), newest(3))
+        {
+            let third = [
+                p0[0] - 3.0 * p1[0] + 3.0 * p2[0] - p3[0],
+                p0[1] - 3.0 * p1[1] + 3.0 * p2[1] - p3[1],
+                p0[2] - 3.0 * p1[2] + 3.0 * p2[2] - p3[2],
+            ];
+            let jerk = norm(third, [0.0; 3]) / (self.dt * self.dt * self.dt);
+            if !(jerk <= limits.max_jerk * (1.0 + TICK_JERK_SLACK)) {
+                return Err(LimitViolation::Jerk {
+                    t: sp.t,
+                    value: jerk,
+                    limit: limits.max_jerk,
+                });
+            }
+        }
+        if self.history.len() > 2 * self.window {
             let span = self.window as f32 * self.dt;
-            let (Some(&a), Some(&b), Some(&c)) = (
-                self.history.front(),
-                self.history.iter().nth(self.window),
-                self.history.back(),
-            ) else {
+            let (Some(a), Some(b), Some(c)) =
+                (newest(2 * self.window), newest(self.window), newest(0))
+            else {
                 return Ok(());
             };
             let v0 = sub_scaled(b, a, 1.0 / span);

@@ -472,6 +472,24 @@ pub enum LimitViolation {
         /// rad/s.
         limit: f32,
     },
+    /// Tool jerk (third difference of consecutive setpoints) above the limit.
+    Jerk {
+        /// Program time, s.
+        t: f32,
+        /// m/s³.
+        value: f32,
+        /// m/s³.
+        limit: f32,
+    },
+    /// Angular tool jerk above the limit.
+    AngularJerk {
+        /// Program time, s.
+        t: f32,
+        /// rad/s³.
+        value: f32,
+        /// rad/s³.
+        limit: f32,
+    },
 }
 
 /// Why adaptation on the device failed (the core's [`crate::Error`], as plain data).
@@ -1088,6 +1106,14 @@ impl core::fmt::Display for LimitViolation {
             LimitViolation::AngularSpeed { t, value, limit } => write!(
                 f,
                 "at t = {t:.3} s the tool would turn at {value:.3} rad/s, above the limit of {limit} rad/s"
+            ),
+            LimitViolation::Jerk { t, value, limit } => write!(
+                f,
+                "at t = {t:.3} s the tool jerk would be {value:.0} m/s^3, above the limit of {limit} m/s^3"
+            ),
+            LimitViolation::AngularJerk { t, value, limit } => write!(
+                f,
+                "at t = {t:.3} s the tool's angular jerk would be {value:.0} rad/s^3, above the limit of {limit} rad/s^3"
             ),
         }
     }

@@ -98,7 +98,8 @@ pub fn run(args: &Args) -> CliResult<()> {
         .map_err(|e| explain_scaling(e, &program, &scene, Some(&scaling)))?;
     bar.finish_and_clear();
     let report = &fitted.report;
-    if let Some(out) = &args.joints_out {
+    // Only a passed check writes the joints (no partial outputs).
+    if let (Some(out), true) = (&args.joints_out, report.passed()) {
         let mut text = String::from("t");
         for j in 1..=arm.chain.dof() {
             let _ = write!(text, ",q{j}");

@@ -40,6 +40,13 @@ pub struct Args {
     /// takes the arm at the next safe point).
     #[arg(long, requires = "name", default_value_t = 0)]
     pub priority: u8,
+    /// After the upload, set the device's Cartesian limits to this arm's published
+    /// ones times --limit-scale (as `teachonce limits --robot`).
+    #[arg(long, value_parser = super::timing::robot_profile)]
+    pub robot: Option<crate::robot::RobotProfile>,
+    /// Share of the robot profile's limits to set.
+    #[arg(long, default_value_t = crate::robot::DEFAULT_LIMIT_SCALE, requires = "robot")]
+    pub limit_scale: f32,
 }
 
 fn behavior_tag(args: &Args) -> CliResult<Option<BehaviorTag>> {
@@ -117,6 +124,19 @@ pub fn run(args: &Args) -> CliResult<()> {
         println!(
             "slot {slot} holds behavior `{}`, priority {}",
             tag.name, tag.priority
+        );
+    }
+    if let Some(profile) = &args.robot {
+        let current = super::limits::get_limits(&mut session)?;
+        let limits = super::limits::set_limits(
+            &mut session,
+            super::limits::with_robot(current, profile, args.limit_scale),
+        )?;
+        println!(
+            "{place}: limits of {} (x{}): {}",
+            profile.name,
+            args.limit_scale,
+            super::limits::describe(&limits)
         );
     }
     for other in &report.contradicts {

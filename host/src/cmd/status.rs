@@ -50,6 +50,8 @@ struct SlotStatus {
 #[derive(Serialize, Debug)]
 struct StatusReport {
     state: &'static str,
+    /// The device's limits (m, s, rad; `max_jerk` m/s^3, `max_angular_jerk` rad/s^3).
+    limits: teachonce_core::wire::Limits,
     /// host|limit|adapt|fault|watchdog (null unless stopped or refused).
     reason: Option<&'static str>,
     reason_text: Option<String>,
@@ -97,9 +99,11 @@ pub fn run(args: &Args) -> CliResult<()> {
         let info = session.slot_info(slot).map_err(CliError::from_display)?;
         slots.push(info.map(|i| slot_status(slot, i)));
     }
+    let limits = super::limits::get_limits(&mut session)?;
     let rate = f64::from(session.info.control_rate_hz.max(1));
     let report = StatusReport {
         state: state_text(s.state),
+        limits,
         reason: s.reason.as_ref().map(reason_word),
         reason_text: s.reason.map(|r| r.to_string()),
         watchdog: match s.reason {
@@ -157,6 +161,7 @@ pub fn run(args: &Args) -> CliResult<()> {
         report.t,
         if report.uploading { ", uploading" } else { "" }
     );
+    println!("limits: {}", super::limits::describe(&report.limits));
     for (slot, info) in report.slots.iter().enumerate() {
         match info {
             Some(i) => println!(

@@ -107,11 +107,18 @@ impl Report {
         self.violations.is_empty()
     }
 
-    /// The first violation in time.
+    /// What to say first: a setpoint out of reach (no slowing helps; joint rates
+    /// grow without bound as the arm stretches toward it), else the first
+    /// violation in time.
     pub fn first(&self) -> Option<&Violation> {
         self.violations
             .iter()
-            .min_by(|a, b| a.t().total_cmp(&b.t()))
+            .find(|v| matches!(v, Violation::Unreachable { .. }))
+            .or_else(|| {
+                self.violations
+                    .iter()
+                    .min_by(|a, b| a.t().total_cmp(&b.t()))
+            })
     }
 
     /// The time dilation that would bring every joint rate within its limit: the
@@ -170,7 +177,6 @@ pub fn check(
             q
         }
     };
-    let mut unreachable = false;
     let mut previous = isometry(first);
     for sp in setpoints {
         let target = isometry(sp);
@@ -184,14 +190,13 @@ pub fn check(
         let out = solution.position_error > REACH_TOLERANCE.0
             || solution.orientation_error > REACH_TOLERANCE.1;
         if out {
-            if !unreachable {
-                report.violations.push(Violation::Unreachable {
-                    t,
-                    distance: solution.position_error,
-                    angle: solution.orientation_error,
-                });
-            }
-            unreachable = true;
+            // The rest of the stream cannot run: nothing after this is measured.
+            report.violations.push(Violation::Unreachable {
+                t,
+                distance: solution.position_error,
+                angle: solution.orientation_error,
+            });
+            break;
         } else {
             report.ik_error.0 = report.ik_error.0.max(solution.position_error);
             report.ik_error.1 = report.ik_error.1.max(solution.orientation_error);
@@ -208,6 +213,17 @@ pub fn check(
     report
 }
 
+/// Ticks between the joint angles of the finite differences of velocity,
+/// acceleration and jerk. At one tick apart the `f32` rounding of the setpoints
+/// (about 1e-7 of a metre or of a quaternion component), put through the inverse
+/// Jacobian, alone gives joint jerks of thousands of rad/s^3 near a Panda's wrist
+/// singularity (RAIL REACHING u06_d01 in u06_d02's scene: up to 7,083 rad/s^3 at
+/// t = 5.49 s on joint 4, alternating in sign from tick to tick, while the tool's jerk
+/// is below 1,000 m/s^3); differences 2 and 3 ticks apart divide that rounding's
+/// share by 4 and 27. (libfranka low-pass filters commands at 100 Hz by default for
+/// the same reason.)
+pub const RATE_SPACING: [usize; 3] = [1, 2, 3];
+
 /// Joint ranges and rates of the solved stream.
 fn limits(arm: &Arm, h: f64, report: &mut Report) {
     let steps = report.q.len();
@@ -215,7 +231,7 @@ fn limits(arm: &Arm, h: f64, report: &mut Report) {
         // The first violation of each kind of each joint.
         let (mut position_seen, mut rate_seen) = (false, [false; 3]);
         // At rest before the first and after the last setpoint.
-        let mut series: Vec<f64> = Vec::with_capacity(steps + 6);
+        let mut series: Vec<f64> = Vec::with_capacity(steps + 18);
         let q_at = |k: usize| {
             report
                 .q
@@ -225,17 +241,14 @@ fn limits(arm: &Arm, h: f64, report: &mut Report) {
                 .unwrap_or(0.0)
         };
         let time_at = |k: usize| report.t.get(k).copied().unwrap_or(0.0);
-        for _ in 0..3 {
-            series.push(q_at(0));
-        }
+        let pad = 3 * RATE_SPACING[2];
+        series.extend(std::iter::repeat_n(q_at(0), pad));
         series.extend((0..steps).map(q_at));
-        for _ in 0..3 {
-            series.push(q_at(steps.saturating_sub(1)));
-        }
+        series.extend(std::iter::repeat_n(q_at(steps.saturating_sub(1)), pad));
         for k in 0..steps {
             let v = q_at(k);
             report.margin[i] = report.margin[i].min(v - limit.lower).min(limit.upper - v);
-            if !(v >= limit.lower && v <= limit.upper) && !position_seen {
+            if !(position_seen || v >= limit.lower && v <= limit.upper) {
                 position_seen = true;
                 report.violations.push(Violation::Position {
                     t: time_at(k),
@@ -246,15 +259,22 @@ fn limits(arm: &Arm, h: f64, report: &mut Report) {
                 });
             }
         }
-        let mut diff = series;
         for order in 0..3 {
-            diff = diff.windows(2).map(|w| (w[1] - w[0]) / h).collect();
+            let spacing = RATE_SPACING[order];
+            let mut diff = series.clone();
+            for _ in 0..=order {
+                diff = diff
+                    .iter()
+                    .zip(diff.iter().skip(spacing))
+                    .map(|(a, b)| (b - a) / (spacing as f64 * h))
+                    .collect();
+            }
             let bound = [limit.velocity, limit.acceleration, limit.jerk][order];
-            // diff[m] is the difference ending at series index m + order + 1, i.e.
-            // setpoint m + order - 2 (clamped to the stream).
+            // diff[m] spans series indices m..=m + (order + 1) spacing: the setpoint
+            // at its middle (clamped to the stream).
             for (m, &value) in diff.iter().enumerate() {
-                let k = (m + order + 1)
-                    .saturating_sub(3)
+                let k = (m + (order + 1) * spacing / 2)
+                    .saturating_sub(pad)
                     .min(steps.saturating_sub(1));
                 let ratio = value.abs() / bound;
                 let peak = &mut report.peaks[i][order];
@@ -289,9 +309,8 @@ pub struct JointCheck {
     pub start_joints: Option<Vec<f64>>,
 }
 
-/// Joint-space attempts of [`fit`]: each slows the motion by the dilation its check
-/// measured.
-pub const FIT_ATTEMPTS: usize = 8;
+/// Most streams [`fit`] checks (the first, then two candidates a round).
+pub const FIT_ATTEMPTS: usize = 9;
 
 /// A stream fitted into an arm's joint limits.
 #[derive(Clone, Debug)]
@@ -320,16 +339,19 @@ pub fn dilate(limits: &teachonce_core::TimeLimits, s: f32) -> teachonce_core::Ti
 }
 
 /// The time-scaled stream of `adapted` at the control rate, slowed until every
-/// joint rate of `arm` holds, at most [`FIT_ATTEMPTS`] times: each attempt lowers
-/// the Cartesian caps of each order whose joint rate was over its limit (the speed
-/// caps for joint velocity, the acceleration caps for joint acceleration, the jerk
-/// caps for joint jerk) to what the stream reached of that order
+/// joint rate of `arm` holds, at most [`FIT_ATTEMPTS`] checks of a candidate. A
+/// joint rate over its limit comes from the tool's rate of that order (lowered by
+/// lowering those caps alone: the speed caps for joint velocity, the acceleration
+/// caps for joint acceleration, the jerk caps for joint jerk) or, near a
+/// singularity, from the tool's speed (`J^-1 (x'' - J' q')`: lowered only by
+/// slowing all of the motion, [`dilate`]). So each round checks both: the caps of
+/// each order that was over, lowered to what the stream reached of that order
 /// ([`cartesian_peaks`]: a cap that did not bind, like the blended stop at a path's
-/// end, would change nothing) times the ratio by which the joint rate was over, so
-/// only the motion that needs it is slowed; from attempt [`FIT_ATTEMPTS`] - 2 on,
-/// all of them by the time dilation the check measured ([`dilate`]). `progress` is
-/// called once per setpoint checked. Returns the last attempt; the caller decides
-/// what a remaining violation (out of reach, a joint range) means.
+/// end, would change nothing) times the ratio it was over by, and the time
+/// dilation the check measured; it keeps the shorter passing one, else the one
+/// closer to passing. `progress` is called once per setpoint checked. Returns the
+/// last stream kept; the caller decides what a remaining violation (out of reach,
+/// a joint range, a joint rate) means.
 pub fn fit(
     adapted: &teachonce_core::Adapted<
         '_,
@@ -343,49 +365,54 @@ pub fn fit(
     mut progress: impl FnMut(),
 ) -> Result<(Fitted, Vec<Setpoint>), teachonce_core::TimeScaleError> {
     let h = 1.0 / f64::from(scaling.control_rate_hz);
-    let mut current = *scaling;
-    let mut dilation = 1.0f64;
-    let mut attempt = 0;
-    loop {
+    let mut try_scaling = |current: crate::pipeline::Scaling, dilation: f64| {
         let stream = crate::pipeline::setpoints(
             adapted,
             Some(f64::from(current.control_rate_hz)),
             Some(&current),
         )?;
         let report = check(arm, &stream, h, start, &mut progress);
-        let reachable = !report
+        Ok::<_, teachonce_core::TimeScaleError>((
+            Fitted {
+                scaling: current,
+                report,
+                dilation,
+            },
+            stream,
+        ))
+    };
+    let rates_only = |f: &Fitted| {
+        f.report
             .violations
             .iter()
-            .any(|v| !matches!(v, Violation::Rate { .. }));
-        let s = report.dilation();
-        attempt += 1;
-        if s >= 1.0 || !reachable || attempt >= FIT_ATTEMPTS {
-            return Ok((
-                Fitted {
-                    scaling: current,
-                    report,
-                    dilation,
-                },
-                stream,
-            ));
-        }
-        let limits = current.limits(adapted.program())?;
-        current.caps = if attempt < FIT_ATTEMPTS - 2 {
-            let reached = cartesian_peaks(&stream, h).map(|v| v as f32);
-            // A little more than measured: joint rates are not linear in the caps.
-            let lowered = |order: usize, cap: f32, reached: f32| {
-                let ratio = report
-                    .peaks
-                    .iter()
-                    .map(|p| p[order].ratio)
-                    .fold(0.0f64, f64::max);
-                if ratio > 1.0 {
-                    cap.min(reached) * (0.97 / ratio) as f32
-                } else {
-                    cap
-                }
-            };
-            teachonce_core::TimeLimits {
+            .all(|v| matches!(v, Violation::Rate { .. }))
+    };
+    let mut kept = try_scaling(*scaling, 1.0)?;
+    let mut attempts = 1;
+    while !kept.0.report.passed() && rates_only(&kept.0) && attempts + 2 <= FIT_ATTEMPTS {
+        attempts += 2;
+        let (fitted, stream) = &kept;
+        let limits = fitted.scaling.limits(adapted.program())?;
+        let reached = cartesian_peaks(stream, h).map(|v| v as f32);
+        let over = |order: usize| {
+            fitted
+                .report
+                .peaks
+                .iter()
+                .map(|p| p[order].ratio)
+                .fold(0.0f64, f64::max)
+        };
+        // A little more than measured: joint rates are not linear in the caps.
+        let lowered = |order: usize, cap: f32, reached: f32| {
+            let ratio = over(order);
+            if ratio > 1.0 {
+                cap.min(reached) * (0.97 / ratio) as f32
+            } else {
+                cap
+            }
+        };
+        let replanned = crate::pipeline::Scaling {
+            caps: teachonce_core::TimeLimits {
                 max_speed: lowered(0, limits.max_speed, reached[0]),
                 max_acceleration: lowered(1, limits.max_acceleration, reached[1]),
                 max_jerk: lowered(2, limits.max_jerk, reached[2]),
@@ -393,13 +420,27 @@ pub fn fit(
                 max_angular_acceleration: lowered(1, limits.max_angular_acceleration, reached[4]),
                 max_angular_jerk: lowered(2, limits.max_angular_jerk, reached[5]),
                 blend_time: limits.blend_time,
-            }
-        } else {
-            let step = (s * 0.97) as f32;
-            dilation *= f64::from(step);
-            dilate(&limits, step)
+            },
+            ..fitted.scaling
+        };
+        let step = (fitted.report.dilation() * 0.97) as f32;
+        let dilated = crate::pipeline::Scaling {
+            caps: dilate(&limits, step),
+            ..fitted.scaling
+        };
+        let dilation = fitted.dilation * f64::from(step);
+        let a = try_scaling(replanned, fitted.dilation)?;
+        let b = try_scaling(dilated, dilation)?;
+        let duration = |s: &[Setpoint]| s.last().map_or(0.0, |p| p.t);
+        kept = match (a.0.report.passed(), b.0.report.passed()) {
+            (true, true) if duration(&a.1) <= duration(&b.1) => a,
+            (true, true) | (false, true) => b,
+            (true, false) => a,
+            (false, false) if a.0.report.dilation() >= b.0.report.dilation() => a,
+            (false, false) => b,
         };
     }
+    Ok(kept)
 }
 
 /// `limits` in the order of [`cartesian_peaks`].
@@ -433,7 +474,7 @@ pub fn cartesian_peaks(stream: &[Setpoint], h: f64) -> [f64; 6] {
         x.windows(2).map(|w| (w[1] - w[0]) / h).collect()
     };
     let (a, alpha) = (diff(&v), diff(&w));
-    let peak = |x: &[Vector3<f64>]| x.iter().map(|v| v.norm()).fold(0.0, f64::max);
+    let peak = |x: &[Vector3<f64>]| x.iter().map(Vector3::norm).fold(0.0, f64::max);
     [
         peak(&v),
         peak(&a),

@@ -150,23 +150,23 @@ impl Chain {
     ) -> IkSolution {
         let n = self.dof();
         let mut q = q0.clone();
+        let (_, seed_jac) = self.jacobian(q.as_slice());
+        // Damping only where the arm is close to singular (sigma < 0.02), judged at
+        // the seed: the steps from it are small (one SVD a solve, not one a step).
+        let sigma = smallest_singular_value(&seed_jac);
+        let lambda = if sigma < 0.02 {
+            (0.02 - sigma) * 0.5
+        } else {
+            0.0
+        };
         let pinv = |jac: &DMatrix<f64>| {
             let jt = jac.transpose();
-            let jjt = jac * &jt;
-            let sigma = smallest_singular_value(jac);
-            // Damping only where the arm is close to singular (sigma < 0.02).
-            let lambda = if sigma < 0.02 {
-                (0.02 - sigma) * 0.5
-            } else {
-                0.0
-            };
-            let m = jjt + DMatrix::identity(6, 6) * (lambda * lambda + 1e-14);
+            let m = jac * &jt + DMatrix::identity(6, 6) * (lambda * lambda + 1e-14);
             m.try_inverse().map(|inv| jt * inv)
         };
         if n > 6 && null_gain > 0.0 {
-            let (_, jac) = self.jacobian(q.as_slice());
-            if let Some(p) = pinv(&jac) {
-                let null = DMatrix::identity(n, n) - p * &jac;
+            if let Some(p) = pinv(&seed_jac) {
+                let null = DMatrix::identity(n, n) - p * &seed_jac;
                 q += null * ((rest - &q) * null_gain);
             }
         }

@@ -265,7 +265,7 @@ pub fn profiles() -> Vec<RobotProfile> {
             cartesian: TimeLimits {
                 max_speed: 1.0,
                 max_acceleration: 5.0,
-                max_angular_speed: 3.14,
+                max_angular_speed: core::f32::consts::PI, // 180 deg/s
                 max_angular_acceleration: 15.0,
                 max_jerk: 2500.0,
                 max_angular_jerk: 7500.0,
