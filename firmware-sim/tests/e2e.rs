@@ -119,6 +119,59 @@ fn demo(dir: &Path) -> (String, String) {
     )
 }
 
+/// A Franka Panda's limits on the device (`push --robot panda`): the device streams,
+/// at 1 kHz over the pty, what `adapt --robot panda --rate 1000` writes (the same
+/// time scaler and jerk filter; the quickstart's scenes need no joint-space slowing).
+#[test]
+fn with_the_panda_limits_the_device_streams_what_adapt_robot_panda_writes() {
+    let dir = tempfile::tempdir().unwrap();
+    let (program, _) = demo(dir.path());
+    let flash = dir.path().join("flash.img");
+    let sim = Sim::start(&["--pty", "--fast", "--flash", flash.to_str().unwrap()]);
+    let port = sim.first_line.clone();
+    let out = ok(&[
+        "push", &program, "--port", &port, "--slot", "1", "--robot", "panda",
+    ]);
+    assert!(out.contains("limits of panda (x0.95)"), "{out}");
+    let limits = ok(&["limits", "--port", &port]);
+    assert!(
+        limits.contains("jerk 6175 m/s^3") && limits.contains("angular jerk 11875 rad/s^3"),
+        "{limits}"
+    );
+    for scene in ["scene-moved.json", "scene-swapped-sides.json"] {
+        let scene = dir.path().join(scene).display().to_string();
+        let run = dir.path().join("run.csv");
+        let out = ok(&[
+            "run",
+            "--port",
+            &port,
+            "--slot",
+            "1",
+            "--scene",
+            &scene,
+            "--telemetry-rate",
+            "1000",
+            "-o",
+            run.to_str().unwrap(),
+        ]);
+        assert!(out.contains("rows at 1000 Hz"), "{out}");
+        let adapted = dir.path().join("adapt.csv");
+        ok(&[
+            "adapt",
+            &program,
+            "--scene",
+            &scene,
+            "--robot",
+            "panda",
+            "--rate",
+            "1000",
+            "-o",
+            adapted.to_str().unwrap(),
+        ]);
+        assert_same_setpoints(&run, &adapted, &scene);
+    }
+}
+
 #[test]
 fn push_and_run_over_a_pty_equal_adapt() {
     let dir = tempfile::tempdir().unwrap();

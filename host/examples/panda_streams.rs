@@ -32,8 +32,13 @@ fn duration(stream: &[Setpoint]) -> f64 {
 
 /// The joint-space fit of one pair.
 enum Fit {
-    Passed { duration_ratio: f64, dilated: bool },
+    Passed {
+        duration_ratio: f64,
+        dilated: bool,
+    },
     OutOfReach,
+    /// The path passes a singularity of a Panda at the data's origin.
+    Singular,
     Refused(String),
 }
 
@@ -109,6 +114,7 @@ fn measure(demo: &Path, scene: &Path, new_scene: &Path, panda: &RobotProfile) ->
                 duration_ratio: duration(&r.rows) / duration(&reference.rows),
                 dilated: r.joints.as_ref().is_some_and(|(f, _)| f.dilation < 1.0),
             },
+            Err(e) if e.to_string().contains("passes a singularity") => Fit::Singular,
             Err(e) if e.to_string().contains(reach) => Fit::OutOfReach,
             Err(e) => Fit::Refused(e.to_string()),
         },
@@ -150,7 +156,7 @@ fn main() {
     }
     let panda = robot::profile("panda").expect("the panda profile");
     println!(
-        "| task | pairs | v | a | j | w | alpha | angular j | streams over a limit | duration / caps only: mean / max | joint fit: passed / out of reach / refused | fitted duration / caps only: max |"
+        "| task | pairs | v | a | j | w | alpha | angular j | streams over a limit | duration / caps only: mean / max | joint fit: passed / out of reach / through a singularity / refused | fitted duration / caps only: max |"
     );
     println!("|---|---|---|---|---|---|---|---|---|---|---|---|");
     for dir in dirs {
@@ -212,6 +218,10 @@ fn main() {
             .iter()
             .filter(|p| matches!(p.fitted, Fit::OutOfReach))
             .count();
+        let singular = results
+            .iter()
+            .filter(|p| matches!(p.fitted, Fit::Singular))
+            .count();
         let refused: Vec<(&str, &str)> = results
             .iter()
             .filter_map(|p| match &p.fitted {
@@ -221,7 +231,7 @@ fn main() {
             .collect();
         let task = dir.file_name().unwrap_or_default().to_string_lossy();
         println!(
-            "| {task} | {} | {:.3} | {:.3} | {:.3} | {:.3} | {:.3} | {:.3} | {} | {mean:.4} / {:.4} ({}) | {} / {} / {} | {:.4} ({}) |",
+            "| {task} | {} | {:.3} | {:.3} | {:.3} | {:.3} | {:.3} | {:.3} | {} | {mean:.4} / {:.4} ({}) | {} / {} / {} / {} | {:.4} ({}) |",
             results.len(),
             worst[0],
             worst[1],
@@ -234,6 +244,7 @@ fn main() {
             slowest.map_or("", |p| p.name.as_str()),
             passed.len(),
             out_of_reach,
+            singular,
             refused.len(),
             fit_slowest.map_or(0.0, |p| p.0),
             fit_slowest.map_or("", |p| p.2),

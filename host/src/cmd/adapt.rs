@@ -139,12 +139,8 @@ pub fn reproduce(
             crate::robot::check::check_start_joints(start, &arm)?;
             let (fitted, stream) =
                 crate::robot::check::fit(&adapted, scaling, &arm, start, || ()).map_err(explain)?;
-            if let Some(v) = fitted.report.first() {
-                return Err(CliError(format!(
-                    "{}: {}",
-                    scene.path.display(),
-                    crate::robot::check::describe(v, &arm)
-                )));
+            if let Some(line) = crate::robot::check::describe(&fitted.report, &arm) {
+                return Err(CliError(format!("{}: {line}", scene.path.display())));
             }
             let rows = if options.rate == Some(f64::from(scaling.control_rate_hz)) {
                 stream

@@ -122,12 +122,8 @@ pub fn run(args: &Args) -> CliResult<()> {
             println!("{line}");
         }
     }
-    match report.first() {
+    match describe(report, &arm) {
         None => Ok(()),
-        Some(v) => Err(CliError(format!(
-            "{}: {}",
-            args.scene.display(),
-            describe(v, &arm)
-        ))),
+        Some(line) => Err(CliError(format!("{}: {line}", args.scene.display()))),
     }
 }

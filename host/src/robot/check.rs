@@ -507,8 +507,20 @@ pub fn fitted_line(fitted: &Fitted, arm: &Arm) -> String {
     )
 }
 
-/// One line for a violation: time, joint, value, limit and the fix.
-pub fn describe(v: &Violation, arm: &Arm) -> String {
+/// One line for the report's first violation ([`Report::first`]; `None` when it
+/// passed): time, joint, value, limit and the fix; where the stream passes a
+/// singularity ([`super::kinematics::SINGULAR_SIGMA`]) the fix says so, as no
+/// slowing helps there.
+pub fn describe(report: &Report, arm: &Arm) -> Option<String> {
+    Some(violation_line(report.first()?, report, arm))
+}
+
+/// [`describe`] of one violation of `report`.
+fn violation_line(v: &Violation, report: &Report, arm: &Arm) -> String {
+    let (sigma, at) = report.sigma_min;
+    let singular = (sigma < super::kinematics::SINGULAR_SIGMA).then(|| format!(
+        "; the path passes a singularity of the arm (smallest singular value of the Jacobian {sigma:.4} at t = {at:.3} s); fix: move the scene's objects or the robot base so that the path avoids it, or adapt with --no-check to write it anyway"
+    ));
     let joint_name = |j: usize| match arm.chain.joints.get(j) {
         Some(joint) if joint.name != format!("joint{}", j + 1) => {
             format!("joint {} ({})", j + 1, joint.name)
@@ -517,9 +529,12 @@ pub fn describe(v: &Violation, arm: &Arm) -> String {
     };
     match v {
         Violation::Unreachable { t, distance, angle } => format!(
-            "t = {t:.3} s: the setpoint is out of the {} arm's reach: the closest pose found is {:.1} mm and {angle:.4} rad away; fix: move the scene's objects closer to the robot base (or the robot), or adapt with --no-check to write it anyway",
+            "t = {t:.3} s: the setpoint is out of the {} arm's reach: the closest pose found is {:.3} mm and {angle:.5} rad away{}",
             arm.name,
-            distance * 1000.0
+            distance * 1000.0,
+            singular.as_deref().unwrap_or(
+                "; fix: move the scene's objects closer to the robot base (or the robot), or adapt with --no-check to write it anyway"
+            )
         ),
         Violation::Position {
             t,
@@ -544,9 +559,12 @@ pub fn describe(v: &Violation, arm: &Arm) -> String {
                 _ => ("jerk", "rad/s^3"),
             };
             format!(
-                "t = {t:.3} s: {} {what} {value:.3} {unit} above its limit {limit} {unit}; fix: adapt with --robot {} (it slows the motion until the joint limits hold) or a lower --limit-scale",
+                "t = {t:.3} s: {} {what} {value:.3} {unit} above its limit {limit} {unit}{}",
                 joint_name(*joint),
-                arm.name
+                singular.clone().unwrap_or_else(|| format!(
+                    "; fix: adapt with --robot {} (it slows the motion until the joint limits hold) or a lower --limit-scale",
+                    arm.name
+                ))
             )
         }
     }
@@ -619,7 +637,7 @@ pub fn json(report: &Report, arm: &Arm, dilation: f64) -> serde_json::Value {
     serde_json::json!({
         "robot": arm.name,
         "passed": report.passed(),
-        "violations": report.violations.iter().map(|v| describe(v, arm)).collect::<Vec<_>>(),
+        "violations": report.violations.iter().map(|v| violation_line(v, report, arm)).collect::<Vec<_>>(),
         "setpoints": report.q.len(),
         "joint_margin_rad": report.margin,
         "joint_peaks": peaks,

@@ -151,11 +151,11 @@ impl Chain {
         let n = self.dof();
         let mut q = q0.clone();
         let (_, seed_jac) = self.jacobian(q.as_slice());
-        // Damping only where the arm is close to singular (sigma < 0.02), judged at
+        // Damping only where the arm is close to singular, judged at
         // the seed: the steps from it are small (one SVD a solve, not one a step).
         let sigma = smallest_singular_value(&seed_jac);
-        let lambda = if sigma < 0.02 {
-            (0.02 - sigma) * 0.5
+        let lambda = if sigma < SINGULAR_SIGMA {
+            (SINGULAR_SIGMA - sigma) * 0.5
         } else {
             0.0
         };
@@ -193,6 +193,11 @@ impl Chain {
         }
     }
 }
+
+/// Below this smallest singular value of the Jacobian the arm counts as at a
+/// singularity: the inverse kinematics is damped, and joint rates there grow
+/// without bound as the tool passes (no slowing keeps them).
+pub const SINGULAR_SIGMA: f64 = 0.02;
 
 /// The smallest singular value of a Jacobian (its distance to a singularity).
 pub fn smallest_singular_value(jac: &DMatrix<f64>) -> f64 {
