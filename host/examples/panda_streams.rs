@@ -39,6 +39,8 @@ enum Fit {
     OutOfReach,
     /// The path passes a singularity of a Panda at the data's origin.
     Singular,
+    /// A joint leaves its range.
+    JointRange,
     Refused(String),
 }
 
@@ -116,6 +118,7 @@ fn measure(demo: &Path, scene: &Path, new_scene: &Path, panda: &RobotProfile) ->
             },
             Err(e) if e.to_string().contains("passes a singularity") => Fit::Singular,
             Err(e) if e.to_string().contains(reach) => Fit::OutOfReach,
+            Err(e) if e.to_string().contains("outside its range") => Fit::JointRange,
             Err(e) => Fit::Refused(e.to_string()),
         },
     }
@@ -156,7 +159,7 @@ fn main() {
     }
     let panda = robot::profile("panda").expect("the panda profile");
     println!(
-        "| task | pairs | v | a | j | w | alpha | angular j | streams over a limit | duration / caps only: mean / max | joint fit: passed / out of reach / through a singularity / refused | fitted duration / caps only: max |"
+        "| task | pairs | v | a | j | w | alpha | angular j | streams over a limit | duration / caps only: mean / max | joint fit: passed / out of reach / through a singularity / a joint out of range / refused (a joint rate) | fitted duration / caps only: max |"
     );
     println!("|---|---|---|---|---|---|---|---|---|---|---|---|");
     for dir in dirs {
@@ -222,6 +225,10 @@ fn main() {
             .iter()
             .filter(|p| matches!(p.fitted, Fit::Singular))
             .count();
+        let joint_range = results
+            .iter()
+            .filter(|p| matches!(p.fitted, Fit::JointRange))
+            .count();
         let refused: Vec<(&str, &str)> = results
             .iter()
             .filter_map(|p| match &p.fitted {
@@ -231,7 +238,7 @@ fn main() {
             .collect();
         let task = dir.file_name().unwrap_or_default().to_string_lossy();
         println!(
-            "| {task} | {} | {:.3} | {:.3} | {:.3} | {:.3} | {:.3} | {:.3} | {} | {mean:.4} / {:.4} ({}) | {} / {} / {} / {} | {:.4} ({}) |",
+            "| {task} | {} | {:.3} | {:.3} | {:.3} | {:.3} | {:.3} | {:.3} | {} | {mean:.4} / {:.4} ({}) | {} / {} / {} / {} / {} | {:.4} ({}) |",
             results.len(),
             worst[0],
             worst[1],
@@ -245,6 +252,7 @@ fn main() {
             passed.len(),
             out_of_reach,
             singular,
+            joint_range,
             refused.len(),
             fit_slowest.map_or(0.0, |p| p.0),
             fit_slowest.map_or("", |p| p.2),

@@ -25,7 +25,7 @@ use teachonce_core::wire::{
     Request, RunState, SceneUpdate, Status, StopReason, Telemetry, ToDevice, WireObject,
     MAX_TIMED_SCENES, PROTOCOL_VERSION,
 };
-use teachonce_core::AdaptConfig;
+use teachonce_core::{AdaptConfig, Setpoint};
 use teachonce_firmware_sim::bench::{Bench, BenchLink};
 use teachonce_firmware_sim::channel::Faults;
 use teachonce_firmware_sim::flash::MemFlash;
@@ -1204,7 +1204,7 @@ fn trajectory_upload_plays_back_inner() {
 
 /// Distance (m) from `p` to the polyline through `knots`' positions (the adapted
 /// path: positions are linear between reproduced samples).
-fn off_path(p: [f32; 3], knots: &[teachonce_core::Setpoint]) -> f32 {
+fn off_path(p: [f32; 3], knots: &[Setpoint]) -> f32 {
     let p = Vector3::from(p);
     knots
         .windows(2)
@@ -1267,7 +1267,7 @@ fn pause_slows_on_the_path_and_resume_goes_on() {
         let paused_at = s.transport.0.setpoints.len();
         if resume_while_slowing {
             // Once it slows (the stream leaves the unpaused one), 5 ms on.
-            let slowing = |got: &[teachonce_core::Setpoint]| {
+            let slowing = |got: &[Setpoint]| {
                 got.last().is_some_and(|g| {
                     unpaused
                         .get(got.len() - 1)
@@ -1697,6 +1697,102 @@ fn check_braking(rows: &[Telemetry], first: usize, limits: &Limits) -> (f32, f32
         "{travelled} m from {v} m/s"
     );
     (v, w, ticks, travelled)
+}
+
+/// With a Franka Panda's limits (x0.95, as `limits --robot panda` sets them) the
+/// device's whole stream, `Stop`'s braking and the watchdog's included, keeps every
+/// 1 ms finite difference within its limit, the jerk too (linear and angular), and
+/// comes to rest.
+#[test]
+fn with_a_jerk_limit_stops_brake_within_every_limit() {
+    let panda = teachonce::robot::profile("panda").unwrap();
+    let limits = teachonce::cmd::limits::with_robot(Limits::default(), &panda, 0.95);
+    let planned = panda.planning_limits(0.95);
+    let bound = [
+        planned.max_speed,
+        planned.max_acceleration,
+        planned.max_jerk,
+        planned.max_angular_speed,
+        planned.max_angular_acceleration,
+        planned.max_angular_jerk,
+    ];
+    let setpoint = |t: &Telemetry| Setpoint {
+        t: t.t,
+        pose: t.pose,
+        gripper: 0.0,
+        segment: 0,
+    };
+    for (what, watchdog) in [
+        ("stop", None),
+        ("watchdog", Some(Duration::from_millis(1000))),
+    ] {
+        // Stop while speeding up, and at speed.
+        for stop_at in [0.05f32, 0.15] {
+            let (mut s, update) = braking_bench(limits, watchdog);
+            let (rows, status) = if watchdog.is_some() {
+                // No heartbeats: the watchdog stops the motion.
+                record_run(&mut s, update, |_| false)
+            } else {
+                record_run(&mut s, update, |rows| {
+                    let n = rows.len();
+                    n >= 2 && tool_velocity(&rows[n - 2], &rows[n - 1], 1000.0).0.norm() >= stop_at
+                })
+            };
+            assert_eq!(status.state, RunState::Stopped, "{what}");
+            for w in rows.windows(2) {
+                assert_eq!(
+                    w[1].tick,
+                    w[0].tick + 1,
+                    "{what}: a telemetry row is missing"
+                );
+            }
+            let label = if watchdog.is_some() {
+                "after 1 s without heartbeats".to_string()
+            } else {
+                format!("at {stop_at} m/s")
+            };
+            let stream: Vec<Setpoint> = rows.iter().map(setpoint).collect();
+            let peaks = teachonce::robot::check::cartesian_peaks(&stream, 1e-3);
+            for (k, (peak, limit)) in peaks.iter().zip(bound).enumerate() {
+                // Speed and acceleration as the scaler bounds them; the jerk within
+                // the filter's plan plus the setpoints' rounding.
+                assert!(
+                    *peak <= f64::from(limit) * 1.001 + 1e-3,
+                    "{what} {label}: quantity {k} (v, a, j, w, alpha, angular j) {peak} above {limit}"
+                );
+            }
+            let braking_ms = match status.reason {
+                Some(
+                    StopReason::Host { braking_ms, .. } | StopReason::Watchdog { braking_ms, .. },
+                ) => braking_ms,
+                other => panic!("{what}: {other:?}"),
+            };
+            let n = stream.len();
+            let before = teachonce::robot::check::cartesian_peaks(
+                &stream[n - braking_ms as usize - 3..n - braking_ms as usize],
+                1e-3,
+            );
+            println!(
+                "{what} {label}: {:.3} m/s, {:.3} rad/s, at rest in {braking_ms} ms; peaks {peaks:.1?}",
+                before[0], before[3]
+            );
+            // Stopped while moving: braking takes longer than the filter's window.
+            assert!(
+                before[0] > 0.01 && braking_ms > 5,
+                "{what}: {before:?}, {braking_ms} ms"
+            );
+            // The last row is the rest: the step into it is the end of the
+            // deceleration, less than a tick's worth of it.
+            let last = teachonce::robot::check::cartesian_peaks(&stream[n - 2..], 1e-3);
+            assert!(
+                last[0] <= f64::from(bound[1]) * 1e-3 && last[3] <= f64::from(bound[4]) * 1e-3,
+                "{what}: not at rest: {last:?}"
+            );
+            if watchdog.is_some() {
+                break;
+            }
+        }
+    }
 }
 
 /// `Stop` brakes the motion to rest within the acceleration limits (linear and

@@ -21,10 +21,10 @@
 //! samples) and the tick monitor, the reply cache.
 //! [`SerialDevice`] adds [`SERIAL_PORT_BYTES`], [`CanDevice`] [`CAN_PORT_BYTES`]. For
 //! the simulator's `<4096, 8, 64>` on x86-64 (the test `ram_of_the_simulated_device`
-//! asserts these exactly): controller 268,248 bytes (program 182,136, adaptation
-//! 5,152, scene 1,200, time scaler 5,160, scheduled scenes 4,056, behaviors 49,208,
+//! asserts these exactly): controller 268,392 bytes (program 182,136, adaptation
+//! 5,152, scene 1,200, time scaler 5,160, scheduled scenes 4,056, behaviors 49,280,
 //! held upload bytes 4,608, telemetry ring 12,304 (256 rows of 48 bytes), the rest
-//! 4,424), on a serial link 273,480, on CAN 274,504.
+//! 4,496), on a serial link 273,624, on CAN 274,648.
 //! The caller also provides the load buffer `B` (at least the largest program
 //! encoding: the program is read back from flash into it to be decoded in place, so
 //! no program-sized temporary goes on the stack).
@@ -529,10 +529,10 @@ mod tests {
         if cfg!(target_arch = "x86_64") {
             assert_eq!(
                 (controller, program, adaptation, scene, scaler, timeline, behaviors, held, rest),
-                (268_248, 182_136, 5_152, 1_200, 5_160, 4_056, 49_208, 4_608, 4_424)
+                (268_392, 182_136, 5_152, 1_200, 5_160, 4_056, 49_280, 4_608, 4_496)
             );
             assert_eq!((ring, TELEMETRY_RING), (12_304, 256));
-            assert_eq!((serial, can), (273_480, 274_504));
+            assert_eq!((serial, can), (273_624, 274_648));
         }
     }
 }

@@ -112,9 +112,12 @@ impl Stage {
         if self.repeats >= self.width {
             return entry;
         }
-        let mut sum = [0.0f32; 9];
-        for e in &self.entries {
-            let values = [
+        // The mean as the newest entry plus the mean of the differences from it:
+        // the differences are small, so their rounding is too (a plain sum of 16
+        // coordinates near 1 m rounds by about 1e-6 m, a step of 1 mm/s at 1 kHz
+        // where the window comes to rest), and at rest it is the entry exactly.
+        let flat = |e: &Entry| {
+            [
                 e.position[0],
                 e.position[1],
                 e.position[2],
@@ -124,12 +127,19 @@ impl Stage {
                 e.orientation[3],
                 e.gripper,
                 e.path_time,
-            ];
-            for (s, v) in sum.iter_mut().zip(values) {
-                *s += v;
+            ]
+        };
+        let reference = flat(&aligned);
+        let mut sum = [0.0f32; 9];
+        for e in &self.entries {
+            for ((s, v), r) in sum.iter_mut().zip(flat(e)).zip(reference) {
+                *s += v - r;
             }
         }
         let inverse = 1.0 / self.width as f32;
+        for (s, r) in sum.iter_mut().zip(reference) {
+            *s = r + *s * inverse;
+        }
         let [x, y, z, qw, qx, qy, qz, gripper, tau] = sum;
         let norm = math::sqrt(qw * qw + qx * qx + qy * qy + qz * qz);
         // Same hemisphere as the input (the window's chain may have flipped it).
@@ -149,10 +159,10 @@ impl Stage {
             .get(self.entries.len() / 2)
             .map_or(entry.segment, |e| e.segment);
         Entry {
-            position: [x * inverse, y * inverse, z * inverse],
+            position: [x, y, z],
             orientation,
-            gripper: gripper * inverse,
-            path_time: tau * inverse,
+            gripper,
+            path_time: tau,
             segment,
         }
     }

@@ -348,8 +348,9 @@ pub fn dilate(limits: &teachonce_core::TimeLimits, s: f32) -> teachonce_core::Ti
 /// each order that was over, lowered to what the stream reached of that order
 /// ([`cartesian_peaks`]: a cap that did not bind, like the blended stop at a path's
 /// end, would change nothing) times the ratio it was over by, and the time
-/// dilation the check measured; it keeps the shorter passing one, else the one
-/// closer to passing. `progress` is called once per setpoint checked. Returns the
+/// dilation the check measured; it keeps the shorter passing one, else one that
+/// slowing cannot help (out of reach, a joint's range), else the one closer to
+/// passing. `progress` is called once per setpoint checked. Returns the
 /// last stream kept; the caller decides what a remaining violation (out of reach,
 /// a joint range, a joint rate) means.
 pub fn fit(
@@ -436,6 +437,10 @@ pub fn fit(
             (true, true) if duration(&a.1) <= duration(&b.1) => a,
             (true, true) | (false, true) => b,
             (true, false) => a,
+            // Out of reach or out of a joint's range once slower: that is what
+            // blocks the motion (no slowing helps), say it.
+            (false, false) if !rates_only(&a.0) => a,
+            (false, false) if !rates_only(&b.0) => b,
             (false, false) if a.0.report.dilation() >= b.0.report.dilation() => a,
             (false, false) => b,
         };
