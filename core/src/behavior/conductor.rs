@@ -21,6 +21,14 @@ pub fn run_time(tick: u32, rate_hz: u32) -> f32 {
     tick as f32 / rate_hz.max(1) as f32
 }
 
+/// The share of an approach done at `u` of its time: `10 u^3 - 15 u^4 + 6 u^5`, from
+/// rest to rest with continuous acceleration (so its jerk is bounded, as a real
+/// arm's interface wants; the stream's own jerk filter does not see an approach).
+fn approach_profile(u: f32) -> f32 {
+    let u = u.clamp(0.0, 1.0);
+    u * u * u * (10.0 + u * (-15.0 + 6.0 * u))
+}
+
 /// What the arm is doing.
 #[derive(Clone, Copy, Debug, PartialEq)]
 enum Motion {
@@ -71,8 +79,9 @@ struct Scheduled {
 ///   where the arm stands.
 /// - When the arm is not at the segment's first setpoint (another behavior ran, or
 ///   it stopped mid-segment), an approach move goes there first: a straight line
-///   (orientation by slerp) with a symmetric acceleration profile whose peak speed
-///   and acceleration, linear and angular, are within the same limits; the gripper
+///   (orientation by slerp) with a quintic profile from rest to rest whose peak
+///   speed, acceleration and jerk, linear and angular, are within the same limits
+///   (`approach_profile`); the gripper
 ///   moves along it. An approach is not interrupted.
 /// - An object lost mid-segment: [`TimeScaler::stop_soon`], the stream ends at the
 ///   nearest sample of its look-ahead window ([`LOOKAHEAD`] samples) at which the
@@ -377,9 +386,10 @@ impl<const B: usize, const M: usize, const S: usize, const E: usize> Conductor<B
         Ok(())
     }
 
-    /// Ticks of an approach from the arm to `to` (0: already there): the symmetric
-    /// profile `s(u) = 2u^2` then `1 - 2(1-u)^2` peaks at speed `2 d / T` and
-    /// acceleration `4 d / T^2` for a distance `d` in `T` seconds, linear and angular.
+    /// Ticks of an approach from the arm to `to` (0: already there): the profile
+    /// [`approach_profile`] peaks at speed `1.875 d / T`, acceleration
+    /// `5.7735 d / T^2` and jerk `60 d / T^3` for a distance `d` in `T` seconds,
+    /// linear and angular.
     fn approach_ticks(&self, to: &Pose) -> u32 {
         let from = &self.arm.pose;
         let d = (to.point() - from.point()).norm();
@@ -391,19 +401,25 @@ impl<const B: usize, const M: usize, const S: usize, const E: usize> Conductor<B
             return 0;
         }
         let l = &self.limits;
-        let need = |x: f32, v: f32, a: f32| {
-            let by_speed = if v.is_finite() { 2.0 * x / v } else { 0.0 };
+        let need = |x: f32, v: f32, a: f32, j: f32| {
+            let by_speed = if v.is_finite() { 1.875 * x / v } else { 0.0 };
             let by_acceleration = if a.is_finite() {
-                2.0 * libm::sqrtf(x / a)
+                libm::sqrtf(5.7735 * x / a)
             } else {
                 0.0
             };
-            by_speed.max(by_acceleration)
+            let by_jerk = if j.is_finite() {
+                libm::cbrtf(60.0 * x / j)
+            } else {
+                0.0
+            };
+            by_speed.max(by_acceleration).max(by_jerk)
         };
-        let seconds = need(d, l.max_speed, l.max_acceleration).max(need(
+        let seconds = need(d, l.max_speed, l.max_acceleration, l.max_jerk).max(need(
             angle,
             l.max_angular_speed,
             l.max_angular_acceleration,
+            l.max_angular_jerk,
         ));
         let ticks = libm::ceilf(seconds * self.rate_hz as f32);
         if ticks.is_finite() && ticks >= 1.0 {
@@ -429,12 +445,7 @@ impl<const B: usize, const M: usize, const S: usize, const E: usize> Conductor<B
                 ..
             } => {
                 *at = at.saturating_add(1);
-                let u = *at as f32 / *ticks as f32;
-                let s = if u <= 0.5 {
-                    2.0 * u * u
-                } else {
-                    1.0 - 2.0 * (1.0 - u) * (1.0 - u)
-                };
+                let s = approach_profile(*at as f32 / *ticks as f32);
                 let sp = Setpoint {
                     t: 0.0,
                     pose: interpolate(&from.pose, &to.pose, s),
