@@ -465,6 +465,19 @@ fn run(script: &Script) -> Run {
             }
             (Some((_, _, j)), Some(_)) => Progress::InSegment { sample: j },
         };
+        // What a conductor asks ahead of the boundary to run through it: the poll's
+        // own decision, asked without changing anything.
+        let flows = match (progress, cursor) {
+            (Progress::SegmentDone, Some((b, seg, _))) => {
+                while let Some(e) = exec.pop_event() {
+                    events.push(e);
+                }
+                let flows = exec.flows_on(scene).unwrap();
+                assert_eq!(exec.pop_event(), None, "flows_on reports nothing");
+                Some((b, seg, flows))
+            }
+            _ => None,
+        };
         let decision = exec
             .poll(
                 t,
@@ -475,6 +488,18 @@ fn run(script: &Script) -> Run {
                 },
             )
             .unwrap();
+        if let Some((b, seg, flows)) = flows {
+            let next = Decision::Run {
+                behavior: b,
+                segment: seg + 1,
+                entry: Entry::Next,
+            };
+            assert_eq!(
+                flows == Some(seg + 1),
+                decision == next,
+                "{flows:?} {decision:?}"
+            );
+        }
         while let Some(e) = exec.pop_event() {
             events.push(e);
         }

@@ -407,3 +407,164 @@ fn a_lost_object_stops_the_segment_gripper_unchanged_and_it_resumes_where_it_was
         .any(|e| e.t >= back && e.kind == EventKind::Resumed));
     assert!(unfinished(&[name("stir")], &r.events).is_empty());
 }
+
+/// Linear (m/s) and angular (rad/s) speed below which the arm counts as at rest.
+const REST_SPEED: (f64, f64) = (0.005, 0.05);
+
+/// Linear (m/s) and angular (rad/s) speed from `a` to `b`.
+fn speed(a: &(f64, teachonce_core::Pose), b: &(f64, teachonce_core::Pose)) -> (f64, f64) {
+    let dt = (b.0 - a.0).max(1e-9);
+    let d = (0..3)
+        .map(|i| f64::from(b.1.position[i] - a.1.position[i]).powi(2))
+        .sum::<f64>()
+        .sqrt();
+    let dot = (0..4)
+        .map(|i| f64::from(a.1.orientation[i]) * f64::from(b.1.orientation[i]))
+        .sum::<f64>()
+        .abs()
+        .min(1.0);
+    (d / dt, 2.0 * dot.acos() / dt)
+}
+
+/// Whether the motion from `a` to `b` is faster than [`REST_SPEED`].
+fn moves(a: &(f64, teachonce_core::Pose), b: &(f64, teachonce_core::Pose)) -> bool {
+    let (v, w) = speed(a, b);
+    v > REST_SPEED.0 || w > REST_SPEED.1
+}
+
+/// The sample of `samples` nearest time `t`.
+fn nearest(samples: &[(f64, teachonce_core::Pose)], t: f64) -> (f64, teachonce_core::Pose) {
+    *samples
+        .iter()
+        .min_by(|a, b| (a.0 - t).abs().total_cmp(&(b.0 - t).abs()))
+        .unwrap()
+}
+
+/// Seconds over which speeds are averaged to find rests (a recorder's repeated
+/// samples are no rest).
+const REST_WINDOW: f64 = 0.05;
+
+/// How often a motion sampled at `(t, pose)` comes to rest between moving: the
+/// stretches below [`REST_SPEED`] (averaged over [`REST_WINDOW`]) with motion before
+/// and after them.
+fn rests(samples: &[(f64, teachonce_core::Pose)]) -> usize {
+    let mut spaced: Vec<(f64, teachonce_core::Pose)> = Vec::new();
+    for s in samples {
+        if spaced.last().is_none_or(|l| s.0 >= l.0 + REST_WINDOW) {
+            spaced.push(*s);
+        }
+    }
+    let moving: Vec<bool> = spaced.windows(2).map(|w| moves(&w[0], &w[1])).collect();
+    let first = moving.iter().position(|m| *m);
+    let last = moving.iter().rposition(|m| *m);
+    match (first, last) {
+        (Some(first), Some(last)) => moving[first..=last]
+            .windows(2)
+            .filter(|w| w[0] && !w[1])
+            .count(),
+        _ => 0,
+    }
+}
+
+/// `run --behaviors stir,place` with every object present from the start: the arm
+/// goes through the segment boundaries without stopping where the demonstrations did
+/// not stop (it rests where they did, and once between the two behaviors), and the
+/// run takes at most 1.03 x the demonstrations' durations together.
+#[test]
+fn behaviors_flow_through_segment_boundaries() {
+    let timeline = [(0.0, KINDS.to_vec())];
+    let requests: Vec<BehaviorRequest> = (0..2)
+        .map(|behavior| BehaviorRequest {
+            behavior,
+            priority: None,
+            at: 0.0,
+        })
+        .collect();
+    let r = run(&timeline, &requests);
+    assert!(unfinished(&[name("stir"), name("place")], &r.events).is_empty());
+    // The arm holds its last setpoint on ticks without one (the speed over such a
+    // gap is the average over it).
+    let stream: Vec<_> = r
+        .rows
+        .iter()
+        .map(|row| (f64::from(row.tick) / f64::from(RATE), row.setpoint.pose))
+        .collect();
+    let (mut demo_rests, mut demo_seconds) = (0, 0.0);
+    let (mut boundaries, mut demonstrated_rests) = (0, 0);
+    // Boundaries at which the run rests and the demonstration does not.
+    let mut needless = Vec::new();
+    // The least ratio of the run's slowest linear speed at a boundary to the
+    // demonstration's.
+    let mut worst = f64::INFINITY;
+    for (series, task) in [Series::T5, Series::T4].into_iter().zip(tasks()) {
+        let demo = demo_samples(&generate(series, 1, 0).demo);
+        let samples: Vec<_> = demo.iter().map(|s| (f64::from(s.t), s.pose)).collect();
+        demo_rests += rests(&samples);
+        demo_seconds += samples.last().unwrap().0 - samples[0].0;
+        // At every segment boundary the arm moves unless the demonstration rests
+        // there (the boundary sample's time on the demonstrated clock).
+        let d = descriptor(task);
+        let rows: Vec<_> = stream
+            .iter()
+            .zip(&r.rows)
+            .filter(|(_, row)| row.behavior.as_str() == task.name)
+            .collect();
+        for segment in 1..d.machine.states.len() {
+            boundaries += 1;
+            let sample = d.machine.states[segment].action.first as usize - 1;
+            let t = f64::from(task.program.samples()[sample].sample.t);
+            let demo_speed = speed(
+                &nearest(&samples, t - REST_WINDOW),
+                &nearest(&samples, t + REST_WINDOW),
+            );
+            let demo_rests_there = demo_speed.0 <= REST_SPEED.0 && demo_speed.1 <= REST_SPEED.1;
+            demonstrated_rests += usize::from(demo_rests_there);
+            let crossing = rows
+                .windows(2)
+                .position(|w| {
+                    usize::from(w[1].1.setpoint.segment) == segment
+                        && usize::from(w[0].1.setpoint.segment) == segment - 1
+                })
+                .unwrap_or_else(|| panic!("{} never crosses into segment {segment}", task.name));
+            // The slowest speed within the window about the boundary, run against
+            // demonstration (each from consecutive samples): under half of it is
+            // coming to rest for the boundary (a scaler's stop and start cross it
+            // at about one tick's acceleration).
+            let at = rows[crossing].0 .0;
+            let slowest = |samples: &[(f64, teachonce_core::Pose)], at: f64| {
+                samples
+                    .windows(2)
+                    .filter(|w| (w[0].0 - at).abs() <= REST_WINDOW)
+                    .map(|w| speed(&w[0], &w[1]))
+                    .fold((f64::INFINITY, f64::INFINITY), |m, v| {
+                        (m.0.min(v.0), m.1.min(v.1))
+                    })
+            };
+            let (run_slowest, demo_slowest) = (slowest(&stream, at), slowest(&samples, t));
+            worst = worst.min(run_slowest.0 / demo_slowest.0);
+            let rests_there = (demo_speed.0 > REST_SPEED.0 && run_slowest.0 < 0.5 * demo_slowest.0)
+                || (demo_speed.0 <= REST_SPEED.0 && run_slowest.1 < 0.5 * demo_slowest.1);
+            if rests_there && !demo_rests_there {
+                needless.push(format!(
+                    "{} segment {segment} at {:.3} s",
+                    task.name, rows[crossing].0 .0
+                ));
+            }
+        }
+    }
+    let run_rests = rests(&stream);
+    let first = r.rows.first().unwrap().tick;
+    let last = r.rows.last().unwrap().tick;
+    let seconds = f64::from(last - first) / f64::from(RATE);
+    eprintln!(
+        "{boundaries} segment boundaries, {demonstrated_rests} with the demonstration at rest, {} with the run slowed to under half the demonstration's speed (its slowest speed there at least x{worst:.2} the demonstration's); rests: run {run_rests}, demonstrations {demo_rests}; {seconds:.3} s, demonstrations {demo_seconds:.3} s (x{:.4})",
+        needless.len(),
+        seconds / demo_seconds
+    );
+    assert!(
+        needless.is_empty(),
+        "at rest where the demonstration moves: {needless:?}"
+    );
+    assert!(run_rests <= demo_rests + 1, "{run_rests} rests");
+    assert!(seconds <= 1.03 * demo_seconds, "{seconds} s");
+}

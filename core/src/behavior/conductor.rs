@@ -44,7 +44,8 @@ enum Motion {
         /// The program sample `to` is.
         begin: u32,
     },
-    /// The segment's samples through the time scaler, from rest to rest.
+    /// The segment's samples through the time scaler (on through the following
+    /// segments when they flow on).
     Stream {
         /// The last sample was sent.
         done: bool,
@@ -66,11 +67,14 @@ struct Scheduled {
 /// Runs an [`Executive`]'s decisions on one arm, one control tick at a time.
 ///
 /// How a decision becomes motion:
-/// - A segment runs alone, from rest at its first setpoint to rest at its last: the
-///   time scaler streams samples `first - 1 ..= last` (the boundary sample the arm
+/// - A segment streams samples `first - 1 ..= last` (the boundary sample the arm
 ///   stands on, then the segment; [`TimeScaler::over`]) within the program's
-///   demonstrated peaks capped by the device's limits. The arm is at rest at every
-///   segment boundary, where the executive decides (go on, pause, give the arm up).
+///   demonstrated peaks capped by the device's limits. Once its end is in the look-ahead
+///   window, where the plan would slow for it, and the executive would go straight on
+///   into the next segment ([`Executive::flows_on`]), the stream is extended to that
+///   segment's end ([`TimeScaler::extend`]) and the boundary reported then: the arm runs
+///   through it. Otherwise the segment comes to rest at its end, where the executive
+///   decides (go on, pause, give the arm up).
 /// - Every entry adapts the behavior's program afresh to its latched start `f_0` and
 ///   its latched (or matched) objects ([`Executive::objects_for`]); a frame without
 ///   an object yet keeps its demonstrated pose (the segment entered does not depend
@@ -272,9 +276,12 @@ impl<const B: usize, const M: usize, const S: usize, const E: usize> Conductor<B
                 segment,
                 entry,
             } => {
-                if entry != Entry::Continue {
+                let segment = if entry == Entry::Continue {
+                    self.flow(program, behavior, segment, scene)?
+                } else {
                     self.enter(program, behavior, segment, entry, scene)?;
-                }
+                    segment
+                };
                 self.motion_tick(program, segment)?
             }
             Decision::Decelerate { segment, .. } => {
@@ -386,6 +393,67 @@ impl<const B: usize, const M: usize, const S: usize, const E: usize> Conductor<B
         Ok(())
     }
 
+    /// Once the end of running `segment` is in the time scaler's look-ahead window
+    /// (where the motion would begin to slow for it): when the executive would go
+    /// straight on into the next segment ([`Executive::flows_on`]), re-adapts for it
+    /// (as an entry does), extends the stream to its end and reports the boundary to
+    /// the executive now, so that the arm runs through it without coming to rest.
+    /// Returns the segment the stream is in (the next one from then on). Otherwise, or
+    /// when the extended path cannot be kept within the limits from the current
+    /// speed, nothing changes: asked again next tick, the segment comes to rest at
+    /// its end if nothing changes.
+    fn flow<const N: usize>(
+        &mut self,
+        program: &Program<N, M, S>,
+        b: u8,
+        segment: u16,
+        scene: &[SceneObject],
+    ) -> Result<u16, TimeScaleError> {
+        let streaming = Motion::Stream {
+            done: false,
+            stopping: None,
+            started: true,
+        };
+        if self.motion != streaming || !self.scaler.end_in_view() {
+            return Ok(segment);
+        }
+        let Some(next) = self.exec.flows_on(scene)? else {
+            return Ok(segment);
+        };
+        let index = usize::from(b);
+        let last = self
+            .exec
+            .descriptor(b)
+            .and_then(|d| d.machine.state(next))
+            .map(|s| s.action.last)
+            .ok_or(Error::UnknownBehavior { index })?;
+        let start = self.exec.start_pose(b).unwrap_or(self.arm.pose);
+        let objects = self.objects(program, b, scene)?;
+        let adaptation = adapt(program, &start, &objects, &self.config)?.into_adaptation();
+        match self.scaler.extend(last as usize, program, &adaptation) {
+            Ok(true) => {}
+            Ok(false) | Err(TimeScaleError::CannotSlowInTime { .. }) => return Ok(segment),
+            Err(e) => return Err(e),
+        }
+        self.adaptation = Some(adaptation);
+        let boundary = ArmStatus {
+            pose: self.arm.pose,
+            progress: Progress::SegmentDone,
+        };
+        self.decision = self.exec.poll(self.now(), scene, &boundary)?;
+        let entered = Decision::Run {
+            behavior: b,
+            segment: next,
+            entry: Entry::Next,
+        };
+        if self.decision == entered {
+            Ok(next)
+        } else {
+            // `flows_on` said what this poll decides: not reached.
+            Err(Error::UnknownBehavior { index }.into())
+        }
+    }
+
     /// Ticks of an approach from the arm to `to` (0: already there): the profile
     /// [`approach_profile`] peaks at speed `1.875 d / T`, acceleration
     /// `5.7735 d / T^2` and jerk `60 d / T^3` for a distance `d` in `T` seconds,
@@ -435,6 +503,8 @@ impl<const B: usize, const M: usize, const S: usize, const E: usize> Conductor<B
         program: &Program<N, M, S>,
         segment: u16,
     ) -> Result<Option<Setpoint>, TimeScaleError> {
+        // A stream's setpoints carry the segment of the path they are on (through a
+        // boundary run without rest, the previous one until it is passed).
         let mut setpoint = match &mut self.motion {
             Motion::Hold => return Ok(None),
             Motion::Approach {
@@ -482,7 +552,6 @@ impl<const B: usize, const M: usize, const S: usize, const E: usize> Conductor<B
             }
         };
         setpoint.t = self.now();
-        setpoint.segment = segment;
         self.arm = setpoint;
         Ok(Some(setpoint))
     }

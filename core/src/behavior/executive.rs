@@ -171,6 +171,10 @@ impl core::fmt::Display for Event {
     }
 }
 
+/// Per slot: `None` if not a candidate for the arm, else why it cannot enter its
+/// next segment (`Some(None)`: it can).
+type Verdicts<const B: usize> = Vec<Option<Option<Reason>>, B>;
+
 /// Where a behavior is.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
 #[cfg_attr(feature = "defmt", derive(defmt::Format))]
@@ -614,6 +618,40 @@ impl<const B: usize, const M: usize, const S: usize, const E: usize> Executive<B
         self.dispatch(now, scene, arm, boundary)
     }
 
+    /// The segment the running behavior would go straight on into if the caller
+    /// reported its segment done now: `Some(next)` when [`Executive::poll`] with
+    /// [`Progress::SegmentDone`] would decide [`Decision::Run`] of `next` with
+    /// [`Entry::Next`] for it (its condition holds in `scene`, nothing else takes the
+    /// arm, it is not cancelled); changes nothing. A caller asks ahead of the
+    /// boundary, where the motion would begin to slow for it, so that the arm goes
+    /// through it without coming to rest ([`crate::behavior::Conductor`]), and then
+    /// reports the segment done there.
+    pub fn flows_on(&mut self, scene: &[SceneObject]) -> Result<Option<u16>, Error> {
+        let Some(id) = self.active else {
+            return Ok(None);
+        };
+        let slot = self.slot_mut(id)?;
+        let Phase::Running { segment } = slot.phase else {
+            return Ok(None);
+        };
+        let next = segment.saturating_add(1);
+        if next >= slot.descriptor.machine.len() {
+            return Ok(None);
+        }
+        // As the boundary would leave it (`end_segment`), for `choose` to see.
+        slot.phase = Phase::Paused { next };
+        let cancelled = slot.cancel && slot.holds().is_none();
+        self.active = None;
+        let chosen = if cancelled {
+            Ok(None)
+        } else {
+            self.choose(scene, Some(id)).map(|(_, chosen)| chosen)
+        };
+        self.active = Some(id);
+        self.slot_mut(id)?.phase = Phase::Running { segment };
+        Ok(chosen?.filter(|&c| c == usize::from(id)).map(|_| next))
+    }
+
     fn slot_mut(&mut self, behavior: u8) -> Result<&mut Slot<M, S>, Error> {
         let index = usize::from(behavior);
         self.slots
@@ -698,7 +736,7 @@ impl<const B: usize, const M: usize, const S: usize, const E: usize> Executive<B
 
     /// Per requested slot waiting for the arm: `None` if not a candidate, else why it
     /// cannot enter its next segment (`Some(None)`: it can).
-    fn candidates(&self, scene: &[SceneObject]) -> Result<Vec<Option<Option<Reason>>, B>, Error> {
+    fn candidates(&self, scene: &[SceneObject]) -> Result<Verdicts<B>, Error> {
         let mut out = Vec::new();
         let config = MatchConfig {
             strict: false,
@@ -777,14 +815,13 @@ impl<const B: usize, const M: usize, const S: usize, const E: usize> Executive<B
         self.push_event(now, id, segment, kind);
     }
 
-    /// The arm is free (or `boundary` is at a segment boundary): choose who runs.
-    fn dispatch(
-        &mut self,
-        now: f32,
+    /// Per slot its verdict (as `candidates`) and who takes the arm (`boundary`: the
+    /// behavior at a segment boundary, if any).
+    fn choose(
+        &self,
         scene: &[SceneObject],
-        arm: &ArmStatus,
         boundary: Option<u8>,
-    ) -> Result<Decision, Error> {
+    ) -> Result<(Verdicts<B>, Option<usize>), Error> {
         let verdicts = self.candidates(scene)?;
         let can = |i: usize| matches!(verdicts.get(i), Some(Some(None)));
         // A boundary holding an object is no safe point: that behavior goes on if it can.
@@ -806,6 +843,18 @@ impl<const B: usize, const M: usize, const S: usize, const E: usize> Executive<B
             .filter(|(i, _)| can(*i) && locked.is_none_or(|l| usize::from(l) == *i))
             .max_by_key(|(i, s)| key(*i, s))
             .map(|(i, _)| i);
+        Ok((verdicts, chosen))
+    }
+
+    /// The arm is free (or `boundary` is at a segment boundary): choose who runs.
+    fn dispatch(
+        &mut self,
+        now: f32,
+        scene: &[SceneObject],
+        arm: &ArmStatus,
+        boundary: Option<u8>,
+    ) -> Result<Decision, Error> {
+        let (verdicts, chosen) = self.choose(scene, boundary)?;
         let chosen_name = chosen
             .and_then(|c| self.slots.get(c))
             .map(|s| s.descriptor.name.clone());

@@ -607,6 +607,41 @@ impl<const K: usize> TimeScaler<K> {
         self.first
     }
 
+    /// Whether the stream's end is in the look-ahead window: from here on the plan
+    /// slows for it, so this is when [`TimeScaler::extend`] must be decided for the
+    /// motion to go on through it as if it were not there.
+    pub fn end_in_view(&self) -> bool {
+        self.first.saturating_add(K) >= self.end
+    }
+
+    /// Moves the end of a running stream started with [`TimeScaler::over`] on to
+    /// sample `last` (a behavior going on into its next segment without coming to
+    /// rest, [`crate::behavior::Conductor`]) and re-reads the window from
+    /// `adaptation` keeping the place on the path and the current speed (as
+    /// [`TimeScaler::reload`]). `Ok(false)`, nothing changed, when the stream is not
+    /// running (not started, at its end, or pausing); refused with
+    /// [`TimeScaleError::CannotSlowInTime`], the scaler as before, when the path ahead
+    /// cannot be kept within the limits from the current speed. O(K).
+    pub fn extend<const N: usize, const M: usize, const S: usize>(
+        &mut self,
+        last: usize,
+        program: &Program<N, M, S>,
+        adaptation: &Adaptation<M, S>,
+    ) -> Result<bool, TimeScaleError> {
+        if !self.ranged || self.tick == 0 || self.finished.is_some() || self.paused_end.is_some() {
+            return Ok(false);
+        }
+        let end = self.end;
+        self.end = last.saturating_add(1).max(end);
+        match self.reload(program, adaptation) {
+            Ok(()) => Ok(true),
+            Err(e) => {
+                self.end = end;
+                Err(e)
+            }
+        }
+    }
+
     /// Ends the stream early, at the nearest sample of the look-ahead window at which
     /// the motion can come to rest within the limits from its current step (the
     /// window's last sample at the latest: the plan always allows a stop there).
