@@ -161,6 +161,19 @@ fn check_stream<const N: usize, const M: usize, const S: usize>(
     program: &Program<N, M, S>,
     adaptation: &Adaptation<M, S>,
 ) -> Result<(), TestCaseError> {
+    let end = program.samples().len() - 1;
+    check_stream_to(ticks, limits, rate, program, adaptation, end)
+}
+
+/// [`check_stream`] for a stream that ends at rest on sample `end`.
+fn check_stream_to<const N: usize, const M: usize, const S: usize>(
+    ticks: &[ScaledTick],
+    limits: &TimeLimits,
+    rate: f32,
+    program: &Program<N, M, S>,
+    adaptation: &Adaptation<M, S>,
+    end: usize,
+) -> Result<(), TestCaseError> {
     let n = program.samples().len();
     let knots: Vec<Setpoint> = (0..n)
         .map(|j| adaptation.sample(program, j).expect("sample"))
@@ -206,7 +219,7 @@ fn check_stream<const N: usize, const M: usize, const S: usize>(
     let last = ticks.last().expect("a tick");
     prop_assert_eq!(last.status, ScaleStatus::Finished);
     prop_assert_eq!(ticks[0].path_time.to_bits(), knots[0].t.to_bits());
-    prop_assert_eq!(last.path_time.to_bits(), knots[n - 1].t.to_bits());
+    prop_assert_eq!(last.path_time.to_bits(), knots[end].t.to_bits());
     prop_assert_eq!(
         setpoint_bits(&Setpoint {
             t: 0.0,
@@ -214,7 +227,7 @@ fn check_stream<const N: usize, const M: usize, const S: usize>(
         }),
         setpoint_bits(&Setpoint {
             t: 0.0,
-            ..knots[n - 1]
+            ..knots[end]
         })
     );
     for (k, w) in ticks.windows(2).enumerate() {
@@ -577,6 +590,76 @@ proptest! {
             let at_sample = (0..program.samples().len())
                 .any(|j| a.sample(&program, j).expect("sample").t.to_bits() == rest.to_bits());
             prop_assert!(at_sample, "at rest at tau {} between samples", rest);
+        }
+    }
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig::with_cases(1000))]
+
+    /// A part of the path streamed on its own (`over`, a behavior's segment),
+    /// extended to the path's end once its end comes into view (the behavior going
+    /// straight on into its next segment), and in some cases stopped at a random tick
+    /// (an object lost): every limit at every tick, the path kept, path time
+    /// monotone, at rest on a sample of the path at the end. Extended, it is the
+    /// stream of the whole range bit for bit, when the part's end was not in view
+    /// from the start.
+    #[test]
+    fn a_segment_extended_or_stopped_keeps_the_path_and_the_limits(
+        (rate, demo) in arb_case(),
+        factors in prop::array::uniform4(0.05f32..1.5),
+        width in prop::option::of(1.0f32..24.0),
+        split in 0.1f64..0.9,
+        stop in prop::option::of(0.0f64..1.0),
+    ) {
+        let program = learned(&demo);
+        let adapted = adapt(&program, &demo[0].pose, &[], &AdaptConfig::default()).expect("adapt");
+        let a = adapted.adaptation();
+        let limits = scaled_limits(&TimeLimits::from_demonstration(&program, rate).expect("limits"), factors);
+        let limits = TimeLimits {
+            max_angular_speed: limits.max_angular_speed.min(1e9),
+            max_angular_acceleration: limits.max_angular_acceleration.min(1e9),
+            ..limits
+        };
+        let limits = with_jerk(limits, rate, width);
+        let n = program.samples().len();
+        let part = ((n as f64 * split) as usize).clamp(1, n - 1);
+        let stream = |part: usize, stop_at: Option<usize>| -> Result<(Vec<ScaledTick>, bool), TestCaseError> {
+            let mut scaler = TimeScaler::<WINDOW>::new(&limits, rate).expect("limits");
+            scaler.over(0, part);
+            let in_view_at_start = scaler.end_in_view();
+            let (mut ticks, mut extended, mut stopped) = (Vec::new(), false, false);
+            loop {
+                if !extended && !stopped && scaler.end_in_view() {
+                    extended = scaler.extend(n - 1, &program, a).expect("extend");
+                }
+                if Some(ticks.len()) == stop_at {
+                    scaler.stop_soon();
+                    stopped = true;
+                }
+                let tick = scaler.next(&program, a).expect("tick");
+                ticks.push(tick);
+                prop_assert!(ticks.len() < 10_000_000, "no end");
+                if tick.status == ScaleStatus::Finished {
+                    return Ok((ticks, in_view_at_start));
+                }
+            }
+        };
+        let (whole, _) = stream(n - 1, None)?;
+        let stop_at = stop.map(|s| ((whole.len() as f64 * s) as usize).max(1));
+        let (ticks, in_view_at_start) = stream(part, stop_at)?;
+        let last = ticks.last().expect("a tick");
+        let end = (0..n).find(|&j| a.sample(&program, j).expect("sample").t.to_bits() == last.path_time.to_bits());
+        prop_assert!(end.is_some(), "at rest at tau {} between samples", last.path_time);
+        check_stream_to(&ticks, &limits, rate, &program, a, end.unwrap_or(0))?;
+        if stop_at.is_none_or(|k| k >= ticks.len()) {
+            prop_assert_eq!(end, Some(n - 1));
+            if !in_view_at_start {
+                prop_assert_eq!(ticks.len(), whole.len());
+                for (k, (t, w)) in ticks.iter().zip(&whole).enumerate() {
+                    prop_assert_eq!(setpoint_bits(&t.setpoint), setpoint_bits(&w.setpoint), "tick {}", k);
+                }
+            }
         }
     }
 }
