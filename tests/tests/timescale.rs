@@ -448,6 +448,20 @@ fn with_jerk(limits: TimeLimits, rate: f32, width: Option<f32>) -> TimeLimits {
     }
 }
 
+/// The path's own peaks scaled by `factors`, the angular ones finite (a path that
+/// never turns has none).
+fn path_limits(program: &PathProg, rate: f32, factors: [f32; 4]) -> TimeLimits {
+    let limits = scaled_limits(
+        &TimeLimits::from_demonstration(program, rate).expect("limits"),
+        factors,
+    );
+    TimeLimits {
+        max_angular_speed: limits.max_angular_speed.min(1e9),
+        max_angular_acceleration: limits.max_angular_acceleration.min(1e9),
+        ..limits
+    }
+}
+
 fn arb_case() -> impl Strategy<Value = (f32, Vec<DemoSample>)> {
     prop_oneof![Just(200.0f32), Just(250.0), Just(400.0), Just(500.0)]
         .prop_flat_map(|rate| (Just(rate), arb_path(rate)))
@@ -508,12 +522,7 @@ proptest! {
                                                at in 0.0f64..1.0) {
         let program = learned(&demo);
         let adapted = adapt(&program, &demo[0].pose, &[], &AdaptConfig::default()).expect("adapt");
-        let limits = scaled_limits(&TimeLimits::from_demonstration(&program, rate).expect("limits"), factors);
-        let limits = TimeLimits {
-            max_angular_speed: limits.max_angular_speed.min(1e9),
-            max_angular_acceleration: limits.max_angular_acceleration.min(1e9),
-            ..limits
-        };
+        let limits = path_limits(&program, rate, factors);
         let whole = run(&limits, rate, &program, adapted.adaptation(), 10_000_000).expect("scale");
         let reload_at = ((whole.len() as f64 * at) as usize).max(1);
         let mut scaler = TimeScaler::<WINDOW>::new(&limits, rate).expect("limits");
@@ -540,13 +549,7 @@ proptest! {
         let program = learned(&demo);
         let adapted = adapt(&program, &demo[0].pose, &[], &AdaptConfig::default()).expect("adapt");
         let a = adapted.adaptation();
-        let limits = scaled_limits(&TimeLimits::from_demonstration(&program, rate).expect("limits"), factors);
-        let limits = TimeLimits {
-            max_angular_speed: limits.max_angular_speed.min(1e9),
-            max_angular_acceleration: limits.max_angular_acceleration.min(1e9),
-            ..limits
-        };
-        let limits = with_jerk(limits, rate, width);
+        let limits = with_jerk(path_limits(&program, rate, factors), rate, width);
         let whole = run(&limits, rate, &program, a, 10_000_000).expect("scale");
         let pause_at = ((whole.len() as f64 * at) as usize).clamp(1, whole.len() - 1);
         let mut scaler = TimeScaler::<WINDOW>::new(&limits, rate).expect("limits");
@@ -615,13 +618,7 @@ proptest! {
         let program = learned(&demo);
         let adapted = adapt(&program, &demo[0].pose, &[], &AdaptConfig::default()).expect("adapt");
         let a = adapted.adaptation();
-        let limits = scaled_limits(&TimeLimits::from_demonstration(&program, rate).expect("limits"), factors);
-        let limits = TimeLimits {
-            max_angular_speed: limits.max_angular_speed.min(1e9),
-            max_angular_acceleration: limits.max_angular_acceleration.min(1e9),
-            ..limits
-        };
-        let limits = with_jerk(limits, rate, width);
+        let limits = with_jerk(path_limits(&program, rate, factors), rate, width);
         let n = program.samples().len();
         let part = ((n as f64 * split) as usize).clamp(1, n - 1);
         let stream = |part: usize, stop_at: Option<usize>| -> Result<(Vec<ScaledTick>, bool), TestCaseError> {
