@@ -12,7 +12,8 @@
 //! ```text
 //! cargo run --release -p teachonce --example panda_streams -- ../shared/data/rail/REACHING ../shared/data/rail/PUSHING
 //! ```
-//! (`--every K` takes every K-th pair only; `--threads N`, default 2.)
+//! (`--every K` takes every K-th pair only; `--threads N`, default 2; `--no-fit` measures
+//! the Cartesian streams only, without the joint-space fit, about 10 times faster.)
 
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicUsize, Ordering};
@@ -42,6 +43,8 @@ enum Fit {
     /// A joint leaves its range.
     JointRange,
     Refused(String),
+    /// Not fitted (`--no-fit`).
+    NotRun,
 }
 
 /// One pair's result.
@@ -54,7 +57,7 @@ struct Pair {
     fitted: Fit,
 }
 
-fn measure(demo: &Path, scene: &Path, new_scene: &Path, panda: &RobotProfile) -> Pair {
+fn measure(demo: &Path, scene: &Path, new_scene: &Path, panda: &RobotProfile, fit: bool) -> Pair {
     let name = format!(
         "{} -> {}",
         demo.file_stem().unwrap_or_default().to_string_lossy(),
@@ -105,21 +108,22 @@ fn measure(demo: &Path, scene: &Path, new_scene: &Path, panda: &RobotProfile) ->
     // Fitted into the joints (RAIL's frame is not a Panda's base frame: some
     // scenes are out of its reach).
     robot_options.joint_check.skip = false;
-    let fitted = reproduce(program, &scene, &robot_options);
+    let fitted = fit.then(|| reproduce(program, &scene, &robot_options));
     let reach = "out of the panda arm's reach";
     Pair {
         name,
         ratios,
         duration_ratio: duration(&smooth.rows) / duration(&reference.rows),
         fitted: match &fitted {
-            Ok(r) => Fit::Passed {
+            None => Fit::NotRun,
+            Some(Ok(r)) => Fit::Passed {
                 duration_ratio: duration(&r.rows) / duration(&reference.rows),
                 dilated: r.joints.as_ref().is_some_and(|(f, _)| f.dilation < 1.0),
             },
-            Err(e) if e.to_string().contains("passes a singularity") => Fit::Singular,
-            Err(e) if e.to_string().contains(reach) => Fit::OutOfReach,
-            Err(e) if e.to_string().contains("outside its range") => Fit::JointRange,
-            Err(e) => Fit::Refused(e.to_string()),
+            Some(Err(e)) if e.to_string().contains("passes a singularity") => Fit::Singular,
+            Some(Err(e)) if e.to_string().contains(reach) => Fit::OutOfReach,
+            Some(Err(e)) if e.to_string().contains("outside its range") => Fit::JointRange,
+            Some(Err(e)) => Fit::Refused(e.to_string()),
         },
     }
 }
@@ -149,11 +153,12 @@ fn task_pairs(dir: &Path) -> Vec<(PathBuf, PathBuf, PathBuf)> {
 fn main() {
     let mut args = std::env::args().skip(1);
     let mut dirs = Vec::new();
-    let (mut every, mut threads) = (1usize, 2usize);
+    let (mut every, mut threads, mut fit) = (1usize, 2usize, true);
     while let Some(a) = args.next() {
         match a.as_str() {
             "--every" => every = args.next().and_then(|v| v.parse().ok()).unwrap_or(1),
             "--threads" => threads = args.next().and_then(|v| v.parse().ok()).unwrap_or(2),
+            "--no-fit" => fit = false,
             _ => dirs.push(PathBuf::from(a)),
         }
     }
@@ -176,7 +181,7 @@ fn main() {
                             let Some((demo, scene, new_scene)) = pairs.get(i) else {
                                 break;
                             };
-                            mine.push(measure(demo, scene, new_scene, &panda));
+                            mine.push(measure(demo, scene, new_scene, &panda, fit));
                             let d = done.fetch_add(1, Ordering::Relaxed) + 1;
                             if d.is_multiple_of(100) {
                                 eprintln!("{}: {d} of {}", dir.display(), pairs.len());
@@ -238,7 +243,7 @@ fn main() {
             .collect();
         let task = dir.file_name().unwrap_or_default().to_string_lossy();
         println!(
-            "| {task} | {} | {:.3} | {:.3} | {:.3} | {:.3} | {:.3} | {:.3} | {} | {mean:.4} / {:.4} ({}) | {} / {} / {} / {} / {} | {:.4} ({}) |",
+            "| {task} | {} | {:.3} | {:.3} | {:.3} | {:.3} | {:.3} | {:.3} | {} | {mean:.4} / {:.4} ({}) | {} | {} |",
             results.len(),
             worst[0],
             worst[1],
@@ -249,13 +254,16 @@ fn main() {
             over.len(),
             slowest.map_or(0.0, |p| p.duration_ratio),
             slowest.map_or("", |p| p.name.as_str()),
-            passed.len(),
-            out_of_reach,
-            singular,
-            joint_range,
-            refused.len(),
-            fit_slowest.map_or(0.0, |p| p.0),
-            fit_slowest.map_or("", |p| p.2),
+            if fit {
+                format!(
+                    "{} / {out_of_reach} / {singular} / {joint_range} / {}",
+                    passed.len(),
+                    refused.len()
+                )
+            } else {
+                "not run (`--no-fit`)".into()
+            },
+            fit_slowest.map_or("-".into(), |p| format!("{:.4} ({})", p.0, p.2)),
         );
         eprintln!(
             "{task}: joint fit dilated the motion on {} of {} passed pairs",

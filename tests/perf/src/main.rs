@@ -11,7 +11,8 @@
 //! * `teachonce-perf timescale`: the device workload's program adapted to its first
 //!   moved scene and streamed to its end at 1 kHz, unscaled (`measured_tick`) and
 //!   time-scaled (`measured_scaled_tick`) within its own peaks and within half its
-//!   own speed and acceleration (`timescale own`, `timescale half`: one of them);
+//!   own speed and acceleration, and within a Franka Panda's Cartesian limits with
+//!   its jerk (`timescale own`, `timescale half`, `timescale panda`: one of them);
 //!   callgrind's inclusive counts over the calls give the instructions per tick
 //!   (BENCHMARKS.md, "Time scaling").
 
@@ -132,7 +133,18 @@ fn timescale(only: Option<&str>) -> Result<(), RunError> {
         max_acceleration: own.max_acceleration * 0.5,
         ..own
     };
-    for (label, limits) in [("own", own), ("half", half)] {
+    // A Franka Panda's published Cartesian limits (host/src/robot): the jerk filter's
+    // share of the tick, where the planned accelerations need it.
+    let panda = own.capped_by(&TimeLimits {
+        max_speed: 1.7,
+        max_acceleration: 13.0,
+        max_angular_speed: 2.5,
+        max_angular_acceleration: 25.0,
+        max_jerk: 6500.0,
+        max_angular_jerk: 12500.0,
+        ..TimeLimits::UNLIMITED
+    });
+    for (label, limits) in [("own", own), ("half", half), ("panda", panda)] {
         if only.is_some_and(|o| o != label) {
             continue;
         }
@@ -152,8 +164,9 @@ fn timescale(only: Option<&str>) -> Result<(), RunError> {
                 break;
             }
         }
+        let width = scaler.filter().width();
         println!(
-            "SCALED {label} ticks={ticks} slowed={slowed} checksum={:08x}",
+            "SCALED {label} ticks={ticks} slowed={slowed} filter={width} checksum={:08x}",
             fnv.0
         );
     }
