@@ -11,8 +11,9 @@
 //! * `teachonce-perf timescale`: the device workload's program adapted to its first
 //!   moved scene and streamed to its end at 1 kHz, unscaled (`measured_tick`) and
 //!   time-scaled (`measured_scaled_tick`) within its own peaks and within half its
-//!   own speed and acceleration, and within a Franka Panda's Cartesian limits with
-//!   its jerk (`timescale own`, `timescale half`, `timescale panda`: one of them);
+//!   own speed and acceleration, and within its own peaks capped by a real arm's
+//!   Cartesian limits, jerk included (`timescale own`, `timescale half`, `timescale
+//!   capped V A W ALPHA J AJ`: one of them);
 //!   callgrind's inclusive counts over the calls give the instructions per tick
 //!   (BENCHMARKS.md, "Time scaling").
 
@@ -101,7 +102,7 @@ fn measured_scaled_tick<const N: usize, const M: usize, const S: usize>(
     scaler.next(program, adaptation)
 }
 
-fn timescale(only: Option<&str>) -> Result<(), RunError> {
+fn timescale(only: Option<&str>, caps: Option<[f32; 6]>) -> Result<(), RunError> {
     const RATE: f32 = 1000.0;
     let k = scenario::FRAMES - 1;
     let objects: Vec<SceneObject> = (0..k).map(|i| scenario::object(i, k, 0)).collect();
@@ -133,18 +134,21 @@ fn timescale(only: Option<&str>) -> Result<(), RunError> {
         max_acceleration: own.max_acceleration * 0.5,
         ..own
     };
-    // A Franka Panda's published Cartesian limits (host/src/robot): the jerk filter's
-    // share of the tick, where the planned accelerations need it.
-    let panda = own.capped_by(&TimeLimits {
-        max_speed: 1.7,
-        max_acceleration: 13.0,
-        max_angular_speed: 2.5,
-        max_angular_acceleration: 25.0,
-        max_jerk: 6500.0,
-        max_angular_jerk: 12500.0,
-        ..TimeLimits::UNLIMITED
+    // A real arm's Cartesian limits as caps, jerk included (a Franka Panda's:
+    // `timescale capped 1.7 13 2.5 25 6500 12500`): the jerk filter's share.
+    let capped = caps.map(|c| {
+        own.capped_by(&TimeLimits {
+            max_speed: c[0],
+            max_acceleration: c[1],
+            max_angular_speed: c[2],
+            max_angular_acceleration: c[3],
+            max_jerk: c[4],
+            max_angular_jerk: c[5],
+            ..TimeLimits::UNLIMITED
+        })
     });
-    for (label, limits) in [("own", own), ("half", half), ("panda", panda)] {
+    let streams = [("own", Some(own)), ("half", Some(half)), ("capped", capped)];
+    for (label, limits) in streams.into_iter().filter_map(|(l, s)| Some((l, s?))) {
         if only.is_some_and(|o| o != label) {
             continue;
         }
@@ -203,8 +207,21 @@ fn main() -> ExitCode {
         .as_slice()
     {
         ["check"] => check(),
-        ["timescale"] => timescale(None),
-        ["timescale", only] => timescale(Some(only)),
+        ["timescale"] => timescale(None, None),
+        ["timescale", "capped", caps @ ..] => {
+            match caps
+                .iter()
+                .map(|c| c.parse::<f32>())
+                .collect::<Result<Vec<_>, _>>()
+            {
+                Ok(c) if c.len() == 6 => timescale(Some("capped"), <[f32; 6]>::try_from(c).ok()),
+                _ => {
+                    eprintln!("teachonce-perf: timescale capped V A W ALPHA J AJ: six limits (m/s, m/s^2, rad/s, rad/s^2, m/s^3, rad/s^3)");
+                    return ExitCode::from(2);
+                }
+            }
+        }
+        ["timescale", only] => timescale(Some(only), None),
         ["scale", n, m] => match scale_command(n, m) {
             Some(r) => r,
             None => {
@@ -216,7 +233,7 @@ fn main() -> ExitCode {
         },
         _ => {
             eprintln!(
-                "usage: teachonce-perf check | teachonce-perf scale N M | teachonce-perf timescale [own|half]"
+                "usage: teachonce-perf check | teachonce-perf scale N M | teachonce-perf timescale [own|half|capped V A W ALPHA J AJ]"
             );
             return ExitCode::from(2);
         }
