@@ -628,7 +628,13 @@ proptest! {
             let (mut ticks, mut extended, mut stopped) = (Vec::new(), false, false);
             loop {
                 if !extended && !stopped && scaler.end_in_view() {
-                    extended = scaler.extend(n - 1, &program, a).expect("extend");
+                    match scaler.extend(n - 1, &program, a) {
+                        Ok(e) => extended = e,
+                        // As the conductor: not now (a start's first tick can be
+                        // refused), asked again at the next tick.
+                        Err(TimeScaleError::CannotSlowInTime { .. }) => {}
+                        Err(e) => return Err(TestCaseError::fail(format!("extend: {e:?}"))),
+                    }
                 }
                 if Some(ticks.len()) == stop_at {
                     scaler.stop_soon();
