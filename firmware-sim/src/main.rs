@@ -742,8 +742,12 @@ fn device_config(args: &Args) -> Result<(FileFlash, DeviceConfig), String> {
         Some(p) => Some(std::fs::read(p).map_err(|e| format!("{}: {e}", p.display()))?),
         None => None,
     };
+    let limits = limits(args);
+    limits.validate().map_err(|fault| {
+        format!("the limits: {fault}; fix: give --workspace, --gripper and the --max-* options within the range")
+    })?;
     let flash = FileFlash::open(&args.flash, SIM_FLASH_SIZE).map_err(|e| e.to_string())?;
-    let mut config = sim_config(limits(args), key.as_deref(), args.rate).map_err(|_| {
+    let mut config = sim_config(limits, key.as_deref(), args.rate).map_err(|_| {
         let (path, len) = (
             args.key.as_deref().unwrap_or(Path::new("")),
             key.as_ref().map_or(0, Vec::len),

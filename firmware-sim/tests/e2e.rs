@@ -913,7 +913,8 @@ fn a_silent_client_is_disconnected_after_the_idle_timeout() {
 /// Issue 10: a client that receives a run's telemetry is not idle. On the virtual
 /// clock the device has no watchdog, so `run` sends no heartbeats while the
 /// telemetry flows: a run streaming for longer than `--idle-timeout-s` completes
-/// (slowed to 5 mm/s: some 360 s of motion, most of a second of wall time).
+/// (slowed to the least speed a device takes, 10 mm/s: minutes of motion, about a
+/// second of wall time).
 #[test]
 fn a_client_receiving_telemetry_is_not_idle() {
     let (dir, program, sim) = demo_on_sim(&[
@@ -923,7 +924,7 @@ fn a_client_receiving_telemetry_is_not_idle() {
         "--baud",
         "0",
         "--max-speed",
-        "0.005",
+        "0.01",
         "--idle-timeout-s",
         "0.2",
     ]);
@@ -1710,7 +1711,7 @@ fn keyed_device_refuses_untagged_requests_replays_and_rollbacks() {
     );
     // Without the key: refused, one line naming the fix.
     for cmd in [
-        vec!["limits", "--tcp", &addr, "--max-speed", "100"],
+        vec!["limits", "--tcp", &addr, "--max-speed", "1"],
         vec!["pause", "--tcp", &addr],
         vec!["resume", "--tcp", &addr],
         vec!["push", &program, "--tcp", &addr],

@@ -453,6 +453,11 @@ impl std::fmt::Display for DeviceError {
 
 impl std::error::Error for DeviceError {}
 
+/// The fix for limits outside their ranges (`Refusal::BadLimits`, and `teachonce
+/// limits` before it sends them).
+pub const LIMITS_FIX: &str =
+    "give a value within the range (teachonce robots lists real arms' limits)";
+
 fn fix_for(r: &Refusal) -> &'static str {
     match r {
         Refusal::VersionMismatch { .. } => {
@@ -505,6 +510,10 @@ fn fix_for(r: &Refusal) -> &'static str {
         }
         Refusal::NotController => {
             "use the station that controls the device, or wait until it disconnects"
+        }
+        Refusal::BadLimits { .. } => LIMITS_FIX,
+        Refusal::TooLong { .. } => {
+            "raise the device's speed and acceleration limits (teachonce limits), or shorten the program"
         }
         _ => "retry; if it persists, power-cycle the device",
     }

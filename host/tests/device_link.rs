@@ -20,10 +20,11 @@ use teachonce_core::can::FrameFormat;
 use teachonce_core::checksum::crc32;
 use teachonce_core::device::program_tag;
 use teachonce_core::link::Instant;
+use teachonce_core::method::timescale::Limit;
 use teachonce_core::wire::{
-    encode_datagram, BehaviorTag, Event, LimitViolation, Limits, ProgramKind, Refusal, Reply,
-    Request, RunState, SceneUpdate, Status, StopReason, Telemetry, ToDevice, WireObject,
-    MAX_TIMED_SCENES, PROTOCOL_VERSION,
+    encode_datagram, BehaviorTag, Event, LimitField, LimitViolation, Limits, ProgramKind, Refusal,
+    Reply, Request, RunState, SceneUpdate, Status, StopReason, Telemetry, ToDevice, WireObject,
+    LIMIT_RANGES, MAX_RUN_SECONDS, MAX_TIMED_SCENES, PROTOCOL_VERSION,
 };
 use teachonce_core::{AdaptConfig, Setpoint};
 use teachonce_firmware_sim::bench::{Bench, BenchLink};
@@ -901,6 +902,222 @@ fn limits_refuse_before_motion() {
         assert_eq!(status.reason, Some(StopReason::Limit(*violation)));
         assert!(s.transport.0.setpoints.is_empty());
     }
+}
+
+/// Stops the run and ticks until the braking came to rest (no setpoint).
+fn brake(
+    c: &mut teachonce_core::device::Controller<MemFlash, Vec<u8>, 4096, 8, 64>,
+    now: &mut Instant,
+) {
+    assert_eq!(c.handle(*now, Request::Stop), Reply::Ack);
+    loop {
+        *now = c.poll_at().unwrap_or(*now);
+        if c.tick(*now).setpoint.is_none() {
+            break;
+        }
+    }
+    assert_eq!(c.status().state, RunState::Stopped);
+}
+
+/// Limits outside their ranges are refused naming the limit and its range, and the
+/// device keeps its limits: a speed of 1e-5 m/s (which used to block the start for
+/// 16.5 s at 100 % CPU), an acceleration of 1e-6, extreme values (1e38, `f32::MAX`,
+/// -1e38), NaN, a zero jerk, a workspace beyond 10 m. At the least speed the
+/// pick-and-place program moves within it past its first ticks (the tick monitor
+/// allows for its own rounding) and a Stop is answered; at every floor of
+/// [`LIMIT_RANGES`] at once it starts (the slowed motion computed through within
+/// [`MAX_RUN_SECONDS`]); a path too long to run within [`MAX_RUN_SECONDS`] at the least
+/// speed is refused as such from its length, before the device streams it.
+#[test]
+fn limits_outside_their_ranges_are_refused_and_the_floors_run() {
+    let (program, payload) = program_at(100.0);
+    let mut c = controller(MemFlash::new(SIM_FLASH_SIZE), None);
+    assert!(matches!(
+        upload_direct(&mut c, 0, &program, &payload, None),
+        Reply::Committed { .. }
+    ));
+    let limits_now =
+        |c: &mut teachonce_core::device::Controller<MemFlash, Vec<u8>, 4096, 8, 64>| match handle(
+            c,
+            Request::GetLimits,
+        ) {
+            Reply::Limits(l) => l,
+            other => panic!("{other:?}"),
+        };
+    let before = limits_now(&mut c);
+    let default = Limits::default();
+    for (limits, field) in [
+        (
+            Limits {
+                max_speed: 1e-5,
+                ..default
+            },
+            LimitField::Rate(Limit::Speed),
+        ),
+        (
+            Limits {
+                max_acceleration: 1e-6,
+                ..default
+            },
+            LimitField::Rate(Limit::Acceleration),
+        ),
+        (
+            Limits {
+                max_speed: 1e38,
+                ..default
+            },
+            LimitField::Rate(Limit::Speed),
+        ),
+        (
+            Limits {
+                max_angular_speed: f32::MAX,
+                ..default
+            },
+            LimitField::Rate(Limit::AngularSpeed),
+        ),
+        (
+            Limits {
+                max_angular_acceleration: -1e38,
+                ..default
+            },
+            LimitField::Rate(Limit::AngularAcceleration),
+        ),
+        (
+            Limits {
+                max_jerk: 0.0,
+                ..default
+            },
+            LimitField::Rate(Limit::Jerk),
+        ),
+        (
+            Limits {
+                max_angular_jerk: f32::NAN,
+                ..default
+            },
+            LimitField::Rate(Limit::AngularJerk),
+        ),
+        (
+            Limits {
+                workspace_max: [1.0, 11.0, 1.5],
+                ..default
+            },
+            LimitField::Workspace,
+        ),
+        (
+            Limits {
+                gripper_min: 0.3,
+                ..default
+            },
+            LimitField::Gripper,
+        ),
+    ] {
+        let reply = handle(&mut c, Request::SetLimits(limits));
+        let Reply::Nak(Refusal::BadLimits { fault }) = reply else {
+            panic!("{limits:?}: {reply:?}");
+        };
+        assert_eq!(fault.field, field, "{limits:?}");
+        let said = Refusal::BadLimits { fault }.to_string();
+        assert!(said.contains(field.describe().0), "{said}");
+        assert_eq!(limits_now(&mut c), before);
+    }
+    let floor = |field: LimitField| {
+        LIMIT_RANGES
+            .iter()
+            .find(|(f, ..)| *f == field)
+            .map(|r| r.1)
+            .unwrap()
+    };
+    let start = |slot: u8| Request::Start {
+        slot,
+        telemetry_every: 1,
+        config: AdaptConfig::default(),
+    };
+    // The least speed: the motion slows within it, past its first ticks.
+    let slowest = Limits {
+        max_speed: floor(LimitField::Rate(Limit::Speed)),
+        ..default
+    };
+    assert_eq!(handle(&mut c, Request::SetLimits(slowest)), Reply::Ack);
+    let (_, scene) = new_scene(&program, 0);
+    assert_eq!(handle(&mut c, Request::Scene(scene)), Reply::Ack);
+    let mut now = Instant::ZERO;
+    assert_eq!(c.handle(now, start(0)), Reply::Ack);
+    let mut rows = Vec::new();
+    for k in 0..2000 {
+        now = c.poll_at().unwrap_or(now);
+        if let Some(sp) = c.tick(now).setpoint {
+            rows.push(sp);
+        }
+        if k % 100 == 0 {
+            c.handle(now, Request::Heartbeat);
+        }
+    }
+    assert_eq!(
+        c.status().state,
+        RunState::Running,
+        "{:?}",
+        c.status().reason
+    );
+    for w in rows.windows(2) {
+        let d: f32 = (0..3)
+            .map(|i| (w[1].pose.position[i] - w[0].pose.position[i]).powi(2))
+            .sum();
+        assert!(d.sqrt() * 1000.0 <= slowest.max_speed * 1.02, "{w:?}");
+    }
+    brake(&mut c, &mut now);
+    // Every floor at once: the start computes the slowed motion through and runs it.
+    let floors = Limits {
+        max_speed: floor(LimitField::Rate(Limit::Speed)),
+        max_acceleration: floor(LimitField::Rate(Limit::Acceleration)),
+        max_angular_speed: floor(LimitField::Rate(Limit::AngularSpeed)),
+        max_angular_acceleration: floor(LimitField::Rate(Limit::AngularAcceleration)),
+        max_jerk: floor(LimitField::Rate(Limit::Jerk)),
+        max_angular_jerk: floor(LimitField::Rate(Limit::AngularJerk)),
+        ..default
+    };
+    assert_eq!(handle(&mut c, Request::SetLimits(floors)), Reply::Ack);
+    assert_eq!(c.handle(now, start(0)), Reply::Ack);
+    for _ in 0..100 {
+        now = c.poll_at().unwrap_or(now);
+        c.tick(now);
+    }
+    assert_eq!(
+        c.status().state,
+        RunState::Running,
+        "{:?}",
+        c.status().reason
+    );
+    brake(&mut c, &mut now);
+    assert_eq!(handle(&mut c, Request::SetLimits(slowest)), Reply::Ack);
+    // Back and forth over 0.4 m for 40 s: 16 m of path, over 1,600 s at 0.01 m/s.
+    let dir = tempfile::tempdir().unwrap();
+    let csv = dir.path().join("long.csv");
+    let mut text = String::from("t,x,y,z,qw,qx,qy,qz\n");
+    for k in 0..4000 {
+        let t = k as f64 * 0.01;
+        let x = 0.3 + 0.2 * (std::f64::consts::PI * t).sin();
+        text += &format!("{t},{x},0,0.3,0,1,0,0\n");
+    }
+    std::fs::write(&csv, text).unwrap();
+    let (long, bytes) = teachonce::client::trajectory_program(&csv).unwrap();
+    assert!(matches!(
+        upload_direct(&mut c, 1, &long, &bytes, None),
+        Reply::Committed { .. }
+    ));
+    let here = SceneUpdate {
+        tool: long.frames()[0].pose,
+        objects: heapless::Vec::new(),
+    };
+    assert_eq!(handle(&mut c, Request::Scene(here)), Reply::Ack);
+    // Refused from its length alone (`TimeLimits::least_duration`): 16 m at 0.01 m/s.
+    let reply = c.handle(now, start(1));
+    let Reply::Nak(Refusal::TooLong { seconds, limit }) = reply else {
+        panic!("{reply:?}");
+    };
+    assert!(seconds > 1500.0 && limit == MAX_RUN_SECONDS, "{seconds} s");
+    assert!(Refusal::TooLong { seconds, limit }
+        .to_string()
+        .contains("longer than the device's 600 s"));
 }
 
 /// Hello with another version is refused clearly; nothing else goes before a hello.

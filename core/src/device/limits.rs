@@ -29,6 +29,23 @@ pub const TICK_ACCELERATION_SLACK: f32 = 0.05;
 /// [`crate::method::smooth::JERK_PLAN`] of the limit; the rest is the setpoints'
 /// rounding).
 pub const TICK_JERK_SLACK: f32 = 0.05;
+/// The `f32` rounding of a setpoint coordinate of at most `|x|` (one unit in its last
+/// place, an upper bound): the finite differences of rounded setpoints carry it, so
+/// the monitor allows a difference of `k` setpoints `k` of them over its limit (`2`
+/// for a speed, `4` for an acceleration, `8` for a jerk, over the period's power), or
+/// a low limit (a jerk of 100 m/s^3 at 1 kHz near 1 m: 950 m/s^3 of rounding) would
+/// stop every motion at its first ticks for the monitor's own rounding.
+fn rounding(points: &[[f32; 3]]) -> f32 {
+    let largest = points
+        .iter()
+        .flatten()
+        .fold(0.0f32, |m, &x| m.max(libm::fabsf(x)));
+    largest * f32::EPSILON
+}
+
+/// The rounding of a unit quaternion's components, as [`rounding`] of a coordinate.
+const QUATERNION_ROUNDING: f32 = f32::EPSILON;
+
 /// Longest acceleration window of the tick monitor, ticks.
 pub const MAX_WINDOW: usize = 64;
 
@@ -156,7 +173,11 @@ impl TickMonitor {
             if let Ok(q0) = prev.try_rotation() {
                 let w = crate::method::pose::rotation_between(&q0, &q1) / self.dt;
                 let rate = w.norm();
-                if !(rate <= limits.max_angular_speed * (1.0 + TICK_SPEED_SLACK)) {
+                // An angle from two rounded quaternions: about 2 roundings each.
+                let turn_rounding = 4.0 * QUATERNION_ROUNDING;
+                let allowed =
+                    limits.max_angular_speed * (1.0 + TICK_SPEED_SLACK) + turn_rounding / self.dt;
+                if !(rate <= allowed) {
                     return Err(LimitViolation::AngularSpeed {
                         t: sp.t,
                         value: rate,
@@ -173,7 +194,10 @@ impl TickMonitor {
                     self.turns.back(),
                 ) {
                     let jerk = second_difference(a, b, c) / (self.dt * self.dt);
-                    if !(jerk <= limits.max_angular_jerk * (1.0 + TICK_JERK_SLACK)) {
+                    let dt3 = self.dt * self.dt * self.dt;
+                    let allowed = limits.max_angular_jerk * (1.0 + TICK_JERK_SLACK)
+                        + 4.0 * turn_rounding / dt3;
+                    if !(jerk <= allowed) {
                         return Err(LimitViolation::AngularJerk {
                             t: sp.t,
                             value: jerk,
@@ -187,7 +211,9 @@ impl TickMonitor {
         let p = sp.pose.position;
         if let Some(&prev) = self.history.back() {
             let speed = norm(p, prev) / self.dt;
-            if !(speed <= limits.max_speed * (1.0 + TICK_SPEED_SLACK)) {
+            let allowed =
+                limits.max_speed * (1.0 + TICK_SPEED_SLACK) + 2.0 * rounding(&[p, prev]) / self.dt;
+            if !(speed <= allowed) {
                 return Err(LimitViolation::Speed {
                     t: sp.t,
                     value: speed,
@@ -210,8 +236,11 @@ impl TickMonitor {
                 p0[1] - 3.0 * p1[1] + 3.0 * p2[1] - p3[1],
                 p0[2] - 3.0 * p1[2] + 3.0 * p2[2] - p3[2],
             ];
-            let jerk = norm(third, [0.0; 3]) / (self.dt * self.dt * self.dt);
-            if !(jerk <= limits.max_jerk * (1.0 + TICK_JERK_SLACK)) {
+            let dt3 = self.dt * self.dt * self.dt;
+            let jerk = norm(third, [0.0; 3]) / dt3;
+            let allowed =
+                limits.max_jerk * (1.0 + TICK_JERK_SLACK) + 8.0 * rounding(&[p0, p1, p2, p3]) / dt3;
+            if !(jerk <= allowed) {
                 return Err(LimitViolation::Jerk {
                     t: sp.t,
                     value: jerk,
@@ -229,7 +258,9 @@ impl TickMonitor {
             let v0 = sub_scaled(b, a, 1.0 / span);
             let v1 = sub_scaled(c, b, 1.0 / span);
             let acc = norm(v1, v0) / span;
-            if !(acc <= limits.max_acceleration * (1.0 + TICK_ACCELERATION_SLACK)) {
+            let allowed = limits.max_acceleration * (1.0 + TICK_ACCELERATION_SLACK)
+                + 4.0 * rounding(&[a, b, c]) / (span * span);
+            if !(acc <= allowed) {
                 return Err(LimitViolation::Acceleration {
                     t: sp.t,
                     value: acc,

@@ -50,9 +50,9 @@ use heapless::{Deque, Vec};
 
 use crate::link::delivery::{Instant, ReplyCache, MAX_REPLY};
 use crate::link::wire::{
-    encode_datagram, DeviceInfo, Event, FromDevice, Limits, ProgramInfo, Refusal, Reply, Request,
-    RunState, SceneUpdate, Status, StopReason, ToDevice, MAX_CHUNK, MAX_OBJECTS, MAX_TIMED_SCENES,
-    PROTOCOL_VERSION,
+    encode_datagram, DeviceInfo, Event, FromDevice, LimitFault, Limits, ProgramInfo, Refusal,
+    Reply, Request, RunState, SceneUpdate, Status, StopReason, ToDevice, MAX_CHUNK, MAX_OBJECTS,
+    MAX_TIMED_SCENES, PROTOCOL_VERSION,
 };
 use crate::method::adapt::Adaptation;
 use crate::method::program::SceneObject;
@@ -92,7 +92,7 @@ pub struct DeviceConfig {
 }
 
 /// Why a device could not be set up.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[derive(Clone, Copy, Debug, PartialEq)]
 #[cfg_attr(feature = "defmt", derive(defmt::Format))]
 #[non_exhaustive]
 pub enum ConfigError {
@@ -102,8 +102,8 @@ pub enum ConfigError {
     BadRate,
     /// The key is shorter than 16 or longer than 64 bytes.
     BadKey,
-    /// The limits are not valid.
-    BadLimits,
+    /// A limit is outside its range ([`crate::link::wire::Limits::validate`]).
+    BadLimits(LimitFault),
     /// A key without a trip counter, or a trip counter that does not fit the flash.
     TripCounter,
 }
@@ -238,9 +238,7 @@ impl<F: NorFlash, B: AsMut<[u8]>, const N: usize, const M: usize, const S: usize
                 return Err(ConfigError::BadKey);
             }
         }
-        if !config.limits.is_valid() {
-            return Err(ConfigError::BadLimits);
-        }
+        config.limits.validate().map_err(ConfigError::BadLimits)?;
         let counter_fits = config.trip_counter.is_none_or(|c| c.fits(&flash));
         if !counter_fits || (config.key.is_some() && config.trip_counter.is_none()) {
             return Err(ConfigError::TripCounter);
@@ -464,14 +462,13 @@ impl<F: NorFlash, B: AsMut<[u8]>, const N: usize, const M: usize, const S: usize
             Request::Pause => self.pause(now).map(|()| Reply::Ack),
             Request::Resume => self.resume(now).map(|()| Reply::Ack),
             Request::Stop => self.stop(now).map(|()| Reply::Ack),
-            Request::SetLimits(limits) => {
-                if limits.is_valid() {
+            Request::SetLimits(limits) => match limits.validate() {
+                Ok(()) => {
                     self.limits = limits;
                     Ok(Reply::Ack)
-                } else {
-                    Err(Refusal::BadLimits)
                 }
-            }
+                Err(fault) => Err(Refusal::BadLimits { fault }),
+            },
             Request::GetLimits => Ok(Reply::Limits(self.limits)),
             Request::OpenSession => self.open_session(),
             Request::Heartbeat => Ok(Reply::Watchdog {

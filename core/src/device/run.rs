@@ -10,7 +10,7 @@ use heapless::Vec;
 use crate::link::delivery::Instant;
 use crate::link::wire::{
     AdaptFault, Event, Limits, ProgramKind, Refusal, RunState, SceneUpdate, StopReason, Telemetry,
-    MAX_OBJECTS, MAX_TIMED_SCENES,
+    MAX_OBJECTS, MAX_RUN_SECONDS, MAX_TIMED_SCENES,
 };
 use crate::method::adapt::{adapt, Adaptation};
 use crate::method::program::{Program, SceneObject};
@@ -117,6 +117,43 @@ impl<F: NorFlash, B: AsMut<[u8]>, const N: usize, const M: usize, const S: usize
             })
     }
 
+    /// The scaler for `adaptation` at `rate` Hz, having streamed the whole motion once
+    /// so that a path the scaler cannot stream is refused before anything moves
+    /// (outside the tick). Bounded: a motion whose least duration within the limits
+    /// ([`TimeLimits::least_duration`], O(samples)) or whose streamed one exceeds
+    /// [`MAX_RUN_SECONDS`] is refused ([`Refusal::TooLong`]), so the work is at most
+    /// `MAX_RUN_SECONDS * rate` ticks whatever the limits.
+    fn checked_scaler(
+        &self,
+        adaptation: &Adaptation<M, S>,
+        rate: f32,
+    ) -> Result<TimeScaler<LOOKAHEAD>, Refusal> {
+        let p = &self.program;
+        let limits = device_time_limits(p, &self.limits, rate).map_err(scale_refusal)?;
+        let mut scaler = TimeScaler::<LOOKAHEAD>::new(&limits, rate).map_err(scale_refusal)?;
+        let too_long = |seconds: f32| Refusal::TooLong {
+            seconds,
+            limit: MAX_RUN_SECONDS,
+        };
+        let least = limits
+            .least_duration(p, adaptation)
+            .map_err(scale_refusal)?;
+        if !(least <= MAX_RUN_SECONDS) {
+            return Err(too_long(least));
+        }
+        let budget = libm::ceilf(MAX_RUN_SECONDS * rate) as u32;
+        let mut ticks = 0u32;
+        while scaler.next(p, adaptation).map_err(scale_refusal)?.status != ScaleStatus::Finished {
+            ticks = ticks.saturating_add(1);
+            if ticks > budget {
+                return Err(too_long(ticks as f32 / rate));
+            }
+        }
+        scaler.reset();
+        scaler.prime(p, adaptation).map_err(scale_refusal)?;
+        Ok(scaler)
+    }
+
     pub(super) fn start(
         &mut self,
         now: Instant,
@@ -150,20 +187,9 @@ impl<F: NorFlash, B: AsMut<[u8]>, const N: usize, const M: usize, const S: usize
             return Err(refused(self, r));
         }
         let rate = self.config.control_rate_hz as f32;
-        let p = &self.program;
-        // The whole motion once before it starts, so that a path the scaler cannot
-        // stream is refused before anything moves (O(ticks), outside the tick).
-        let scaler = device_time_limits(p, &self.limits, rate)
-            .and_then(|limits| TimeScaler::<LOOKAHEAD>::new(&limits, rate))
-            .and_then(|mut scaler| {
-                while scaler.next(p, &adaptation)?.status != ScaleStatus::Finished {}
-                scaler.reset();
-                scaler.prime(p, &adaptation)?;
-                Ok(scaler)
-            });
-        let scaler = match scaler {
+        let scaler = match self.checked_scaler(&adaptation, rate) {
             Ok(s) => s,
-            Err(e) => return Err(refused(self, scale_refusal(e))),
+            Err(r) => return Err(refused(self, r)),
         };
         let p = &self.program;
         let n = p.samples().len();

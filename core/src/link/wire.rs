@@ -7,7 +7,7 @@
 //!
 //! Everything on the wire is plain data: `[f32; 3]` positions, `[f32; 4]` unit
 //! quaternions scalar first (the core's [`Pose`]), small integers, enums and short
-//! strings; no nalgebra type. The layout of these types *is* protocol version 7: a test
+//! strings; no nalgebra type. The layout of these types *is* protocol version 8: a test
 //! pins the bytes of sample messages, so any change to them (or to [`Pose`],
 //! [`AdaptConfig`]) must bump [`PROTOCOL_VERSION`].
 //!
@@ -22,6 +22,7 @@ use serde::{de::DeserializeOwned, Deserialize, Serialize};
 
 use crate::link::checksum::crc32;
 use crate::method::program::Name;
+use crate::method::timescale::Limit;
 use crate::{AdaptConfig, Pose};
 
 /// The protocol version this build speaks. 5: the serial framing carries
@@ -29,8 +30,10 @@ use crate::{AdaptConfig, Pose};
 /// ([`crate::Program::encode_compact`]) instead of its postcard encoding, and
 /// `StopReason::Host` carries the braking; 6: telemetry rows are numbered and
 /// fetched again from the device's ring (`Request::Rows`, `Reply::Rows`); 7: the
-/// [`Limits`] carry the jerk (`max_jerk`, `max_angular_jerk`).
-pub const PROTOCOL_VERSION: u16 = 7;
+/// [`Limits`] carry the jerk (`max_jerk`, `max_angular_jerk`); 8: limits are refused outside
+/// their ranges with the culprit ([`Refusal::BadLimits`], [`LIMIT_RANGES`]) and a start
+/// whose motion would outlast [`MAX_RUN_SECONDS`] is refused ([`Refusal::TooLong`]).
+pub const PROTOCOL_VERSION: u16 = 8;
 /// Largest program bytes carried by one [`Request::Chunk`].
 pub const MAX_CHUNK: usize = 512;
 /// Most objects in one [`SceneUpdate`] (a host program's 16 frames less the start).
@@ -170,31 +173,155 @@ pub struct Limits {
     pub max_angular_jerk: f32,
 }
 
+/// Which of the [`Limits`].
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+pub enum LimitField {
+    /// A coordinate of `workspace_min` or `workspace_max`.
+    Workspace,
+    /// `gripper_min` or `gripper_max`.
+    Gripper,
+    /// A speed, acceleration or jerk, linear or angular (the time scaler's names).
+    Rate(Limit),
+}
+
+impl LimitField {
+    /// The field's name and unit.
+    pub fn describe(self) -> (&'static str, &'static str) {
+        match self {
+            LimitField::Workspace => ("workspace coordinate", "m"),
+            LimitField::Gripper => ("gripper opening", "m"),
+            LimitField::Rate(Limit::Speed) => ("max speed", "m/s"),
+            LimitField::Rate(Limit::Acceleration) => ("max acceleration", "m/s^2"),
+            LimitField::Rate(Limit::AngularSpeed) => ("max angular speed", "rad/s"),
+            LimitField::Rate(Limit::AngularAcceleration) => ("max angular acceleration", "rad/s^2"),
+            LimitField::Rate(Limit::Jerk) => ("max jerk", "m/s^3"),
+            LimitField::Rate(Limit::AngularJerk) => ("max angular jerk", "rad/s^3"),
+            LimitField::Rate(Limit::BlendTime) => ("blend time", "s"),
+        }
+    }
+}
+
+/// A limit outside its range ([`LIMIT_RANGES`]), or a `min` above its `max`
+/// (`value` the min, `max` the max it exceeds).
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+pub struct LimitFault {
+    /// Which.
+    pub field: LimitField,
+    /// Its value.
+    pub value: f32,
+    /// The least it may be.
+    pub min: f32,
+    /// The most it may be.
+    pub max: f32,
+}
+
+impl core::fmt::Display for LimitFault {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        let (name, unit) = self.field.describe();
+        write!(
+            f,
+            "{name} {} {unit} is outside {}..={} {unit}",
+            self.value, self.min, self.max
+        )
+    }
+}
+
+/// The range of every limit, `(field, least, most)`, on keyed and unkeyed devices
+/// alike. Floors: at the least speed a 1 kHz tick moves 10 um, ten times the `f32`
+/// rounding of a coordinate within the workspace bound (the first row); at the least
+/// jerk the filter's widest window at 1 kHz still allows 0.8 m/s^2
+/// ([`crate::method::smooth`]); a motion slowed to the floors is refused
+/// ([`Refusal::TooLong`]) when it would outlast [`MAX_RUN_SECONDS`].
+/// Ceilings: above every arm's published limits (a Franka Panda's 1.7 m/s, 13 m/s^2,
+/// 6,500 m/s^3, 2.5 rad/s, 25 rad/s^2, 12,500 rad/s^3; a UR5e's and an iiwa's are
+/// lower) and the defaults', so that no value can switch the envelope off.
+pub const LIMIT_RANGES: [(LimitField, f32, f32); 8] = [
+    (LimitField::Workspace, -10.0, 10.0),
+    (LimitField::Gripper, 0.0, 1.0),
+    (LimitField::Rate(Limit::Speed), 0.01, 10.0),
+    (LimitField::Rate(Limit::Acceleration), 0.1, 1000.0),
+    (LimitField::Rate(Limit::AngularSpeed), 0.01, 50.0),
+    (LimitField::Rate(Limit::AngularAcceleration), 0.1, 5000.0),
+    (LimitField::Rate(Limit::Jerk), 100.0, 1.0e7),
+    (LimitField::Rate(Limit::AngularJerk), 100.0, 1.0e8),
+];
+
+/// The longest motion a start accepts, seconds of the device's clock at its
+/// limits: the device computes a motion through once before it starts it, so this
+/// bounds that work ([`Refusal::TooLong`]).
+pub const MAX_RUN_SECONDS: f32 = 600.0;
+
 impl Limits {
-    /// Whether the limits make sense: finite, `min <= max`, positive speed and
-    /// acceleration.
-    pub fn is_valid(&self) -> bool {
-        let box_ok = self
-            .workspace_min
-            .iter()
-            .zip(self.workspace_max.iter())
-            .all(|(lo, hi)| lo.is_finite() && hi.is_finite() && lo <= hi);
-        box_ok
-            && self.max_speed.is_finite()
-            && self.max_speed > 0.0
-            && self.max_acceleration.is_finite()
-            && self.max_acceleration > 0.0
-            && self.gripper_min.is_finite()
-            && self.gripper_max.is_finite()
-            && self.gripper_min <= self.gripper_max
-            && self.max_angular_speed.is_finite()
-            && self.max_angular_speed > 0.0
-            && self.max_angular_acceleration.is_finite()
-            && self.max_angular_acceleration > 0.0
-            && self.max_jerk.is_finite()
-            && self.max_jerk > 0.0
-            && self.max_angular_jerk.is_finite()
-            && self.max_angular_jerk > 0.0
+    /// The limits' values by field, in [`LIMIT_RANGES`]' order.
+    fn fields(&self) -> [(LimitField, f32); 14] {
+        let (lo, hi) = (self.workspace_min, self.workspace_max);
+        [
+            (LimitField::Workspace, lo[0]),
+            (LimitField::Workspace, lo[1]),
+            (LimitField::Workspace, lo[2]),
+            (LimitField::Workspace, hi[0]),
+            (LimitField::Workspace, hi[1]),
+            (LimitField::Workspace, hi[2]),
+            (LimitField::Gripper, self.gripper_min),
+            (LimitField::Gripper, self.gripper_max),
+            (LimitField::Rate(Limit::Speed), self.max_speed),
+            (LimitField::Rate(Limit::Acceleration), self.max_acceleration),
+            (
+                LimitField::Rate(Limit::AngularSpeed),
+                self.max_angular_speed,
+            ),
+            (
+                LimitField::Rate(Limit::AngularAcceleration),
+                self.max_angular_acceleration,
+            ),
+            (LimitField::Rate(Limit::Jerk), self.max_jerk),
+            (LimitField::Rate(Limit::AngularJerk), self.max_angular_jerk),
+        ]
+    }
+
+    /// Checks every limit against its range ([`LIMIT_RANGES`]) and every `min`
+    /// against its `max`: the first that fails, named with its value and range.
+    pub fn validate(&self) -> Result<(), LimitFault> {
+        for (field, value) in self.fields() {
+            let Some(&(_, min, max)) = LIMIT_RANGES.iter().find(|(f, ..)| *f == field) else {
+                continue;
+            };
+            if !(value >= min && value <= max) {
+                return Err(LimitFault {
+                    field,
+                    value,
+                    min,
+                    max,
+                });
+            }
+        }
+        let ordered = [
+            (
+                LimitField::Workspace,
+                self.workspace_min,
+                self.workspace_max,
+            ),
+            (
+                LimitField::Gripper,
+                [self.gripper_min; 3],
+                [self.gripper_max; 3],
+            ),
+        ];
+        for (field, lo, hi) in ordered {
+            for (&value, &max) in lo.iter().zip(hi.iter()) {
+                if value > max {
+                    return Err(LimitFault {
+                        field,
+                        value,
+                        min: f32::NEG_INFINITY,
+                        max,
+                    });
+                }
+            }
+        }
+        Ok(())
     }
 }
 
@@ -731,8 +858,11 @@ pub enum Refusal {
         /// The state.
         state: RunState,
     },
-    /// Limits that are not finite or not ordered.
-    BadLimits,
+    /// A limit outside its range or not ordered ([`Limits::validate`]).
+    BadLimits {
+        /// Which, and its range.
+        fault: LimitFault,
+    },
     /// The request did not decode (its CRC was fine: another protocol?).
     Undecodable,
     /// Another slot holds a behavior of the name pushed.
@@ -791,6 +921,15 @@ pub enum Refusal {
     /// This link may read the status and stop the motion only: another one
     /// controls the device (version 4).
     NotController,
+    /// The motion would take longer than [`MAX_RUN_SECONDS`] within the limits
+    /// (at least `seconds`): refused before the device computes it through
+    /// (version 8).
+    TooLong {
+        /// Its least duration within the limits, seconds.
+        seconds: f32,
+        /// [`MAX_RUN_SECONDS`].
+        limit: f32,
+    },
 }
 
 /// Why a motion stopped.
@@ -1255,9 +1394,10 @@ impl core::fmt::Display for Refusal {
             Refusal::NotRunning { state } => {
                 write!(f, "not possible while {}", state_text(state))
             }
-            Refusal::BadLimits => write!(
+            Refusal::BadLimits { fault } => write!(f, "refused limits: {fault}"),
+            Refusal::TooLong { seconds, limit } => write!(
                 f,
-                "limits must be finite with min <= max and positive speed and acceleration"
+                "the motion would take at least {seconds:.0} s within the limits, longer than the device's {limit:.0} s"
             ),
             Refusal::Undecodable => write!(f, "the request does not decode"),
             Refusal::Unauthenticated => write!(
@@ -1451,6 +1591,33 @@ mod tests {
         let not_controller = Reply::Nak(Refusal::NotController);
         let n = postcard::to_slice(&not_controller, &mut buf).unwrap().len();
         assert_eq!(&buf[..n], &[1, 35]);
+    }
+
+    /// Version 8 gave [`Refusal::BadLimits`] (variant 22) the limit and its range and
+    /// appended [`Refusal::TooLong`] (variant 36).
+    #[test]
+    fn version_8_limit_refusal_bytes_are_pinned() {
+        let mut buf = [0u8; 32];
+        let bad = Reply::Nak(Refusal::BadLimits {
+            fault: LimitFault {
+                field: LimitField::Rate(Limit::Speed),
+                value: 0.0,
+                min: 0.01,
+                max: 10.0,
+            },
+        });
+        let n = postcard::to_slice(&bad, &mut buf).unwrap().len();
+        assert_eq!(n, 16);
+        assert_eq!(&buf[..4], &[1, 22, 2, 0]);
+        for (k, x) in [0.0f32, 0.01, 10.0].into_iter().enumerate() {
+            assert_eq!(&buf[4 + 4 * k..8 + 4 * k], &x.to_le_bytes());
+        }
+        let long = Reply::Nak(Refusal::TooLong {
+            seconds: 700.0,
+            limit: MAX_RUN_SECONDS,
+        });
+        let n = postcard::to_slice(&long, &mut buf).unwrap().len();
+        assert_eq!(&buf[..n], &[1, 36, 0, 0, 0x2f, 0x44, 0, 0, 0x16, 0x44]);
     }
 
     /// Version 5 gave [`StopReason::Host`] the braking's duration and distance

@@ -83,7 +83,7 @@ pub struct TimeLimits {
 }
 
 /// Which limit.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
 #[cfg_attr(feature = "defmt", derive(defmt::Format))]
 pub enum Limit {
     /// [`TimeLimits::max_speed`].
@@ -332,6 +332,41 @@ impl TimeLimits {
         };
         limits.check()?;
         Ok(limits)
+    }
+
+    /// A lower bound on how long `adaptation` of `program` takes within these limits,
+    /// seconds, without streaming it: the adapted path's length `L` and total turn
+    /// `Θ` at the top speeds (`L / v`, `Θ / ω`), or from rest to rest at the top
+    /// accelerations (`2 sqrt(L / a)`, `2 sqrt(Θ / α)`), whichever is longest. O(n).
+    pub fn least_duration<const N: usize, const M: usize, const S: usize>(
+        &self,
+        program: &Program<N, M, S>,
+        adaptation: &Adaptation<M, S>,
+    ) -> Result<f32, TimeScaleError> {
+        let (mut length, mut turn) = (0.0f32, 0.0f32);
+        let mut previous: Option<Setpoint> = None;
+        for j in 0..program.samples().len() {
+            let here = adaptation.sample(program, j)?;
+            if let Some(a) = previous {
+                let v = segment_velocity(&a, &here, j.saturating_sub(1))?;
+                let dt = here.t - a.t;
+                length += norm(v.linear) * dt;
+                turn += norm(v.angular) * dt;
+            }
+            previous = Some(here);
+        }
+        let at_speed = |x: f32, v: f32| if v.is_finite() { x / v } else { 0.0 };
+        let from_rest = |x: f32, a: f32| {
+            if a.is_finite() {
+                2.0 * libm::sqrtf(x / a)
+            } else {
+                0.0
+            }
+        };
+        Ok(at_speed(length, self.max_speed)
+            .max(at_speed(turn, self.max_angular_speed))
+            .max(from_rest(length, self.max_acceleration))
+            .max(from_rest(turn, self.max_angular_acceleration)))
     }
 }
 

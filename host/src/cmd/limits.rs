@@ -70,6 +70,10 @@ pub fn get_limits<T: Transport>(session: &mut Session<T>) -> CliResult<Limits> {
 
 /// Sets the device's limits and reads them back.
 pub fn set_limits<T: Transport>(session: &mut Session<T>, limits: Limits) -> CliResult<Limits> {
+    // The device refuses them too; said here before anything is sent.
+    limits
+        .validate()
+        .map_err(|fault| CliError(format!("{fault}; fix: {}", crate::client::LIMITS_FIX)))?;
     session
         .call(Request::SetLimits(limits))
         .map_err(CliError::from_display)?;
