@@ -1606,21 +1606,29 @@ pub(crate) fn connect(link: &LinkArgs) -> CliResult<Session<Box<dyn Transport>>>
 
 /// Reads a key file: its raw bytes, 16 to 64 of them.
 pub fn read_key(path: &Path) -> CliResult<Vec<u8>> {
-    let key = std::fs::read(path).map_err(|e| {
+    use crate::format::demo_csv::ReadError;
+    let wrong_length = |len: String| {
         CliError(format!(
-            "{}: cannot read the key: {e}; fix: check the path and the permissions",
-            path.display()
-        ))
-    })?;
-    teachonce_core::device::sign::key_from(&key).map_err(|_| {
-        CliError(format!(
-            "{}: the key is {} bytes; it must be {} to {} bytes (it is never truncated); fix: e.g. `head -c 32 /dev/urandom > device.key`",
+            "{}: the key is {len} bytes; it must be {} to {} bytes (it is never truncated); fix: e.g. `head -c 32 /dev/urandom > device.key`",
             path.display(),
-            key.len(),
             teachonce_core::device::sign::MIN_KEY,
             teachonce_core::device::sign::MAX_KEY
         ))
-    })?;
+    };
+    // A key longer than the longest is refused by its length: reading stops there.
+    let cap = teachonce_core::device::sign::MAX_KEY as u64;
+    let key = match crate::format::demo_csv::read_bounded(path, cap) {
+        Ok(key) => key,
+        Err(ReadError::TooLarge { len }) => return Err(wrong_length(format!("at least {len}"))),
+        Err(ReadError::Io(e)) => {
+            return Err(CliError(format!(
+                "{}: cannot read the key: {e}; fix: check the path and the permissions",
+                path.display()
+            )))
+        }
+    };
+    teachonce_core::device::sign::key_from(&key)
+        .map_err(|_| wrong_length(key.len().to_string()))?;
     Ok(key)
 }
 

@@ -2,7 +2,8 @@
 //! output that names an input, an output that is a FIFO or a device node, a
 //! demonstration far larger than a program holds (by its size, or through a pipe
 //! past the capacity, within a memory limit), and clocks that step by 1e-40 s
-//! or jump by 1e30 s are each refused with a one-line error, exit status 1, and
+//! or jump by 1e30 s, and endless program, scene, timeline and key files, are each
+//! refused with a one-line error, exit status 1, and
 //! nothing written or replaced.
 
 use std::fs;
@@ -170,6 +171,61 @@ fn a_demonstration_through_a_pipe_is_refused_past_the_capacity_within_a_memory_l
             && e.lines().count() == 1,
         "{e}"
     );
+}
+
+/// `/dev/zero` (endless, and its size says nothing) as a program, a scene, a timeline
+/// or a key: a one-line error naming the bound, read within a 400 MiB address space
+/// (it grew to 4.2 GB before the files were read with a bound).
+#[test]
+fn endless_program_scene_timeline_and_key_files_are_refused_within_a_memory_limit() {
+    let f = Files::new();
+    let zero = p("/dev/zero");
+    let program = f.at("pick-place.teach");
+    let scene = f.at("scene.json");
+    let out = f.at("out.csv");
+    let named = PathBuf::from(format!("a={}", program.display()));
+    for (args, said) in [
+        (
+            vec![p("adapt"), zero, p("--scene"), &scene, p("-o"), &out],
+            "/dev/zero: at least 67108865 bytes, more than any teachonce program",
+        ),
+        (
+            vec![p("adapt"), &program, p("--scene"), zero, p("-o"), &out],
+            "/dev/zero: at least 1048577 bytes, more than any scene",
+        ),
+        (
+            vec![
+                p("run"),
+                p("--dry-run"),
+                p("--behaviors"),
+                p("a"),
+                p("--program"),
+                &named,
+                p("--timeline"),
+                zero,
+                p("-o"),
+                &out,
+            ],
+            "/dev/zero: at least 5242881 bytes, more than any timeline",
+        ),
+        (
+            vec![p("status"), p("--tcp"), p("127.0.0.1:9"), p("--key"), zero],
+            "/dev/zero: the key is at least 65 bytes",
+        ),
+    ] {
+        let run = Command::new("sh")
+            .arg("-c")
+            .arg("ulimit -v 409600; exec \"$0\" \"$@\"")
+            .arg(teachonce_bin())
+            .args(&args)
+            .env_remove("RUST_BACKTRACE")
+            .output()
+            .unwrap();
+        let e = String::from_utf8_lossy(&run.stderr);
+        assert_eq!(run.status.code(), Some(1), "{args:?}: {e}");
+        assert!(e.contains(said) && e.lines().count() == 1, "{args:?}: {e}");
+        assert!(!out.exists());
+    }
 }
 
 #[test]

@@ -82,6 +82,10 @@ pub(crate) fn fmt_computed(v: f64) -> String {
 #[derive(Debug)]
 pub(crate) enum TextError {
     Io(io::Error),
+    /// More bytes than the file may hold (at least `len`).
+    TooLarge {
+        len: u64,
+    },
     /// The file is not UTF-8.
     NotUtf8 {
         /// 1-based line number.
@@ -91,9 +95,42 @@ pub(crate) enum TextError {
     },
 }
 
-/// Reads a UTF-8 text file, locating the first invalid byte for the message.
-pub(crate) fn read_text(path: &Path) -> Result<String, TextError> {
-    text_of(std::fs::read(path).map_err(TextError::Io)?)
+/// Why a bounded read ([`read_bounded`]) failed.
+#[derive(Debug)]
+pub(crate) enum ReadError {
+    Io(io::Error),
+    /// More bytes than the file may hold (at least `len`).
+    TooLarge {
+        len: u64,
+    },
+}
+
+/// Reads at most `cap` bytes of `path`: memory is bounded by what the file may hold,
+/// not by the file. A file that says it is larger is refused before a byte is read,
+/// and reading stops past the bound (a pipe or `/dev/zero` says nothing in advance).
+pub(crate) fn read_bounded(path: &Path, cap: u64) -> Result<Vec<u8>, ReadError> {
+    let len = std::fs::metadata(path).map_err(ReadError::Io)?.len();
+    if len > cap {
+        return Err(ReadError::TooLarge { len });
+    }
+    let mut bytes = Vec::new();
+    std::fs::File::open(path)
+        .and_then(|f| io::Read::read_to_end(&mut io::Read::take(f, cap + 1), &mut bytes))
+        .map_err(ReadError::Io)?;
+    match bytes.len() as u64 {
+        len if len > cap => Err(ReadError::TooLarge { len }),
+        _ => Ok(bytes),
+    }
+}
+
+/// Reads a UTF-8 text file of at most `cap` bytes, locating the first invalid byte
+/// for the message.
+pub(crate) fn read_text(path: &Path, cap: u64) -> Result<String, TextError> {
+    match read_bounded(path, cap) {
+        Ok(bytes) => text_of(bytes),
+        Err(ReadError::Io(cause)) => Err(TextError::Io(cause)),
+        Err(ReadError::TooLarge { len }) => Err(TextError::TooLarge { len }),
+    }
 }
 
 /// What a file that is not a demonstration CSV holds instead, when it is one of
@@ -480,29 +517,19 @@ pub fn read_demo(path: &Path) -> Result<Demo, InputError> {
         file: file.clone(),
         cause,
     };
-    // Memory is bounded by what a program can hold, not by the file: a file that
-    // says it is larger is refused before a byte is read, and reading stops past
-    // the bound (a pipe, or a file that grows, says nothing in advance).
-    let len = std::fs::metadata(path).map_err(unreadable)?.len();
-    if len > MAX_DEMO_FILE_BYTES {
-        return Err(InputError::TooLarge { file, len });
-    }
-    let mut bytes = Vec::new();
-    std::fs::File::open(path)
-        .and_then(|f| {
-            io::Read::read_to_end(&mut io::Read::take(f, MAX_DEMO_FILE_BYTES + 1), &mut bytes)
-        })
-        .map_err(unreadable)?;
-    if bytes.len() as u64 > MAX_DEMO_FILE_BYTES {
-        let len = bytes.len() as u64;
-        return Err(InputError::TooLarge { file, len });
-    }
+    // Memory is bounded by what a program can hold, not by the file.
+    let bytes = match read_bounded(path, MAX_DEMO_FILE_BYTES) {
+        Ok(bytes) => bytes,
+        Err(ReadError::TooLarge { len }) => return Err(InputError::TooLarge { file, len }),
+        Err(ReadError::Io(cause)) => return Err(unreadable(cause)),
+    };
     if let Some((what, fix)) = foreign_kind(&bytes) {
         return Err(InputError::NotCsv { file, what, fix });
     }
     match text_of(bytes) {
         Ok(text) => parse_demo(&file, &text),
         Err(TextError::Io(cause)) => Err(InputError::Unreadable { file, cause }),
+        Err(TextError::TooLarge { len }) => Err(InputError::TooLarge { file, len }),
         Err(TextError::NotUtf8 { line, column }) => Err(InputError::NotUtf8 { file, line, column }),
     }
 }

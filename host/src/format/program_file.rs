@@ -42,6 +42,7 @@ use teachonce_core::{ConditionReport, Program};
 
 use crate::atomic::write_atomic;
 use crate::error::{CliError, CliResult};
+use crate::format::demo_csv::{read_bounded, ReadError};
 
 /// First 8 bytes of every program file.
 pub const MAGIC: [u8; 8] = *b"TEACHONC";
@@ -271,6 +272,14 @@ pub enum ProgramFileError {
         /// The error of the read.
         cause: io::Error,
     },
+    /// The file is larger than any program file ([`MAX_PROGRAM_FILE_BYTES`]).
+    #[error("{file}: at least {len} bytes, more than any teachonce program ({MAX_PROGRAM_FILE_BYTES} bytes); fix: give the file `teachonce learn` wrote")]
+    TooLarge {
+        /// The file's path, as given.
+        file: String,
+        /// Its size in bytes (at least).
+        len: u64,
+    },
     /// The file's bytes are not a valid container.
     #[error("{file}: {error}")]
     Invalid {
@@ -281,14 +290,27 @@ pub enum ProgramFileError {
     },
 }
 
+/// The largest program file read: a program of [`MAX_SAMPLES`] samples is a few MiB
+/// at most (its compact encoding about 10 bytes a sample, the notes a few KiB); the
+/// bound is read before the magic is checked.
+pub const MAX_PROGRAM_FILE_BYTES: u64 = 64 << 20;
+
 /// Reads a program file and returns its version and its sections' bytes:
 /// (version, program, notes).
 pub fn read_program_bytes(path: &Path) -> Result<(u16, Vec<u8>, Vec<u8>), ProgramFileError> {
     let file = || path.display().to_string();
-    let bytes = std::fs::read(path).map_err(|cause| ProgramFileError::Unreadable {
-        file: file(),
-        cause,
-    })?;
+    let bytes = match read_bounded(path, MAX_PROGRAM_FILE_BYTES) {
+        Ok(bytes) => bytes,
+        Err(ReadError::Io(cause)) => {
+            return Err(ProgramFileError::Unreadable {
+                file: file(),
+                cause,
+            })
+        }
+        Err(ReadError::TooLarge { len }) => {
+            return Err(ProgramFileError::TooLarge { file: file(), len })
+        }
+    };
     decode(&bytes)
         .map(|s| (s.version, s.program.to_vec(), s.notes.to_vec()))
         .map_err(|error| ProgramFileError::Invalid {

@@ -145,6 +145,14 @@ pub enum SceneError {
         /// The error of the read.
         cause: std::io::Error,
     },
+    /// The file is larger than any scene ([`MAX_SCENE_FILE_BYTES`]).
+    #[error("{file}: at least {len} bytes, more than any scene ({MAX_SCENE_FILE_BYTES} bytes); fix: give a scene JSON file (a start and its objects)")]
+    TooLarge {
+        /// The file's path, as given.
+        file: String,
+        /// Its size in bytes (at least).
+        len: u64,
+    },
     /// The file is not UTF-8.
     #[error("{file}:{line}:{column}: text is not valid UTF-8; fix: save the file as UTF-8")]
     NotUtf8 {
@@ -314,12 +322,17 @@ fn d_blend<'de, D: Deserializer<'de>>(d: D) -> Result<Option<f64>, D::Error> {
     positive(d, "d_blend")
 }
 
+/// The largest scene file read (a scene holds a start and at most 16 objects: a few
+/// KiB; the bound keeps `--scene /dev/zero` from filling the memory).
+pub const MAX_SCENE_FILE_BYTES: u64 = 1 << 20;
+
 /// Reads and validates a scene file; messages name `path` as given.
 pub fn read_scene(path: &Path) -> Result<SceneFile, SceneError> {
     let file = path.display().to_string();
-    match read_text(path) {
+    match read_text(path, MAX_SCENE_FILE_BYTES) {
         Ok(text) => parse_scene(&file, &text),
         Err(TextError::Io(cause)) => Err(SceneError::Unreadable { file, cause }),
+        Err(TextError::TooLarge { len }) => Err(SceneError::TooLarge { file, len }),
         Err(TextError::NotUtf8 { line, column }) => Err(SceneError::NotUtf8 { file, line, column }),
     }
 }
@@ -487,7 +500,7 @@ impl<'de> Visitor<'de> for Seek<'_> {
 /// small): where its value starts. `None` if the file cannot be read or has no
 /// such value.
 pub fn field_location(file: &Path, field: SceneField) -> Option<(usize, usize)> {
-    let text = read_text(file).ok()?;
+    let text = read_text(file, MAX_SCENE_FILE_BYTES).ok()?;
     let steps = match field {
         SceneField::Objects => vec![Step::Key("objects")],
         SceneField::Object(i, key) => vec![Step::Key("objects"), Step::Index(i), Step::Key(key)],

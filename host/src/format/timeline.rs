@@ -6,7 +6,8 @@ use std::path::Path;
 
 use serde::Deserialize;
 
-use super::scene::{parse_scene, SceneFile};
+use super::demo_csv::{read_text, TextError};
+use super::scene::{parse_scene, SceneFile, MAX_SCENE_FILE_BYTES};
 use crate::error::{CliError, CliResult};
 
 /// One entry: the scene from `t` (seconds of the run) on.
@@ -25,10 +26,26 @@ struct RawEntry {
     scene: serde_json::Value,
 }
 
+/// The largest timeline file read: a scene at t = 0 and at most
+/// [`teachonce_core::wire::MAX_TIMED_SCENES`] after it, each at most a scene file's
+/// bound.
+pub const MAX_TIMELINE_FILE_BYTES: u64 =
+    (1 + teachonce_core::wire::MAX_TIMED_SCENES as u64) * MAX_SCENE_FILE_BYTES;
+
 /// Reads and checks the timeline at `path`.
 pub fn read_timeline(path: &Path) -> CliResult<Vec<TimedScene>> {
     let file = path.display();
-    let text = std::fs::read_to_string(path).map_err(|e| CliError(format!("{file}: {e}")))?;
+    let text = read_text(path, MAX_TIMELINE_FILE_BYTES).map_err(|e| {
+        CliError(match e {
+            TextError::TooLarge { len } => format!(
+                "{file}: at least {len} bytes, more than any timeline ({MAX_TIMELINE_FILE_BYTES} bytes); fix: give the timeline JSON file"
+            ),
+            TextError::Io(e) => format!("{file}: cannot read: {e}; fix: check the path and the permissions"),
+            TextError::NotUtf8 { line, column } => {
+                format!("{file}:{line}:{column}: text is not valid UTF-8; fix: save the file as UTF-8")
+            }
+        })
+    })?;
     let raw: Vec<RawEntry> = serde_json::from_str(&text).map_err(|e| {
         CliError(format!(
             "{file}: {e}; fix: write a list of {{\"t\": seconds, \"scene\": {{...}}}}"
