@@ -22,9 +22,9 @@ use teachonce_core::device::program_tag;
 use teachonce_core::link::Instant;
 use teachonce_core::method::timescale::Limit;
 use teachonce_core::wire::{
-    encode_datagram, BehaviorTag, Event, LimitField, LimitViolation, Limits, ProgramKind, Refusal,
-    Reply, Request, RunState, SceneUpdate, Status, StopReason, Telemetry, ToDevice, WireObject,
-    LIMIT_RANGES, MAX_RUN_SECONDS, MAX_TIMED_SCENES, PROTOCOL_VERSION,
+    encode_datagram, AdaptFault, BehaviorTag, Event, LimitField, LimitViolation, Limits,
+    ProgramKind, Refusal, Reply, Request, RunState, SceneUpdate, Status, StopReason, Telemetry,
+    ToDevice, WireObject, LIMIT_RANGES, MAX_RUN_SECONDS, MAX_TIMED_SCENES, PROTOCOL_VERSION,
 };
 use teachonce_core::{AdaptConfig, Setpoint};
 use teachonce_firmware_sim::bench::{Bench, BenchLink};
@@ -1118,6 +1118,29 @@ fn limits_outside_their_ranges_are_refused_and_the_floors_run() {
     assert!(Refusal::TooLong { seconds, limit }
         .to_string()
         .contains("longer than the device's 600 s"));
+}
+
+/// Object radii that are NaN, negative or 1e30 m are refused in a scene and in a
+/// scheduled scene, naming the object (they were accepted silently).
+#[test]
+fn object_radii_outside_their_range_are_refused() {
+    let (program, _) = program_at(100.0);
+    let mut c = controller(MemFlash::new(SIM_FLASH_SIZE), None);
+    let (_, scene) = new_scene(&program, 0);
+    for radius in [f32::NAN, -0.01, 1e30] {
+        let mut bad = scene.clone();
+        bad.objects[1].radius = radius;
+        let expected = Reply::Nak(Refusal::Adapt {
+            fault: AdaptFault::BadObjectRadius { object: 1 },
+        });
+        assert_eq!(handle(&mut c, Request::Scene(bad.clone())), expected);
+        let later = Request::SceneAt {
+            at: 1.0,
+            scene: bad,
+        };
+        assert_eq!(handle(&mut c, later), expected);
+    }
+    assert_eq!(handle(&mut c, Request::Scene(scene)), Reply::Ack);
 }
 
 /// Hello with another version is refused clearly; nothing else goes before a hello.

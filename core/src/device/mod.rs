@@ -108,6 +108,11 @@ pub enum ConfigError {
     TripCounter,
 }
 
+/// A scene update's own check ([`SceneUpdate::validate`]) as a refusal.
+fn scene_checked(scene: &SceneUpdate) -> Result<(), Refusal> {
+    scene.validate().map_err(|fault| Refusal::Adapt { fault })
+}
+
 /// What one control tick produced.
 #[derive(Clone, Debug, Default, PartialEq)]
 pub struct TickOutput {
@@ -447,11 +452,13 @@ impl<F: NorFlash, B: AsMut<[u8]>, const N: usize, const M: usize, const S: usize
                 self.upload = None;
                 Ok(Reply::Ack)
             }
-            Request::Scene(scene) => {
+            Request::Scene(scene) => scene_checked(&scene).and_then(|()| {
                 self.timeline.clear();
                 self.scene(now, scene).map(|()| Reply::Ack)
-            }
-            Request::SceneAt { at, scene } => self.schedule(at, scene).map(|()| Reply::Ack),
+            }),
+            Request::SceneAt { at, scene } => scene_checked(&scene)
+                .and_then(|()| self.schedule(at, scene))
+                .map(|()| Reply::Ack),
             Request::Start {
                 slot,
                 telemetry_every,

@@ -145,6 +145,25 @@ pub struct SceneUpdate {
     pub objects: Vec<WireObject, MAX_OBJECTS>,
 }
 
+/// The largest object radius a scene may give, metres (the workspace's bound,
+/// [`LIMIT_RANGES`]).
+pub const MAX_OBJECT_RADIUS: f32 = 10.0;
+
+impl SceneUpdate {
+    /// Checks what the device cannot check later: every object's radius finite and
+    /// within `0..=`[`MAX_OBJECT_RADIUS`] (poses are checked by the adaptation).
+    pub fn validate(&self) -> Result<(), AdaptFault> {
+        for (object, o) in self.objects.iter().enumerate() {
+            if !(o.radius >= 0.0 && o.radius <= MAX_OBJECT_RADIUS) {
+                return Err(AdaptFault::BadObjectRadius {
+                    object: u16::try_from(object).unwrap_or(u16::MAX),
+                });
+            }
+        }
+        Ok(())
+    }
+}
+
 /// Device-side limits, enforced before a start, on every scene update and at every
 /// control tick. A violation stops the motion with a reason; nothing is clamped.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
@@ -662,6 +681,12 @@ pub enum AdaptFault {
     CannotSlowInTime {
         /// Sample index.
         sample: u16,
+    },
+    /// A scene object's radius is not finite or outside `0..=`[`MAX_OBJECT_RADIUS`]
+    /// (version 8).
+    BadObjectRadius {
+        /// Object index in the scene update.
+        object: u16,
     },
 }
 
@@ -1289,6 +1314,10 @@ impl core::fmt::Display for AdaptFault {
             AdaptFault::CannotSlowInTime { sample } => write!(
                 f,
                 "after the scene update the motion cannot slow down in time for sample {sample} within the limits"
+            ),
+            AdaptFault::BadObjectRadius { object } => write!(
+                f,
+                "scene object {object}: its radius is not a number within 0..={MAX_OBJECT_RADIUS} m"
             ),
         }
     }
