@@ -13,22 +13,22 @@ pub struct Args {
     /// The link to the device.
     #[command(flatten)]
     pub link: LinkArgs,
-    /// Largest tool speed, m/s.
+    /// Largest tool speed, m/s (0.01..=10).
     #[arg(long)]
     pub max_speed: Option<f32>,
-    /// Largest tool acceleration, m/s^2.
+    /// Largest tool acceleration, m/s^2 (0.1..=1000).
     #[arg(long)]
     pub max_acceleration: Option<f32>,
-    /// Largest angular tool speed, rad/s.
+    /// Largest angular tool speed, rad/s (0.01..=50).
     #[arg(long)]
     pub max_angular_speed: Option<f32>,
-    /// Largest angular tool acceleration, rad/s^2.
+    /// Largest angular tool acceleration, rad/s^2 (0.1..=5000).
     #[arg(long)]
     pub max_angular_acceleration: Option<f32>,
-    /// Largest tool jerk, m/s^3 (the device's jerk filter keeps it).
+    /// Largest tool jerk, m/s^3 (100..=1e7; the device's jerk filter keeps it).
     #[arg(long)]
     pub max_jerk: Option<f32>,
-    /// Largest angular tool jerk, rad/s^3.
+    /// Largest angular tool jerk, rad/s^3 (100..=1e8).
     #[arg(long)]
     pub max_angular_jerk: Option<f32>,
     /// Set the six Cartesian limits to this arm's published ones times
