@@ -83,8 +83,9 @@ pub enum SceneProblem {
         /// The norm found.
         norm: f64,
     },
-    /// A radius is negative, not finite or over `MAX_OBJECT_RADIUS`.
-    #[error("radius {value} is not a number within 0..={} m; fix: give the hull radius in metres (0 for a point)", teachonce_core::wire::MAX_OBJECT_RADIUS)]
+    /// A radius is negative or not finite (one in millimetres is a plausibility
+    /// warning of `learn`; the device refuses one over `MAX_OBJECT_RADIUS`).
+    #[error("radius {value} is not a finite number >= 0; fix: give the hull radius in metres (0 for a point)")]
     BadRadius {
         /// The value found.
         value: f64,
@@ -298,7 +299,7 @@ fn object_kind<'de, D: Deserializer<'de>>(d: D) -> Result<String, D::Error> {
 
 fn radius<'de, D: Deserializer<'de>>(d: D) -> Result<f64, D::Error> {
     let value = f64::deserialize(d)?;
-    if value >= 0.0 && value <= f64::from(teachonce_core::wire::MAX_OBJECT_RADIUS) {
+    if value.is_finite() && value >= 0.0 {
         Ok(value)
     } else {
         Err(de::Error::custom(SceneProblem::BadRadius { value }))
@@ -789,7 +790,7 @@ mod tests {
         let m = msg(&two(&obj("").replace("0.1}", "-0.01}")));
         assert!(m.starts_with("scene.json:3:"), "{m}");
         assert!(
-            m.contains("objects[1].radius: radius -0.01 is not a number within 0..=10 m"),
+            m.contains("objects[1].radius: radius -0.01 is not a finite number >= 0"),
             "{m}"
         );
         assert!(parse_scene("s", &two(&obj("").replace("0.1}", "0}"))).is_ok());
