@@ -119,6 +119,34 @@ fn demo(dir: &Path) -> (String, String) {
     )
 }
 
+/// `run` of `slot` over the pty `port` in `scene` (with `run_args`) reports its rows
+/// at `rate` Hz and writes what `adapt` of `program` in `scene` (with `adapt_args`)
+/// writes, at f32 precision.
+#[allow(clippy::too_many_arguments)]
+fn assert_run_equals_adapt(
+    dir: &Path,
+    port: &str,
+    slot: &str,
+    program: &str,
+    scene: &str,
+    rate: &str,
+    run_args: &[&str],
+    adapt_args: &[&str],
+) {
+    let run = dir.join("run.csv");
+    let mut args = vec!["run", "--port", port, "--slot", slot, "--scene", scene];
+    args.extend_from_slice(run_args);
+    args.extend_from_slice(&["-o", run.to_str().unwrap()]);
+    let out = ok(&args);
+    assert!(out.contains(&format!("rows at {rate} Hz")), "{out}");
+    let adapted = dir.join("adapt.csv");
+    let mut args = vec!["adapt", program, "--scene", scene, "--rate", rate];
+    args.extend_from_slice(adapt_args);
+    args.extend_from_slice(&["-o", adapted.to_str().unwrap()]);
+    ok(&args);
+    assert_same_setpoints(&run, &adapted, scene);
+}
+
 /// A Franka Panda's limits on the device (`push --robot panda`): the device streams,
 /// at 1 kHz over the pty, what `adapt --robot panda --rate 1000` writes (the same
 /// time scaler and jerk filter; the quickstart's scenes need no joint-space slowing).
@@ -140,35 +168,16 @@ fn with_the_panda_limits_the_device_streams_what_adapt_robot_panda_writes() {
     );
     for scene in ["scene-moved.json", "scene-swapped-sides.json"] {
         let scene = dir.path().join(scene).display().to_string();
-        let run = dir.path().join("run.csv");
-        let out = ok(&[
-            "run",
-            "--port",
+        assert_run_equals_adapt(
+            dir.path(),
             &port,
-            "--slot",
             "1",
-            "--scene",
-            &scene,
-            "--telemetry-rate",
-            "1000",
-            "-o",
-            run.to_str().unwrap(),
-        ]);
-        assert!(out.contains("rows at 1000 Hz"), "{out}");
-        let adapted = dir.path().join("adapt.csv");
-        ok(&[
-            "adapt",
             &program,
-            "--scene",
             &scene,
-            "--robot",
-            "panda",
-            "--rate",
             "1000",
-            "-o",
-            adapted.to_str().unwrap(),
-        ]);
-        assert_same_setpoints(&run, &adapted, &scene);
+            &["--telemetry-rate", "1000"],
+            &["--robot", "panda"],
+        );
     }
 }
 
@@ -185,30 +194,8 @@ fn push_and_run_over_a_pty_equal_adapt() {
         out.starts_with("pushed ") && out.contains(" bytes in ") && out.contains("0 retries"),
         "{out}"
     );
-    let run = dir.path().join("run.csv");
-    let out = ok(&[
-        "run",
-        "--port",
-        &port,
-        "--slot",
-        "1",
-        "--scene",
-        &scene,
-        "-o",
-        run.to_str().unwrap(),
-    ]);
-    assert!(out.contains("rows at 100 Hz"), "{out}");
-    let adapted = dir.path().join("adapt.csv");
-    ok(&[
-        "adapt",
-        &program,
-        "--scene",
-        &scene,
-        "-o",
-        adapted.to_str().unwrap(),
-        "--rate",
-        "100",
-        // The simulator's default limits (the device scales within them).
+    // The simulator's default limits (the device scales within them).
+    let defaults = [
         "--max-speed",
         "1.5",
         "--max-acceleration",
@@ -217,8 +204,19 @@ fn push_and_run_over_a_pty_equal_adapt() {
         "6",
         "--max-angular-acceleration",
         "200",
-    ]);
-    assert_same_setpoints(&run, &adapted, "pick-place");
+    ];
+    assert_run_equals_adapt(
+        dir.path(),
+        &port,
+        "1",
+        &program,
+        &scene,
+        "100",
+        &[],
+        &defaults,
+    );
+    // What the helper's `adapt` wrote.
+    let adapted = dir.path().join("adapt.csv");
     drop(sim);
     // The flash image keeps the program across a restart of the simulator.
     let sim = Sim::start(&["--pty", "--fast", "--flash", flash.to_str().unwrap()]);
