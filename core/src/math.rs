@@ -99,6 +99,16 @@ pub(crate) fn max(a: f32, b: f32) -> f32 {
     }
 }
 
+/// `f32::min` (the other value where one is NaN), inline, as [`max`].
+#[inline]
+pub(crate) fn min(a: f32, b: f32) -> f32 {
+    if a.is_nan() || b < a {
+        b
+    } else {
+        a
+    }
+}
+
 /// `x.is_finite() && x >= 0.0` from the bits: below infinity's with the sign clear,
 /// or `-0.0`. LLVM may turn the two comparisons into a floating-point class test,
 /// which it lowers for the Cortex-M4F into some 20 integer instructions (it did so

@@ -519,6 +519,10 @@ pub fn explain_scaling(
         TimeScaleError::CannotSlowInTime { sample } => {
             format!("time scaling: cannot slow down in time for sample {sample}")
         }
+        TimeScaleError::OutOfRange { .. } => format!(
+            "{}: {e}; fix: give the scene in metres in the robot's base frame, or --no-time-scaling",
+            scene.path.display()
+        ),
     })
 }
 

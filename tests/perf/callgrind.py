@@ -5,7 +5,8 @@ Runs ``teachonce-perf check`` (the same workload as the Cortex-M4F firmware:
 2,000 samples, 8 frames, learn, adapt, 100 ticks, re-adapt, 100 ticks) under
 ``valgrind --tool=callgrind`` and reports the inclusive instruction count per call
 of the ``#[inline(never)]`` wrappers ``measured_learn``, ``measured_adapt``,
-``measured_readapt`` (the in-place re-adaptation) and ``measured_tick`` (tests/qemu-m4/scenario). Repeatable: callgrind counts
+``measured_readapt`` (the in-place re-adaptation), ``measured_tick`` and
+``measured_scaled_tick`` (the time-scaled tick within a Panda's limits; tests/qemu-m4/scenario). Repeatable: callgrind counts
 instructions, not time.
 
 Python 3.11 standard library only; needs valgrind.
@@ -23,7 +24,7 @@ import tempfile
 from collections import defaultdict
 from pathlib import Path
 
-WRAPPER = re.compile(r"measured_(learn|adapt|readapt|tick)\b")
+WRAPPER = re.compile(r"measured_(learn|adapt|readapt|tick|scaled_tick)\b")
 
 
 def fail(message: str, code: int = 1) -> None:
@@ -129,9 +130,11 @@ def main() -> int:
         print(f"  re-adaptation (mean of {w['readapt']['calls']})        {w['readapt']['per_call']:>12,.0f}")
     if "tick" in w:
         print(f"  control tick (mean of {w['tick']['calls']})         {w['tick']['per_call']:>12,.0f}")
+    if "scaled_tick" in w:
+        print(f"  time-scaled tick (mean of {w['scaled_tick']['calls']})   {w['scaled_tick']['per_call']:>12,.0f}")
     if args.json:
         args.json.write_text(json.dumps({"samples": samples, "wrappers": w}, indent=2) + "\n")
-    if set(w) != {"learn", "adapt", "readapt", "tick"}:
+    if set(w) != {"learn", "adapt", "readapt", "tick", "scaled_tick"}:
         fail(f"wrappers missing from the profile: found {sorted(w)}")
     return 0
 

@@ -612,6 +612,10 @@ def print_report(r: dict) -> None:
         t = c["tick"]
         print(f"  {'control tick (setpoint_at)':<34} {t['mean']:>12,.0f} mean, {t['min']:,} min, "
               f"{t['max']:,} max over {t['calls']} ticks")
+    if "scaled" in c:
+        t = c["scaled"]
+        print(f"  {'time-scaled tick (Panda limits)':<34} {t['mean']:>12,.0f} mean, {t['min']:,} min, "
+              f"{t['max']:,} max over {t['calls']} ticks")
     row("receive a 560-byte serial frame", "frame")
     row("  the same, 6 wrong bytes a block", "fec")
     row("generate the demonstration (not core)", "generate")

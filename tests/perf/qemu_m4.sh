@@ -50,7 +50,7 @@ elf="$fw_dir/thumbv7em-none-eabihf/release/teachonce-qemu-m4"
 host_build=$!
 
 echo "=== building tests/qemu-m4 for thumbv7em-none-eabihf (firmware, no-core and stack-probe variants${OPT_LEVEL:+, opt-level $OPT_LEVEL})"
-for variant in no-core stack-probe-empty stack-probe-learn stack-probe-adapt stack-probe-tick; do
+for variant in no-core stack-probe-empty stack-probe-learn stack-probe-adapt stack-probe-tick stack-probe-scaled; do
     (cd tests/qemu-m4 && cargo build --release --quiet --target-dir "$fw_dir" ${opt[@]+"${opt[@]}"} --features "$variant")
     cp "$elf" "$out/$variant.elf"
 done
@@ -70,6 +70,7 @@ python3 tests/perf/qemu_count.py --elf "$out/firmware.elf" --host "$out/host.txt
     --nocore-elf "$out/no-core.elf" \
     --stack-elf empty="$out/stack-probe-empty.elf" --stack-elf learn="$out/stack-probe-learn.elf" \
     --stack-elf adapt="$out/stack-probe-adapt.elf" --stack-elf tick="$out/stack-probe-tick.elf" \
+    --stack-elf scaled="$out/stack-probe-scaled.elf" \
     --json "$out/qemu-m4.json"
 
 echo "=== x86-64 under callgrind (tests/perf/callgrind.py)"

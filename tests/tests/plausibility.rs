@@ -245,7 +245,8 @@ fn an_object_the_demonstration_never_approaches_is_named() {
 
 /// `adapt` to a scene written in millimetres: warned (the scene's units, and without
 /// time scaling the peak speed far above the demonstration's), refused under
-/// `--strict` with nothing written.
+/// `--strict` with nothing written; time-scaled, refused as beyond the jerk filter's
+/// range.
 #[test]
 fn adapting_to_a_scene_in_millimetres_is_named() {
     let q = Quickstart::new();
@@ -289,10 +290,23 @@ fn adapting_to_a_scene_in_millimetres_is_named() {
         p("-o"),
         &strict,
         p("--strict"),
+        p("--no-time-scaling"),
     ]);
     assert!(!run.ok);
     assert!(
         run.stderr.contains("refused under --strict"),
+        "{}",
+        run.stderr
+    );
+    assert!(!strict.exists());
+    // Time-scaled (the default) a path kilometres from the origin is refused
+    // outright: beyond the jerk filter's 16 m, naming the scene and the fix.
+    let run = teachonce(&[p("adapt"), &program, p("--scene"), &scene, p("-o"), &strict]);
+    assert!(!run.ok);
+    assert!(
+        run.stderr.contains("mm-new.json: sample")
+            && run.stderr.contains("more than 16 m from the world origin")
+            && run.stderr.contains("fix: give the scene in metres"),
         "{}",
         run.stderr
     );

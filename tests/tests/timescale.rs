@@ -699,6 +699,55 @@ fn limits_are_checked_with_their_culprit() {
 }
 
 /// The RAIL data set root (see tests/tests/rail.rs), or `None` with a message.
+/// A path that leaves the jerk filter's fixed-point range (16 m from the origin) is
+/// refused when its first sample beyond it enters the window, naming that sample; the
+/// same path 10 m from the origin streams within the limits.
+#[test]
+fn a_path_beyond_the_filters_range_is_refused_with_its_sample() {
+    let demo_at = |x0: f32| -> Vec<DemoSample> {
+        (0..100)
+            .map(|j| DemoSample {
+                t: j as f32 * 0.01,
+                pose: Pose {
+                    position: [x0 + j as f32 * 0.002, 0.0, 0.5],
+                    orientation: [1.0, 0.0, 0.0, 0.0],
+                },
+                gripper: 0.04,
+            })
+            .collect()
+    };
+    let jerky = TimeLimits {
+        max_speed: 1.7,
+        max_acceleration: 13.0,
+        max_jerk: 6500.0,
+        ..TimeLimits::UNLIMITED
+    };
+    let start = |demo: &[DemoSample]| demo[0].pose;
+    // From 15.95 m to 16.148 m: it crosses 16 m.
+    for (x0, beyond) in [(10.0f32, false), (15.95, true)] {
+        let demo = demo_at(x0);
+        let program = learned(&demo);
+        let adapted = adapt(&program, &start(&demo), &[], &AdaptConfig::default()).expect("adapt");
+        let first_beyond = program
+            .samples()
+            .iter()
+            .position(|s| s.sample.pose.position[0] >= 16.0);
+        let result = run(&jerky, 1000.0, &program, adapted.adaptation(), 100_000);
+        if beyond {
+            assert_eq!(
+                result.err(),
+                Some(TimeScaleError::OutOfRange {
+                    sample: first_beyond.expect("a sample beyond 16 m")
+                })
+            );
+        } else {
+            assert_eq!(first_beyond, None);
+            let ticks = result.expect("within the range");
+            assert_eq!(ticks.last().map(|t| t.status), Some(ScaleStatus::Finished));
+        }
+    }
+}
+
 fn rail_dir() -> Option<PathBuf> {
     let dir = match std::env::var_os("TEACHONCE_RAIL_DIR") {
         Some(d) => PathBuf::from(d),

@@ -533,10 +533,10 @@ mod tests {
         if cfg!(target_arch = "x86_64") {
             assert_eq!(
                 (controller, program, adaptation, scene, scaler, timeline, behaviors, held, rest),
-                (268_392, 182_136, 5_152, 1_200, 5_160, 4_056, 49_280, 4_608, 4_496)
+                (269_648, 182_136, 5_152, 1_200, 5_664, 4_056, 49_784, 4_608, 4_744)
             );
             assert_eq!((ring, TELEMETRY_RING), (12_304, 256));
-            assert_eq!((serial, can), (273_624, 274_648));
+            assert_eq!((serial, can), (274_880, 275_904));
         }
     }
 }

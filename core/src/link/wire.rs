@@ -688,6 +688,12 @@ pub enum AdaptFault {
         /// Object index in the scene update.
         object: u16,
     },
+    /// This sample of the adapted path lies beyond the jerk filter's range
+    /// ([`crate::method::smooth::FILTER_RANGE`] m from the world origin; version 8).
+    OutOfRange {
+        /// Sample index.
+        sample: u16,
+    },
 }
 
 impl AdaptFault {
@@ -724,6 +730,9 @@ impl AdaptFault {
                 sample: small(sample),
             },
             crate::TimeScaleError::Path(e) => AdaptFault::from_error(e),
+            crate::TimeScaleError::OutOfRange { sample } => AdaptFault::OutOfRange {
+                sample: small(sample),
+            },
             crate::TimeScaleError::BadLimit { .. } | crate::TimeScaleError::BadRate => {
                 AdaptFault::Other
             }
@@ -1318,6 +1327,11 @@ impl core::fmt::Display for AdaptFault {
             AdaptFault::BadObjectRadius { object } => write!(
                 f,
                 "scene object {object}: its radius is not a number within 0..={MAX_OBJECT_RADIUS} m"
+            ),
+            AdaptFault::OutOfRange { sample } => write!(
+                f,
+                "sample {sample} of the adapted path is more than {} m from the world origin",
+                crate::method::smooth::FILTER_RANGE
             ),
         }
     }

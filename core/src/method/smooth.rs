@@ -13,8 +13,9 @@
 //! and lasts `n - 1` ticks longer (4 ms for a Franka Panda at 1 kHz), and it leaves
 //! the scaled path by at most `A h^2 (n^2 - 1) / 24` ([`JerkFilter::deviation_bound`],
 //! 8 um for the Panda): a centred mean of a curve whose second difference is
-//! bounded. The cost is `O(n)` additions per tick and one square root, no
-//! trigonometry. Re-planning the scaler's profile as an S-curve (ruckig's approach)
+//! bounded. The cost is O(1) per tick whatever `n` (running sums in fixed point,
+//! exact, so they never drift: 2^-27 m steps, within [`FILTER_RANGE`] of the
+//! origin; the path time is the middle entry's) and one square root, no trigonometry. Re-planning the scaler's profile as an S-curve (ruckig's approach)
 //! would keep the timing closer by those few ticks but costs a jerk-limited
 //! backward pass per knot; measured against the 1.15 x duration budget, the filter's
 //! `n - 1` ticks are under 0.3 % of a RAIL motion (docs/design.md).
@@ -41,6 +42,19 @@ pub const SMOOTHING_CAPACITY: usize = 16;
 /// 250 m/s^3 at 1 kHz near 1 m).
 pub const JERK_PLAN: f32 = 0.9;
 
+/// Fixed-point step of the windows' running sums for positions, quaternion
+/// components and gripper widths: 2^-27 (7.5 nm). A power of two, so an `f32` of at
+/// least 1/8 converts exactly; the range is [`FILTER_RANGE`].
+const LENGTH_SCALE: f32 = (1u32 << 27) as f32;
+
+/// Largest coordinate, quaternion component or gripper width the filter averages
+/// (metres): `2^31` fixed-point steps. The time scaler refuses a path beyond it
+/// ([`crate::TimeScaleError::OutOfRange`]).
+pub const FILTER_RANGE: f32 = 16.0;
+/// Components averaged: position (3), orientation (4), gripper. The path time and
+/// the segment are the middle entry's (monotone as the stream's, and exact).
+const COMPONENTS: usize = 8;
+
 /// One setpoint in the filter's window.
 #[derive(Clone, Copy, Debug, PartialEq)]
 struct Entry {
@@ -52,95 +66,153 @@ struct Entry {
     segment: u16,
 }
 
-/// One box filter: the mean of the last `width` entries.
+impl Entry {
+    fn flat(&self) -> [f32; COMPONENTS] {
+        let ([x, y, z], [qw, qx, qy, qz]) = (self.position, self.orientation);
+        [x, y, z, qw, qx, qy, qz, self.gripper]
+    }
+
+    /// In fixed point (saturating outside the range; `as` rounds toward zero).
+    fn fixed(&self) -> [i32; COMPONENTS] {
+        self.flat().map(|v| (v * LENGTH_SCALE) as i32)
+    }
+}
+
+/// Entries the cascade keeps: the last `blend + width + 1` at the widest.
+const HISTORY: usize = 2 * SMOOTHING_CAPACITY + 1;
+
+/// The two box filters in cascade, as one weighted mean: with `B_k` the sum of
+/// the last `blend` entries `e`, the output is `(1 / (blend width))` times the
+/// sum of the last `width` values of `B`, kept as exact running sums of
+/// fixed-point values: `B_k = B_(k-1) + e_k - e_(k-blend)`, its value `width`
+/// pushes ago `L_k = L_(k-1) + e_(k-width) - e_(k-width-blend)`, the total
+/// `T_k = T_(k-1) + B_k - L_k`. O(1) a push whatever the widths, no drift however
+/// long it runs, one division and one normalisation for both filters.
 #[derive(Clone, Debug)]
-struct Stage {
+struct Cascade {
+    blend: usize,
     width: usize,
-    entries: Deque<Entry, SMOOTHING_CAPACITY>,
-    /// How many of the newest entries equal the newest one (up to `width`).
+    /// The last `blend + width + 1` entries in fixed point with their path times
+    /// and segments, oldest first.
+    history: Deque<([i32; COMPONENTS], f32, u16), HISTORY>,
+    /// `B_k`, the blend's window sum.
+    blended: [i64; COMPONENTS],
+    /// `L_k`, the blend's window sum `width` pushes ago.
+    lagged: [i64; COMPONENTS],
+    /// `T_k`, the sum of the last `width` window sums.
+    total: [i64; COMPONENTS],
+    /// The newest entry (its orientation aligned); `None` when empty.
+    newest: Option<Entry>,
+    /// How many of the newest entries equal the newest one (up to the
+    /// `blend + width - 1` the output depends on).
     repeats: usize,
 }
 
-impl Stage {
-    fn new(width: usize) -> Self {
-        Stage {
+impl Cascade {
+    fn new(blend: usize, width: usize) -> Self {
+        Cascade {
+            blend: blend.clamp(1, SMOOTHING_CAPACITY),
             width: width.clamp(1, SMOOTHING_CAPACITY),
-            entries: Deque::new(),
+            history: Deque::new(),
+            blended: [0; COMPONENTS],
+            lagged: [0; COMPONENTS],
+            total: [0; COMPONENTS],
+            newest: None,
             repeats: 0,
         }
     }
 
+    /// Pushes the output depends on.
+    fn span(&self) -> usize {
+        self.blend + self.width - 1
+    }
+
     fn reset(&mut self) {
-        self.entries.clear();
+        self.history.clear();
+        self.newest = None;
         self.repeats = 0;
     }
 
     fn at_rest(&self) -> bool {
-        self.entries.is_empty() || self.repeats >= self.width
+        self.newest.is_none() || self.repeats >= self.span()
     }
 
-    /// Pushes `entry` and returns the mean (the entry itself at rest). The first
-    /// push fills the window. O(width).
+    /// The fixed-point entry `back` pushes before the newest (the oldest kept
+    /// before the history is full).
+    fn back(&self, back: usize) -> [i32; COMPONENTS] {
+        let index = self.history.len().saturating_sub(1).saturating_sub(back);
+        self.history.get(index).map_or([0; COMPONENTS], |e| e.0)
+    }
+
+    /// Pushes `entry` and returns the filtered entry (the entry itself at rest).
+    /// The first push fills the history. O(1).
     fn push(&mut self, entry: Entry) -> Entry {
-        if self.width == 1 {
-            return entry;
-        }
         let q = entry.orientation;
-        let aligned = match self.entries.back() {
+        let aligned = match &self.newest {
             Some(prev) if dot(&prev.orientation, &q) < 0.0 => Entry {
                 orientation: [-q[0], -q[1], -q[2], -q[3]],
                 ..entry
             },
             _ => entry,
         };
-        if self.entries.is_empty() {
-            for _ in 0..self.width {
-                let _ = self.entries.push_back(aligned);
-            }
-            self.repeats = self.width;
+        let fixed = aligned.fixed();
+        let (blend, width) = (self.blend, self.width);
+        let pushed = (fixed, aligned.path_time, aligned.segment);
+        if self.newest.is_none() {
+            self.history.clear();
+            while self.history.push_back(pushed).is_ok() {}
+            self.blended = fixed.map(|v| i64::from(v) * blend as i64);
+            self.lagged = self.blended;
+            self.total = self.blended.map(|v| v * width as i64);
+            self.repeats = self.span();
         } else {
-            self.repeats = if self.entries.back() == Some(&aligned) {
-                self.repeats.saturating_add(1).min(self.width)
+            self.repeats = if self.newest == Some(aligned) {
+                self.repeats.saturating_add(1).min(self.span())
             } else {
                 1
             };
-            while self.entries.len() >= self.width {
-                let _ = self.entries.pop_front();
+            if self.history.len() > blend + width {
+                let _ = self.history.pop_front();
             }
-            let _ = self.entries.push_back(aligned);
+            let _ = self.history.push_back(pushed);
+            let leaving = self.back(blend);
+            let lag_entering = self.back(width);
+            let lag_leaving = self.back(width + blend);
+            for c in 0..COMPONENTS {
+                let at = |e: &[i32; COMPONENTS]| i64::from(e.get(c).copied().unwrap_or(0));
+                if let (Some(b), Some(l), Some(t)) = (
+                    self.blended.get_mut(c),
+                    self.lagged.get_mut(c),
+                    self.total.get_mut(c),
+                ) {
+                    *b += at(&fixed) - at(&leaving);
+                    *l += at(&lag_entering) - at(&lag_leaving);
+                    *t += *b - *l;
+                }
+            }
         }
-        if self.repeats >= self.width {
+        self.newest = Some(aligned);
+        if self.repeats >= self.span() {
             return entry;
         }
         // The mean as the newest entry plus the mean of the differences from it:
-        // the differences are small, so their rounding is too (a plain sum of 16
-        // coordinates near 1 m rounds by about 1e-6 m, a step of 1 mm/s at 1 kHz
-        // where the window comes to rest), and at rest it is the entry exactly.
-        let flat = |e: &Entry| {
-            [
-                e.position[0],
-                e.position[1],
-                e.position[2],
-                e.orientation[0],
-                e.orientation[1],
-                e.orientation[2],
-                e.orientation[3],
-                e.gripper,
-                e.path_time,
-            ]
-        };
-        let reference = flat(&aligned);
-        let mut sum = [0.0f32; 9];
-        for e in &self.entries {
-            for ((s, v), r) in sum.iter_mut().zip(flat(e)).zip(reference) {
-                *s += v - r;
-            }
+        // exact integers up to the final scaling, so the output rounds as little as
+        // the newest entry's own coordinates (a sum of floats near 1 m would round
+        // by about 1e-6 m, a step of 1 mm/s at 1 kHz), and at rest it is the entry.
+        let count = (blend * width) as i64;
+        // From `usize`: an `i64` conversion is a library call on a 32-bit part.
+        let inverse = 1.0 / (blend * width) as f32;
+        let mut mean = [0.0f32; COMPONENTS];
+        let unit = inverse / LENGTH_SCALE;
+        for (((m, r), s), n) in mean
+            .iter_mut()
+            .zip(aligned.flat())
+            .zip(self.total.iter())
+            .zip(fixed)
+        {
+            *m = r + narrow(*s - i64::from(n) * count) * unit;
         }
-        let inverse = 1.0 / self.width as f32;
-        for (s, r) in sum.iter_mut().zip(reference) {
-            *s = r + *s * inverse;
-        }
-        let [x, y, z, qw, qx, qy, qz, gripper, tau] = sum;
+        let [x, y, z, qw, qx, qy, qz, gripper] = mean;
         let norm = math::sqrt(qw * qw + qx * qx + qy * qy + qz * qz);
         // Same hemisphere as the input (the window's chain may have flipped it).
         let sign = if qw * q[0] + qx * q[1] + qy * q[2] + qz * q[3] < 0.0 {
@@ -154,10 +226,15 @@ impl Stage {
         } else {
             q
         };
-        let segment = self
-            .entries
-            .get(self.entries.len() / 2)
-            .map_or(entry.segment, |e| e.segment);
+        // The entry in the middle of both windows (the output's delay): its path
+        // time is the windows' weighted mean where the path time runs evenly, within
+        // half a tick otherwise, and monotone as the stream's.
+        let delay = (blend - 1 - blend / 2) + (width - 1 - width / 2);
+        let index = self.history.len().saturating_sub(1).saturating_sub(delay);
+        let (tau, segment) = self
+            .history
+            .get(index)
+            .map_or((entry.path_time, entry.segment), |e| (e.1, e.2));
         Entry {
             position: [x, y, z],
             orientation,
@@ -165,6 +242,18 @@ impl Stage {
             path_time: tau,
             segment,
         }
+    }
+}
+
+/// A window's sum of differences as an `f32`: the hardware conversion from `i32`
+/// where it fits (always, but for a window spread over metres in a few ticks; a
+/// plain `i64` conversion is a library call on a 32-bit part), else from its two
+/// halves (rounded twice: a few ulp, only there).
+#[inline]
+fn narrow(v: i64) -> f32 {
+    match i32::try_from(v) {
+        Ok(v) => v as f32,
+        Err(_) => ((v >> 32) as i32) as f32 * (1u64 << 32) as f32 + (v as u32) as f32,
     }
 }
 
@@ -183,7 +272,7 @@ impl Stage {
 /// let mut filter = JerkFilter::new(1, 4);
 /// assert_eq!(filter.push(&at(0.0), 0.0).0, at(0.0)); // at rest before the first
 /// let (moved, _) = filter.push(&at(0.004), 0.001); // a 4 mm step, averaged over 4
-/// assert!((moved.pose.position[0] - 0.001).abs() < 1e-9);
+/// assert!((moved.pose.position[0] - 0.001).abs() < 1e-8); // the 2^-27 m fixed point
 /// for _ in 0..3 {
 ///     filter.push(&at(0.004), 0.001);
 /// }
@@ -192,8 +281,7 @@ impl Stage {
 /// ```
 #[derive(Clone, Debug)]
 pub struct JerkFilter {
-    blend: Stage,
-    jerk: Stage,
+    cascade: Cascade,
     /// The newest two unfiltered setpoints (for braking).
     newest: Option<(Pose, Pose)>,
 }
@@ -203,8 +291,7 @@ impl JerkFilter {
     /// clamped to `1..=SMOOTHING_CAPACITY`; 1 and 1 pass every setpoint through).
     pub fn new(blend: usize, width: usize) -> Self {
         JerkFilter {
-            blend: Stage::new(blend),
-            jerk: Stage::new(width),
+            cascade: Cascade::new(blend, width),
             newest: None,
         }
     }
@@ -240,13 +327,13 @@ impl JerkFilter {
     /// `A (b h)^2 / 8` for the blend of `b` setpoints and `A h^2 (n^2 + 5) / 24`
     /// for the jerk filter of `n`.
     pub fn deviation_bound(&self, acceleration: f32, h: f32) -> f32 {
-        let b = if self.blend.width > 1 {
-            self.blend.width as f32
+        let b = if self.cascade.blend > 1 {
+            self.cascade.blend as f32
         } else {
             0.0
         };
-        let n = self.jerk.width as f32;
-        let jerk = if self.jerk.width > 1 {
+        let n = self.cascade.width as f32;
+        let jerk = if self.cascade.width > 1 {
             h * h * (n * n + 5.0) / 24.0
         } else {
             0.0
@@ -256,23 +343,22 @@ impl JerkFilter {
 
     /// The jerk filter's window, setpoints.
     pub fn width(&self) -> usize {
-        self.jerk.width
+        self.cascade.width
     }
 
     /// The corner blend's window, setpoints.
     pub fn blend(&self) -> usize {
-        self.blend.width
+        self.cascade.blend
     }
 
     /// Whether it passes every setpoint through unchanged.
     pub fn is_identity(&self) -> bool {
-        self.blend.width == 1 && self.jerk.width == 1
+        self.cascade.blend == 1 && self.cascade.width == 1
     }
 
     /// Forgets the windows (a new motion: at rest before its first setpoint).
     pub fn reset(&mut self) {
-        self.blend.reset();
-        self.jerk.reset();
+        self.cascade.reset();
         self.newest = None;
     }
 
@@ -284,7 +370,7 @@ impl JerkFilter {
     /// Whether both windows hold one setpoint only (or nothing yet): the output is
     /// that setpoint and the filtered motion is at rest.
     pub fn at_rest(&self) -> bool {
-        self.blend.at_rest() && self.jerk.at_rest()
+        self.cascade.at_rest()
     }
 
     /// The newest setpoint pushed and the one before it (`tool2world`), for a
@@ -295,7 +381,7 @@ impl JerkFilter {
 
     /// Pushes the next setpoint (and its path time) and returns the filtered one at
     /// `setpoint.t`, with the segment of the windows' middle. The first push fills
-    /// the windows (at rest before it). O(blend + width).
+    /// the windows (at rest before it). O(1).
     pub fn push(&mut self, setpoint: &Setpoint, path_time: f32) -> (Setpoint, f32) {
         self.newest = Some((
             self.newest.map_or(setpoint.pose, |(_, last)| last),
@@ -311,7 +397,7 @@ impl JerkFilter {
             path_time,
             segment: setpoint.segment,
         };
-        let out = self.jerk.push(self.blend.push(entry));
+        let out = self.cascade.push(entry);
         if self.at_rest() {
             return (*setpoint, path_time);
         }

@@ -52,7 +52,7 @@ use crate::method::adapt::Adaptation;
 use crate::method::pose::{interpolate, rotation_between};
 use crate::method::program::Program;
 use crate::method::reproduce::{grid_time, Cursor, Setpoint};
-use crate::method::smooth::{JerkFilter, SMOOTHING_CAPACITY};
+use crate::method::smooth::{JerkFilter, FILTER_RANGE, SMOOTHING_CAPACITY};
 use crate::Error;
 
 /// Limits of the tool's motion: m/s, m/s², m/s³, rad/s, rad/s², rad/s³.
@@ -131,6 +131,13 @@ pub enum TimeScaleError {
     },
     /// Reading the adapted path failed.
     Path(Error),
+    /// Sample `sample` of the adapted path lies farther from the world origin than
+    /// the jerk filter averages ([`crate::method::smooth::FILTER_RANGE`] m; or its
+    /// gripper width is beyond that).
+    OutOfRange {
+        /// The sample.
+        sample: usize,
+    },
 }
 
 impl core::fmt::Display for TimeScaleError {
@@ -149,6 +156,10 @@ impl core::fmt::Display for TimeScaleError {
                 "the motion cannot slow down in time for sample {sample} within the limits"
             ),
             TimeScaleError::Path(e) => write!(f, "{e}"),
+            TimeScaleError::OutOfRange { sample } => write!(
+                f,
+                "sample {sample} is more than {FILTER_RANGE} m from the world origin (or its gripper width more than that): beyond what the jerk filter averages"
+            ),
         }
     }
 }
@@ -460,13 +471,24 @@ struct Knot {
     point: Setpoint,
     /// Velocity of the segment into it (rest before the first).
     incoming: Velocity,
-    /// Velocity of the segment out of it (rest after the last); `None` until the
-    /// next sample is in the window.
-    outgoing: Option<Velocity>,
+    /// The segment out of it (rest after the last); `None` until the next sample
+    /// is in the window.
+    outgoing: Option<Leg>,
     /// Its zone cap, once the window reaches `2r` past it (it does not change then).
     zone: Option<f32>,
     /// Largest step with which its zone may be entered; 0 when not yet known.
     entry_step: f32,
+}
+
+/// A segment between two knots: its velocity and, computed once when it enters
+/// the window, its speed cap and braking rate ([`TimeScaler::segment_caps`]).
+#[derive(Clone, Copy, Debug)]
+struct Leg {
+    velocity: Velocity,
+    /// Largest step, seconds of path time per tick.
+    cap: f32,
+    /// Largest change of the step per tick.
+    rate: f32,
 }
 
 /// How the current tick's path time is held.
@@ -842,8 +864,9 @@ impl<const K: usize> TimeScaler<K> {
             knot.zone = None;
             knot.entry_step = 0.0;
         }
+        let rest = self.leg(Velocity::REST);
         if let Some(last) = self.knots.back_mut() {
-            last.outgoing = Some(Velocity::REST);
+            last.outgoing = Some(rest);
         }
         self.replan();
     }
@@ -1079,9 +1102,7 @@ impl<const K: usize> TimeScaler<K> {
             sample: self.first.saturating_add(i).saturating_add(j),
         };
         // The segment under the tool itself may have become faster than the step.
-        let cap = self
-            .segment_caps(&a.outgoing.ok_or_else(|| self.too_short())?)
-            .0;
+        let cap = a.outgoing.ok_or_else(|| self.too_short())?.cap;
         if step > cap * ROUNDING {
             return Err(late(1));
         }
@@ -1098,9 +1119,7 @@ impl<const K: usize> TimeScaler<K> {
         }
         let room = b.point.t - REACH * h - tau;
         // The true braking rate: the plan keeps a margin below it.
-        let rate = self
-            .segment_caps(&a.outgoing.ok_or_else(|| self.too_short())?)
-            .1;
+        let rate = a.outgoing.ok_or_else(|| self.too_short())?.rate;
         if room > 0.0
             && tau + (step * step - target * target) / (2.0 * rate) <= b.point.t - REACH * h
         {
@@ -1156,10 +1175,17 @@ impl<const K: usize> TimeScaler<K> {
                 break;
             }
             let point = adaptation.sample(program, j)?;
-            let incoming = match self.knots.back_mut() {
+            let within = |v: f32| v.abs() < FILTER_RANGE;
+            if !(point.pose.position.iter().all(|&v| within(v)) && within(point.gripper)) {
+                return Err(TimeScaleError::OutOfRange { sample: j });
+            }
+            let incoming = match self.knots.back() {
                 Some(last) => {
                     let v = segment_velocity(&last.point, &point, j.saturating_sub(1))?;
-                    last.outgoing = Some(v);
+                    let leg = self.leg(v);
+                    if let Some(last) = self.knots.back_mut() {
+                        last.outgoing = Some(leg);
+                    }
                     v
                 }
                 // At rest before the path; reloaded mid-path, from the sample before.
@@ -1168,7 +1194,7 @@ impl<const K: usize> TimeScaler<K> {
                     None => Velocity::REST,
                 },
             };
-            let outgoing = (j.saturating_add(1) == n).then_some(Velocity::REST);
+            let outgoing = (j.saturating_add(1) == n).then(|| self.leg(Velocity::REST));
             let knot = Knot {
                 point,
                 incoming,
@@ -1241,17 +1267,35 @@ impl<const K: usize> TimeScaler<K> {
         Ok(())
     }
 
+    /// A segment of velocity `v` with its caps.
+    fn leg(&self, velocity: Velocity) -> Leg {
+        let (cap, rate) = self.segment_caps(&velocity);
+        Leg {
+            velocity,
+            cap,
+            rate,
+        }
+    }
+
     /// The segment's speed cap (as a step) and braking rate (step change per tick).
     fn segment_caps(&self, v: &Velocity) -> (f32, f32) {
         let (l, h) = (&self.limits, self.h);
         let (speed, angular) = (norm(v.linear), norm(v.angular));
-        let cap = h * ratio(l.max_speed, speed)
-            .min(ratio(l.max_angular_speed, angular))
-            .min(1.0);
+        let cap = h * math::min(
+            math::min(
+                ratio(l.max_speed, speed),
+                ratio(l.max_angular_speed, angular),
+            ),
+            1.0,
+        );
         let share = self.free_share();
-        let rate = (h * h * ratio(l.max_acceleration * share, speed))
-            .min(h * h * ratio(l.max_angular_acceleration * share, angular))
-            .min(h);
+        let rate = math::min(
+            math::min(
+                h * h * ratio(l.max_acceleration * share, speed),
+                h * h * ratio(l.max_angular_acceleration * share, angular),
+            ),
+            h,
+        );
         (cap, rate)
     }
 
@@ -1275,18 +1319,19 @@ impl<const K: usize> TimeScaler<K> {
         let (l, h) = (&self.limits, self.h);
         let knot = self.knots.get(m)?;
         let t = knot.point.t;
-        let mut cap = h.min(self.segment_caps(&knot.incoming).0);
-        for later in self.knots.iter().skip(m) {
+        let mut cap = math::min(h, self.segment_caps(&knot.incoming).0);
+        let from_m = || (m..self.knots.len()).filter_map(|i| self.knots.get(i));
+        for later in from_m() {
             if later.point.t - t > 2.0 * REACH * h {
                 break;
             }
             // Unknown only for the window's last knot, not the path's end.
-            cap = cap.min(self.segment_caps(&later.outgoing?).0);
+            cap = math::min(cap, later.outgoing?.cap);
         }
         let jumps = junction_sum(
-            self.knots.iter().skip(m).map_while(|k| {
+            from_m().map_while(|k| {
                 k.outgoing
-                    .map(|out| (k.point.t, Jump::between(&k.incoming, &out)))
+                    .map(|out| (k.point.t, Jump::between(&k.incoming, &out.velocity)))
             }),
             t,
             h,
@@ -1304,27 +1349,33 @@ impl<const K: usize> TimeScaler<K> {
             if !(last.point.t - t > horizon || last.outgoing.is_some()) {
                 return None;
             }
-            let near = |k: &&Knot| (k.point.t - t).abs() <= horizon;
-            let jumps = self
-                .knots
-                .iter()
-                .filter(near)
-                .fold(Jump::default(), |sum, k| {
-                    let out = k.outgoing.unwrap_or(Velocity::REST);
-                    let j = Jump::between(&k.incoming, &out);
-                    Jump {
-                        linear: sum.linear + j.linear,
-                        angular: sum.angular + j.angular,
-                    }
-                });
+            // The knots are in time order: only those around `m` (O(1) each by
+            // index, not a walk over the whole window).
+            let before = (0..=m)
+                .rev()
+                .map_while(|i| self.knots.get(i).filter(|k| t - k.point.t <= horizon));
+            let after = (m + 1..self.knots.len())
+                .map_while(|i| self.knots.get(i).filter(|k| k.point.t - t <= horizon));
+            let jumps = before.chain(after).fold(Jump::default(), |sum, k| {
+                let out = k.outgoing.map_or(Velocity::REST, |o| o.velocity);
+                let j = Jump::between(&k.incoming, &out);
+                Jump {
+                    linear: sum.linear + j.linear,
+                    angular: sum.angular + j.angular,
+                }
+            });
             let budget = 0.5 * b * h;
-            (h * ratio(l.max_acceleration * budget, jumps.linear))
-                .min(h * ratio(l.max_angular_acceleration * budget, jumps.angular))
+            math::min(
+                h * ratio(l.max_acceleration * budget, jumps.linear),
+                h * ratio(l.max_angular_acceleration * budget, jumps.angular),
+            )
         } else {
-            (h * ratio(l.max_acceleration * h, jumps.linear))
-                .min(h * ratio(l.max_angular_acceleration * h, jumps.angular))
+            math::min(
+                h * ratio(l.max_acceleration * h, jumps.linear),
+                h * ratio(l.max_angular_acceleration * h, jumps.angular),
+            )
         };
-        Some(cap.min(junction))
+        Some(math::min(cap, junction))
     }
 
     /// The backward pass: every knot's entry step, from a stop at the window's end.
@@ -1333,29 +1384,33 @@ impl<const K: usize> TimeScaler<K> {
     fn replan(&mut self) {
         let h = self.h;
         // Zones become known in time order: the unknown ones are at the back.
-        let known = self.knots.iter().take_while(|k| k.zone.is_some()).count();
+        let unknown = self
+            .knots
+            .iter()
+            .rev()
+            .take_while(|k| k.zone.is_none())
+            .count();
+        let known = self.knots.len() - unknown;
         for m in known..self.knots.len() {
             let zone = self.zone_cap(m);
             if let Some(slot) = self.knots.get_mut(m) {
                 slot.zone = zone;
             }
         }
+        let (reach, zone_reach) = (REACH * h, 2.0 * REACH * h);
         let mut next: Option<(f32, f32)> = None; // (entry time of the next zone, its step)
-        for m in (0..self.knots.len()).rev() {
-            let Some(knot) = self.knots.get(m) else {
-                continue;
-            };
+        for (m, knot) in self.knots.iter_mut().enumerate().rev() {
             let zone = knot.zone.unwrap_or(0.0);
             let t = knot.point.t;
             let step = match (next, knot.outgoing) {
-                (Some((entry, after)), Some(v)) => {
-                    let gap = entry - (t + 2.0 * REACH * h);
+                (Some((entry, after)), Some(leg)) => {
+                    let gap = entry - (t + zone_reach);
                     if gap > 0.0 {
                         // Brakes by `rate` a tick over the free stretch to `after`.
-                        let rate = self.segment_caps(&v).1 * PLAN;
-                        zone.min(math::sqrt(after * after + 2.0 * rate * gap))
+                        let rate = leg.rate * PLAN;
+                        math::min(zone, math::sqrt(after * after + 2.0 * rate * gap))
                     } else {
-                        zone.min(after)
+                        math::min(zone, after)
                     }
                 }
                 // The path's end: at rest after it.
@@ -1363,13 +1418,11 @@ impl<const K: usize> TimeScaler<K> {
                 // The window's last knot: stop before it.
                 _ => 0.0,
             };
-            if let Some(slot) = self.knots.get_mut(m) {
-                if m < known && slot.entry_step.to_bits() == step.to_bits() {
-                    break;
-                }
-                slot.entry_step = step;
+            if m < known && knot.entry_step.to_bits() == step.to_bits() {
+                break;
             }
-            next = Some((t - REACH * h, step));
+            knot.entry_step = step;
+            next = Some((t - reach, step));
         }
     }
 
@@ -1384,8 +1437,7 @@ impl<const K: usize> TimeScaler<K> {
         if frozen {
             return Ok(self.step);
         }
-        let v = a.outgoing.ok_or_else(|| self.too_short())?;
-        let (cap, rate) = self.segment_caps(&v);
+        let Leg { cap, rate, .. } = a.outgoing.ok_or_else(|| self.too_short())?;
         let target = b.entry_step;
         if !(target > 0.0) {
             return Err(self.too_short());
@@ -1393,9 +1445,12 @@ impl<const K: usize> TimeScaler<K> {
         let room = b.point.t - REACH * h - tau;
         let plan = rate * PLAN;
         let braking = -plan + math::sqrt(plan * plan + target * target + 2.0 * plan * room);
-        let step = h.min(cap).min(self.step + rate).min(target.max(braking));
+        let step = math::min(
+            math::min(math::min(h, cap), self.step + rate),
+            math::max(target, braking),
+        );
         // Never brake harder than allowed (only rounding could ask for it).
-        Ok(step.max(self.step - rate))
+        Ok(math::max(step, self.step - rate))
     }
 }
 

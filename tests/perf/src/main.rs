@@ -20,13 +20,13 @@
 use std::process::ExitCode;
 
 use teachonce_core::{
-    Adaptation, Cursor, DemoSample, Program, ScaleStatus, ScaledTick, SceneObject, TimeLimits,
-    TimeScaleError, TimeScaler, LOOKAHEAD,
+    Cursor, DemoSample, Program, ScaleStatus, SceneObject, TimeLimits, TimeScaleError, TimeScaler,
+    LOOKAHEAD,
 };
 use teachonce_perf_scenario as scenario;
 use teachonce_perf_scenario::{
-    measured_adapt, measured_learn, measured_tick, NoMarkers, RunError, GROUPS, SEGMENTS,
-    TICKS_PER_GROUP, TICK_DT,
+    measured_adapt, measured_learn, measured_scaled_tick, measured_tick, scale_error, NoMarkers,
+    RunError, GROUPS, SEGMENTS, TICKS_PER_GROUP, TICK_DT,
 };
 
 fn check() -> Result<(), RunError> {
@@ -92,16 +92,6 @@ fn scale<const N: usize, const M: usize>() -> Result<(), RunError> {
     Ok(())
 }
 
-/// One time-scaled control tick: the measured call.
-#[inline(never)]
-fn measured_scaled_tick<const N: usize, const M: usize, const S: usize>(
-    scaler: &mut TimeScaler<LOOKAHEAD>,
-    program: &Program<N, M, S>,
-    adaptation: &Adaptation<M, S>,
-) -> Result<ScaledTick, TimeScaleError> {
-    scaler.next(program, adaptation)
-}
-
 fn timescale(only: Option<&str>, caps: Option<[f32; 6]>) -> Result<(), RunError> {
     const RATE: f32 = 1000.0;
     let k = scenario::FRAMES - 1;
@@ -122,12 +112,7 @@ fn timescale(only: Option<&str>, caps: Option<[f32; 6]>) -> Result<(), RunError>
         fnv.setpoint(&measured_tick(&adapted, &mut cursor, time)?);
     }
     println!("UNSCALED ticks={ticks} checksum={:08x}", fnv.0);
-    let scale = |e: TimeScaleError| {
-        RunError::Core(match e {
-            TimeScaleError::Path(e) => e,
-            _ => teachonce_core::Error::BadRate,
-        })
-    };
+    let scale = |e: TimeScaleError| RunError::Core(scale_error(e));
     let own = TimeLimits::from_demonstration(&*program, RATE).map_err(scale)?;
     let half = TimeLimits {
         max_speed: own.max_speed * 0.5,
@@ -136,17 +121,7 @@ fn timescale(only: Option<&str>, caps: Option<[f32; 6]>) -> Result<(), RunError>
     };
     // A real arm's Cartesian limits as caps, jerk included (a Franka Panda's:
     // `timescale capped 1.7 13 2.5 25 6500 12500`): the jerk filter's share.
-    let capped = caps.map(|c| {
-        own.capped_by(&TimeLimits {
-            max_speed: c[0],
-            max_acceleration: c[1],
-            max_angular_speed: c[2],
-            max_angular_acceleration: c[3],
-            max_jerk: c[4],
-            max_angular_jerk: c[5],
-            ..TimeLimits::UNLIMITED
-        })
-    });
+    let capped = caps.map(|c| own.capped_by(&scenario::cartesian(c)));
     let streams = [("own", Some(own)), ("half", Some(half)), ("capped", capped)];
     for (label, limits) in streams.into_iter().filter_map(|(l, s)| Some((l, s?))) {
         if only.is_some_and(|o| o != label) {

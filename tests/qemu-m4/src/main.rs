@@ -65,6 +65,8 @@ markers! {
     marker_end_frame = 14,
     marker_begin_fec = 15,
     marker_end_fec = 16,
+    marker_begin_scaled = 17,
+    marker_end_scaled = 18,
 }
 
 #[cfg_attr(feature = "no-core", allow(dead_code))]
@@ -82,6 +84,7 @@ impl Markers for DeviceMarkers {
             Region::Adapt => marker_begin_adapt(),
             Region::Readapt => marker_begin_readapt(),
             Region::Tick => marker_begin_tick(),
+            Region::Scaled => marker_begin_scaled(),
             Region::Frame => marker_begin_frame(),
             Region::Fec => marker_begin_fec(),
         }
@@ -96,6 +99,7 @@ impl Markers for DeviceMarkers {
             Region::Adapt => marker_end_adapt(),
             Region::Readapt => marker_end_readapt(),
             Region::Tick => marker_end_tick(),
+            Region::Scaled => marker_end_scaled(),
             Region::Frame => marker_end_frame(),
             Region::Fec => marker_end_fec(),
         }
@@ -107,14 +111,14 @@ impl Markers for DeviceMarkers {
 /// Stack probes (`--features stack-probe-REGION`): just before the region, record
 /// the stack pointer in `STACK_BASE` and paint `PAINT_WORDS` words below it (as the
 /// local array of a function that returns: no pointer tricks); after the region (for
-/// ticks: after the last tick of scene 1) park in `park`, calling nothing else.
+/// ticks: after the last tick of scene 1, or the last scaled tick) park in `park`, calling nothing else.
 /// qemu_count.py waits until the PC is in `park`, dumps the memory below
 /// `STACK_BASE` through QMP and finds the lowest word the region overwrote.
 #[cfg(stack_probe)]
 mod probe {
     use core::sync::atomic::{AtomicU32, Ordering};
 
-    use teachonce_perf_scenario::{Region, TICKS};
+    use teachonce_perf_scenario::{Region, SCALED_TICKS, TICKS};
 
     /// The probed region.
     const REGION: Region = if cfg!(feature = "stack-probe-empty") {
@@ -123,6 +127,8 @@ mod probe {
         Region::Learn
     } else if cfg!(feature = "stack-probe-adapt") {
         Region::Adapt
+    } else if cfg!(feature = "stack-probe-scaled") {
+        Region::Scaled
     } else {
         Region::Tick
     };
@@ -159,7 +165,12 @@ mod probe {
         if region != REGION {
             return;
         }
-        if region == Region::Tick && TICKS_DONE.fetch_add(1, Ordering::Relaxed) + 1 < TICKS as u32 {
+        let ticks = match region {
+            Region::Tick => TICKS,
+            Region::Scaled => SCALED_TICKS,
+            _ => 1,
+        };
+        if TICKS_DONE.fetch_add(1, Ordering::Relaxed) + 1 < ticks as u32 {
             return;
         }
         park();

@@ -10,6 +10,10 @@
 //! * the control ticks: groups of consecutive 1 kHz ticks spread evenly over the
 //!   demonstration, each group preceded by one unmeasured tick that brings the
 //!   cursor there (so every measured tick is a steady-state control-loop tick);
+//! * the time-scaled stream the device sends to a Franka Panda: the first scene's
+//!   adaptation within the demonstration's own peaks capped by the Panda's Cartesian
+//!   limits, jerk included ([`PANDA_CAPS`]), [`SCALED_TICKS`] consecutive 1 kHz ticks
+//!   from rest (the corner blend and the jerk filter in every one);
 //! * the output lines (sizes, learned segments, adaptation reports, every measured
 //!   setpoint as f32 bit patterns, an FNV-1a checksum of them).
 //!
@@ -23,8 +27,9 @@
 use core::fmt::Write;
 
 use teachonce_core::{
-    adapt, learn, AdaptConfig, AdaptReport, Adapted, Cursor, DemoSample, Error, LearnConfig, Name,
-    Pose, Program, SceneObject, SegmentKind, Setpoint,
+    adapt, learn, AdaptConfig, AdaptReport, Adaptation, Adapted, Cursor, DemoSample, Error,
+    LearnConfig, Name, Pose, Program, ScaleStatus, ScaledTick, SceneObject, SegmentKind, Setpoint,
+    TimeLimits, TimeScaleError, TimeScaler, LOOKAHEAD,
 };
 
 /// Samples of the device workload (the "2,000 samples").
@@ -50,6 +55,28 @@ pub const TICKS_PER_GROUP: usize = 5;
 /// Measured ticks per scene.
 pub const TICKS: usize = GROUPS * TICKS_PER_GROUP;
 
+/// Time-scaled ticks measured (2 s from rest: the start, the first approach, knots
+/// passed at every speed the limits allow).
+pub const SCALED_TICKS: usize = 2_000;
+/// Scene number of the time-scaled ticks in the `TICK` lines.
+pub const SCALED_SCENE: u32 = 3;
+/// A Franka Panda's Cartesian limits (the FCI's, as the host's `--robot panda`
+/// profile, `teachonce robots`): m/s, m/s^2, rad/s, rad/s^2, m/s^3, rad/s^3.
+pub const PANDA_CAPS: TimeLimits = cartesian([1.7, 13.0, 2.5, 25.0, 6500.0, 12500.0]);
+
+/// Caps from `[v, a, w, alpha, j, angular j]`.
+pub const fn cartesian([v, a, w, alpha, j, angular_j]: [f32; 6]) -> TimeLimits {
+    TimeLimits {
+        max_speed: v,
+        max_acceleration: a,
+        max_angular_speed: w,
+        max_angular_acceleration: alpha,
+        max_jerk: j,
+        max_angular_jerk: angular_j,
+        blend_time: 0.0,
+    }
+}
+
 /// A regions of the workload that the firmware brackets with marker functions.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum Region {
@@ -65,6 +92,8 @@ pub enum Region {
     Readapt,
     /// One control tick (`setpoint_at`).
     Tick,
+    /// One time-scaled control tick (`TimeScaler::next` within [`PANDA_CAPS`]).
+    Scaled,
     /// Receiving a serial frame of [`FEC_DATAGRAM`] bytes as it arrived (the
     /// accumulator, the Reed-Solomon syndromes, COBS).
     Frame,
@@ -336,6 +365,24 @@ pub fn measured_tick<const N: usize, const M: usize, const S: usize>(
     t: f32,
 ) -> Result<Setpoint, Error> {
     adapted.setpoint_at(cursor, t)
+}
+
+/// One time-scaled control tick: the measured call.
+#[inline(never)]
+pub fn measured_scaled_tick<const N: usize, const M: usize, const S: usize>(
+    scaler: &mut TimeScaler<LOOKAHEAD>,
+    program: &Program<N, M, S>,
+    adaptation: &Adaptation<M, S>,
+) -> Result<ScaledTick, TimeScaleError> {
+    scaler.next(program, adaptation)
+}
+
+/// The core error behind a time-scaling error (a workload's limits are always valid).
+pub fn scale_error(e: TimeScaleError) -> Error {
+    match e {
+        TimeScaleError::Path(e) => e,
+        _ => Error::BadRate,
+    }
 }
 
 /// FNV-1a over 32-bit words.
@@ -651,6 +698,37 @@ fn ticks<K: Markers, W: Write, const N: usize, const M: usize, const S: usize>(
     Ok(())
 }
 
+/// [`SCALED_TICKS`] time-scaled ticks of `adapted` from rest, within its
+/// demonstration's peaks capped by [`PANDA_CAPS`] at 1 kHz, as the device streams
+/// them to a Panda; each one measured and written as a `TICK` line of scene
+/// [`SCALED_SCENE`].
+fn scaled_ticks<K: Markers, W: Write, const N: usize, const M: usize, const S: usize>(
+    out: &mut W,
+    adapted: &Adapted<'_, N, M, S>,
+    fnv: &mut Fnv,
+) -> Result<(), RunError> {
+    let program = adapted.program();
+    let limits = TimeLimits::from_demonstration(program, 1.0 / TICK_DT)
+        .map_err(scale_error)?
+        .capped_by(&PANDA_CAPS);
+    let mut scaler = TimeScaler::<LOOKAHEAD>::new(&limits, 1.0 / TICK_DT).map_err(scale_error)?;
+    scaler
+        .prime(program, adapted.adaptation())
+        .map_err(scale_error)?;
+    for k in 0..SCALED_TICKS {
+        K::begin(Region::Scaled);
+        let tick = measured_scaled_tick(&mut scaler, program, adapted.adaptation());
+        K::end(Region::Scaled);
+        let tick = tick.map_err(scale_error)?;
+        fnv.setpoint(&tick.setpoint);
+        write_setpoint(out, SCALED_SCENE, k, &tick.setpoint)?;
+        if tick.status == ScaleStatus::Finished {
+            break;
+        }
+    }
+    Ok(())
+}
+
 /// Bit patterns [`write_sqrt_check`] takes: every `SQRT_STRIDE`-th of the 2^32.
 pub const SQRT_STRIDE: u32 = 196_613;
 
@@ -740,6 +818,7 @@ pub fn run<K: Markers, W: Write>(
         r.moved_frames, r.squashed_transfers, r.limited_windows
     )?;
     ticks::<K, W, SAMPLES, FRAMES, SEGMENTS>(out, &adapted, 1, duration, &mut fnv)?;
+    scaled_ticks::<K, W, SAMPLES, FRAMES, SEGMENTS>(out, &adapted, &mut fnv)?;
 
     objects_into(2, &mut objects);
     let start2 = start(2);
