@@ -2,7 +2,7 @@
 ROS 2 writer (mcap-ros2-support), independent of teachonce's reader, for
 tests/tests/import.rs.
 
-    python write_bag.py DEMO.csv SCENE.json OUT.mcap [--mode good|json-tf]
+    python write_bag.py DEMO.csv SCENE.json OUT.mcap [--mode good|lz4|none|json-tf|cdr-bomb]
 
 The ground truth is a demonstration CSV (t,x,y,z,qw,qx,qy,qz,gripper; the tool
 pose in the robot base) and its scene JSON. The bag holds, at stamps
@@ -21,8 +21,9 @@ pose in the robot base) and its scene JSON. The bag holds, at stamps
 * /tool_pose: geometry_msgs/PoseStamped, the tool pose A P(t) in `world`.
 
 The chunks are zstd-compressed (the writer's default); mode lz4 writes the same
-bag with lz4 chunks, mode json-tf a bag whose /tf channel is JSON-encoded instead
-(an unsupported encoding).
+bag with lz4 chunks, mode none uncompressed, mode json-tf a bag whose /tf channel is
+JSON-encoded instead (an unsupported encoding), mode cdr-bomb a bag whose one /tf
+message (200 bytes of CDR) claims a frame name of 4 GiB.
 """
 
 import csv
@@ -146,15 +147,27 @@ def read_demo(path):
     ]
 
 
-def write_json_tf(out):
-    """A /tf channel in JSON: readable MCAP, an encoding teachonce refuses."""
+def write_one_tf(out, profile, schema_encoding, schema, encoding, data):
+    """A bag of one /tf message of `data` in `encoding`."""
     with open(out, "wb") as f:
         w = McapWriter(f)
-        w.start(profile="", library="teachonce-test")
-        schema = w.register_schema("tf2_msgs/msg/TFMessage", "jsonschema", b"{}")
-        channel = w.register_channel("/tf", "json", schema)
-        w.add_message(channel, EPOCH_NS, b'{"transforms": []}', EPOCH_NS)
+        w.start(profile=profile, library="teachonce-test")
+        schema_id = w.register_schema("tf2_msgs/msg/TFMessage", schema_encoding, schema)
+        channel = w.register_channel("/tf", encoding, schema_id)
+        w.add_message(channel, EPOCH_NS, data, EPOCH_NS)
         w.finish()
+
+
+def write_json_tf(out):
+    """A /tf channel in JSON: readable MCAP, an encoding teachonce refuses."""
+    write_one_tf(out, "", "jsonschema", b"{}", "json", b'{"transforms": []}')
+
+
+def write_cdr_bomb(out):
+    """A /tf message whose first frame_id claims 0xFFFFFFF0 bytes."""
+    body = bytes([0, 1, 0, 0]) + (1).to_bytes(4, "little") + (7).to_bytes(4, "little")
+    body += (500).to_bytes(4, "little") + (0xFFFFFFF0).to_bytes(4, "little")
+    write_one_tf(out, "ros2", "ros2msg", b"", "cdr", body + b"a" * (200 - len(body)))
 
 
 def write_good(demo, scene, out, compression):
@@ -230,8 +243,12 @@ def main(argv):
     mode = argv[5] if len(argv) > 5 and argv[4] == "--mode" else "good"
     if mode == "json-tf":
         write_json_tf(out)
+    elif mode == "cdr-bomb":
+        write_cdr_bomb(out)
     elif mode == "lz4":
         write_good(demo, scene, out, CompressionType.LZ4)
+    elif mode == "none":
+        write_good(demo, scene, out, CompressionType.NONE)
     else:
         write_good(demo, scene, out, CompressionType.ZSTD)
 

@@ -71,7 +71,9 @@ impl Bags {
         for (bag, mode) in [
             ("bag.mcap", "good"),
             ("lz4.mcap", "lz4"),
+            ("plain.mcap", "none"),
             ("json-tf.mcap", "json-tf"),
+            ("cdr-bomb.mcap", "cdr-bomb"),
         ] {
             let out = Command::new(&python)
                 .arg(&script)
@@ -360,5 +362,130 @@ fn refusals_are_one_line_and_write_nothing() {
         args!["--base-frame", "base", "--tool-frame", "tool"],
         &bags.path("truth/demo.csv"),
         &["not a readable MCAP file"],
+    );
+}
+
+/// The outer records of an MCAP file: each one's offset of its `u64` length field
+/// and that length (after the 8-byte magic: opcode, length, body).
+fn record_lengths(bytes: &[u8]) -> Vec<(usize, u64)> {
+    let mut out = Vec::new();
+    let mut at = 8;
+    while at + 9 <= bytes.len() {
+        let len = u64::from_le_bytes(bytes[at + 1..at + 9].try_into().expect("8 bytes"));
+        out.push((at + 1, len));
+        match usize::try_from(len)
+            .ok()
+            .and_then(|l| (at + 9).checked_add(l))
+        {
+            Some(next) if next <= bytes.len() => at = next,
+            _ => break,
+        }
+    }
+    out
+}
+
+/// `teachonce import BAG` under a 512 MiB address-space limit: the exit code (or
+/// `None` when a signal ended it) and stderr.
+fn import_limited(bag: &Path, out: &Path) -> (Option<i32>, String) {
+    let run = Command::new("sh")
+        .arg("-c")
+        .arg("ulimit -v 524288 && exec \"$0\" \"$@\"")
+        .arg(teachonce_bin())
+        .args([
+            "import",
+            &bag.display().to_string(),
+            "--base-frame",
+            "base",
+            "--tool-frame",
+            "tool",
+        ])
+        .arg("-o")
+        .arg(out)
+        .output()
+        .expect("cannot start sh");
+    (
+        run.status.code(),
+        String::from_utf8_lossy(&run.stderr).into_owned(),
+    )
+}
+
+/// Corrupted bags (issue 18: 140 record lengths changed, 150 random byte changes,
+/// compressed and uncompressed chunks) and a CDR message that claims a 4 GiB string:
+/// every one either imports or exits 1 with a one-line error, under a 512 MiB
+/// address-space limit; none panics or aborts.
+#[test]
+fn corrupted_bags_are_one_line_errors_within_a_memory_limit() {
+    let Some(bags) = Bags::new() else { return };
+    let dir = bags.path("corrupt");
+    fs::create_dir_all(&dir).expect("dir");
+    let out = dir.join("out.csv");
+    let mut corpus: Vec<(String, Vec<u8>)> = Vec::new();
+    for source in ["bag.mcap", "plain.mcap"] {
+        let bytes = fs::read(bags.path(source)).expect("bag");
+        let records = record_lengths(&bytes);
+        assert!(records.len() >= 10, "{source}: {} records", records.len());
+        for (k, &(at, len)) in records.iter().enumerate().take(10) {
+            for bad in [
+                0,
+                len.saturating_sub(1),
+                len + 1,
+                len + 4096,
+                1 << 40,
+                0x00FF_FFFF_FFFF_FFFA,
+                u64::MAX,
+            ] {
+                let mut b = bytes.clone();
+                b[at..at + 8].copy_from_slice(&bad.to_le_bytes());
+                corpus.push((format!("{source} record {k} length {bad}"), b));
+            }
+        }
+        let mut state = 0x2545_F491_4F6C_DD1Du64;
+        let mut next = move || {
+            state ^= state << 13;
+            state ^= state >> 7;
+            state ^= state << 17;
+            state
+        };
+        for case in 0..75 {
+            let mut b = bytes.clone();
+            let changes = 1 + next() % 8;
+            for _ in 0..changes {
+                let at = (next() as usize) % b.len();
+                b[at] = next() as u8;
+            }
+            corpus.push((format!("{source} random change {case}"), b));
+        }
+    }
+    assert_eq!(corpus.len(), 140 + 150);
+    let mut refused = 0;
+    for (what, bytes) in &corpus {
+        let bag = dir.join("case.mcap");
+        fs::write(&bag, bytes).expect("write");
+        let _ = fs::remove_file(&out);
+        let (code, stderr) = import_limited(&bag, &out);
+        assert!(!stderr.contains("panicked"), "{what}: {stderr}");
+        match code {
+            Some(0) => {}
+            Some(1) => {
+                refused += 1;
+                assert_eq!(stderr.lines().count(), 1, "{what}: {stderr}");
+                assert!(stderr.starts_with("teachonce: error: "), "{what}: {stderr}");
+                assert!(!out.exists(), "{what}: an output after an error");
+            }
+            other => panic!("{what}: exit {other:?}: {stderr}"),
+        }
+    }
+    println!(
+        "{refused} of {} corrupted bags refused, the others imported",
+        corpus.len()
+    );
+    // Most are refused (a changed length throws the records after it out of step).
+    assert!(refused >= corpus.len() / 2, "{refused}");
+    let (code, stderr) = import_limited(&bags.path("cdr-bomb.mcap"), &out);
+    assert_eq!(code, Some(1), "{stderr}");
+    assert_eq!(stderr.lines().count(), 1, "{stderr}");
+    assert!(
+        stderr.contains("a string at byte 16 claims 4294967280 bytes"),
+        "{stderr}"
     );
 }
