@@ -1034,6 +1034,45 @@ fn station_call(stream: &mut std::net::TcpStream, seq: u16, request: Request) ->
     }
 }
 
+/// Issue 18: `teachonce stop` sends Stop before anything else (no hello first: a
+/// hello that fails, or takes a stale reply for its own, must not leave the arm
+/// moving). A listener that never answers sees Stop as the first request, sent
+/// again until `stop` gives up, which then fails naming the link.
+#[test]
+fn stop_sends_stop_before_the_hello() {
+    use std::io::Read;
+    use teachonce_core::serial::{FrameAccumulator, MAX_FRAME};
+    use teachonce_core::wire::{decode_datagram, Request, ToDevice};
+    let listener = std::net::TcpListener::bind("127.0.0.1:0").unwrap();
+    let addr = listener.local_addr().unwrap().to_string();
+    let device = std::thread::spawn(move || {
+        let (mut stream, _) = listener.accept().unwrap();
+        let mut acc: Box<FrameAccumulator<MAX_FRAME>> = Box::new(FrameAccumulator::new());
+        let mut requests = Vec::new();
+        let mut buf = [0u8; 1024];
+        while let Ok(k) = stream.read(&mut buf) {
+            if k == 0 {
+                break;
+            }
+            acc.feed_datagrams(&buf[..k], |d| {
+                if let Ok(m) = decode_datagram::<ToDevice>(d.unwrap()) {
+                    requests.push(m.request);
+                }
+            });
+        }
+        requests
+    });
+    let out = Command::new(teachonce())
+        .args(["stop", "--tcp", &addr, "--timeout-ms", "50", "--tries", "3"])
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success() && err.contains(&addr), "{err}");
+    let requests = device.join().unwrap();
+    assert!(!requests.is_empty());
+    assert!(requests.iter().all(|r| *r == Request::Stop), "{requests:?}");
+}
+
 /// Issue 10: several TCP clients: while one runs the arm, a second station may
 /// read the status and stop it (the run then ends stopped, by the host), and is
 /// refused anything else.

@@ -587,13 +587,21 @@ struct Auth {
 
 impl<T: Transport> Session<T> {
     /// Says hello; refuses a device of another protocol version.
-    pub fn connect(mut transport: T, timeout: Duration, tries: u8) -> Result<Self, DeviceError> {
+    pub fn connect(transport: T, timeout: Duration, tries: u8) -> Result<Self, DeviceError> {
+        let mut s = Self::unintroduced(transport, timeout, tries);
+        s.hello()?;
+        Ok(s)
+    }
+
+    /// A session that has not said hello yet: for a request that every device takes
+    /// before one (`Stop`, which must not wait for a hello that may fail).
+    pub fn unintroduced(mut transport: T, timeout: Duration, tries: u8) -> Self {
         let seed = std::time::SystemTime::now()
             .duration_since(std::time::UNIX_EPOCH)
             .map_or(1, |d| d.subsec_nanos() ^ d.as_secs() as u32);
         let first = (seed ^ (seed >> 16) ^ std::process::id()) as u16;
         let _ = transport.now();
-        let mut s = Session {
+        Session {
             transport,
             requester: Box::new(Requester::new(first, timeout, tries)),
             info: DeviceInfo {
@@ -614,24 +622,30 @@ impl<T: Transport> Session<T> {
             auth: None,
             interrupt: None,
             keepalive: None,
-        };
+        }
+    }
+
+    /// Says hello (the device's capacities); refuses a device of another protocol
+    /// version.
+    pub fn hello(&mut self) -> Result<(), DeviceError> {
         // A device that is not there is reported after a few tries, not all.
-        s.requester.set_max_tries(tries.min(HELLO_TRIES));
-        let hello = s.call(Request::Hello {
+        let tries = self.requester.max_tries();
+        self.requester.set_max_tries(tries.min(HELLO_TRIES));
+        let hello = self.call(Request::Hello {
             version: PROTOCOL_VERSION,
         });
-        s.requester.set_max_tries(tries);
+        self.requester.set_max_tries(tries);
         match hello? {
-            Reply::Hello { version, info } if version == PROTOCOL_VERSION => s.info = info,
+            Reply::Hello { version, info } if version == PROTOCOL_VERSION => self.info = info,
             Reply::Hello { version, .. } => {
                 return Err(DeviceError::Protocol {
-                    place: s.transport.describe(),
+                    place: self.transport.describe(),
                     what: format!("the device speaks protocol version {version}, this teachonce {PROTOCOL_VERSION}"),
                 })
             }
-            other => return Err(s.unexpected("hello", &other)),
+            other => return Err(self.unexpected("hello", &other)),
         }
-        Ok(s)
+        Ok(())
     }
 
     fn unexpected(&self, what: &str, reply: &Reply) -> DeviceError {
@@ -1588,16 +1602,21 @@ pub fn open_link(link: &LinkArgs) -> CliResult<Box<dyn Transport>> {
     }
 }
 
-/// Opens the link, says hello, and authenticates with `--key` if given.
-pub(crate) fn connect(link: &LinkArgs) -> CliResult<Session<Box<dyn Transport>>> {
-    let key = link.key.as_deref().map(read_key).transpose()?;
+/// Opens the link without saying hello ([`Session::unintroduced`]).
+pub(crate) fn unintroduced(link: &LinkArgs) -> CliResult<Session<Box<dyn Transport>>> {
     let transport = open_link(link)?;
-    let mut session = Session::connect(
+    Ok(Session::unintroduced(
         transport,
         Duration::from_millis(link.timeout_ms.max(1)),
         link.tries.max(1),
-    )
-    .map_err(CliError::from_display)?;
+    ))
+}
+
+/// Opens the link, says hello, and authenticates with `--key` if given.
+pub(crate) fn connect(link: &LinkArgs) -> CliResult<Session<Box<dyn Transport>>> {
+    let key = link.key.as_deref().map(read_key).transpose()?;
+    let mut session = unintroduced(link)?;
+    session.hello().map_err(CliError::from_display)?;
     if let Some(key) = key {
         session.authenticate(&key).map_err(CliError::from_display)?;
     }

@@ -1,10 +1,10 @@
 //! `teachonce stop`, `pause`, `resume`: one request to a device's motion. `stop` is
-//! taken from any client, keyed or not; `pause` and `resume` on a keyed device only
-//! with `--key`.
+//! taken from any client, keyed or not, and sent first, before the hello;
+//! `pause` and `resume` on a keyed device only with `--key`.
 
 use teachonce_core::wire::Request;
 
-use crate::client::{connect, LinkArgs};
+use crate::client::{connect, unintroduced, LinkArgs};
 use crate::error::{CliError, CliResult};
 
 /// Arguments of `teachonce stop`, `pause` and `resume`.
@@ -19,10 +19,21 @@ pub struct Args {
 /// a stop or a pause, once the arm is at rest: the tick count no longer moves, at
 /// most 2 s).
 pub fn run(args: &Args, request: Request) -> CliResult<()> {
-    let mut session = connect(&args.link)?;
-    let place = session.transport.describe();
     let to_rest = matches!(request, Request::Stop | Request::Pause);
-    session.call(request).map_err(CliError::from_display)?;
+    let mut session = if request == Request::Stop {
+        // Stop first, before the hello: every device takes it from anyone, and a
+        // hello that fails (or takes a stale reply for its own) must not leave the
+        // arm moving. The hello and the status after it confirm.
+        let mut session = unintroduced(&args.link)?;
+        session.call(request).map_err(CliError::from_display)?;
+        session.hello().map_err(CliError::from_display)?;
+        session
+    } else {
+        let mut session = connect(&args.link)?;
+        session.call(request).map_err(CliError::from_display)?;
+        session
+    };
+    let place = session.transport.describe();
     let mut status = session.status().map_err(CliError::from_display)?;
     let give_up = std::time::Instant::now() + std::time::Duration::from_secs(2);
     while to_rest && std::time::Instant::now() < give_up {
