@@ -40,8 +40,8 @@
 //! full speed again it is the unscaled motion delayed.
 //!
 //! Cost: O(1) per tick; each sample, when it enters the window, costs one
-//! [`Adaptation::sample`] and a backward pass over the window, O(K) (times the
-//! knots within `2h` of each other). A window shorter than the path's braking
+//! [`Adaptation::sample`] on one tick and a backward pass over the window, O(K)
+//! (times the knots within `2h` of each other), on the next: no tick does both. A window shorter than the path's braking
 //! distance slows the motion; one too short to reach a knot past the next one's
 //! zone is refused ([`TimeScaleError::WindowTooShort`]).
 
@@ -588,6 +588,9 @@ pub struct TimeScaler<const K: usize> {
     /// Resumed while slowing at a speed the path ahead does not admit: it comes to
     /// rest first, then goes on at once.
     resume_at_rest: bool,
+    /// A sample entered the window on the tick before: its backward pass is this
+    /// tick's window work ([`TimeScaler::maintain`]).
+    pass_pending: bool,
     /// The corner blend and jerk filter behind the scaler ([`crate::method::smooth`]).
     filter: JerkFilter,
     /// The corner blend's window, ticks (1: none).
@@ -632,6 +635,7 @@ impl<const K: usize> TimeScaler<K> {
             ranged: false,
             paused_end: None,
             resume_at_rest: false,
+            pass_pending: false,
             filter: JerkFilter::new(blend, width),
             blend,
             filtered: FilterClock::default(),
@@ -730,7 +734,8 @@ impl<const K: usize> TimeScaler<K> {
                 // The next tick's place in path coordinates, as `next` switches.
                 let offset = self.tau - self.knot(0)?.point.t;
                 self.clock = Clock::Path { offset };
-                self.walk(program, adaptation, 0.0)?;
+                self.walk(0.0)?;
+                self.fill(program, adaptation)?;
             }
             self.paused_end = Some(self.end);
             self.come_to_rest();
@@ -877,6 +882,7 @@ impl<const K: usize> TimeScaler<K> {
             self.end = end;
         }
         self.resume_at_rest = false;
+        self.pass_pending = false;
         self.tick = 0;
         self.knots.clear();
         self.first = self.begin;
@@ -1045,19 +1051,38 @@ impl<const K: usize> TimeScaler<K> {
             return Ok(done);
         }
         self.tick = k.saturating_add(1);
-        self.advance_window(program, adaptation, tau)?;
+        self.advance_window(tau);
         let step = self.plan(tau)?;
         self.step = step;
         self.tau = tau + step;
-        if let Clock::Grid(_) = self.clock {
-            if step >= self.h {
-                return Ok(tick);
+        let on_grid = matches!(self.clock, Clock::Grid(_)) && step >= self.h;
+        if !on_grid {
+            if let Clock::Grid(_) = self.clock {
+                let offset = tau - self.knot(0)?.point.t;
+                self.clock = Clock::Path { offset };
             }
-            let offset = tau - self.knot(0)?.point.t;
-            self.clock = Clock::Path { offset };
+            self.walk(step)?;
         }
-        self.walk(program, adaptation, step)?;
+        self.maintain(program, adaptation)?;
         Ok(tick)
+    }
+
+    /// The window's work of one tick, spread so that no tick does all of it: a
+    /// sample entering the window on one tick, its backward pass on the next. The
+    /// plan stays feasible meanwhile: entry steps only grow as the window moves on,
+    /// so those of the pass before hold until the next one lands (the window is one
+    /// knot shorter for a tick or two; the stream is no faster than it would be).
+    fn maintain<const N: usize, const M: usize, const S: usize>(
+        &mut self,
+        program: &Program<N, M, S>,
+        adaptation: &Adaptation<M, S>,
+    ) -> Result<(), TimeScaleError> {
+        if self.pass_pending {
+            self.replan();
+        } else if self.load_one(program, adaptation)? {
+            self.pass_pending = true;
+        }
+        Ok(())
     }
 
     /// Re-reads the window from `adaptation` after it changed under a running
@@ -1167,13 +1192,29 @@ impl<const K: usize> TimeScaler<K> {
         program: &Program<N, M, S>,
         adaptation: &Adaptation<M, S>,
     ) -> Result<(), TimeScaleError> {
-        let n = program.samples().len().min(self.end);
         let mut loaded = false;
-        while !self.knots.is_full() {
-            let j = self.first.saturating_add(self.knots.len());
-            if j >= n {
-                break;
-            }
+        while self.load_one(program, adaptation)? {
+            loaded = true;
+        }
+        if loaded || self.pass_pending {
+            self.replan();
+        }
+        Ok(())
+    }
+
+    /// Loads the next sample into the window if there is room and the path goes
+    /// on; whether it did. Its zone and entry step wait for the backward pass.
+    fn load_one<const N: usize, const M: usize, const S: usize>(
+        &mut self,
+        program: &Program<N, M, S>,
+        adaptation: &Adaptation<M, S>,
+    ) -> Result<bool, TimeScaleError> {
+        let n = program.samples().len().min(self.end);
+        let j = self.first.saturating_add(self.knots.len());
+        if self.knots.is_full() || j >= n {
+            return Ok(false);
+        }
+        {
             let point = adaptation.sample(program, j)?;
             let within = |v: f32| v.abs() < FILTER_RANGE;
             if !(point.pose.position.iter().all(|&v| within(v)) && within(point.gripper)) {
@@ -1202,50 +1243,28 @@ impl<const K: usize> TimeScaler<K> {
                 zone: None,
                 entry_step: 0.0,
             };
-            if self.knots.push_back(knot).is_err() {
-                break;
-            }
-            loaded = true;
+            Ok(self.knots.push_back(knot).is_ok())
         }
-        if loaded {
-            self.replan();
-        }
-        Ok(())
     }
 
-    /// Drops the window's first knot (the path has passed the next) and refills.
-    fn pass_knot<const N: usize, const M: usize, const S: usize>(
-        &mut self,
-        program: &Program<N, M, S>,
-        adaptation: &Adaptation<M, S>,
-    ) -> Result<(), TimeScaleError> {
+    /// Drops the window's first knot (the path has passed the next); the window is
+    /// refilled by [`TimeScaler::maintain`].
+    fn pass_knot(&mut self) {
         let _ = self.knots.pop_front();
         self.first = self.first.saturating_add(1);
-        self.fill(program, adaptation)
     }
 
     /// Drops the knots behind `tau` (keeping the one at or before it) and refills.
-    fn advance_window<const N: usize, const M: usize, const S: usize>(
-        &mut self,
-        program: &Program<N, M, S>,
-        adaptation: &Adaptation<M, S>,
-        tau: f32,
-    ) -> Result<(), TimeScaleError> {
+    fn advance_window(&mut self, tau: f32) {
         if let Clock::Grid(_) = self.clock {
             while self.knots.get(1).is_some_and(|k| k.point.t <= tau) {
-                self.pass_knot(program, adaptation)?;
+                self.pass_knot();
             }
         }
-        Ok(())
     }
 
     /// Moves the path coordinates on by `step`, across knots as needed.
-    fn walk<const N: usize, const M: usize, const S: usize>(
-        &mut self,
-        program: &Program<N, M, S>,
-        adaptation: &Adaptation<M, S>,
-        step: f32,
-    ) -> Result<(), TimeScaleError> {
+    fn walk(&mut self, step: f32) -> Result<(), TimeScaleError> {
         let Clock::Path { offset } = self.clock else {
             return Ok(());
         };
@@ -1261,7 +1280,7 @@ impl<const K: usize> TimeScaler<K> {
                 break;
             }
             offset -= b - a;
-            self.pass_knot(program, adaptation)?;
+            self.pass_knot();
         }
         self.clock = Clock::Path { offset };
         Ok(())
@@ -1382,6 +1401,7 @@ impl<const K: usize> TimeScaler<K> {
     /// Entry steps only grow as the window moves on; the pass stops at the first
     /// knot whose step (and zone) it leaves as they were: all before it follow from it.
     fn replan(&mut self) {
+        self.pass_pending = false;
         let h = self.h;
         // Zones become known in time order: the unknown ones are at the back.
         let unknown = self
