@@ -119,6 +119,29 @@ fn demo(dir: &Path) -> (String, String) {
     )
 }
 
+/// The simulator's default limits (`Limits::default`, the device scales within them)
+/// as `adapt` options.
+fn default_limit_args() -> Vec<String> {
+    let l = teachonce_core::wire::Limits::default();
+    [
+        ("--max-speed", l.max_speed),
+        ("--max-acceleration", l.max_acceleration),
+        ("--max-angular-speed", l.max_angular_speed),
+        ("--max-angular-acceleration", l.max_angular_acceleration),
+    ]
+    .iter()
+    .flat_map(|(option, value)| [option.to_string(), value.to_string()])
+    .collect()
+}
+
+/// [`assert_run_equals_adapt`] for slot 1 at 100 Hz within the simulator's default
+/// limits.
+fn assert_run_of_slot_1_equals_adapt(dir: &Path, port: &str, program: &str, scene: &str) {
+    let defaults = default_limit_args();
+    let defaults: Vec<&str> = defaults.iter().map(String::as_str).collect();
+    assert_run_equals_adapt(dir, port, "1", program, scene, "100", &[], &defaults);
+}
+
 /// `run` of `slot` over the pty `port` in `scene` (with `run_args`) reports its rows
 /// at `rate` Hz and writes what `adapt` of `program` in `scene` (with `adapt_args`)
 /// writes, at f32 precision.
@@ -145,6 +168,36 @@ fn assert_run_equals_adapt(
     args.extend_from_slice(&["-o", adapted.to_str().unwrap()]);
     ok(&args);
     assert_same_setpoints(&run, &adapted, scene);
+}
+
+/// One matching rule on host and device (issue 19): a scene that also holds objects
+/// of a kind the program does not use (perception reports them), listed first, and a
+/// second cube under another name, runs on the device and streams what `adapt`
+/// writes for it (before, `run` refused it: "scene object 0 has a kind the program
+/// does not use", while `adapt` ignored it with a note).
+#[test]
+fn the_device_matches_a_scenes_objects_as_adapt_does() {
+    let dir = tempfile::tempdir().unwrap();
+    let (program, scene) = demo(dir.path());
+    let mut v: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&scene).unwrap()).unwrap();
+    let objects = v["objects"].as_array_mut().unwrap();
+    let mut mug = objects[0].clone();
+    mug["name"] = "mug".into();
+    mug["kind"] = "mug".into();
+    mug["position"] = serde_json::json!([0.2, 0.3, 0.05]);
+    let mut other_cube = objects[0].clone();
+    other_cube["name"] = "cube2".into();
+    other_cube["position"] = serde_json::json!([0.6, 0.1, 0.025]);
+    objects.insert(0, mug);
+    objects.push(other_cube);
+    let crowded = dir.path().join("crowded.json");
+    std::fs::write(&crowded, serde_json::to_string_pretty(&v).unwrap()).unwrap();
+    let flash = dir.path().join("flash.img");
+    let sim = Sim::start(&["--pty", "--fast", "--flash", flash.to_str().unwrap()]);
+    let port = sim.first_line.clone();
+    ok(&["push", &program, "--port", &port, "--slot", "1"]);
+    assert_run_of_slot_1_equals_adapt(dir.path(), &port, &program, crowded.to_str().unwrap());
 }
 
 /// A Franka Panda's limits on the device (`push --robot panda`): the device streams,
@@ -194,27 +247,7 @@ fn push_and_run_over_a_pty_equal_adapt() {
         out.starts_with("pushed ") && out.contains(" bytes in ") && out.contains("0 retries"),
         "{out}"
     );
-    // The simulator's default limits (the device scales within them).
-    let defaults = [
-        "--max-speed",
-        "1.5",
-        "--max-acceleration",
-        "50",
-        "--max-angular-speed",
-        "6",
-        "--max-angular-acceleration",
-        "200",
-    ];
-    assert_run_equals_adapt(
-        dir.path(),
-        &port,
-        "1",
-        &program,
-        &scene,
-        "100",
-        &[],
-        &defaults,
-    );
+    assert_run_of_slot_1_equals_adapt(dir.path(), &port, &program, &scene);
     // What the helper's `adapt` wrote.
     let adapted = dir.path().join("adapt.csv");
     drop(sim);

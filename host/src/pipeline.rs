@@ -4,7 +4,9 @@
 
 use std::path::{Path, PathBuf};
 
-use teachonce_core::behavior::{match_objects, Machine, Match, MatchConfig, Rule};
+use teachonce_core::behavior::{
+    chosen_objects as core_chosen_objects, Machine, Match, MatchConfig, Rule,
+};
 use teachonce_core::method::program::Name;
 use teachonce_core::{
     adapt, condition, learn, AdaptConfig, Adapted, ConditionConfig, ConditionReport, LearnConfig,
@@ -375,9 +377,9 @@ fn choice_notes(
         .collect()
 }
 
-/// The objects the frames of `resources` take in `scene` ([`match_objects`]), in
-/// frame order, each renamed to its frame's name so that the core's adaptation
-/// pairs them as the matching chose, and the match.
+/// The objects the frames of `resources` take in `scene`, in frame order, each
+/// renamed to its frame's name, and the match: the core's rule, the device's too
+/// ([`core_chosen_objects`]).
 pub fn chosen_objects(
     resources: &HostResources,
     scene: &[teachonce_core::SceneObject],
@@ -387,20 +389,8 @@ pub fn chosen_objects(
         strict: strict_objects,
         ..MatchConfig::default()
     };
-    let matched = match_objects(resources, scene, &[], &|_| false, &config)?;
-    let objects = resources
-        .objects
-        .iter()
-        .zip(&matched.choices)
-        .filter_map(|(need, c)| {
-            let object = scene.get(usize::from(c.object?))?;
-            Some(teachonce_core::SceneObject {
-                name: need.name.clone(),
-                ..object.clone()
-            })
-        })
-        .collect();
-    Ok((matched, objects))
+    let (matched, objects) = core_chosen_objects::<_, _, MAX_FRAMES>(resources, scene, &config)?;
+    Ok((matched, objects.into_iter().collect()))
 }
 
 /// Reads a new scene for `program` and matches its objects to the frames of
@@ -420,7 +410,7 @@ pub fn read_new_scene(
 }
 
 /// Matches the objects of a scene `file` read (`path` names it in messages) to
-/// the frames of `resources` (the core's [`match_objects`]): objects of other kinds
+/// the frames of `resources` (the core's [`core_chosen_objects`]): objects of other kinds
 /// are ignored (a note each) or, with `strict_objects`, refused; the choice among
 /// several candidates is noted. Returns the scene and the notes.
 pub fn new_scene(

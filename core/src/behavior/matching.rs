@@ -114,6 +114,33 @@ impl<const M: usize> Match<M> {
     }
 }
 
+/// The scene objects [`match_objects`] chooses for the object frames of `resources`
+/// (nothing latched or excluded), in frame order, each under its frame's name so that
+/// [`crate::adapt`] takes it for that frame: the one rule by which the host's `adapt`
+/// and the device's `run` pick a scene's objects. Objects of kinds no frame uses are
+/// left out (ignored, or refused with [`MatchConfig::strict`]). Errors: those of
+/// [`match_objects`], [`Error::TooManyFrames`] when `K` is too small.
+pub fn chosen_objects<const M: usize, const S: usize, const K: usize>(
+    resources: &Resources<M, S>,
+    scene: &[SceneObject],
+    config: &MatchConfig,
+) -> Result<(Match<M>, Vec<SceneObject, K>), Error> {
+    let matched = match_objects(resources, scene, &[], &|_| false, config)?;
+    let mut objects = Vec::new();
+    for (need, choice) in resources.objects.iter().zip(&matched.choices) {
+        let Some(object) = choice.object.and_then(|k| scene.get(usize::from(k))) else {
+            continue;
+        };
+        objects
+            .push(SceneObject {
+                name: need.name.clone(),
+                ..object.clone()
+            })
+            .map_err(|_| Error::TooManyFrames { capacity: K })?;
+    }
+    Ok((matched, objects))
+}
+
 /// Matches the object frames of `resources` in `scene`. `latched[i]` (same order as
 /// `resources.objects`; shorter slices mean "not latched") is the object frame `i`
 /// latched; `excluded(k)` says that scene object `k` is not available (another

@@ -44,7 +44,7 @@ mod selection;
 pub use conductor::{run_time, Conductor, AT_POSE};
 pub use executive::{ArmStatus, Decision, Entry, Event, EventKind, Executive, Phase, Progress};
 pub use machine::{Action, Condition, Machine, State};
-pub use matching::{match_objects, Choice, Match, MatchConfig, Rule};
+pub use matching::{chosen_objects, match_objects, Choice, Match, MatchConfig, Rule};
 pub use resources::{GraspConfig, GripEdge, GripTracker, Hold, ObjectNeed, Resources};
 pub use selection::{contradictory, rank, Standing, Verdict};
 

@@ -167,6 +167,19 @@ impl<const M: usize, const S: usize> Resources<M, S> {
         if !(config.threshold.is_finite() && config.threshold > 0.0) {
             return Err(Error::BadThreshold { frame: 0 });
         }
+        let mut resources = Self::of_frames(program)?;
+        if program.has_gripper() {
+            resources.scan_gripper(program, config.threshold)?;
+        }
+        Ok(resources)
+    }
+
+    /// The object frames of `program` only, no grasps (`gripper` false, `holds`
+    /// empty): what matching a scene to the program needs. O(m). Errors:
+    /// [`Error::TooManyFrames`] when `M` is too small.
+    pub fn of_frames<const N: usize, const PM: usize, const PS: usize>(
+        program: &Program<N, PM, PS>,
+    ) -> Result<Self, Error> {
         let mut objects = Vec::new();
         for (i, f) in program.frames().iter().enumerate().skip(1) {
             let frame = u8::try_from(i).map_err(|_| Error::TooManyFrames { capacity: M })?;
@@ -180,15 +193,11 @@ impl<const M: usize, const S: usize> Resources<M, S> {
                 })
                 .map_err(|_| Error::TooManyFrames { capacity: M })?;
         }
-        let mut resources = Resources {
+        Ok(Resources {
             objects,
             gripper: false,
             holds: Vec::new(),
-        };
-        if program.has_gripper() {
-            resources.scan_gripper(program, config.threshold)?;
-        }
-        Ok(resources)
+        })
     }
 
     fn scan_gripper<const N: usize, const PM: usize, const PS: usize>(

@@ -7,6 +7,7 @@ use core::time::Duration;
 use embedded_storage::nor_flash::NorFlash;
 use heapless::Vec;
 
+use crate::behavior::{chosen_objects, MatchConfig, Resources};
 use crate::link::delivery::Instant;
 use crate::link::wire::{
     AdaptFault, Event, Limits, ProgramKind, Refusal, RunState, SceneUpdate, StopReason, Telemetry,
@@ -107,7 +108,7 @@ impl<F: NorFlash, B: AsMut<[u8]>, const N: usize, const M: usize, const S: usize
             }
             ProgramKind::Program => {
                 let scene = self.scene.as_ref().ok_or(Refusal::NoScene)?;
-                adapt(p, &scene.tool, &scene.objects, config)
+                adapt(p, &scene.tool, &self.chosen(&scene.objects)?, config)
             }
         };
         result
@@ -115,6 +116,20 @@ impl<F: NorFlash, B: AsMut<[u8]>, const N: usize, const M: usize, const S: usize
             .map_err(|e| Refusal::Adapt {
                 fault: AdaptFault::from_error(e),
             })
+    }
+
+    /// The scene's objects for the program's frames, by the host's rule
+    /// ([`chosen_objects`]: objects of a kind no frame uses are ignored, a frame
+    /// prefers the object of its name). O(m k) and a bounded search.
+    fn chosen(&self, objects: &[SceneObject]) -> Result<Vec<SceneObject, M>, Refusal> {
+        let fault = |e| Refusal::Adapt {
+            fault: AdaptFault::from_error(e),
+        };
+        // No grasps needed to match: one hold's room.
+        let frames = Resources::<M, 1>::of_frames(&self.program).map_err(fault)?;
+        chosen_objects::<M, 1, M>(&frames, objects, &MatchConfig::default())
+            .map(|(_, chosen)| chosen)
+            .map_err(fault)
     }
 
     /// The scaler for `adaptation` at `rate` Hz, having streamed the whole motion once
@@ -249,14 +264,19 @@ impl<F: NorFlash, B: AsMut<[u8]>, const N: usize, const M: usize, const S: usize
             f32::NEG_INFINITY
         };
         let from_segment = self.last.map_or(0, |s| usize::from(s.segment));
-        let updated = match (self.adaptation.as_mut(), self.scene.as_ref()) {
-            (Some(a), Some(scene)) => a
-                .update(&self.program, &scene.tool, &scene.objects, from_segment)
+        let chosen = match self.scene.as_ref() {
+            Some(scene) => self.chosen(&scene.objects).map(|o| (scene.tool, o)),
+            None => Err(Refusal::NoScene),
+        };
+        let updated = match (self.adaptation.as_mut(), chosen) {
+            (Some(a), Ok((tool, objects))) => a
+                .update(&self.program, &tool, &objects, from_segment)
                 .map(|_| ())
                 .map_err(|e| Refusal::Adapt {
                     fault: AdaptFault::from_error(e),
                 }),
-            _ => self
+            (Some(_), Err(r)) => Err(r),
+            (None, _) => self
                 .adapt_now(&config, ProgramKind::Program)
                 .map(|a| self.adaptation = Some(a)),
         };
