@@ -1469,6 +1469,27 @@ fn scenario(
     push_behavior(&port, &tasks.stir, "0", "stir", &priority);
     push_behavior(&port, &tasks.place, "1", "place", "0");
     let timeline = tasks.timeline("timeline.json", timeline);
+    // A misspelt behavior: one line naming the stored one, nothing written (issue 19).
+    let never = tasks.path("never.csv");
+    let out = cli(&[
+        "run",
+        "--port",
+        &port,
+        "--behaviors",
+        "stri,place",
+        "--timeline",
+        &timeline,
+        "-o",
+        &never,
+    ]);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        !out.status.success()
+            && err.lines().count() == 1
+            && err.contains("no slot holds a behavior `stri` (behaviors: stir in slot 0, place in slot 1); fix: did you mean `stir`?"),
+        "{err}"
+    );
+    assert!(!Path::new(&never).exists());
     let (events, rows, success) = run_both(&tasks, &port, behaviors, &timeline, stir_priority);
     assert!(success, "{events:#?}");
     (tasks, events, rows)

@@ -188,6 +188,33 @@ fn dry_run(args: &Args, requested: &[(Name, f32)], print: impl Fn(&Event)) -> Cl
     Ok((run.rows, run.events, gripper, "the host (dry run)".into()))
 }
 
+/// Why `name` is no behavior of the device that stores `stored` (slot, name), and the
+/// fix: the stored name it was probably meant as (a typo: at most two letters off,
+/// a swap counting one), else how to store a program under that name.
+fn unknown_behavior(name: &str, stored: &[(u8, &str)]) -> String {
+    let listed = if stored.is_empty() {
+        "the device holds no behavior".to_string()
+    } else {
+        let each: Vec<String> = stored
+            .iter()
+            .map(|(slot, n)| format!("{n} in slot {slot}"))
+            .collect();
+        format!("behaviors: {}", each.join(", "))
+    };
+    let store = format!("teachonce push PROGRAM --slot N --name {name}");
+    let closest = stored
+        .iter()
+        .map(|(_, n)| (strsim::damerau_levenshtein(name, n), *n))
+        .filter(|(d, _)| *d <= 2)
+        .min();
+    match closest {
+        Some((_, n)) => format!(
+            "no slot holds a behavior `{name}` ({listed}); fix: did you mean `{n}`? (to keep a program as `{name}`: {store})"
+        ),
+        None => format!("no slot holds a behavior `{name}` ({listed}); fix: {store}"),
+    }
+}
+
 fn on_device(args: &Args, requested: &[(Name, f32)], print: impl Fn(&Event)) -> CliResult<Outcome> {
     let mut session = connect(&args.link)?;
     let place = session.transport.describe();
@@ -203,9 +230,11 @@ fn on_device(args: &Args, requested: &[(Name, f32)], print: impl Fn(&Event)) -> 
             .iter()
             .find(|(_, i)| i.behavior.as_ref().is_some_and(|b| b.name == *name))
             .ok_or_else(|| {
-                CliError(format!(
-                    "{place}: no slot holds a behavior `{name}`; fix: teachonce push PROGRAM --slot N --name {name}"
-                ))
+                let stored: Vec<(u8, &str)> = slots
+                    .iter()
+                    .filter_map(|(s, i)| Some((*s, i.behavior.as_ref()?.name.as_str())))
+                    .collect();
+                CliError(format!("{place}: {}", unknown_behavior(name, &stored)))
             })?;
         requests.push((*slot, *at));
     }
@@ -282,4 +311,28 @@ fn on_device(args: &Args, requested: &[(Name, f32)], print: impl Fn(&Event)) -> 
         )));
     }
     Ok((rows, events, gripper, place))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::unknown_behavior;
+
+    #[test]
+    fn a_misspelt_behavior_is_named_with_the_stored_one() {
+        let stored = [(0, "stir"), (1, "place")];
+        let e = unknown_behavior("stri", &stored);
+        assert!(e.contains("did you mean `stir`?"), "{e}");
+        assert!(
+            e.contains("behaviors: stir in slot 0, place in slot 1"),
+            "{e}"
+        );
+        let e = unknown_behavior("pour", &stored);
+        assert!(!e.contains("did you mean"), "{e}");
+        assert!(
+            e.ends_with("fix: teachonce push PROGRAM --slot N --name pour"),
+            "{e}"
+        );
+        let e = unknown_behavior("stir", &[]);
+        assert!(e.contains("the device holds no behavior"), "{e}");
+    }
 }
