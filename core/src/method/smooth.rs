@@ -78,7 +78,7 @@ impl Entry {
     }
 }
 
-/// Entries the cascade keeps: the last `blend + width + 1` at the widest.
+/// Entries the cascade keeps: `blend + width + 1` at the widest.
 const HISTORY: usize = 2 * SMOOTHING_CAPACITY + 1;
 
 /// The two box filters in cascade, as one weighted mean: with `B_k` the sum of
@@ -92,8 +92,9 @@ const HISTORY: usize = 2 * SMOOTHING_CAPACITY + 1;
 struct Cascade {
     blend: usize,
     width: usize,
-    /// The last `blend + width + 1` entries in fixed point with their path times
-    /// and segments, oldest first.
+    /// The latest entries in fixed point with their path times and segments, oldest
+    /// first: full from the first push on (the output reads the last
+    /// `blend + width + 1`; a full deque costs no more a push than a shorter one).
     history: Deque<([i32; COMPONENTS], f32, u16), HISTORY>,
     /// `B_k`, the blend's window sum.
     blended: [i64; COMPONENTS],

@@ -20,19 +20,19 @@ pub struct Args {
 /// most 2 s).
 pub fn run(args: &Args, request: Request) -> CliResult<()> {
     let to_rest = matches!(request, Request::Stop | Request::Pause);
-    let mut session = if request == Request::Stop {
-        // Stop first, before the hello: every device takes it from anyone, and a
-        // hello that fails (or takes a stale reply for its own) must not leave the
-        // arm moving. The hello and the status after it confirm.
-        let mut session = unintroduced(&args.link)?;
-        session.call(request).map_err(CliError::from_display)?;
-        session.hello().map_err(CliError::from_display)?;
-        session
+    // Stop goes first, before the hello: every device takes it from anyone, and a
+    // hello that fails (or takes a stale reply for its own) must not leave the arm
+    // moving. The hello and the status after it confirm.
+    let stop_first = request == Request::Stop;
+    let mut session = if stop_first {
+        unintroduced(&args.link)?
     } else {
-        let mut session = connect(&args.link)?;
-        session.call(request).map_err(CliError::from_display)?;
-        session
+        connect(&args.link)?
     };
+    session.call(request).map_err(CliError::from_display)?;
+    if stop_first {
+        session.hello().map_err(CliError::from_display)?;
+    }
     let place = session.transport.describe();
     let mut status = session.status().map_err(CliError::from_display)?;
     let give_up = std::time::Instant::now() + std::time::Duration::from_secs(2);
